@@ -1,0 +1,3 @@
+"""arssmc_codegen: spec -> model -> render -> write a PlatformIO project."""
+
+__version__ = "0.1.0"

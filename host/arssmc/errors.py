@@ -1,0 +1,17 @@
+"""Error types of arssmc. Each names what was wrong and what was expected."""
+
+
+class SpecError(ValueError):
+    """A robot/controller spec is invalid. The message starts with the dotted field name."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+class ProtocolError(ValueError):
+    """A serial frame was rejected; the message names the frame/byte/field."""
+
+
+class BoardError(RuntimeError):
+    """A board (emulated, native or serial) failed or behaved unexpectedly."""

@@ -1,0 +1,544 @@
+"""Load and validate a robot + controller + experiment spec (TOML).
+
+Pipeline stage one: ``load_spec(path) -> Spec``. Every invalid value raises
+:class:`arssmc.errors.SpecError` whose message starts with the dotted field name and says
+what was expected, e.g. ``robot.mass_kg: expected a number > 0, got -6``.
+
+The spec is a frozen tree of dataclasses; nothing is mutated after loading. Per-axis gains
+are 3-tuples in axis order (x, y, phi); a scalar in the TOML is broadcast to all three axes.
+Gain sets may be overridden per trajectory (the paper tunes trajectories I and II apart):
+``[controller.arssmc.overrides.II]`` replaces the listed fields when trajectory II runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import SpecError
+
+Vec3 = tuple[float, float, float]
+
+CONTROLLER_KINDS = ("arssmc", "arsmc", "pid")
+FEEDBACK_MODES = ("pose", "pose_velocity")
+ANTI_WINDUP_MODES = ("freeze", "none")
+DISTURBANCE_KINDS = ("paper", "none", "custom")
+BUILTIN_TRAJECTORIES = ("I", "II")
+INF = math.inf
+
+
+# ---------------------------------------------------------------------------- dataclasses
+@dataclass(frozen=True)
+class Robot:
+    """Geometry, mass and motor coefficients (paper Table 1, eqs. 13-15)."""
+
+    mass_kg: float
+    inertia_kgm2: float
+    wheel_radius_m: float
+    half_length_m: float  # a
+    half_width_m: float  # b
+    friction_x: float  # beta_x, N s/m
+    friction_y: float  # beta_y, N s/m
+    friction_z: float  # beta_z, N m s/rad
+    alpha_n_per_v: float  # wheel force per volt
+    beta_kg_per_s: float  # back-EMF wheel force per m/s of rim speed
+
+    @property
+    def lever_m(self) -> float:
+        """L = a + b."""
+        return self.half_length_m + self.half_width_m
+
+
+@dataclass(frozen=True)
+class Supply:
+    voltage_v: float
+    saturate: bool  # clip the applied voltage to +-voltage_v
+
+
+@dataclass(frozen=True)
+class ArssmcGains:
+    kp: Vec3
+    ki: Vec3
+    kd: Vec3
+    kappa: Vec3
+    rho: Vec3
+    gamma: Vec3
+    delta: Vec3
+    lambda0: Vec3 = (0.0, 0.0, 0.0)
+    mu0: Vec3 = (0.0, 0.0, 0.0)
+    lambda_max: Vec3 = (INF, INF, INF)
+    mu_max: Vec3 = (INF, INF, INF)
+
+
+@dataclass(frozen=True)
+class ArsmcGains:
+    kp: Vec3
+    ki: Vec3
+    kd: Vec3
+    lam: Vec3  # fixed linear switching gain
+    gamma: Vec3
+    delta: Vec3
+    mu0: Vec3 = (0.0, 0.0, 0.0)
+    mu_max: Vec3 = (INF, INF, INF)
+
+
+@dataclass(frozen=True)
+class PidGains:
+    kp: Vec3
+    ki: Vec3
+    kd: Vec3
+
+
+GAIN_TYPES = {"arssmc": ArssmcGains, "arsmc": ArsmcGains, "pid": PidGains}
+Gains = ArssmcGains | ArsmcGains | PidGains
+
+
+@dataclass(frozen=True)
+class Controller:
+    kind: str
+    rate_hz: float
+    plant_rate_hz: float  # plant integration rate, a whole multiple of rate_hz
+    feedback: str  # "pose" or "pose_velocity"
+    anti_windup: str  # "freeze" or "none"
+    estimator_cutoff_hz: float  # pose-only feedback: velocity low-pass cutoff
+    failsafe_periods: int
+    cpu_budget_fraction: float  # timing verdict threshold (Simulink's default 0.7)
+    gains: dict[str, Gains]  # default set per kind
+    overrides: dict[str, dict[str, Gains]]  # kind -> trajectory name -> set
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def plant_substeps(self) -> int:
+        return round(self.plant_rate_hz / self.rate_hz)
+
+    def gains_for(self, kind: str, trajectory: str) -> Gains:
+        """The gain set of ``kind`` for the named trajectory (override or default)."""
+        if kind not in self.gains:
+            raise SpecError(f"controller.{kind}", "no gains given for this controller kind")
+        return self.overrides.get(kind, {}).get(trajectory, self.gains[kind])
+
+
+@dataclass(frozen=True)
+class Sensor:
+    position_noise_m: float  # standard deviation
+    angle_noise_rad: float
+    position_quantum_m: float  # 0 = no quantisation
+    angle_quantum_rad: float
+    latency_periods: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class XiTerm:
+    """One component of the lumped uncertainty xi (an acceleration, paper Sect. 7)."""
+
+    axis: int  # 0 x, 1 y, 2 phi
+    shape: str  # "step" or "sine"
+    amplitude: float
+    omega_radps: float
+    start_s: float  # active for start_s < t <= end_s
+    end_s: float
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    kind: str  # "paper" (windows of the chosen trajectory), "none", "custom"
+    f_ex_n: float
+    f_ex_start_s: float
+    f_ex_end_s: float
+    f_ex_angle_rad: float  # psi_ex
+    f_ex_lever_m: float  # h
+    xi: tuple[XiTerm, ...]  # used when kind == "custom"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    trajectory: str  # "I", "II", or a path to a trajectory TOML file
+    duration_s: float | None  # None: the trajectory's own duration
+    disturbance: Disturbance
+    divergence_error_m: float  # |e| beyond this = diverged
+    divergence_voltage_v: float  # |u| beyond this = diverged
+
+
+@dataclass(frozen=True)
+class WheelPins:
+    pwm: int
+    dir: tuple[int, ...]  # one pin (DIR) or two (IN1/IN2)
+
+
+@dataclass(frozen=True)
+class Board:
+    name: str
+    baud: int
+    pwm_frequency_hz: float
+    wheels: tuple[WheelPins, ...]
+    telemetry_diag_every: int  # send a DIAG frame every N periods (0 = never)
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    description: str
+    source: str  # path it was loaded from
+    sha256: str  # of the file's bytes
+    robot: Robot
+    supply: Supply
+    controller: Controller
+    sensor: Sensor
+    experiment: Experiment
+    board: Board
+    raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+
+    def with_rate(self, rate_hz: float) -> "Spec":
+        """A copy at another control rate; the plant rate becomes the nearest whole multiple."""
+        _check_positive("controller.rate_hz", rate_hz)
+        sub = max(1, round(self.controller.plant_rate_hz / rate_hz))
+        ctl = replace(self.controller, rate_hz=float(rate_hz), plant_rate_hz=float(rate_hz * sub))
+        return replace(self, controller=ctl)
+
+    def with_controller(self, kind: str) -> "Spec":
+        if kind not in CONTROLLER_KINDS:
+            raise SpecError("controller.kind", f"expected one of {CONTROLLER_KINDS}, got {kind!r}")
+        self.controller.gains_for(kind, "")
+        return replace(self, controller=replace(self.controller, kind=kind))
+
+
+# ---------------------------------------------------------------------------- loading
+def load_spec(path: str | Path) -> Spec:
+    """Read, validate and freeze the spec at ``path``."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SpecError("spec", f"cannot read {path}: {exc.strerror}") from exc
+    try:
+        doc = tomllib.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SpecError("spec", f"{path} is not valid TOML: {exc}") from exc
+    return parse_spec(doc, source=str(path), sha256=hashlib.sha256(data).hexdigest())
+
+
+def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "") -> Spec:
+    """Validate a parsed TOML document. ``sha256`` identifies the spec in banners/hello frames."""
+    r = _Reader(doc, "")
+    _known(r, {"meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board"})
+    meta = r.table("meta")
+    _known(meta, {"name", "description"})
+    spec = Spec(
+        name=meta.string("name"),
+        description=meta.string("description", ""),
+        source=source,
+        sha256=sha256 or hashlib.sha256(repr(sorted(doc.items())).encode()).hexdigest(),
+        robot=_robot(r),
+        supply=_supply(r.table("supply")),
+        controller=_controller(r.table("controller")),
+        sensor=_sensor(r.table("sensor", optional=True)),
+        experiment=_experiment(r.table("experiment", optional=True)),
+        board=_board(r.table("board", optional=True)),
+        raw=doc,
+    )
+    return spec
+
+
+def _robot(r: "_Reader") -> Robot:
+    t = r.table("robot")
+    _known(t, {"mass_kg", "inertia_kgm2", "wheel_radius_m", "half_length_m", "half_width_m",
+               "friction_x", "friction_y", "friction_z"})
+    radius = t.positive("wheel_radius_m")
+    m = r.table("motor")
+    _known(m, {"alpha_n_per_v", "beta_kg_per_s", "torque_const_nm_per_a", "back_emf_v_s_per_rad",
+               "gear_ratio", "armature_ohm", "source"})
+    direct = "alpha_n_per_v" in m.doc or "beta_kg_per_s" in m.doc
+    physical = any(k in m.doc for k in ("torque_const_nm_per_a", "back_emf_v_s_per_rad",
+                                         "gear_ratio", "armature_ohm"))
+    if direct and physical:
+        raise SpecError("motor", "give either alpha_n_per_v/beta_kg_per_s or the motor constants, not both")
+    if direct:
+        alpha, beta = m.positive("alpha_n_per_v"), m.positive("beta_kg_per_s")
+    else:
+        # eqs. 14/15 of the paper: alpha = k_t/(R R_a), beta = k_t k_e n/(R^2 R_a)
+        kt = m.positive("torque_const_nm_per_a")
+        ke = m.positive("back_emf_v_s_per_rad")
+        n = m.positive("gear_ratio")
+        ra = m.positive("armature_ohm")
+        alpha = kt / (radius * ra)
+        beta = kt * ke * n / (radius**2 * ra)
+    m.string("source", "")
+    return Robot(
+        mass_kg=t.positive("mass_kg"),
+        inertia_kgm2=t.positive("inertia_kgm2"),
+        wheel_radius_m=radius,
+        half_length_m=t.positive("half_length_m"),
+        half_width_m=t.positive("half_width_m"),
+        friction_x=t.nonnegative("friction_x"),
+        friction_y=t.nonnegative("friction_y"),
+        friction_z=t.nonnegative("friction_z"),
+        alpha_n_per_v=alpha,
+        beta_kg_per_s=beta,
+    )
+
+
+def _supply(t: "_Reader") -> Supply:
+    _known(t, {"voltage_v", "saturate"})
+    return Supply(voltage_v=t.positive("voltage_v"), saturate=t.boolean("saturate", True))
+
+
+def _gains(t: "_Reader", kind: str, base: Gains | None) -> Gains:
+    """One gain table; with ``base`` (an override) unlisted fields keep the base values."""
+    cls = GAIN_TYPES[kind]
+    specs = {f.name: f for f in fields(cls)}
+    _known(t, set(specs) | ({"overrides"} if base is None else set()))
+    values: dict[str, Any] = {}
+    for name, f in specs.items():
+        if name not in t.doc:
+            if base is not None:
+                values[name] = getattr(base, name)
+            elif f.default is MISSING:
+                raise SpecError(t.field(name), f"required gain for {kind} is missing")
+            continue
+        if name in ("lambda_max", "mu_max"):
+            values[name] = t.vec3(name, minimum=0.0, allow_inf=True)
+        elif kind != "pid" and name in ("kp", "kd", "delta"):
+            values[name] = t.vec3(name, positive=True)  # ratios kp/kd and sat(s/delta)
+        else:
+            values[name] = t.vec3(name, minimum=0.0)
+    return cls(**values)
+
+
+def _controller(t: "_Reader") -> Controller:
+    _known(t, {"kind", "rate_hz", "plant_rate_hz", "feedback", "anti_windup", "estimator_cutoff_hz",
+               "failsafe_periods", "cpu_budget_fraction", *CONTROLLER_KINDS})
+    kind = t.choice("kind", CONTROLLER_KINDS)
+    rate = t.positive("rate_hz")
+    plant_rate = t.positive("plant_rate_hz", rate * 4)
+    ratio = plant_rate / rate
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise SpecError(t.field("plant_rate_hz"),
+                        f"expected a whole multiple of rate_hz={rate:g}, got {plant_rate:g} "
+                        f"({ratio:g} plant steps per control period)")
+    gains: dict[str, Gains] = {}
+    overrides: dict[str, dict[str, Gains]] = {}
+    for k in CONTROLLER_KINDS:
+        if k not in t.doc:
+            continue
+        gt = t.table(k)
+        base = _gains(gt, k, None)
+        gains[k] = base
+        ov = gt.table("overrides", optional=True)
+        overrides[k] = {name: _gains(ov.table(name), k, base) for name in sorted(ov.doc)}
+    if kind not in gains:
+        raise SpecError(t.field(kind), f"controller.kind is {kind!r} but [controller.{kind}] gains are missing")
+    cutoff = t.positive("estimator_cutoff_hz", 20.0)
+    if cutoff >= rate / 2:
+        raise SpecError(t.field("estimator_cutoff_hz"), f"expected < rate_hz/2 = {rate / 2:g}, got {cutoff:g}")
+    budget = t.positive("cpu_budget_fraction", 0.7)
+    if budget > 1.0:
+        raise SpecError(t.field("cpu_budget_fraction"), f"expected a fraction in (0, 1], got {budget:g}")
+    return Controller(
+        kind=kind, rate_hz=rate, plant_rate_hz=plant_rate,
+        feedback=t.choice("feedback", FEEDBACK_MODES, "pose_velocity"),
+        anti_windup=t.choice("anti_windup", ANTI_WINDUP_MODES, "freeze"),
+        estimator_cutoff_hz=cutoff,
+        failsafe_periods=t.integer("failsafe_periods", 3, minimum=1),
+        cpu_budget_fraction=budget, gains=gains, overrides=overrides,
+    )
+
+
+def _sensor(t: "_Reader") -> Sensor:
+    _known(t, {"position_noise_m", "angle_noise_rad", "position_quantum_m", "angle_quantum_rad",
+               "latency_periods", "seed"})
+    return Sensor(
+        position_noise_m=t.nonnegative("position_noise_m", 0.0),
+        angle_noise_rad=t.nonnegative("angle_noise_rad", 0.0),
+        position_quantum_m=t.nonnegative("position_quantum_m", 0.0),
+        angle_quantum_rad=t.nonnegative("angle_quantum_rad", 0.0),
+        latency_periods=t.integer("latency_periods", 0, minimum=0),
+        seed=t.integer("seed", 1, minimum=0),
+    )
+
+
+def _experiment(t: "_Reader") -> Experiment:
+    _known(t, {"trajectory", "duration_s", "disturbance", "divergence_error_m", "divergence_voltage_v"})
+    traj = t.string("trajectory", "I")
+    duration = t.positive("duration_s", None)
+    d = t.table("disturbance", optional=True)
+    _known(d, {"kind", "f_ex_n", "f_ex_start_s", "f_ex_end_s", "f_ex_angle_rad", "f_ex_lever_m", "xi"})
+    xi_terms = []
+    for i, item in enumerate(d.array_of_tables("xi")):
+        _known(item, {"axis", "shape", "amplitude", "omega_radps", "start_s", "end_s"})
+        start = item.number("start_s", 0.0)
+        end = item.number("end_s", INF, allow_inf=True)
+        if end <= start:
+            raise SpecError(item.field("end_s"), f"expected > start_s={start:g}, got {end:g}")
+        xi_terms.append(XiTerm(
+            axis=item.integer("axis", minimum=0, maximum=2),
+            shape=item.choice("shape", ("step", "sine")),
+            amplitude=item.number("amplitude"),
+            omega_radps=item.nonnegative("omega_radps", 0.0),
+            start_s=start, end_s=end))
+    kind = d.choice("kind", DISTURBANCE_KINDS, "paper")
+    if kind == "custom" and not xi_terms and "f_ex_n" not in d.doc:
+        raise SpecError(d.field("kind"), "custom disturbance needs [[experiment.disturbance.xi]] terms or f_ex_n")
+    f_start = d.number("f_ex_start_s", 7.0)
+    f_end = d.number("f_ex_end_s", 10.0)
+    if f_end < f_start:
+        raise SpecError(d.field("f_ex_end_s"), f"expected >= f_ex_start_s={f_start:g}, got {f_end:g}")
+    dist = Disturbance(
+        kind=kind, f_ex_n=d.number("f_ex_n", 1.5), f_ex_start_s=f_start, f_ex_end_s=f_end,
+        f_ex_angle_rad=d.number("f_ex_angle_rad", 0.0), f_ex_lever_m=d.number("f_ex_lever_m", 0.0),
+        xi=tuple(xi_terms))
+    return Experiment(
+        trajectory=traj, duration_s=duration, disturbance=dist,
+        divergence_error_m=t.positive("divergence_error_m", 2.0),
+        divergence_voltage_v=t.positive("divergence_voltage_v", 1.0e4),
+    )
+
+
+def _board(t: "_Reader") -> Board:
+    _known(t, {"name", "baud", "pwm_frequency_hz", "wheels", "telemetry_diag_every"})
+    wheels = []
+    for item in t.array_of_tables("wheels"):
+        _known(item, {"pwm", "dir"})
+        d = item.doc.get("dir")
+        dirs = (d,) if isinstance(d, int) and not isinstance(d, bool) else d
+        if (not isinstance(dirs, (list, tuple)) or not 1 <= len(dirs) <= 2
+                or not all(isinstance(p, int) and not isinstance(p, bool) for p in dirs)):
+            raise SpecError(item.field("dir"), f"expected a pin number or a list of 1-2 pin numbers, got {d!r}")
+        wheels.append(WheelPins(pwm=item.integer("pwm", minimum=0), dir=tuple(dirs)))
+    if not wheels:  # default wiring: a PWM + DIR driver per wheel on timer 3/4 pins
+        wheels = [WheelPins(2, (22,)), WheelPins(3, (23,)), WheelPins(5, (24,)), WheelPins(6, (25,))]
+    if len(wheels) != 4:
+        raise SpecError(t.field("wheels"), f"expected 4 [[board.wheels]] entries (wheels 1..4), got {len(wheels)}")
+    return Board(
+        name=t.choice("name", ("megaADK",), "megaADK"),
+        baud=t.integer("baud", 115200, minimum=300, maximum=2_000_000),
+        pwm_frequency_hz=t.positive("pwm_frequency_hz", 490.0),
+        wheels=tuple(wheels),
+        telemetry_diag_every=t.integer("telemetry_diag_every", 0, minimum=0),
+    )
+
+
+# ---------------------------------------------------------------------------- reader
+_REQUIRED = object()
+
+
+class _Reader:
+    """Typed access to one TOML table, with errors that name the dotted field."""
+
+    def __init__(self, doc: Any, path: str):
+        if not isinstance(doc, dict):
+            raise SpecError(path or "spec", f"expected a table, got {type(doc).__name__}")
+        self.doc = doc
+        self.path = path
+
+    def field(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def table(self, key: str, optional: bool = False) -> "_Reader":
+        if key not in self.doc:
+            if optional:
+                return _Reader({}, self.field(key))
+            raise SpecError(self.field(key), "required table is missing")
+        return _Reader(self.doc[key], self.field(key))
+
+    def array_of_tables(self, key: str) -> list["_Reader"]:
+        items = self.doc.get(key, [])
+        if not isinstance(items, list):
+            raise SpecError(self.field(key), f"expected an array of tables, got {type(items).__name__}")
+        return [_Reader(it, f"{self.field(key)}[{i}]") for i, it in enumerate(items)]
+
+    def _get(self, key: str, default: Any) -> Any:
+        if key in self.doc:
+            return self.doc[key]
+        if default is _REQUIRED:
+            raise SpecError(self.field(key), "required field is missing")
+        return default
+
+    def number(self, key: str, default: Any = _REQUIRED, allow_inf: bool = False) -> float:
+        if key not in self.doc:
+            return self._get(key, default)
+        v = self.doc[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise SpecError(self.field(key), f"expected a number, got {v!r}")
+        if math.isnan(v) or (math.isinf(v) and not allow_inf):
+            raise SpecError(self.field(key), f"expected a finite number, got {v!r}")
+        return float(v)
+
+    def positive(self, key: str, default: Any = _REQUIRED) -> float:
+        v = self.number(key, default)
+        if key in self.doc:
+            _check_positive(self.field(key), v)
+        return v
+
+    def nonnegative(self, key: str, default: Any = _REQUIRED) -> float:
+        v = self.number(key, default)
+        if key in self.doc and v < 0:
+            raise SpecError(self.field(key), f"expected a number >= 0, got {v:g}")
+        return v
+
+    def integer(self, key: str, default: Any = _REQUIRED, minimum: int | None = None,
+                maximum: int | None = None) -> int:
+        v = self._get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise SpecError(self.field(key), f"expected an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise SpecError(self.field(key), f"expected an integer >= {minimum}, got {v}")
+        if maximum is not None and v > maximum:
+            raise SpecError(self.field(key), f"expected an integer <= {maximum}, got {v}")
+        return v
+
+    def string(self, key: str, default: Any = _REQUIRED) -> str:
+        v = self._get(key, default)
+        if not isinstance(v, str):
+            raise SpecError(self.field(key), f"expected a string, got {v!r}")
+        return v
+
+    def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
+        v = self._get(key, default)
+        if not isinstance(v, bool):
+            raise SpecError(self.field(key), f"expected true or false, got {v!r}")
+        return v
+
+    def choice(self, key: str, options: tuple[str, ...], default: Any = _REQUIRED) -> str:
+        v = self.string(key, default)
+        if v not in options:
+            raise SpecError(self.field(key), f"expected one of {', '.join(options)}, got {v!r}")
+        return v
+
+    def vec3(self, key: str, positive: bool = False, minimum: float | None = None,
+             allow_inf: bool = False) -> Vec3:
+        v = self._get(key, _REQUIRED)
+        items = [v, v, v] if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+        if not isinstance(items, list) or len(items) != 3:
+            raise SpecError(self.field(key), f"expected a number or a list of 3 numbers (x, y, phi), got {v!r}")
+        out = []
+        for i, x in enumerate(items):
+            name = f"{self.field(key)}[{i}]"
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or math.isnan(x):
+                raise SpecError(name, f"expected a number, got {x!r}")
+            if math.isinf(x) and not allow_inf:
+                raise SpecError(name, f"expected a finite number, got {x!r}")
+            if positive and not x > 0:
+                raise SpecError(name, f"expected a number > 0, got {x:g}")
+            if minimum is not None and x < minimum:
+                raise SpecError(name, f"expected a number >= {minimum:g}, got {x:g}")
+            out.append(float(x))
+        return (out[0], out[1], out[2])
+
+
+def _check_positive(name: str, v: float) -> None:
+    if not v > 0:
+        raise SpecError(name, f"expected a number > 0, got {v:g}")
+
+
+def _known(t: _Reader, allowed: set[str]) -> None:
+    for key in sorted(t.doc):
+        if key not in allowed:
+            raise SpecError(t.field(key), f"unknown field; expected one of {', '.join(sorted(allowed))}")
