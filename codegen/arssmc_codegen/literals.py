@@ -1,0 +1,70 @@
+"""C literals for generated code: exact float32 constants, integers, byte lists.
+
+Every number the firmware uses is computed in Python (float64) and rounded *once* to
+float32 here, the way the float32 reference controllers round their constants. The text is
+the shortest decimal that reads back as the same float32 (numpy's ``unique`` formatting),
+with an ``f`` suffix so the C++ compiler never sees a double: ``0.3f``, ``2000.0f``,
+``1.25e-07f``. Infinite caps become ``CTL_INF`` (defined in the generated config.h).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+INF_LITERAL = "CTL_INF"
+
+
+def f32(x: float) -> float:
+    """``x`` rounded to float32, as a Python float (exact)."""
+    return float(np.float32(x))
+
+
+def c_float(x: float) -> str:
+    """The C float literal of ``x`` rounded to float32 (``inf`` -> ``CTL_INF``)."""
+    v = np.float32(x)
+    if np.isinf(v):
+        return INF_LITERAL if v > 0 else f"(-{INF_LITERAL})"
+    if not np.isfinite(v):
+        raise ValueError(f"cannot emit a non-finite constant: {x!r}")
+    a = abs(float(v))
+    if a == 0.0 or 1e-4 <= a < 1e7:
+        text = np.format_float_positional(v, unique=True, trim="0")
+    else:
+        text = np.format_float_scientific(v, unique=True, trim="0")
+    if np.float32(float(text)) != v:  # pragma: no cover - numpy guarantees the round trip
+        raise AssertionError(f"float literal {text} does not round-trip to {v!r}")
+    return text + "f"
+
+
+def parse_c_float(text: str) -> float:
+    """Inverse of :func:`c_float` (for tests and readers of config.h)."""
+    t = text.strip()
+    if t == INF_LITERAL:
+        return math.inf
+    if t == f"(-{INF_LITERAL})":
+        return -math.inf
+    if not t.endswith("f"):
+        raise ValueError(f"not a float literal: {text!r}")
+    return float(np.float32(float(t[:-1])))
+
+
+def c_uint(n: int) -> str:
+    if n < 0:
+        raise ValueError(f"expected an unsigned value, got {n}")
+    return f"{n}u"
+
+
+def c_ulong(n: int) -> str:
+    if n < 0:
+        raise ValueError(f"expected an unsigned value, got {n}")
+    return f"{n}ul"
+
+
+def c_float_list(values) -> str:
+    return "{ " + ", ".join(c_float(v) for v in values) + " }"
+
+
+def c_byte_list(data: bytes) -> str:
+    return "{ " + ", ".join(f"0x{b:02x}u" for b in data) + " }"

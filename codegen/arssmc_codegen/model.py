@@ -1,0 +1,463 @@
+"""Stage two of the generator: ``build_model(spec, controller_kind, trajectory) -> FirmwareModel``.
+
+Everything the templates print is decided here, in Python: gain ratios, the Heun coefficients
+folded for the fixed step, the closed-form g+ and drift-model constants, PWM scale, periods in
+microseconds and CPU cycles, the estimator coefficients, the compiled reference trajectory
+(analytic figure eight with a reduced phase, or a segment table in ticks), pins and timers,
+baud, fail-safe, the spec's hash and the version numbers. The templates only substitute.
+
+Float constants are computed in float64 with the *same expressions* as the Python reference
+controllers (:mod:`arssmc.controllers`, :mod:`arssmc.estimator`) and rounded once to float32
+(:func:`arssmc_codegen.literals.c_float`), so the generated control core and the float32
+reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
+
+Reference trajectory on the board (notes/paper.md, float32 hygiene): time is the integer tick
+count ``k`` (sample ``k`` at ``t = k h``), never a float clock.
+
+- Trajectory I (the figure eight, period 2 pi): with ``2 pi = K h + r`` (``K`` whole ticks,
+  ``0 <= r < h``) and ``k = m K + j`` the phase is ``t mod 2 pi = j h - m r``; the board keeps
+  the integers ``j``, ``m`` and evaluates one ``sinf``/``cosf`` pair of that small phase, then
+  closed forms of the position, velocity and acceleration (one division).
+- Piecewise-linear trajectories (II, user files): a table of segments with their last tick
+  ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
+  corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
+  position there, so ``pos = p_anchor + slope ((k - k_anchor) h)`` is formed from a local time
+  of at most one segment; after the last segment the final pose is held.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from arssmc.errors import SpecError
+from arssmc.spec import CONTROLLER_KINDS, Spec
+from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
+
+from . import __version__ as GENERATOR_VERSION
+from .literals import c_byte_list, c_float, c_float_list, c_uint, c_ulong, f32
+from .pins import F_CPU_HZ, PinPlan, plan_pins
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+RUNTIME_DIR = REPO_ROOT / "firmware"
+PROTOCOL_TOML = RUNTIME_DIR / "protocol.toml"
+RUNTIME_HEADER = RUNTIME_DIR / "include" / "arssmc_rt.h"
+
+HOLD_NONE = 255  # "no second direction pin" in the pin tables
+PHASE_IDS = {  # rt_hal_mark_begin/end region ids of the control step (issue 5)
+    "step": 1, "decode": 2, "estimator": 3, "reference": 4, "law": 5, "heun": 6, "pwm": 7,
+    "telemetry": 8,
+}
+
+
+@dataclass(frozen=True)
+class Define:
+    """One ``#define NAME TEXT /* doc */`` of config.h; ``value`` is what TEXT means."""
+
+    name: str
+    text: str
+    doc: str
+    value: object  # float (float32-exact), int, or tuple of floats
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One row of the piecewise reference table (ticks and float32 literals)."""
+
+    k_end: str
+    k_anchor: str
+    p_anchor: str  # C initializer {x, y, phi}
+    slope: str
+    doc: str
+
+
+@dataclass(frozen=True)
+class WheelPins:
+    wheel: int
+    pwm_pin: int
+    dir_a: int
+    dir_b: int  # HOLD_NONE if the driver has one direction pin
+    timer: int
+    channel: str
+
+
+@dataclass(frozen=True)
+class TimerSetup:
+    timer: int
+    prescaler: int
+    cs_bits: str  # "0x03u"
+    frequency_hz: str
+    wheels: str  # "1, 2"
+
+
+@dataclass(frozen=True)
+class FirmwareModel:
+    """Everything the templates need; every field is a final string/number/tuple."""
+
+    # identity and versions
+    generator_version: str
+    rt_version: int
+    protocol_version: int
+    spec_name: str
+    spec_file: str
+    spec_sha256: str
+    spec_sha8: str  # C initializer of the first 8 bytes
+    controller_kind: str  # "arssmc" | "arsmc" | "pid"
+    controller_macro: str  # "ARSSMC" ...
+    controller_kind_id: int  # protocol enum controller_kind
+    trajectory_name: str
+    trajectory_kind: str  # "eight" | "piecewise"
+    law_template: str
+    reference_template: str
+    # link and loop
+    rate_hz: int
+    period_us: int
+    period_cycles: int
+    baud: int
+    failsafe_periods: int
+    diag_every: int
+    feedback: str
+    anti_windup: str
+    # config.h sections: (title, tuple of Define)
+    sections: tuple[tuple[str, tuple[Define, ...]], ...]
+    # piecewise reference table (empty for the eight)
+    segments: tuple[Segment, ...]
+    # pins
+    wheels: tuple[WheelPins, ...]
+    timers: tuple[TimerSetup, ...]  # configured by setup()
+    fixed_timers: tuple[TimerSetup, ...]  # used but left as init() set them (timer 0)
+    pwm_frequency_hz: str
+    phase_ids: tuple[tuple[str, int], ...]
+    manifest_json: str
+
+    def define(self, name: str) -> Define:
+        for _title, defs in self.sections:
+            for d in defs:
+                if d.name == name:
+                    return d
+        raise KeyError(name)
+
+    @property
+    def defines(self) -> dict[str, Define]:
+        return {d.name: d for _t, defs in self.sections for d in defs}
+
+
+# ----------------------------------------------------------------------------- helpers
+def runtime_version(header: Path = RUNTIME_HEADER) -> int:
+    """``ARSSMC_RT_VERSION`` of the runtime in ``firmware/`` (the version lock)."""
+    text = header.read_text(encoding="utf-8")
+    m = re.search(r"^#define\s+ARSSMC_RT_VERSION\s+(\d+)\s*$", text, re.MULTILINE)
+    if not m:
+        raise RuntimeError(f"{header}: no '#define ARSSMC_RT_VERSION <n>' found")
+    return int(m.group(1))
+
+
+def _protocol_info(path: Path = PROTOCOL_TOML) -> tuple[int, dict[str, int]]:
+    doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    kinds = {k.lower(): int(v) for k, v in doc["enums"]["controller_kind"].items()}
+    return int(doc["protocol"]["version"]), kinds
+
+
+def _fd(name: str, x: float, doc: str) -> Define:
+    return Define(name, c_float(x), doc, f32(x))
+
+
+def _fv(name: str, xs, doc: str) -> Define:
+    xs = tuple(float(v) for v in xs)
+    return Define(name, c_float_list(xs), doc, tuple(f32(v) for v in xs))
+
+
+def _ud(name: str, n: int, doc: str, long: bool = False) -> Define:
+    return Define(name, c_ulong(n) if long else c_uint(n), doc, int(n))
+
+
+def _flag(name: str, on: bool, doc: str) -> Define:
+    return Define(name, "1" if on else "0", doc, int(on))
+
+
+def resolve_trajectory(spec: Spec, trajectory: str | Path | Trajectory | None) -> Trajectory:
+    """The trajectory to compile in: the argument, else the spec's ``experiment.trajectory``
+    (a relative file path is taken relative to the spec file)."""
+    if isinstance(trajectory, Trajectory):
+        return trajectory
+    name = str(trajectory) if trajectory is not None else spec.experiment.trajectory
+    if name not in ("I", "II") and trajectory is None:
+        p = Path(name)
+        if not p.is_absolute() and spec.source and Path(spec.source).exists():
+            name = str(Path(spec.source).resolve().parent / p)
+    return load_trajectory(name)
+
+
+def last_tick_at_or_before(t_s: float, period_s: float) -> int:
+    """Largest ``k >= 0`` with ``k * period_s <= t_s`` in float64 (the sim's ``t = k h``)."""
+    k = max(0, int(math.floor(t_s / period_s)))
+    while (k + 1) * period_s <= t_s:
+        k += 1
+    while k > 0 and k * period_s > t_s:
+        k -= 1
+    return k
+
+
+# ----------------------------------------------------------------------------- sections
+def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
+    """Drift model f and the closed-form g+ (same expressions as controllers.model_constants)."""
+    r = spec.robot
+    d = spec.experiment.disturbance
+    M, I = r.mass_kg, r.inertia_kgm2
+    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
+    alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
+    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
+    return (
+        _fd("CTL_KFX", (r.friction_x + 2.0 * beta) / M, "(beta_x + 2 beta) / M, 1/s"),
+        _fd("CTL_KFY", (r.friction_y + 2.0 * beta) / M, "(beta_y + 2 beta) / M, 1/s"),
+        _fd("CTL_KFZ", (r.friction_z + 2.0 * beta * L * L) / I, "(beta_z + 2 beta L^2) / I, 1/s"),
+        _fd("CTL_KCX", math.cos(psi) / M, "cos(psi_ex) / M, 1/kg"),
+        _fd("CTL_KSY", math.sin(psi) / M, "sin(psi_ex) / M, 1/kg"),
+        _fd("CTL_KPSI", (a * math.cos(psi) - (b - h) * math.sin(psi)) / I,
+            "(a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m)"),
+        _fd("CTL_KU", M / (2.0 * alpha), "g+ translation scale M / (2 alpha), V s^2/m"),
+        _fd("CTL_KR", I / (2.0 * alpha * L), "g+ rotation scale I / (2 alpha L), V s^2/rad"),
+    )
+
+
+def _gain_section(kind: str, g, period_s: float) -> tuple[Define, ...]:
+    """Per-axis (x, y, phi) gain vectors, folded as in controllers.Arssmc/_Arsmc/Pid._setup."""
+    h2 = 0.5 * period_s
+    out = [_fv("CTL_KP", g.kp, "kp"), _fv("CTL_KI", g.ki, "ki"), _fv("CTL_KD", g.kd, "kd")]
+    if kind == "arssmc":
+        out += [
+            _fv("CTL_KAPPA", g.kappa, "kappa (sigma decay of eq. 22)"),
+            _fv("CTL_KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
+            _fv("CTL_KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
+            _fv("CTL_KAPPA_OVER_KD", [k / d for k, d in zip(g.kappa, g.kd)], "kappa / kd"),
+            _fv("CTL_H2_RHO", [h2 * x for x in g.rho], "(h/2) rho: Heun step of lambda"),
+            _fv("CTL_H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
+            _fv("CTL_INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
+            _fv("CTL_LAMBDA0", g.lambda0, "initial lambda"),
+            _fv("CTL_MU0", g.mu0, "initial mu"),
+            _fv("CTL_LAMBDA_MAX", g.lambda_max, "cap on lambda (CTL_INF: none)"),
+            _fv("CTL_MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+        ]
+    elif kind == "arsmc":
+        out += [
+            _fv("CTL_KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
+            _fv("CTL_KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
+            _fv("CTL_LAM", g.lam, "fixed linear switching gain"),
+            _fv("CTL_H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
+            _fv("CTL_INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
+            _fv("CTL_MU0", g.mu0, "initial mu"),
+            _fv("CTL_MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+        ]
+    return tuple(out)
+
+
+def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]:
+    two_pi = 2.0 * math.pi
+    K = int(math.floor(two_pi / period_s))
+    r = two_pi - K * period_s
+    if not 0.0 <= r < period_s:  # pragma: no cover - floor guarantees it
+        raise AssertionError((K, r))
+    ax, ay = traj.ax, traj.ay
+    return (
+        _ud("CTL_REF_PERIOD_TICKS", K, "K: whole ticks in one 2 pi period (2 pi = K h + r)", True),
+        _fd("CTL_REF_PHASE_REM", r, "r = 2 pi - K h, rad: phase = j h - m r for k = m K + j"),
+        _fd("CTL_REF_AX", ax, "x amplitude, m"),
+        _fd("CTL_REF_AY", ay, "y amplitude, m"),
+        _fd("CTL_REF_NEG_AX", -ax, "-ax, m"),
+        _fd("CTL_REF_NEG_2AY", -2.0 * ay, "-2 ay, m"),
+    )
+
+
+def _piecewise(traj: Trajectory, period_s: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
+    segs = traj.segments()
+    if not segs:
+        raise SpecError("experiment.trajectory", f"trajectory {traj.name!r} has no segments")
+    rows = []
+    for i, (t0, t1, p0, slope) in enumerate(segs):
+        k_end = last_tick_at_or_before(t1, period_s)
+        k_anchor = int(round(t0 / period_s))
+        dt = k_anchor * period_s - t0
+        p_anchor = tuple(p + s * dt for p, s in zip(p0, slope))
+        rows.append(Segment(
+            k_end=c_ulong(k_end), k_anchor=c_ulong(k_anchor), p_anchor=c_float_list(p_anchor),
+            slope=c_float_list(slope),
+            doc=f"segment {i}: {t0:g} < t <= {t1:g} s"))
+        if k_end >= 2**31 or k_anchor >= 2**31:
+            raise SpecError("experiment.trajectory", f"segment {i} ends beyond 2^31 ticks")
+    t0, t1, p0, slope = segs[-1]
+    hold = tuple(p + s * (t1 - t0) for p, s in zip(p0, slope))
+    defs = (
+        _ud("CTL_REF_N_SEGMENTS", len(rows), "rows of the segment table (reference.h)"),
+        _fv("CTL_REF_HOLD_POS", hold, "pose held after the last segment (x_m, y_m, phi_rad)"),
+    )
+    return defs, tuple(rows)
+
+
+# ----------------------------------------------------------------------------- build
+def build_model(spec: Spec, controller_kind: str | None = None,
+                trajectory: str | Path | Trajectory | None = None) -> FirmwareModel:
+    """Make the spec consistent for one firmware (raising :class:`SpecError`) and fold it."""
+    kind = controller_kind or spec.controller.kind
+    if kind not in CONTROLLER_KINDS:
+        raise SpecError("controller.kind", f"expected one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
+    traj = resolve_trajectory(spec, trajectory)
+    gains = spec.controller.gains_for(kind, traj.name)
+    ctl = spec.controller
+    rate = ctl.rate_hz
+    if abs(rate - round(rate)) > 1e-9 or not 1 <= round(rate) <= 65535:
+        raise SpecError("controller.rate_hz", f"expected a whole number of Hz in 1..65535 for the "
+                                              f"firmware, got {rate:g}")
+    period_s = ctl.period_s
+    period_us = 1e6 / rate
+    if abs(period_us - round(period_us)) > 1e-6:
+        raise SpecError("controller.rate_hz", f"expected a rate whose period is a whole number of "
+                                              f"microseconds, got {rate:g} Hz ({period_us:g} us)")
+    period_us_i = int(round(period_us))
+    period_cycles = F_CPU_HZ // int(round(rate))
+    if F_CPU_HZ % int(round(rate)):
+        raise SpecError("controller.rate_hz", f"expected a divisor of F_CPU={F_CPU_HZ} Hz, got {rate:g}")
+    vmax = spec.supply.voltage_v
+    plan: PinPlan = plan_pins(spec.board)
+    rt_version = runtime_version()
+    proto_version, kind_ids = _protocol_info()
+    sha = spec.sha256
+    if not re.fullmatch(r"[0-9a-f]{64}", sha or ""):
+        raise SpecError("spec", f"expected a sha256 hex digest, got {sha!r}")
+    if isinstance(traj, EightTrajectory):
+        traj_kind = "eight"
+        ref_defs = _eight_section(traj, period_s)
+        segments: tuple[Segment, ...] = ()
+    elif traj.segments():
+        traj_kind = "piecewise"
+        ref_defs, segments = _piecewise(traj, period_s)
+    else:
+        raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
+                                                 f"the figure eight nor piecewise segments")
+    est_a = math.exp(-2.0 * math.pi * ctl.estimator_cutoff_hz * period_s)
+    est_b = (1.0 - est_a) / period_s
+
+    sections = (
+        ("loop and link", (
+            _ud("CTL_RATE_HZ", int(round(rate)), "control rate, Hz"),
+            _ud("CTL_PERIOD_US", period_us_i, "control period, microseconds (scheduler)", True),
+            _ud("CTL_PERIOD_CYCLES", period_cycles, "control period, CPU cycles at 16 MHz", True),
+            _ud("CTL_BAUD", spec.board.baud, "serial baud rate (8N1)", True),
+            _ud("CTL_FAILSAFE_PERIODS", ctl.failsafe_periods,
+                "periods without a valid pose before the fail-safe trips"),
+            _ud("CTL_DIAG_EVERY", spec.board.telemetry_diag_every,
+                "send DIAG every N periods (0: never)"),
+            _ud("CTL_CONTROLLER_KIND_ID", kind_ids[kind], "protocol enum controller_kind"),
+        )),
+        ("fixed step (Heun)", (
+            _fd("CTL_H", period_s, "h = control period, s"),
+            _fd("CTL_H2", 0.5 * period_s, "h / 2, s"),
+        )),
+        ("supply and PWM", (
+            _fd("CTL_VMAX", vmax, "supply voltage, V: |u| above it saturates"),
+            _fd("CTL_NEG_VMAX", -vmax, "-supply voltage, V"),
+            _fd("CTL_PWM_SCALE", 255.0 / vmax, "255 / V_supply: duty counts per volt"),
+            _flag("CTL_FREEZE", ctl.anti_windup == "freeze",
+                  "anti-windup: freeze lambda/mu while the previous output saturated"),
+        )),
+        ("velocity (pose-only feedback: on-board estimator)", (
+            _flag("CTL_FEEDBACK_POSE", ctl.feedback == "pose",
+                  "1: estimate velocity from the pose; 0: use the velocity sent"),
+            _fd("CTL_EST_A", est_a, "a = exp(-2 pi fc h): v = a v + b (p - p_prev)"),
+            _fd("CTL_EST_B", est_b, "b = (1 - a) / h, 1/s"),
+        )),
+        ("drift model f and closed-form g+", _model_section(spec, period_s)),
+        (f"gains ({kind}, trajectory {traj.name}), per axis x, y, phi", _gain_section(kind, gains, period_s)),
+        (f"reference trajectory {traj.name} ({traj_kind})", ref_defs),
+    )
+
+    wheels = tuple(
+        WheelPins(wheel=w.wheel, pwm_pin=w.pwm_pin, dir_a=w.dir_pins[0],
+                  dir_b=w.dir_pins[1] if len(w.dir_pins) > 1 else HOLD_NONE,
+                  timer=w.timer, channel=w.channel)
+        for w in plan.wheels)
+    timers = tuple(
+        TimerSetup(timer=t.timer, prescaler=t.prescaler, cs_bits=f"0x{t.cs_bits:02x}u",
+                   frequency_hz=f"{t.frequency_hz:.1f}",
+                   wheels=", ".join(str(w + 1) for w in t.wheels))
+        for t in plan.timers)
+    model_kw = dict(
+        generator_version=GENERATOR_VERSION,
+        rt_version=rt_version,
+        protocol_version=proto_version,
+        spec_name=spec.name,
+        spec_file=Path(spec.source).name if spec.source else "<dict>",
+        spec_sha256=sha,
+        spec_sha8=c_byte_list(bytes.fromhex(sha[:16])),
+        controller_kind=kind,
+        controller_macro=kind.upper(),
+        controller_kind_id=kind_ids[kind],
+        trajectory_name=traj.name,
+        trajectory_kind=traj_kind,
+        law_template=f"control_law_{kind}.h.j2",
+        reference_template=f"reference_{traj_kind}.h.j2",
+        rate_hz=int(round(rate)),
+        period_us=period_us_i,
+        period_cycles=period_cycles,
+        baud=spec.board.baud,
+        failsafe_periods=ctl.failsafe_periods,
+        diag_every=spec.board.telemetry_diag_every,
+        feedback=ctl.feedback,
+        anti_windup=ctl.anti_windup,
+        sections=sections,
+        segments=segments,
+        wheels=wheels,
+        timers=tuple(t for t, p in zip(timers, plan.timers) if p.configurable),
+        fixed_timers=tuple(t for t, p in zip(timers, plan.timers) if not p.configurable),
+        pwm_frequency_hz=f"{plan.timers[0].frequency_hz:.1f}",
+        phase_ids=tuple(sorted(PHASE_IDS.items(), key=lambda kv: kv[1])),
+    )
+    manifest = {
+        "schema": "arssmc.firmware/1",
+        "generator_version": GENERATOR_VERSION,
+        "runtime_version": rt_version,
+        "protocol_version": proto_version,
+        "spec": {"name": spec.name, "sha256": sha, "file": model_kw["spec_file"]},
+        "controller": kind,
+        "trajectory": traj.name,
+        "rate_hz": model_kw["rate_hz"],
+        "period_us": period_us_i,
+        "baud": spec.board.baud,
+        "feedback": ctl.feedback,
+        "anti_windup": ctl.anti_windup,
+        "failsafe_periods": ctl.failsafe_periods,
+        "supply_v": vmax,
+        "pwm": {
+            "frequency_hz": float(f"{plan.timers[0].frequency_hz:.3f}"),
+            "duty_counts_per_volt": 255.0 / vmax,
+            "direction": "dir pin (first) high = reverse (u < 0); second pin, if any, is its complement",
+            "wheels": [{"wheel": w.wheel + 1, "pwm_pin": w.pwm_pin, "timer": w.timer,
+                        "channel": w.channel, "dir_pins": list(w.dir_pins)} for w in plan.wheels],
+        },
+        "phase_ids": dict(sorted(PHASE_IDS.items())),
+        "constants": {d.name: _jsonable(d.value) for _t, defs in sections for d in defs},
+    }
+    return FirmwareModel(manifest_json=json.dumps(manifest, indent=2, sort_keys=True) + "\n", **model_kw)
+
+
+def _jsonable(v):
+    """JSON has no infinity: caps that are infinite are written as the string "inf"."""
+    if isinstance(v, tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return v
+
+
+def spec_digest_bytes(model: FirmwareModel) -> bytes:
+    """The 8 bytes the HELLO frame carries (first 8 bytes of the spec's sha256)."""
+    return bytes.fromhex(model.spec_sha256[:16])
+
+
+def model_fingerprint(model: FirmwareModel) -> str:
+    """A stable hash of the model (for caches)."""
+    return hashlib.sha256(repr(model).encode("utf-8")).hexdigest()

@@ -1,0 +1,26 @@
+/*
+ * arssmc_rt.h -- umbrella header of the arssmc runtime (library "arssmc_rt").
+ *
+ * The runtime is the hand-written part of every generated firmware: serial framing
+ * (COBS + CRC-16), the link layer with its counters, the failsafe watchdog and the
+ * hardware abstraction. C++ compiled in a C style: no exceptions, no heap, no
+ * Arduino.h outside src/rt_hal_arduino.cpp, every public name prefixed rt_.
+ *
+ * Version lock: generated code checks
+ *     #if ARSSMC_RT_VERSION != N
+ *     #error "arssmc runtime version mismatch: regenerate the project"
+ *     #endif
+ * Bump ARSSMC_RT_VERSION whenever a declaration in these headers changes meaning.
+ */
+#ifndef ARSSMC_RT_H
+#define ARSSMC_RT_H
+
+#define ARSSMC_RT_VERSION 1
+
+#include "rt_crc16.h"
+#include "rt_cobs.h"
+#include "rt_link.h"
+#include "rt_failsafe.h"
+#include "rt_hal.h"
+
+#endif /* ARSSMC_RT_H */

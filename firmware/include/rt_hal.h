@@ -1,0 +1,106 @@
+/*
+ * rt_hal.h -- the hardware abstraction the generated main uses.
+ *
+ * Two implementations, chosen at compile time:
+ *   src/rt_hal_arduino.cpp  (ARDUINO defined): Serial, micros(), analogWrite/digitalWrite;
+ *   src/rt_hal_posix.cpp    (neither ARDUINO nor __AVR__): serial over a file
+ *       descriptor (a pty or tty path, else stdin/stdout), clock_gettime, and PWM /
+ *       pin writes recorded in a struct the host build can report (RT_HAL_POSIX).
+ * The core modules (crc, cobs, link, failsafe) never call the HAL.
+ *
+ * Timing:
+ *   rt_hal_micros()  microseconds since start, wraps after 2^32 us (71.6 min).
+ *   rt_hal_cycles()  CPU cycles for step timing, wraps at 2^32; use differences.
+ *                    AVR/Arduino: micros() * 16, so 64-cycle resolution (micros() steps
+ *                    by 4 us) -- fine for a 5 ms period; the exact count comes from the
+ *                    emulator, which timestamps the GPIOR0 markers below.
+ *                    POSIX: wall-clock nanoseconds * 16 / 1000 ("16 MHz equivalent").
+ *   rt_hal_mark_begin(id) / rt_hal_mark_end(id), id in 0..127: AVR writes id, then
+ *                    0x80 | id, to GPIOR0 (one `out` instruction, inlined, no Arduino
+ *                    dependency); POSIX records count and the last duration in cycles.
+ *
+ * Serial: rt_hal_serial_begin(baud) once; rt_hal_serial_read() returns the next byte
+ * (0..255) or -1 when none is waiting (never blocks); rt_hal_serial_write() queues len
+ * bytes (Arduino: blocks only while the 64-byte TX buffer is full).
+ *
+ * Pins use Arduino numbering. rt_hal_pwm_write(pin, duty): duty 0..255 exactly as
+ * analogWrite takes it; rt_hal_digital_write(pin, level): level 0 = low, else high.
+ * Call rt_hal_pin_output(pin) once per pin before writing.
+ */
+#ifndef RT_HAL_H
+#define RT_HAL_H
+
+#include <stdint.h>
+
+#if !defined(ARDUINO) && !defined(__AVR__)
+#define RT_HAL_POSIX 1
+#endif
+
+#if defined(__AVR__)
+#include <avr/io.h>
+#endif
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+void rt_hal_init(void);
+void rt_hal_serial_begin(uint32_t baud);
+int16_t rt_hal_serial_read(void);
+void rt_hal_serial_write(const uint8_t *data, uint8_t len);
+uint32_t rt_hal_micros(void);
+uint32_t rt_hal_cycles(void);
+void rt_hal_pin_output(uint8_t pin);
+void rt_hal_pwm_write(uint8_t pin, uint8_t duty);
+void rt_hal_digital_write(uint8_t pin, uint8_t level);
+
+#if defined(__AVR__)
+static inline void rt_hal_mark_begin(uint8_t id)
+{
+    GPIOR0 = (uint8_t)(id & 0x7Fu);
+}
+static inline void rt_hal_mark_end(uint8_t id)
+{
+    GPIOR0 = (uint8_t)(0x80u | id);
+}
+#else
+void rt_hal_mark_begin(uint8_t id);
+void rt_hal_mark_end(uint8_t id);
+#endif
+
+#ifdef RT_HAL_POSIX
+#define RT_HAL_POSIX_PINS 70u  /* Arduino Mega pin numbers 0..69 */
+#define RT_HAL_POSIX_MARKS 8u  /* marker ids with a recorded duration */
+
+/* What the host build recorded; read it through rt_hal_posix_record(). */
+typedef struct {
+    uint8_t pwm_duty[RT_HAL_POSIX_PINS];  /* last duty written per pin */
+    uint8_t pin_level[RT_HAL_POSIX_PINS]; /* last digital level per pin */
+    uint8_t pin_is_output[RT_HAL_POSIX_PINS];
+    uint32_t pwm_writes;
+    uint32_t digital_writes;
+    uint32_t mark_begins;
+    uint32_t mark_ends;
+    uint8_t last_mark;                          /* last id written, 0x80 set for an end */
+    uint32_t mark_cycles[RT_HAL_POSIX_MARKS];   /* last begin..end duration per id */
+    uint32_t baud;                              /* as passed to rt_hal_serial_begin */
+    uint32_t serial_rx_bytes;
+    uint32_t serial_tx_bytes;
+    uint8_t serial_eof;                         /* the input side reached end of file */
+    int serial_errno;                           /* last open/read/write error, 0 if none */
+} rt_hal_posix_record_t;
+
+/* The serial device to open in rt_hal_serial_begin (NULL: $ARSSMC_SERIAL_PORT if set,
+ * else stdin/stdout). The string must outlive the program's use of the HAL. */
+void rt_hal_posix_set_port(const char *path);
+/* Take "--port PATH" or "--port=PATH" from a host main's argv; other arguments are
+ * left alone. Returns 1 when a port was given, 0 otherwise. */
+int rt_hal_posix_parse_args(int argc, char **argv);
+const rt_hal_posix_record_t *rt_hal_posix_record(void);
+#endif /* RT_HAL_POSIX */
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* RT_HAL_H */

@@ -1,0 +1,1 @@
+"""Boards the host talks to: emulated (simavr), native (host build) and serial (real)."""

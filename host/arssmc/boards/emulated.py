@@ -1,0 +1,610 @@
+"""The emulated board: a firmware ELF on simavr's ATmega2560, driven from Python.
+
+The harness ``host/simavr_board/build/arssmc-board`` (built from ``board.c`` with
+``make -C host/simavr_board``) runs the firmware at 16 MHz, bridges USART0 to a pty of
+its own and answers a line-based control channel on stdin/stdout. This module starts it,
+speaks that channel and gives the results as dataclasses.
+
+Two ways to run:
+
+- ``mode="lockstep"``: the CPU runs only inside :meth:`EmulatedBoard.run_cycles` /
+  :meth:`EmulatedBoard.run_seconds` slices, so the plant's time is the emulator's time and
+  a closed-loop run is deterministic and independent of host load. Bytes written to the
+  pty before a slice are fed to the UART during it (at the line's frame time); bytes the
+  firmware sent during the slice are on the pty when the call returns.
+- ``mode="realtime"``: :meth:`EmulatedBoard.run_seconds` paces the emulator to the wall
+  clock (use :meth:`EmulatedBoard.start_seconds` / :meth:`EmulatedBoard.wait` to talk to
+  the board over the pty meanwhile).
+
+The CPU is held after start until the first slice, so nothing the firmware prints at boot
+is lost before the host opens the pty (the Mega's DTR auto-reset does the same).
+
+Example::
+
+    with EmulatedBoard("fw.elf", pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23)) as board:
+        port = board.open_serial()
+        res = board.run_seconds(0.005)      # one 200 Hz control period
+        print(res.pwm_duties, res.dir_levels, port.read(4096))
+
+Control channel (one reply line per command)::
+
+    READY pty=<path> pid=<n> f_cpu=16000000 baud=<b> frame_cycles=<n> pwm=<pins> dir=<pins> max_cycles=<n>
+    RUN <cycles>      -> OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..> pwm_changed=<c,..>
+                            dir_changed=<c,..> rxq=<n> txq=<n>
+    REALTIME <s>      -> as RUN, plus wall_s=<f> lag_max_us=<n>
+    REGIONS           -> OK regions=<k> unmatched=<u> <id>:<count>:<last>:<min>:<max>:<sum>:
+                            <wcount>:<wmin>:<wmax>:<wsum> ...
+    PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end> ...
+    RESET             -> OK cycle=<n> resets=<k>
+    STATS             -> OK cycle=<n> state=<s> key=value ...
+    QUIT              -> OK bye
+"""
+
+from __future__ import annotations
+
+import fcntl
+import math
+import os
+import select
+import shutil
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import serial  # pyserial
+
+from arssmc.errors import BoardError
+
+F_CPU = 16_000_000
+"""CPU clock of the emulated ATmega2560 in Hz (the Mega ADK's crystal)."""
+
+PWM_PINS = (2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 44, 45, 46)
+"""Arduino Mega pins whose PWM duty the harness can recover."""
+
+_REPO = Path(__file__).resolve().parents[3]
+_BOARD_DIR = _REPO / "host" / "simavr_board"
+_HARNESS = _BOARD_DIR / "build" / "arssmc-board"
+_SOURCES = ("board.c", "Makefile")
+_HARNESS_ENV = "ARSSMC_BOARD_HARNESS"
+
+
+class EmulatorError(BoardError):
+    """The emulated board could not be built, started or driven."""
+
+
+@dataclass(frozen=True)
+class SliceResult:
+    """State of the board at the end of a run slice.
+
+    Attributes
+    ----------
+    cycle : int
+        CPU cycle count at the end of the slice (cycles since start; a RESET does not
+        rewind it).
+    pwm_duties : tuple of float
+        Duty in [0, 1] per requested PWM pin, the value held at the end of the slice
+        (NaN if the timer is in a non-PWM waveform mode with the channel connected).
+    dir_levels : tuple of int
+        PORT bit (0/1) per requested direction pin.
+    state : str
+        ``running``, ``sleeping``, ``crashed``, ``done`` or ``capped`` (``--max-cycles``).
+    pwm_changed : tuple of int
+        Cycle of the last change of each PWM duty (0 = never changed).
+    dir_changed : tuple of int
+        Cycle of the last change of each direction pin (0 = never changed).
+    rx_pending : int
+        Host bytes not yet fed to the UART (waiting for frame time or XON).
+    tx_pending : int
+        Firmware bytes not yet written to the pty (only if the host stopped reading).
+    rx_total : int
+        Bytes taken from the pty since start (host -> board).
+    tx_total : int
+        Bytes written to the pty since start (board -> host).
+    wall_s : float or None
+        Wall-clock duration of a realtime slice.
+    lag_max_us : float or None
+        Worst lag behind the wall clock during a realtime slice.
+    """
+
+    cycle: int
+    pwm_duties: tuple[float, ...]
+    dir_levels: tuple[int, ...]
+    state: str
+    pwm_changed: tuple[int, ...] = ()
+    dir_changed: tuple[int, ...] = ()
+    rx_pending: int = 0
+    tx_pending: int = 0
+    rx_total: int = 0
+    tx_total: int = 0
+    wall_s: float | None = None
+    lag_max_us: float | None = None
+
+    @property
+    def time_s(self) -> float:
+        """Emulated time at the end of the slice, in seconds."""
+        return self.cycle / F_CPU
+
+
+@dataclass(frozen=True)
+class RegionStats:
+    """Cycle statistics of one GPIOR0-marked code region.
+
+    Attributes
+    ----------
+    count, last_cycles, min_cycles, max_cycles, sum_cycles : int
+        Since the start of the run.
+    window_count, window_min_cycles, window_max_cycles, window_sum_cycles : int
+        Since the previous :meth:`EmulatedBoard.regions` call (0 when empty).
+    """
+
+    count: int
+    last_cycles: int
+    min_cycles: int
+    max_cycles: int
+    sum_cycles: int
+    window_count: int
+    window_min_cycles: int
+    window_max_cycles: int
+    window_sum_cycles: int
+
+    @property
+    def mean_cycles(self) -> float:
+        """Mean duration since the start, in cycles (NaN if never completed)."""
+        return self.sum_cycles / self.count if self.count else math.nan
+
+    @property
+    def max_s(self) -> float:
+        """Longest duration since the start, in seconds."""
+        return self.max_cycles / F_CPU
+
+
+def _newest_source_mtime() -> float:
+    return max((_BOARD_DIR / s).stat().st_mtime for s in _SOURCES if (_BOARD_DIR / s).exists())
+
+
+def _simavr_dev_present() -> bool:
+    if Path("/usr/include/simavr/sim_avr.h").exists():
+        return True
+    pc = shutil.which("pkg-config")
+    if pc is None:
+        return False
+    return subprocess.run([pc, "--exists", "simavr"], capture_output=True).returncode == 0
+
+
+def harness_path(build: bool = True) -> Path:
+    """Path of the ``arssmc-board`` harness, building it with make if missing or stale.
+
+    Parameters
+    ----------
+    build : bool
+        Run ``make -C host/simavr_board`` when the binary is missing or older than its
+        sources. With ``False`` a missing binary raises.
+
+    Returns
+    -------
+    pathlib.Path
+        The executable. ``$ARSSMC_BOARD_HARNESS`` overrides the location (no build then).
+
+    Raises
+    ------
+    EmulatorError
+        If libsimavr-dev is missing, or make fails.
+    """
+    override = os.environ.get(_HARNESS_ENV)
+    if override:
+        p = Path(override)
+        if not os.access(p, os.X_OK):
+            raise EmulatorError(f"${_HARNESS_ENV}={override}: expected an executable harness")
+        return p
+    stale = not _HARNESS.exists() or _HARNESS.stat().st_mtime < _newest_source_mtime()
+    if not stale:
+        return _HARNESS
+    if not build:
+        raise EmulatorError(f"{_HARNESS} is missing or stale: run make -C {_BOARD_DIR}")
+    if not _simavr_dev_present():
+        raise EmulatorError(
+            "libsimavr-dev is missing: expected /usr/include/simavr/sim_avr.h "
+            "(apt-get install libsimavr-dev libelf-dev pkg-config)")
+    make = shutil.which("make")
+    if make is None:
+        raise EmulatorError("make is missing: expected GNU make to build the simavr harness")
+    (_BOARD_DIR / "build").mkdir(exist_ok=True)
+    # one build at a time, also across processes (parallel test workers)
+    with open(_BOARD_DIR / "build" / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if _HARNESS.exists() and _HARNESS.stat().st_mtime >= _newest_source_mtime():
+                return _HARNESS
+            proc = subprocess.run([make, "-C", str(_BOARD_DIR)], capture_output=True, text=True)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    if proc.returncode != 0 or not _HARNESS.exists():
+        raise EmulatorError(
+            f"building the simavr harness failed (make -C {_BOARD_DIR}, exit "
+            f"{proc.returncode}):\n{proc.stdout[-2000:]}{proc.stderr[-4000:]}")
+    return _HARNESS
+
+
+class _Counter:
+    """Bytes the host wrote through the ports of one board (shared by its ports)."""
+
+    def __init__(self):
+        self.value = 0
+        self._lock = threading.Lock()
+
+    def add(self, n: int) -> None:
+        with self._lock:
+            self.value += n
+
+
+class CountingSerial(serial.Serial):
+    """A pyserial port that adds every byte written through it to its board's counter."""
+
+    arssmc_counter: _Counter | None = None
+
+    def write(self, data):
+        n = super().write(data)
+        if self.arssmc_counter is not None and n:
+            self.arssmc_counter.add(n)
+        return n
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(v) for v in text.split(",")) if text else ()
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split(",")) if text else ()
+
+
+def _fields(line: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for tok in line.split()[1:]:
+        key, sep, val = tok.partition("=")
+        if sep:
+            out[key] = val
+    return out
+
+
+class EmulatedBoard:
+    """An Arduino Mega ADK emulated by simavr, as a context manager.
+
+    Parameters
+    ----------
+    elf_path : str or os.PathLike
+        Firmware ELF built for the ATmega2560.
+    pwm_pins : iterable of int
+        Arduino Mega pins (2..13, 44..46) whose PWM duty is reported, in this order.
+    dir_pins : iterable of int
+        Arduino Mega digital pins (0..69) whose PORT level is reported, in this order.
+    baud : int
+        Line rate used to pace bytes from the host (one byte per 11 bit times).
+    mode : {"lockstep", "realtime"}
+        How :meth:`run_seconds` runs: exact slices, or paced to the wall clock.
+    max_cycles : int or None
+        Safety cap on the total emulated cycles (state ``capped`` once reached).
+    record_pairs : int
+        Capacity of the (begin, end) region pair buffer read by :meth:`region_pairs`;
+        0 disables recording.
+    reply_timeout_s : float
+        Longest wait for one control reply (a slice), in wall seconds.
+    harness : str or os.PathLike or None
+        Harness executable; default :func:`harness_path`.
+    """
+
+    def __init__(self, elf_path: str | os.PathLike, pwm_pins: Iterable[int] = (),
+                 dir_pins: Iterable[int] = (), baud: int = 115200, mode: str = "lockstep",
+                 *, max_cycles: int | None = None, record_pairs: int = 0,
+                 reply_timeout_s: float = 120.0,
+                 harness: str | os.PathLike | None = None):
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
+        self.elf_path = Path(elf_path)
+        self.pwm_pins = tuple(int(p) for p in pwm_pins)
+        self.dir_pins = tuple(int(p) for p in dir_pins)
+        for p in self.pwm_pins:
+            if p not in PWM_PINS:
+                raise ValueError(f"pwm_pins: expected pins among {PWM_PINS}, got {p}")
+        for p in self.dir_pins:
+            if not 0 <= p <= 69:
+                raise ValueError(f"dir_pins: expected Arduino Mega pins 0..69, got {p}")
+        if not 300 <= int(baud) <= 2_000_000:
+            raise ValueError(f"baud: expected 300..2000000, got {baud}")
+        if record_pairs < 0:
+            raise ValueError(f"record_pairs: expected >= 0, got {record_pairs}")
+        self.baud = int(baud)
+        self.mode = mode
+        self.max_cycles = max_cycles
+        self.record_pairs = int(record_pairs)
+        self.reply_timeout_s = float(reply_timeout_s)
+        self._harness = Path(harness) if harness is not None else None
+        self._proc: subprocess.Popen | None = None
+        self._tmpdir: Path | None = None
+        self._stderr = None
+        self._buf = b""
+        self._lock = threading.Lock()
+        self._pending: str | None = None   # command whose reply is still due
+        self._serials: list = []
+        self._written = _Counter()
+        self.unmatched_region_ends = 0
+        self.pairs_dropped = 0
+        self.pty_path: str | None = None
+        self.ready: dict[str, str] = {}
+
+    # -- life cycle ---------------------------------------------------------------
+
+    def start(self) -> "EmulatedBoard":
+        """Spawn the harness, wait for READY and return (the CPU stays held)."""
+        if self._proc is not None:
+            raise EmulatorError("start: the board is already started")
+        if not self.elf_path.is_file():
+            raise EmulatorError(f"elf_path: expected a firmware ELF file, got {self.elf_path}")
+        exe = self._harness if self._harness is not None else harness_path()
+        self._tmpdir = Path(tempfile.mkdtemp(prefix="arssmc-emu-"))
+        self._stderr = open(self._tmpdir / "harness.stderr", "w+b")
+        cmd = [str(exe), "--baud", str(self.baud),
+               "--pwm", ",".join(map(str, self.pwm_pins)),
+               "--dir", ",".join(map(str, self.dir_pins))]
+        if self.max_cycles:
+            cmd += ["--max-cycles", str(int(self.max_cycles))]
+        if self.record_pairs:
+            cmd += ["--pairs", str(self.record_pairs)]
+        cmd.append(str(self.elf_path))
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=self._stderr, cwd=self._tmpdir,
+                                      start_new_session=True)
+        try:
+            line = self._read_line(min(self.reply_timeout_s, 30.0))
+        except EmulatorError:
+            self._kill()
+            raise
+        if not line.startswith("READY"):
+            self._kill()
+            raise EmulatorError(f"harness did not start: {line}{self._stderr_tail()}")
+        self.ready = _fields(line)
+        self.pty_path = self.ready["pty"]
+        return self
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the harness (QUIT, then SIGTERM, then SIGKILL) and clean up. Never hangs."""
+        for s in self._serials:
+            try:
+                s.close()
+            except Exception:
+                pass
+        self._serials.clear()
+        proc = self._proc
+        if proc is not None:
+            if proc.poll() is None and self._pending is not None:
+                # a slice is running: QUIT would wait behind it, SIGTERM stops it now
+                proc.send_signal(signal.SIGTERM)
+            if proc.poll() is None:
+                try:
+                    assert proc.stdin is not None
+                    proc.stdin.write(b"QUIT\n")
+                    proc.stdin.flush()
+                except (BrokenPipeError, OSError, ValueError):
+                    pass
+                try:
+                    proc.stdin.close()
+                except (BrokenPipeError, OSError, ValueError):
+                    pass
+            try:
+                proc.wait(timeout=timeout_s / 2)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=timeout_s / 2)
+                except subprocess.TimeoutExpired:
+                    self._kill()
+            if proc.stdout is not None:
+                proc.stdout.close()
+            self._proc = None
+            self._pending = None
+        if self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
+        if self._tmpdir is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None
+
+    def _kill(self) -> None:
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def __enter__(self) -> "EmulatedBoard":
+        if self._proc is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            if self._proc is not None and self._proc.poll() is None:
+                self._proc.kill()
+        except Exception:
+            pass
+
+    @property
+    def tmpdir(self) -> Path | None:
+        """This instance's private temporary folder (harness stderr lives there)."""
+        return self._tmpdir
+
+    @property
+    def stderr_text(self) -> str:
+        """Everything the harness printed on stderr so far (diagnostics)."""
+        if self._stderr is None:
+            return ""
+        self._stderr.flush()
+        pos = self._stderr.tell()
+        self._stderr.seek(0)
+        data = self._stderr.read()
+        self._stderr.seek(pos)
+        return data.decode("utf-8", "replace")
+
+    # -- serial -------------------------------------------------------------------
+
+    def open_serial(self, **kwargs):
+        """Open the board's pty with pyserial (``timeout=0``); closed again by :meth:`close`.
+
+        The port is a :class:`CountingSerial` (a :class:`serial.Serial`) that counts the bytes written through it, so
+        a lockstep slice waits until all of them have reached the board's side of the pty
+        (the kernel delivers pty writes with a small delay): what was written before
+        :meth:`run_cycles` is fed during that slice, deterministically.
+        """
+        if self.pty_path is None:
+            raise EmulatorError("open_serial: start() the board first")
+        kwargs.setdefault("timeout", 0)
+        port = CountingSerial(self.pty_path, baudrate=self.baud, **kwargs)
+        port.arssmc_counter = self._written
+        self._serials.append(port)
+        return port
+
+    # -- running ------------------------------------------------------------------
+
+    def run_cycles(self, n: int) -> SliceResult:
+        """Run exactly ``n`` more cycles (slices are laid end to end on absolute targets)."""
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"n: expected >= 0 cycles, got {n}")
+        return self._slice(self._command(f"RUN {n} rx={self._written.value}"))
+
+    def run_seconds(self, s: float) -> SliceResult:
+        """Run ``s`` emulated seconds: an exact slice (lockstep) or paced (realtime)."""
+        if not s >= 0:
+            raise ValueError(f"s: expected >= 0 seconds, got {s}")
+        if self.mode == "lockstep":
+            return self.run_cycles(round(s * F_CPU))
+        return self._slice(self._command(f"REALTIME {float(s)!r} rx={self._written.value}"))
+
+    def start_seconds(self, s: float) -> None:
+        """Start a realtime run of ``s`` emulated seconds without waiting (see :meth:`wait`)."""
+        if not s >= 0:
+            raise ValueError(f"s: expected >= 0 seconds, got {s}")
+        self._send(f"REALTIME {float(s)!r} rx={self._written.value}")
+
+    def wait(self, timeout_s: float | None = None) -> SliceResult:
+        """Wait for the slice started by :meth:`start_seconds` and return its result."""
+        if self._pending is None:
+            raise EmulatorError("wait: no run in progress")
+        return self._slice(self._receive(timeout_s))
+
+    def regions(self) -> dict[int, RegionStats]:
+        """Per-region cycle statistics; starts a new window for the ``window_*`` fields.
+
+        Also updates :attr:`unmatched_region_ends` (end markers seen without a begin).
+        """
+        line = self._command("REGIONS")
+        self.unmatched_region_ends = int(_fields(line)["unmatched"])
+        out: dict[int, RegionStats] = {}
+        for tok in line.split()[3:]:
+            vals = [int(v) for v in tok.split(":")]
+            out[vals[0]] = RegionStats(*vals[1:10])
+        return out
+
+    def region_pairs(self) -> list[tuple[int, int, int]]:
+        """(region id, begin cycle, end cycle) of every region completed since the last call.
+
+        Needs ``record_pairs > 0``; pairs beyond that capacity are dropped (and counted).
+        """
+        if not self.record_pairs:
+            raise EmulatorError("region_pairs: construct the board with record_pairs > 0")
+        line = self._command("PAIRS")
+        self.pairs_dropped = int(_fields(line)["dropped"])
+        out = []
+        for tok in line.split()[3:]:
+            i, b, e = tok.split(":")
+            out.append((int(i), int(b), int(e)))
+        return out
+
+    def reset(self) -> int:
+        """Reset the MCU (the pty stays open); returns the cycle count (not rewound)."""
+        return int(_fields(self._command("RESET"))["cycle"])
+
+    def stats(self) -> dict[str, str]:
+        """Harness counters (cycle, bytes in/out, XOFF events, emulation speed...)."""
+        return _fields(self._command("STATS"))
+
+    # -- control channel ----------------------------------------------------------
+
+    def _slice(self, line: str) -> SliceResult:
+        f = _fields(line)
+        try:
+            return SliceResult(
+                cycle=int(f["cycle"]), pwm_duties=_floats(f["pwm"]),
+                dir_levels=tuple(int(c) for c in f["dir"]), state=f["state"],
+                pwm_changed=_ints(f["pwm_changed"]), dir_changed=_ints(f["dir_changed"]),
+                rx_pending=int(f["rxq"]), tx_pending=int(f["txq"]),
+                rx_total=int(f["rx_total"]), tx_total=int(f["tx_total"]),
+                wall_s=float(f["wall_s"]) if "wall_s" in f else None,
+                lag_max_us=float(f["lag_max_us"]) if "lag_max_us" in f else None)
+        except (KeyError, ValueError) as e:
+            raise EmulatorError(f"unexpected slice reply {line!r}: {e}") from None
+
+    def _command(self, text: str) -> str:
+        self._send(text)
+        return self._receive(None)
+
+    def _send(self, text: str) -> None:
+        proc = self._proc
+        if proc is None or proc.poll() is not None:
+            raise EmulatorError(f"{text.split()[0]}: the board is not running{self._stderr_tail()}")
+        with self._lock:
+            if self._pending is not None:
+                raise EmulatorError(f"{text.split()[0]}: {self._pending} is still running")
+            try:
+                assert proc.stdin is not None
+                proc.stdin.write(text.encode() + b"\n")
+                proc.stdin.flush()
+            except (BrokenPipeError, OSError) as e:
+                raise EmulatorError(f"{text}: harness gone ({e}){self._stderr_tail()}") from None
+            self._pending = text
+
+    def _receive(self, timeout_s: float | None) -> str:
+        cmd = self._pending
+        line = self._read_line(self.reply_timeout_s if timeout_s is None else timeout_s)
+        self._pending = None
+        if line.startswith("ERR"):
+            raise EmulatorError(f"{cmd}: {line}")
+        return line
+
+    def _read_line(self, timeout_s: float) -> str:
+        proc = self._proc
+        assert proc is not None and proc.stdout is not None
+        fd = proc.stdout.fileno()
+        deadline = time.monotonic() + timeout_s
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise EmulatorError(f"no reply from the harness within {timeout_s:.1f} s"
+                                    f"{self._stderr_tail()}")
+            r, _, _ = select.select([fd], [], [], min(left, 1.0))
+            if not r:
+                if proc.poll() is not None:
+                    raise EmulatorError(f"harness exited with {proc.returncode}"
+                                        f"{self._stderr_tail()}")
+                continue
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                proc.poll()
+                raise EmulatorError(f"harness closed its control channel (exit "
+                                    f"{proc.returncode}){self._stderr_tail()}")
+            self._buf += chunk
+        line, _, self._buf = self._buf.partition(b"\n")
+        return line.decode("utf-8", "replace").rstrip("\r")
+
+    def _stderr_tail(self) -> str:
+        text = self.stderr_text.strip()
+        return f"\nharness stderr:\n{text[-2000:]}" if text else ""

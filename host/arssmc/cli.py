@@ -1,0 +1,282 @@
+"""Command-line front end: ``arssmc <command> ...`` (console script -> :func:`main`).
+
+Exit codes: 0 when the command completed (a diverged run is a reported result, not a
+failure), 2 on an invalid spec, trajectory or command line (``error: <message>`` on stderr,
+no traceback), 1 on any other failure (``--traceback`` shows it).
+
+Adding a command = one function ``cmd_name(args) -> int`` plus one line in :data:`COMMANDS`
+naming it, its help and its arguments (shared argument declarations below, or new ``arg()``
+ones). Heavy modules are imported inside the command functions, so ``arssmc --help`` and spec
+errors stay fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from . import __version__
+from .errors import SpecError
+from .spec import CONTROLLER_KINDS, Spec, load_spec
+
+PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+# ---------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class Command:
+    name: str
+    help: str
+    run: Callable[[argparse.Namespace], int]
+    args: tuple[tuple[tuple[str, ...], dict[str, Any]], ...] = ()
+
+
+def arg(*flags: str, **kwargs: Any) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """One argument declaration, passed as is to ``ArgumentParser.add_argument``."""
+    return flags, kwargs
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+SPEC = arg("--spec", required=True, metavar="S",
+           help="spec TOML file, or the name of a shipped profile (e.g. paper)")
+TRAJECTORY = arg("--trajectory", required=True, metavar="I|II|FILE",
+                 help="built-in trajectory I (figure eight) or II (rectangle), or a trajectory TOML file")
+CONTROLLER = arg("--controller", choices=CONTROLLER_KINDS, default=None,
+                 help="controller to run (default: the spec's controller.kind)")
+RATE = arg("--rate", type=_positive_float, default=None, metavar="HZ",
+           help="control rate in Hz (default: the spec's controller.rate_hz)")
+FLOAT32 = arg("--float32", action="store_true", help="round every controller operation to float32 (as on the AVR)")
+DURATION = arg("--duration", type=_positive_float, default=None, metavar="S",
+               help="simulated time in s (default: the spec's, else the trajectory's)")
+JSON = arg("--json", type=Path, default=None, metavar="FILE", help="write the run document(s) as JSON")
+PLOT = arg("--plot", type=Path, default=None, metavar="DIR", help="write PNG figures into DIR")
+JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
+           help="parallel processes (default: min(3, CPU count))")
+
+
+# ---------------------------------------------------------------------------- commands
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """One closed-loop model run; prints its tables."""
+    spec, traj_arg, traj = _load_inputs(args)
+    kind = args.controller or spec.controller.kind
+    _check_job(spec, kind, args.rate)
+    job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
+    run, metrics = _run_job(job)
+    results = {kind: (run, metrics)}
+    _print_results(results, traj, comparison=False)
+    _write_outputs(args, results, traj, compare=False)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """ARSSMC, ARSMC and PID on the same spec and trajectory, in parallel processes."""
+    spec, traj_arg, traj = _load_inputs(args)
+    for kind in CONTROLLER_KINDS:
+        _check_job(spec, kind, args.rate)
+    jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
+            for kind in CONTROLLER_KINDS]
+    n_proc = args.jobs or min(3, os.cpu_count() or 1)
+    results = dict(zip(CONTROLLER_KINDS, _run_jobs(jobs, n_proc)))
+    _print_results(results, traj, comparison=True)
+    _write_outputs(args, results, traj, compare=True)
+    return 0
+
+
+COMMANDS: list[Command] = [
+    Command("simulate", "run one controller on the model", cmd_simulate,
+            (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, JSON, PLOT)),
+    Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
+            (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
+]
+
+
+# ---------------------------------------------------------------------------- parser, main
+def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="arssmc", description="ARSSMC Mecanum-robot controller: spec -> model runs, firmware, HIL proof")
+    parser.add_argument("--version", action="version", version=f"arssmc {__version__}")
+    parser.add_argument("--traceback", action="store_true", help="show the traceback of unexpected errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for c in commands if commands is not None else COMMANDS:
+        p = sub.add_parser(c.name, help=c.help, description=c.help)
+        for flags, kwargs in c.args:
+            p.add_argument(*flags, **kwargs)
+        p.set_defaults(run=c.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, usage errors (argparse prints them)
+        return exc.code if isinstance(exc.code, int) else 2
+    if getattr(args, "run", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.run(args))
+    except SpecError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+        if args.traceback:
+            raise
+        print(f"error: {type(exc).__name__}: {exc} (rerun with --traceback for details)", file=sys.stderr)
+        return 1
+
+
+# ---------------------------------------------------------------------------- helpers
+@dataclass(frozen=True)
+class _Job:
+    """One model run, described by plain values so that it can go to another process."""
+
+    spec_path: str
+    trajectory: str
+    kind: str
+    rate_hz: float | None
+    float32: bool
+    duration_s: float | None
+
+
+class _WorkerSpecError(Exception):
+    """A SpecError raised in a worker process (SpecError's signature does not unpickle)."""
+
+    def __init__(self, field: str, text: str):
+        super().__init__(field, text)
+
+
+def resolve_spec_path(text: str) -> Path:
+    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
+    path = Path(text)
+    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{text}.toml").is_file():
+        return PROFILE_DIR / f"{text}.toml"
+    return path
+
+
+def _load_inputs(args: argparse.Namespace) -> tuple[Spec, str, Any]:
+    """The spec, the ``--trajectory`` argument and the trajectory it names (SpecError if bad)."""
+    spec = load_spec(resolve_spec_path(args.spec))
+    return spec, args.trajectory, _load_trajectory(args.trajectory)
+
+
+def _check_job(spec: Spec, kind: str, rate_hz: float | None) -> None:
+    """Raise the SpecError a worker would raise, before any process is started."""
+    spec = spec.with_controller(kind)
+    if rate_hz is not None:
+        spec.with_rate(rate_hz)
+
+
+def _load_trajectory(traj_arg: str) -> Any:
+    from .trajectory import load_trajectory
+
+    return load_trajectory(traj_arg)
+
+
+def _run_job(job: _Job) -> tuple[Any, Any]:
+    spec = load_spec(job.spec_path)
+    traj = _load_trajectory(job.trajectory)
+    import numpy as np
+
+    from .metrics import compute_metrics
+    from .sim import simulate
+
+    run = simulate(spec, traj, kind=job.kind, rate_hz=job.rate_hz,
+                   dtype=np.float32 if job.float32 else np.float64, duration_s=job.duration_s)
+    return run, compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+
+
+def _run_job_in_worker(job: _Job) -> tuple[Any, Any]:
+    try:
+        return _run_job(job)
+    except SpecError as exc:
+        raise _WorkerSpecError(exc.field, str(exc)) from None
+
+
+def _run_jobs(jobs: list[_Job], n_proc: int) -> list[tuple[Any, Any]]:
+    t0 = time.monotonic()
+    if n_proc <= 1 or len(jobs) <= 1:
+        out = []
+        for job in jobs:
+            out.append(_run_job(job))
+            _progress(job, out[-1][0], t0)
+        return out
+    try:
+        with ProcessPoolExecutor(max_workers=min(n_proc, len(jobs))) as pool:
+            futures = [pool.submit(_run_job_in_worker, job) for job in jobs]
+            out = []
+            for job, fut in zip(jobs, futures):
+                out.append(fut.result())
+                _progress(job, out[-1][0], t0)
+            return out
+    except _WorkerSpecError as exc:
+        field, text = exc.args
+        raise SpecError(field, text.removeprefix(f"{field}: ")) from None
+
+
+def _progress(job: _Job, run: Any, t0: float) -> None:
+    from .report import status_text
+
+    print(f"{job.kind}: {status_text(run)} ({time.monotonic() - t0:.1f} s)", file=sys.stderr)
+
+
+def _print_results(results: dict[str, tuple[Any, Any]], traj: Any, comparison: bool) -> None:
+    from .report import paper_comparison, paper_table
+
+    print(paper_table(results, traj.name))
+    if not comparison:
+        return
+    text = paper_comparison(results, traj.name)
+    if text:
+        run = next(iter(results.values()))[0]
+        full = getattr(traj, "duration_s", None)
+        if full is not None and run.duration_s < full - 1e-9:
+            print(f"note: {run.duration_s:g} s of the {full:g} s trajectory were run; "
+                  "the paper's numbers cover the whole run")
+        print(text)
+
+
+def _write_outputs(args: argparse.Namespace, results: dict[str, tuple[Any, Any]], traj: Any,
+                   compare: bool) -> None:
+    from .report import compare_to_json, run_to_json, write_json
+
+    if args.json is not None:
+        if compare:
+            doc = compare_to_json(results)
+        else:
+            (run, metrics), = results.values()
+            doc = run_to_json(run, metrics)
+        print(f"wrote {write_json(args.json, doc)}")
+    if args.plot is not None:
+        from .plots import write_figures
+
+        paths = write_figures(results, args.plot, traj.name)
+        print(f"wrote {len(paths)} figures to {args.plot}")

@@ -1,0 +1,412 @@
+"""Reference controllers: ARSSMC (the paper's law), ARSMC and PID baselines; float64 or float32.
+
+These are the reference the firmware is checked against, so the arithmetic is spelled out.
+
+Interface
+---------
+``make_controller(kind, gains, robot, supply, anti_windup, period_s, dtype, f_ex_angle_rad=0.0,
+f_ex_lever_m=0.0)`` returns a controller with ``reset()`` and
+``step(meas, ref) -> ControlOutput(u_v, sigma, lam, mu, sigmadot)``:
+
+- ``meas = (pose3, vel3, f_ex_n)``: measured pose ``(x, y, phi)``, measured (or estimated)
+  world velocity ``(xd, yd, phid)``, measured external-force magnitude (Remark 4); its angle
+  ``psi`` and lever ``h`` are the constructor's ``f_ex_angle_rad`` / ``f_ex_lever_m``;
+- ``ref = (pos3, vel3, acc3)``: the reference at the same sample time;
+- ``u_v``: the 4 wheel voltages as *commanded* (before any clip), ``sigma``, ``lam``, ``mu``,
+  ``sigmadot``: 3-tuples (see each law for their meaning; zeros where a law has none).
+
+``step`` must be called once per control sample ``t_k = k h`` (``h = period_s``) after ``reset()``.
+Errors are ``e = ref - measured``, ``edot = ref_vel - measured_vel`` (world frame, no angle
+wrapping: the references are continuous and so is the robot's phi).
+
+Internal states advance by one Heun (explicit trapezoid) step per sample using the
+measurements of the previous and the current sample: with ``F(s, m)`` the state derivative,
+``s_pred = s_prev + h F(s_prev, m_prev)``, ``s = s_prev + h/2 (F(s_prev, m_prev) + F(s_pred, m_now))``;
+then the output uses ``s`` and ``m_now``. On the first ``step`` after ``reset`` no Heun step
+is made (states are their initial values: integral 0, sigma 0, ``lambda0``, ``mu0``).
+``F(s_prev, m_prev)`` is exactly the derivative computed for the previous output, so the
+implementation stores it instead of recomputing it (the firmware does the same).
+
+Laws (per axis j; ``h2 = h / 2``)
+---------------------------------
+**ARSSMC** (paper eq. 33 with the boundary layer of eq. 37, corrected per notes/paper.md).
+States ``z = int e``, ``sigma``, ``lam``, ``mu``.
+``sigmadot = kp e + ki z + kd edot - kappa sigma`` (eq. 22); ``lamdot = rho sigma sigmadot``
+(eq. 31); ``mudot = gamma |sigmadot|`` (eq. 32). Heun, with ``sd1`` the previous output's
+sigmadot and ``e1`` the previous error::
+
+    z_p   = z + h e1;   sig_p = sigma + h sd1
+    sd2   = kp e + ki z_p + kd edot - kappa sig_p
+    z     = z + h2 (e1 + e)
+    lam   = lam + (h2 rho) (sigma sd1 + sig_p sd2)        # not while frozen
+    mu    = mu + (h2 gamma) (|sd1| + |sd2|)               # not while frozen
+    sigma = sigma + h2 (sd1 + sd2)
+    lam   = min(lam, lambda_max);  mu = min(mu, mu_max)
+    sd    = kp e + ki z + kd edot - kappa sigma           # output sigmadot
+    w     = (kp/kd) edot + (ki/kd) e + acc_ref - (kappa/kd) sd + lam sigma + mu sat(sd (1/delta))
+
+and ``u = g+(phi) (w - f)``, ``sat(s) = clip(s, -1, 1)``. The ``g+ xi`` term of eq. 27 is
+dropped (xi is unknown). With plant = model and xi = 0 this gives eq. 30,
+``sigmadd = -kd (lam sigma + mu sat(sigmadot/delta))``. Outputs: sigma, lam, mu, sigmadot.
+
+**ARSMC** (baseline; the paper gives no details, this is our choice, design.md): a first-order
+adaptive sliding-mode law on the same PID-type surface. States ``z``, ``mu``;
+``s = kp e + ki z + kd edot``, ``mudot = gamma |s|``, ``lam`` fixed (``gains.lam``)::
+
+    z_p = z + h e1;  s2 = kp e + ki z_p + kd edot;  z = z + h2 (e1 + e)
+    mu  = min(mu + (h2 gamma) (|s1| + |s2|), mu_max)      # s1 = previous s; not while frozen
+    s   = kp e + ki z + kd edot
+    w   = (kp/kd) edot + (ki/kd) e + acc_ref + lam s + mu sat(s (1/delta))
+
+``u = g+(phi) (w - f)``; closed loop ``sdot = -kd (lam s + mu sat(s/delta)) - kd xi``.
+Outputs: ``sigma`` = s, ``lam`` = the fixed lam, ``mu``; ``sigmadot`` = 0.
+
+**PID** (baseline, our choice): ``z = z + h2 (e1 + e)``, ``w = kp e + ki z + kd edot`` (a world
+acceleration), ``u = g+(phi) w`` (model-based allocation, no f and no acc_ref feed-forward).
+Outputs sigma, lam, mu, sigmadot = 0. Anti-windup does not apply (no adaptation).
+
+Anti-windup ``"freeze"``: when any ``|u_i|`` of the *previous* output exceeded
+``supply.voltage_v`` (whether or not the supply clips), lam and mu keep their values for this
+step (both Heun stages have zero derivative). ``"none"``: always adapt. Caps ``lambda_max`` /
+``mu_max`` (upper bounds, applied after the Heun step) hold in both modes.
+
+Model terms ``g+(phi)(w - f)`` (f with the measured velocity and F_ex), computed without
+forming f in the world frame::
+
+    c = cos(phi); s = sin(phi)
+    vxr = c xd + s yd;  vyr = c yd - s xd                      # measured body velocity
+    arx = (c w_x + s w_y) + (kfx vxr + fex kcx)                # = Rot^T (w_xy - f_xy), x
+    ary = (c w_y - s w_x) + (kfy vyr - fex ksy)                #   ... y
+    aph = w_phi + (kfz phid - fex kpsi)                        # = w_phi - f_phi
+    p = ku (arx + ary);  m = ku (ary - arx);  r = kr aph
+    u = (m + r, p - r, m - r, p + r)
+
+with ``kfx = (beta_x + 2 beta)/M``, ``kfy = (beta_y + 2 beta)/M``, ``kfz = (beta_z + 2 beta L^2)/I``,
+``kcx = cos(psi)/M``, ``ksy = sin(psi)/M``, ``kpsi = (a cos psi - (b - h) sin psi)/I``,
+``ku = M/(2 alpha)``, ``kr = I/(2 alpha L)``. PID uses the same lines with ``w`` and no f terms.
+
+dtype
+-----
+``float64`` (or ``float``): plain Python floats. ``float32``: every constant above (gain ratios,
+``h``, ``h2 rho``, ``h2 gamma``, ``1/delta``, model constants) is computed in float64 and
+rounded once to float32; the inputs are rounded to float32; every arithmetic result is a
+``numpy.float32`` (correctly rounded IEEE binary32, as the AVR's 32-bit ``double``), and
+``sin``/``cos`` are float32 functions of the float32 phi. The evaluation order is the one
+written above (left to right, parentheses as shown). ``controller.constants`` lists the
+folded constants (float64) by name.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
+
+
+class ControlOutput(NamedTuple):
+    u_v: tuple  # 4 commanded wheel voltages (before any clip)
+    sigma: tuple  # 3
+    lam: tuple  # 3
+    mu: tuple  # 3
+    sigmadot: tuple  # 3
+
+
+def _dtype_tools(dtype):
+    """(cast, sin, cos) for the dtype."""
+    if dtype in (np.float32, "float32") or (isinstance(dtype, np.dtype) and dtype == np.float32):
+        f32 = np.float32
+        return f32, np.sin, np.cos, True
+    if dtype in (float, np.float64, "float64", None) or (isinstance(dtype, np.dtype) and dtype == np.float64):
+        return float, math.sin, math.cos, False
+    raise ValueError(f"dtype: expected float64 or float32, got {dtype!r}")
+
+
+def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0) -> dict:
+    """The folded model constants of ``g+(phi)(w - f)`` (float64), by the docstring's names."""
+    M, I = robot.mass_kg, robot.inertia_kgm2
+    a, b, L = robot.half_length_m, robot.half_width_m, robot.lever_m
+    alpha, beta = robot.alpha_n_per_v, robot.beta_kg_per_s
+    psi, h = f_ex_angle_rad, f_ex_lever_m
+    return {
+        "kfx": (robot.friction_x + 2.0 * beta) / M,
+        "kfy": (robot.friction_y + 2.0 * beta) / M,
+        "kfz": (robot.friction_z + 2.0 * beta * L * L) / I,
+        "kcx": math.cos(psi) / M,
+        "ksy": math.sin(psi) / M,
+        "kpsi": (a * math.cos(psi) - (b - h) * math.sin(psi)) / I,
+        "ku": M / (2.0 * alpha),
+        "kr": I / (2.0 * alpha * L),
+    }
+
+
+class _Controller:
+    kind = ""
+
+    def __init__(self, gains, robot: Robot, supply: Supply, anti_windup: str, period_s: float,
+                 dtype=np.float64, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0):
+        if anti_windup not in ("freeze", "none"):
+            raise ValueError(f"anti_windup: expected 'freeze' or 'none', got {anti_windup!r}")
+        if not period_s > 0:
+            raise ValueError(f"period_s: expected > 0, got {period_s!r}")
+        self.gains = gains
+        self.robot = robot
+        self.supply = supply
+        self.anti_windup = anti_windup
+        self.period_s = float(period_s)
+        cast, self._sin, self._cos, self.float32 = _dtype_tools(dtype)
+        self.dtype = np.float32 if self.float32 else np.float64
+        self._cast = cast
+        mc = model_constants(robot, f_ex_angle_rad, f_ex_lever_m)
+        self.constants = dict(mc)
+        self.constants.update(h=self.period_s, h2=0.5 * self.period_s,
+                              vmax=float(supply.voltage_v))
+        self._m = tuple(cast(mc[k]) for k in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"))
+        self._h = cast(self.period_s)
+        self._h2 = cast(0.5 * self.period_s)
+        self._vmax = cast(float(supply.voltage_v))
+        self._freeze = anti_windup == "freeze"
+        self._zero = cast(0.0)
+        self._one = cast(1.0)
+        self._setup()
+        self.reset()
+
+    def _setup(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _vec(self, name: str, values) -> tuple:
+        self.constants[name] = tuple(float(v) for v in values)
+        return tuple(self._cast(float(v)) for v in values)
+
+    def _inputs(self, meas, ref):
+        c = self._cast
+        pose, vel, fex = meas
+        pos, rvel, racc = ref
+        return ((c(pose[0]), c(pose[1]), c(pose[2])), (c(vel[0]), c(vel[1]), c(vel[2])), c(fex),
+                (c(pos[0]), c(pos[1]), c(pos[2])), (c(rvel[0]), c(rvel[1]), c(rvel[2])),
+                (c(racc[0]), c(racc[1]), c(racc[2])))
+
+    def _allocate(self, phi, vel, fex, wx, wy, wp, model: bool):
+        """``g+(phi) (w - f)`` (``model``) or ``g+(phi) w``; see the module docstring."""
+        kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = self._m
+        c = self._cos(phi)
+        s = self._sin(phi)
+        arx = c * wx + s * wy
+        ary = c * wy - s * wx
+        aph = wp
+        if model:
+            xd, yd, phid = vel
+            vxr = c * xd + s * yd
+            vyr = c * yd - s * xd
+            arx = arx + (kfx * vxr + fex * kcx)
+            ary = ary + (kfy * vyr - fex * ksy)
+            aph = aph + (kfz * phid - fex * kpsi)
+        p = ku * (arx + ary)
+        m = ku * (ary - arx)
+        r = kr * aph
+        return (m + r, p - r, m - r, p + r)
+
+    def _saturated(self, u) -> bool:
+        vm = self._vmax
+        return abs(u[0]) > vm or abs(u[1]) > vm or abs(u[2]) > vm or abs(u[3]) > vm
+
+
+class Arssmc(_Controller):
+    """ARSSMC, paper eq. 33/37 corrected; see the module docstring."""
+
+    kind = "arssmc"
+
+    def _setup(self) -> None:
+        g: ArssmcGains = self.gains
+        h2 = 0.5 * self.period_s
+        self._kp = self._vec("kp", g.kp)
+        self._ki = self._vec("ki", g.ki)
+        self._kd = self._vec("kd", g.kd)
+        self._kap = self._vec("kappa", g.kappa)
+        self._kpd = self._vec("kp_over_kd", [p / d for p, d in zip(g.kp, g.kd)])
+        self._kid = self._vec("ki_over_kd", [i / d for i, d in zip(g.ki, g.kd)])
+        self._kapd = self._vec("kappa_over_kd", [k / d for k, d in zip(g.kappa, g.kd)])
+        self._kl = self._vec("h2_rho", [h2 * r for r in g.rho])
+        self._km = self._vec("h2_gamma", [h2 * y for y in g.gamma])
+        self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
+        self._lam0 = self._vec("lambda0", g.lambda0)
+        self._mu0 = self._vec("mu0", g.mu0)
+        self._lmax = self._vec("lambda_max", g.lambda_max)
+        self._mmax = self._vec("mu_max", g.mu_max)
+
+    def reset(self) -> None:
+        zero = self._zero
+        self._z = [zero, zero, zero]
+        self._sig = [zero, zero, zero]
+        self._lam = list(self._lam0)
+        self._mu = list(self._mu0)
+        self._e1 = [zero, zero, zero]
+        self._sd1 = [zero, zero, zero]
+        self._first = True
+        self._sat = False
+
+    def step(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        h, h2, one = self._h, self._h2, self._one
+        kp, ki, kd, kap = self._kp, self._ki, self._kd, self._kap
+        z, sig, lam, mu, e1, sd1 = self._z, self._sig, self._lam, self._mu, self._e1, self._sd1
+        first = self._first
+        adapt = not (self._freeze and self._sat)
+        sdo = [None, None, None]
+        w = [None, None, None]
+        for j in range(3):
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            if not first:
+                a1 = e1[j]
+                s1 = sd1[j]
+                zj = z[j]
+                sj = sig[j]
+                z_p = zj + h * a1
+                sig_p = sj + h * s1
+                sd2 = kp[j] * e + ki[j] * z_p + kd[j] * ed - kap[j] * sig_p
+                z[j] = zj + h2 * (a1 + e)
+                if adapt:
+                    lj = lam[j] + self._kl[j] * (sj * s1 + sig_p * sd2)
+                    mj = mu[j] + self._km[j] * (abs(s1) + abs(sd2))
+                    lam[j] = lj if lj < self._lmax[j] else self._lmax[j]
+                    mu[j] = mj if mj < self._mmax[j] else self._mmax[j]
+                sig[j] = sj + h2 * (s1 + sd2)
+            sd = kp[j] * e + ki[j] * z[j] + kd[j] * ed - kap[j] * sig[j]
+            r = sd * self._idl[j]
+            sat = -one if r < -one else (one if r > one else r)
+            w[j] = (self._kpd[j] * ed + self._kid[j] * e + racc[j] - self._kapd[j] * sd
+                    + lam[j] * sig[j] + mu[j] * sat)
+            sdo[j] = sd
+            e1[j] = e
+            sd1[j] = sd
+        u = self._allocate(pose[2], vel, fex, w[0], w[1], w[2], True)
+        self._first = False
+        self._sat = self._saturated(u)
+        return ControlOutput(u, tuple(sig), tuple(lam), tuple(mu), tuple(sdo))
+
+
+class Arsmc(_Controller):
+    """ARSMC baseline (first-order adaptive SMC on the PID-type surface); see the module docstring."""
+
+    kind = "arsmc"
+
+    def _setup(self) -> None:
+        g: ArsmcGains = self.gains
+        h2 = 0.5 * self.period_s
+        self._kp = self._vec("kp", g.kp)
+        self._ki = self._vec("ki", g.ki)
+        self._kd = self._vec("kd", g.kd)
+        self._kpd = self._vec("kp_over_kd", [p / d for p, d in zip(g.kp, g.kd)])
+        self._kid = self._vec("ki_over_kd", [i / d for i, d in zip(g.ki, g.kd)])
+        self._lamf = self._vec("lam", g.lam)
+        self._km = self._vec("h2_gamma", [h2 * y for y in g.gamma])
+        self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
+        self._mu0 = self._vec("mu0", g.mu0)
+        self._mmax = self._vec("mu_max", g.mu_max)
+
+    def reset(self) -> None:
+        zero = self._zero
+        self._z = [zero, zero, zero]
+        self._mu = list(self._mu0)
+        self._e1 = [zero, zero, zero]
+        self._s1 = [zero, zero, zero]
+        self._first = True
+        self._sat = False
+
+    def step(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        h, h2, one = self._h, self._h2, self._one
+        kp, ki, kd = self._kp, self._ki, self._kd
+        z, mu, e1, s1v = self._z, self._mu, self._e1, self._s1
+        first = self._first
+        adapt = not (self._freeze and self._sat)
+        so = [None, None, None]
+        w = [None, None, None]
+        for j in range(3):
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            if not first:
+                a1 = e1[j]
+                zj = z[j]
+                z_p = zj + h * a1
+                s2 = kp[j] * e + ki[j] * z_p + kd[j] * ed
+                z[j] = zj + h2 * (a1 + e)
+                if adapt:
+                    mj = mu[j] + self._km[j] * (abs(s1v[j]) + abs(s2))
+                    mu[j] = mj if mj < self._mmax[j] else self._mmax[j]
+            sv = kp[j] * e + ki[j] * z[j] + kd[j] * ed
+            r = sv * self._idl[j]
+            sat = -one if r < -one else (one if r > one else r)
+            w[j] = self._kpd[j] * ed + self._kid[j] * e + racc[j] + self._lamf[j] * sv + mu[j] * sat
+            so[j] = sv
+            e1[j] = e
+            s1v[j] = sv
+        u = self._allocate(pose[2], vel, fex, w[0], w[1], w[2], True)
+        self._first = False
+        self._sat = self._saturated(u)
+        zero = self._zero
+        return ControlOutput(u, tuple(so), self._lamf, tuple(mu), (zero, zero, zero))
+
+
+class Pid(_Controller):
+    """PID baseline in the world frame through the closed-form g+; see the module docstring."""
+
+    kind = "pid"
+
+    def _setup(self) -> None:
+        g: PidGains = self.gains
+        self._kp = self._vec("kp", g.kp)
+        self._ki = self._vec("ki", g.ki)
+        self._kd = self._vec("kd", g.kd)
+
+    def reset(self) -> None:
+        zero = self._zero
+        self._z = [zero, zero, zero]
+        self._e1 = [zero, zero, zero]
+        self._first = True
+        self._sat = False
+
+    def step(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        h2 = self._h2
+        kp, ki, kd = self._kp, self._ki, self._kd
+        z, e1 = self._z, self._e1
+        first = self._first
+        w = [None, None, None]
+        for j in range(3):
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            if not first:
+                z[j] = z[j] + h2 * (e1[j] + e)
+            w[j] = kp[j] * e + ki[j] * z[j] + kd[j] * ed
+            e1[j] = e
+        u = self._allocate(pose[2], vel, fex, w[0], w[1], w[2], False)
+        self._first = False
+        self._sat = self._saturated(u)
+        zero = self._zero
+        z3 = (zero, zero, zero)
+        return ControlOutput(u, z3, z3, z3, z3)
+
+
+CONTROLLERS = {"arssmc": Arssmc, "arsmc": Arsmc, "pid": Pid}
+GAIN_CLASSES = {"arssmc": ArssmcGains, "arsmc": ArsmcGains, "pid": PidGains}
+
+
+def make_controller(kind: str, gains, robot: Robot, supply: Supply, anti_windup: str,
+                    period_s: float, dtype=np.float64, f_ex_angle_rad: float = 0.0,
+                    f_ex_lever_m: float = 0.0) -> _Controller:
+    """A fresh (reset) controller of ``kind`` ('arssmc', 'arsmc', 'pid'); see the module docstring.
+
+    ``gains`` is the matching :mod:`arssmc.spec` gain set (``spec.controller.gains_for(kind,
+    trajectory_name)``); ``f_ex_angle_rad``/``f_ex_lever_m`` are psi and h of the measured F_ex.
+    """
+    if kind not in CONTROLLERS:
+        raise ValueError(f"kind: expected one of {', '.join(CONTROLLERS)}, got {kind!r}")
+    if not isinstance(gains, GAIN_CLASSES[kind]):
+        raise TypeError(f"gains: expected {GAIN_CLASSES[kind].__name__} for {kind}, "
+                        f"got {type(gains).__name__}")
+    return CONTROLLERS[kind](gains, robot, supply, anti_windup, period_s, dtype,
+                             f_ex_angle_rad, f_ex_lever_m)

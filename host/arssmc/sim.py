@@ -1,0 +1,229 @@
+"""Closed-loop model run: sensor -> (estimator) -> controller -> clip -> Newton-Euler plant.
+
+``simulate(spec, trajectory, kind=None, rate_hz=None, dtype=np.float64, duration_s=None)``
+returns a :class:`RunResult`. With ``h = 1 / rate_hz`` and ``N = round(duration_s / h)``, at
+each control sample ``k = 0 .. N`` (``t_k = k h``; ``t[-1] = duration_s``):
+
+Sample times are ``t_k = k / rate_hz`` (exact for whole-number rates).
+
+1. the true state (x, y, phi, xd, yd, phid) is checked (non-finite -> diverged);
+2. :class:`arssmc.sensor.PoseSensor` measures it (pose, plus the velocity with
+   ``controller.feedback = "pose_velocity"``; with ``"pose"`` the velocity comes from
+   :class:`arssmc.estimator.VelocityEstimator` at ``controller.estimator_cutoff_hz``);
+3. the controller (:mod:`arssmc.controllers`, gains ``spec.controller.gains_for(kind,
+   trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k``;
+4. the commanded voltages ``u_cmd`` are checked, clipped (``supply.saturate``) to ``u``;
+5. the plant advances over ``[t_k, t_k + h)`` with ``controller.plant_substeps`` RK4 steps,
+   ``u`` held (not after the last sample).
+
+Every sample is recorded (arrays of length ``N + 1`` for a complete run). The initial state is
+``trajectory.initial_pose`` at rest. Disturbances: :class:`arssmc.scenario.Disturbances` of
+``spec.experiment.disturbance`` for the trajectory's name.
+
+Divergence stops the run at the sample where it is detected (``status.state = "diverged"``,
+``status.time_s = t_k``, ``status.reason`` names the bound, axis or wheel): a non-finite plant
+state or controller output (that sample is not recorded), ``|e_j| = |ref_j - pose_j|`` beyond
+``experiment.divergence_error_m`` on any axis (phi in rad against the same number), or
+``|u_cmd_i|`` beyond ``experiment.divergence_voltage_v`` (these samples are recorded, then
+the run stops). A diverging run never raises and its arrays hold finite numbers only.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controllers import make_controller
+from .estimator import VelocityEstimator
+from .plant import Plant
+from .scenario import Disturbances
+from .sensor import PoseSensor
+from .spec import Spec
+from .trajectory import Trajectory, load_trajectory
+
+AXES = ("x", "y", "phi")
+
+
+@dataclass(frozen=True)
+class Status:
+    state: str  # "ok" | "diverged"
+    time_s: float | None = None  # when it diverged
+    reason: str | None = None
+
+
+@dataclass
+class RunResult:
+    """One closed-loop run of the model (``board = "model"``). Arrays have one row per sample."""
+
+    spec_name: str
+    spec_sha256: str
+    board: str
+    controller: str
+    trajectory: str
+    rate_hz: float
+    duration_s: float  # requested duration (the arrays stop earlier when diverged)
+    t: np.ndarray  # (N,) s
+    pose: np.ndarray  # (N, 3) true pose x, y, phi
+    vel: np.ndarray  # (N, 3) true world velocity
+    ref: np.ndarray  # (N, 3) reference pose
+    u_cmd: np.ndarray  # (N, 4) commanded voltages (before the clip)
+    u: np.ndarray  # (N, 4) applied voltages
+    sigma: np.ndarray  # (N, 3) sliding variable (ARSSMC sigma, ARSMC s, PID 0)
+    lam: np.ndarray  # (N, 3) lambda (ARSSMC adapted, ARSMC fixed, PID 0)
+    mu: np.ndarray  # (N, 3) mu (PID 0)
+    sigmadot: np.ndarray  # (N, 3) ARSSMC sigmadot (others 0)
+    status: Status = field(default_factory=lambda: Status("ok"))
+    ref_vel: np.ndarray | None = None  # (N, 3) reference velocity
+    dtype: str = "float64"
+
+    @property
+    def error(self) -> np.ndarray:
+        """``ref - pose`` (N, 3)."""
+        return self.ref - self.pose
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str | None = None,
+             rate_hz: float | None = None, dtype=np.float64,
+             duration_s: float | None = None) -> RunResult:
+    """Run the closed loop of ``spec`` on ``trajectory``; see the module docstring.
+
+    ``trajectory``: a :class:`Trajectory`, ``"I"``, ``"II"``, a path, or None
+    (``spec.experiment.trajectory``). ``kind`` overrides ``spec.controller.kind``, ``rate_hz``
+    the control rate (the plant rate becomes the nearest whole multiple, :meth:`Spec.with_rate`),
+    ``duration_s`` the duration (default ``spec.experiment.duration_s`` or the trajectory's).
+    ``dtype`` is the controller/estimator arithmetic (float64 or float32); the plant is float64.
+    """
+    traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
+    if rate_hz is not None:
+        spec = spec.with_rate(rate_hz)
+    kind = kind or spec.controller.kind
+    if kind != spec.controller.kind:
+        spec = spec.with_controller(kind)
+    ctl_spec = spec.controller
+    gains = ctl_spec.gains_for(kind, traj.name)
+    duration = float(duration_s if duration_s is not None
+                     else (spec.experiment.duration_s or traj.duration_s))
+    h = ctl_spec.period_s
+    n_sub = ctl_spec.plant_substeps
+    n_steps = int(round(duration / h))
+
+    dist = Disturbances(spec.experiment.disturbance, traj.name)
+    plant = Plant(spec.robot, spec.supply, dist, traj.initial_pose)
+    ctl = make_controller(kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype,
+                          dist.psi_rad, dist.lever_m)
+    sensor = PoseSensor(spec.sensor, ctl_spec.feedback)
+    estimator = (VelocityEstimator(ctl_spec.estimator_cutoff_hz, h, dtype)
+                 if ctl_spec.feedback == "pose" else None)
+    e_max = float(spec.experiment.divergence_error_m)
+    u_max = float(spec.experiment.divergence_voltage_v)
+
+    rec = {k: array("d") for k in ("t", "pose", "vel", "ref", "ref_vel", "u_cmd", "u", "sigma",
+                                   "lam", "mu", "sigmadot")}
+    status = Status("ok")
+    old = np.seterr(all="ignore") if ctl.float32 else None
+    try:
+        status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
+                       n_steps, e_max, u_max, rec)
+    finally:
+        if old is not None:
+            np.seterr(**old)
+
+    def arr(key: str, width: int) -> np.ndarray:
+        a = np.frombuffer(rec[key], dtype=np.float64).copy()
+        return a.reshape(-1, width) if width > 1 else a
+
+    return RunResult(
+        spec_name=spec.name, spec_sha256=spec.sha256, board="model", controller=kind,
+        trajectory=traj.name, rate_hz=float(ctl_spec.rate_hz), duration_s=duration,
+        t=arr("t", 1), pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3),
+        u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
+        mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
+        dtype="float32" if ctl.float32 else "float64")
+
+
+def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec) -> Status:
+    """The hot loop (local names only; see the module docstring for the order)."""
+    r_t, r_pose, r_vel, r_ref, r_rvel = rec["t"], rec["pose"], rec["vel"], rec["ref"], rec["ref_vel"]
+    r_ucmd, r_u, r_sig, r_lam, r_mu, r_sd = (rec["u_cmd"], rec["u"], rec["sigma"], rec["lam"],
+                                              rec["mu"], rec["sigmadot"])
+    measure = sensor.measure
+    estimate = estimator.update if estimator is not None else None
+    reference = traj.reference
+    f_ex = dist.f_ex
+    step = ctl.step
+    advance = plant.advance
+    clip = plant.clip
+    isfinite = math.isfinite
+    h = 1.0 / rate
+    for k in range(n_steps + 1):
+        t = k / rate
+        st = plant.state
+        x, y, phi, xd, yd, phid = st
+        s = x + y + phi + xd + yd + phid
+        if s - s != 0.0:
+            bad = [n for n, v in zip(("x", "y", "phi", "xd", "yd", "phid"), st) if not isfinite(v)]
+            what = ", ".join(bad) if bad else "sum of the state overflows"
+            return Status("diverged", t, f"non-finite plant state ({what}) at t = {_fmt(t)} s")
+        pose_m, vel_m = measure(t, st)
+        if estimate is not None:
+            vel_m = estimate(pose_m)
+        ref = reference(t)
+        pos = ref[0]
+        out = step((pose_m, vel_m, f_ex(t)), ref)
+        uc = out.u_v
+        u1, u2, u3, u4 = float(uc[0]), float(uc[1]), float(uc[2]), float(uc[3])
+        su = u1 + u2 + u3 + u4
+        sg, lm, mu, sd = out.sigma, out.lam, out.mu, out.sigmadot
+        sq = float(sg[0] + sg[1] + sg[2] + lm[0] + lm[1] + lm[2] + mu[0] + mu[1] + mu[2]
+                   + sd[0] + sd[1] + sd[2])
+        if su - su != 0.0 or sq - sq != 0.0:
+            names = [f"u_{i + 1}" for i, v in enumerate((u1, u2, u3, u4)) if not isfinite(v)]
+            names += [f"{n}_{a}" for n, vec in (("sigma", sg), ("lambda", lm), ("mu", mu),
+                                                 ("sigmadot", sd))
+                      for a, v in zip(AXES, vec) if not isfinite(float(v))]
+            what = ", ".join(names) if names else "sum of u overflows"
+            return Status("diverged", t, f"non-finite controller output ({what}) at t = {_fmt(t)} s")
+        reason = None
+        ex, ey, ep = pos[0] - x, pos[1] - y, pos[2] - phi
+        if abs(ex) > e_max or abs(ey) > e_max or abs(ep) > e_max:
+            j = max(range(3), key=lambda i: abs((ex, ey, ep)[i]))
+            reason = (f"tracking error |e_{AXES[j]}| = {_fmt(abs((ex, ey, ep)[j]))} exceeds "
+                      f"experiment.divergence_error_m = {_fmt(e_max)} at t = {_fmt(t)} s")
+        elif abs(u1) > u_max or abs(u2) > u_max or abs(u3) > u_max or abs(u4) > u_max:
+            uu = (u1, u2, u3, u4)
+            i = max(range(4), key=lambda i: abs(uu[i]))
+            reason = (f"commanded voltage |u_{i + 1}| = {_fmt(abs(uu[i]))} V exceeds "
+                      f"experiment.divergence_voltage_v = {_fmt(u_max)} at t = {_fmt(t)} s")
+        if reason is None and k < n_steps:
+            try:
+                ua = advance((u1, u2, u3, u4), t, h, n_sub)
+            except (ValueError, OverflowError) as exc:  # math domain error on inf (pure Python)
+                ua = clip((u1, u2, u3, u4))
+                reason = f"plant integration failed ({exc}) on [{_fmt(t)}, {_fmt(t + h)}] s"
+        else:
+            ua = clip((u1, u2, u3, u4))
+        r_t.append(t)
+        r_pose.extend((x, y, phi))
+        r_vel.extend((xd, yd, phid))
+        r_ref.extend(pos)
+        r_rvel.extend(ref[1])
+        r_ucmd.extend((u1, u2, u3, u4))
+        r_u.extend(ua)
+        r_sig.extend(sg)
+        r_lam.extend(lm)
+        r_mu.extend(mu)
+        r_sd.extend(sd)
+        if reason is not None:
+            return Status("diverged", t, reason)
+    return Status("ok")

@@ -1,0 +1,1342 @@
+/*
+ * arssmc-board: an emulated Arduino Mega ADK (ATmega2560 at 16 MHz) for the
+ * host-in-the-loop rig, built on libsimavr 1.6.
+ *
+ * Usage:
+ *   arssmc-board [--baud N] [--pwm P,P,..] [--dir P,P,..] [--max-cycles N]
+ *                [--pairs N] [--verbose N] firmware.elf
+ *
+ * The board
+ *   - bridges USART0 to a pseudo-terminal of its own (one per process);
+ *     bytes from the host are fed at the line's frame time (11 bit times per
+ *     byte, as simavr counts 8N1) and only while the UART says XON, so no byte
+ *     is ever dropped; bytes the firmware sends go to the pty;
+ *   - recovers the PWM duty of Arduino Mega pins 2..13 and 44..46 from timer
+ *     and port register writes (simavr does not toggle phase-correct PWM pins);
+ *   - reports the level of digital "direction" pins from PORT writes;
+ *   - time-stamps code regions the firmware marks through GPIOR0
+ *     (v = 1..127 begins region v, 0x80|v ends it).
+ *
+ * Control channel: text lines on stdin, exactly one reply line per command
+ * on stdout (flushed). Diagnostics go to stderr only; stdout is reserved for
+ * replies (simavr's own printf output is redirected to stderr).
+ *
+ *   at start      READY pty=<path> pid=<pid> f_cpu=16000000 baud=<b>
+ *                       frame_cycles=<n> pwm=<pins> dir=<pins> max_cycles=<n>
+ *                 then the CPU is HELD until the first RUN/REALTIME.
+ *   RUN <cycles>  run exactly <cycles> more (the slice ends at the first
+ *                 instruction boundary at or after the target; targets are
+ *                 absolute, so slices never drift), reply
+ *                 OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..>
+ *                    pwm_changed=<c,..> dir_changed=<c,..> rxq=<n> txq=<n>
+ *   REALTIME <s>  run <s> emulated seconds paced to the wall clock; reply as
+ *                 RUN plus wall_s=<f> lag_max_us=<n>
+ *   REGIONS       OK regions=<k> unmatched=<u> [<id>:<count>:<last>:<min>:<max>:
+ *                 <sum>:<wcount>:<wmin>:<wmax>:<wsum> ...]  (w* = since the
+ *                 previous REGIONS; the window is reset)
+ *   PAIRS         OK pairs=<k> dropped=<d> [<id>:<begin>:<end> ...] (needs
+ *                 --pairs N; the buffer is emptied)
+ *   RESET         avr_reset (the pty stays), reply OK cycle=<n> resets=<k>
+ *   STATS         OK cycle=<n> state=<s> ... counters
+ *   QUIT          OK bye, then exit 0
+ * Errors reply "ERR <reason>". <s> is running|sleeping|crashed|done|capped.
+ *
+ * A region's duration is end stamp minus begin stamp, where the begin stamp is
+ * the cycle at which the begin-marker instruction completed and the end stamp
+ * the cycle at which the end-marker instruction started: exactly the cycles
+ * spent between the two marker writes (interrupts included).
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <math.h>
+#include <poll.h>
+#include <sys/ioctl.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <sim_avr.h>
+#include <sim_elf.h>
+#include <sim_io.h>
+#include <sim_irq.h>
+#include <sim_cycle_timers.h>
+#include <avr_uart.h>
+#include <avr_extint.h>
+
+#define BOARD_F_CPU 16000000u
+#define BOARD_MCU "atmega2560"
+#define CHUNK_CYCLES 16000u        /* I/O service interval inside a slice: 1 ms */
+#define MAX_PINS 32
+#define N_REGIONS 128
+#define GPIOR0_ADDR 0x3E           /* data address of I/O 0x1E */
+#define UCSR0B_ADDR 0xC1
+#define RXEN0_MASK 0x10
+#define TX_DRAIN_IDLE_MS 250       /* give up draining when the host reads nothing */
+#define TX_VISIBLE_MS 200          /* longest wait for written bytes to reach the slave */
+#define RX_WAIT_MS 2000            /* longest wait for bytes the host says it wrote */
+
+/* ------------------------------------------------------------------ */
+/* byte queue (grows, never drops)                                     */
+
+typedef struct {
+	uint8_t *buf;
+	size_t head, len, cap;
+} bq_t;
+
+static int bq_reserve(bq_t *q, size_t extra)
+{
+	if (q->head + q->len + extra <= q->cap)
+		return 0;
+	if (q->head > 0) {
+		memmove(q->buf, q->buf + q->head, q->len);
+		q->head = 0;
+		if (q->len + extra <= q->cap)
+			return 0;
+	}
+	size_t ncap = q->cap ? q->cap : 4096;
+	while (ncap < q->len + extra)
+		ncap *= 2;
+	uint8_t *nb = realloc(q->buf, ncap);
+	if (!nb)
+		return -1;
+	q->buf = nb;
+	q->cap = ncap;
+	return 0;
+}
+
+static int bq_push(bq_t *q, const uint8_t *d, size_t n)
+{
+	if (bq_reserve(q, n) < 0)
+		return -1;
+	memcpy(q->buf + q->head + q->len, d, n);
+	q->len += n;
+	return 0;
+}
+
+static uint8_t *bq_tail_space(bq_t *q, size_t want)
+{
+	if (bq_reserve(q, want) < 0)
+		return NULL;
+	return q->buf + q->head + q->len;
+}
+
+static void bq_drop(bq_t *q, size_t n)
+{
+	q->head += n;
+	q->len -= n;
+	if (!q->len)
+		q->head = 0;
+}
+
+/* ------------------------------------------------------------------ */
+/* Arduino Mega pin map (variants/mega/pins_arduino.h)                 */
+
+/* data-space address of PORTx for the port letters used by the Mega */
+static uint16_t port_addr(char port)
+{
+	switch (port) {
+	case 'A': return 0x22;
+	case 'B': return 0x25;
+	case 'C': return 0x28;
+	case 'D': return 0x2B;
+	case 'E': return 0x2E;
+	case 'F': return 0x31;
+	case 'G': return 0x34;
+	case 'H': return 0x102;
+	case 'J': return 0x105;
+	case 'K': return 0x108;
+	case 'L': return 0x10B;
+	}
+	return 0;
+}
+
+/* digital pin -> port letter and bit, pins 0..69 */
+static const char *const mega_pins[70] = {
+	"E0", "E1", "E4", "E5", "G5", "E3", "H3", "H4", "H5", "H6",   /* 0-9 */
+	"B4", "B5", "B6", "B7", "J1", "J0", "H1", "H0", "D3", "D2",   /* 10-19 */
+	"D1", "D0", "A0", "A1", "A2", "A3", "A4", "A5", "A6", "A7",   /* 20-29 */
+	"C7", "C6", "C5", "C4", "C3", "C2", "C1", "C0", "D7", "G2",   /* 30-39 */
+	"G1", "G0", "L7", "L6", "L5", "L4", "L3", "L2", "L1", "L0",   /* 40-49 */
+	"B3", "B2", "B1", "B0", "F0", "F1", "F2", "F3", "F4", "F5",   /* 50-59 */
+	"F6", "F7", "K0", "K1", "K2", "K3", "K4", "K5", "K6", "K7",   /* 60-69 */
+};
+
+typedef struct {
+	int is16;
+	uint16_t tccra, tccrb;
+	uint16_t ocr[3];   /* low byte address of OCRnA/B/C (8-bit timers: the register) */
+	uint16_t icr;      /* low byte of ICRn, 0 for 8-bit timers */
+} timer_desc_t;
+
+static const timer_desc_t timers[6] = {
+	[0] = { 0, 0x44, 0x45, { 0x47, 0x48, 0 }, 0 },
+	[1] = { 1, 0x80, 0x81, { 0x88, 0x8A, 0x8C }, 0x86 },
+	[2] = { 0, 0xB0, 0xB1, { 0xB3, 0xB4, 0 }, 0 },
+	[3] = { 1, 0x90, 0x91, { 0x98, 0x9A, 0x9C }, 0x96 },
+	[4] = { 1, 0xA0, 0xA1, { 0xA8, 0xAA, 0xAC }, 0xA6 },
+	[5] = { 1, 0x120, 0x121, { 0x128, 0x12A, 0x12C }, 0x126 },
+};
+
+/* PWM pin -> timer and channel (digital_pin_to_timer_PGM) */
+static int pwm_pin_timer(int pin, int *timer, int *channel)
+{
+	static const struct { int pin, timer, ch; } map[] = {
+		{ 2, 3, 1 }, { 3, 3, 2 }, { 4, 0, 1 }, { 5, 3, 0 }, { 6, 4, 0 },
+		{ 7, 4, 1 }, { 8, 4, 2 }, { 9, 2, 1 }, { 10, 2, 0 }, { 11, 1, 0 },
+		{ 12, 1, 1 }, { 13, 0, 0 }, { 44, 5, 2 }, { 45, 5, 1 }, { 46, 5, 0 },
+	};
+	for (size_t i = 0; i < sizeof(map) / sizeof(map[0]); i++)
+		if (map[i].pin == pin) {
+			*timer = map[i].timer;
+			*channel = map[i].ch;
+			return 0;
+		}
+	return -1;
+}
+
+/* ------------------------------------------------------------------ */
+/* board state                                                         */
+
+typedef struct {
+	int pin;
+	int timer, ch;
+	uint16_t port;
+	uint8_t mask;
+	double duty;
+	uint64_t changed;      /* cycle of the last change, 0 = never */
+} pwm_pin_t;
+
+typedef struct {
+	int pin;
+	uint16_t port;
+	uint8_t mask;
+	int level;
+	uint64_t changed;
+} dir_pin_t;
+
+typedef struct {
+	int open;
+	uint64_t begin;
+	uint64_t count, last, min, max, sum;
+	uint64_t wcount, wmin, wmax, wsum;
+} region_t;
+
+typedef struct {
+	uint8_t id;
+	uint64_t begin, end;
+} pair_t;
+
+typedef struct board_t {
+	avr_t *avr;
+	elf_firmware_t fw;
+	FILE *ctl;                  /* reply channel (the original stdout) */
+
+	int ptm, pts;               /* pty master, and a slave fd we keep open */
+	char pty_path[128];
+
+	uint32_t baud;
+	uint64_t frame_cycles;
+	uint64_t max_cycles;        /* 0 = no cap */
+
+	/* UART bridge */
+	avr_irq_t *uart_irq;        /* UART_IRQ_COUNT irqs of USART0 */
+	avr_uart_t *uart;           /* the USART0 module, for its FIFO fill (may be NULL) */
+	bq_t rxq;                   /* host -> board, not yet fed */
+	bq_t txq;                   /* board -> host, not yet written to the pty */
+	int xoff;
+	int feeding;                /* feed timer armed */
+	uint64_t next_feed;         /* earliest cycle the next byte may be fed */
+	uint64_t rx_host, rx_fed, tx_bytes, xoff_events;
+	uint64_t tx_written;        /* bytes written to the pty master */
+
+	/* pins */
+	pwm_pin_t pwm[MAX_PINS];
+	int n_pwm;
+	dir_pin_t dir[MAX_PINS];
+	int n_dir;
+
+	/* regions */
+	region_t reg[N_REGIONS];
+	uint64_t unmatched;
+	int begin_pending;          /* region id whose begin stamp is due */
+	pair_t *pairs;
+	size_t pairs_cap, pairs_len;
+	uint64_t pairs_dropped;
+
+	/* slice control */
+	int stop;
+	int was_sleeping;
+	uint64_t target;            /* absolute end of the last slice (no drift) */
+	int capped;
+	uint64_t resets;
+	pid_t ppid;                 /* parent at start */
+	int orphan;                 /* the parent has gone: quit */
+	double busy_s;              /* wall time spent executing (no pacing, no waits) */
+	double wall_run_s;
+	uint64_t cycles_run;
+} board_t;
+
+static volatile sig_atomic_t g_signal;
+
+static void on_signal(int sig)
+{
+	g_signal = sig;
+}
+
+static double now_s(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static void logmsg(const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	fputs("arssmc-board: ", stderr);
+	vfprintf(stderr, fmt, ap);
+	fputc('\n', stderr);
+	va_end(ap);
+}
+
+static int g_log_level = LOG_ERROR;
+
+static void avr_logger(avr_t *avr, const int level, const char *fmt, va_list ap)
+{
+	(void)avr;
+	if (level <= g_log_level)
+		vfprintf(stderr, fmt, ap);
+}
+
+/* ------------------------------------------------------------------ */
+/* PWM and direction pins                                              */
+
+static uint16_t rd16(avr_t *avr, uint16_t lo)
+{
+	return (uint16_t)(avr->data[lo] | (avr->data[lo + 1] << 8));
+}
+
+/*
+ * Duty of one channel from the current timer registers: mode-aware TOP,
+ * phase-correct duty = OCR/TOP, fast PWM duty = (OCR+1)/(TOP+1), inverted for
+ * COM = 3. With the channel disconnected (COM = 0/1) the pin is a plain port
+ * pin (Arduino's analogWrite(0/255) does digitalWrite): duty = PORT bit.
+ * Non-PWM waveform modes with the channel connected give NaN.
+ */
+static double pwm_compute(avr_t *avr, const pwm_pin_t *p)
+{
+	const timer_desc_t *t = &timers[p->timer];
+	uint8_t a = avr->data[t->tccra], b = avr->data[t->tccrb];
+	int com = (a >> (6 - 2 * p->ch)) & 3;
+	if (com < 2)
+		return (avr->data[p->port] & p->mask) ? 1.0 : 0.0;
+
+	uint32_t ocr, top;
+	int fast;
+	if (t->is16) {
+		int wgm = (a & 3) | (((b >> 3) & 3) << 2);
+		ocr = rd16(avr, t->ocr[p->ch]);
+		switch (wgm) {
+		case 1: fast = 0; top = 0xFF; break;
+		case 2: fast = 0; top = 0x1FF; break;
+		case 3: fast = 0; top = 0x3FF; break;
+		case 5: fast = 1; top = 0xFF; break;
+		case 6: fast = 1; top = 0x1FF; break;
+		case 7: fast = 1; top = 0x3FF; break;
+		case 8: case 10: fast = 0; top = rd16(avr, t->icr); break;
+		case 9: case 11: fast = 0; top = rd16(avr, t->ocr[0]); break;
+		case 14: fast = 1; top = rd16(avr, t->icr); break;
+		case 15: fast = 1; top = rd16(avr, t->ocr[0]); break;
+		default: return NAN;
+		}
+	} else {
+		int wgm = (a & 3) | (((b >> 3) & 1) << 2);
+		ocr = avr->data[t->ocr[p->ch]];
+		switch (wgm) {
+		case 1: fast = 0; top = 0xFF; break;
+		case 3: fast = 1; top = 0xFF; break;
+		case 5: fast = 0; top = avr->data[t->ocr[0]]; break;
+		case 7: fast = 1; top = avr->data[t->ocr[0]]; break;
+		default: return NAN;
+		}
+	}
+	double d;
+	if (fast) {
+		if (ocr > top)
+			ocr = top;
+		d = (double)(ocr + 1) / (double)(top + 1);
+	} else {
+		if (top == 0)
+			d = 0.0;
+		else if (ocr >= top)
+			d = 1.0;
+		else
+			d = (double)ocr / (double)top;
+	}
+	return com == 3 ? 1.0 - d : d;
+}
+
+static int same_duty(double a, double b)
+{
+	if (isnan(a) || isnan(b))
+		return isnan(a) && isnan(b);
+	return a == b;
+}
+
+static void pins_update(board_t *b)
+{
+	avr_t *avr = b->avr;
+	for (int i = 0; i < b->n_pwm; i++) {
+		double d = pwm_compute(avr, &b->pwm[i]);
+		if (!same_duty(d, b->pwm[i].duty)) {
+			b->pwm[i].duty = d;
+			b->pwm[i].changed = avr->cycle;
+		}
+	}
+	for (int i = 0; i < b->n_dir; i++) {
+		int l = (avr->data[b->dir[i].port] & b->dir[i].mask) ? 1 : 0;
+		if (l != b->dir[i].level) {
+			b->dir[i].level = l;
+			b->dir[i].changed = avr->cycle;
+		}
+	}
+}
+
+/*
+ * Register-access hook. simavr raises these IRQs on reads too, so the value
+ * is ignored and the derived state is recomputed from the registers. A write
+ * to the high byte of a 16-bit OCR/ICR register only lands in the (TEMP-like)
+ * high byte; the duty is recomputed when the low byte is written, as the
+ * hardware latches 16-bit values.
+ */
+static void reg_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)value;
+	pins_update((board_t *)param);
+}
+
+static void hook_addr(board_t *b, uint16_t addr)
+{
+	avr_irq_t *irq = avr_iomem_getirq(b->avr, addr, NULL, AVR_IOMEM_IRQ_ALL);
+	if (!irq) {
+		logmsg("cannot hook register 0x%03x", addr);
+		return;
+	}
+	/* avr_irq_register_notify ignores a duplicate (notify, param) pair */
+	avr_irq_register_notify(irq, reg_hook, b);
+}
+
+/* ------------------------------------------------------------------ */
+/* regions (GPIOR0 markers)                                            */
+
+static avr_cycle_count_t region_begin_timer(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+	(void)when;
+	board_t *b = param;
+	int id = b->begin_pending;
+	b->begin_pending = 0;
+	if (id > 0) {
+		region_t *r = &b->reg[id];
+		r->open = 1;
+		r->begin = avr->cycle;   /* the marker instruction has completed */
+	}
+	return 0;
+}
+
+static void region_end(board_t *b, int id, uint64_t end)
+{
+	region_t *r = &b->reg[id];
+	if (!r->open) {
+		b->unmatched++;
+		return;
+	}
+	r->open = 0;
+	uint64_t d = end - r->begin;
+	r->last = d;
+	r->sum += d;
+	if (!r->count || d < r->min)
+		r->min = d;
+	if (!r->count || d > r->max)
+		r->max = d;
+	r->count++;
+	r->wsum += d;
+	if (!r->wcount || d < r->wmin)
+		r->wmin = d;
+	if (!r->wcount || d > r->wmax)
+		r->wmax = d;
+	r->wcount++;
+	if (b->pairs_cap) {
+		if (b->pairs_len < b->pairs_cap) {
+			b->pairs[b->pairs_len].id = (uint8_t)id;
+			b->pairs[b->pairs_len].begin = r->begin;
+			b->pairs[b->pairs_len].end = end;
+			b->pairs_len++;
+		} else {
+			b->pairs_dropped++;
+		}
+	}
+}
+
+/* write-only hook on GPIOR0 (no simavr module owns this register) */
+static void gpior0_write(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+	board_t *b = param;
+	avr->data[addr] = v;
+	int id = v & 0x7F;
+	if (!id)
+		return;
+	if (v & 0x80) {
+		if (b->begin_pending == id) {
+			/* begin and end in consecutive instructions cannot happen, but be safe */
+			avr_cycle_timer_cancel(avr, region_begin_timer, b);
+			b->begin_pending = 0;
+			b->reg[id].open = 1;
+			b->reg[id].begin = avr->cycle;
+		}
+		region_end(b, id, avr->cycle);   /* the marker instruction starts now */
+	} else {
+		if (b->begin_pending) {
+			/* a previous begin is still waiting for its instruction to finish */
+			region_t *r = &b->reg[b->begin_pending];
+			r->open = 1;
+			r->begin = avr->cycle;
+		}
+		b->begin_pending = id;
+		avr_cycle_timer_register(avr, 0, region_begin_timer, b);
+	}
+}
+
+/* ------------------------------------------------------------------ */
+/* UART bridge                                                         */
+
+static int uart_can_take(board_t *b)
+{
+	avr_t *avr = b->avr;
+	if (b->xoff)
+		return 0;
+	if (!(avr->data[UCSR0B_ADDR] & RXEN0_MASK))
+		return 0;   /* simavr silently drops bytes while the receiver is off */
+	if (b->uart) {
+		uart_fifo_t *f = &b->uart->input;
+		if (((f->write + 1) & (uart_fifo_fifo_size - 1)) == f->read)
+			return 0;
+	}
+	return 1;
+}
+
+static avr_cycle_count_t feed_timer(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+	board_t *b = param;
+	if (!b->rxq.len || !uart_can_take(b)) {
+		b->feeding = 0;
+		return 0;
+	}
+	uint8_t c = b->rxq.buf[b->rxq.head];
+	bq_drop(&b->rxq, 1);
+	b->rx_fed++;
+	b->next_feed = avr->cycle + b->frame_cycles;
+	avr_raise_irq(b->uart_irq + UART_IRQ_INPUT, c);
+	if (!b->rxq.len || !uart_can_take(b)) {
+		b->feeding = 0;
+		return 0;
+	}
+	(void)when;
+	return b->next_feed;
+}
+
+static void feeder_kick(board_t *b)
+{
+	avr_t *avr = b->avr;
+	if (b->feeding || !b->rxq.len || !uart_can_take(b))
+		return;
+	uint64_t delay = b->next_feed > avr->cycle ? b->next_feed - avr->cycle : 0;
+	b->feeding = 1;
+	avr_cycle_timer_register(avr, delay, feed_timer, b);
+}
+
+static void uart_out_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	board_t *b = param;
+	uint8_t c = (uint8_t)value;
+	if (bq_push(&b->txq, &c, 1) < 0)
+		logmsg("out of memory queueing TX byte");
+	b->tx_bytes++;
+}
+
+static void uart_xon_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)value;
+	board_t *b = param;
+	b->xoff = 0;
+	feeder_kick(b);
+}
+
+static void uart_xoff_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	board_t *b = param;
+	if (value) {
+		if (!b->xoff)
+			b->xoff_events++;
+		b->xoff = 1;
+	}
+}
+
+static void ucsrb_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)value;
+	feeder_kick((board_t *)param);
+}
+
+/* ------------------------------------------------------------------ */
+/* pty                                                                 */
+
+static int pty_open(board_t *b)
+{
+	b->ptm = posix_openpt(O_RDWR | O_NOCTTY);
+	if (b->ptm < 0)
+		return -1;
+	if (grantpt(b->ptm) < 0 || unlockpt(b->ptm) < 0)
+		return -1;
+	if (ptsname_r(b->ptm, b->pty_path, sizeof(b->pty_path)) != 0)
+		return -1;
+	/* keep one slave fd open so the master never sees a hang-up while the
+	 * host (re)opens the port; this process never reads from it */
+	b->pts = open(b->pty_path, O_RDWR | O_NOCTTY);
+	if (b->pts < 0)
+		return -1;
+	struct termios tio;
+	if (tcgetattr(b->pts, &tio) == 0) {
+		cfmakeraw(&tio);
+		cfsetispeed(&tio, B115200);
+		cfsetospeed(&tio, B115200);
+		tcsetattr(b->pts, TCSANOW, &tio);
+	}
+	int fl = fcntl(b->ptm, F_GETFL);
+	fcntl(b->ptm, F_SETFL, fl | O_NONBLOCK);
+	return 0;
+}
+
+/* read everything the host wrote; write what we can; returns -1 on fatal */
+static void pty_service(board_t *b)
+{
+	for (;;) {
+		uint8_t *dst = bq_tail_space(&b->rxq, 4096);
+		if (!dst)
+			break;
+		ssize_t n = read(b->ptm, dst, 4096);
+		if (n > 0) {
+			b->rxq.len += (size_t)n;
+			b->rx_host += (uint64_t)n;
+			continue;
+		}
+		if (n < 0 && errno == EINTR)
+			continue;
+		break;   /* EAGAIN, or EIO when no slave is open (cannot happen: we hold one) */
+	}
+	while (b->txq.len) {
+		ssize_t n = write(b->ptm, b->txq.buf + b->txq.head, b->txq.len);
+		if (n > 0) {
+			bq_drop(&b->txq, (size_t)n);
+			b->tx_written += (uint64_t)n;
+			continue;
+		}
+		if (n < 0 && errno == EINTR)
+			continue;
+		break;
+	}
+	if (b->rxq.len)
+		feeder_kick(b);
+}
+
+static int slave_inq(board_t *b)
+{
+	int n = 0;
+	if (ioctl(b->pts, FIONREAD, &n) < 0)
+		return -1;
+	return n;
+}
+
+/*
+ * Before a reply: get every TX byte onto the pty, unless the host stops
+ * reading. A write to the master reaches the slave's input queue a little
+ * later (the kernel pushes it from a work queue), so then wait until the
+ * bytes written in this slice are readable on the slave: the host reading
+ * the pty right after the reply sees the whole slice's output. The wait
+ * ends early if the queue shrinks (someone is reading concurrently).
+ */
+static void pty_drain(board_t *b, int inq0, uint64_t written0)
+{
+	double idle_since = now_s();
+	pty_service(b);
+	while (b->txq.len && !g_signal) {
+		size_t before = b->txq.len;
+		struct pollfd p = { .fd = b->ptm, .events = POLLOUT };
+		poll(&p, 1, 20);
+		pty_service(b);
+		if (b->txq.len < before)
+			idle_since = now_s();
+		else if ((now_s() - idle_since) * 1000.0 > TX_DRAIN_IDLE_MS)
+			break;
+	}
+	if (inq0 < 0)
+		return;
+	uint64_t want = (uint64_t)inq0 + (b->tx_written - written0);
+	double t0 = now_s();
+	int last = inq0;
+	for (;;) {
+		int q = slave_inq(b);
+		if (q < 0 || (uint64_t)q >= want || q < last)
+			break;
+		last = q;
+		if ((now_s() - t0) * 1000.0 > TX_VISIBLE_MS) {
+			logmsg("pty: %d of %" PRIu64 " bytes visible after %d ms", q, want, TX_VISIBLE_MS);
+			break;
+		}
+		struct timespec ts = { 0, 20000 };
+		nanosleep(&ts, NULL);
+	}
+}
+
+/*
+ * Lockstep input: the host says how many bytes it has written in total; wait
+ * (bounded) until they have all come out of the master, so the slice sees
+ * them regardless of the kernel's delivery latency.
+ */
+static void pty_wait_rx(board_t *b, uint64_t rx_total)
+{
+	double t0 = now_s();
+	pty_service(b);
+	while (b->rx_host < rx_total && !g_signal) {
+		if ((now_s() - t0) * 1000.0 > RX_WAIT_MS) {
+			logmsg("pty: host announced %" PRIu64 " bytes, got %" PRIu64, rx_total, b->rx_host);
+			break;
+		}
+		struct pollfd p = { .fd = b->ptm, .events = POLLIN };
+		poll(&p, 1, 10);
+		pty_service(b);
+	}
+}
+
+/* ------------------------------------------------------------------ */
+/* running                                                             */
+
+static const char *state_name(board_t *b)
+{
+	if (b->capped)
+		return "capped";
+	switch (b->avr->state) {
+	case cpu_Sleeping: return "sleeping";
+	case cpu_Crashed: return "crashed";
+	case cpu_Done: return "done";
+	case cpu_Stopped: return "stopped";
+	case cpu_Limbo: return "limbo";
+	default: return "running";
+	}
+}
+
+static int halted(avr_t *avr)
+{
+	return avr->state == cpu_Done || avr->state == cpu_Crashed ||
+		avr->state == cpu_Stopped || avr->state == cpu_Limbo;
+}
+
+static avr_cycle_count_t stop_timer(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+	(void)when;
+	board_t *b = param;
+	b->stop = 1;
+	if (avr->state == cpu_Sleeping) {
+		/* keep simavr from sleeping on past the slice end in this same
+		 * avr_run() call; the state is restored after the slice */
+		b->was_sleeping = 1;
+		avr->state = cpu_Stopped;
+	}
+	return 0;
+}
+
+/* has the process that started us gone? (checked once per chunk: no orphans) */
+static int parent_gone(board_t *b)
+{
+	if (!b->orphan && getppid() != b->ppid) {
+		b->orphan = 1;
+		logmsg("parent process gone, stopping");
+	}
+	return b->orphan;
+}
+
+/* sleeping never blocks: lockstep runs as fast as it can, REALTIME paces itself */
+static void sleep_hook(avr_t *avr, avr_cycle_count_t how_long)
+{
+	(void)avr;
+	(void)how_long;
+}
+
+/*
+ * Run until the absolute cycle `target`. With `realtime`, pace to the wall
+ * clock and report the worst lag in *lag_max_us.
+ */
+static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us)
+{
+	avr_t *avr = b->avr;
+	double t0 = now_s();
+	uint64_t c0 = avr->cycle;
+	int inq0 = slave_inq(b);
+	uint64_t written0 = b->tx_written;
+
+	if (b->max_cycles && target > b->max_cycles) {
+		target = b->max_cycles;
+		b->capped = 1;
+	}
+	while (avr->cycle < target && !g_signal) {
+		if (halted(avr)) {
+			/* a halted board still lets time pass */
+			avr->cycle = target;
+			break;
+		}
+		uint64_t end = avr->cycle + CHUNK_CYCLES;
+		if (end > target)
+			end = target;
+		pty_service(b);
+		if (parent_gone(b))
+			break;
+		b->stop = 0;
+		b->was_sleeping = 0;
+		avr_cycle_timer_register(avr, end - avr->cycle, stop_timer, b);
+		double tb = now_s();
+		while (!b->stop) {
+			int s = avr_run(avr);
+			if (s == cpu_Done || s == cpu_Crashed)
+				break;
+		}
+		b->busy_s += now_s() - tb;
+		avr_cycle_timer_cancel(avr, stop_timer, b);
+		if (b->was_sleeping) {
+			avr->state = cpu_Sleeping;
+			b->was_sleeping = 0;
+		}
+		if (realtime) {
+			for (;;) {
+				double ahead = (double)(avr->cycle - c0) / BOARD_F_CPU - (now_s() - t0);
+				if (ahead <= 0) {
+					if (-ahead * 1e6 > *lag_max_us)
+						*lag_max_us = -ahead * 1e6;
+					break;
+				}
+				/* wait, but pick up host bytes as they come */
+				struct pollfd p = { .fd = b->ptm, .events = POLLIN };
+				struct timespec ts = { (time_t)ahead, (long)((ahead - (time_t)ahead) * 1e9) };
+				ppoll(&p, 1, &ts, NULL);
+				pty_service(b);
+				if (g_signal)
+					break;
+			}
+		}
+	}
+	pty_drain(b, inq0, written0);
+	b->wall_run_s += now_s() - t0;
+	b->cycles_run += avr->cycle - c0;
+}
+
+/* ------------------------------------------------------------------ */
+/* replies                                                             */
+
+static void reply_slice(board_t *b, const char *extra)
+{
+	FILE *o = b->ctl;
+	fprintf(o, "OK cycle=%" PRIu64 " state=%s pwm=", (uint64_t)b->avr->cycle, state_name(b));
+	for (int i = 0; i < b->n_pwm; i++) {
+		if (isnan(b->pwm[i].duty))
+			fprintf(o, "%snan", i ? "," : "");
+		else
+			fprintf(o, "%s%.17g", i ? "," : "", b->pwm[i].duty);
+	}
+	fputs(" dir=", o);
+	for (int i = 0; i < b->n_dir; i++)
+		fputc(b->dir[i].level ? '1' : '0', o);
+	fputs(" pwm_changed=", o);
+	for (int i = 0; i < b->n_pwm; i++)
+		fprintf(o, "%s%" PRIu64, i ? "," : "", b->pwm[i].changed);
+	fputs(" dir_changed=", o);
+	for (int i = 0; i < b->n_dir; i++)
+		fprintf(o, "%s%" PRIu64, i ? "," : "", b->dir[i].changed);
+	fprintf(o, " rxq=%zu txq=%zu rx_total=%" PRIu64 " tx_total=%" PRIu64 "%s%s\n",
+		b->rxq.len, b->txq.len, b->rx_host, b->tx_written, extra ? " " : "", extra ? extra : "");
+	fflush(o);
+}
+
+static void reply(board_t *b, const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	vfprintf(b->ctl, fmt, ap);
+	va_end(ap);
+	fputc('\n', b->ctl);
+	fflush(b->ctl);
+}
+
+static void cmd_regions(board_t *b)
+{
+	FILE *o = b->ctl;
+	int k = 0;
+	for (int i = 1; i < N_REGIONS; i++)
+		if (b->reg[i].count)
+			k++;
+	fprintf(o, "OK regions=%d unmatched=%" PRIu64, k, b->unmatched);
+	for (int i = 1; i < N_REGIONS; i++) {
+		region_t *r = &b->reg[i];
+		if (!r->count)
+			continue;
+		fprintf(o, " %d:%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64
+			":%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64,
+			i, r->count, r->last, r->min, r->max, r->sum,
+			r->wcount, r->wcount ? r->wmin : 0, r->wcount ? r->wmax : 0, r->wsum);
+		r->wcount = r->wmin = r->wmax = r->wsum = 0;
+	}
+	fputc('\n', o);
+	fflush(o);
+}
+
+static void cmd_pairs(board_t *b)
+{
+	FILE *o = b->ctl;
+	fprintf(o, "OK pairs=%zu dropped=%" PRIu64, b->pairs_len, b->pairs_dropped);
+	for (size_t i = 0; i < b->pairs_len; i++)
+		fprintf(o, " %u:%" PRIu64 ":%" PRIu64, b->pairs[i].id, b->pairs[i].begin, b->pairs[i].end);
+	fputc('\n', o);
+	fflush(o);
+	b->pairs_len = 0;
+	b->pairs_dropped = 0;
+}
+
+static void cmd_stats(board_t *b)
+{
+	uint32_t cpb = b->uart ? (uint32_t)b->uart->cycles_per_byte : 0;
+	double mhz = b->busy_s > 0 ? b->cycles_run / b->busy_s / 1e6 : 0.0;
+	reply(b, "OK cycle=%" PRIu64 " state=%s rx_host=%" PRIu64 " rx_fed=%" PRIu64
+		" rxq=%zu tx_bytes=%" PRIu64 " txq=%zu xoff=%d xoff_events=%" PRIu64
+		" frame_cycles=%" PRIu64 " uart_cycles_per_byte=%u resets=%" PRIu64
+		" tx_total=%" PRIu64 " cycles_run=%" PRIu64 " busy_s=%.6f wall_run_s=%.6f emu_mhz=%.3f",
+		(uint64_t)b->avr->cycle, state_name(b), b->rx_host, b->rx_fed, b->rxq.len,
+		b->tx_bytes, b->txq.len, b->xoff, b->xoff_events, b->frame_cycles, cpb,
+		b->resets, b->tx_written, b->cycles_run, b->busy_s, b->wall_run_s, mhz);
+}
+
+/* board set-up that has to be (re)applied after avr_init and avr_reset */
+static void board_configure(board_t *b)
+{
+	avr_t *avr = b->avr;
+	avr->sleep = sleep_hook;
+	if (getenv("ARSSMC_BATCH"))
+		avr->run_cycle_limit = (avr_cycle_count_t)strtoull(getenv("ARSSMC_BATCH"), NULL, 10);
+	for (int n = 0; n < 8; n++)
+		avr_extint_set_strict_lvl_trig(avr, (uint8_t)n, 0);
+	uint32_t flags = 0;
+	if (avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags) == 0) {
+		flags &= ~(uint32_t)(AVR_UART_FLAG_POLL_SLEEP | AVR_UART_FLAG_STDIO);
+		avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+	} else {
+		logmsg("cannot read USART0 flags");
+	}
+}
+
+static void cmd_reset(board_t *b)
+{
+	avr_t *avr = b->avr;
+	uint64_t cycle = avr->cycle;
+	avr_reset(avr);             /* also clears every cycle timer */
+	if (avr->cycle < cycle)
+		avr->cycle = cycle;     /* time keeps going for the host */
+	b->feeding = 0;
+	b->xoff = 0;
+	b->next_feed = avr->cycle;
+	b->target = avr->cycle;
+	b->begin_pending = 0;
+	b->capped = 0;
+	for (int i = 0; i < N_REGIONS; i++)
+		b->reg[i].open = 0;
+	board_configure(b);
+	pins_update(b);
+	b->resets++;
+	pty_service(b);
+	reply(b, "OK cycle=%" PRIu64 " resets=%" PRIu64, (uint64_t)avr->cycle, b->resets);
+}
+
+/*
+ * Slices are laid end to end on absolute targets: a slice that ended a few
+ * cycles late (instructions are not divisible) makes the next one shorter.
+ */
+static uint64_t slice_target(board_t *b, uint64_t n)
+{
+	uint64_t t = b->target + n;
+	if (t < b->target)
+		t = UINT64_MAX;
+	return t;
+}
+
+/* returns 1 to quit */
+static int command(board_t *b, char *line)
+{
+	char *cmd = strtok(line, " \t\r");
+	char *arg = strtok(NULL, " \t\r");
+	char *opt = strtok(NULL, " \t\r");
+	if (!cmd)
+		return 0;
+	if (opt) {
+		char *endp = NULL;
+		if (strncmp(opt, "rx=", 3) || (strtoull(opt + 3, &endp, 10), !endp || *endp)) {
+			reply(b, "ERR bad option %s", opt);
+			return 0;
+		}
+		pty_wait_rx(b, strtoull(opt + 3, NULL, 10));
+	}
+	if (!strcmp(cmd, "RUN")) {
+		char *endp = NULL;
+		unsigned long long n = arg ? strtoull(arg, &endp, 10) : 0;
+		if (!arg || !endp || *endp) {
+			reply(b, "ERR RUN needs a cycle count");
+			return 0;
+		}
+		b->target = slice_target(b, n);
+		run_to(b, b->target, 0, NULL);
+		reply_slice(b, NULL);
+	} else if (!strcmp(cmd, "REALTIME")) {
+		char *endp = NULL;
+		double s = arg ? strtod(arg, &endp) : -1;
+		if (!arg || !endp || *endp || !(s >= 0)) {
+			reply(b, "ERR REALTIME needs seconds >= 0");
+			return 0;
+		}
+		double lag = 0, t0 = now_s();
+		b->target = slice_target(b, (uint64_t)llround(s * BOARD_F_CPU));
+		run_to(b, b->target, 1, &lag);
+		char extra[96];
+		snprintf(extra, sizeof(extra), "wall_s=%.6f lag_max_us=%.0f", now_s() - t0, lag);
+		reply_slice(b, extra);
+	} else if (!strcmp(cmd, "REGIONS")) {
+		cmd_regions(b);
+	} else if (!strcmp(cmd, "PAIRS")) {
+		cmd_pairs(b);
+	} else if (!strcmp(cmd, "RESET")) {
+		cmd_reset(b);
+	} else if (!strcmp(cmd, "STATS")) {
+		cmd_stats(b);
+	} else if (!strcmp(cmd, "QUIT")) {
+		reply(b, "OK bye");
+		return 1;
+	} else {
+		reply(b, "ERR unknown command %s", cmd);
+	}
+	return 0;
+}
+
+/* ------------------------------------------------------------------ */
+/* start-up                                                            */
+
+static int parse_pins(const char *s, int *out, int max)
+{
+	int n = 0;
+	if (!s || !*s)
+		return 0;
+	char *dup = strdup(s), *save = NULL;
+	for (char *tok = strtok_r(dup, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+		char *endp;
+		long v = strtol(tok, &endp, 10);
+		if (*endp || v < 0 || v > 69 || n >= max) {
+			free(dup);
+			return -1;
+		}
+		out[n++] = (int)v;
+	}
+	free(dup);
+	return n;
+}
+
+static void usage(void)
+{
+	fprintf(stderr,
+		"usage: arssmc-board [--baud N] [--pwm P,..] [--dir P,..] [--max-cycles N]\n"
+		"                    [--pairs N] [--verbose LEVEL] firmware.elf\n");
+}
+
+static void fatal_ready(FILE *ctl, const char *fmt, const char *arg)
+{
+	fprintf(ctl, "ERR ");
+	fprintf(ctl, fmt, arg);
+	fputc('\n', ctl);
+	fflush(ctl);
+	fprintf(stderr, "arssmc-board: ");
+	fprintf(stderr, fmt, arg);
+	fputc('\n', stderr);
+}
+
+static avr_uart_t *find_uart0(avr_t *avr)
+{
+	for (avr_io_t *io = avr->io_port; io; io = io->next)
+		if (io->kind && !strcmp(io->kind, "uart") && ((avr_uart_t *)io)->name == '0')
+			return (avr_uart_t *)io;
+	return NULL;
+}
+
+int main(int argc, char **argv)
+{
+	static board_t board;
+	board_t *b = &board;
+	const char *elf = NULL, *pwm_arg = NULL, *dir_arg = NULL;
+	b->baud = 115200;
+	b->ptm = b->pts = -1;
+	b->ppid = getppid();
+
+	/* the reply channel is the original stdout; anything else printed to
+	 * stdout (simavr's printf) goes to stderr */
+	int ctl_fd = dup(STDOUT_FILENO);
+	if (ctl_fd < 0 || dup2(STDERR_FILENO, STDOUT_FILENO) < 0) {
+		perror("arssmc-board: dup");
+		return 2;
+	}
+	b->ctl = fdopen(ctl_fd, "w");
+	if (!b->ctl)
+		return 2;
+
+	for (int i = 1; i < argc; i++) {
+		const char *a = argv[i];
+		const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
+		if (!strcmp(a, "--baud") && v) {
+			b->baud = (uint32_t)strtoul(v, NULL, 10);
+			i++;
+		} else if (!strcmp(a, "--pwm") && v) {
+			pwm_arg = v;
+			i++;
+		} else if (!strcmp(a, "--dir") && v) {
+			dir_arg = v;
+			i++;
+		} else if (!strcmp(a, "--max-cycles") && v) {
+			b->max_cycles = strtoull(v, NULL, 10);
+			i++;
+		} else if (!strcmp(a, "--pairs") && v) {
+			b->pairs_cap = strtoull(v, NULL, 10);
+			i++;
+		} else if (!strcmp(a, "--verbose") && v) {
+			g_log_level = atoi(v);
+			i++;
+		} else if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
+			usage();
+			return 0;
+		} else if (a[0] == '-' || elf) {
+			usage();
+			fatal_ready(b->ctl, "bad argument %s", a);
+			return 2;
+		} else {
+			elf = a;
+		}
+	}
+	if (!elf) {
+		usage();
+		fatal_ready(b->ctl, "%s", "no firmware given");
+		return 2;
+	}
+	if (b->baud < 300 || b->baud > 2000000) {
+		fatal_ready(b->ctl, "%s", "baud out of range");
+		return 2;
+	}
+	/* one frame = 11 bit times, as simavr counts 8N1 (start, 8 data, parity, stop) */
+	b->frame_cycles = ((uint64_t)BOARD_F_CPU * 11 + b->baud - 1) / b->baud;
+
+	int pins[MAX_PINS];
+	int n = parse_pins(pwm_arg, pins, MAX_PINS);
+	if (n < 0) {
+		fatal_ready(b->ctl, "bad --pwm list %s", pwm_arg);
+		return 2;
+	}
+	for (int i = 0; i < n; i++) {
+		pwm_pin_t *p = &b->pwm[b->n_pwm++];
+		p->pin = pins[i];
+		if (pwm_pin_timer(pins[i], &p->timer, &p->ch) < 0 ||
+				(!timers[p->timer].is16 && p->ch > 1)) {
+			fatal_ready(b->ctl, "pin in --pwm is not a PWM pin: %s", pwm_arg);
+			return 2;
+		}
+		p->port = port_addr(mega_pins[p->pin][0]);
+		p->mask = (uint8_t)(1u << (mega_pins[p->pin][1] - '0'));
+	}
+	n = parse_pins(dir_arg, pins, MAX_PINS);
+	if (n < 0) {
+		fatal_ready(b->ctl, "bad --dir list %s", dir_arg);
+		return 2;
+	}
+	for (int i = 0; i < n; i++) {
+		dir_pin_t *p = &b->dir[b->n_dir++];
+		p->pin = pins[i];
+		p->port = port_addr(mega_pins[p->pin][0]);
+		p->mask = (uint8_t)(1u << (mega_pins[p->pin][1] - '0'));
+	}
+	if (b->pairs_cap) {
+		b->pairs = calloc(b->pairs_cap, sizeof(pair_t));
+		if (!b->pairs) {
+			fatal_ready(b->ctl, "%s", "out of memory for --pairs");
+			return 2;
+		}
+	}
+
+	struct sigaction sa;
+	memset(&sa, 0, sizeof(sa));
+	sa.sa_handler = on_signal;   /* no SA_RESTART: a blocking poll() returns EINTR */
+	sigaction(SIGTERM, &sa, NULL);
+	sigaction(SIGINT, &sa, NULL);
+	sigaction(SIGHUP, &sa, NULL);
+	signal(SIGPIPE, SIG_IGN);
+
+	avr_global_logger_set(avr_logger);
+
+	if (elf_read_firmware(elf, &b->fw) != 0) {
+		fatal_ready(b->ctl, "cannot read firmware %s", elf);
+		return 2;
+	}
+	if (b->fw.mmcu[0] && strcmp(b->fw.mmcu, BOARD_MCU))
+		logmsg("firmware says mmcu=%s; running it as %s", b->fw.mmcu, BOARD_MCU);
+	snprintf(b->fw.mmcu, sizeof(b->fw.mmcu), "%s", BOARD_MCU);
+	b->fw.frequency = BOARD_F_CPU;
+
+	b->avr = avr_make_mcu_by_name(BOARD_MCU);
+	if (!b->avr) {
+		fatal_ready(b->ctl, "%s", "simavr has no " BOARD_MCU);
+		return 2;
+	}
+	avr_t *avr = b->avr;
+	avr_init(avr);
+	avr->log = (uint8_t)(g_log_level & 0xF);
+	avr_load_firmware(avr, &b->fw);
+	avr->frequency = BOARD_F_CPU;
+	board_configure(b);
+
+	if (pty_open(b) < 0) {
+		fatal_ready(b->ctl, "cannot create a pty: %s", strerror(errno));
+		return 2;
+	}
+
+	/* UART bridge */
+	b->uart_irq = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), 0);
+	b->uart = find_uart0(avr);
+	if (!b->uart_irq) {
+		fatal_ready(b->ctl, "%s", "no USART0 in this simavr core");
+		return 2;
+	}
+	avr_irq_register_notify(b->uart_irq + UART_IRQ_OUTPUT, uart_out_hook, b);
+	avr_irq_register_notify(b->uart_irq + UART_IRQ_OUT_XON, uart_xon_hook, b);
+	avr_irq_register_notify(b->uart_irq + UART_IRQ_OUT_XOFF, uart_xoff_hook, b);
+	avr_irq_t *ucsrb = avr_iomem_getirq(avr, UCSR0B_ADDR, NULL, AVR_IOMEM_IRQ_ALL);
+	if (ucsrb)
+		avr_irq_register_notify(ucsrb, ucsrb_hook, b);
+
+	/* register hooks for PWM/direction pins */
+	for (int i = 0; i < b->n_pwm; i++) {
+		const timer_desc_t *t = &timers[b->pwm[i].timer];
+		hook_addr(b, t->tccra);
+		hook_addr(b, t->tccrb);
+		hook_addr(b, t->ocr[b->pwm[i].ch]);   /* low byte: the 16-bit latch point */
+		hook_addr(b, t->ocr[0]);              /* TOP in some modes */
+		if (t->icr)
+			hook_addr(b, t->icr);
+		hook_addr(b, b->pwm[i].port);
+		hook_addr(b, (uint16_t)(b->pwm[i].port - 2)); /* PINx: writes toggle PORT */
+	}
+	for (int i = 0; i < b->n_dir; i++) {
+		hook_addr(b, b->dir[i].port);
+		hook_addr(b, (uint16_t)(b->dir[i].port - 2));
+	}
+	for (int i = 0; i < b->n_pwm; i++)
+		b->pwm[i].duty = pwm_compute(avr, &b->pwm[i]);
+	for (int i = 0; i < b->n_dir; i++)
+		b->dir[i].level = (avr->data[b->dir[i].port] & b->dir[i].mask) ? 1 : 0;
+
+	avr_register_io_write(avr, GPIOR0_ADDR, gpior0_write, b);
+
+	{
+		FILE *o = b->ctl;
+		fprintf(o, "READY pty=%s pid=%d f_cpu=%u baud=%u frame_cycles=%" PRIu64 " pwm=",
+			b->pty_path, (int)getpid(), BOARD_F_CPU, b->baud, b->frame_cycles);
+		for (int i = 0; i < b->n_pwm; i++)
+			fprintf(o, "%s%d", i ? "," : "", b->pwm[i].pin);
+		fputs(" dir=", o);
+		for (int i = 0; i < b->n_dir; i++)
+			fprintf(o, "%s%d", i ? "," : "", b->dir[i].pin);
+		fprintf(o, " max_cycles=%" PRIu64 "\n", b->max_cycles);
+		fflush(o);
+	}
+
+	/* command loop; the CPU only runs inside RUN/REALTIME */
+	char line[4096];
+	size_t used = 0;
+	int quit = 0;
+	while (!quit && !g_signal && !b->orphan) {
+		struct pollfd p[2] = {
+			{ .fd = STDIN_FILENO, .events = POLLIN },
+			{ .fd = b->ptm, .events = POLLIN | (b->txq.len ? POLLOUT : 0) },
+		};
+		int r = poll(p, 2, -1);
+		if (r < 0) {
+			if (errno == EINTR)
+				continue;
+			break;
+		}
+		if (p[1].revents)
+			pty_service(b);   /* keep the kernel buffer drained; bytes wait in rxq */
+		if (!(p[0].revents & (POLLIN | POLLHUP | POLLERR)))
+			continue;
+		ssize_t got = read(STDIN_FILENO, line + used, sizeof(line) - 1 - used);
+		if (got < 0) {
+			if (errno == EINTR)
+				continue;
+			break;
+		}
+		if (got == 0)
+			break;   /* EOF on the control channel */
+		used += (size_t)got;
+		for (;;) {
+			char *nl = memchr(line, '\n', used);
+			if (!nl)
+				break;
+			*nl = 0;
+			quit = command(b, line);
+			size_t rest = used - (size_t)(nl + 1 - line);
+			memmove(line, nl + 1, rest);
+			used = rest;
+			if (quit || g_signal)
+				break;
+		}
+		if (used == sizeof(line) - 1) {
+			reply(b, "ERR line too long");
+			used = 0;
+		}
+	}
+	if (g_signal)
+		logmsg("signal %d, exiting", (int)g_signal);
+
+	/* clean exit: no uart_pty_stop, just close our fds and free the core */
+	if (b->ptm >= 0)
+		close(b->ptm);
+	if (b->pts >= 0)
+		close(b->pts);
+	avr_terminate(avr);
+	free(avr);
+	free(b->fw.flash);
+	free(b->fw.eeprom);
+	free(b->rxq.buf);
+	free(b->txq.buf);
+	free(b->pairs);
+	fclose(b->ctl);
+	return 0;
+}
