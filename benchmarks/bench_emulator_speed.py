@@ -4,7 +4,9 @@ Runs the hil_tests fixture firmware (or ``--elf``) three ways:
 
 1. lockstep slices of 5 ms (a 200 Hz control loop), no serial traffic;
 2. the same slices with a 24-byte message each way per slice (the fixture echoes);
-3. one long run.
+3. one long run;
+
+each with stock simavr stepping and again with ``batch_cycles=1000`` (opt-in).
 
 Prints figures only; nothing is asserted (machines differ, shared ones are noisy).
 
@@ -42,17 +44,18 @@ def build_fixture(out_dir: Path) -> Path:
 
 def report(name: str, cycles: int, wall_s: float, busy_s: float | None = None) -> None:
     mhz = cycles / wall_s / 1e6
-    line = (f"{name:<34} {cycles / F_CPU:7.3f} emulated s in {wall_s:7.3f} wall s: "
+    line = (f"{name:<50} {cycles / F_CPU:7.3f} emulated s in {wall_s:7.3f} wall s: "
             f"{mhz:7.2f} emulated MHz, {cycles / F_CPU / wall_s:6.2f} emulated s per wall s")
     if busy_s:
         line += f" (harness busy: {cycles / busy_s / 1e6:.1f} MHz)"
     print(line)
 
 
-def bench_slices(elf: Path, seconds: float, traffic: bool) -> None:
+def bench_slices(elf: Path, seconds: float, traffic: bool, batch: int) -> None:
     n = round(seconds / SLICE_S)
     msg = bytes(range(65, 65 + 24))
-    with EmulatedBoard(elf, pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23, 24, 25)) as board:
+    with EmulatedBoard(elf, pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23, 24, 25),
+                       batch_cycles=batch) as board:
         port = board.open_serial()
         board.run_seconds(0.01)  # boot, hello
         port.read(4096)
@@ -70,16 +73,17 @@ def bench_slices(elf: Path, seconds: float, traffic: bool) -> None:
         cycles = int(s1["cycle"]) - c0
         busy = float(s1["busy_s"]) - float(s0["busy_s"])
     name = f"5 ms slices x{n}" + (f" + 24 B each way ({got} B back)" if traffic else "")
-    report(name, cycles, wall, busy)
+    report(f"[batch {batch}] " + name, cycles, wall, busy)
 
 
-def bench_long(elf: Path, seconds: float) -> None:
-    with EmulatedBoard(elf, pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23, 24, 25)) as board:
+def bench_long(elf: Path, seconds: float, batch: int) -> None:
+    with EmulatedBoard(elf, pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23, 24, 25),
+                       batch_cycles=batch) as board:
         t0 = time.perf_counter()
         res = board.run_seconds(seconds)
         wall = time.perf_counter() - t0
         busy = float(board.stats()["busy_s"])
-    report(f"one run of {seconds:g} s", res.cycle, wall, busy)
+    report(f"[batch {batch}] one run of {seconds:g} s", res.cycle, wall, busy)
 
 
 def main() -> None:
@@ -90,9 +94,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="arssmc-bench-") as tmp:
         elf = args.elf if args.elf else build_fixture(Path(tmp))
         print(f"firmware: {elf.name}, F_CPU {F_CPU / 1e6:g} MHz")
-        bench_slices(elf, args.seconds, traffic=False)
-        bench_slices(elf, args.seconds, traffic=True)
-        bench_long(elf, args.seconds)
+        for batch in (1, 1000):
+            bench_slices(elf, args.seconds, traffic=False, batch=batch)
+            bench_slices(elf, args.seconds, traffic=True, batch=batch)
+            bench_long(elf, args.seconds, batch=batch)
 
 
 if __name__ == "__main__":

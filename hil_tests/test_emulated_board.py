@@ -278,10 +278,10 @@ def test_bad_arguments_raise_clear_errors(fixture_elf, tmp_path):
         EmulatedBoard(junk).start()
 
 
-def _transcript(elf: Path) -> list:
+def _transcript(elf: Path, **kw) -> list:
     burst = random.Random(99).randbytes(600)
     out = []
-    with board_for(elf) as board:
+    with board_for(elf, **kw) as board:
         port = board.open_serial()
         for i in range(80):
             if i == 3:
@@ -299,3 +299,7 @@ def test_lockstep_runs_are_deterministic(fixture_elf):
     b = _transcript(fixture_elf)
     assert a == b
     assert b"".join(row[-1] for row in a[:-1]) == HELLO + random.Random(99).randbytes(600)
+
+
+def test_simavr_batching_gives_the_same_transcript(fixture_elf):
+    assert _transcript(fixture_elf, batch_cycles=1000) == _transcript(fixture_elf)

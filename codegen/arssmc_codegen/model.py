@@ -88,9 +88,17 @@ class WheelPins:
 
 @dataclass(frozen=True)
 class TimerSetup:
+    """Register values that make one timer's PWM mode and frequency explicit in setup().
+
+    8-bit phase-correct PWM is WGM = 0b0001 on the 16-bit timers 1, 3, 4, 5 (WGMn1:0 = 01 in
+    TCCRnA, WGMn3:2 = 00 in TCCRnB) and WGM2 = 0b001 on timer 2 (WGM21:0 = 01, WGM22 = 0);
+    the clock select CSn2:0 sets the prescaler. ``tccrb_keep`` masks the TCCRnB bits kept.
+    """
+
     timer: int
     prescaler: int
     cs_bits: str  # "0x03u"
+    tccrb_keep: str  # "0xe0u": bits of TCCRnB left alone (input capture / force compare)
     frequency_hz: str
     wheels: str  # "1, 2"
 
@@ -277,6 +285,9 @@ def _piecewise(traj: Trajectory, period_s: float) -> tuple[tuple[Define, ...], t
     segs = traj.segments()
     if not segs:
         raise SpecError("experiment.trajectory", f"trajectory {traj.name!r} has no segments")
+    if len(segs) > 255:
+        raise SpecError("experiment.trajectory", f"expected at most 255 segments for the firmware, "
+                                                 f"got {len(segs)}")
     rows = []
     for i, (t0, t1, p0, slope) in enumerate(segs):
         k_end = last_tick_at_or_before(t1, period_s)
@@ -296,6 +307,22 @@ def _piecewise(traj: Trajectory, period_s: float) -> tuple[tuple[Define, ...], t
         _fv("CTL_REF_HOLD_POS", hold, "pose held after the last segment (x_m, y_m, phi_rad)"),
     )
     return defs, tuple(rows)
+
+
+def _pin_section(plan: PinPlan) -> tuple[Define, ...]:
+    def ints(name: str, values, doc: str) -> Define:
+        values = tuple(int(v) for v in values)
+        return Define(name, "{ " + ", ".join(f"{v}u" for v in values) + " }", doc, values)
+
+    return (
+        ints("CTL_PWM_PINS", (w.pwm_pin for w in plan.wheels), "PWM pin of wheels 1..4"),
+        ints("CTL_DIR_PINS_A", (w.dir_pins[0] for w in plan.wheels),
+             "direction pin of wheels 1..4: high = reverse (u < 0)"),
+        ints("CTL_DIR_PINS_B", (w.dir_pins[1] if len(w.dir_pins) > 1 else HOLD_NONE
+                                for w in plan.wheels),
+             f"second direction pin (complement of the first); {HOLD_NONE} = none"),
+        _ud("CTL_PIN_NONE", HOLD_NONE, "no pin"),
+    )
 
 
 # ----------------------------------------------------------------------------- build
@@ -373,6 +400,10 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         ("drift model f and closed-form g+", _model_section(spec, period_s)),
         (f"gains ({kind}, trajectory {traj.name}), per axis x, y, phi", _gain_section(kind, gains, period_s)),
         (f"reference trajectory {traj.name} ({traj_kind})", ref_defs),
+        ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),
+        ("control-step region ids for rt_hal_mark_begin/end (GPIOR0 on the AVR)", tuple(
+            _ud(f"CTL_PHASE_{name.upper()}", i, f"{name} region") for name, i in
+            sorted(PHASE_IDS.items(), key=lambda kv: kv[1]))),
     )
 
     wheels = tuple(
@@ -382,6 +413,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         for w in plan.wheels)
     timers = tuple(
         TimerSetup(timer=t.timer, prescaler=t.prescaler, cs_bits=f"0x{t.cs_bits:02x}u",
+                   tccrb_keep="0xf0u" if t.timer == 2 else "0xe0u",
                    frequency_hz=f"{t.frequency_hz:.1f}",
                    wheels=", ".join(str(w + 1) for w in t.wheels))
         for t in plan.timers)

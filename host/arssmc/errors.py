@@ -6,7 +6,11 @@ class SpecError(ValueError):
 
     def __init__(self, field: str, message: str):
         self.field = field
+        self.detail = message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self):  # picklable across process pools
+        return (type(self), (self.field, self.detail))
 
 
 class ProtocolError(ValueError):

@@ -91,7 +91,7 @@ class EightTrajectory(Trajectory):
         y = self.ay * p0 * iD
         yd = self.ay * (p1 * D - p0 * D1) * iD2
         ydd = self.ay * (p2 * D * D - 2.0 * p1 * D1 * D - p0 * D2 * D + 2.0 * p0 * D1 * D1) * iD3
-        return (x, y, 0.0), (xd, yd, 0.0), ZERO3
+        return (x, y, 0.0), (xd, yd, 0.0), (xdd, ydd, 0.0)
 
 
 class PiecewiseLinear(Trajectory):

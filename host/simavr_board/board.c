@@ -4,16 +4,25 @@
  *
  * Usage:
  *   arssmc-board [--baud N] [--pwm P,P,..] [--dir P,P,..] [--max-cycles N]
- *                [--pairs N] [--verbose N] firmware.elf
+ *                [--pairs N] [--batch N] [--verbose N] firmware.elf
+ *
+ *   --baud N        line rate for pacing host bytes (default 115200)
+ *   --pwm P,..      Arduino Mega pins 2..13, 44..46 whose duty is reported
+ *   --dir P,..      Arduino Mega digital pins 0..69 whose PORT bit is reported
+ *   --max-cycles N  safety cap on emulated cycles (state "capped" once reached)
+ *   --pairs N       keep up to N (region, begin, end) triples for PAIRS
+ *   --batch N       simavr run_cycle_limit (1 = stock, one instruction per call)
+ *   --verbose N     simavr log level on stderr (default 2 = errors)
  *
  * The board
  *   - bridges USART0 to a pseudo-terminal of its own (one per process);
  *     bytes from the host are fed at the line's frame time (11 bit times per
- *     byte, as simavr counts 8N1) and only while the UART says XON, so no byte
- *     is ever dropped; bytes the firmware sends go to the pty;
+ *     byte, as simavr counts 8N1) and only while the UART says XON (and its
+ *     receiver is on), so no byte is ever dropped; bytes the firmware sends go
+ *     to the pty;
  *   - recovers the PWM duty of Arduino Mega pins 2..13 and 44..46 from timer
- *     and port register writes (simavr does not toggle phase-correct PWM pins);
- *   - reports the level of digital "direction" pins from PORT writes;
+ *     and port registers (simavr does not toggle phase-correct PWM pins);
+ *   - reports the level of digital "direction" pins from their PORT bits;
  *   - time-stamps code regions the firmware marks through GPIOR0
  *     (v = 1..127 begins region v, 0x80|v ends it).
  *
@@ -23,23 +32,39 @@
  *
  *   at start      READY pty=<path> pid=<pid> f_cpu=16000000 baud=<b>
  *                       frame_cycles=<n> pwm=<pins> dir=<pins> max_cycles=<n>
+ *                       batch=<n>
  *                 then the CPU is HELD until the first RUN/REALTIME.
- *   RUN <cycles>  run exactly <cycles> more (the slice ends at the first
- *                 instruction boundary at or after the target; targets are
- *                 absolute, so slices never drift), reply
+ *   RUN <cycles> [rx=<total>]
+ *                 run <cycles> more; slices are laid end to end on absolute
+ *                 targets (a slice ends at the first instruction boundary at
+ *                 or after its target, the next one is shorter by as much).
+ *                 rx=<total>: the host has written <total> bytes to the pty
+ *                 since start; wait (bounded) until all came through first.
+ *                 Reply:
  *                 OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..>
  *                    pwm_changed=<c,..> dir_changed=<c,..> rxq=<n> txq=<n>
- *   REALTIME <s>  run <s> emulated seconds paced to the wall clock; reply as
+ *                    rx_total=<n> tx_total=<n>
+ *                 (duties printed with %.17g, "nan" for a connected channel in
+ *                 a non-PWM mode; *_changed = cycle of the last change, 0 =
+ *                 never; rxq = host bytes not yet fed, txq = bytes not yet on
+ *                 the pty; *_total = bytes through the pty since start). Every
+ *                 byte the firmware sent in the slice is readable on the pty
+ *                 when the reply is written.
+ *   REALTIME <s> [rx=<total>]
+ *                 run <s> emulated seconds paced to the wall clock; reply as
  *                 RUN plus wall_s=<f> lag_max_us=<n>
  *   REGIONS       OK regions=<k> unmatched=<u> [<id>:<count>:<last>:<min>:<max>:
  *                 <sum>:<wcount>:<wmin>:<wmax>:<wsum> ...]  (w* = since the
  *                 previous REGIONS; the window is reset)
  *   PAIRS         OK pairs=<k> dropped=<d> [<id>:<begin>:<end> ...] (needs
  *                 --pairs N; the buffer is emptied)
- *   RESET         avr_reset (the pty stays), reply OK cycle=<n> resets=<k>
- *   STATS         OK cycle=<n> state=<s> ... counters
+ *   RESET         avr_reset (the pty stays, the cycle count is not rewound),
+ *                 reply OK cycle=<n> resets=<k>
+ *   STATS         OK cycle=<n> state=<s> key=value ... counters
  *   QUIT          OK bye, then exit 0
  * Errors reply "ERR <reason>". <s> is running|sleeping|crashed|done|capped.
+ * The process also exits 0 on stdin EOF, SIGTERM/SIGINT/SIGHUP (a running
+ * slice stops within 1 ms of emulated time) and when its parent dies.
  *
  * A region's duration is end stamp minus begin stamp, where the begin stamp is
  * the cycle at which the begin-marker instruction completed and the end stamp
@@ -245,6 +270,7 @@ typedef struct board_t {
 	uint32_t baud;
 	uint64_t frame_cycles;
 	uint64_t max_cycles;        /* 0 = no cap */
+	avr_cycle_count_t batch;    /* run_cycle_limit: cycles per avr_run() call, 1 = stock */
 
 	/* UART bridge */
 	avr_irq_t *uart_irq;        /* UART_IRQ_COUNT irqs of USART0 */
@@ -940,8 +966,9 @@ static void board_configure(board_t *b)
 {
 	avr_t *avr = b->avr;
 	avr->sleep = sleep_hook;
-	if (getenv("ARSSMC_BATCH"))
-		avr->run_cycle_limit = (avr_cycle_count_t)strtoull(getenv("ARSSMC_BATCH"), NULL, 10);
+	/* simavr's own batching (avr_run_one runs on until the next cycle timer or
+	 * a pending interrupt); avr_cycle_timer_reset() puts it back to 1 */
+	avr->run_cycle_limit = b->batch;
 	for (int n = 0; n < 8; n++)
 		avr_extint_set_strict_lvl_trig(avr, (uint8_t)n, 0);
 	uint32_t flags = 0;
@@ -1069,7 +1096,7 @@ static void usage(void)
 {
 	fprintf(stderr,
 		"usage: arssmc-board [--baud N] [--pwm P,..] [--dir P,..] [--max-cycles N]\n"
-		"                    [--pairs N] [--verbose LEVEL] firmware.elf\n");
+		"                    [--pairs N] [--batch N] [--verbose LEVEL] firmware.elf\n");
 }
 
 static void fatal_ready(FILE *ctl, const char *fmt, const char *arg)
@@ -1099,6 +1126,7 @@ int main(int argc, char **argv)
 	b->baud = 115200;
 	b->ptm = b->pts = -1;
 	b->ppid = getppid();
+	b->batch = 1;
 
 	/* the reply channel is the original stdout; anything else printed to
 	 * stdout (simavr's printf) goes to stderr */
@@ -1126,6 +1154,9 @@ int main(int argc, char **argv)
 		} else if (!strcmp(a, "--max-cycles") && v) {
 			b->max_cycles = strtoull(v, NULL, 10);
 			i++;
+		} else if (!strcmp(a, "--batch") && v) {
+			b->batch = strtoull(v, NULL, 10);
+			i++;
 		} else if (!strcmp(a, "--pairs") && v) {
 			b->pairs_cap = strtoull(v, NULL, 10);
 			i++;
@@ -1146,6 +1177,10 @@ int main(int argc, char **argv)
 	if (!elf) {
 		usage();
 		fatal_ready(b->ctl, "%s", "no firmware given");
+		return 2;
+	}
+	if (b->batch < 1 || b->batch > 1000000) {
+		fatal_ready(b->ctl, "%s", "--batch out of range 1..1000000");
 		return 2;
 	}
 	if (b->baud < 300 || b->baud > 2000000) {
@@ -1273,7 +1308,7 @@ int main(int argc, char **argv)
 		fputs(" dir=", o);
 		for (int i = 0; i < b->n_dir; i++)
 			fprintf(o, "%s%d", i ? "," : "", b->dir[i].pin);
-		fprintf(o, " max_cycles=%" PRIu64 "\n", b->max_cycles);
+		fprintf(o, " max_cycles=%" PRIu64 " batch=%" PRIu64 "\n", b->max_cycles, (uint64_t)b->batch);
 		fflush(o);
 	}
 

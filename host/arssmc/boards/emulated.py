@@ -26,18 +26,26 @@ Example::
         res = board.run_seconds(0.005)      # one 200 Hz control period
         print(res.pwm_duties, res.dir_levels, port.read(4096))
 
-Control channel (one reply line per command)::
+Control channel of the harness (one reply line per command; ``board.c`` has the details)::
 
-    READY pty=<path> pid=<n> f_cpu=16000000 baud=<b> frame_cycles=<n> pwm=<pins> dir=<pins> max_cycles=<n>
-    RUN <cycles>      -> OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..> pwm_changed=<c,..>
-                            dir_changed=<c,..> rxq=<n> txq=<n>
-    REALTIME <s>      -> as RUN, plus wall_s=<f> lag_max_us=<n>
+    READY pty=<path> pid=<n> f_cpu=16000000 baud=<b> frame_cycles=<n> pwm=<pins> dir=<pins>
+          max_cycles=<n> batch=<n>
+    RUN <cycles> [rx=<total>]
+                      -> OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..> pwm_changed=<c,..>
+                            dir_changed=<c,..> rxq=<n> txq=<n> rx_total=<n> tx_total=<n>
+    REALTIME <s> [rx=<total>]
+                      -> as RUN, plus wall_s=<f> lag_max_us=<n>
     REGIONS           -> OK regions=<k> unmatched=<u> <id>:<count>:<last>:<min>:<max>:<sum>:
                             <wcount>:<wmin>:<wmax>:<wsum> ...
     PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end> ...
     RESET             -> OK cycle=<n> resets=<k>
     STATS             -> OK cycle=<n> state=<s> key=value ...
     QUIT              -> OK bye
+    (any error)       -> ERR <reason>
+
+Regions: the firmware writes ``v`` (1..127) to GPIOR0 to begin region ``v`` and
+``0x80 | v`` to end it; a duration counts the cycles between the two marker writes
+(from the end of the begin-marker instruction to the start of the end-marker one).
 """
 
 from __future__ import annotations
@@ -291,6 +299,11 @@ class EmulatedBoard:
     record_pairs : int
         Capacity of the (begin, end) region pair buffer read by :meth:`region_pairs`;
         0 disables recording.
+    batch_cycles : int
+        simavr's ``run_cycle_limit``: how many cycles one ``avr_run`` call may execute
+        before returning (it still stops at every cycle timer and pending interrupt).
+        1 is stock simavr; about 1000 runs some 1.5-1.8x faster and gave bit-identical
+        transcripts on the test fixtures (see the test), but is opt-in.
     reply_timeout_s : float
         Longest wait for one control reply (a slice), in wall seconds.
     harness : str or os.PathLike or None
@@ -300,7 +313,7 @@ class EmulatedBoard:
     def __init__(self, elf_path: str | os.PathLike, pwm_pins: Iterable[int] = (),
                  dir_pins: Iterable[int] = (), baud: int = 115200, mode: str = "lockstep",
                  *, max_cycles: int | None = None, record_pairs: int = 0,
-                 reply_timeout_s: float = 120.0,
+                 batch_cycles: int = 1, reply_timeout_s: float = 120.0,
                  harness: str | os.PathLike | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
@@ -315,12 +328,15 @@ class EmulatedBoard:
                 raise ValueError(f"dir_pins: expected Arduino Mega pins 0..69, got {p}")
         if not 300 <= int(baud) <= 2_000_000:
             raise ValueError(f"baud: expected 300..2000000, got {baud}")
+        if not 1 <= int(batch_cycles) <= 1_000_000:
+            raise ValueError(f"batch_cycles: expected 1..1000000, got {batch_cycles}")
         if record_pairs < 0:
             raise ValueError(f"record_pairs: expected >= 0, got {record_pairs}")
         self.baud = int(baud)
         self.mode = mode
         self.max_cycles = max_cycles
         self.record_pairs = int(record_pairs)
+        self.batch_cycles = int(batch_cycles)
         self.reply_timeout_s = float(reply_timeout_s)
         self._harness = Path(harness) if harness is not None else None
         self._proc: subprocess.Popen | None = None
@@ -354,6 +370,8 @@ class EmulatedBoard:
             cmd += ["--max-cycles", str(int(self.max_cycles))]
         if self.record_pairs:
             cmd += ["--pairs", str(self.record_pairs)]
+        if self.batch_cycles != 1:
+            cmd += ["--batch", str(self.batch_cycles)]
         cmd.append(str(self.elf_path))
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, cwd=self._tmpdir,

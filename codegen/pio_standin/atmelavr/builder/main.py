@@ -177,6 +177,14 @@ if not env.get("UPLOAD_SPEED"):
 def _before_upload(source, target, env):  # pylint: disable=unused-argument
     _require_tool("avrdude")
     env.AutodetectUploadPort()
+    port = env.subst("$UPLOAD_PORT")
+    # avrdude 7.1 (Debian 12) spins forever on a device path that does not exist
+    if port.startswith("/") and not os.path.exists(port):
+        sys.stderr.write(
+            "Error: upload port %s does not exist (give the board's serial device "
+            "with --upload-port / upload_port)\n" % port
+        )
+        env.Exit(1)
 
 
 env.AddPlatformTarget(

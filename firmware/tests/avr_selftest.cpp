@@ -1,0 +1,171 @@
+/*
+ * avr_selftest.cpp -- the runtime's link layer on the ATmega2560 itself (simavr).
+ *
+ * Built by tests/test_runtime_host.py (marker emulator) with avr-g++ -mmcu=atmega2560 -Os
+ * -Wall -Wextra -Werror, the generated protocol_messages.h and a test-generated
+ * avr_selftest_stream.h that defines
+ *     const uint8_t kStream[] PROGMEM;  const uint16_t kStreamLen;   (a fuzz stream)
+ *     TELEMETRY field values kTel* for one rt_link_send() check.
+ * Runs under `simavr -m atmega2560 -f 16000000` (link with avr_selftest_mcu.c); output
+ * goes through the simavr console register (GPIOR1; simavr prints each line as
+ * "O:<line>"), in link_driver's format:
+ *     A <frame#> <type> <seq> <payload hex>
+ *     R <frame#> <reason> <type> <seq> <detail>
+ *     C crc=<n> framing=<n> rejected=<n> accepted=<n>
+ *     S <telemetry frame hex>
+ *     T bytes=<n> push_cycles=<n> max_frame_cycles=<n> send_cycles=<n>
+ * Cycle counts come from Timer1 at clk/1 (exact on simavr). Ends with cli + sleep, which
+ * simavr takes as "quit".
+ */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/pgmspace.h>
+#include <avr/sleep.h>
+
+#include "arssmc_rt.h"
+#include "protocol_messages.h"
+#include "avr_selftest_stream.h"
+
+/* The simavr .mmcu section (MCU, clock, console register) is in avr_selftest_mcu.c. */
+
+namespace {
+
+rt_link link;
+
+void out_c(char c)
+{
+    GPIOR1 = (uint8_t)c;
+}
+
+void out_s(const char *s)
+{
+    while (*s) {
+        out_c(*s++);
+    }
+}
+
+void out_u(uint32_t v)
+{
+    char buf[11];
+    uint8_t n = 0;
+    do {
+        buf[n++] = (char)('0' + (uint8_t)(v % 10u));
+        v /= 10u;
+    } while (v != 0u);
+    while (n) {
+        out_c(buf[--n]);
+    }
+}
+
+void out_hex(const uint8_t *p, uint8_t n)
+{
+    static const char digits[] = "0123456789abcdef";
+    for (uint8_t i = 0; i < n; ++i) {
+        out_c(digits[p[i] >> 4]);
+        out_c(digits[p[i] & 0x0Fu]);
+    }
+}
+
+} /* namespace */
+
+int main(void)
+{
+    uint8_t count = 0;
+    const rt_msg_desc *table = arssmc_rx_table_host_to_board(&count);
+    rt_link_init(&link, table, count);
+    TCCR1A = 0;
+    TCCR1B = _BV(CS10); /* Timer1 at clk/1: a cycle counter, 16 bits */
+
+    uint32_t frame_no = 0;
+    uint32_t push_cycles = 0;
+    uint16_t frame_cycles = 0;
+    uint16_t max_frame_cycles = 0;
+    for (uint16_t i = 0; i < kStreamLen; ++i) {
+        const uint8_t b = pgm_read_byte(&kStream[i]);
+        rt_link_frame fr;
+        const uint16_t t0 = TCNT1;
+        const uint8_t st = rt_link_push(&link, b, &fr);
+        const uint16_t dt = (uint16_t)(TCNT1 - t0);
+        push_cycles += dt;
+        frame_cycles = (uint16_t)(frame_cycles + dt);
+        if (st == RT_LINK_IDLE) {
+            continue;
+        }
+        if (frame_cycles > max_frame_cycles) {
+            max_frame_cycles = frame_cycles;
+        }
+        frame_cycles = 0;
+        if (st == RT_LINK_ACCEPTED) {
+            out_s("A ");
+            out_u(frame_no);
+            out_c(' ');
+            out_u(fr.type);
+            out_c(' ');
+            out_u(fr.seq);
+            out_c(' ');
+            out_hex(link.dec.buf, link.dec.len);
+        } else {
+            const rt_link_reject &r = link.last_reject;
+            out_s("R ");
+            out_u(frame_no);
+            out_c(' ');
+            out_u(r.reason);
+            out_c(' ');
+            out_u(r.type);
+            out_c(' ');
+            out_u(r.seq);
+            out_c(' ');
+            out_u(r.detail);
+        }
+        out_c('\r'); /* simavr flushes a console line on CR */
+        ++frame_no;
+    }
+    out_s("C crc=");
+    out_u(link.counters.crc_errors);
+    out_s(" framing=");
+    out_u(link.counters.framing_errors);
+    out_s(" rejected=");
+    out_u(link.counters.rejected);
+    out_s(" accepted=");
+    out_u(link.counters.accepted);
+    out_c('\r'); /* simavr flushes a console line on CR */
+
+    arssmc_telemetry_t t;
+    t.pose_seq = kTelPoseSeq;
+    t.tick = kTelTick;
+    for (uint8_t k = 0; k < 4; ++k) {
+        t.u_volts[k] = kTelVolts[k];
+        t.duty[k] = kTelDuty[k];
+    }
+    t.dir_bits = kTelDirBits;
+    t.status = kTelStatus;
+    t.step_cycles = kTelStepCycles;
+    t.overruns = kTelOverruns;
+    t.crc_errors = link.counters.crc_errors;
+    t.framing_errors = link.counters.framing_errors;
+    t.rejected = link.counters.rejected;
+    link.tx_seq = kTelSeq;
+    const uint16_t t0 = TCNT1;
+    arssmc_telemetry_pack(rt_link_tx_body(&link), &t);
+    const uint8_t n = rt_link_send(&link, ARSSMC_MSG_TELEMETRY, rt_link_tx_body(&link),
+                                   ARSSMC_TELEMETRY_BODY_LEN);
+    const uint16_t send_cycles = (uint16_t)(TCNT1 - t0);
+    out_s("S ");
+    out_hex(link.tx_buf, n);
+    out_c('\r'); /* simavr flushes a console line on CR */
+    out_s("T bytes=");
+    out_u(kStreamLen);
+    out_s(" push_cycles=");
+    out_u(push_cycles);
+    out_s(" max_frame_cycles=");
+    out_u(max_frame_cycles);
+    out_s(" send_cycles=");
+    out_u(send_cycles);
+    out_c('\r'); /* simavr flushes a console line on CR */
+
+    sleep_enable();
+    cli();
+    sleep_cpu();
+    for (;;) {
+    }
+}
