@@ -2,8 +2,9 @@
 
 Usage: ``python benchmarks/bench_model.py [--spec profiles/paper.toml] [--rate 2000] [--jobs 2]
 [--dtype float64|float32]``. Prints, per run, the wall seconds, the wall seconds per simulated
-second, the status and the IAE per axis; then the total wall time of the batch (the six runs
-spread over ``--jobs`` processes). A benchmark prints figures; it asserts nothing.
+second, the CPU seconds (``time.process_time``, robust to other load on the machine), the status
+and the IAE per axis (:func:`arssmc.metrics.compute_metrics`); then the total wall time of the
+batch (the six runs spread over ``--jobs`` processes) and the load average. A benchmark prints figures; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -26,13 +27,15 @@ def _one(args):
     from arssmc.sim import simulate
     from arssmc.spec import load_spec
 
+    from arssmc.metrics import compute_metrics
+
     spec = load_spec(spec_path)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = simulate(spec, traj, kind=kind, rate_hz=rate, dtype=np.dtype(dtype).type)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     sim_s = float(r.t[-1]) if len(r.t) else 0.0
-    iae = np.abs(r.error).sum(axis=0) * r.period_s  # rectangle rule over the samples
-    return kind, traj, wall, sim_s, r.status.state, r.status.time_s, iae.tolist()
+    iae = list(compute_metrics(r).iae)
+    return kind, traj, wall, cpu, sim_s, r.status.state, r.status.time_s, iae
 
 
 def main(argv=None) -> int:
@@ -51,15 +54,19 @@ def main(argv=None) -> int:
         results = [_one(j) for j in jobs]
     total = time.perf_counter() - t0
     print(f"spec {a.spec}  rate {a.rate:g} Hz  dtype {a.dtype}  processes {a.jobs}")
-    print(f"{'controller':<8} {'traj':<4} {'wall_s':>7} {'wall/sim_s':>10} {'status':<9} "
+    print(f"{'controller':<8} {'traj':<4} {'wall_s':>7} {'wall/sim_s':>10} {'cpu_s':>7} {'status':<9} "
           f"{'IAE x':>10} {'IAE y':>10} {'IAE phi':>10}")
-    cpu = 0.0
-    for kind, traj, wall, sim_s, state, t_div, iae in sorted(results, key=lambda r: (r[1], r[0])):
-        cpu += wall
+    walls = cpus = 0.0
+    for kind, traj, wall, cpu, sim_s, state, t_div, iae in sorted(results, key=lambda r: (r[1], r[0])):
+        walls += wall
+        cpus += cpu
         st = state if t_div is None else f"{state}@{t_div:g}s"
-        print(f"{kind:<8} {traj:<4} {wall:7.2f} {wall / max(sim_s, 1e-9):10.4f} {st:<9} "
+        print(f"{kind:<8} {traj:<4} {wall:7.2f} {wall / max(sim_s, 1e-9):10.4f} {cpu:7.2f} {st:<9} "
               f"{iae[0]:10.4g} {iae[1]:10.4g} {iae[2]:10.4g}")
-    print(f"sum of run walls {cpu:.2f} s; batch wall {total:.2f} s on {a.jobs} process(es)")
+    print(f"sum of run walls {walls:.2f} s, of run CPU times {cpus:.2f} s; "
+          f"batch wall {total:.2f} s on {a.jobs} process(es)")
+    print(f"load average at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())} "
+          f"(other processes share the {os.cpu_count()} cores)")
     return 0
 
 

@@ -366,7 +366,9 @@ def fuzz_once(driver: Path, rng: random.Random, n_frames: int,
         "bytes": len(st.data),
         "c_seconds": quiet.seconds,
         "py_seconds": py.seconds,
-        "counters": c.counters,
+        "counters": c.counters,  # as the C++ link reports them: u16, wrapping
+        "totals": {"crc": rx.counters.crc_errors, "framing": rx.counters.framing_errors,
+                   "rejected": rx.counters.rejected, "accepted": rx.counters.accepted},
         "reasons": Counter(P.RejectReason(r.reason).name for r in rx.rejects),
         "kinds": st.kinds,
         "crc_collisions": collisions,
@@ -400,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
             for p in s["problems"]:
                 print("MISMATCH", p)
                 failed = True
-            total.update(s["counters"])
+            total.update(s["totals"])
             reasons.update(s["reasons"])
             c_s += s["c_seconds"]
             py_s += s["py_seconds"]
@@ -412,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"C++ rt_link   {events / c_s:12,.0f} frames/s  {nbytes / c_s / 1e6:7.1f} MB/s "
               "(process incl. stdin)")
         print(f"Python        {events / py_s:12,.0f} frames/s  {nbytes / py_s / 1e6:7.1f} MB/s")
-        print("counters (mod 2^16 per batch, summed):", dict(total))
+        print("counters (equal in C++ modulo 2^16 per batch):", dict(total))
         print("reject reasons:", dict(sorted(reasons.items())))
         print(f"accepted frames that were not built with a valid CRC (CRC-16 collisions of "
               f"damaged frames): {collisions}")

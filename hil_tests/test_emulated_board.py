@@ -70,6 +70,7 @@ def test_hello_arrives_intact_because_the_cpu_is_held(fixture_elf):
         res = board.run_cycles(SLICE)
         assert res.state == "running"
         assert res.cycle >= SLICE
+        assert port.in_waiting == len(HELLO)  # visible as soon as the reply is in
         assert port.read(4096) == HELLO  # all of it, right after the slice
 
 

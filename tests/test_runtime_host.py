@@ -6,6 +6,7 @@ The differential fuzzing helpers live in fuzz/fuzz_parser.py (also a stand-alone
 
 from __future__ import annotations
 
+import binascii
 import importlib.util
 import math
 import os
@@ -33,8 +34,6 @@ fz = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = fz  # dataclasses look their module up there
 _spec.loader.exec_module(fz)
 
-pytestmark = pytest.mark.sil
-
 H2B = "host_to_board"
 B2H = "board_to_host"
 
@@ -61,6 +60,7 @@ def _tx_line(msg: P.MessageDef, seq: int, fields: dict) -> str:
 
 # ------------------------------------------------------------------ build
 
+@pytest.mark.sil
 @pytest.mark.parametrize("opt", ["-O0", "-O2", "-Os"])
 def test_runtime_compiles_warning_free_on_the_host(tmp_path, opt):
     if shutil.which("g++") is None:
@@ -77,6 +77,7 @@ def test_runtime_compiles_warning_free_on_the_host(tmp_path, opt):
 
 # ------------------------------------------------------------------ encoding agreement
 
+@pytest.mark.sil
 def test_cpp_encodes_frames_identically_to_python(drivers):
     rng = random.Random(20)
     lines, expected = [], []
@@ -98,6 +99,7 @@ def test_cpp_encodes_frames_identically_to_python(drivers):
         assert g == e, f"C++ and Python disagree on {line}"
 
 
+@pytest.mark.sil
 @pytest.mark.parametrize("direction", [H2B, B2H])
 def test_cpp_decodes_python_frames_with_the_same_fields(drivers, direction):
     rng = random.Random(direction)
@@ -116,8 +118,65 @@ def test_cpp_decodes_python_frames_with_the_same_fields(drivers, direction):
     assert c.counters == {"crc": 0, "framing": 0, "rejected": 0, "accepted": len(sent)}
 
 
+@pytest.mark.sil
+def test_cpp_crc_matches_binascii_and_the_bitwise_register(drivers):
+    rng = random.Random(4)
+    for data in [b"123456789", b"", bytes(range(256)) * 3,
+                 bytes(rng.randrange(256) for _ in range(5000))]:
+        res = subprocess.run([str(drivers["plain"]), "crc"], input=data, capture_output=True,
+                             check=True, text=False)
+        line = res.stdout.decode().strip()
+        assert line == (f"crc={binascii.crc_hqx(data, 0xFFFF):04x} len={len(data)} "
+                        f"exhaustive_mismatches=0")
+
+
+def _failsafe_model(script: str, timeout: int) -> str:
+    """Reference of rt_failsafe.h's contract: the N-th consecutive missed period trips."""
+    timeout = max(timeout, 1)
+    state, missed, fed, out = 0, 0, False, []
+    for op in script:
+        if op in "ad":
+            state, missed, fed = (1 if op == "a" else 0), 0, False
+        elif op == "f":
+            fed = True
+        elif op == "t":
+            if state == 1:
+                missed = 0 if fed else missed + 1
+                if missed >= timeout:
+                    state = 2
+            fed = False
+            out.append(str(state))
+    return "".join(out)
+
+
+@pytest.mark.sil
+@pytest.mark.parametrize("script, timeout, expected", [
+    ("t f t", 3, "00"),                  # disarmed after init; feeding never arms
+    ("a t t t f t", 3, "1122"),          # 3rd missed period trips; latched despite a pose
+    ("a t t f t t t t", 3, "111112"),    # a pose resets the count
+    ("a f t f t f t d t", 2, "1110"),    # fed every period; STOP disarms
+    ("a t t a t", 2, "121"),             # START clears a trip
+    ("a t", 0, "2"),                     # timeout 0 is treated as 1
+])
+def test_failsafe_contract(drivers, script, timeout, expected):
+    res = subprocess.run([str(drivers["plain"]), "failsafe", str(timeout)], input=script,
+                         capture_output=True, text=True, check=True)
+    assert res.stdout.split()[0] == expected == _failsafe_model(script, timeout)
+
+
+@pytest.mark.sil
+def test_failsafe_random_scripts_match_the_model(drivers):
+    rng = random.Random(8)
+    for timeout in (1, 2, 5, 40):
+        script = "".join(rng.choices("adfttt", weights=[1, 1, 12, 20, 0, 0], k=20_000))
+        res = subprocess.run([str(drivers["plain"]), "failsafe", str(timeout)], input=script,
+                             capture_output=True, text=True, check=True)
+        assert res.stdout.split()[0] == _failsafe_model(script, timeout)
+
+
 # ------------------------------------------------------------------ reject paths in C++
 
+@pytest.mark.sil
 def test_cpp_reports_each_reject_reason_like_python(drivers):
     good = P.encode_body("POSE", fz.valid_fields(P.PROTOCOL.message("POSE"), random.Random(1)))
     bad_nan = bytearray(good)
@@ -153,6 +212,7 @@ def test_cpp_reports_each_reject_reason_like_python(drivers):
 
 # ------------------------------------------------------------------ differential fuzzing
 
+@pytest.mark.sil
 def test_fuzz_100k_frames_cpp_agrees_with_python(drivers):
     summary = fz.fuzz_once(drivers["sanitized"], random.Random(12345), 100_000)
     assert summary["problems"] == []
@@ -165,6 +225,7 @@ def test_fuzz_100k_frames_cpp_agrees_with_python(drivers):
           f"Python {summary['events'] / summary['py_seconds']:,.0f} frames/s")
 
 
+@pytest.mark.sil
 def test_fuzz_board_to_host_direction(drivers):
     summary = fz.fuzz_once(drivers["sanitized"], random.Random(99), 20_000, direction=B2H)
     assert summary["problems"] == []
@@ -188,6 +249,7 @@ def _loop_input() -> tuple[bytes, list[dict]]:
     return data, poses
 
 
+@pytest.mark.sil
 def test_posix_hal_loop_over_stdin_stdout(drivers):
     data, poses = _loop_input()
     res = subprocess.run([str(drivers["sanitized"]), "loop"], input=data, capture_output=True,
@@ -202,6 +264,7 @@ def test_posix_hal_loop_over_stdin_stdout(drivers):
     assert "pwm_writes=48 duty2=10 duty5=40" in hal and "marks=12/12 eof=1 errno=0" in hal
 
 
+@pytest.mark.sil
 def test_posix_hal_loop_over_a_pty(drivers):
     master, slave = os.openpty()
     tty.setraw(slave)
@@ -231,3 +294,135 @@ def test_posix_hal_loop_over_a_pty(drivers):
             _, err = proc.communicate()
     assert proc.returncode == 0, err.decode()
     assert "pwm_writes=48" in err.decode()
+
+
+# ------------------------------------------------------------------ AVR (emulator tier)
+
+AVR_CXX = ["avr-g++", "-mmcu=atmega2560", "-DF_CPU=16000000L", "-Os", "-std=gnu++11", "-Wall",
+           "-Wextra", "-Werror", "-ffunction-sections", "-fdata-sections"]
+ARDUINO_AVR = Path("/usr/share/arduino/hardware/arduino/avr")
+ARDUINO_FLAGS = [f"-I{ARDUINO_AVR / 'cores' / 'arduino'}", f"-I{ARDUINO_AVR / 'variants' / 'mega'}",
+                 "-DARDUINO=10807", "-DARDUINO_AVR_ADK", "-DARDUINO_ARCH_AVR"]
+CORE_SOURCES = ["rt_crc16.cpp", "rt_cobs.cpp", "rt_link.cpp", "rt_failsafe.cpp"]
+
+
+def _need(*tools):
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"{', '.join(missing)} not installed (emulator tier)")
+
+
+def _run(cmd):
+    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
+    assert res.returncode == 0, f"{' '.join(map(str, cmd))}\n{res.stdout}{res.stderr}"
+    assert res.stderr == "", res.stderr
+    return res.stdout
+
+
+def _avr_size(paths) -> dict[str, tuple[int, int, int]]:
+    out = _run(["avr-size", *paths])
+    sizes = {}
+    for line in out.splitlines()[1:]:
+        text, data, bss, _, _, name = line.split()
+        sizes[Path(name).name] = (int(text), int(data), int(bss))
+    return sizes
+
+
+@pytest.mark.emulator
+def test_runtime_compiles_for_avr_warning_free(tmp_path):
+    _need("avr-g++", "avr-size")
+    gen = tmp_path / "gen"
+    write_protocol_header(fz.PROTOCOL_TOML, gen)
+    inc = [f"-I{FIRMWARE / 'include'}", f"-I{gen}"]
+    objs = []
+    for src in fz.runtime_sources():
+        extra = ARDUINO_FLAGS if src.name == "rt_hal_arduino.cpp" else []
+        obj = tmp_path / (src.stem + ".o")
+        _run([*AVR_CXX, *inc, *extra, "-c", src, "-o", obj])
+        objs.append(obj)
+    if not ARDUINO_AVR.is_dir():
+        pytest.skip("Arduino AVR core not installed: rt_hal_arduino.cpp compiled empty")
+    # the generated header and the runtime headers in one AVR translation unit
+    tu = tmp_path / "uses_header.cpp"
+    tu.write_text('#include "protocol_messages.h"\n'
+                  "uint8_t n;\nconst rt_msg_desc *t = arssmc_rx_table_host_to_board(&n);\n")
+    _run([*AVR_CXX, *inc, "-c", tu, "-o", tmp_path / "uses_header.o"])
+    sizes = _avr_size(objs)
+    core = {k: v for k, v in sizes.items() if k.replace(".o", ".cpp") in CORE_SOURCES}
+    assert len(core) == len(CORE_SOURCES)
+    assert all(d == 0 and b == 0 for _, d, b in core.values()), "the core keeps no static RAM"
+    core_text = sum(t for t, _, _ in core.values())
+    assert core_text < 4096
+    assert sizes["rt_hal_posix.o"] == (0, 0, 0)  # compiled out on AVR
+    print(f"\nAVR object sizes (text, data, bss): {sizes}; runtime core text {core_text} B")
+
+
+def _selftest_stream_header(path: Path, data: bytes, tel: dict) -> None:
+    def fl(v):
+        return f"{v!r}f"
+    rows = ",".join(str(b) for b in data)
+    path.write_text(
+        "/* test data for avr_selftest.cpp, written by tests/test_runtime_host.py */\n"
+        "#include <avr/pgmspace.h>\n"
+        f"static const uint8_t kStream[] PROGMEM = {{{rows}}};\n"
+        f"static const uint16_t kStreamLen = {len(data)}u;\n"
+        f"static const uint16_t kTelSeq = {tel['seq']}u;\n"
+        f"static const uint16_t kTelPoseSeq = {tel['pose_seq']}u;\n"
+        f"static const uint32_t kTelTick = {tel['tick']}UL;\n"
+        f"static const float kTelVolts[4] = {{{', '.join(fl(v) for v in tel['u_volts'])}}};\n"
+        f"static const uint8_t kTelDuty[4] = {{{', '.join(map(str, tel['duty']))}}};\n"
+        f"static const uint8_t kTelDirBits = {tel['dir_bits']}u;\n"
+        f"static const uint8_t kTelStatus = {tel['status']}u;\n"
+        f"static const uint32_t kTelStepCycles = {tel['step_cycles']}UL;\n"
+        f"static const uint16_t kTelOverruns = {tel['overruns']}u;\n")
+
+
+@pytest.mark.emulator
+def test_link_on_simavr_agrees_with_python(tmp_path):
+    """The runtime compiled by avr-gcc (32-bit double, 8-bit CPU) parses a fuzz stream
+    exactly like the Python model and frames TELEMETRY identically."""
+    _need("avr-g++", "avr-gcc", "simavr")
+    simavr_inc = Path("/usr/include/simavr")
+    if not (simavr_inc / "avr" / "avr_mcu_section.h").is_file():
+        pytest.skip("libsimavr-dev headers (avr/avr_mcu_section.h) not installed")
+    gen = tmp_path / "gen"
+    write_protocol_header(fz.PROTOCOL_TOML, gen)
+    st = fz.make_stream(random.Random(2024), 400)
+    tel = dict(seq=7, pose_seq=3, tick=123456, u_volts=[1.0, -0.0, -11.5, 0.1],
+               duty=[0, 17, 128, 255], dir_bits=0b1010, status=0x05, step_cycles=80000,
+               overruns=2)
+    tel["u_volts"] = [fz._f32(v) for v in tel["u_volts"]]
+    _selftest_stream_header(gen / "avr_selftest_stream.h", st.data, tel)
+    mcu = tmp_path / "mcu.o"
+    _run(["avr-gcc", "-mmcu=atmega2560", "-DF_CPU=16000000L", "-Os", "-Wall", "-Wextra", "-Werror",
+          f"-I{simavr_inc}", "-c", FIRMWARE / "tests" / "avr_selftest_mcu.c", "-o", mcu])
+    elf = tmp_path / "selftest.elf"
+    _run([*AVR_CXX, f"-I{FIRMWARE / 'include'}", f"-I{gen}", "-Wl,--gc-sections",
+          "-Wl,--undefined=_mmcu,--section-start=.mmcu=0x910000",
+          *[FIRMWARE / "src" / s for s in CORE_SOURCES], FIRMWARE / "tests" / "avr_selftest.cpp",
+          mcu, "-o", elf])
+    res = subprocess.run(["simavr", str(elf)], capture_output=True, text=True, timeout=120)
+    lines = [ln[2:] for ln in (res.stdout + res.stderr).splitlines() if ln.startswith("O:")]
+    assert lines and lines[-1].startswith("T "), res.stdout + res.stderr
+
+    def event(line):
+        parts = line.split()
+        if parts[0] == "A":  # A frame# type seq payload-hex
+            return ("A", int(parts[1]), int(parts[2]), int(parts[3]), parts[4])
+        return ("R", *map(int, parts[1:6]))  # R frame# reason type seq detail
+
+    avr_events = [event(ln) for ln in lines if ln[0] in "AR"]
+    py, _ = fz.run_python(st.data)
+    assert avr_events == [e[:5] if e[0] == "A" else e for e in py.events]
+    assert sum(e[0] == "A" for e in avr_events) > 100
+    c_line = next(ln for ln in lines if ln.startswith("C "))
+    counters = dict(kv.split("=") for kv in c_line.split()[1:])
+    assert {k: int(v) for k, v in counters.items()} == py.counters
+
+    s_line = next(ln for ln in lines if ln.startswith("S "))
+    fields = {k: tel[k] for k in ("pose_seq", "tick", "u_volts", "duty", "dir_bits", "status",
+                                  "step_cycles", "overruns")}
+    fields.update(crc_errors=py.counters["crc"], framing_errors=py.counters["framing"],
+                  rejected=py.counters["rejected"])
+    assert s_line.split()[1] == P.encode_frame("TELEMETRY", tel["seq"], fields).hex()
+    print("\nAVR link timing (Timer1 cycles at 16 MHz):", lines[-1])

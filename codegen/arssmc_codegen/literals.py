@@ -35,7 +35,7 @@ def c_float(x: float) -> str:
         text = np.format_float_scientific(v, unique=True, trim="0")
     if np.float32(float(text)) != v:  # pragma: no cover - numpy guarantees the round trip
         raise AssertionError(f"float literal {text} does not round-trip to {v!r}")
-    return text + "f"
+    return f"({text}f)" if text.startswith("-") else text + "f"
 
 
 def parse_c_float(text: str) -> float:
@@ -45,6 +45,8 @@ def parse_c_float(text: str) -> float:
         return math.inf
     if t == f"(-{INF_LITERAL})":
         return -math.inf
+    if t.startswith("(") and t.endswith(")"):
+        t = t[1:-1]
     if not t.endswith("f"):
         raise ValueError(f"not a float literal: {text!r}")
     return float(np.float32(float(t[:-1])))

@@ -12,7 +12,7 @@ controllers (:mod:`arssmc.controllers`, :mod:`arssmc.estimator`) and rounded onc
 reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
 
 Reference trajectory on the board (notes/paper.md, float32 hygiene): time is the integer tick
-count ``k`` (sample ``k`` at ``t = k h``), never a float clock.
+count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulate`), never a float clock.
 
 - Trajectory I (the figure eight, period 2 pi): with ``2 pi = K h + r`` (``K`` whole ticks,
   ``0 <= r < h``) and ``k = m K + j`` the phase is ``t mod 2 pi = j h - m r``; the board keeps
@@ -78,12 +78,14 @@ class Segment:
 
 @dataclass(frozen=True)
 class WheelPins:
-    wheel: int
+    wheel: int  # 0..3
+    number: int  # 1..4 (the paper's wheel numbers)
     pwm_pin: int
     dir_a: int
     dir_b: int  # HOLD_NONE if the driver has one direction pin
     timer: int
     channel: str
+    dir_text: str  # "22" or "22, 23" (for documentation)
 
 
 @dataclass(frozen=True)
@@ -201,12 +203,12 @@ def resolve_trajectory(spec: Spec, trajectory: str | Path | Trajectory | None) -
     return load_trajectory(name)
 
 
-def last_tick_at_or_before(t_s: float, period_s: float) -> int:
-    """Largest ``k >= 0`` with ``k * period_s <= t_s`` in float64 (the sim's ``t = k h``)."""
-    k = max(0, int(math.floor(t_s / period_s)))
-    while (k + 1) * period_s <= t_s:
+def last_tick_at_or_before(t_s: float, rate_hz: float) -> int:
+    """Largest ``k >= 0`` with ``k / rate_hz <= t_s`` in float64 (the sim's ``t_k = k / rate``)."""
+    k = max(0, int(math.floor(t_s * rate_hz)))
+    while (k + 1) / rate_hz <= t_s:
         k += 1
-    while k > 0 and k * period_s > t_s:
+    while k > 0 and k / rate_hz > t_s:
         k -= 1
     return k
 
@@ -233,35 +235,47 @@ def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
     )
 
 
-def _gain_section(kind: str, g, period_s: float) -> tuple[Define, ...]:
-    """Per-axis (x, y, phi) gain vectors, folded as in controllers.Arssmc/_Arsmc/Pid._setup."""
+AXES = (("X", "x"), ("Y", "y"), ("PHI", "phi"))
+
+
+def gain_vectors(kind: str, g, period_s: float) -> tuple[tuple[str, tuple[float, ...], str], ...]:
+    """``(NAME, (x, y, phi) in float64, doc)`` of the law's gains, folded as in
+    controllers.Arssmc/Arsmc/Pid._setup (``h2 = period_s / 2``)."""
     h2 = 0.5 * period_s
-    out = [_fv("CTL_KP", g.kp, "kp"), _fv("CTL_KI", g.ki, "ki"), _fv("CTL_KD", g.kd, "kd")]
+    out = [("KP", g.kp, "kp"), ("KI", g.ki, "ki"), ("KD", g.kd, "kd")]
     if kind == "arssmc":
         out += [
-            _fv("CTL_KAPPA", g.kappa, "kappa (sigma decay of eq. 22)"),
-            _fv("CTL_KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            _fv("CTL_KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
-            _fv("CTL_KAPPA_OVER_KD", [k / d for k, d in zip(g.kappa, g.kd)], "kappa / kd"),
-            _fv("CTL_H2_RHO", [h2 * x for x in g.rho], "(h/2) rho: Heun step of lambda"),
-            _fv("CTL_H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
-            _fv("CTL_INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
-            _fv("CTL_LAMBDA0", g.lambda0, "initial lambda"),
-            _fv("CTL_MU0", g.mu0, "initial mu"),
-            _fv("CTL_LAMBDA_MAX", g.lambda_max, "cap on lambda (CTL_INF: none)"),
-            _fv("CTL_MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+            ("KAPPA", g.kappa, "kappa (sigma decay of eq. 22)"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
+            ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
+            ("KAPPA_OVER_KD", [k / d for k, d in zip(g.kappa, g.kd)], "kappa / kd"),
+            ("H2_RHO", [h2 * x for x in g.rho], "(h/2) rho: Heun step of lambda"),
+            ("H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
+            ("INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
+            ("LAMBDA0", g.lambda0, "initial lambda"),
+            ("MU0", g.mu0, "initial mu"),
+            ("LAMBDA_MAX", g.lambda_max, "cap on lambda (CTL_INF: none)"),
+            ("MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
         ]
     elif kind == "arsmc":
         out += [
-            _fv("CTL_KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            _fv("CTL_KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
-            _fv("CTL_LAM", g.lam, "fixed linear switching gain"),
-            _fv("CTL_H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
-            _fv("CTL_INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
-            _fv("CTL_MU0", g.mu0, "initial mu"),
-            _fv("CTL_MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
+            ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
+            ("LAM", g.lam, "fixed linear switching gain"),
+            ("H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
+            ("INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
+            ("MU0", g.mu0, "initial mu"),
+            ("MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
         ]
-    return tuple(out)
+    return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
+
+
+def _gain_sections(kind: str, g, period_s: float, traj_name: str):
+    vecs = gain_vectors(kind, g, period_s)
+    return tuple(
+        (f"gains ({kind}, trajectory {traj_name}), axis {axis}",
+         tuple(_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs))
+        for i, (suffix, axis) in enumerate(AXES))
 
 
 def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]:
@@ -281,7 +295,7 @@ def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]
     )
 
 
-def _piecewise(traj: Trajectory, period_s: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
+def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
     segs = traj.segments()
     if not segs:
         raise SpecError("experiment.trajectory", f"trajectory {traj.name!r} has no segments")
@@ -290,9 +304,9 @@ def _piecewise(traj: Trajectory, period_s: float) -> tuple[tuple[Define, ...], t
                                                  f"got {len(segs)}")
     rows = []
     for i, (t0, t1, p0, slope) in enumerate(segs):
-        k_end = last_tick_at_or_before(t1, period_s)
-        k_anchor = int(round(t0 / period_s))
-        dt = k_anchor * period_s - t0
+        k_end = last_tick_at_or_before(t1, rate_hz)
+        k_anchor = int(round(t0 * rate_hz))
+        dt = k_anchor / rate_hz - t0
         p_anchor = tuple(p + s * dt for p, s in zip(p0, slope))
         rows.append(Segment(
             k_end=c_ulong(k_end), k_anchor=c_ulong(k_anchor), p_anchor=c_float_list(p_anchor),
@@ -361,7 +375,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         segments: tuple[Segment, ...] = ()
     elif traj.segments():
         traj_kind = "piecewise"
-        ref_defs, segments = _piecewise(traj, period_s)
+        ref_defs, segments = _piecewise(traj, rate)
     else:
         raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
                                                  f"the figure eight nor piecewise segments")
@@ -398,7 +412,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
             _fd("CTL_EST_B", est_b, "b = (1 - a) / h, 1/s"),
         )),
         ("drift model f and closed-form g+", _model_section(spec, period_s)),
-        (f"gains ({kind}, trajectory {traj.name}), per axis x, y, phi", _gain_section(kind, gains, period_s)),
+        *_gain_sections(kind, gains, period_s, traj.name),
         (f"reference trajectory {traj.name} ({traj_kind})", ref_defs),
         ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),
         ("control-step region ids for rt_hal_mark_begin/end (GPIOR0 on the AVR)", tuple(
@@ -407,9 +421,10 @@ def build_model(spec: Spec, controller_kind: str | None = None,
     )
 
     wheels = tuple(
-        WheelPins(wheel=w.wheel, pwm_pin=w.pwm_pin, dir_a=w.dir_pins[0],
+        WheelPins(wheel=w.wheel, number=w.wheel + 1, pwm_pin=w.pwm_pin, dir_a=w.dir_pins[0],
                   dir_b=w.dir_pins[1] if len(w.dir_pins) > 1 else HOLD_NONE,
-                  timer=w.timer, channel=w.channel)
+                  timer=w.timer, channel=w.channel,
+                  dir_text=", ".join(str(p) for p in w.dir_pins))
         for w in plan.wheels)
     timers = tuple(
         TimerSetup(timer=t.timer, prescaler=t.prescaler, cs_bits=f"0x{t.cs_bits:02x}u",

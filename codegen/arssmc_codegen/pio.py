@@ -59,6 +59,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -479,9 +480,11 @@ def _tail(log: str, lines: int = _LOG_TAIL_LINES) -> str:
 def _run_pio(
     args: Sequence[str], core: Path, timeout_s: float | None
 ) -> subprocess.CompletedProcess[str]:
+    """Run ``pio`` in its own process group; on timeout the whole group is killed
+    (SCons, the compilers, avrdude), then ``TimeoutExpired`` carries the output so far."""
     env = dict(os.environ)
     env.update(pio_environment(core))
-    return subprocess.run(
+    proc = subprocess.Popen(
         list(args),
         env=env,
         stdin=subprocess.DEVNULL,
@@ -489,9 +492,21 @@ def _run_pio(
         stderr=subprocess.STDOUT,
         text=True,
         errors="replace",
-        timeout=timeout_s,
-        check=False,
+        start_new_session=True,
     )
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired as exc:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise subprocess.TimeoutExpired(args, exc.timeout, output=out) from None
+    except BaseException:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
+    return subprocess.CompletedProcess(list(args), proc.returncode, out, None)
 
 
 def build_command(project_dir: Path | str, env_name: str = DEFAULT_ENV) -> list[str]:
@@ -590,7 +605,7 @@ def flash(
     env_name: str = DEFAULT_ENV,
     *,
     core_dir: Path | str | None = None,
-    timeout_s: float | None = 600.0,
+    timeout_s: float | None = 300.0,
 ) -> str:
     """Build (if needed) and upload with avrdude through the bootloader; returns the log.
 
@@ -609,7 +624,10 @@ def flash(
     try:
         proc = _run_pio(flash_command(project, port_name, env_name), core, timeout_s)
     except subprocess.TimeoutExpired as exc:
-        raise FlashError("upload to %s timed out after %s s" % (port_name, timeout_s)) from exc
+        log = exc.output or ""
+        raise FlashError(
+            "upload to %s timed out after %s s:\n%s" % (port_name, timeout_s, _tail(log)), log
+        ) from exc
     if proc.returncode != 0:
         raise FlashError(
             "upload to %s failed (exit %d):\n%s" % (port_name, proc.returncode, _tail(proc.stdout)),

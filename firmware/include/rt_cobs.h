@@ -42,12 +42,13 @@ enum {
 };
 
 typedef struct {
-    uint8_t buf[RT_FRAME_MAX_PAYLOAD]; /* decoded payload */
+    /* the state bytes come first: on AVR they stay within reach of ldd/std offsets */
     uint8_t len;                       /* bytes in buf */
     uint8_t remaining;                 /* data bytes left in the block; 0: next is a code */
     uint8_t zero_pending;              /* the block ends in an implied 0x00 (code < 0xFF) */
     uint8_t discard;                   /* dropping bytes up to the next delimiter */
     uint8_t fresh;                     /* the next non-zero byte starts a new frame */
+    uint8_t buf[RT_FRAME_MAX_PAYLOAD]; /* decoded payload */
 } rt_frame_decoder;
 
 /* Reset to "between frames". */

@@ -103,7 +103,6 @@ typedef struct {
 } rt_link_frame;
 
 typedef struct {
-    rt_frame_decoder dec;
     const rt_msg_desc *rx; /* receive table */
     uint8_t rx_count;
     uint8_t have_seq;      /* a seq-checked message was accepted since init/reset */
@@ -111,6 +110,7 @@ typedef struct {
     uint16_t tx_seq;       /* seq of the next frame sent */
     rt_link_counters counters;
     rt_link_reject last_reject;
+    rt_frame_decoder dec;  /* after the small fields (short AVR addressing) */
     uint8_t tx_buf[RT_LINK_TX_CAP];
 } rt_link;
 

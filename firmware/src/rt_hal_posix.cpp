@@ -25,7 +25,7 @@ struct posix_hal {
     const char *port;
     int fd_in;
     int fd_out;
-    int owns_fd;
+    int serial_ready; /* rt_hal_serial_begin succeeded */
     struct timespec t0;
     uint32_t mark_start[RT_HAL_POSIX_MARKS];
     uint8_t rx_buf[256];
@@ -132,7 +132,7 @@ void rt_hal_serial_begin(uint32_t baud)
     if (path == NULL || path[0] == '\0') {
         hal.fd_in = STDIN_FILENO;
         hal.fd_out = STDOUT_FILENO;
-        hal.owns_fd = 0;
+        hal.serial_ready = 1;
         return;
     }
     const int fd = open(path, O_RDWR | O_NOCTTY | O_NONBLOCK);
@@ -144,7 +144,7 @@ void rt_hal_serial_begin(uint32_t baud)
     set_raw(fd, baud);
     hal.fd_in = fd;
     hal.fd_out = fd;
-    hal.owns_fd = 1;
+    hal.serial_ready = 1;
 }
 
 int16_t rt_hal_serial_read(void)
@@ -152,7 +152,7 @@ int16_t rt_hal_serial_read(void)
     if (hal.rx_pos < hal.rx_len) {
         return hal.rx_buf[hal.rx_pos++];
     }
-    if (hal.fd_in < 0 || hal.rec.serial_eof) {
+    if (!hal.serial_ready || hal.rec.serial_eof) {
         return -1;
     }
     struct pollfd p;
@@ -179,7 +179,7 @@ int16_t rt_hal_serial_read(void)
 
 void rt_hal_serial_write(const uint8_t *data, uint8_t len)
 {
-    if (hal.fd_out < 0) {
+    if (!hal.serial_ready) {
         return;
     }
     uint8_t done = 0;

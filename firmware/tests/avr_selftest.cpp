@@ -13,7 +13,11 @@
  *     R <frame#> <reason> <type> <seq> <detail>
  *     C crc=<n> framing=<n> rejected=<n> accepted=<n>
  *     S <telemetry frame hex>
- *     T bytes=<n> push_cycles=<n> max_frame_cycles=<n> send_cycles=<n>
+ *     T bytes=<n> push_cycles=<n> max_frame_cycles=<n> send_cycles=<n> pose_frames=<n>
+ *       pose_cycles_mean=<n> pose_cycles_max=<n>
+ *   (frame cycles: the rt_link_push() calls for every byte of a frame, from the byte
+ *   after the previous 0x00 to the frame's event; an oversize frame is reported at the
+ *   byte that overflows. send_cycles: TELEMETRY pack + rt_link_send.)
  * Cycle counts come from Timer1 at clk/1 (exact on simavr). Ends with cli + sleep, which
  * simavr takes as "quit".
  */
@@ -78,8 +82,11 @@ int main(void)
 
     uint32_t frame_no = 0;
     uint32_t push_cycles = 0;
-    uint16_t frame_cycles = 0;
+    uint16_t frame_cycles = 0;    /* since the last 0x00: the current frame's bytes */
     uint16_t max_frame_cycles = 0;
+    uint32_t pose_cycles = 0;     /* summed over accepted POSE frames */
+    uint16_t pose_frames = 0;
+    uint16_t max_pose_cycles = 0;
     for (uint16_t i = 0; i < kStreamLen; ++i) {
         const uint8_t b = pgm_read_byte(&kStream[i]);
         rt_link_frame fr;
@@ -89,12 +96,24 @@ int main(void)
         push_cycles += dt;
         frame_cycles = (uint16_t)(frame_cycles + dt);
         if (st == RT_LINK_IDLE) {
+            if (b == 0) {
+                frame_cycles = 0; /* an empty frame or the end of a discarded one */
+            }
             continue;
         }
         if (frame_cycles > max_frame_cycles) {
             max_frame_cycles = frame_cycles;
         }
-        frame_cycles = 0;
+        if (st == RT_LINK_ACCEPTED && fr.type == ARSSMC_MSG_POSE) {
+            pose_cycles += frame_cycles;
+            ++pose_frames;
+            if (frame_cycles > max_pose_cycles) {
+                max_pose_cycles = frame_cycles;
+            }
+        }
+        if (b == 0) {
+            frame_cycles = 0; /* cycles are counted from the byte after a delimiter */
+        }
         if (st == RT_LINK_ACCEPTED) {
             out_s("A ");
             out_u(frame_no);
@@ -161,6 +180,12 @@ int main(void)
     out_u(max_frame_cycles);
     out_s(" send_cycles=");
     out_u(send_cycles);
+    out_s(" pose_frames=");
+    out_u(pose_frames);
+    out_s(" pose_cycles_mean=");
+    out_u(pose_frames ? pose_cycles / pose_frames : 0u);
+    out_s(" pose_cycles_max=");
+    out_u(max_pose_cycles);
     out_c('\r'); /* simavr flushes a console line on CR */
 
     sleep_enable();

@@ -20,6 +20,16 @@
  *       accepted for integers), packs them with the generated pack function, frames
  *       them with rt_link_send() and prints each frame as hex, one per line.
  *
+ *   link_driver crc
+ *       Checks rt_crc16_update() against a bitwise shift register for every (register,
+ *       byte) pair, then prints "crc=<hex> len=<n> exhaustive_mismatches=<n>" for the
+ *       CRC of stdin (at most 65535 bytes).
+ *
+ *   link_driver failsafe N
+ *       rt_failsafe with a timeout of N periods, driven by a script on stdin: a = arm
+ *       (START), d = disarm (STOP), f = feed (valid pose), t = tick; prints the state
+ *       digit (RT_FS_*) returned by every tick, then "missed=<n> state=<n>".
+ *
  *   link_driver loop [--port PATH]
  *       A miniature board loop on the POSIX HAL: serial from PATH (a pty) or stdin;
  *       every accepted POSE is answered with a TELEMETRY frame (pose_seq = its seq,
@@ -404,6 +414,55 @@ int run_loop(int argc, char **argv)
     return 0;
 }
 
+/* Reference: the plain MSB-first shift register, one bit at a time. */
+uint16_t crc_bitwise(uint16_t crc, uint8_t byte)
+{
+    crc = (uint16_t)(crc ^ ((uint16_t)byte << 8));
+    for (int i = 0; i < 8; ++i) {
+        crc = (uint16_t)((crc & 0x8000u) ? (uint16_t)(crc << 1) ^ 0x1021u : (uint16_t)(crc << 1));
+    }
+    return crc;
+}
+
+int run_crc(void)
+{
+    /* every (register, byte) pair against the bitwise reference */
+    unsigned long mismatches = 0;
+    for (uint32_t crc = 0; crc <= 0xFFFFu; ++crc) {
+        for (uint32_t b = 0; b <= 0xFFu; ++b) {
+            if (rt_crc16_update((uint16_t)crc, (uint8_t)b) != crc_bitwise((uint16_t)crc, (uint8_t)b)) {
+                ++mismatches;
+            }
+        }
+    }
+    static uint8_t data[1 << 16];
+    const size_t n = fread(data, 1, sizeof(data) - 1u, stdin);
+    printf("crc=%04x len=%lu exhaustive_mismatches=%lu\n", (unsigned)rt_crc16(data, (uint16_t)n),
+           (unsigned long)n, mismatches);
+    return mismatches == 0 ? 0 : 1;
+}
+
+int run_failsafe(unsigned long timeout_periods)
+{
+    /* script from stdin: a = START (arm), d = STOP (disarm), f = valid pose (feed),
+     * t = control period (tick, prints the state digit); other bytes are ignored */
+    rt_failsafe fs;
+    rt_failsafe_init(&fs, (uint16_t)timeout_periods);
+    int c;
+    while ((c = getchar()) != EOF) {
+        switch (c) {
+        case 'a': rt_failsafe_arm(&fs); break;
+        case 'd': rt_failsafe_disarm(&fs); break;
+        case 'f': rt_failsafe_feed(&fs); break;
+        case 't': putchar('0' + rt_failsafe_tick(&fs)); break;
+        default: break;
+        }
+    }
+    printf("\nmissed=%u state=%u\n", (unsigned)rt_failsafe_missed(&fs),
+           (unsigned)rt_failsafe_state(&fs));
+    return 0;
+}
+
 } /* namespace */
 
 int main(int argc, char **argv)
@@ -415,9 +474,16 @@ int main(int argc, char **argv)
     if (argc >= 2 && strcmp(argv[1], "tx") == 0) {
         return run_tx();
     }
+    if (argc >= 3 && strcmp(argv[1], "failsafe") == 0) {
+        return run_failsafe(strtoul(argv[2], 0, 10));
+    }
+    if (argc >= 2 && strcmp(argv[1], "crc") == 0) {
+        return run_crc();
+    }
     if (argc >= 2 && strcmp(argv[1], "loop") == 0) {
         return run_loop(argc, argv);
     }
-    fprintf(stderr, "usage: link_driver rx [host_to_board|board_to_host [--quiet]] | tx | loop [--port PATH]\n");
+    fprintf(stderr, "usage: link_driver rx [host_to_board|board_to_host [--quiet]] | tx | crc | "
+                    "failsafe N | loop [--port PATH]\n");
     return 2;
 }

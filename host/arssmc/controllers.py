@@ -181,9 +181,11 @@ class _Controller:
         return tuple(self._cast(float(v)) for v in values)
 
     def _inputs(self, meas, ref):
-        c = self._cast
         pose, vel, fex = meas
         pos, rvel, racc = ref
+        if not self.float32:  # float64: used as given (Python floats or numpy float64)
+            return pose, vel, fex, pos, rvel, racc
+        c = self._cast
         return ((c(pose[0]), c(pose[1]), c(pose[2])), (c(vel[0]), c(vel[1]), c(vel[2])), c(fex),
                 (c(pos[0]), c(pos[1]), c(pos[2])), (c(rvel[0]), c(rvel[1]), c(rvel[2])),
                 (c(racc[0]), c(racc[1]), c(racc[2])))
@@ -236,56 +238,51 @@ class Arssmc(_Controller):
         self._lmax = self._vec("lambda_max", g.lambda_max)
         self._mmax = self._vec("mu_max", g.mu_max)
 
+        self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
+                             self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
+
     def reset(self) -> None:
         zero = self._zero
-        self._z = [zero, zero, zero]
-        self._sig = [zero, zero, zero]
-        self._lam = list(self._lam0)
-        self._mu = list(self._mu0)
-        self._e1 = [zero, zero, zero]
-        self._sd1 = [zero, zero, zero]
+        # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
+        self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
         self._first = True
         self._sat = False
 
     def step(self, meas, ref) -> ControlOutput:
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
         h, h2, one = self._h, self._h2, self._one
-        kp, ki, kd, kap = self._kp, self._ki, self._kd, self._kap
-        z, sig, lam, mu, e1, sd1 = self._z, self._sig, self._lam, self._mu, self._e1, self._sd1
+        st = self._st
         first = self._first
         adapt = not (self._freeze and self._sat)
-        sdo = [None, None, None]
         w = [None, None, None]
-        for j in range(3):
+        for j, (kp, ki, kd, kap, kpd, kid, kapd, kl, km, idl, lmax, mmax) in enumerate(self._ax):
+            z, sig, lam, mu, e1, s1 = st[j]
             e = pos[j] - pose[j]
             ed = rvel[j] - vel[j]
             if not first:
-                a1 = e1[j]
-                s1 = sd1[j]
-                zj = z[j]
-                sj = sig[j]
-                z_p = zj + h * a1
-                sig_p = sj + h * s1
-                sd2 = kp[j] * e + ki[j] * z_p + kd[j] * ed - kap[j] * sig_p
-                z[j] = zj + h2 * (a1 + e)
+                z_p = z + h * e1
+                sig_p = sig + h * s1
+                sd2 = kp * e + ki * z_p + kd * ed - kap * sig_p
+                z = z + h2 * (e1 + e)
                 if adapt:
-                    lj = lam[j] + self._kl[j] * (sj * s1 + sig_p * sd2)
-                    mj = mu[j] + self._km[j] * (abs(s1) + abs(sd2))
-                    lam[j] = lj if lj < self._lmax[j] else self._lmax[j]
-                    mu[j] = mj if mj < self._mmax[j] else self._mmax[j]
-                sig[j] = sj + h2 * (s1 + sd2)
-            sd = kp[j] * e + ki[j] * z[j] + kd[j] * ed - kap[j] * sig[j]
-            r = sd * self._idl[j]
+                    lam = lam + kl * (sig * s1 + sig_p * sd2)
+                    mu = mu + km * (abs(s1) + abs(sd2))
+                    if lam > lmax:
+                        lam = lmax
+                    if mu > mmax:
+                        mu = mmax
+                sig = sig + h2 * (s1 + sd2)
+            sd = kp * e + ki * z + kd * ed - kap * sig
+            r = sd * idl
             sat = -one if r < -one else (one if r > one else r)
-            w[j] = (self._kpd[j] * ed + self._kid[j] * e + racc[j] - self._kapd[j] * sd
-                    + lam[j] * sig[j] + mu[j] * sat)
-            sdo[j] = sd
-            e1[j] = e
-            sd1[j] = sd
+            w[j] = kpd * ed + kid * e + racc[j] - kapd * sd + lam * sig + mu * sat
+            st[j] = (z, sig, lam, mu, e, sd)
         u = self._allocate(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
-        return ControlOutput(u, tuple(sig), tuple(lam), tuple(mu), tuple(sdo))
+        a, b, c = st
+        return ControlOutput(u, (a[1], b[1], c[1]), (a[2], b[2], c[2]), (a[3], b[3], c[3]),
+                             (a[5], b[5], c[5]))
 
 
 class Arsmc(_Controller):

@@ -18,17 +18,13 @@ control period with classical RK4 (``substeps`` equal steps), the voltages held 
 (zero-order hold) and clipped to ``+-supply.voltage_v`` when ``supply.saturate``. ``F_ex(t)``
 (angle ``psi``, lever ``h``) and ``xi(t)`` are evaluated at each RK4 stage time.
 
-The RK4 kernel :func:`_rk4_advance` is plain Python ``math`` code (scalar locals, no numpy).
-When numba is importable, :class:`Plant` runs the same source compiled with ``numba.njit``
-(about 7x faster; ``Plant(..., jit=False)`` or the environment variable ``ARSSMC_NO_NUMBA=1``
-selects the Python path). Both paths give the same numbers (tested).
+The RK4 kernel :func:`_rk4_advance` is plain Python ``math`` code (scalar locals, no numpy),
+the Newton-Euler equations written out per stage; ``benchmarks/bench_model.py`` measures it.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-import os
 
 from .scenario import Disturbances
 from .spec import Robot, Supply
@@ -70,9 +66,8 @@ def _rk4_advance(x, y, phi, xd, yd, phid, u1, u2, u3, u4, t0, h, n, p, terms, fe
     The Newton-Euler equations of :func:`_newton_euler` are written out once per RK4 stage
     (speed; ``tests/test_plant.py`` checks this kernel against a plain RK4 over
     :func:`_newton_euler`). ``terms`` are xi rows ``(axis, is_sine, amplitude, omega, start, end,
-    start_closed)`` (a list of tuples, or a 2-D float array for the compiled kernel); every
-    row's window is checked at each stage time (the caller may drop rows whose window does not
-    meet ``[t0, t0 + h]``, as :meth:`Plant.advance` does on the Python path).
+    start_closed)``; every row's window is checked at each stage time (the caller may drop rows
+    whose window does not meet ``[t0, t0 + h]``, as :meth:`Plant.advance` does).
     """
     M, I, a, b, alpha, beta, bx, by, bz, cpsi, spsi, lev = p
     L = a + b
@@ -241,23 +236,6 @@ def _rk4_advance(x, y, phi, xd, yd, phid, u1, u2, u3, u4, t0, h, n, p, terms, fe
     return x, y, phi, xd, yd, phid
 
 
-@functools.lru_cache(maxsize=1)
-def _compiled_kernel():
-    """:func:`_rk4_advance` compiled by numba (cached on disk), or None without numba."""
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return numba.njit(cache=True)(_rk4_advance)
-
-
-def use_jit(jit: bool | None = None) -> bool:
-    """Whether a Plant with ``jit`` runs the compiled kernel (None: unless ``ARSSMC_NO_NUMBA``)."""
-    if jit is None:
-        jit = not os.environ.get("ARSSMC_NO_NUMBA")
-    return bool(jit) and _compiled_kernel() is not None
-
-
 def plant_params(robot: Robot, psi_rad: float = 0.0, lever_m: float = 0.0) -> tuple:
     """The parameter tuple of the kernels: ``(M, I, a, b, alpha, beta, beta_x, beta_y, beta_z, cos psi, sin psi, h)``."""
     return (float(robot.mass_kg), float(robot.inertia_kgm2), float(robot.half_length_m),
@@ -269,28 +247,18 @@ def plant_params(robot: Robot, psi_rad: float = 0.0, lever_m: float = 0.0) -> tu
 class Plant:
     """The robot. ``state`` = ``(x, y, phi, xd, yd, phid)`` (world frame, m, rad, m/s, rad/s).
 
-    ``disturbances`` is a :class:`arssmc.scenario.Disturbances` (``None``: no F_ex, no xi);
-    ``jit``: run the numba-compiled kernel (None: when available, see :func:`use_jit`).
+    ``disturbances`` is a :class:`arssmc.scenario.Disturbances` (``None``: no F_ex, no xi).
     """
 
     def __init__(self, robot: Robot, supply: Supply, disturbances: Disturbances | None = None,
-                 initial_pose=(0.0, 0.0, 0.0), initial_velocity=(0.0, 0.0, 0.0),
-                 jit: bool | None = None):
+                 initial_pose=(0.0, 0.0, 0.0), initial_velocity=(0.0, 0.0, 0.0)):
         self.robot = robot
         self.supply = supply
         self.disturbances = disturbances if disturbances is not None else Disturbances.none()
         d = self.disturbances
         self._p = plant_params(robot, d.psi_rad, d.lever_m)
-        rows = d.term_rows()
-        self.jit = use_jit(jit)
-        if self.jit:
-            import numpy as np
-
-            self._kernel = _compiled_kernel()
-            self._terms = np.array(rows, dtype=np.float64).reshape(-1, 7)
-        else:
-            self._kernel = _rk4_advance
-            self._terms = [(int(r[0]), bool(r[1]), r[2], r[3], r[4], r[5], bool(r[6])) for r in rows]
+        self._terms = [(int(r[0]), bool(r[1]), r[2], r[3], r[4], r[5], bool(r[6]))
+                       for r in d.term_rows()]
         self._fex = (float(d.f_ex_n), float(d.f_ex_start_s), float(d.f_ex_end_s))
         self._vmax = float(supply.voltage_v)
         self._clip = bool(supply.saturate)
@@ -301,7 +269,7 @@ class Plant:
 
     def clip(self, u_v) -> tuple[float, float, float, float]:
         """The applied voltages: ``u_v`` clipped to ``+-supply.voltage_v`` if ``supply.saturate``."""
-        u1, u2, u3, u4 = (float(v) for v in u_v)
+        u1, u2, u3, u4 = float(u_v[0]), float(u_v[1]), float(u_v[2]), float(u_v[3])
         if self._clip:
             m = self._vmax
             u1 = -m if u1 < -m else (m if u1 > m else u1)
@@ -324,9 +292,9 @@ class Plant:
         x, y, phi, xd, yd, phid = self.state
         t0, h = float(t0), float(h)
         terms = self._terms
-        if not self.jit and terms:
+        if terms:  # only the xi terms whose window meets [t0, t0 + h]
             t1 = t0 + h
             terms = [r for r in terms if r[4] <= t1 and r[5] >= t0]
-        self.state = self._kernel(x, y, phi, xd, yd, phid, u1, u2, u3, u4, t0, h,
+        self.state = _rk4_advance(x, y, phi, xd, yd, phid, u1, u2, u3, u4, t0, h,
                                   int(substeps), self._p, terms, *self._fex)
         return (u1, u2, u3, u4)

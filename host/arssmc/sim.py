@@ -2,9 +2,8 @@
 
 ``simulate(spec, trajectory, kind=None, rate_hz=None, dtype=np.float64, duration_s=None)``
 returns a :class:`RunResult`. With ``h = 1 / rate_hz`` and ``N = round(duration_s / h)``, at
-each control sample ``k = 0 .. N`` (``t_k = k h``; ``t[-1] = duration_s``):
-
-Sample times are ``t_k = k / rate_hz`` (exact for whole-number rates).
+each control sample ``k = 0 .. N`` (``t_k = k / rate_hz``, so ``t[-1] = N h``, which is
+``duration_s`` when the duration is a whole number of periods):
 
 1. the true state (x, y, phi, xd, yd, phid) is checked (non-finite -> diverged);
 2. :class:`arssmc.sensor.PoseSensor` measures it (pose, plus the velocity with
@@ -45,6 +44,14 @@ from .spec import Spec
 from .trajectory import Trajectory, load_trajectory
 
 AXES = ("x", "y", "phi")
+_COLUMNS = (("t", 1), ("pose", 3), ("vel", 3), ("ref", 3), ("ref_vel", 3), ("u_cmd", 4), ("u", 4),
+            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3))
+_OFFSET = {}
+_WIDTH = 0
+for _name, _w in _COLUMNS:
+    _OFFSET[_name] = _WIDTH
+    _WIDTH += _w
+del _name, _w
 
 
 @dataclass(frozen=True)
@@ -128,8 +135,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     e_max = float(spec.experiment.divergence_error_m)
     u_max = float(spec.experiment.divergence_voltage_v)
 
-    rec = {k: array("d") for k in ("t", "pose", "vel", "ref", "ref_vel", "u_cmd", "u", "sigma",
-                                   "lam", "mu", "sigmadot")}
+    rec = array("d")  # one row of _COLUMNS per sample
     status = Status("ok")
     old = np.seterr(all="ignore") if ctl.float32 else None
     try:
@@ -139,9 +145,12 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         if old is not None:
             np.seterr(**old)
 
+    table = np.frombuffer(rec, dtype=np.float64).reshape(-1, _WIDTH)
+
     def arr(key: str, width: int) -> np.ndarray:
-        a = np.frombuffer(rec[key], dtype=np.float64).copy()
-        return a.reshape(-1, width) if width > 1 else a
+        i = _OFFSET[key]
+        a = np.ascontiguousarray(table[:, i:i + width])
+        return a if width > 1 else a[:, 0].copy()
 
     return RunResult(
         spec_name=spec.name, spec_sha256=spec.sha256, board="model", controller=kind,
@@ -154,9 +163,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
 
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
-    r_t, r_pose, r_vel, r_ref, r_rvel = rec["t"], rec["pose"], rec["vel"], rec["ref"], rec["ref_vel"]
-    r_ucmd, r_u, r_sig, r_lam, r_mu, r_sd = (rec["u_cmd"], rec["u"], rec["sigma"], rec["lam"],
-                                              rec["mu"], rec["sigmadot"])
+    record = rec.extend
     measure = sensor.measure
     estimate = estimator.update if estimator is not None else None
     reference = traj.reference
@@ -213,17 +220,9 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
                 reason = f"plant integration failed ({exc}) on [{_fmt(t)}, {_fmt(t + h)}] s"
         else:
             ua = clip((u1, u2, u3, u4))
-        r_t.append(t)
-        r_pose.extend((x, y, phi))
-        r_vel.extend((xd, yd, phid))
-        r_ref.extend(pos)
-        r_rvel.extend(ref[1])
-        r_ucmd.extend((u1, u2, u3, u4))
-        r_u.extend(ua)
-        r_sig.extend(sg)
-        r_lam.extend(lm)
-        r_mu.extend(mu)
-        r_sd.extend(sd)
+        rv = ref[1]
+        record((t, x, y, phi, xd, yd, phid, pos[0], pos[1], pos[2], rv[0], rv[1], rv[2],
+                u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd))
         if reason is not None:
             return Status("diverged", t, reason)
     return Status("ok")

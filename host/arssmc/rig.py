@@ -1,0 +1,339 @@
+"""The host-in-the-loop rig: the Python plant and pose sensor closed over a serial link with a board.
+
+``run_hil(spec, trajectory, board, ...)`` drives any :class:`arssmc.boards.base.Board`:
+
+1. opens the link and waits for the board's HELLO frame, checking that the board runs this
+   spec (sha256 prefix), this controller kind and this control rate;
+2. sends COMMAND START, then once per control period ``k`` (``t_k = k h``):
+   measures the plant through the spec's sensor model (noise, quantisation, latency) and
+   sends a POSE frame (seq = tick = k);
+3. lets one period of board time pass. A lockstep board (the emulator) runs it in
+   ``slices`` equal slices; after each, the PWM and direction registers give the voltages
+   (``u = V duty``, negative where the direction pin says reverse) that the plant then
+   integrates over that slice (RK4, ``plant_substeps / slices`` steps each). A real-time
+   board is waited for on the wall clock and the plant integrates the voltages of the
+   newest TELEMETRY frame;
+4. reads the board's frames: TELEMETRY (voltages, duties, status, step cycles, link
+   counters), DIAG (sigma, lambda, mu), HELLO (the MCU has reset: the run stops with
+   status "reset");
+5. writes one JSON line per period to ``log_path`` and flushes it, so a crash keeps every
+   period already measured.
+
+On the emulated board each TELEMETRY frame's duties are cross-checked against the register
+values seen in the last periods (``link.register_mismatches`` counts frames whose duties the
+registers never held), and its voltages against its duties.
+
+Fault injection (:class:`Faults`) serves the robustness tests: stop sending poses (link
+loss), garbage bursts and bit flips on the line, a reset of the MCU.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import __version__
+from .boards.base import Board, Readback
+from .errors import BoardError
+from .plant import Plant
+from .protocol import FrameEncoder, LinkReceiver, decode_flags
+from .scenario import Disturbances
+from .sensor import PoseSensor
+from .sim import RunResult, Status
+from .spec import Spec
+from .trajectory import Trajectory, load_trajectory
+
+LOG_SCHEMA = "arssmc.hil-log/1"
+KIND_IDS = {"arssmc": 1, "arsmc": 2, "pid": 3}
+BOOT_TIMEOUT_S = 2.0  # board time allowed until HELLO
+DIR_REVERSE_LEVEL = 1  # a direction pin HIGH means the wheel runs backwards (negative volts)
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults the rig injects (times are plant/board time in seconds)."""
+
+    stop_sending_at_s: float | None = None  # link loss: no POSE frames from then on
+    garbage_at_s: tuple[float, ...] = ()  # a burst of random bytes at each time
+    garbage_bytes: int = 64
+    bit_flip_every: int = 0  # flip one random bit in every n-th POSE frame (0 = never)
+    reset_at_s: float | None = None  # reset the MCU (emulated board)
+    seed: int = 1
+
+
+@dataclass
+class HilResult:
+    run: RunResult
+    hello: dict[str, Any]
+    link: dict[str, Any]
+    timing: dict[str, Any]
+    log_path: Path | None
+    readbacks: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)  # (t, volts) per slice
+
+
+def volts_from_readback(rb: Readback, supply_v: float) -> tuple[float, float, float, float]:
+    """Wheel voltages from the register view: ``V duty``, negative when reversed."""
+    out = []
+    for duty, level in zip(rb.duties, rb.dir_levels):
+        d = 0.0 if duty != duty else duty  # NaN (non-PWM mode) counts as off
+        out.append(-supply_v * d if level == DIR_REVERSE_LEVEL else supply_v * d)
+    return tuple(out)  # type: ignore[return-value]
+
+
+def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind: str | None = None,
+            log_path: str | Path | None = None, faults: Faults | None = None,
+            duration_s: float | None = None, slices: int = 4,
+            progress: Callable[[int, int], None] | None = None) -> HilResult:
+    """Close the loop of ``spec`` on ``board``; see the module docstring."""
+    traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
+    kind = kind or spec.controller.kind
+    faults = faults or Faults()
+    ctl = spec.controller
+    h = ctl.period_s
+    n_steps = int(round(float(duration_s or spec.experiment.duration_s or traj.duration_s) / h))
+    if ctl.plant_substeps % slices:
+        slices = math.gcd(ctl.plant_substeps, slices) or 1
+    inner = ctl.plant_substeps // slices
+    v_supply = spec.supply.voltage_v
+    dist = Disturbances(spec.experiment.disturbance, traj.name)
+    plant = Plant(spec.robot, spec.supply, dist, traj.initial_pose)
+    sensor = PoseSensor(spec.sensor, "pose_velocity")
+    rng = random.Random(faults.seed)
+    enc = FrameEncoder()
+    rx = LinkReceiver("board_to_host")
+    e_max = spec.experiment.divergence_error_m
+
+    log = _Log(log_path)
+    rec: dict[str, list] = {k: [] for k in ("t", "pose", "vel", "ref", "u_cmd", "u", "sigma", "lam", "mu")}
+    link: dict[str, Any] = {"register_mismatches": 0, "telemetry_frames": 0, "diag_frames": 0,
+                            "failsafe_periods": 0, "stale_periods": 0, "overruns": 0,
+                            "poses_sent": 0, "bit_flips_sent": 0, "garbage_bytes_sent": 0}
+    step_cycles: list[int] = []
+    readbacks: list[tuple[float, tuple[float, ...]]] = []
+    recent_duties: deque = deque(maxlen=4 * slices)
+    status = Status("ok")
+    transport = board.open()
+    try:
+        hello = _wait_hello(board, transport, rx, spec, kind)
+        log.write({"schema": LOG_SCHEMA, "arssmc": __version__, "spec": spec.name,
+                   "sha256": spec.sha256, "board": board.kind, "controller": kind,
+                   "trajectory": traj.name, "rate_hz": ctl.rate_hz, "hello": hello})
+        transport.write(enc.encode("COMMAND", {"op": 1}))
+        tel: dict[str, Any] | None = None
+        diag: dict[str, Any] | None = None
+        garbage = sorted(faults.garbage_at_s)
+        stop_at = faults.stop_sending_at_s
+        reset_at = faults.reset_at_s
+        for k in range(n_steps + 1):
+            t = k * h
+            st = plant.state
+            if not all(math.isfinite(v) for v in st):
+                status = Status("diverged", t, f"non-finite plant state at t = {t:.6g} s")
+                break
+            pose, vel = sensor.measure(t, st)
+            ref = traj.reference(t)
+            sending = stop_at is None or t < stop_at
+            if sending:
+                frame = enc.encode("POSE", {"tick": k, "x_m": pose[0], "y_m": pose[1],
+                                            "phi_rad": pose[2], "vx_mps": vel[0], "vy_mps": vel[1],
+                                            "wz_radps": vel[2], "f_ex_n": dist.f_ex(t)})
+                if faults.bit_flip_every and k % faults.bit_flip_every == faults.bit_flip_every - 1:
+                    frame = _flip_bit(frame, rng)
+                    link["bit_flips_sent"] += 1
+                transport.write(frame)
+                link["poses_sent"] += 1
+            while garbage and garbage[0] <= t:
+                garbage.pop(0)
+                transport.write(bytes(rng.randrange(256) for _ in range(faults.garbage_bytes)))
+                link["garbage_bytes_sent"] += faults.garbage_bytes
+            if reset_at is not None and t >= reset_at:
+                board.reset()
+                reset_at = None
+            u_applied = _advance_period(board, plant, t, h, slices, inner, v_supply, tel,
+                                        recent_duties, readbacks)
+            frames = rx.feed(transport.read_available())
+            reset_seen = False
+            for f in frames:
+                if f.name == "TELEMETRY":
+                    tel = f.fields
+                    link["telemetry_frames"] += 1
+                    step_cycles.append(int(tel["step_cycles"]))
+                    flags = decode_flags("status", int(tel["status"]))
+                    link["failsafe_periods"] += "FAILSAFE" in flags
+                    link["stale_periods"] += "STALE_INPUT" in flags
+                    if board.lockstep and tuple(tel["duty"]) not in recent_duties:
+                        link["register_mismatches"] += 1
+                elif f.name == "DIAG":
+                    diag = f.fields
+                    link["diag_frames"] += 1
+                elif f.name == "HELLO":
+                    reset_seen = True
+            e = [ref[0][j] - st[j] for j in range(3)]
+            u_cmd = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
+            _append(rec, t, st, ref[0], u_cmd, u_applied, diag)
+            log.write({"k": k, "t": round(t, 9), "pose": st[:3], "ref": ref[0], "meas": pose,
+                       "u": u_applied, "tel": _tel_summary(tel)})
+            if progress:
+                progress(k, n_steps)
+            if reset_seen:
+                status = Status("reset", t, f"the board sent HELLO at t = {t:.6g} s: the MCU reset")
+                break
+            worst = max(range(3), key=lambda j: abs(e[j]))
+            if abs(e[worst]) > e_max:
+                status = Status("diverged", t, f"|e_{('x', 'y', 'phi')[worst]}| = {abs(e[worst]):.3g} "
+                                f"beyond experiment.divergence_error_m = {e_max:g} at t = {t:.6g} s")
+                break
+        transport.write(enc.encode("COMMAND", {"op": 2}))
+        board.advance(h)
+        for f in rx.feed(transport.read_available()):
+            if f.name == "TELEMETRY":
+                tel = f.fields
+        timing = _timing(board, step_cycles)
+    finally:
+        board.close()
+        log.close_with({"end": status.state, "time_s": status.time_s, "reason": status.reason})
+    link.update(_board_counters(tel))
+    link["host_rx"] = dict(rx.counters.__dict__)
+    link["host_rx_lost"] = rx.lost
+    run = _result(spec, board.kind, kind, traj, n_steps * h, rec, status)
+    return HilResult(run=run, hello=hello, link=link, timing=timing,
+                     log_path=Path(log_path) if log_path else None, readbacks=readbacks)
+
+
+# ---------------------------------------------------------------------------- pieces
+def _wait_hello(board: Board, transport, rx: LinkReceiver, spec: Spec, kind: str) -> dict[str, Any]:
+    waited = 0.0
+    while waited < BOOT_TIMEOUT_S:
+        board.advance(0.01)
+        waited += 0.01
+        for f in rx.feed(transport.read_available()):
+            if f.name == "HELLO":
+                hello = dict(f.fields)
+                hello["spec_sha8"] = bytes(hello["spec_sha8"]).hex()
+                _check_hello(hello, spec, kind)
+                return hello
+    raise BoardError(f"{board.kind} board: no HELLO frame within {BOOT_TIMEOUT_S:g} s of board "
+                     f"time (host received {rx.counters.accepted} frames, "
+                     f"{rx.counters.crc_errors} CRC errors, {rx.counters.framing_errors} framing errors)")
+
+
+def _check_hello(hello: dict[str, Any], spec: Spec, kind: str) -> None:
+    want = spec.sha256[:16]
+    if hello["spec_sha8"] != want:
+        raise BoardError(f"the board runs spec sha256 {hello['spec_sha8']}..., expected {want}... "
+                         f"({spec.name}): regenerate and rebuild the firmware")
+    if hello["controller_kind"] != KIND_IDS[kind]:
+        raise BoardError(f"the board runs controller kind {hello['controller_kind']}, expected "
+                         f"{KIND_IDS[kind]} ({kind})")
+    if hello["rate_hz"] != round(spec.controller.rate_hz):
+        raise BoardError(f"the board runs at {hello['rate_hz']} Hz, the spec says "
+                         f"{spec.controller.rate_hz:g} Hz")
+
+
+def _advance_period(board, plant, t, h, slices, inner, v_supply, tel, recent_duties, readbacks):
+    """One control period of board time; returns the period-mean applied voltages."""
+    if not board.lockstep:
+        board.advance(h)
+        u = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
+        return plant.advance(u, t, h, inner * slices)
+    hs = h / slices
+    acc = [0.0, 0.0, 0.0, 0.0]
+    for s in range(slices):
+        rb = board.advance(hs)
+        recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
+        u = plant.advance(volts_from_readback(rb, v_supply), t + s * hs, hs, inner)
+        readbacks.append((t + (s + 1) * hs, u))
+        for i in range(4):
+            acc[i] += u[i] / slices
+    return tuple(acc)
+
+
+def _flip_bit(frame: bytes, rng: random.Random) -> bytes:
+    data = bytearray(frame)
+    i = rng.randrange(len(data) - 1)  # keep the delimiter
+    data[i] ^= 1 << rng.randrange(8)
+    return bytes(data)
+
+
+def _append(rec, t, st, ref, u_cmd, u, diag) -> None:
+    rec["t"].append(t)
+    rec["pose"].append(st[:3])
+    rec["vel"].append(st[3:])
+    rec["ref"].append(ref)
+    rec["u_cmd"].append(u_cmd)
+    rec["u"].append(u)
+    zero = (0.0, 0.0, 0.0)
+    rec["sigma"].append(tuple(diag["sigma"]) if diag else zero)
+    rec["lam"].append(tuple(diag["lam"]) if diag else zero)
+    rec["mu"].append(tuple(diag["mu"]) if diag else zero)
+
+
+def _tel_summary(tel: dict[str, Any] | None) -> dict[str, Any] | None:
+    if tel is None:
+        return None
+    return {"tick": tel["tick"], "seq": tel["pose_seq"], "u": tel["u_volts"], "duty": tel["duty"],
+            "dir": tel["dir_bits"], "status": tel["status"], "cycles": tel["step_cycles"]}
+
+
+def _board_counters(tel: dict[str, Any] | None) -> dict[str, Any]:
+    if tel is None:
+        return {"board": None}
+    return {"board": {k: int(tel[k]) for k in ("crc_errors", "framing_errors", "rejected", "overruns")}}
+
+
+def _timing(board: Board, step_cycles: list[int]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if step_cycles:
+        arr = np.asarray(step_cycles)
+        out["firmware_step_cycles"] = {"max": int(arr.max()), "mean": float(arr.mean()),
+                                       "count": int(arr.size)}
+    regions = getattr(board, "region_stats", None)
+    if callable(regions):
+        out["regions"] = regions()
+    return out
+
+
+def _result(spec, board_kind, kind, traj, duration, rec, status) -> RunResult:
+    def arr(key, width):
+        a = np.asarray(rec[key], dtype=np.float64)
+        return a.reshape(-1, width) if a.size else np.zeros((0, width))
+
+    return RunResult(spec_name=spec.name, spec_sha256=spec.sha256, board=board_kind, controller=kind,
+                     trajectory=traj.name, rate_hz=float(spec.controller.rate_hz), duration_s=duration,
+                     t=np.asarray(rec["t"], dtype=np.float64), pose=arr("pose", 3), vel=arr("vel", 3),
+                     ref=arr("ref", 3), u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3),
+                     lam=arr("lam", 3), mu=arr("mu", 3), sigmadot=np.zeros((len(rec["t"]), 3)),
+                     status=status, dtype="float32")
+
+
+class _Log:
+    """JSON lines, flushed after every line (a crash keeps what was measured)."""
+
+    def __init__(self, path: str | Path | None):
+        self._f = open(path, "w", encoding="utf-8") if path else None
+
+    def write(self, doc: dict[str, Any]) -> None:
+        if self._f is not None:
+            self._f.write(json.dumps(doc, separators=(",", ":"), default=_jsonable) + "\n")
+            self._f.flush()
+
+    def close_with(self, doc: dict[str, Any]) -> None:
+        if self._f is not None:
+            self.write(doc)
+            self._f.close()
+            self._f = None
+
+
+def _jsonable(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, (bytes, bytearray)):
+        return v.hex()
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")

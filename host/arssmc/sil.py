@@ -1,0 +1,195 @@
+"""Software in the loop: the generated control core, built for this computer, driven from Python.
+
+``SilController(project_dir)`` compiles ``src/control_core.cpp`` of a generated project (it
+includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``: pure
+C++, no Arduino, no runtime) into a shared library and calls its C ABI through ctypes. It has
+the interface of the Python reference controllers (:mod:`arssmc.controllers`)::
+
+    ctl = SilController("build/paper")
+    ctl.reset()
+    out = ctl.step((pose3, vel3, f_ex_n), ref)   # -> ControlOutput(u_v, sigma, lam, mu, sigmadot)
+
+``ref`` is ignored: the core evaluates the reference trajectory compiled into it from its own
+tick count (sample ``k`` after a reset is ``t = k / rate``), which is part of what SIL checks.
+:attr:`SilController.last` holds the whole ``ctl_out`` of the last step (the reference and
+velocity the core used, the applied voltages, duties, direction bits and flags).
+
+Build: ``g++ -O2 -shared -fPIC -Wall -Wextra -Werror -ffp-contract=off`` (no FMA contraction:
+every float operation rounds as on the AVR) into ``build_dir`` if given, else a cache directory
+(``$ARSSMC_SIL_CACHE``, default ``~/.cache/arssmc/sil``) keyed by the sha256 of the sources,
+the flags and the compiler's version, so an unchanged core is compiled once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from .controllers import ControlOutput
+
+ABI_VERSION = 1
+CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
+                "src/reference.h")
+CXXFLAGS = ("-std=c++11", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror",
+            "-ffp-contract=off")
+LIB_NAME = "libarssmc_control_core.so"
+
+FLAG_SATURATED = 0x01
+FLAG_ADAPT_FROZEN = 0x02
+FLAG_NONFINITE = 0x04
+
+
+class SilBuildError(RuntimeError):
+    """The control core did not compile (the message carries the compiler's output)."""
+
+
+class CtlMeas(ctypes.Structure):
+    """Mirror of ``ctl_meas`` (control_core.h)."""
+
+    _fields_ = [("pose", ctypes.c_float * 3), ("vel", ctypes.c_float * 3), ("f_ex_n", ctypes.c_float)]
+
+
+class CtlOut(ctypes.Structure):
+    """Mirror of ``ctl_out`` (control_core.h, CTL_ABI_VERSION 1)."""
+
+    _fields_ = [
+        ("u_v", ctypes.c_float * 4),
+        ("u_applied_v", ctypes.c_float * 4),
+        ("sigma", ctypes.c_float * 3),
+        ("lam", ctypes.c_float * 3),
+        ("mu", ctypes.c_float * 3),
+        ("sigmadot", ctypes.c_float * 3),
+        ("ref_pos", ctypes.c_float * 3),
+        ("ref_vel", ctypes.c_float * 3),
+        ("ref_acc", ctypes.c_float * 3),
+        ("vel", ctypes.c_float * 3),
+        ("tick", ctypes.c_uint32),
+        ("duty", ctypes.c_uint8 * 4),
+        ("dir_bits", ctypes.c_uint8),
+        ("flags", ctypes.c_uint8),
+        ("pad_", ctypes.c_uint8 * 2),
+    ]
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("ARSSMC_SIL_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "arssmc" / "sil"
+
+
+def _compiler() -> str:
+    cxx = os.environ.get("CXX") or "g++"
+    if shutil.which(cxx) is None:
+        raise SilBuildError(f"no C++ compiler: {cxx!r} is not on PATH (set CXX or install g++)")
+    return cxx
+
+
+def _compiler_version(cxx: str) -> str:
+    try:
+        return subprocess.run([cxx, "--version"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:  # pragma: no cover - checked by which()
+        raise SilBuildError(f"{cxx} --version failed: {exc}") from exc
+
+
+def source_key(project_dir: str | Path, cxx: str | None = None) -> str:
+    """sha256 over the core's sources, the flags and the compiler version."""
+    project = Path(project_dir)
+    cxx = cxx or _compiler()
+    h = hashlib.sha256()
+    for rel in CORE_SOURCES:
+        path = project / rel
+        if not path.is_file():
+            raise SilBuildError(f"{path} is missing: is {project} a generated project?")
+        h.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    h.update(" ".join(CXXFLAGS).encode() + b"\0" + _compiler_version(cxx).encode())
+    return h.hexdigest()
+
+
+def build_core_library(project_dir: str | Path, build_dir: str | Path | None = None) -> Path:
+    """Compile the project's control core into a shared library; returns its path."""
+    project = Path(project_dir).resolve()
+    cxx = _compiler()
+    key = source_key(project, cxx)
+    out_dir = Path(build_dir) if build_dir is not None else default_cache_dir() / key[:24]
+    lib = out_dir / LIB_NAME
+    stamp = out_dir / (LIB_NAME + ".key")
+    if lib.is_file() and stamp.is_file() and stamp.read_text() == key:
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=LIB_NAME + ".", suffix=".tmp", dir=out_dir)
+    os.close(fd)
+    cmd = [cxx, *CXXFLAGS, "-I", str(project / "src"), str(project / "src" / "control_core.cpp"),
+           "-o", tmp, "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        Path(tmp).unlink(missing_ok=True)
+        raise SilBuildError(f"compiling the control core of {project} failed:\n$ {' '.join(cmd)}\n"
+                            f"{proc.stdout}{proc.stderr}")
+    os.replace(tmp, lib)
+    stamp.write_text(key)
+    return lib
+
+
+class SilController:
+    """The generated control core behind the reference controllers' ``reset``/``step``."""
+
+    def __init__(self, project_dir: str | Path, build_dir: str | Path | None = None):
+        self.project_dir = Path(project_dir)
+        manifest = self.project_dir / "arssmc_project.json"
+        self.manifest = json.loads(manifest.read_text())["firmware"] if manifest.is_file() else {}
+        self.kind = self.manifest.get("controller")
+        self.rate_hz = self.manifest.get("rate_hz")
+        self.library_path = build_core_library(self.project_dir, build_dir)
+        lib = ctypes.CDLL(str(self.library_path))
+        for name, res in (("ctl_state_size", ctypes.c_uint16), ("ctl_out_size", ctypes.c_uint16),
+                          ("ctl_meas_size", ctypes.c_uint16), ("ctl_abi_version", ctypes.c_uint16),
+                          ("ctl_controller_kind", ctypes.c_uint8)):
+            getattr(lib, name).restype = res
+            getattr(lib, name).argtypes = []
+        if lib.ctl_abi_version() != ABI_VERSION:
+            raise SilBuildError(f"control core ABI {lib.ctl_abi_version()} != {ABI_VERSION} of arssmc.sil")
+        if lib.ctl_out_size() != ctypes.sizeof(CtlOut) or lib.ctl_meas_size() != ctypes.sizeof(CtlMeas):
+            raise SilBuildError(f"struct layout mismatch: ctl_out {lib.ctl_out_size()} vs "
+                                f"{ctypes.sizeof(CtlOut)}, ctl_meas {lib.ctl_meas_size()} vs "
+                                f"{ctypes.sizeof(CtlMeas)}")
+        lib.ctl_reset.argtypes = [ctypes.c_void_p]
+        lib.ctl_reset.restype = None
+        lib.ctl_step.argtypes = [ctypes.c_void_p, ctypes.POINTER(CtlMeas), ctypes.POINTER(CtlOut)]
+        lib.ctl_step.restype = None
+        self._lib = lib
+        self._state = ctypes.create_string_buffer(lib.ctl_state_size())
+        self._meas = CtlMeas()
+        self.last = CtlOut()
+        self.state_size = lib.ctl_state_size()
+        self.controller_kind_id = lib.ctl_controller_kind()
+        self.reset()
+
+    def reset(self) -> None:
+        self._lib.ctl_reset(self._state)
+
+    def step(self, meas, ref=None) -> ControlOutput:
+        """One control sample; ``meas = (pose3, vel3 | None, f_ex_n)``, ``ref`` ignored."""
+        pose, vel, fex = meas
+        m = self._meas
+        m.pose[0], m.pose[1], m.pose[2] = pose[0], pose[1], pose[2]
+        if vel is None:
+            m.vel[0] = m.vel[1] = m.vel[2] = 0.0
+        else:
+            m.vel[0], m.vel[1], m.vel[2] = vel[0], vel[1], vel[2]
+        m.f_ex_n = fex
+        self._lib.ctl_step(self._state, ctypes.byref(m), ctypes.byref(self.last))
+        o = self.last
+        return ControlOutput(tuple(o.u_v), tuple(o.sigma), tuple(o.lam), tuple(o.mu), tuple(o.sigmadot))
+
+    def reference(self) -> tuple[tuple, tuple, tuple]:
+        """The reference (pos, vel, acc) the core used at the last step."""
+        o = self.last
+        return tuple(o.ref_pos), tuple(o.ref_vel), tuple(o.ref_acc)

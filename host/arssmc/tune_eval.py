@@ -1,0 +1,415 @@
+"""Fast closed-loop evaluation for the tuner: the whole run in one numba-compiled loop.
+
+:func:`closed_loop` runs what :func:`arssmc.sim.simulate` runs for an ARSSMC controller in
+float32 (sensor -> estimator -> controller -> clip -> plant, the same order, the same
+divergence rules), without any per-step Python: the plant step is the RK4 kernel of :mod:`arssmc.plant`
+(``plant._rk4_advance``, plain ``math`` code) compiled here by ``numba.njit``, the controller is the arithmetic of
+:class:`arssmc.controllers.Arssmc` written out in numba float32 (every constant folded in
+float64 and rounded once, the same evaluation order, no fast-math so no re-association and
+no FMA contraction), the estimator that of :class:`arssmc.estimator.VelocityEstimator`.
+The run is measured on the fly as :func:`arssmc.metrics.compute_metrics` would measure it
+(IAE, control energy and total variation of the applied voltage, share of saturated samples,
+largest mu reached), so nothing is recorded.
+
+What is precomputed in Python, once per scenario (:func:`prepare`): the reference at every
+sample (``trajectory.reference(t_k)``), ``F_ex(t_k)``, the sensor noise (the stream of
+:class:`arssmc.sensor.PoseSensor`: ``default_rng(seed)`` normals in blocks, times the
+deviations), the plant parameter tuple and the xi rows.
+
+Two tuner-specific rules, both on the fly (``limits``, ``bound``):
+
+- the sampled-data condition: the run becomes *infeasible* at the first sample where some
+  ``mu_j`` exceeds ``limits[j]`` (the tuner passes ``2 delta_j / (kd_j h) / margin``);
+- pruning: the run stops as soon as its weighted partial cost (which only grows) reaches
+  ``bound`` -- its final cost could not be below it.
+
+Agreement with the Python reference is to float32 rounding of ``sin``/``cos`` only (numba
+calls the C library's ``sinf``/``cosf``; numpy's float32 ``sin`` is its own SIMD code and
+differs in the last bit for about one argument in ten); ``tests/test_tune.py`` compares the
+two over whole runs.
+
+Result vector (:data:`RESULT_FIELDS`): ``status`` (:data:`OK`, :data:`DIVERGED`,
+:data:`CONDITION`, :data:`PRUNED`), ``t_bad`` (time of divergence / of the violation / of
+the prune, else nan), ``iae`` (3), ``energy`` (4), ``tv`` (4), ``sat_fraction``, ``mu_peak`` (3),
+``cost`` (the weighted cost; partial for a stopped run), ``samples`` (integral samples).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import model_constants
+from .plant import _rk4_advance, plant_params
+from .scenario import Disturbances
+from .spec import ArssmcGains, Robot, Spec
+from .trajectory import Trajectory
+
+OK, DIVERGED, CONDITION, PRUNED = 0, 1, 2, 3
+STATUS_NAMES = {OK: "ok", DIVERGED: "diverged", CONDITION: "sampled-data condition violated",
+                PRUNED: "pruned"}
+
+RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "energy_2",
+                 "energy_3", "energy_4", "tv_1", "tv_2", "tv_3", "tv_4", "sat_fraction",
+                 "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
+N_RESULT = len(RESULT_FIELDS)
+
+# rows of the folded ARSSMC gain table (float32, shape (14, 3)), as controllers.Arssmc._setup
+GAIN_ROWS = ("kp", "ki", "kd", "kappa", "kp_over_kd", "ki_over_kd", "kappa_over_kd", "h2_rho",
+             "h2_gamma", "inv_delta", "lambda0", "mu0", "lambda_max", "mu_max")
+# entries of the float32 constant vector
+CONST_NAMES = ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr", "h", "h2", "vmax",
+               "est_a", "est_b")
+
+
+def fold_gains(g: ArssmcGains, period_s: float) -> np.ndarray:
+    """The (14, 3) float32 table of :data:`GAIN_ROWS`: each entry computed in float64, rounded once."""
+    h2 = 0.5 * period_s
+    rows = [g.kp, g.ki, g.kd, g.kappa,
+            [p / d for p, d in zip(g.kp, g.kd)],
+            [i / d for i, d in zip(g.ki, g.kd)],
+            [k / d for k, d in zip(g.kappa, g.kd)],
+            [h2 * r for r in g.rho],
+            [h2 * y for y in g.gamma],
+            [1.0 / d for d in g.delta],
+            g.lambda0, g.mu0, g.lambda_max, g.mu_max]
+    return np.array(rows, dtype=np.float64).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Everything of one scenario that does not depend on the gains (see :func:`prepare`)."""
+
+    consts: np.ndarray  # (13,) float32, CONST_NAMES
+    iflags: np.ndarray  # (6,) int64: freeze, estimator, latency, n_steps, n_sub, clip
+    scal: np.ndarray  # (8,) float64: rate, e_max, u_max, v_supply, fex_n, fex_t0, fex_t1, duration
+    quant: np.ndarray  # (3,) float64
+    ref: np.ndarray  # (N + 1, 9) float64: pos, vel, acc at t_k
+    fex: np.ndarray  # (N + 1,) float64
+    noise: np.ndarray  # (N + 1, 3) float64 (already times the deviations)
+    x0: np.ndarray  # (6,) float64
+    p: tuple  # plant parameter tuple (plant_params)
+    terms: np.ndarray  # (k, 7) float64 xi rows
+    period_s: float
+    duration_s: float
+
+
+def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot | None = None,
+            disturbance_kind: str | None = None) -> Prepared:
+    """Precompute one scenario of ``spec`` (at its control rate) on ``traj``.
+
+    ``plant_robot``: the robot the *plant* simulates (Monte-Carlo parameter errors); the
+    controller always uses ``spec.robot``. ``disturbance_kind``: ``"none"`` drops F_ex and xi
+    (None: the spec's disturbance).
+    """
+    ctl = spec.controller
+    if ctl.kind != "arssmc":
+        raise ValueError(f"the compiled evaluator runs ARSSMC only, got controller {ctl.kind!r}")
+    import dataclasses
+
+    d = spec.experiment.disturbance
+    if disturbance_kind == "none":
+        d = dataclasses.replace(d, kind="none")
+    dist = Disturbances(d, traj.name)
+    h = ctl.period_s
+    rate = float(ctl.rate_hz)
+    n_steps = int(round(duration_s / h))
+    mc = model_constants(spec.robot, dist.psi_rad, dist.lever_m)
+    est_a = math.exp(-2.0 * math.pi * ctl.estimator_cutoff_hz * h)
+    est_b = (1.0 - est_a) / h
+    consts = np.array([mc[k] for k in CONST_NAMES[:8]] + [h, 0.5 * h, float(spec.supply.voltage_v),
+                                                          est_a, est_b], dtype=np.float64)
+    consts = consts.astype(np.float32)
+    ref = np.empty((n_steps + 1, 9))
+    fex = np.empty(n_steps + 1)
+    for k in range(n_steps + 1):
+        t = k / rate
+        pos, vel, acc = traj.reference(t)
+        ref[k, 0:3] = pos
+        ref[k, 3:6] = vel
+        ref[k, 6:9] = acc
+        fex[k] = dist.f_ex(t)
+    s = spec.sensor
+    sd = np.array([s.position_noise_m, s.position_noise_m, s.angle_noise_rad], dtype=np.float64)
+    if np.any(sd > 0):
+        blocks = -(-(n_steps + 1) // 1024)
+        z = np.random.default_rng(s.seed).standard_normal((blocks * 1024, 3))[: n_steps + 1]
+        noise = z * sd  # PoseSensor: n[i] * sd[i]
+    else:
+        noise = np.zeros((n_steps + 1, 3))
+    robot = plant_robot if plant_robot is not None else spec.robot
+    x0 = np.array([*traj.initial_pose, 0.0, 0.0, 0.0], dtype=np.float64)
+    terms = np.array(dist.term_rows(), dtype=np.float64).reshape(-1, 7)
+    iflags = np.array([ctl.anti_windup == "freeze", ctl.feedback == "pose", s.latency_periods,
+                       n_steps, ctl.plant_substeps, spec.supply.saturate], dtype=np.int64)
+    scal = np.array([rate, spec.experiment.divergence_error_m, spec.experiment.divergence_voltage_v,
+                     spec.supply.voltage_v, dist.f_ex_n, dist.f_ex_start_s, dist.f_ex_end_s,
+                     duration_s], dtype=np.float64)
+    quant = np.array([s.position_quantum_m, s.position_quantum_m, s.angle_quantum_rad])
+    return Prepared(consts, iflags, scal, quant, ref, fex, noise, x0,
+                    plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s))
+
+
+def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
+        weights=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0), bound: float = math.inf) -> np.ndarray:
+    """One closed-loop run; returns the :data:`RESULT_FIELDS` vector (see the module docstring).
+
+    ``weights = (w_iae_x, w_iae_y, w_iae_phi, w_energy, w_tv, w_saturation)`` define the cost
+    ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
+    """
+    out = np.empty(N_RESULT)
+    closed_loop(fold_gains(gains, prep.period_s), prep.consts, prep.iflags, prep.scal, prep.quant,
+                prep.ref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
+                np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
+                float(bound), out)
+    return out
+
+
+def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms, limits, weights,
+                 bound, out):
+    """The compiled loop (see the module docstring); writes the result vector into ``out``."""
+    kernel = _KERNEL
+    f32 = np.float32
+    one = f32(1.0)
+    zero = f32(0.0)
+    kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = (consts[0], consts[1], consts[2], consts[3],
+                                             consts[4], consts[5], consts[6], consts[7])
+    h32, h2, vmax32, est_a, est_b = consts[8], consts[9], consts[10], consts[11], consts[12]
+    freeze = iflags[0] != 0
+    use_est = iflags[1] != 0
+    lat = iflags[2]
+    n_steps = iflags[3]
+    n_sub = iflags[4]
+    clip = iflags[5] != 0
+    rate = scal[0]
+    e_max = scal[1]
+    u_max = scal[2]
+    vsup = scal[3]
+    fex_n, fex_t0, fex_t1 = scal[4], scal[5], scal[6]
+    h = 1.0 / rate
+    # controller states (float32)
+    z = np.zeros(3, dtype=np.float32)
+    sig = np.zeros(3, dtype=np.float32)
+    lam = np.empty(3, dtype=np.float32)
+    mu = np.empty(3, dtype=np.float32)
+    e1 = np.zeros(3, dtype=np.float32)
+    sd1 = np.zeros(3, dtype=np.float32)
+    w = np.zeros(3, dtype=np.float32)
+    for j in range(3):
+        lam[j] = cg[10, j]
+        mu[j] = cg[11, j]
+    est_p = np.zeros(3, dtype=np.float32)
+    est_v = np.zeros(3, dtype=np.float32)
+    hist = np.empty((lat + 1, 6))  # latency ring: measured pose, true velocity
+    first = True
+    sat_prev = False
+    x, y, phi, xd, yd, phid = x0[0], x0[1], x0[2], x0[3], x0[4], x0[5]
+    iae = np.zeros(3)
+    energy = np.zeros(4)
+    tv = np.zeros(4)
+    mu_peak = np.full(3, -np.inf)
+    u_prev = np.zeros(4)
+    sat_count = 0
+    status = 0
+    t_bad = np.nan
+    covered = 0
+    n_int = 0
+    n_all = n_steps + 1
+    cost = 0.0
+    for k in range(n_steps + 1):
+        t = k / rate
+        s = x + y + phi + xd + yd + phid
+        if s - s != 0.0:  # non-finite plant state: not recorded
+            status = 1
+            t_bad = t
+            break
+        # --- sensor: noise, quantisation, latency
+        mx = x + noise[k, 0]
+        my = y + noise[k, 1]
+        mp = phi + noise[k, 2]
+        if quant[0] > 0.0:
+            mx = quant[0] * math.floor(mx / quant[0] + 0.5)
+        if quant[1] > 0.0:
+            my = quant[1] * math.floor(my / quant[1] + 0.5)
+        if quant[2] > 0.0:
+            mp = quant[2] * math.floor(mp / quant[2] + 0.5)
+        slot = k % (lat + 1)
+        hist[slot, 0] = mx
+        hist[slot, 1] = my
+        hist[slot, 2] = mp
+        hist[slot, 3] = xd
+        hist[slot, 4] = yd
+        hist[slot, 5] = phid
+        src = (k - lat) % (lat + 1) if k >= lat else 0
+        p0 = f32(hist[src, 0])
+        p1 = f32(hist[src, 1])
+        p2 = f32(hist[src, 2])
+        if use_est:
+            if k == 0:
+                est_p[0] = p0
+                est_p[1] = p1
+                est_p[2] = p2
+            else:
+                est_v[0] = est_a * est_v[0] + est_b * (p0 - est_p[0])
+                est_v[1] = est_a * est_v[1] + est_b * (p1 - est_p[1])
+                est_v[2] = est_a * est_v[2] + est_b * (p2 - est_p[2])
+                est_p[0] = p0
+                est_p[1] = p1
+                est_p[2] = p2
+            v0, v1, v2 = est_v[0], est_v[1], est_v[2]
+        else:
+            v0 = f32(hist[src, 3])
+            v1 = f32(hist[src, 4])
+            v2 = f32(hist[src, 5])
+        fex = f32(fexs[k])
+        # --- ARSSMC in float32 (controllers.Arssmc.step)
+        adapt = not (freeze and sat_prev)
+        for j in range(3):
+            if j == 0:
+                pj, vj = p0, v0
+            elif j == 1:
+                pj, vj = p1, v1
+            else:
+                pj, vj = p2, v2
+            e = f32(ref[k, j]) - pj
+            ed = f32(ref[k, 3 + j]) - vj
+            kp = cg[0, j]
+            ki = cg[1, j]
+            kd = cg[2, j]
+            kap = cg[3, j]
+            if not first:
+                a1 = e1[j]
+                s1 = sd1[j]
+                zj = z[j]
+                sj = sig[j]
+                z_p = zj + h32 * a1
+                sig_p = sj + h32 * s1
+                sd2 = kp * e + ki * z_p + kd * ed - kap * sig_p
+                z[j] = zj + h2 * (a1 + e)
+                if adapt:
+                    lj = lam[j] + cg[7, j] * (sj * s1 + sig_p * sd2)
+                    mj = mu[j] + cg[8, j] * (abs(s1) + abs(sd2))
+                    lam[j] = lj if lj < cg[12, j] else cg[12, j]
+                    mu[j] = mj if mj < cg[13, j] else cg[13, j]
+                sig[j] = sj + h2 * (s1 + sd2)
+            sd = kp * e + ki * z[j] + kd * ed - kap * sig[j]
+            r = sd * cg[9, j]
+            sat = -one if r < -one else (one if r > one else r)
+            w[j] = (cg[4, j] * ed + cg[5, j] * e + f32(ref[k, 6 + j]) - cg[6, j] * sd
+                    + lam[j] * sig[j] + mu[j] * sat)
+            e1[j] = e
+            sd1[j] = sd
+        c = np.cos(p2)
+        sn = np.sin(p2)
+        arx = c * w[0] + sn * w[1]
+        ary = c * w[1] - sn * w[0]
+        aph = w[2]
+        vxr = c * v0 + sn * v1
+        vyr = c * v1 - sn * v0
+        arx = arx + (kfx * vxr + fex * kcx)
+        ary = ary + (kfy * vyr - fex * ksy)
+        aph = aph + (kfz * v2 - fex * kpsi)
+        pp = ku * (arx + ary)
+        mm = ku * (ary - arx)
+        rr = kr * aph
+        uc0 = mm + rr
+        uc1 = pp - rr
+        uc2 = mm - rr
+        uc3 = pp + rr
+        first = False
+        sat_prev = abs(uc0) > vmax32 or abs(uc1) > vmax32 or abs(uc2) > vmax32 or abs(uc3) > vmax32
+        u1 = np.float64(uc0)
+        u2 = np.float64(uc1)
+        u3 = np.float64(uc2)
+        u4 = np.float64(uc3)
+        su = u1 + u2 + u3 + u4
+        sq = np.float64(sig[0] + sig[1] + sig[2] + lam[0] + lam[1] + lam[2] + mu[0] + mu[1] + mu[2]
+                        + sd1[0] + sd1[1] + sd1[2])
+        if su - su != 0.0 or sq - sq != 0.0:  # non-finite controller output: not recorded
+            status = 1
+            t_bad = t
+            break
+        ex = ref[k, 0] - x
+        ey = ref[k, 1] - y
+        ep = ref[k, 2] - phi
+        bad = (abs(ex) > e_max or abs(ey) > e_max or abs(ep) > e_max or abs(u1) > u_max
+               or abs(u2) > u_max or abs(u3) > u_max or abs(u4) > u_max)
+        # applied voltages
+        a1_ = u1
+        a2_ = u2
+        a3_ = u3
+        a4_ = u4
+        if clip:
+            a1_ = -vsup if a1_ < -vsup else (vsup if a1_ > vsup else a1_)
+            a2_ = -vsup if a2_ < -vsup else (vsup if a2_ > vsup else a2_)
+            a3_ = -vsup if a3_ < -vsup else (vsup if a3_ > vsup else a3_)
+            a4_ = -vsup if a4_ < -vsup else (vsup if a4_ > vsup else a4_)
+        # --- measure this (recorded) sample
+        covered += 1
+        if not (abs(u1) <= vsup and abs(u2) <= vsup and abs(u3) <= vsup and abs(u4) <= vsup):
+            sat_count += 1
+        if k > 0:
+            tv[0] += abs(a1_ - u_prev[0])
+            tv[1] += abs(a2_ - u_prev[1])
+            tv[2] += abs(a3_ - u_prev[2])
+            tv[3] += abs(a4_ - u_prev[3])
+        u_prev[0] = a1_
+        u_prev[1] = a2_
+        u_prev[2] = a3_
+        u_prev[3] = a4_
+        violated = False
+        for j in range(3):
+            m = np.float64(mu[j])
+            if m > mu_peak[j]:
+                mu_peak[j] = m
+            if m > limits[j]:
+                violated = True
+        if k < n_steps:
+            n_int += 1
+            iae[0] += abs(ex) * h
+            iae[1] += abs(ey) * h
+            iae[2] += abs(ep) * h
+            energy[0] += a1_ * a1_ * h
+            energy[1] += a2_ * a2_ * h
+            energy[2] += a3_ * a3_ * h
+            energy[3] += a4_ * a4_ * h
+        cost = (weights[0] * iae[0] + weights[1] * iae[1] + weights[2] * iae[2]
+                + weights[3] * (energy[0] + energy[1] + energy[2] + energy[3])
+                + weights[4] * (tv[0] + tv[1] + tv[2] + tv[3])
+                + weights[5] * sat_count / n_all)
+        if bad:
+            status = 1
+            t_bad = t
+            break
+        if violated:
+            status = 2
+            t_bad = t
+            break
+        if cost >= bound:
+            status = 3
+            t_bad = t
+            break
+        if k < n_steps:
+            x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, t, h,
+                                             n_sub, p, terms, fex_n, fex_t0, fex_t1)
+    out[0] = status
+    out[1] = t_bad
+    out[2] = iae[0]
+    out[3] = iae[1]
+    out[4] = iae[2]
+    for i in range(4):
+        out[5 + i] = energy[i]
+        out[9 + i] = tv[i]
+    out[13] = sat_count / covered if covered > 0 else np.nan
+    for j in range(3):
+        out[14 + j] = mu_peak[j] if covered > 0 else np.nan
+    out[17] = cost
+    out[18] = n_int
+
+
+import numba  # noqa: E402  (a dependency of the tuner's fast path)
+
+_KERNEL = numba.njit(cache=True)(_rk4_advance)  # the plant's own RK4 source, compiled
+closed_loop = numba.njit(cache=True)(_closed_loop)

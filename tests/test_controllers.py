@@ -1,0 +1,212 @@
+"""ARSSMC / ARSMC / PID against hand computations with numpy (pinv, f_vector); estimator."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import arssmc
+from arssmc import kinematics as K
+from arssmc.controllers import make_controller
+from arssmc.estimator import VelocityEstimator
+from arssmc.spec import ArsmcGains, ArssmcGains, PidGains, load_spec
+
+PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
+H = 5e-4
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(PAPER)
+
+
+def _gains(**kw):
+    base = dict(kp=(3.0, 4.0, 5.0), ki=(1.0, 0.5, 0.25), kd=(2.0, 2.0, 4.0), kappa=(0.5, 0.25, 1.0),
+                rho=(2.0, 3.0, 4.0), gamma=(5.0, 6.0, 7.0), delta=(0.5, 0.5, 0.25))
+    base.update(kw)
+    return ArssmcGains(**base)
+
+
+def _u_model(robot, pose, vel, fex, w, psi=0.0, lev=0.0):
+    """g+(phi) (w - f), by numpy's pinv and kinematics.f_vector."""
+    f = np.array(K.f_vector(pose, vel, robot, fex, psi, lev))
+    return np.linalg.pinv(K.g_matrix(pose[2], robot)) @ (np.asarray(w) - f)
+
+
+def _sat(x):
+    return np.clip(x, -1.0, 1.0)
+
+
+MEAS0 = ((0.1, -0.2, 0.3), (0.05, 0.1, -0.2), 1.5)
+REF0 = ((0.12, -0.15, 0.25), (0.0, 0.2, 0.1), (0.3, -0.1, 0.2))
+MEAS1 = ((0.11, -0.19, 0.29), (0.06, 0.12, -0.1), 1.5)
+REF1 = ((0.125, -0.14, 0.26), (0.01, 0.21, 0.12), (0.25, -0.05, 0.1))
+
+
+def _arssmc_expected(g, robot, steps, psi=0.0, lev=0.0):
+    """Straight from design.md: Heun on (z, sigma, lam, mu), output from the new states."""
+    kp, ki, kd, kap = (np.array(v) for v in (g.kp, g.ki, g.kd, g.kappa))
+    rho, gam, dl = np.array(g.rho), np.array(g.gamma), np.array(g.delta)
+
+    def F(s, e, ed):
+        z, sig, lam, mu = s
+        sd = kp * e + ki * z + kd * ed - kap * sig
+        return np.array([e, sd, rho * sig * sd, gam * np.abs(sd)])
+
+    s = np.array([np.zeros(3), np.zeros(3), np.array(g.lambda0), np.array(g.mu0)])
+    prev = None
+    outs = []
+    for meas, ref in steps:
+        e = np.array(ref[0]) - meas[0]
+        ed = np.array(ref[1]) - meas[1]
+        if prev is not None:
+            d1 = F(s, *prev)
+            sp = s + H * d1
+            s = s + H / 2 * (d1 + F(sp, e, ed))
+        z, sig, lam, mu = s
+        sd = kp * e + ki * z + kd * ed - kap * sig
+        w = kp / kd * ed + ki / kd * e + np.array(ref[2]) - kap / kd * sd + lam * sig + mu * _sat(sd / dl)
+        outs.append((_u_model(robot, meas[0], meas[1], meas[2], w, psi, lev), sig, lam, mu, sd))
+        prev = (e, ed)
+    return outs
+
+
+def test_arssmc_first_and_second_step(spec):
+    g = _gains(lambda0=(0.1, 0.2, 0.3), mu0=(0.5, 1.0, 1.5))
+    c = make_controller("arssmc", g, spec.robot, spec.supply, "none", H, np.float64, 0.3, 0.02)
+    steps = [(MEAS0, REF0), (MEAS1, REF1), (MEAS1, REF0)]
+    for out, (u, sig, lam, mu, sd) in zip((c.step(m, r) for m, r in steps),
+                                          _arssmc_expected(g, spec.robot, steps, 0.3, 0.02)):
+        np.testing.assert_allclose(out.u_v, u, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(out.sigma, sig, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(out.lam, lam, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(out.mu, mu, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(out.sigmadot, sd, rtol=1e-12, atol=1e-15)
+    first_u = _arssmc_expected(g, spec.robot, steps, 0.3, 0.02)[0][0]
+    c.reset()  # reset restores the initial states
+    np.testing.assert_allclose(c.step(MEAS0, REF0).u_v, first_u, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("ed, want", [(0.2, 0.8), (0.25, 1.0), (0.3, 1.0), (-0.25, -1.0),
+                                      (-0.3, -1.0), (0.0, 0.0)])
+def test_sat_boundary_layer(spec, ed, want):
+    """sat(sigmadot/delta) = clip(., -1, 1): mu's contribution, read back through g."""
+    g0 = _gains(kp=(1.0,) * 3, ki=(0.0,) * 3, kd=(2.0,) * 3, kappa=(0.0,) * 3, delta=(0.5,) * 3)
+    g1 = dataclasses.replace(g0, mu0=(1.0, 1.0, 1.0))
+    meas = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    ref = ((0.0, 0.0, 0.0), (ed, ed, ed), (0.0, 0.0, 0.0))
+    u0 = make_controller("arssmc", g0, spec.robot, spec.supply, "none", H).step(meas, ref).u_v
+    u1 = make_controller("arssmc", g1, spec.robot, spec.supply, "none", H).step(meas, ref).u_v
+    dw = K.g_matrix(0.0, spec.robot) @ (np.array(u1) - u0)
+    np.testing.assert_allclose(dw, [want] * 3, atol=1e-12)
+
+
+def test_anti_windup_freeze(spec):
+    g = _gains(ki=(0.0,) * 3, kappa=(0.0,) * 3)
+    sup = dataclasses.replace(spec.supply, voltage_v=1.0, saturate=True)
+    big = (((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0), ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0, 0, 0)))
+    small = (((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0), ((0.0, 0.0, 0.0), (1e-3,) * 3, (0, 0, 0)))
+    fr = make_controller("arssmc", g, spec.robot, sup, "freeze", H)
+    no = make_controller("arssmc", g, spec.robot, sup, "none", H)
+    o = fr.step(*big)
+    assert max(abs(u) for u in o.u_v) > 1.0
+    for _ in range(5):
+        o = fr.step(*big)
+        assert o.mu == (0.0, 0.0, 0.0) and o.lam == (0.0, 0.0, 0.0)  # frozen
+        assert o.sigma[0] > 0  # sigma still integrates
+    o = fr.step(*small)  # previous output saturated: still frozen; this one is not saturated
+    assert o.mu == (0.0, 0.0, 0.0) and max(abs(u) for u in o.u_v) < 1.0
+    o = fr.step(*small)
+    assert all(m > 0 for m in o.mu) and all(v != 0 for v in o.lam)  # adaptation resumes
+    no.step(*big)
+    assert all(m > 0 for m in no.step(*big).mu)  # "none" adapts while saturated
+
+
+def test_caps(spec):
+    g = _gains(mu_max=(0.01, 0.02, 0.03), lambda_max=(1e-9, 1e-9, 1e-9))
+    c = make_controller("arssmc", g, spec.robot, spec.supply, "none", H)
+    for _ in range(200):
+        o = c.step(MEAS0, REF0)
+    assert o.mu == (0.01, 0.02, 0.03)
+    assert all(v <= 1e-9 for v in o.lam)
+
+
+def test_arsmc_by_hand(spec):
+    g = ArsmcGains(kp=(3.0, 4.0, 5.0), ki=(1.0, 0.5, 0.25), kd=(2.0, 2.0, 4.0), lam=(0.5, 0.7, 0.9),
+                   gamma=(5.0, 6.0, 7.0), delta=(0.5, 0.5, 0.25), mu0=(0.1, 0.2, 0.3))
+    c = make_controller("arsmc", g, spec.robot, spec.supply, "none", H)
+    kp, ki, kd, lam = (np.array(v) for v in (g.kp, g.ki, g.kd, g.lam))
+    z, mu, prev = np.zeros(3), np.array(g.mu0), None
+    for meas, ref in [(MEAS0, REF0), (MEAS1, REF1), (MEAS1, REF0)]:
+        e, ed = np.array(ref[0]) - meas[0], np.array(ref[1]) - meas[1]
+        if prev is not None:
+            e1, ed1 = prev
+            s1 = kp * e1 + ki * z + kd * ed1
+            s2 = kp * e + ki * (z + H * e1) + kd * ed
+            z = z + H / 2 * (e1 + e)
+            mu = mu + H / 2 * np.array(g.gamma) * (abs(s1) + abs(s2))
+        s = kp * e + ki * z + kd * ed
+        w = kp / kd * ed + ki / kd * e + np.array(ref[2]) + lam * s + mu * _sat(s / np.array(g.delta))
+        o = c.step(meas, ref)
+        np.testing.assert_allclose(o.u_v, _u_model(spec.robot, *meas, w), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(o.sigma, s, rtol=1e-12)
+        np.testing.assert_allclose(o.mu, mu, rtol=1e-12)
+        assert o.lam == g.lam and o.sigmadot == (0.0, 0.0, 0.0)
+        prev = (e, ed)
+
+
+def test_pid_by_hand(spec):
+    g = PidGains(kp=(3.0, 4.0, 5.0), ki=(1.0, 0.5, 0.25), kd=(2.0, 2.0, 4.0))
+    c = make_controller("pid", g, spec.robot, spec.supply, "freeze", H)
+    z, prev = np.zeros(3), None
+    for meas, ref in [(MEAS0, REF0), (MEAS1, REF1)]:
+        e, ed = np.array(ref[0]) - meas[0], np.array(ref[1]) - meas[1]
+        if prev is not None:
+            z = z + H / 2 * (prev + e)
+        w = np.array(g.kp) * e + np.array(g.ki) * z + np.array(g.kd) * ed
+        o = c.step(meas, ref)
+        np.testing.assert_allclose(o.u_v, np.linalg.pinv(K.g_matrix(meas[0][2], spec.robot)) @ w,
+                                   rtol=1e-11, atol=1e-11)
+        assert o.sigma == o.lam == o.mu == o.sigmadot == (0.0, 0.0, 0.0)
+        prev = e
+
+
+@pytest.mark.parametrize("kind", ["arssmc", "arsmc", "pid"])
+def test_float32_mode(spec, kind):
+    g = spec.controller.gains_for(kind, "I")
+    c32 = make_controller(kind, g, spec.robot, spec.supply, "none", H, np.float32)
+    c64 = make_controller(kind, g, spec.robot, spec.supply, "none", H, np.float64)
+    for m, r in [(MEAS0, REF0), (MEAS1, REF1), (MEAS1, REF0)]:
+        a, b = c32.step(m, r), c64.step(m, r)
+        assert all(type(v) is np.float32 for v in (*a.u_v, *a.sigma, *a.mu))
+        assert all(type(v) is float for v in b.u_v)
+        np.testing.assert_allclose(np.array(a.u_v, dtype=float), b.u_v, rtol=2e-5, atol=1e-4)
+
+
+def test_make_controller_rejects(spec):
+    g = spec.controller.gains_for("pid", "I")
+    with pytest.raises(ValueError, match="kind"):
+        make_controller("lqr", g, spec.robot, spec.supply, "none", H)
+    with pytest.raises(TypeError, match="ArssmcGains"):
+        make_controller("arssmc", g, spec.robot, spec.supply, "none", H)
+    with pytest.raises(ValueError, match="anti_windup"):
+        make_controller("pid", g, spec.robot, spec.supply, "leak", H)
+    with pytest.raises(ValueError, match="dtype"):
+        make_controller("pid", g, spec.robot, spec.supply, "none", H, np.float16)
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-9), (np.float32, 2e-3)])
+def test_velocity_estimator(dtype, tol):
+    est = VelocityEstimator(20.0, H, dtype)
+    a = math.exp(-2 * math.pi * 20.0 * H)
+    assert est.constants["a"] == pytest.approx(a) and est.constants["b"] == pytest.approx((1 - a) / H)
+    assert tuple(float(v) for v in est.update((1.0, 2.0, 3.0))) == (0.0, 0.0, 0.0)  # v_0 = 0
+    v1 = est.update((1.0 + 0.5 * H, 2.0 - H, 3.0))
+    np.testing.assert_allclose(np.array(v1, dtype=float), (1 - a) * np.array([0.5, -1.0, 0.0]), rtol=1e-4)
+    for k in range(2, 2000):  # a ramp: the estimate converges to its slope
+        v = est.update((1.0 + 0.5 * H * k, 2.0 - H * k, 3.0))
+    np.testing.assert_allclose(np.array(v, dtype=float), (0.5, -1.0, 0.0), atol=tol)
+    est.reset()
+    assert tuple(float(x) for x in est.update((5.0, 5.0, 5.0))) == (0.0, 0.0, 0.0)

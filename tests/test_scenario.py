@@ -1,0 +1,70 @@
+"""F_ex and xi windows of the paper (exact at their open/closed ends), none and custom kinds."""
+
+import math
+from pathlib import Path
+
+import pytest
+
+import arssmc
+from arssmc.errors import SpecError
+from arssmc.scenario import Disturbances
+from arssmc.spec import Disturbance, XiTerm, load_spec
+
+PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
+EPS = 1e-9
+
+
+@pytest.fixture(scope="module")
+def disturbance():
+    return load_spec(PAPER).experiment.disturbance
+
+
+def test_f_ex_window_open_start_closed_end(disturbance):
+    for traj in ("I", "II"):
+        d = Disturbances(disturbance, traj)
+        assert d.f_ex(7.0) == 0.0 and d.f_ex(7.0 + EPS) == 1.5
+        assert d.f_ex(10.0) == 1.5 and d.f_ex(10.0 + EPS) == 0.0
+        assert d.psi_rad == 0.0 and d.lever_m == 0.0
+
+
+@pytest.mark.parametrize("traj, pulse, t2, t3", [("I", (20.0, 26.0), 40.0, 60.0),
+                                                  ("II", (41.2, 47.4), 50.0, 60.0)])
+def test_paper_xi_windows(disturbance, traj, pulse, t2, t3):
+    d = Disturbances(disturbance, traj)
+    a, b = pulse
+    assert d.xi(a)[0] == 0.0 and d.xi(a + EPS)[0] == 0.5  # open start
+    assert d.xi(b)[0] == 0.5 and d.xi(b + EPS)[0] == 0.0  # closed end
+    assert d.xi(t2 - EPS)[1] == 0.0
+    assert d.xi(t2)[1] == pytest.approx(0.5 * math.sin(2 * t2))  # "for t >= 40": closed start
+    assert d.xi(t2 + 123.4)[1] == pytest.approx(0.5 * math.sin(2 * (t2 + 123.4)))
+    assert d.xi(t3 - EPS)[2] == 0.0
+    assert d.xi(t3)[2] == pytest.approx(0.5 * math.sin(2 * t3))
+    assert d.xi(5.0) == (0.0, 0.0, 0.0)
+    if traj == "I":
+        assert d.xi(23.0) == (0.5, 0.0, 0.0)
+
+
+def test_none_is_zero(disturbance):
+    import dataclasses
+
+    d = Disturbances(dataclasses.replace(disturbance, kind="none"), "I")
+    for t in (0.0, 8.0, 21.0, 45.0, 61.0, 100.0):
+        assert d.f_ex(t) == 0.0 and d.xi(t) == (0.0, 0.0, 0.0)
+    assert Disturbances.none().xi(23.0) == (0.0, 0.0, 0.0)
+
+
+def test_custom_terms():
+    terms = (XiTerm(1, "step", -0.25, 0.0, 1.0, 2.0), XiTerm(1, "sine", 0.5, 3.0, 0.0, math.inf),
+             XiTerm(2, "sine", 1.0, 1.0, 5.0, 6.0))
+    d = Disturbances(Disturbance("custom", 2.0, 3.0, 4.0, 0.3, 0.05, terms), "my-path")
+    assert d.f_ex(3.5) == 2.0 and d.f_ex(3.0) == 0.0
+    assert d.psi_rad == 0.3 and d.lever_m == 0.05
+    assert d.xi(1.5)[1] == pytest.approx(-0.25 + 0.5 * math.sin(4.5))
+    assert d.xi(1.0)[1] == pytest.approx(0.5 * math.sin(3.0))  # step's start is open
+    assert d.xi(0.0)[1] == 0.0  # custom sine window (0, inf) is open at 0
+    assert d.xi(6.0)[2] == pytest.approx(math.sin(6.0)) and d.xi(6.0 + EPS)[2] == 0.0
+
+
+def test_paper_kind_needs_a_paper_trajectory(disturbance):
+    with pytest.raises(SpecError, match=r"^experiment.disturbance.kind: .*I and II"):
+        Disturbances(disturbance, "square")
