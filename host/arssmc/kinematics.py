@@ -16,8 +16,8 @@ Frames: pose ``q = (x, y, phi)`` in the world frame, body velocity ``v_r = (v_xr
 with ``(xd, yd) = Rot(phi) (v_xr, v_yr)``, ``Rot(phi) = [[c, -s], [s, c]]``.
 
 - ``W = [[-1, 1, L], [1, 1, -L], [-1, 1, -L], [1, 1, L]]``: wheel rim speeds
-  ``R thetadot = W v_r`` (eq. 5 corrected: its third row reads ``1/(a+b)``, and eq. 5 is the
-  left inverse ``v_r = (R/4) W^+ thetadot`` of this map).
+  ``R thetadot = W v_r``. Eq. 5 (corrected: its third row reads ``1/(a+b)``) is the left
+  inverse of this map, ``v_r = R W^+ thetadot`` with ``W^+ = diag(1/4, 1/4, 1/(4 L^2)) W^T``.
 - ``B = 1/2 [[-1, 1, -1, 1], [1, 1, 1, 1], [L, -L, -L, L]]`` maps wheel forces to
   ``(F_xr, F_yr, tau)`` (eqs. 16-18); ``B W = diag(2, 2, 2 L^2)``: back-EMF is pure damping.
 - ``f_xy = Rot(phi) [-(beta_x + 2 beta) v_xr - F_ex cos psi, -(beta_y + 2 beta) v_yr + F_ex sin psi] / M``,

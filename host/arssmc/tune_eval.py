@@ -91,9 +91,12 @@ class Prepared:
     noise: np.ndarray  # (N + 1, 3) float64 (already times the deviations)
     x0: np.ndarray  # (6,) float64
     p: tuple  # plant parameter tuple (plant_params)
-    terms: np.ndarray  # (k, 7) float64 xi rows
+    terms: tuple  # xi rows (7-tuples of floats), at least one
     period_s: float
     duration_s: float
+
+
+_NO_TERM = (0.0, 0.0, 0.0, 0.0, math.inf, math.inf, 0.0)  # window (inf, inf]: never active
 
 
 def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot | None = None,
@@ -141,7 +144,9 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
         noise = np.zeros((n_steps + 1, 3))
     robot = plant_robot if plant_robot is not None else spec.robot
     x0 = np.array([*traj.initial_pose, 0.0, 0.0, 0.0], dtype=np.float64)
-    terms = np.array(dist.term_rows(), dtype=np.float64).reshape(-1, 7)
+    # xi rows as a tuple of 7-tuples: numba iterates a homogeneous tuple without creating array
+    # views (3-4x faster than a 2-D array here); a row that is never active pads an empty set
+    terms = tuple(tuple(float(v) for v in r) for r in dist.term_rows()) or (_NO_TERM,)
     iflags = np.array([ctl.anti_windup == "freeze", ctl.feedback == "pose", s.latency_periods,
                        n_steps, ctl.plant_substeps, spec.supply.saturate], dtype=np.int64)
     scal = np.array([rate, spec.experiment.divergence_error_m, spec.experiment.divergence_voltage_v,
