@@ -69,7 +69,7 @@ def test_closed_loop_satisfies_eq30(spec):
 def test_paper_gains_diverge_at_200_hz(spec):
     r = simulate(spec, "I", kind="arssmc", rate_hz=200)
     assert r.status.state == "diverged"
-    assert 1.0 < r.status.time_s < 10.0  # measured 2.8 s
+    assert 1.0 < r.status.time_s < 10.0  # measured 4.505 s (|u_1| crosses 1e4 V)
     assert "divergence_voltage_v" in r.status.reason and "u_" in r.status.reason
     assert r.rate_hz == 200.0 and len(r.t) == round(r.status.time_s * 200) + 1
     assert r.t[-1] == pytest.approx(r.status.time_s)

@@ -20,6 +20,8 @@ control period with classical RK4 (``substeps`` equal steps), the voltages held 
 
 The RK4 kernel :func:`_rk4_advance` is plain Python ``math`` code (scalar locals, no numpy),
 the Newton-Euler equations written out per stage; ``benchmarks/bench_model.py`` measures it.
+It is kept numba-compatible (scalars, tuples, a 2-D float array for ``terms``): the tuner's
+fast path (:mod:`arssmc.tune_eval`) compiles this very source.
 """
 
 from __future__ import annotations

@@ -102,8 +102,11 @@ def _fmt(v: float) -> str:
 
 def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str | None = None,
              rate_hz: float | None = None, dtype=np.float64,
-             duration_s: float | None = None) -> RunResult:
+             duration_s: float | None = None, controller=None) -> RunResult:
     """Run the closed loop of ``spec`` on ``trajectory``; see the module docstring.
+
+    ``controller``: an object with the reference controllers' ``reset()``/``step(meas, ref)``
+    interface to use instead of the Python one (the SIL core of the generated firmware).
 
     ``trajectory``: a :class:`Trajectory`, ``"I"``, ``"II"``, a path, or None
     (``spec.experiment.trajectory``). ``kind`` overrides ``spec.controller.kind``, ``rate_hz``
@@ -127,8 +130,9 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
 
     dist = Disturbances(spec.experiment.disturbance, traj.name)
     plant = Plant(spec.robot, spec.supply, dist, traj.initial_pose)
-    ctl = make_controller(kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype,
-                          dist.psi_rad, dist.lever_m)
+    ctl = controller if controller is not None else make_controller(
+        kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype, dist.psi_rad, dist.lever_m)
+    float32 = bool(getattr(ctl, "float32", False))
     sensor = PoseSensor(spec.sensor, ctl_spec.feedback)
     estimator = (VelocityEstimator(ctl_spec.estimator_cutoff_hz, h, dtype)
                  if ctl_spec.feedback == "pose" else None)
@@ -137,7 +141,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
 
     rec = array("d")  # one row of _COLUMNS per sample
     status = Status("ok")
-    old = np.seterr(all="ignore") if ctl.float32 else None
+    old = np.seterr(all="ignore") if float32 else None
     try:
         status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
                        n_steps, e_max, u_max, rec)
@@ -158,7 +162,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         t=arr("t", 1), pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3),
         u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
         mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
-        dtype="float32" if ctl.float32 else "float64")
+        dtype="float32" if float32 else "float64")
 
 
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec) -> Status:
