@@ -1,0 +1,84 @@
+"""The emulated board as a rig :class:`~arssmc.boards.base.Board` (adapter over EmulatedBoard).
+
+Lockstep: ``advance(s)`` runs exactly the cycles up to the absolute target ``round(T F_CPU)``
+(T = board time so far), so slices never drift. Every completed marked region (control
+step = region 1, its phases 2..8) is collected with its exact begin/end cycles; the rig's
+timing report reads them from :meth:`EmulatedRigBoard.region_cycles`.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from ..spec import Spec
+from .base import Board, Readback, SerialTransport, Transport
+from .emulated import F_CPU, EmulatedBoard
+
+_PAIRS_CAPACITY = 4096
+_POLL_EVERY = 200  # slices between two PAIRS reads (well under the capacity)
+
+
+class EmulatedRigBoard(Board):
+    kind = "emulated"
+
+    def __init__(self, elf_path: str | Path, spec: Spec, mode: str = "lockstep"):
+        wheels = spec.board.wheels
+        self.lockstep = mode == "lockstep"
+        self.emu = EmulatedBoard(elf_path, pwm_pins=[w.pwm for w in wheels],
+                                 dir_pins=[w.dir[0] for w in wheels], baud=spec.board.baud,
+                                 mode=mode, record_pairs=_PAIRS_CAPACITY)
+        self._time_s = 0.0
+        self._cycle_target = 0
+        self._slices = 0
+        self._pairs: dict[int, list[int]] = defaultdict(list)
+        self._pair_cycles: dict[int, list[int]] = defaultdict(list)
+
+    def open(self) -> Transport:
+        self.emu.start()
+        return SerialTransport(self.emu.open_serial())
+
+    def advance(self, seconds: float) -> Readback:
+        self._time_s += seconds
+        if self.lockstep:
+            target = round(self._time_s * F_CPU)
+            res = self.emu.run_cycles(target - self._cycle_target)
+            self._cycle_target = target
+        else:
+            res = self.emu.run_seconds(seconds)
+        self._slices += 1
+        if self._slices % _POLL_EVERY == 0:
+            self._collect()
+        return Readback(res.cycle, tuple(res.pwm_duties), tuple(res.dir_levels))
+
+    def reset(self) -> None:
+        self.emu.reset()
+
+    def _collect(self) -> None:
+        for rid, begin, end in self.emu.region_pairs():
+            self._pairs[rid].append(end - begin)
+            self._pair_cycles[rid].append(begin)
+
+    def region_cycles(self) -> dict[int, list[int]]:
+        """Exact cycles of every completed region, per region id, in order."""
+        return {k: list(v) for k, v in sorted(self._pairs.items())}
+
+    def region_begin_cycles(self) -> dict[int, list[int]]:
+        return {k: list(v) for k, v in sorted(self._pair_cycles.items())}
+
+    def region_stats(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for rid, vals in self.region_cycles().items():
+            if vals:
+                out[str(rid)] = {"count": len(vals), "max": max(vals), "min": min(vals),
+                                 "mean": sum(vals) / len(vals)}
+        out["pairs_dropped"] = {"count": getattr(self.emu, "pairs_dropped", 0)}
+        return out
+
+    def close(self) -> None:
+        try:
+            if self.emu._proc is not None:  # noqa: SLF001 - the last pairs before QUIT
+                self._collect()
+        except Exception:  # the harness may be gone already; close must not fail
+            pass
+        self.emu.close()

@@ -1,0 +1,1101 @@
+"""Gain tuning by a generalised pattern search (paper Sect. 6) at the target control rate.
+
+Three layers, usable apart:
+
+1. :func:`pattern_search` -- our own generalised pattern search over a box. Every parameter
+   (:class:`Param`) is mapped to ``[0, 1]`` (linearly, or by its logarithm when ``log``: gains
+   that span decades); the poll set is the coordinate basis ``+-step e_i`` around the
+   incumbent (projected onto the box), polled *opportunistically* in a fixed order that puts
+   the last successful direction first. A poll that finds a better point moves there and
+   doubles the mesh size (``expand``, capped at ``max_step``); a poll that fails halves it
+   (``contract``). One poll = one iteration; the search stops after ``iterations`` polls or
+   when the mesh size drops below ``min_step``. Decoded points are rounded to ``digits``
+   significant digits, so what the spec file records is exactly what was evaluated.
+   Points are compared by :meth:`Outcome.rank`: any feasible point beats any infeasible one;
+   infeasible points are ranked by their violation (so a search can start infeasible).
+   Candidates are evaluated in batches (``batch``, e.g. the number of processes) and the
+   *first* better point in poll order wins, so the path does not depend on the batch size.
+   A :class:`Checkpoint` (JSON lines: a header, then one line per finished evaluation) makes
+   an interrupted search resumable: the search restarts from its start, answering every
+   point it has already evaluated from the file, and so reaches the same result.
+2. :class:`TuneProblem` -- the tuning objective of a spec: per-axis ARSSMC gains over a set of
+   scenarios (trajectories x disturbance scenarios x plants: the nominal robot plus optional
+   Monte-Carlo parameter errors of mass, inertia, friction and the motor constants alpha,
+   beta, from a fixed seed), controller in float32. The cost of a candidate is the mean over
+   the scenarios of ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i +
+   w_saturation sat_fraction`` (IAE per axis, the paper's tracking error norm, in m s and
+   rad s; control energy in V^2 s; total variation in V; the share of saturated samples). A
+   candidate is *infeasible* when a run diverges (the simulator's rules) or breaks the
+   sampled-data condition at the target rate (notes/paper.md): ``mu_j`` must stay below
+   ``2 delta_j / (kd_j h) / margin`` on every axis over the whole run. Its violation is the
+   mean over the scenarios of ``1 - t_bad / T`` (how early it failed). With a feasible
+   incumbent, runs stop as soon as their partial cost reaches the incumbent's (pruning).
+3. Evaluation backends (``backend``): ``"numba"`` (:mod:`arssmc.tune_eval`, the whole closed
+   loop compiled, no per-step Python) and ``"python"`` (the reference model,
+   :mod:`arssmc.sim`, float32; any controller kind, slow). Candidates are spread over local
+   processes (:class:`Evaluator`). The generated firmware core has its gains compiled in, so
+   evaluating candidates on it would mean regenerating and recompiling per candidate; the
+   tuner evaluates the reference equations instead and the final gains are then confirmed
+   with the Python reference model (and on the SIL / emulated board by their own commands).
+
+:func:`tuned_spec_text` writes the result: the input spec's text with the tuned gain values
+(and the target rate) replaced in place, comments kept, and a header comment recording the
+command, the objective and the final cost (no dates). ``arssmc tune`` is :func:`run_cli`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import re
+import sys
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from . import __version__
+from .errors import SpecError
+from .spec import GAIN_TYPES, Robot, Spec, load_spec, parse_spec
+
+CHECKPOINT_SCHEMA = "arssmc.tune-checkpoint/1"
+TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
+           "arsmc": ("kp", "ki", "kd", "lam", "gamma", "delta"),
+           "pid": ("kp", "ki", "kd")}
+AXES = ("x", "y", "phi")
+# bounds of a gain that starts at 0 (a log-scaled parameter needs a positive lower bound)
+FALLBACK_BOUNDS = (1e-4, 1e2)
+DEFAULT_SPAN = 100.0  # default bounds: start / 100 .. start * 100
+HEADER_PREFIX = "# tuned:"
+
+
+class TuneError(SpecError):
+    """An invalid tuning request (bounds, weights, checkpoint); names the option."""
+
+
+# ============================================================================ the search
+@dataclass(frozen=True)
+class Param:
+    """One search coordinate: bounds, log or linear scaling, rounding of decoded values."""
+
+    name: str
+    lower: float
+    upper: float
+    log: bool = False
+    digits: int = 6
+
+    def __post_init__(self):
+        if not (math.isfinite(self.lower) and math.isfinite(self.upper) and self.lower < self.upper):
+            raise TuneError(f"bounds.{self.name}", f"expected finite lower < upper, got "
+                                                   f"{self.lower:g} .. {self.upper:g}")
+        if self.log and not self.lower > 0:
+            raise TuneError(f"bounds.{self.name}", f"a log-scaled parameter needs lower > 0, "
+                                                   f"got {self.lower:g}")
+
+    def encode(self, x: float) -> float:
+        """``x`` (clipped to the bounds) as a coordinate in [0, 1]."""
+        x = min(max(float(x), self.lower), self.upper)
+        if self.log:
+            lo, hi = math.log(self.lower), math.log(self.upper)
+            return (math.log(x) - lo) / (hi - lo)
+        return (x - self.lower) / (self.upper - self.lower)
+
+    def decode(self, y: float) -> float:
+        """The parameter value at coordinate ``y`` (clipped to [0, 1]), rounded, within bounds."""
+        y = min(max(float(y), 0.0), 1.0)
+        if self.log:
+            lo, hi = math.log(self.lower), math.log(self.upper)
+            x = math.exp(lo + y * (hi - lo))
+        else:
+            x = self.lower + y * (self.upper - self.lower)
+        x = float(f"{x:.{self.digits}g}")
+        return min(max(x, self.lower), self.upper)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The result of evaluating one point.
+
+    ``feasible``: a cost exists; ``cost``: the objective (feasible), or for a ``pruned`` point
+    the bound its partial cost reached (its cost is at least that); ``violation`` in (0, 1]
+    for an infeasible point (smaller = closer to feasible); ``note``: why it is infeasible.
+    """
+
+    feasible: bool
+    cost: float
+    violation: float = 0.0
+    pruned: bool = False
+    note: str = ""
+
+    def rank(self) -> tuple[int, float]:
+        """Sort key: feasible before infeasible; by cost, resp. violation. Pruned = no better."""
+        if self.pruned:
+            return (0, math.inf)
+        if self.feasible:
+            return (0, self.cost)
+        return (1, self.violation)
+
+    def valid_for(self, bound: float) -> bool:
+        """Whether this stored outcome answers a request with ``bound`` (pruned: bound <= ours)."""
+        return not self.pruned or bound <= self.cost
+
+    def to_json(self) -> dict:
+        return {"feasible": self.feasible, "cost": _jnum(self.cost), "violation": self.violation,
+                "pruned": self.pruned, "note": self.note}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Outcome":
+        cost = d["cost"]
+        return cls(bool(d["feasible"]), math.nan if cost is None else float(cost),
+                   float(d.get("violation", 0.0)), bool(d.get("pruned", False)), str(d.get("note", "")))
+
+    def describe(self) -> str:
+        if self.pruned:
+            return f">= {self.cost:.6g} (pruned)"
+        if self.feasible:
+            return f"{self.cost:.6g}"
+        return f"infeasible (violation {self.violation:.4g}: {self.note})"
+
+
+BatchEvaluate = Callable[[list[tuple[float, ...]], float], list[Outcome]]
+
+
+class Checkpoint:
+    """Finished evaluations, one JSON line each, after a header line naming the problem.
+
+    ``load()`` returns ``{point: Outcome}`` (an empty dict for a new file). A file written for
+    another problem (other fingerprint) raises :class:`TuneError`. A torn last line (the
+    process was killed while writing) is dropped and cut off the file.
+    """
+
+    def __init__(self, path: str | Path, fingerprint: str, problem: dict | None = None):
+        self.path = Path(path)
+        self.fingerprint = fingerprint
+        self.problem = problem or {}
+        self._fh = None
+
+    def load(self) -> dict[tuple[float, ...], Outcome]:
+        out: dict[tuple[float, ...], Outcome] = {}
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return out
+        data = self.path.read_bytes()
+        good = 0
+        header = None
+        pos = 0
+        while pos < len(data):
+            nl = data.find(b"\n", pos)
+            if nl < 0:
+                break  # torn last line
+            line = data[pos:nl]
+            try:
+                doc = json.loads(line)
+            except ValueError:
+                break
+            if header is None:
+                header = doc
+                if doc.get("schema") != CHECKPOINT_SCHEMA:
+                    raise TuneError("--checkpoint", f"{self.path} is not a tune checkpoint "
+                                                    f"(expected schema {CHECKPOINT_SCHEMA})")
+                if doc.get("fingerprint") != self.fingerprint:
+                    raise TuneError("--checkpoint", f"{self.path} was written for another tuning "
+                                                    "problem (spec, scenarios, objective or bounds "
+                                                    "differ); remove it or name another file")
+            else:
+                out[tuple(float(v) for v in doc["x"])] = Outcome.from_json(doc)
+            pos = nl + 1
+            good = pos
+        if good < len(data):
+            with open(self.path, "r+b") as fh:
+                fh.truncate(good)
+        if header is None:
+            self.path.unlink()
+        return out
+
+    def append(self, items: Sequence[tuple[tuple[float, ...], Outcome]]) -> None:
+        if self._fh is None:
+            new = not self.path.exists() or self.path.stat().st_size == 0
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a", encoding="utf-8")
+            if new:
+                self._fh.write(json.dumps({"schema": CHECKPOINT_SCHEMA, "fingerprint": self.fingerprint,
+                                           "problem": self.problem}, sort_keys=True) + "\n")
+        for x, o in items:
+            self._fh.write(json.dumps({"x": list(x), **o.to_json()}, sort_keys=True) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+@dataclass
+class SearchResult:
+    x: tuple[float, ...]
+    outcome: Outcome
+    start_x: tuple[float, ...]
+    start: Outcome
+    iterations: int
+    evaluations: int  # new evaluations in this session
+    cached: int  # answered from the checkpoint
+    step: float  # final mesh size
+    stop: str
+    history: list[dict] = field(default_factory=list)  # per iteration: step, success, rank
+
+
+def pattern_search(evaluate: BatchEvaluate, params: Sequence[Param], x0: Sequence[float], *,
+                   iterations: int = 1000, initial_step: float = 1.0 / 16,
+                   min_step: float = 1.0 / 4096, max_step: float = 0.25, expand: float = 2.0,
+                   contract: float = 0.5, batch: int = 1, checkpoint: Checkpoint | None = None,
+                   progress: bool = False, progress_desc: str = "tune") -> SearchResult:
+    """Minimise over the box of ``params`` from ``x0``; see the module docstring.
+
+    ``evaluate(points, bound)`` returns one :class:`Outcome` per point; ``bound`` is the
+    incumbent's cost (``inf`` while it is infeasible): an evaluator may stop a run whose cost
+    will reach it and return a pruned outcome.
+    """
+    if not 0 < contract < 1 or expand < 1 or not 0 < min_step <= initial_step <= max_step:
+        raise ValueError("expected 0 < contract < 1 <= expand and 0 < min_step <= initial_step "
+                         "<= max_step")
+    params = list(params)
+    n = len(params)
+    cache = checkpoint.load() if checkpoint is not None else {}
+    stats = {"new": 0, "cached": 0}
+
+    def decode(y):
+        return tuple(p.decode(v) for p, v in zip(params, y))
+
+    def lookup(x, bound):
+        o = cache.get(x)
+        return o if o is not None and o.valid_for(bound) else None
+
+    def run_batch(points, bound):
+        if not points:
+            return
+        outs = evaluate(points, bound)
+        for x, o in zip(points, outs):
+            cache[x] = o
+        stats["new"] += len(points)
+        if checkpoint is not None:
+            checkpoint.append(list(zip(points, outs)))
+
+    y = [p.encode(v) for p, v in zip(params, x0)]
+    x = decode(y)
+    if lookup(x, math.inf) is None:
+        run_batch([x], math.inf)
+    else:
+        stats["cached"] += 1
+    best = cache[x]
+    start_x, start = x, best
+    step = float(initial_step)
+    order = [(i, s) for i in range(n) for s in (1, -1)]
+    history: list[dict] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=iterations, desc=progress_desc, unit="it", file=sys.stderr,
+                   dynamic_ncols=True)
+    stop = "iterations"
+    it = 0
+    try:
+        while it < iterations:
+            if step < min_step:
+                stop = f"mesh size {step:.3g} < {min_step:.3g}"
+                break
+            it += 1
+            bound = best.cost if best.feasible else math.inf
+            cands = []
+            seen = {x}
+            for d in order:
+                i, s = d
+                yy = list(y)
+                yy[i] = min(max(y[i] + s * step, 0.0), 1.0)
+                xx = decode(yy)
+                if xx in seen:  # at a bound, or rounds to a point already polled
+                    continue
+                seen.add(xx)
+                cands.append((d, yy, xx))
+            winner = None
+            k = 0
+            while k < len(cands) and winner is None:
+                window, need = [], []
+                while k < len(cands) and len(need) < batch:
+                    c = cands[k]
+                    window.append(c)
+                    k += 1
+                    o = lookup(c[2], bound)
+                    if o is None:
+                        need.append(c[2])
+                    elif o.rank() < best.rank():
+                        break  # decided by the file: no later candidate matters
+                stats["cached"] += len(window) - len(need)
+                run_batch(need, bound)
+                for c in window:
+                    if cache[c[2]].rank() < best.rank():
+                        winner = c
+                        break
+            if winner is not None:
+                d, y, x = winner
+                best = cache[x]
+                step = min(step * expand, max_step)
+                order = [d] + [o for o in order if o != d]
+            else:
+                step *= contract
+            history.append({"iteration": it, "step": step, "success": winner is not None,
+                            "best": best.describe()})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"best {best.describe()[:40]} step {step:.2g} "
+                                    f"evals {stats['new']}", refresh=False)
+    finally:
+        if bar is not None:
+            bar.close()
+        if checkpoint is not None:
+            checkpoint.close()
+    return SearchResult(x=x, outcome=best, start_x=start_x, start=start, iterations=it,
+                        evaluations=stats["new"], cached=stats["cached"], step=step, stop=stop,
+                        history=history)
+
+
+# ============================================================================ the problem
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights: IAE per axis (x, y, phi), control energy, total variation, saturation."""
+
+    iae: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    energy: float = 0.0
+    tv: float = 0.0
+    saturation: float = 0.0
+
+    def vector(self) -> tuple[float, ...]:
+        return (*self.iae, self.energy, self.tv, self.saturation)
+
+    def describe(self) -> str:
+        w = self.iae
+        terms = [" + ".join(f"{_coef(w[j])}IAE_{a}" for j, a in enumerate(AXES) if w[j] != 0)]
+        for name, v in (("sum_i E_i", self.energy), ("sum_i TV_i", self.tv),
+                        ("sat_fraction", self.saturation)):
+            if v != 0:
+                terms.append(f"{_coef(v)}{name}")
+        return " + ".join(t for t in terms if t) or "0"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop experiment of the objective."""
+
+    trajectory: str
+    disturbance: str  # "spec" (the spec's) or "none"
+    plant: int  # 0: the nominal robot; i > 0: Monte-Carlo sample i
+    robot: Robot  # what the plant simulates (the controller uses spec.robot)
+    duration_s: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.trajectory}/{self.disturbance}/" + ("nominal" if self.plant == 0 else f"mc{self.plant}")
+
+
+@dataclass(frozen=True)
+class TuneProblem:
+    """Which gains, over which scenarios, at which rate, under which objective (module doc)."""
+
+    spec: Spec  # at the tuning rate (and plant rate)
+    kind: str
+    trajectories: tuple[str, ...]
+    fields: tuple[tuple[str, int], ...]  # (gain field, axis) per parameter
+    params: tuple[Param, ...]
+    scenarios: tuple[Scenario, ...]
+    weights: Weights = Weights()
+    margin: float = 2.0
+    backend: str = "numba"
+    mc_spread: float = 0.0
+    mc_seed: int = 0
+
+    @property
+    def period_s(self) -> float:
+        return self.spec.controller.period_s
+
+    def x0(self) -> tuple[float, ...]:
+        """The spec's gains of the first trajectory, as the start point."""
+        g = self.spec.controller.gains_for(self.kind, self.trajectories[0])
+        return tuple(getattr(g, f)[j] for f, j in self.fields)
+
+    def gains(self, x: Sequence[float], trajectory: str):
+        """The gain set a trajectory runs with for the point ``x``."""
+        g = self.spec.controller.gains_for(self.kind, trajectory)
+        values = {f: list(getattr(g, f)) for f, _ in self.fields}
+        for (f, j), v in zip(self.fields, x):
+            values[f][j] = float(v)
+        return dataclasses.replace(g, **{f: tuple(v) for f, v in values.items()})
+
+    def limits(self, gains) -> tuple[float, float, float]:
+        """Largest admissible mu per axis: ``2 delta / (kd h) / margin`` (inf for PID)."""
+        if self.kind == "pid":
+            return (math.inf,) * 3
+        h = self.period_s
+        return tuple(2.0 * d / (k * h) / self.margin for d, k in zip(gains.delta, gains.kd))
+
+    def describe(self) -> dict:
+        """Everything the cost of a point depends on (hashed into the checkpoint fingerprint)."""
+        c = self.spec.controller
+        return {
+            "arssmc": __version__, "spec_sha256": self.spec.sha256, "kind": self.kind,
+            "rate_hz": c.rate_hz, "plant_rate_hz": c.plant_rate_hz, "backend": self.backend,
+            "trajectories": list(self.trajectories),
+            "params": [{"name": p.name, "lower": p.lower, "upper": p.upper, "log": p.log,
+                        "digits": p.digits} for p in self.params],
+            "scenarios": [{"label": s.label, "duration_s": s.duration_s,
+                           "robot": dataclasses.asdict(s.robot)} for s in self.scenarios],
+            "weights": dataclasses.asdict(self.weights), "margin": self.margin,
+        }
+
+    def fingerprint(self) -> str:
+        text = json.dumps(self.describe(), sort_keys=True, default=_jnum)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def objective_text(self) -> str:
+        n = len(self.scenarios)
+        labels = ", ".join(s.label for s in self.scenarios[:6]) + (", ..." if n > 6 else "")
+        return (f"mean over {n} scenario(s) [{labels}] of {self.weights.describe()} "
+                f"(IAE in m s / rad s, E in V^2 s, TV in V); controller float32 at "
+                f"{self.spec.controller.rate_hz:g} Hz")
+
+    def feasibility_text(self) -> str:
+        return ("infeasible if a run diverges or max mu_j > 2 delta_j / (kd_j h) / "
+                f"{self.margin:g} on some axis (sampled-data condition, margin {self.margin:g})")
+
+
+def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None = None, *,
+                  kind: str | None = None, fields: Sequence[str] | None = None,
+                  bounds: dict[str, tuple[float, float]] | None = None,
+                  linear: Sequence[str] = (), weights: Weights = Weights(), margin: float = 2.0,
+                  disturbances: Sequence[str] = ("spec",), monte_carlo: int = 0,
+                  mc_spread: float = 0.1, mc_seed: int = 1, duration_s: float | None = None,
+                  plant_rate_hz: float | None = None, backend: str = "numba",
+                  digits: int = 6) -> TuneProblem:
+    """A :class:`TuneProblem` for ``spec`` (see the module docstring).
+
+    ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
+    three axes. ``bounds``: ``{"kp": (lo, hi), "kp.y": (lo, hi), ...}`` (default: start / 100 ..
+    start * 100). ``linear``: fields searched on a linear scale (default: all log-scaled).
+    ``disturbances``: "spec" and/or "none". ``monte_carlo``: number of perturbed plants added
+    to the nominal one; each of mass, inertia, friction x/y/z, alpha, beta is scaled by a factor
+    drawn uniformly from ``1 +- mc_spread`` (``numpy.random.default_rng(mc_seed)``).
+    """
+    from .trajectory import load_trajectory
+
+    if rate_hz is not None:
+        spec = spec.with_rate(rate_hz)
+    if plant_rate_hz is not None:
+        ratio = plant_rate_hz / spec.controller.rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise TuneError("--plant-rate", f"expected a whole multiple of the control rate "
+                                            f"{spec.controller.rate_hz:g} Hz, got {plant_rate_hz:g}")
+        spec = dataclasses.replace(spec, controller=dataclasses.replace(
+            spec.controller, plant_rate_hz=float(plant_rate_hz)))
+    kind = kind or spec.controller.kind
+    if kind != spec.controller.kind:
+        spec = spec.with_controller(kind)
+    if backend not in ("numba", "python"):
+        raise TuneError("--backend", f"expected numba or python, got {backend!r}")
+    if backend == "numba" and kind != "arssmc":
+        raise TuneError("--backend", f"the numba evaluator runs ARSSMC only; use --backend python "
+                                     f"for {kind}")
+    if not margin >= 1.0:
+        raise TuneError("--margin", f"expected a factor >= 1, got {margin:g}")
+    trajs = tuple(dict.fromkeys(trajectories))
+    if not trajs:
+        raise TuneError("--trajectory", "expected at least one trajectory")
+    names = tuple(fields) if fields else TUNABLE[kind]
+    for f in names:
+        if f not in TUNABLE[kind]:
+            raise TuneError("--params", f"expected gains of {kind} ({', '.join(TUNABLE[kind])}), got {f!r}")
+    for f in linear:
+        if f not in names:
+            raise TuneError("--linear", f"{f!r} is not a tuned gain ({', '.join(names)})")
+    bounds = dict(bounds or {})
+    for key in bounds:
+        base = key.split(".")[0]
+        axis = key.split(".")[1] if "." in key else None
+        if base not in names or (axis is not None and axis not in AXES):
+            raise TuneError("--bounds", f"expected GAIN or GAIN.AXIS with GAIN in {', '.join(names)} "
+                                        f"and AXIS in x, y, phi, got {key!r}")
+    g0 = spec.controller.gains_for(kind, trajs[0])
+    pairs, params = [], []
+    for f in names:
+        for j, a in enumerate(AXES):
+            v = float(getattr(g0, f)[j])
+            lo, hi = bounds.get(f"{f}.{a}", bounds.get(f, (None, None)))
+            if lo is None:
+                lo, hi = (v / DEFAULT_SPAN, v * DEFAULT_SPAN) if v > 0 else FALLBACK_BOUNDS
+            pairs.append((f, j))
+            params.append(Param(f"{f}.{a}", float(lo), float(hi), log=f not in linear, digits=digits))
+    trajectories_obj = {t: load_trajectory(t) for t in trajs}
+    robots = [spec.robot]
+    if monte_carlo:
+        if not 0 <= mc_spread < 1:
+            raise TuneError("--mc-spread", f"expected a fraction in [0, 1), got {mc_spread:g}")
+        rng = np.random.default_rng(mc_seed)
+        r = spec.robot
+        for _ in range(monte_carlo):
+            f = 1.0 + mc_spread * rng.uniform(-1.0, 1.0, size=7)
+            robots.append(dataclasses.replace(
+                r, mass_kg=r.mass_kg * f[0], inertia_kgm2=r.inertia_kgm2 * f[1],
+                friction_x=r.friction_x * f[2], friction_y=r.friction_y * f[3],
+                friction_z=r.friction_z * f[4], alpha_n_per_v=r.alpha_n_per_v * f[5],
+                beta_kg_per_s=r.beta_kg_per_s * f[6]))
+    for d in disturbances:
+        if d not in ("spec", "none"):
+            raise TuneError("--disturbance", f"expected spec, none or both, got {d!r}")
+    scen = []
+    for t in trajs:
+        dur = float(duration_s if duration_s is not None
+                    else (spec.experiment.duration_s or trajectories_obj[t].duration_s))
+        for d in dict.fromkeys(disturbances):
+            for i, rb in enumerate(robots):
+                scen.append(Scenario(t, d, i, rb, dur))
+    problem = TuneProblem(spec=spec, kind=kind, trajectories=trajs, fields=tuple(pairs),
+                          params=tuple(params), scenarios=tuple(scen), weights=weights,
+                          margin=float(margin), backend=backend,
+                          mc_spread=float(mc_spread) if monte_carlo else 0.0,
+                          mc_seed=int(mc_seed) if monte_carlo else 0)
+    # the disturbance windows must exist for every trajectory (SpecError before any process)
+    from .scenario import Disturbances
+
+    for t, tr in trajectories_obj.items():
+        Disturbances(spec.experiment.disturbance, tr.name)
+    return problem
+
+
+# ============================================================================ evaluation
+class Objective:
+    """Evaluates points of a :class:`TuneProblem` in this process (scenarios prepared once)."""
+
+    def __init__(self, problem: TuneProblem):
+        from .trajectory import load_trajectory
+
+        self.problem = problem
+        self._traj = {t: load_trajectory(t) for t in problem.trajectories}
+        self._prep: dict[int, Any] = {}
+        if problem.backend == "numba":
+            from . import tune_eval
+
+            self._te = tune_eval
+            base: dict[tuple[str, str], Any] = {}
+            for i, s in enumerate(problem.scenarios):
+                key = (s.trajectory, s.disturbance)
+                if key not in base:
+                    base[key] = tune_eval.prepare(problem.spec, self._traj[s.trajectory], s.duration_s,
+                                                  None, "none" if s.disturbance == "none" else None)
+                prep = base[key]
+                if s.plant != 0:
+                    from .plant import plant_params
+                    from .scenario import Disturbances
+
+                    d = problem.spec.experiment.disturbance
+                    dist = Disturbances(d, s.trajectory)
+                    prep = dataclasses.replace(prep, p=plant_params(s.robot, dist.psi_rad, dist.lever_m))
+                self._prep[i] = prep
+
+    # -- one scenario -> RESULT_FIELDS vector
+    def run_scenario(self, i: int, x: Sequence[float], bound: float = math.inf) -> np.ndarray:
+        p = self.problem
+        s = p.scenarios[i]
+        gains = p.gains(x, s.trajectory)
+        limits = p.limits(gains)
+        if p.backend == "numba":
+            return self._te.run(self._prep[i], gains, limits, p.weights.vector(), bound)
+        return _python_scenario(p, s, self._traj[s.trajectory], gains, limits)
+
+    def evaluate(self, x: Sequence[float], bound: float = math.inf) -> Outcome:
+        """The :class:`Outcome` of ``x``; with a finite ``bound`` runs stop once it is reached."""
+        from .tune_eval import CONDITION, DIVERGED, PRUNED, STATUS_NAMES
+
+        p = self.problem
+        n = len(p.scenarios)
+        budget = n * bound
+        acc = 0.0
+        viol = 0.0
+        notes = []
+        for i, s in enumerate(p.scenarios):
+            r = self.run_scenario(i, x, budget - acc if math.isfinite(budget) else math.inf)
+            st = int(r[0])
+            if st == PRUNED:
+                return Outcome(True, bound, pruned=True, note=f"pruned in {s.label}")
+            if st in (DIVERGED, CONDITION):
+                note = f"{s.label}: {STATUS_NAMES[st]} at t = {r[1]:.4g} s"
+                if math.isfinite(bound):  # worse than the feasible incumbent: no need to go on
+                    return Outcome(True, bound, pruned=True, note=note)
+                viol += 1.0 - min(max(r[1] / s.duration_s, 0.0), 1.0) + 1e-9
+                notes.append(note)
+                continue
+            acc += float(r[17])
+            if acc >= budget:
+                return Outcome(True, bound, pruned=True, note=f"pruned after {s.label}")
+        if notes:
+            return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + (" ..." if len(notes) > 2 else ""))
+        return Outcome(True, acc / n)
+
+    def details(self, x: Sequence[float]) -> list[dict]:
+        """Full runs of ``x``: per scenario its label, status and metrics."""
+        from .tune_eval import RESULT_FIELDS, STATUS_NAMES
+
+        out = []
+        for i, s in enumerate(self.problem.scenarios):
+            r = self.run_scenario(i, x)
+            d = dict(zip(RESULT_FIELDS, (float(v) for v in r)))
+            d["label"] = s.label
+            d["status_name"] = STATUS_NAMES[int(r[0])]
+            out.append(d)
+        return out
+
+
+def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.ndarray:
+    """One scenario on the reference model (:mod:`arssmc.sim`, float32) -> RESULT_FIELDS vector."""
+    from .metrics import compute_metrics
+    from .tune_eval import CONDITION, DIVERGED, N_RESULT, OK
+
+    spec = p.spec
+    ctl = spec.controller
+    ov = {k: dict(v) for k, v in ctl.overrides.items()}
+    ov.setdefault(p.kind, {})[traj.name] = gains
+    spec = dataclasses.replace(spec, controller=dataclasses.replace(ctl, overrides=ov))
+    if s.disturbance == "none":
+        d = dataclasses.replace(spec.experiment.disturbance, kind="none")
+        spec = dataclasses.replace(spec, experiment=dataclasses.replace(spec.experiment, disturbance=d))
+    run = _simulate_with_plant(spec, traj, p.kind, s.robot, s.duration_s)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    out = np.full(N_RESULT, np.nan)
+    status, t_bad = OK, math.nan
+    if run.status.state != "ok":
+        status, t_bad = DIVERGED, float(run.status.time_s)
+    if len(run.mu):
+        over = np.nonzero((run.mu > np.asarray(limits)[None, :]).any(axis=1))[0]
+        if len(over) and (status == OK or run.t[over[0]] <= t_bad):
+            status, t_bad = CONDITION, float(run.t[over[0]])
+    w = p.weights
+    cost = (sum(wj * v for wj, v in zip(w.iae, m.iae)) + w.energy * sum(m.energy_v2s)
+            + w.tv * sum(m.tv_v) + w.saturation * m.saturated_fraction)
+    out[0], out[1] = status, t_bad
+    out[2:5] = m.iae
+    out[5:9] = m.energy_v2s
+    out[9:13] = m.tv_v
+    out[13] = m.saturated_fraction
+    out[14:17] = m.mu_max
+    out[17] = cost
+    out[18] = m.samples
+    return out
+
+
+def _simulate_with_plant(spec: Spec, traj, kind: str, plant_robot: Robot, duration_s: float):
+    """:func:`arssmc.sim.simulate` in float32, the plant simulating ``plant_robot``."""
+    from . import sim
+
+    if plant_robot == spec.robot:
+        return sim.simulate(spec, traj, kind=kind, dtype=np.float32, duration_s=duration_s)
+    # a plant other than the controller's model: the simulator's own loop, its own pieces
+    from array import array
+
+    from .controllers import make_controller
+    from .estimator import VelocityEstimator
+    from .plant import Plant
+    from .scenario import Disturbances
+    from .sensor import PoseSensor
+
+    c = spec.controller
+    h = c.period_s
+    dist = Disturbances(spec.experiment.disturbance, traj.name)
+    plant = Plant(plant_robot, spec.supply, dist, traj.initial_pose)
+    ctl = make_controller(kind, c.gains_for(kind, traj.name), spec.robot, spec.supply,
+                          c.anti_windup, h, np.float32, dist.psi_rad, dist.lever_m)
+    sensor = PoseSensor(spec.sensor, c.feedback)
+    est = VelocityEstimator(c.estimator_cutoff_hz, h, np.float32) if c.feedback == "pose" else None
+    rec = {k: array("d") for k in ("t", "pose", "vel", "ref", "ref_vel", "u_cmd", "u", "sigma",
+                                   "lam", "mu", "sigmadot")}
+    old = np.seterr(all="ignore")
+    try:
+        status = sim._loop(plant, ctl, sensor, est, traj, dist, float(c.rate_hz), c.plant_substeps,
+                           int(round(duration_s / h)), float(spec.experiment.divergence_error_m),
+                           float(spec.experiment.divergence_voltage_v), rec)
+    finally:
+        np.seterr(**old)
+
+    def arr(key, width):
+        a = np.frombuffer(rec[key], dtype=np.float64).copy()
+        return a.reshape(-1, width) if width > 1 else a
+
+    return sim.RunResult(
+        spec_name=spec.name, spec_sha256=spec.sha256, board="model", controller=kind,
+        trajectory=traj.name, rate_hz=float(c.rate_hz), duration_s=duration_s, t=arr("t", 1),
+        pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3), u_cmd=arr("u_cmd", 4),
+        u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3), mu=arr("mu", 3),
+        sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3), dtype="float32")
+
+
+_WORKER: Objective | None = None  # per worker process, set by the pool initializer
+
+
+def _init_worker(problem: TuneProblem) -> None:
+    global _WORKER
+    _WORKER = Objective(problem)
+
+
+def _work(task: tuple[tuple[float, ...], float]) -> Outcome:
+    x, bound = task
+    return _WORKER.evaluate(x, bound)
+
+
+class Evaluator:
+    """Batch evaluation over ``jobs`` local processes (1: in this process). Use as a context."""
+
+    def __init__(self, problem: TuneProblem, jobs: int = 1):
+        self.problem = problem
+        self.jobs = max(1, int(jobs))
+        self._local: Objective | None = None
+        self._pool: ProcessPoolExecutor | None = None
+
+    @property
+    def local(self) -> Objective:
+        if self._local is None:
+            self._local = Objective(self.problem)
+        return self._local
+
+    def __enter__(self) -> "Evaluator":
+        if self.jobs > 1:
+            self._pool = ProcessPoolExecutor(max_workers=self.jobs, initializer=_init_worker,
+                                             initargs=(self.problem,))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __call__(self, points: list[tuple[float, ...]], bound: float) -> list[Outcome]:
+        if self._pool is None or len(points) == 1 and self.jobs == 1:
+            return [self.local.evaluate(x, bound) for x in points]
+        return list(self._pool.map(_work, [(x, bound) for x in points], chunksize=1))
+
+
+# ============================================================================ the output spec
+_TABLE_RE = re.compile(r"^\s*\[\s*([^\[\]#]+?)\s*\]\s*(#.*)?$")
+_ARRAY_TABLE_RE = re.compile(r"^\s*\[\[\s*([^\[\]#]+?)\s*\]\]\s*(#.*)?$")
+_KEY_RE = re.compile(r"^(\s*)([A-Za-z0-9_-]+)(\s*=\s*)(.*)$")
+
+
+def _fmt_value(v) -> str:
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
+    v = float(v)
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(v)
+
+
+def _value_end(lines: list[str], i: int, start: int) -> tuple[int, int]:
+    """(line, column) just past the TOML value that begins at ``lines[i][start:]`` (arrays may span lines)."""
+    line = lines[i]
+    if line[start:start + 1] != "[":
+        hash_at = line.find("#", start)
+        end = len(line) if hash_at < 0 else hash_at
+        return i, len(line[:end].rstrip())
+    depth = 0
+    j, col = i, start
+    while j < len(lines):
+        text = lines[j]
+        while col < len(text):
+            ch = text[col]
+            if ch == "#":
+                break
+            if ch == "[":
+                depth += 1
+            elif ch == "]":
+                depth -= 1
+                if depth == 0:
+                    return j, col + 1
+            col += 1
+        j, col = j + 1, 0
+    raise TuneError("--spec", f"unterminated array in line {i + 1}")
+
+
+def edit_toml_tables(text: str, values: dict[str, dict[str, Any]],
+                     comment_out: dict[str, tuple[set[str], str]] | None = None) -> str:
+    """Set ``values[table][key]`` in the text of a TOML file, keeping everything else.
+
+    Tables are found by their ``[header]`` lines (a table given as an inline table or through
+    dotted keys is not supported: :class:`TuneError`). An existing ``key = value`` line keeps
+    its indentation and trailing comment; a missing key is added after the table's last key.
+    ``comment_out[table] = (keys, reason)`` turns those key lines into comments.
+    """
+    comment_out = comment_out or {}
+    lines = text.split("\n")
+    table = ""
+    done: dict[str, set[str]] = {t: set() for t in values}
+    last_line: dict[str, int] = {}
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        m = _ARRAY_TABLE_RE.match(line) or _TABLE_RE.match(line)
+        if m:
+            table = re.sub(r"\s*\.\s*", ".", m.group(1))
+            out.append(line)
+            last_line[table] = len(out)
+            i += 1
+            continue
+        km = _KEY_RE.match(line)
+        if km and (table in values or table in comment_out):
+            key = km.group(2)
+            start = len(km.group(1)) + len(key) + len(km.group(3))
+            j, col = _value_end(lines, i, start)
+            rest = lines[j][col:]
+            if table in values and key in values[table]:
+                out.append(f"{km.group(1)}{key}{km.group(3)}{_fmt_value(values[table][key])}{rest}")
+                done[table].add(key)
+                last_line[table] = len(out)
+                i = j + 1
+                continue
+            if table in comment_out and key in comment_out[table][0]:
+                for k in range(i, j + 1):
+                    out.append("# " + lines[k] + (f"  # {comment_out[table][1]}" if k == j else ""))
+                last_line[table] = len(out)
+                i = j + 1
+                continue
+            out.extend(lines[i:j + 1])
+            last_line[table] = len(out)
+            i = j + 1
+            continue
+        out.append(line)
+        if km and table:
+            last_line[table] = len(out)
+        i += 1
+    inserts = []
+    for t, kv in values.items():
+        missing = [k for k in kv if k not in done[t]]
+        if not missing:
+            continue
+        if t not in last_line:
+            raise TuneError("--spec", f"table [{t}] is not written as a [{t}] header in the spec "
+                                      "file; cannot put the tuned values there")
+        inserts.append((last_line[t], [f"{k} = {_fmt_value(kv[k])}" for k in missing]))
+    for at, new in sorted(inserts, reverse=True):
+        out[at:at] = new
+    return "\n".join(out)
+
+
+def tuned_spec_text(problem: TuneProblem, source_text: str, x: Sequence[float],
+                    header: Sequence[str] = ()) -> str:
+    """The input spec's text with the gains of ``x`` and the tuning rate, and ``header`` on top.
+
+    Where the gains go: one trajectory with an override table -> that table; otherwise the
+    base table ``[controller.<kind>]``, and the tuned keys of the chosen trajectories'
+    override tables are commented out so that those trajectories run the tuned set. The text
+    is checked by loading it: every chosen trajectory must get exactly the evaluated gains.
+    """
+    p = problem
+    c = p.spec.controller
+    kind = p.kind
+    ov = c.overrides.get(kind, {})
+    names = tuple(dict.fromkeys(f for f, _ in p.fields))
+    if len(p.trajectories) == 1 and p.trajectories[0] in ov:
+        target = f"controller.{kind}.overrides.{p.trajectories[0]}"
+        comment = {}
+    else:
+        target = f"controller.{kind}"
+        comment = {f"controller.{kind}.overrides.{t}": (set(names), f"tuned: superseded by [{target}]")
+                   for t in p.trajectories if t in ov}
+    g = p.gains(x, p.trajectories[0])
+    values = {target: {f: getattr(g, f) for f in names},
+              "controller": {"rate_hz": c.rate_hz, "plant_rate_hz": c.plant_rate_hz}}
+    body = [ln for ln in source_text.split("\n")]
+    while body and body[0].startswith(HEADER_PREFIX):  # an earlier tune's header
+        body.pop(0)
+    text = edit_toml_tables("\n".join(body), values, comment)
+    text = "".join(f"{HEADER_PREFIX} {h}\n" for h in header) + text
+    check = parse_spec(tomllib.loads(text), source="<tuned>")
+    for t in p.trajectories:
+        got = check.controller.gains_for(kind, t)
+        want = p.gains(x, t)
+        if got != want:
+            raise RuntimeError(f"tuned spec text does not reproduce the gains of trajectory {t}: "
+                               f"{got} != {want}")
+    if (check.controller.rate_hz, check.controller.plant_rate_hz) != (c.rate_hz, c.plant_rate_hz):
+        raise RuntimeError("tuned spec text does not reproduce the tuning rate")
+    return text
+
+
+# ============================================================================ command line
+def parse_weights(text: str | None) -> Weights:
+    """``"energy=1e-4,tv=1e-3,saturation=1,iae=1:1:0.5"`` -> :class:`Weights` (unlisted: default)."""
+    w = Weights()
+    if not text:
+        return w
+    kw: dict[str, Any] = {}
+    for item in text.split(","):
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        try:
+            if not sep:
+                raise ValueError
+            if key == "iae":
+                vals = tuple(float(v) for v in val.split(":"))
+                if len(vals) == 1:
+                    vals = vals * 3
+                if len(vals) != 3:
+                    raise ValueError
+                kw["iae"] = vals
+            elif key in ("energy", "tv", "saturation"):
+                kw[key] = float(val)
+            else:
+                raise KeyError
+        except KeyError:
+            raise TuneError("--weights", f"expected keys iae, energy, tv, saturation, got {key!r}") from None
+        except ValueError:
+            raise TuneError("--weights", f"expected KEY=NUMBER (iae=X or iae=X:Y:PHI), got {item!r}") from None
+    vals = [*kw.get("iae", w.iae), *(kw.get(k, 0.0) for k in ("energy", "tv", "saturation"))]
+    if not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise TuneError("--weights", f"expected finite weights >= 0, got {text!r}")
+    return dataclasses.replace(w, **kw)
+
+
+def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
+    """``"kp=1:1000,delta.phi=0.01:1"`` -> ``{"kp": (1, 1000), "delta.phi": (0.01, 1)}``."""
+    out: dict[str, tuple[float, float]] = {}
+    if not text:
+        return out
+    for item in text.split(","):
+        key, sep, val = item.partition("=")
+        lo, sep2, hi = val.partition(":")
+        try:
+            if not (sep and sep2):
+                raise ValueError
+            out[key.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise TuneError("--bounds", f"expected GAIN[.AXIS]=LOW:HIGH, got {item!r}") from None
+    return out
+
+
+def _split(text: str | None) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip()) if text else ()
+
+
+def command_text(args) -> str:
+    """The ``arssmc tune`` command line of ``args`` (options that change the result; no --jobs)."""
+    import shlex
+
+    parts = ["arssmc", "tune", "--spec", args.spec, "--trajectory", args.trajectory]
+    opts = [("--rate", args.rate), ("--plant-rate", args.plant_rate), ("--controller", args.controller),
+            ("--iterations", args.iterations), ("--params", args.params), ("--bounds", args.bounds),
+            ("--linear", args.linear), ("--weights", args.weights), ("--margin", args.margin),
+            ("--disturbance", args.disturbance), ("--monte-carlo", args.monte_carlo),
+            ("--mc-spread", args.mc_spread if args.monte_carlo else None),
+            ("--seed", args.seed if args.monte_carlo else None), ("--duration", args.duration),
+            ("--step", args.step), ("--min-step", args.min_step), ("--backend", args.backend),
+            ("--out", args.out)]
+    for flag, v in opts:
+        if v is not None and v is not False:
+            parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]
+    return shlex.join(parts)
+
+
+def run_cli(args) -> int:
+    """``arssmc tune`` (see cli.py for the options)."""
+    import time
+
+    from .cli import resolve_spec_path
+
+    spec_path = resolve_spec_path(args.spec)
+    spec = load_spec(spec_path)
+    source_text = Path(spec_path).read_text(encoding="utf-8")
+    trajs = ("I", "II") if args.trajectory == "all" else _split(args.trajectory)
+    dist = {"spec": ("spec",), "none": ("none",), "both": ("spec", "none")}.get(args.disturbance)
+    if dist is None:
+        raise TuneError("--disturbance", f"expected spec, none or both, got {args.disturbance!r}")
+    problem = build_problem(
+        spec, trajs, args.rate, kind=args.controller, fields=_split(args.params) or None,
+        bounds=parse_bounds(args.bounds), linear=_split(args.linear),
+        weights=parse_weights(args.weights), margin=args.margin, disturbances=dist,
+        monte_carlo=args.monte_carlo, mc_spread=args.mc_spread, mc_seed=args.seed,
+        duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend)
+    x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
+    tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
+    jobs = args.jobs or min(2, os.cpu_count() or 1)
+    print(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
+          f"{problem.spec.controller.rate_hz:g} Hz (plant {problem.spec.controller.plant_rate_hz:g} Hz), "
+          f"{len(problem.scenarios)} scenario(s), {jobs} process(es), backend {problem.backend}",
+          file=sys.stderr)
+    ckpt = (Checkpoint(args.checkpoint, problem.fingerprint(), problem.describe())
+            if args.checkpoint else None)
+    t0 = time.monotonic()
+    with Evaluator(problem, jobs) as ev:
+        try:
+            res = pattern_search(ev, problem.params, x0, iterations=args.iterations,
+                                 initial_step=args.step, min_step=args.min_step, batch=jobs,
+                                 checkpoint=ckpt, progress=not args.no_progress)
+        except KeyboardInterrupt:
+            if ckpt is not None:
+                print(f"interrupted: finished evaluations are in {ckpt.path}; rerun the same "
+                      "command to resume", file=sys.stderr)
+            raise
+        wall = time.monotonic() - t0
+        start_d = ev.local.details(res.start_x)
+        final_d = ev.local.details(res.x)
+    header = [
+        f"by `arssmc tune` (arssmc {__version__}): generalised pattern search (log-scaled gains, "
+        f"opportunistic coordinate poll, expand x2 / contract x0.5)",
+        f"command: {command_text(args)}",
+        f"objective: {problem.objective_text()}",
+        f"feasibility: {problem.feasibility_text()}",
+        f"search: {res.iterations} iterations, stopped by {res.stop}; {res.evaluations + res.cached} "
+        f"evaluations; start cost {res.start.describe()}",
+        f"final cost: {res.outcome.describe()}",
+        *(f"final {d['label']}: {d['status_name']}, IAE (x, y, phi) = ({d['iae_x']:.4g}, "
+          f"{d['iae_y']:.4g}, {d['iae_phi']:.4g}), max mu = ({d['mu_peak_x']:.3g}, "
+          f"{d['mu_peak_y']:.3g}, {d['mu_peak_phi']:.3g})" for d in final_d[:8]),
+        f"tuned: {', '.join(dict.fromkeys(f for f, _ in problem.fields))} per axis (x, y, phi)",
+    ]
+    text = tuned_spec_text(problem, source_text, res.x, header)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    print(f"{res.iterations} iterations ({res.stop}), {res.evaluations} evaluations run, "
+          f"{res.cached} from the checkpoint, {wall:.1f} s")
+    print(f"start cost {res.start.describe()}")
+    print(f"final cost {res.outcome.describe()}")
+    print(f"{'scenario':<24} {'':>6} {'status':<10} {'IAE x':>10} {'IAE y':>10} {'IAE phi':>10} "
+          f"{'mu/limit':>9}")
+    for tag, ds in (("start", start_d), ("final", final_d)):
+        xs = res.start_x if tag == "start" else res.x
+        for i, d in enumerate(ds):
+            lim = problem.limits(problem.gains(xs, problem.scenarios[i].trajectory))
+            ratio = max(d[f"mu_peak_{a}"] / lim[j] for j, a in enumerate(AXES)) if d["samples"] else math.nan
+            st = d["status_name"] if d["status_name"] == "ok" else f"{d['status_name'][:8]}@{d['t_bad']:.3g}s"
+            print(f"{d['label']:<24} {tag:>6} {st:<10} {d['iae_x']:10.4g} {d['iae_y']:10.4g} "
+                  f"{d['iae_phi']:10.4g} {ratio:9.3g}")
+    print("gains:")
+    for (f, j), v in zip(problem.fields, res.x):
+        if j == 0:
+            vals = [res.x[k] for k, (ff, _) in enumerate(problem.fields) if ff == f]
+            print(f"  {f:<6} = {_fmt_value(vals)}")
+    print(f"wrote {out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- helpers
+def _jnum(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+def _coef(v: float) -> str:
+    return "" if v == 1.0 else f"{v:g} "

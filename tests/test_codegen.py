@@ -1,0 +1,447 @@
+"""The firmware generator: banners, determinism, version lock, constants, host compile.
+
+Unit tier (no marker) for everything that only renders; ``sil`` for the tests that compile
+the generated C++ with the host g++ (``-Wall -Wextra -Werror``) and run it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import select
+import shutil
+import subprocess
+import sys
+import termios
+import time
+import tty
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arssmc.controllers import make_controller
+from arssmc.errors import SpecError
+from arssmc.estimator import VelocityEstimator
+from arssmc.scenario import Disturbances
+from arssmc.spec import load_spec
+from arssmc.trajectory import load_trajectory
+from arssmc_codegen import __version__ as GEN_VERSION
+from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
+from arssmc_codegen.literals import c_float, parse_c_float
+from arssmc_codegen.model import build_model, last_tick_at_or_before, runtime_version
+from arssmc_codegen.render import file_pairs, render
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "profiles" / "paper.toml"
+KINDS = ("arssmc", "arsmc", "pid")
+AXES = ("X", "Y", "PHI")
+needs_gxx = pytest.mark.skipif(shutil.which("g++") is None, reason="no host g++ on PATH")
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(PAPER)
+
+
+@pytest.fixture(scope="module")
+def paper_files(spec):
+    return generated_files(build_model(spec))
+
+
+def parse_defines(text: str) -> dict[str, str]:
+    out = {}
+    for m in re.finditer(r"^#define (\w+) (.+?)(?: /\*.*\*/)?$", text, re.MULTILINE):
+        out[m.group(1)] = m.group(2).strip()
+    return out
+
+
+def _num(text: str):
+    text = text.strip()
+    if text.startswith("{"):
+        return tuple(_num(t) for t in text.strip("{} ").split(","))
+    if re.fullmatch(r"\d+u?l?", text):
+        return int(text.rstrip("ul"))
+    if re.fullmatch(r"0x[0-9a-f]+u", text):
+        return int(text[2:-1], 16)
+    return parse_c_float(text)
+
+
+# ----------------------------------------------------------------------------- literals
+@pytest.mark.parametrize("x", [0.3, 1.0, 2000.0, 5e-4, 1.25e-7, 12.566370614359172, 1e10,
+                               -0.8, 34.48275862068966, 0.0])
+def test_float_literals_round_trip(x):
+    lit = c_float(x)
+    assert lit.endswith("f") or lit.endswith("f)")
+    assert parse_c_float(lit) == float(np.float32(x))
+    assert c_float(math.inf) == "CTL_INF"
+
+
+def test_tick_of_a_corner_follows_the_sim_clock():
+    # sample k is at t = k / rate; the corner at 20 s belongs to the left segment
+    assert last_tick_at_or_before(20.0, 2000.0) == 40000
+    assert last_tick_at_or_before(41.2, 200.0) == 8240
+    assert last_tick_at_or_before(0.0, 200.0) == 0
+    for rate in (200.0, 500.0, 2000.0, 333.0):
+        for t1 in (0.1, 7.3, 41.2, 99.999):
+            k = last_tick_at_or_before(t1, rate)
+            assert k / rate <= t1 < (k + 1) / rate
+
+
+# ----------------------------------------------------------------------------- layout + banners
+def test_project_layout(paper_files):
+    assert sorted(paper_files) == [
+        "README.md", "arssmc_project.json", "platformio.ini", "src/config.h",
+        "src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/main.cpp",
+        "src/protocol_messages.h", "src/reference.h"]
+
+
+def test_banner_on_every_generated_file(spec, paper_files):
+    model = build_model(spec)
+    templates = dict((out, tpl) for tpl, out in file_pairs(model))
+    for path, text in paper_files.items():
+        head = "\n".join(text.splitlines()[:8])
+        assert "do not edit" in head, path
+        assert f"arssmc_codegen {GEN_VERSION}" in head, path
+        if path in templates:  # ours (the protocol header carries the protocol file's hash)
+            assert templates[path] in head, path
+            assert spec.sha256 in head and "'paper'" in head, path
+
+
+def test_no_timestamps_or_machine_paths(paper_files):
+    date = re.compile(r"\b(19|20)\d\d-\d\d-\d\d\b|\b\d\d:\d\d:\d\d\b|\b(Mon|Tue|Wed|Thu|Fri|Sat|Sun),? ")
+    for path, text in paper_files.items():
+        assert not date.search(text), (path, date.search(text))
+        assert str(ROOT) not in text and "/tmp/" not in text, path
+        assert "\r" not in text and text.endswith("\n"), path
+
+
+def test_platformio_ini_is_the_standard_one(paper_files):
+    ini = paper_files["platformio.ini"]
+    for line in ("[platformio]", "default_envs = megaADK", "[env:megaADK]", "platform = atmelavr",
+                 "board = megaADK", "framework = arduino", "build_src_flags = -Wall -Wextra -Werror",
+                 "monitor_speed = 115200", "upload_speed = 115200", "[env:host]", "platform = native"):
+        assert line in ini.splitlines(), line
+    assert "@" not in ini  # no pinned platform version
+    assert "platform_packages" not in ini
+
+
+def test_version_lock(paper_files):
+    n = runtime_version()
+    main = paper_files["src/main.cpp"]
+    assert f"#if ARSSMC_RT_VERSION != {n}\n#error \"runtime/generator version mismatch: regenerate\"" in main
+    assert '#include "arssmc_rt.h"' in main
+    assert parse_defines(paper_files["src/config.h"])["CTL_RT_VERSION_REQUIRED"] == str(n)
+    assert f"ARSSMC_RT_VERSION != {n}" in paper_files["src/protocol_messages.h"]
+
+
+def test_core_is_pure(paper_files):
+    for path in ("src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/reference.h",
+                 "src/config.h"):
+        text = paper_files[path]
+        includes = re.findall(r'^#include [<"]([^>"]+)[>"]', text, re.MULTILINE)
+        assert set(includes) <= {"stdint.h", "math.h", "string.h", "avr/pgmspace.h", "config.h",
+                                 "control_core.h", "control_law.h", "reference.h"}, (path, includes)
+        assert "double" not in re.sub(r"/\*.*?\*/", "", text, flags=re.S), path
+    # float literals only: no bare 1.0 / 2e3 double constants in the C++ code
+    for path in ("src/control_core.cpp", "src/control_law.h", "src/reference.h", "src/config.h"):
+        code = re.sub(r"/\*.*?\*/", "", paper_files[path], flags=re.S)
+        code = re.sub(r'"[^"\n]*"', "", code)
+        for m in re.finditer(r"(?<![\w.])(\d+\.\d*(?:e[-+]?\d+)?|\d+e[-+]?\d+)(?![\w.])", code):
+            raise AssertionError(f"{path}: double literal {m.group(0)!r}")
+
+
+def test_main_marks_every_phase(paper_files):
+    main = paper_files["src/main.cpp"]
+    for name in ("STEP", "DECODE", "ESTIMATOR", "REFERENCE", "LAW", "HEUN", "PWM", "TELEMETRY"):
+        assert f"rt_hal_mark_begin(CTL_PHASE_{name})" in main
+        assert f"rt_hal_mark_end(CTL_PHASE_{name})" in main
+    assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
+    core = paper_files["src/control_core.cpp"]
+    assert core.count("cosf(") == 1 and core.count("sinf(") == 1  # one pair of phi per step
+
+
+def test_pwm_mode_and_frequency_explicit(paper_files):
+    main = paper_files["src/main.cpp"]
+    for t in (3, 4):
+        assert f"TCCR{t}A = (uint8_t)((TCCR{t}A & 0xfcu) | 0x01u);" in main
+        assert f"TCCR{t}B = (uint8_t)((TCCR{t}B & 0xe0u) | 0x03u);" in main
+    assert "prescaler 64 -> 490.2 Hz" in main
+    assert "TCCR0" not in main and "TCCR1" not in main
+
+
+# ----------------------------------------------------------------------------- determinism
+_GEN_SCRIPT = """
+import sys
+from arssmc_codegen.generate import generate
+for kind in ("arssmc", "pid"):
+    for traj in ("I", "II"):
+        generate(sys.argv[1], f"{sys.argv[2]}/{kind}-{traj}", kind, traj)
+"""
+
+
+def test_same_spec_same_bytes_across_processes(tmp_path):
+    outs = []
+    for i, seed in enumerate(("1", "12345")):
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        out = tmp_path / f"run{i}"
+        subprocess.run([sys.executable, "-c", _GEN_SCRIPT, str(PAPER), str(out)], check=True, env=env,
+                       cwd=tmp_path)
+        outs.append(out)
+    a = {p.relative_to(outs[0]).as_posix(): p.read_bytes() for p in sorted(outs[0].rglob("*")) if p.is_file()}
+    b = {p.relative_to(outs[1]).as_posix(): p.read_bytes() for p in sorted(outs[1].rglob("*")) if p.is_file()}
+    assert sorted(a) == sorted(b) and len(a) > 40
+    diff = [k for k in a if a[k] != b[k]]
+    assert not diff, diff
+
+
+def test_regenerate_rewrites_nothing(tmp_path, spec):
+    generate(spec, tmp_path)
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+    time.sleep(0.01)
+    generate(spec, tmp_path)
+    assert stamps == {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+
+
+def test_runtime_copied_whole(tmp_path, spec):
+    res = generate(spec, tmp_path)
+    digest = runtime_digest()
+    assert sorted(res.runtime) == sorted(digest)
+    assert any(p.endswith("arssmc_rt.h") for p in digest)
+    stale = tmp_path / RUNTIME_DEST / "src" / "rt_old.cpp"
+    stale.write_text("int old;\n")
+    generate(spec, tmp_path)
+    assert not stale.exists()
+
+
+# ----------------------------------------------------------------------------- constants
+def _reference_constants(spec, kind, traj_name):
+    dist = Disturbances(spec.experiment.disturbance, traj_name)
+    gains = spec.controller.gains_for(kind, traj_name)
+    ctl = make_controller(kind, gains, spec.robot, spec.supply, spec.controller.anti_windup,
+                          spec.controller.period_s, np.float32, dist.psi_rad, dist.lever_m)
+    return ctl.constants
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("traj", ("I", "II"))
+def test_every_constant_matches_the_python_reference(spec, kind, traj):
+    """config.h against independently computed values: the float32 reference controller's own
+    folded constants, the estimator's, the spec's and the trajectory's."""
+    files = render(build_model(spec, kind, traj))
+    d = {k: _num(v) for k, v in parse_defines(files["src/config.h"]).items()
+         if not v.startswith('"') and k not in ("CTL_INF",)}
+    f32 = lambda x: float(np.float32(x))  # noqa: E731
+    ref = _reference_constants(spec, kind, traj)
+    # gains, per axis, exactly the float32 of the reference's float64 constants
+    names = {"kp": "KP", "ki": "KI", "kd": "KD", "kappa": "KAPPA", "kp_over_kd": "KP_OVER_KD",
+             "ki_over_kd": "KI_OVER_KD", "kappa_over_kd": "KAPPA_OVER_KD", "h2_rho": "H2_RHO",
+             "h2_gamma": "H2_GAMMA", "inv_delta": "INV_DELTA", "lambda0": "LAMBDA0", "mu0": "MU0",
+             "lambda_max": "LAMBDA_MAX", "mu_max": "MU_MAX", "lam": "LAM"}
+    seen = 0
+    for rname, cname in names.items():
+        if rname not in ref:
+            assert f"CTL_{cname}_X" not in d, cname
+            continue
+        for i, ax in enumerate(AXES):
+            assert d[f"CTL_{cname}_{ax}"] == f32(ref[rname][i]), (cname, ax)
+            seen += 1
+    assert seen == 3 * {"arssmc": 14, "arsmc": 10, "pid": 3}[kind]
+    for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"):
+        assert d[f"CTL_{rname.upper()}"] == f32(ref[rname]), rname
+    assert d["CTL_H"] == f32(ref["h"]) and d["CTL_H2"] == f32(ref["h2"])
+    assert d["CTL_VMAX"] == f32(ref["vmax"]) and d["CTL_NEG_VMAX"] == -f32(ref["vmax"])
+    est = VelocityEstimator(spec.controller.estimator_cutoff_hz, spec.controller.period_s)
+    assert d["CTL_EST_A"] == f32(est.constants["a"]) and d["CTL_EST_B"] == f32(est.constants["b"])
+    # loop, link, supply
+    assert d["CTL_RATE_HZ"] == 2000 and d["CTL_PERIOD_US"] == 500 and d["CTL_PERIOD_CYCLES"] == 8000
+    assert d["CTL_BAUD"] == spec.board.baud
+    assert d["CTL_FAILSAFE_PERIODS"] == spec.controller.failsafe_periods
+    assert d["CTL_PWM_SCALE"] == f32(255.0 / spec.supply.voltage_v)
+    assert d["CTL_FREEZE"] == (spec.controller.anti_windup == "freeze")
+    assert d["CTL_FEEDBACK_POSE"] == (spec.controller.feedback == "pose")
+    assert d["CTL_CONTROLLER_KIND_ID"] == {"arssmc": 1, "arsmc": 2, "pid": 3}[kind]
+    assert d["CTL_PWM_PINS"] == (2, 3, 5, 6) and d["CTL_DIR_PINS_A"] == (22, 23, 24, 25)
+    sha8 = parse_defines(files["src/config.h"])["CTL_SPEC_SHA8_INIT"]
+    assert bytes(int(x, 16) for x in re.findall(r"0x([0-9a-f]{2})u", sha8)) == bytes.fromhex(spec.sha256[:16])
+    # reference
+    tr = load_trajectory(traj)
+    if traj == "I":
+        K = d["CTL_REF_PERIOD_TICKS"]
+        assert K == math.floor(2 * math.pi * 2000) == 12566
+        assert d["CTL_REF_PHASE_REM"] == f32(2 * math.pi - K / 2000.0)
+        assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
+    else:
+        segs = tr.segments()
+        assert d["CTL_REF_N_SEGMENTS"] == len(segs)
+        rows = re.findall(r"^\s*\{ (\d+)ul, (\d+)ul, \{ ([^}]*) \}, \{ ([^}]*) \} \},",
+                          files["src/reference.h"], re.MULTILINE)
+        assert len(rows) == len(segs)
+        for (k_end, k_anchor, p, s), (t0, t1, p0, slope) in zip(rows, segs):
+            assert int(k_end) == round(t1 * 2000) and int(k_anchor) == round(t0 * 2000)
+            assert tuple(parse_c_float(v) for v in p.split(",")) == tuple(f32(v) for v in p0)
+            assert tuple(parse_c_float(v) for v in s.split(",")) == tuple(f32(v) for v in slope)
+
+
+def test_manifest_lists_constants(spec, paper_files):
+    import json
+    doc = json.loads(paper_files["arssmc_project.json"])
+    fw = doc["firmware"]
+    assert fw["controller"] == "arssmc" and fw["rate_hz"] == 2000 and fw["spec"]["sha256"] == spec.sha256
+    assert fw["constants"]["CTL_KP_X"] == float(np.float32(121.4))
+    assert fw["constants"]["CTL_MU_MAX_X"] == "inf"
+    assert fw["phase_ids"]["step"] == 1 and fw["phase_ids"]["telemetry"] == 8
+    assert "do not edit" in doc["_generated"]
+
+
+def test_generate_refuses_what_the_firmware_cannot_do(spec):
+    with pytest.raises(SpecError) as info:
+        build_model(spec.with_rate(333.0))  # period 3003.003 us
+    assert info.value.field == "controller.rate_hz"
+    with pytest.raises(SpecError) as info:
+        build_model(spec, "nope")
+    assert info.value.field == "controller.kind"
+    bad = replace(spec, board=replace(spec.board, pwm_frequency_hz=1000.0))
+    with pytest.raises(SpecError) as info:
+        build_model(bad)
+    assert info.value.field == "board.pwm_frequency_hz"
+
+
+def test_commands_generate_and_errors(tmp_path, capsys):
+    from arssmc_codegen.commands import main, usage_line
+    assert main(["generate", "--spec", str(PAPER), "--out", str(tmp_path / "p"), "--controller", "pid",
+                 "--trajectory", "II"]) == 0
+    out = capsys.readouterr().out
+    assert "PID firmware" in out and "trajectory II" in out
+    assert (tmp_path / "p" / "src" / "control_law.h").read_text().count("PID baseline") == 1
+    assert main(["build", str(tmp_path / "nothing")]) == 2
+    assert "no platformio.ini" in capsys.readouterr().err
+    assert main(["flash", str(tmp_path / "p")]) == 2
+    assert "needs --port" in capsys.readouterr().err
+    assert main(["flash", str(tmp_path / "p"), "--port", str(tmp_path / "ttyNONE")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PAPER.read_text().replace("pwm = 6", "pwm = 50"))
+    assert main(["generate", "--spec", str(bad), "--out", str(tmp_path / "q")]) == 2
+    assert "board.wheels[3].pwm" in capsys.readouterr().err
+    assert usage_line(12345, 1234) == "flash 12345 / 253952 B (4.9 %), RAM 1234 / 8192 B (15.1 %)"
+
+
+# ----------------------------------------------------------------------------- host compile (sil)
+def _compile_project(project: Path, out: Path, extra=()) -> subprocess.CompletedProcess:
+    srcs = sorted(str(p) for p in (project / "src").glob("*.cpp"))
+    srcs += sorted(str(p) for p in (project / "lib" / "arssmc_rt" / "src").glob("*.cpp"))
+    cmd = ["g++", "-std=gnu++11", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off",
+           "-I", str(project / "src"), "-I", str(project / "lib" / "arssmc_rt" / "include"),
+           *extra, *srcs, "-o", str(out), "-lm"]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+VARIANTS = [(k, t, fb) for k in KINDS for t in ("I", "II") for fb in ("pose_velocity",)] + [
+    ("arssmc", "I", "pose"), ("arsmc", "II", "pose")]
+
+
+@pytest.mark.sil
+@needs_gxx
+@pytest.mark.parametrize("kind,traj,feedback", VARIANTS)
+def test_whole_project_compiles_on_the_host(tmp_path, spec, kind, traj, feedback):
+    s = replace(spec, controller=replace(spec.controller, feedback=feedback))
+    generate(s, tmp_path / "p", kind, traj)
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "program").is_file()
+
+
+@pytest.mark.sil
+@needs_gxx
+def test_version_mismatch_stops_the_build(tmp_path, spec):
+    generate(spec, tmp_path / "p")
+    hdr = tmp_path / "p" / RUNTIME_DEST / "include" / "arssmc_rt.h"
+    n = runtime_version()
+    hdr.write_text(hdr.read_text().replace(f"#define ARSSMC_RT_VERSION {n}", f"#define ARSSMC_RT_VERSION {n + 1}"))
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode != 0
+    assert "version mismatch: regenerate" in proc.stderr
+
+
+class _Pty:
+    def __init__(self):
+        self.fd, self.slave_fd = os.openpty()
+        tty.setraw(self.slave_fd, termios.TCSANOW)
+        self.path = os.ttyname(self.slave_fd)
+
+    def read_frames(self, rx, timeout_s: float, want=lambda frames: False):
+        frames, end = [], time.monotonic() + timeout_s
+        while time.monotonic() < end and not want(frames):
+            r, _, _ = select.select([self.fd], [], [], 0.05)
+            if r:
+                frames += rx.feed(os.read(self.fd, 4096))
+        return frames
+
+    def close(self):
+        os.close(self.fd)
+        os.close(self.slave_fd)
+
+
+@pytest.mark.sil
+@needs_gxx
+def test_native_program_talks_the_protocol(tmp_path, spec):
+    """The host build of the whole firmware on a pty: HELLO at boot; after RESET_STATE + START
+    and POSE frames, TELEMETRY with RUNNING and the voltages of the control core."""
+    from arssmc.protocol import FrameEncoder, LinkReceiver
+    from arssmc.sil import SilController
+
+    s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0))
+    generate(s, tmp_path / "p")
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode == 0, proc.stderr
+    pty = _Pty()
+    prog = subprocess.Popen([str(tmp_path / "program"), "--port", pty.path],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
+        frames = pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
+        hello = [f for f in frames if f.name == "HELLO"]
+        assert hello, frames
+        h = hello[0].fields
+        assert bytes(h["spec_sha8"]) == bytes.fromhex(spec.sha256[:16])
+        assert h["rate_hz"] == 200 and h["baud"] == 115200 and h["controller_kind"] == 1
+        assert h["fw_version"] == runtime_version()
+        # idle: telemetry without RUNNING
+        frames = pty.read_frames(rx, 1.0, lambda fs: sum(f.name == "TELEMETRY" for f in fs) >= 3)
+        tel = [f.fields for f in frames if f.name == "TELEMETRY"]
+        assert tel and all(not (t["status"] & 0x01) for t in tel)
+        os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
+        pose = {"tick": 0, "x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "vx_mps": 0.0,
+                "vy_mps": 0.1, "wz_radps": 0.0, "f_ex_n": 0.0}
+        running = []
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not running:
+            os.write(pty.fd, enc.encode("POSE", pose))
+            frames = pty.read_frames(rx, 0.02)
+            running += [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["status"] & 0x01]
+        assert running, "no RUNNING telemetry after START + POSE"
+        first = running[0]
+        assert first["tick"] == 0
+        sil = SilController(tmp_path / "p", build_dir=tmp_path / "sil")
+        out = sil.step(((0.29, 0.01, 0.02), (0.0, 0.1, 0.0), 0.0))
+        expect = [max(-12.0, min(12.0, float(u))) for u in out.u_v]
+        assert first["u_volts"] == pytest.approx(expect, abs=1e-4)
+        assert list(first["duty"]) == list(sil.last.duty)
+        assert first["dir_bits"] == sil.last.dir_bits
+        assert first["crc_errors"] == 0 and first["rejected"] == 0
+        # stop sending poses: the fail-safe trips within its periods and zeroes the motors
+        frames = pty.read_frames(rx, 2.0, lambda fs: any(f.name == "TELEMETRY" and f.fields["status"] & 0x02
+                                                          for f in fs))
+        tripped = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["status"] & 0x02]
+        assert tripped and list(tripped[0]["duty"]) == [0, 0, 0, 0]
+        assert not tripped[0]["status"] & 0x01
+    finally:
+        prog.terminate()
+        try:
+            prog.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover
+            prog.kill()
+        pty.close()
