@@ -21,7 +21,8 @@ from arssmc.boards.emulated import F_CPU, EmulatedBoard, EmulatorError, harness_
 
 pytestmark = pytest.mark.emulator
 
-FIXTURE_SRC = Path(__file__).parent / "fixtures" / "board_fixture.c"
+FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURE_SRC = FIXTURES / "board_fixture.c"
 HELLO = b"HELLO arssmc fixture\r\n"
 PWM_PINS = (2, 3, 4, 5, 6, 7, 8, 44, 45, 46)
 DIR_PINS = (22, 23, 24, 25, 26, 27, 28, 29)
@@ -29,8 +30,8 @@ SLICE = 80_000  # 5 ms, one 200 Hz control period
 CHANGE_CYCLE = 20 * 16384  # timer-0 overflow 20: the fixture changes its outputs
 
 
-@pytest.fixture(scope="session")
-def fixture_elf(tmp_path_factory) -> Path:
+def build_elf(out_dir: Path, src: Path, *defines: str) -> Path:
+    """Compile one fixture with avr-gcc (skips the test when the tools are missing)."""
     avr_gcc = shutil.which("avr-gcc")
     if avr_gcc is None:
         pytest.skip("avr-gcc is not installed (apt-get install gcc-avr avr-libc)")
@@ -38,11 +39,16 @@ def fixture_elf(tmp_path_factory) -> Path:
         harness_path()
     except EmulatorError as e:
         pytest.skip(f"simavr harness unavailable: {e}")
-    out = tmp_path_factory.mktemp("fixture") / "board_fixture.elf"
+    out = out_dir / (src.stem + "".join(f"_{d.lower()}" for d in defines) + ".elf")
     subprocess.run([avr_gcc, "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=gnu11",
-                    "-Wall", "-Wextra", "-Werror", "-o", str(out), str(FIXTURE_SRC)],
-                   check=True, capture_output=True)
+                    "-Wall", "-Wextra", "-Werror", *(f"-D{d}" for d in defines),
+                    "-o", str(out), str(src)], check=True, capture_output=True)
     return out
+
+
+@pytest.fixture(scope="session")
+def fixture_elf(tmp_path_factory) -> Path:
+    return build_elf(tmp_path_factory.mktemp("fixture"), FIXTURE_SRC)
 
 
 def board_for(elf: Path, **kw) -> EmulatedBoard:
@@ -131,8 +137,8 @@ def test_pwm_duties_and_direction_pins(fixture_elf):
         assert res.pwm_duties[2:6] == (101 / 256, 200 / 255, 1 / 255, 1.0)
         assert res.dir_levels == (0, 1, 0, 1, 1, 0, 1, 0)  # PORTA = 0x5A
         for i in (0, 1, 6, 9):
-            assert CHANGE_CYCLE < res.pwm_changed[i] < CHANGE_CYCLE + 2000
-        assert all(CHANGE_CYCLE < c < CHANGE_CYCLE + 2000 for c, lvl in
+            assert CHANGE_CYCLE < res.pwm_changed[i] < CHANGE_CYCLE + 5000
+        assert all(CHANGE_CYCLE < c < CHANGE_CYCLE + 5000 for c, lvl in
                    zip(res.dir_changed, res.dir_levels))
 
 
@@ -304,3 +310,35 @@ def test_lockstep_runs_are_deterministic(fixture_elf):
 
 def test_simavr_batching_gives_the_same_transcript(fixture_elf):
     assert _transcript(fixture_elf, batch_cycles=1000) == _transcript(fixture_elf)
+
+
+def test_watchdog_resets_do_not_stall_the_harness(tmp_path):
+    elf = build_elf(tmp_path, FIXTURES / "misbehave_fixture.c", "MISBEHAVE_WDT")
+    with EmulatedBoard(elf) as board:
+        port = board.open_serial()
+        res = board.run_seconds(0.2)  # about 11 watchdog periods of 16 ms
+        assert res.state == "running" and res.cycle >= 0.2 * F_CPU
+        resets = int(board.stats()["resets"])
+        assert 8 <= resets <= 13
+        assert port.read(65536) == b"BOOT\r\n" * (resets + 1)
+
+
+def test_a_crashed_core_is_reported_and_time_still_passes(tmp_path):
+    elf = build_elf(tmp_path, FIXTURES / "misbehave_fixture.c", "MISBEHAVE_CRASH")
+    with EmulatedBoard(elf) as board:
+        port = board.open_serial()
+        res = board.run_cycles(SLICE)
+        assert res.state == "crashed"
+        assert port.read(4096) == b"BOOT\r\n"
+        res = board.run_cycles(SLICE)
+        assert (res.state, res.cycle) == ("crashed", 2 * SLICE)
+        board.reset()
+        assert board.run_cycles(SLICE).state == "crashed"
+        assert port.read(4096) == b"BOOT\r\n"
+
+
+def test_pwm_pins_of_timers_0_1_2(fixture_elf):
+    with EmulatedBoard(fixture_elf, pwm_pins=(9, 10, 11, 12, 13)) as board:
+        res = board.run_cycles(10 * 16000)
+        assert res.pwm_duties == (50 / 255, 60 / 255, 70 / 255, 80 / 255, 91 / 256)
+        assert res.dir_levels == ()

@@ -75,6 +75,14 @@ DURATION = arg("--duration", type=_positive_float, default=None, metavar="S",
                help="simulated time in s (default: the spec's, else the trajectory's)")
 JSON = arg("--json", type=Path, default=None, metavar="FILE", help="write the run document(s) as JSON")
 PLOT = arg("--plot", type=Path, default=None, metavar="DIR", help="write PNG figures into DIR")
+BOARD = arg("--board", choices=("emulated", "native", "serial"), default="emulated",
+             help="emulated (simavr ATmega2560), native (host build on a pty) or serial (a real board)")
+PORT = arg("--port", default=None, metavar="P", help="serial port or pyserial URL (--board serial)")
+MODE = arg("--mode", choices=("lockstep", "realtime"), default=None,
+           help="lockstep (emulated board only, deterministic) or realtime (default: lockstep "
+                "for the emulated board, realtime otherwise)")
+LOG = arg("--log", type=Path, default=None, metavar="FILE", help="per-period log (JSON lines)")
+OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default build/demo)")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -107,11 +115,69 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Tune the gains by pattern search at the target rate (arssmc.tune); writes a tuned spec."""
+    from .tune import run_cli
+
+    return run_cli(args)
+
+
+def cmd_hil(args: argparse.Namespace) -> int:
+    """The generated firmware on a board, closed over serial with the plant."""
+    from .hil_cli import cmd_hil as run
+
+    if args.mode is None:
+        args.mode = "lockstep" if args.board == "emulated" else "realtime"
+    return run(args)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The README's main job: default MCU profile, trajectory I, emulated board, lockstep."""
+    from .hil_cli import cmd_demo as run
+
+    return run(args)
+
+
 COMMANDS: list[Command] = [
     Command("simulate", "run one controller on the model", cmd_simulate,
             (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, JSON, PLOT)),
     Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
             (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
+    Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
+            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG)),
+    Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
+            (DURATION, OUT)),
+    Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
+        SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
+                  help="trajectories the gains are tuned over (all = I and II)"),
+        RATE, arg("--plant-rate", type=_positive_float, default=None, metavar="HZ",
+                  help="plant integration rate (default: the spec's, rounded to a multiple of --rate)"),
+        CONTROLLER, DURATION, JOBS,
+        arg("--iterations", type=_positive_int, default=1000, metavar="N", help="poll steps (default 1000)"),
+        arg("--checkpoint", type=Path, default=None, metavar="FILE",
+            help="JSON-lines file of finished evaluations: an interrupted tune resumes from it"),
+        arg("--monte-carlo", type=int, default=0, metavar="N", help="extra plants with parameter errors"),
+        arg("--mc-spread", type=_positive_float, default=0.1, metavar="F",
+            help="Monte-Carlo errors: factors uniform in 1 +- F (default 0.1)"),
+        arg("--seed", type=int, default=1, help="Monte-Carlo seed (default 1)"),
+        arg("--disturbance", choices=("spec", "none", "both"), default="spec",
+            help="disturbance scenarios: the spec's, none, or both (default spec)"),
+        arg("--weights", default=None, metavar="K=V,...",
+            help="cost weights: iae=X or iae=X:Y:PHI (default 1), energy, tv, saturation (default 0)"),
+        arg("--margin", type=_positive_float, default=2.0, metavar="F",
+            help="sampled-data condition: max mu <= 2 delta/(kd h)/F (default 2)"),
+        arg("--params", default=None, metavar="G,...", help="gains to tune (default: all of the law)"),
+        arg("--bounds", default=None, metavar="G[.AXIS]=LO:HI,...",
+            help="bounds per gain (default: start/100 .. start*100)"),
+        arg("--linear", default=None, metavar="G,...", help="gains searched on a linear scale (default: log)"),
+        arg("--step", type=_positive_float, default=1.0 / 16, metavar="F",
+            help="initial mesh size, fraction of each (log) range (default 1/16)"),
+        arg("--min-step", type=_positive_float, default=1.0 / 4096, metavar="F",
+            help="stop when the mesh size falls below this (default 1/4096)"),
+        arg("--backend", choices=("numba", "python"), default="numba",
+            help="evaluator: compiled closed loop (ARSSMC) or the Python reference model"),
+        arg("--no-progress", action="store_true", help="no progress bar"),
+        arg("--out", type=Path, required=True, metavar="TUNED.toml", help="where to write the tuned spec"))),
 ]
 
 
@@ -127,6 +193,9 @@ def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentPars
         for flags, kwargs in c.args:
             p.add_argument(*flags, **kwargs)
         p.set_defaults(run=c.run)
+    from arssmc_codegen.commands import add_commands  # generate, build, flash
+
+    add_commands(sub)
     return parser
 
 
@@ -136,11 +205,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (argparse prints them)
         return exc.code if isinstance(exc.code, int) else 2
-    if getattr(args, "run", None) is None:
+    run = getattr(args, "run", None) or getattr(args, "func", None)
+    if run is None:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args.run(args))
+        return int(run(args))
     except SpecError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

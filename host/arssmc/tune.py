@@ -242,8 +242,9 @@ class SearchResult:
     start_x: tuple[float, ...]
     start: Outcome
     iterations: int
-    evaluations: int  # new evaluations in this session
-    cached: int  # answered from the checkpoint
+    polled: int  # points the search looked at, in poll order up to each winner (path property)
+    evaluations: int  # evaluations run in this session (batches may run past a winner)
+    cached: int  # answered from the cache (the checkpoint, or a point polled before)
     step: float  # final mesh size
     stop: str
     history: list[dict] = field(default_factory=list)  # per iteration: step, success, rank
@@ -266,7 +267,7 @@ def pattern_search(evaluate: BatchEvaluate, params: Sequence[Param], x0: Sequenc
     params = list(params)
     n = len(params)
     cache = checkpoint.load() if checkpoint is not None else {}
-    stats = {"new": 0, "cached": 0}
+    stats = {"new": 0, "cached": 0, "polled": 1}  # polled: the start and every candidate looked at
 
     def decode(y):
         return tuple(p.decode(v) for p, v in zip(params, y))
@@ -338,6 +339,7 @@ def pattern_search(evaluate: BatchEvaluate, params: Sequence[Param], x0: Sequenc
                 stats["cached"] += len(window) - len(need)
                 run_batch(need, bound)
                 for c in window:
+                    stats["polled"] += 1
                     if cache[c[2]].rank() < best.rank():
                         winner = c
                         break
@@ -360,7 +362,7 @@ def pattern_search(evaluate: BatchEvaluate, params: Sequence[Param], x0: Sequenc
         if checkpoint is not None:
             checkpoint.close()
     return SearchResult(x=x, outcome=best, start_x=start_x, start=start, iterations=it,
-                        evaluations=stats["new"], cached=stats["cached"], step=step, stop=stop,
+                        polled=stats["polled"], evaluations=stats["new"], cached=stats["cached"], step=step, stop=stop,
                         history=history)
 
 
@@ -539,6 +541,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
             params.append(Param(f"{f}.{a}", float(lo), float(hi), log=f not in linear, digits=digits))
     trajectories_obj = {t: load_trajectory(t) for t in trajs}
     robots = [spec.robot]
+    if monte_carlo < 0:
+        raise TuneError("--monte-carlo", f"expected a count >= 0, got {monte_carlo}")
     if monte_carlo:
         if not 0 <= mc_spread < 1:
             raise TuneError("--mc-spread", f"expected a fraction in [0, 1), got {mc_spread:g}")
@@ -779,7 +783,7 @@ class Evaluator:
             self._pool = None
 
     def __call__(self, points: list[tuple[float, ...]], bound: float) -> list[Outcome]:
-        if self._pool is None or len(points) == 1 and self.jobs == 1:
+        if self._pool is None:
             return [self.local.evaluate(x, bound) for x in points]
         return list(self._pool.map(_work, [(x, bound) for x in points], chunksize=1))
 
@@ -1053,20 +1057,20 @@ def run_cli(args) -> int:
         f"command: {command_text(args)}",
         f"objective: {problem.objective_text()}",
         f"feasibility: {problem.feasibility_text()}",
-        f"search: {res.iterations} iterations, stopped by {res.stop}; {res.evaluations + res.cached} "
-        f"evaluations; start cost {res.start.describe()}",
+        f"search: {res.iterations} iterations, stopped by {res.stop}; {res.polled} points polled; "
+        f"start cost {res.start.describe()}",
         f"final cost: {res.outcome.describe()}",
         *(f"final {d['label']}: {d['status_name']}, IAE (x, y, phi) = ({d['iae_x']:.4g}, "
           f"{d['iae_y']:.4g}, {d['iae_phi']:.4g}), max mu = ({d['mu_peak_x']:.3g}, "
           f"{d['mu_peak_y']:.3g}, {d['mu_peak_phi']:.3g})" for d in final_d[:8]),
-        f"tuned: {', '.join(dict.fromkeys(f for f, _ in problem.fields))} per axis (x, y, phi)",
+        f"gains: {', '.join(dict.fromkeys(f for f, _ in problem.fields))} per axis (x, y, phi)",
     ]
     text = tuned_spec_text(problem, source_text, res.x, header)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
-    print(f"{res.iterations} iterations ({res.stop}), {res.evaluations} evaluations run, "
-          f"{res.cached} from the checkpoint, {wall:.1f} s")
+    print(f"{res.iterations} iterations ({res.stop}), {res.polled} points polled: {res.evaluations} "
+          f"evaluations run, {res.cached} answered from the cache or checkpoint, {wall:.1f} s")
     print(f"start cost {res.start.describe()}")
     print(f"final cost {res.outcome.describe()}")
     print(f"{'scenario':<24} {'':>6} {'status':<10} {'IAE x':>10} {'IAE y':>10} {'IAE phi':>10} "

@@ -258,6 +258,7 @@ typedef struct {
 } pair_t;
 
 typedef struct board_t {
+	avr_io_t io;                /* our own "module": its reset() runs on every MCU reset */
 	avr_t *avr;
 	elf_firmware_t fw;
 	FILE *ctl;                  /* reply channel (the original stdout) */
@@ -298,6 +299,8 @@ typedef struct board_t {
 	/* slice control */
 	int stop;
 	int was_sleeping;
+	int in_run;
+	uint64_t chunk_end;         /* the stop timer's cycle while in_run */
 	uint64_t target;            /* absolute end of the last slice (no drift) */
 	int capped;
 	uint64_t resets;
@@ -819,13 +822,16 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 			break;
 		b->stop = 0;
 		b->was_sleeping = 0;
+		b->chunk_end = end;
+		b->in_run = 1;
 		avr_cycle_timer_register(avr, end - avr->cycle, stop_timer, b);
 		double tb = now_s();
-		while (!b->stop) {
+		while (!b->stop && avr->cycle < end) {
 			int s = avr_run(avr);
 			if (s == cpu_Done || s == cpu_Crashed)
 				break;
 		}
+		b->in_run = 0;
 		b->busy_s += now_s() - tb;
 		avr_cycle_timer_cancel(avr, stop_timer, b);
 		if (b->was_sleeping) {
@@ -958,24 +964,36 @@ static void board_configure(board_t *b)
 	}
 }
 
-static void cmd_reset(board_t *b)
+/*
+ * Runs inside every avr_reset(): the RESET command and the watchdog's. The
+ * reset has cleared all cycle timers (ours too) and the I/O registers; the
+ * cycle count goes on (simavr does not rewind it).
+ */
+static void board_io_reset(avr_io_t *io)
 {
+	board_t *b = (board_t *)io;
 	avr_t *avr = b->avr;
-	uint64_t cycle = avr->cycle;
-	avr_reset(avr);             /* also clears every cycle timer */
-	if (avr->cycle < cycle)
-		avr->cycle = cycle;     /* time keeps going for the host */
 	b->feeding = 0;
 	b->xoff = 0;
 	b->next_feed = avr->cycle;
-	b->target = avr->cycle;
 	b->begin_pending = 0;
-	b->capped = 0;
 	for (int i = 0; i < N_REGIONS; i++)
 		b->reg[i].open = 0;
 	board_configure(b);
 	pins_update(b);
 	b->resets++;
+	if (b->in_run && b->chunk_end > avr->cycle)
+		avr_cycle_timer_register(avr, b->chunk_end - avr->cycle, stop_timer, b);
+	if (b->rxq.len)
+		feeder_kick(b);   /* normally the firmware's RXEN write restarts it */
+}
+
+static void cmd_reset(board_t *b)
+{
+	avr_t *avr = b->avr;
+	avr_reset(avr);             /* calls board_io_reset */
+	b->target = avr->cycle;
+	b->capped = 0;
 	pty_service(b);
 	reply(b, "OK cycle=%" PRIu64 " resets=%" PRIu64, (uint64_t)avr->cycle, b->resets);
 }
@@ -1276,6 +1294,9 @@ int main(int argc, char **argv)
 		b->dir[i].level = (avr->data[b->dir[i].port] & b->dir[i].mask) ? 1 : 0;
 
 	avr_register_io_write(avr, GPIOR0_ADDR, gpior0_write, b);
+	b->io.kind = "arssmc-board";
+	b->io.reset = board_io_reset;
+	avr_register_io(avr, &b->io);
 
 	{
 		FILE *o = b->ctl;

@@ -1,0 +1,178 @@
+"""``arssmc hil`` and ``arssmc demo``: the generated firmware on a board, closed with the plant.
+
+``hil`` generates the project for (spec, controller, trajectory) into a work folder keyed by
+the spec hash (``build/projects/<name>-<sha8>-<kind>-<trajectory>``; regeneration is
+byte-identical and the PlatformIO build incremental), builds the env the board needs, runs
+the rig, prints the metrics table, the link counters and a one-line timing summary, and
+writes the per-period log (JSON lines), the run JSON and figures if asked.
+
+``demo`` is the README's main job: set up what is missing (PlatformIO core, simavr harness),
+then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .errors import BoardError
+from .spec import Spec
+
+REPO = Path(__file__).resolve().parents[2]
+WORK_DIR = REPO / "build"
+
+
+def project_dir_for(spec: Spec, kind: str, trajectory: str) -> Path:
+    tag = Path(trajectory).stem if trajectory not in ("I", "II") else trajectory
+    return WORK_DIR / "projects" / f"{spec.name}-{spec.sha256[:8]}-{kind}-{tag}"
+
+
+def prepare_firmware(spec: Spec, kind: str, trajectory: str, board: str,
+                     project: Path | None = None) -> Path:
+    """Generate and build the firmware a board kind needs; returns the project folder."""
+    from arssmc_codegen import pio
+    from arssmc_codegen.generate import generate
+
+    project = project or project_dir_for(spec, kind, trajectory)
+    generate(spec, project, kind, trajectory)
+    env = {"emulated": "megaADK", "native": "host"}.get(board)
+    if env is not None:
+        res = pio.build(project, env)
+        if env == "megaADK":
+            from arssmc_codegen.commands import usage_line
+
+            print(f"firmware {res.elf_path.relative_to(project)}: "
+                  f"{usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}",
+                  file=sys.stderr)
+    return project
+
+
+def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, port: str | None,
+                    mode: str, json_path: Path | None, plot_dir: Path | None,
+                    log_path: Path | None, duration_s: float | None = None,
+                    project: Path | None = None) -> int:
+    from .boards import open_board
+    from .metrics import compute_metrics
+    from .report import paper_table, run_to_json, write_json
+    from .rig import run_hil
+
+    spec = spec.with_controller(kind)
+    project = prepare_firmware(spec, kind, trajectory, board_kind, project) if board_kind != "serial" else None
+    board = open_board(board_kind, spec, project, port, mode)
+    log_path = log_path or (WORK_DIR / "runs" / f"hil-{spec.name}-{kind}-{board_kind}-{Path(trajectory).stem}.jsonl")
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    bar = _progress_bar(f"{board_kind} {mode}")
+    t0 = time.monotonic()
+    try:
+        res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
+                      progress=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+    wall = time.monotonic() - t0
+    metrics = compute_metrics(res.run, supply_voltage_v=spec.supply.voltage_v)
+    print(paper_table({kind: (res.run, metrics)}, res.run.trajectory))
+    print(link_summary(res.link))
+    print(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall))
+    print(f"log: {log_path}")
+    if json_path:
+        write_json(json_path, run_to_json(res.run, metrics, {"link": res.link, "timing": res.timing,
+                                                             "hello": res.hello}))
+        print(f"json: {json_path}")
+    if plot_dir:
+        from .plots import write_figures
+
+        files = write_figures({kind: (res.run, metrics)}, plot_dir, res.run.trajectory)
+        print(f"wrote {len(files)} figures to {plot_dir}")
+    return 0
+
+
+def link_summary(link: dict) -> str:
+    b = link.get("board") or {}
+    h = link.get("host_rx", {})
+    return (f"link: {link['poses_sent']} poses sent, {link['telemetry_frames']} telemetry frames; "
+            f"board rejected crc={b.get('crc_errors', '?')} framing={b.get('framing_errors', '?')} "
+            f"other={b.get('rejected', '?')}; host rx crc={h.get('crc_errors', 0)} "
+            f"framing={h.get('framing_errors', 0)}; register mismatches "
+            f"{link['register_mismatches']}; fail-safe periods {link['failsafe_periods']}")
+
+
+def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> str:
+    period_cycles = 16e6 / spec.controller.rate_hz
+    regions = timing.get("regions", {})
+    step = regions.get("1")
+    speed = f"{board_s / wall_s:.2f}x real time" if wall_s > 0 else ""
+    if step:
+        worst = step["max"]
+        cpu = worst / period_cycles
+        verdict = "within" if cpu <= spec.controller.cpu_budget_fraction else "OVER"
+        return (f"timing: control step worst {worst:,.0f} cycles ({worst / 16e3:.3f} ms) of a "
+                f"{period_cycles:,.0f}-cycle period = {100 * cpu:.1f} % CPU, {verdict} the "
+                f"{100 * spec.controller.cpu_budget_fraction:.0f} % budget; mean {step['mean']:,.0f}; "
+                f"{speed} (see `arssmc timing` for the full verdict)")
+    fw = timing.get("firmware_step_cycles")
+    if fw:
+        return (f"timing: firmware-measured step worst {fw['max']:,} cycles "
+                f"({100 * fw['max'] / period_cycles:.1f} % of the period); {speed}")
+    return f"timing: no step figures received; {speed}"
+
+
+def _progress_bar(desc: str):
+    if not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    class _Bar:
+        def __init__(self):
+            self._bar = None
+
+        def update(self, k: int, n: int) -> None:
+            if self._bar is None:
+                self._bar = tqdm(total=n + 1, desc=desc, unit="period", file=sys.stderr)
+            self._bar.update(1)
+
+        def close(self) -> None:
+            if self._bar is not None:
+                self._bar.close()
+
+    return _Bar()
+
+
+def cmd_hil(args: argparse.Namespace) -> int:
+    from .cli import _load_trajectory, resolve_spec_path
+    from .spec import load_spec
+
+    spec = load_spec(resolve_spec_path(args.spec))
+    _load_trajectory(args.trajectory)
+    kind = args.controller or spec.controller.kind
+    try:
+        return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
+                               args.json, args.plot, args.log, args.duration)
+    except BoardError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from arssmc_codegen import pio
+
+    from .boards.emulated import harness_path
+    from .cli import PROFILE_DIR
+    from .spec import load_spec
+
+    pio.seed_core()
+    harness_path(build=True)
+    spec = load_spec(PROFILE_DIR / "mega-adk.toml")
+    out = args.out or (WORK_DIR / "demo")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"demo: {spec.name} ({spec.description}); trajectory I on the emulated ATmega2560, lockstep",
+          file=sys.stderr)
+    try:
+        return run_hil_command(spec, "I", spec.controller.kind, "emulated", None, "lockstep",
+                               out / "hil-I.json", out / "figures", out / "hil-I.jsonl",
+                               args.duration)
+    except BoardError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
