@@ -258,3 +258,210 @@ def closed_loop(spec, trajectory, controller, duration_s: float | None = None):
         rate_hz=rate, duration_s=duration, t=t_arr, pose=pose, vel=vel, ref=ref_p, u_cmd=u_cmd,
         u=u_app, sigma=sig, lam=lam, mu=mu, sigmadot=sd, status=status, ref_vel=ref_v,
         dtype="float32")
+
+
+# ============================================================================ the core on simavr
+# The same generated control core, compiled for the ATmega2560 with avr-g++ (the flags of the
+# PlatformIO build) and run step by step on simavr: the AVR arithmetic (avr-libc soft float,
+# 32-bit double) checked against the host build, and the exact cycles of every phase.
+
+AVR_CXXFLAGS = ("-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics", "-Os", "-mmcu=atmega2560",
+                "-ffunction-sections", "-fdata-sections", "-flto", "-Wall", "-Wextra", "-Werror",
+                "-DF_CPU=16000000L")
+AVR_LDFLAGS = ("-Os", "-mmcu=atmega2560", "-Wl,--gc-sections", "-flto", "-fuse-linker-plugin")
+AVR_PHASES = (("step", 1), ("estimator", 3), ("reference", 4), ("law", 5), ("heun", 6), ("pwm", 7))
+
+_AVR_DRIVER = r"""
+/* arssmc.sil: drives the generated control core on the emulated ATmega2560, one sample per
+ * request. GPIOR1 = 1: the harness writes the next ctl_meas into g_in (or ends the run);
+ * GPIOR1 = 2: g_out holds the sample's output. GPIOR0: region marks, as in main.cpp. */
+#include <avr/io.h>
+#include "control_core.h"
+
+volatile uint8_t g_in[sizeof(ctl_meas)];
+volatile uint8_t g_out[sizeof(ctl_out)];
+static ctl_state g_st;
+
+int main(void)
+{
+    ctl_reset(&g_st);
+    for (;;) {
+        GPIOR1 = 1;
+        ctl_meas m;
+        for (uint8_t i = 0; i < sizeof m; ++i) {
+            ((uint8_t *)&m)[i] = g_in[i];
+        }
+        ctl_out out;
+        GPIOR0 = 1;
+        GPIOR0 = 3; ctl_input(&g_st, &m); GPIOR0 = 0x83;
+        GPIOR0 = 4; ctl_reference(&g_st); GPIOR0 = 0x84;
+        GPIOR0 = 6; ctl_heun(&g_st); GPIOR0 = 0x86;
+        GPIOR0 = 5; ctl_law(&g_st, &out); GPIOR0 = 0x85;
+        GPIOR0 = 7; ctl_output(&g_st, &out); GPIOR0 = 0x87;
+        GPIOR0 = 0x81;
+        for (uint8_t j = 0; j < 3; ++j) {
+            out.ref_pos[j] = g_st.ax[j].ref_pos;
+            out.ref_vel[j] = g_st.ax[j].ref_vel;
+            out.ref_acc[j] = g_st.ax[j].ref_acc;
+            out.vel[j] = g_st.ax[j].vel;
+        }
+        for (uint8_t i = 0; i < sizeof out; ++i) {
+            g_out[i] = ((const uint8_t *)&out)[i];
+        }
+        GPIOR1 = 2;
+    }
+}
+"""
+
+_AVR_HARNESS = r"""
+/* arssmc.sil harness: elf in_addr out_addr in_size out_size inputs.bin outputs.bin
+ * outputs.bin: per sample the ctl_out bytes, then 8 uint32 cycle counts (mark ids 1..8). */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <simavr/sim_avr.h>
+#include <simavr/sim_elf.h>
+#include <simavr/sim_io.h>
+
+static avr_t *avr;
+static FILE *fin, *fout;
+static unsigned in_addr, out_addr, in_size, out_size;
+static uint64_t begin[128];
+static uint32_t cycles[9];
+static int done;
+
+static void mark(struct avr_irq_t *irq, uint32_t v, void *p)
+{
+    (void)irq; (void)p;
+    if (v & 0x80u) { unsigned id = v & 0x7Fu; if (id >= 1 && id <= 8) cycles[id] = (uint32_t)(avr->cycle - begin[id]); }
+    else begin[v & 0x7Fu] = avr->cycle;
+}
+
+static void sync(struct avr_irq_t *irq, uint32_t v, void *p)
+{
+    (void)irq; (void)p;
+    if (v == 1) {
+        unsigned char buf[256];
+        if (fread(buf, 1, in_size, fin) != in_size) { done = 1; return; }
+        memcpy(avr->data + in_addr, buf, in_size);
+    } else if (v == 2) {
+        fwrite(avr->data + out_addr, 1, out_size, fout);
+        fwrite(cycles + 1, sizeof(uint32_t), 8, fout);
+        memset(cycles, 0, sizeof cycles);
+    }
+}
+
+int main(int argc, char **argv)
+{
+    if (argc != 8) { fprintf(stderr, "usage: elf in_addr out_addr in_size out_size in out\n"); return 2; }
+    elf_firmware_t f;
+    memset(&f, 0, sizeof f);
+    if (elf_read_firmware(argv[1], &f)) { fprintf(stderr, "cannot read %s\n", argv[1]); return 2; }
+    in_addr = (unsigned)strtoul(argv[2], 0, 0); out_addr = (unsigned)strtoul(argv[3], 0, 0);
+    in_size = (unsigned)strtoul(argv[4], 0, 0); out_size = (unsigned)strtoul(argv[5], 0, 0);
+    fin = fopen(argv[6], "rb"); fout = fopen(argv[7], "wb");
+    if (!fin || !fout || in_size > 256) { fprintf(stderr, "bad files/sizes\n"); return 2; }
+    avr = avr_make_mcu_by_name("atmega2560");
+    if (!avr) return 2;
+    avr_init(avr);
+    avr_load_firmware(avr, &f);
+    avr->frequency = 16000000;
+    avr->log = 0;
+    avr_irq_register_notify(avr_iomem_getirq(avr, 0x3E, NULL, 8), mark, NULL);  /* GPIOR0 */
+    avr_irq_register_notify(avr_iomem_getirq(avr, 0x4A, NULL, 8), sync, NULL);  /* GPIOR1 */
+    while (!done) {
+        int st = avr_run(avr);
+        if (st == cpu_Done || st == cpu_Crashed) { fprintf(stderr, "avr stopped (state %d) at pc 0x%x\n", st, avr->pc); fclose(fout); return 3; }
+    }
+    fclose(fout);
+    return 0;
+}
+"""
+
+
+class AvrCoreRun:
+    """Outputs of :func:`run_core_on_avr`: one :class:`CtlOut` and cycle counts per sample."""
+
+    def __init__(self, outs: list, cycles):
+        self.outs = outs
+        self.cycles = cycles  # numpy (n, 8) uint32: mark ids 1..8 (0 where not marked)
+
+    def phase_cycles(self, name: str):
+        ids = dict(AVR_PHASES)
+        return self.cycles[:, ids[name] - 1]
+
+
+def avr_tools_missing() -> str | None:
+    """Why :func:`run_core_on_avr` cannot run here (None when it can)."""
+    for tool in ("avr-g++", "avr-nm", "gcc"):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed (scripts/setup.sh installs gcc-avr, avr-libc, libsimavr-dev)"
+    if not Path("/usr/include/simavr/sim_avr.h").is_file():
+        return "libsimavr-dev is not installed (no /usr/include/simavr/sim_avr.h)"
+    return None
+
+
+def _run(cmd, what: str) -> None:
+    proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SilBuildError(f"{what} failed:\n$ {' '.join(str(c) for c in cmd)}\n{proc.stdout}{proc.stderr}")
+
+
+def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path) -> AvrCoreRun:
+    """Run the project's control core on simavr for each ``(pose3, vel3, f_ex_n)`` measurement.
+
+    The core is built with avr-g++ as in the PlatformIO build (``-Os -flto``), next to a small
+    driver; a harness against libsimavr feeds one measurement per sample into the AVR's RAM and
+    records the output and the exact cycles of each region (mark ids as in main.cpp:
+    1 step, 3 estimator, 4 reference, 6 heun, 5 law, 7 pwm/output).
+    """
+    import numpy as np
+
+    why = avr_tools_missing()
+    if why:
+        raise SilBuildError(why)
+    project = Path(project_dir).resolve()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "avr_driver.cpp").write_text(_AVR_DRIVER)
+    (work / "avr_harness.c").write_text(_AVR_HARNESS)
+    harness = work / "avr_harness"
+    _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
+         "building the simavr harness")
+    elf = work / "core.elf"
+    objs = []
+    for src in (project / "src" / "control_core.cpp", work / "avr_driver.cpp"):
+        obj = work / (src.stem + ".o")
+        _run(["avr-g++", *AVR_CXXFLAGS, "-I", project / "src", "-c", src, "-o", obj],
+             f"compiling {src.name} for the ATmega2560")
+        objs.append(obj)
+    _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the AVR core")
+    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    addr = {}
+    for line in syms.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] in ("g_in", "g_out"):
+            addr[parts[2]] = int(parts[0], 16) & 0xFFFF  # data space (0x800000 offset dropped)
+    if set(addr) != {"g_in", "g_out"}:
+        raise SilBuildError(f"g_in/g_out not found in {elf}")
+    inp = bytearray()
+    n = 0
+    for pose, vel, fex in measurements:
+        m = CtlMeas()
+        m.pose[0], m.pose[1], m.pose[2] = pose
+        if vel is not None:
+            m.vel[0], m.vel[1], m.vel[2] = vel
+        m.f_ex_n = fex
+        inp += bytes(m)
+        n += 1
+    (work / "inputs.bin").write_bytes(bytes(inp))
+    _run([harness, elf, addr["g_in"], addr["g_out"], ctypes.sizeof(CtlMeas), ctypes.sizeof(CtlOut),
+          work / "inputs.bin", work / "outputs.bin"], "running the core on simavr")
+    raw = (work / "outputs.bin").read_bytes()
+    rec = ctypes.sizeof(CtlOut) + 32
+    if len(raw) != n * rec:
+        raise SilBuildError(f"simavr returned {len(raw) // rec} samples of {n}")
+    outs = [CtlOut.from_buffer_copy(raw[i * rec:i * rec + ctypes.sizeof(CtlOut)]) for i in range(n)]
+    cyc = np.frombuffer(b"".join(raw[i * rec + ctypes.sizeof(CtlOut):(i + 1) * rec] for i in range(n)),
+                        dtype="<u4").reshape(n, 8)
+    return AvrCoreRun(outs, cyc)

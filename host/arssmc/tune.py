@@ -1005,7 +1005,7 @@ def command_text(args) -> str:
             ("--out", args.out)]
     for flag, v in opts:
         if v is not None and v is not False:
-            parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]
+            parts += [flag, _num_text(v) if isinstance(v, float) else str(v)]
     return shlex.join(parts)
 
 
@@ -1099,6 +1099,12 @@ def _jnum(v):
     if isinstance(v, (np.floating, np.integer)):
         return v.item()
     return v
+
+
+def _num_text(v: float) -> str:
+    """Shortest text that reads back as ``v`` (``200`` for 200.0)."""
+    r = repr(float(v))
+    return r[:-2] if r.endswith(".0") else r
 
 
 def _coef(v: float) -> str:

@@ -77,6 +77,7 @@
 #include <inttypes.h>
 #include <math.h>
 #include <poll.h>
+#include <sys/ioctl.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -104,6 +105,7 @@
 #define UCSR0B_ADDR 0xC1
 #define RXEN0_MASK 0x10
 #define TX_DRAIN_IDLE_MS 250       /* give up draining when the host reads nothing */
+#define TX_VISIBLE_MS 100          /* longest wait for written bytes to reach the slave */
 #define RX_WAIT_MS 2000            /* longest wait for bytes the host says it wrote */
 
 /* ------------------------------------------------------------------ */
@@ -689,21 +691,51 @@ static void pty_service(board_t *b)
 		feeder_kick(b);
 }
 
+static int slave_inq(board_t *b)
+{
+	int n = 0;
+	if (ioctl(b->pts, FIONREAD, &n) < 0)
+		return -1;
+	return n;
+}
+
 /*
  * A write to the master reaches the slave's input queue a little later (the
- * kernel pushes it from a work queue); poll() on a tty runs that push
- * synchronously when no input is visible yet. Doing it on our own slave fd
- * makes everything written so far readable for the host, even through
- * FIONREAD (pyserial's in_waiting), before the reply goes out.
+ * kernel pushes it from a work queue). Wait until the bytes written during
+ * this slice are readable on the slave (even through FIONREAD, pyserial's
+ * in_waiting), so the host reading right after the reply sees all of them.
+ * poll() on a tty with no visible input runs the pending push synchronously;
+ * with input already visible we wait for the queue to reach its target. The
+ * wait ends early when the queue shrinks or is empty after such a flush: a
+ * reader is consuming concurrently, and then there is nothing to guarantee.
  */
-static void pty_publish(board_t *b)
+static void pty_publish(board_t *b, int inq0, uint64_t written0)
 {
-	struct pollfd p = { .fd = b->pts, .events = POLLIN };
-	poll(&p, 1, 0);
+	if (inq0 < 0)
+		return;
+	uint64_t want = (uint64_t)inq0 + (b->tx_written - written0);
+	if (!want)
+		return;
+	double t0 = now_s();
+	int last = -1;
+	for (;;) {
+		struct pollfd p = { .fd = b->pts, .events = POLLIN };
+		poll(&p, 1, 0);
+		int q = slave_inq(b);
+		if (q < 0 || (uint64_t)q >= want || q == 0 || q < last)
+			return;
+		last = q;
+		if ((now_s() - t0) * 1000.0 > TX_VISIBLE_MS) {
+			logmsg("pty: %d of %" PRIu64 " bytes visible after %d ms", q, want, TX_VISIBLE_MS);
+			return;
+		}
+		struct timespec ts = { 0, 20000 };
+		nanosleep(&ts, NULL);
+	}
 }
 
 /* before a reply: get every TX byte onto the pty, unless the host stops reading */
-static void pty_drain(board_t *b)
+static void pty_drain(board_t *b, int inq0, uint64_t written0)
 {
 	double idle_since = now_s();
 	pty_service(b);
@@ -717,7 +749,7 @@ static void pty_drain(board_t *b)
 		else if ((now_s() - idle_since) * 1000.0 > TX_DRAIN_IDLE_MS)
 			break;
 	}
-	pty_publish(b);
+	pty_publish(b, inq0, written0);
 }
 
 /*
@@ -803,6 +835,8 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 	avr_t *avr = b->avr;
 	double t0 = now_s();
 	uint64_t c0 = avr->cycle;
+	int inq0 = slave_inq(b);
+	uint64_t written0 = b->tx_written;
 
 	if (b->max_cycles && target > b->max_cycles) {
 		target = b->max_cycles;
@@ -856,7 +890,7 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 			}
 		}
 	}
-	pty_drain(b);
+	pty_drain(b, inq0, written0);
 	b->wall_run_s += now_s() - t0;
 	b->cycles_run += avr->cycle - c0;
 }

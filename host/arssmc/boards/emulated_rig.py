@@ -25,7 +25,7 @@ class EmulatedRigBoard(Board):
     def __init__(self, elf_path: str | Path, spec: Spec, mode: str = "lockstep"):
         wheels = spec.board.wheels
         self.lockstep = mode == "lockstep"
-        self.emu = EmulatedBoard(elf_path, pwm_pins=[w.pwm for w in wheels],
+        self.emu = EmulatedBoard(Path(elf_path).resolve(), pwm_pins=[w.pwm for w in wheels],
                                  dir_pins=[w.dir[0] for w in wheels], baud=spec.board.baud,
                                  mode=mode, record_pairs=_PAIRS_CAPACITY)
         self._time_s = 0.0

@@ -1,0 +1,220 @@
+"""SIL: the generated control core (host build, ctypes) against the float32 Python reference.
+
+The paper profile (paper gains, 2 kHz, velocity feedback, no supply clip) on whole runs of
+trajectories I (63 s) and II (120 s). Three comparisons, each with its tolerance explained:
+
+1. **Law, bit for bit** (windows of 25 s). The Python float32 controller is fed the same
+   measurements *and the reference the core computed itself*. Then every state output
+   (sigma, lambda, mu, sigmadot) must be identical to the last bit: the core performs the
+   reference's float32 operations in the same order (``-ffp-contract=off``: no fused
+   multiply-add). ``u`` is allowed a few float32 ulps (1e-6 of its peak) because
+   ``sinf``/``cosf`` of phi (glibc) and numpy's float32 ``sin``/``cos`` differ by an ulp in
+   about one case in ten; in open loop that never feeds back into the states.
+2. **Open loop, end to end** (whole runs). The measurement sequence of the Python float32
+   closed-loop run is replayed into the core, which uses its *own* compiled reference (tick
+   count, reduced phase / segment table, evaluated in float32) while the Python controller got
+   ``float32(reference(t))`` computed in float64. The references differ by a few float32 ulps
+   (<= 1e-6 m; checked here too), and the law's gains amplify an ulp of position error
+   (3e-8 m at 0.3 m, 2.4e-7 m at 2 m) by ``kp`` ~ 120 into sigmadot and by ``mu/delta`` ~ 100 and
+   ``M/(2 alpha)`` ~ 34 into volts: up to ~0.1-0.2 V at the voltage peaks of ~350 V. Tolerances:
+   ``max |du| <= 2e-3 max|u|``, sigma/lambda/mu/sigmadot within ``2e-3`` of their run's peak.
+3. **Closed loop with the plant** (whole runs). The core drives the Python plant
+   (:func:`arssmc.sil.closed_loop`) and is compared with the Python float32 closed loop. The
+   reference's ulp differences perturb the loop at the float32 noise level only; the loop is
+   stable, so the trajectories stay together: pose within 1e-5 m/rad (1 % of the tracking
+   error's peak), IAE/ISE/max error per axis within 1e-3 relative, wheel energy within 1e-4,
+   final lambda/mu within 1e-3 of their peak (lambda changes sign). Total variation of u, a sum of sample-to-sample changes, is
+   dominated by float32 rounding noise (volts, notes/paper.md) and the core's own float32
+   reference adds to that noise: its tolerance is 35 %.
+
+Time: the two float32 model runs (~20 s) are shared by all tests of this file.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arssmc.controllers import make_controller
+from arssmc.metrics import compute_metrics
+from arssmc.scenario import Disturbances
+from arssmc.sil import SilBuildError, SilController, build_core_library, closed_loop
+from arssmc.sim import simulate
+from arssmc.spec import load_spec
+from arssmc.trajectory import load_trajectory
+from arssmc_codegen.generate import generate
+
+pytestmark = [pytest.mark.sil,
+              pytest.mark.skipif(shutil.which("g++") is None, reason="no host g++ on PATH")]
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "profiles" / "paper.toml"
+TRAJS = ("I", "II")
+WINDOW_S = 25.0  # bit-exact law check: covers F_ex (7-10 s) and, for II, the corner at 20 s
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(PAPER)
+
+
+@pytest.fixture(scope="module")
+def projects(spec, tmp_path_factory):
+    base = tmp_path_factory.mktemp("sil")
+    out = {}
+    for traj in TRAJS:
+        generate(spec, base / traj, None, traj)
+        out[traj] = base / traj
+    return out
+
+
+@pytest.fixture(scope="module")
+def model_runs(spec):
+    """The Python float32 closed loop of each trajectory (measurements and reference outputs)."""
+    return {traj: simulate(spec, traj, dtype=np.float32) for traj in TRAJS}
+
+
+def _sil(projects, traj, tmp_path) -> SilController:
+    return SilController(projects[traj], build_dir=tmp_path / "lib")
+
+
+def _measurements(spec, run):
+    dist = Disturbances(spec.experiment.disturbance, run.trajectory)
+    for k in range(len(run.t)):
+        yield k, (tuple(run.pose[k]), tuple(run.vel[k]), dist.f_ex(float(run.t[k])))
+
+
+def test_model_runs_are_complete(model_runs):
+    for traj, run in model_runs.items():
+        assert run.status.state == "ok", (traj, run.status)
+        assert len(run.t) == round(run.duration_s * run.rate_hz) + 1
+
+
+@pytest.mark.parametrize("traj", TRAJS)
+def test_law_bit_exact_given_the_same_reference(spec, projects, model_runs, traj, tmp_path):
+    run = model_runs[traj]
+    sil = _sil(projects, traj, tmp_path)
+    dist = Disturbances(spec.experiment.disturbance, traj)
+    py = make_controller("arssmc", spec.controller.gains_for("arssmc", traj), spec.robot, spec.supply,
+                         spec.controller.anti_windup, spec.controller.period_s, np.float32,
+                         dist.psi_rad, dist.lever_m)
+    n = int(WINDOW_S * run.rate_hz) + 1
+    umax = float(np.abs(run.u_cmd[:n]).max())
+    worst_u = 0.0
+    for k, meas in _measurements(spec, run):
+        if k >= n:
+            break
+        o = sil.step(meas)
+        assert sil.last.tick == k
+        ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
+        p = py.step(meas, ref)
+        for name in ("sigma", "lam", "mu", "sigmadot"):
+            a, b = getattr(o, name), getattr(p, name)
+            assert tuple(float(v) for v in a) == tuple(float(v) for v in b), (k, name, a, b)
+        worst_u = max(worst_u, max(abs(float(x) - float(y)) for x, y in zip(o.u_v, p.u_v)))
+    assert worst_u <= 1e-6 * umax, (worst_u, umax)
+
+
+@pytest.mark.parametrize("traj", TRAJS)
+def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp_path):
+    run = model_runs[traj]
+    sil = _sil(projects, traj, tmp_path)
+    tr = load_trajectory(traj)
+    n = len(run.t)
+    got = {name: np.zeros((n, w)) for name, w in (("u", 4), ("sigma", 3), ("lam", 3), ("mu", 3),
+                                                   ("sigmadot", 3), ("ref", 3), ("ref_vel", 3),
+                                                   ("ref_acc", 3))}
+    for k, meas in _measurements(spec, run):
+        o = sil.step(meas)
+        got["u"][k] = o.u_v
+        got["sigma"][k], got["lam"][k], got["mu"][k], got["sigmadot"][k] = o.sigma, o.lam, o.mu, o.sigmadot
+        rp, rv, ra = sil.reference()
+        got["ref"][k], got["ref_vel"][k], got["ref_acc"][k] = rp, rv, ra
+    # the compiled reference: a few float32 ulps from the float64 model
+    acc = np.array([tr.reference(float(t))[2] for t in run.t[::50]])
+    assert np.abs(got["ref"] - run.ref).max() <= 1e-6
+    assert np.abs(got["ref_vel"] - run.ref_vel).max() <= 2e-6
+    assert np.abs(got["ref_acc"][::50] - acc).max() <= 5e-6
+    # the law's outputs over the whole run
+    du = np.abs(got["u"] - run.u_cmd)
+    umax = np.abs(run.u_cmd).max()
+    assert du.max() <= 2e-3 * umax, (du.max(), umax)
+    assert np.sqrt((du ** 2).mean()) <= 2e-4 * umax
+    for name in ("sigma", "lam", "mu", "sigmadot"):
+        ref = getattr(run, name)
+        scale = np.abs(ref).max(axis=0)
+        err = np.abs(got[name] - ref).max(axis=0)
+        assert np.all(err <= 2e-3 * np.maximum(scale, 1e-12)), (name, err, scale)
+
+
+@pytest.mark.parametrize("traj", TRAJS)
+def test_closed_loop_with_the_plant(spec, projects, model_runs, traj, tmp_path):
+    ref_run = model_runs[traj]
+    sil = _sil(projects, traj, tmp_path)
+    run = closed_loop(spec, traj, sil)
+    assert run.status.state == "ok" and run.board == "sil"
+    assert len(run.t) == len(ref_run.t)
+    err_scale = np.abs(ref_run.error).max()
+    assert np.abs(run.pose - ref_run.pose).max() <= min(1e-5, 0.01 * err_scale)
+    m, r = compute_metrics(run), compute_metrics(ref_run)
+    for name in ("iae", "ise", "max_abs_error"):
+        a, b = np.array(getattr(m, name)), np.array(getattr(r, name))
+        assert np.all(np.abs(a - b) <= 1e-3 * np.abs(b) + 1e-12), (name, a, b)
+    a, b = np.array(m.energy_v2s), np.array(r.energy_v2s)
+    assert np.all(np.abs(a - b) <= 1e-4 * b), (a, b)
+    a, b = np.array(m.tv_v), np.array(r.tv_v)
+    assert np.all(np.abs(a - b) <= 0.35 * b), (a, b)
+    for name in ("lam", "mu"):  # lambda changes sign: relative to the run's peak
+        a, b = getattr(run, name)[-1], getattr(ref_run, name)[-1]
+        peak = np.abs(getattr(ref_run, name)).max(axis=0)
+        assert np.all(np.abs(a - b) <= 1e-3 * peak + 1e-9), (name, a, b, peak)
+    assert np.abs(run.u_cmd - ref_run.u_cmd).max() <= 5e-3 * np.abs(ref_run.u_cmd).max()
+
+
+def test_reset_restarts_the_reference_and_states(projects, tmp_path):
+    sil = _sil(projects, "I", tmp_path)
+    meas = ((0.29, 0.01, 0.0), (0.0, 0.3, 0.0), 0.0)
+    first = sil.step(meas)
+    for _ in range(100):
+        sil.step(meas)
+    assert sil.last.tick == 100
+    sil.reset()
+    again = sil.step(meas)
+    assert sil.last.tick == 0 and again == first
+    assert sil.reference()[0] == pytest.approx((0.3, 0.0, 0.0), abs=1e-7)
+
+
+def test_pose_only_feedback_runs_the_estimator(spec, tmp_path):
+    """With feedback = "pose" the core estimates the velocity exactly as estimator.py (float32)."""
+    from dataclasses import replace
+
+    from arssmc.estimator import VelocityEstimator
+
+    s = replace(spec, controller=replace(spec.controller, feedback="pose"))
+    generate(s, tmp_path / "p", None, "II")
+    sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
+    est = VelocityEstimator(s.controller.estimator_cutoff_hz, s.controller.period_s, np.float32)
+    rng = np.random.default_rng(3)
+    for k in range(500):
+        pose = (0.001 * k + 1e-4 * rng.standard_normal(), 2e-4 * k, 0.01 * np.sin(k / 50.0))
+        sil.step((pose, None, 0.0))
+        assert tuple(float(v) for v in sil.last.vel) == tuple(float(v) for v in est.update(pose)), k
+
+
+def test_library_cache_and_build_errors(projects, tmp_path):
+    lib1 = build_core_library(projects["I"], tmp_path / "c")
+    mtime = lib1.stat().st_mtime_ns
+    assert build_core_library(projects["I"], tmp_path / "c") == lib1
+    assert lib1.stat().st_mtime_ns == mtime  # not rebuilt
+    broken = tmp_path / "broken"
+    shutil.copytree(projects["I"], broken, ignore=shutil.ignore_patterns(".pio"))
+    core = broken / "src" / "control_core.cpp"
+    core.write_text(core.read_text() + "\nstatic int unused_variable_x;\n")
+    with pytest.raises(SilBuildError) as info:
+        build_core_library(broken, tmp_path / "b")
+    assert "-Werror" in str(info.value) or "error" in str(info.value)
+    with pytest.raises(SilBuildError):
+        build_core_library(tmp_path / "nothing", tmp_path / "n")
