@@ -20,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -76,9 +77,21 @@ def bench_slices(elf: Path, seconds: float, traffic: bool, batch: int) -> None:
     report(f"[batch {batch}] " + name, cycles, wall, busy)
 
 
+def _drain(port) -> None:
+    try:
+        while port.is_open:
+            port.read(65536)
+            time.sleep(0.001)
+    except Exception:  # closed under our feet at the end
+        pass
+
+
 def bench_long(elf: Path, seconds: float, batch: int) -> None:
     with EmulatedBoard(elf, pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23, 24, 25),
                        batch_cycles=batch) as board:
+        port = board.open_serial()  # keep reading, or the harness waits on a full pty
+        reader = threading.Thread(target=_drain, args=(port,), daemon=True)
+        reader.start()
         t0 = time.perf_counter()
         res = board.run_seconds(seconds)
         wall = time.perf_counter() - t0

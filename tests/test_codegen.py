@@ -348,10 +348,39 @@ VARIANTS = [(k, t, fb) for k in KINDS for t in ("I", "II") for fb in ("pose_velo
 @pytest.mark.parametrize("kind,traj,feedback", VARIANTS)
 def test_whole_project_compiles_on_the_host(tmp_path, spec, kind, traj, feedback):
     s = replace(spec, controller=replace(spec.controller, feedback=feedback))
+    if feedback == "pose":  # also the DIAG path, two direction pins and a frozen-adaptation build
+        s = replace(s, board=replace(s.board, telemetry_diag_every=10, wheels=(
+            replace(s.board.wheels[0], dir=(30, 31)), *s.board.wheels[1:])),
+            controller=replace(s.controller, anti_windup="freeze"))
     generate(s, tmp_path / "p", kind, traj)
     proc = _compile_project(tmp_path / "p", tmp_path / "program")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "program").is_file()
+
+
+@pytest.mark.sil
+@needs_gxx
+def test_user_trajectory_and_odd_names_compile(tmp_path, spec):
+    """A waypoint file becomes a segment table (non-integer corner times in ticks); names that
+    would break C strings or comments are escaped."""
+    from arssmc.sil import SilController
+
+    traj = tmp_path / "path.toml"
+    traj.write_text('[trajectory]\nname = "sq\\"uare */ ??="\n'
+                    "waypoints = [[0, 0, 0, 0], [1.0003, 0.1, 0, 0], [2.5, 0.1, 0.2, 0.5]]\n")
+    s = replace(spec, name='odd "name" */ ??=', controller=replace(spec.controller, rate_hz=500.0,
+                                                                   plant_rate_hz=2000.0))
+    res = generate(s, tmp_path / "p", "arsmc", str(traj))
+    assert res.model.trajectory_kind == "piecewise"
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode == 0, proc.stderr
+    sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
+    tr = load_trajectory(str(traj))
+    for k in range(1400):  # past the end: the last pose is held
+        sil.step(((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))
+        pos, vel, _ = tr.reference(k / 500.0)
+        assert sil.reference()[0] == pytest.approx(pos, abs=2e-7), k
+        assert sil.reference()[1] == pytest.approx(vel, abs=1e-7), k
 
 
 @pytest.mark.sil
@@ -445,3 +474,62 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         except subprocess.TimeoutExpired:  # pragma: no cover
             prog.kill()
         pty.close()
+
+
+# ----------------------------------------------------------------------------- AVR (emulator tier)
+def _avr_gcc_missing() -> str | None:
+    if shutil.which("avr-gcc") is None or shutil.which("avr-g++") is None:
+        return "avr-gcc is not installed (scripts/setup.sh installs gcc-avr and avr-libc)"
+    return None
+
+
+@pytest.mark.emulator
+@pytest.mark.parametrize("kind", KINDS)
+def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
+    """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
+    the ATmega2560 for every controller; ARSSMC within 32 KB flash and 2 KB RAM."""
+    why = _avr_gcc_missing()
+    if why:
+        pytest.skip(why)
+    from arssmc_codegen import pio
+    from arssmc_codegen.commands import usage_line
+
+    generate(spec, tmp_path / kind, kind)
+    res = pio.build(tmp_path / kind)
+    assert res.elf_path.is_file() and res.elf_path.suffix == ".elf"
+    with capsys.disabled():
+        print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
+    assert res.flash_max == 253_952 and res.ram_max == 8_192
+    assert res.flash_bytes <= 32 * 1024 and res.ram_bytes <= 2 * 1024
+
+
+@pytest.mark.emulator
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("traj", ("I", "II"))
+def test_avr_build_of_the_core_agrees_with_the_host_build(tmp_path, spec, kind, traj):
+    """The core compiled by avr-g++ (-Os -flto, as PlatformIO) and run on simavr gives the host
+    build's numbers. Trajectory II (no trig in the reference): the states to the last bit, u to
+    1e-5 of its peak (avr-libc's sinf/cosf of phi vs glibc's, an ulp or two). Trajectory I also
+    takes sinf/cosf of the reference phase, so the states may differ by those ulps as well
+    (amplified as in the SIL open-loop replay): within 1e-2 of their peak, u within 1e-3."""
+    from arssmc.sil import SilController, avr_tools_missing, run_core_on_avr
+
+    why = avr_tools_missing()
+    if why:
+        pytest.skip(why)
+    from arssmc.sim import simulate
+
+    run = simulate(spec, traj, kind, dtype=np.float32, duration_s=0.5)
+    meas = [(tuple(run.pose[k]), tuple(run.vel[k]), 1.5 if k >= 500 else 0.0) for k in range(len(run.t))]
+    generate(spec, tmp_path / "p", kind, traj)
+    avr = run_core_on_avr(tmp_path / "p", meas, tmp_path / "avr")
+    sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
+    host = np.array([[*o.u_v, *o.sigma, *o.lam, *o.mu, *o.sigmadot] for o in (sil.step(m) for m in meas)])
+    got = np.array([[*o.u_v, *o.sigma, *o.lam, *o.mu, *o.sigmadot] for o in avr.outs])
+    assert [o.tick for o in avr.outs] == list(range(len(meas)))
+    peak = np.abs(host).max(axis=0) + 1e-30
+    rel = np.abs(got - host) / peak
+    u_tol, s_tol = (1e-3, 1e-2) if traj == "I" else (1e-5, 0.0)
+    assert rel[:, :4].max() <= u_tol, rel[:, :4].max()
+    assert rel[:, 4:].max() <= s_tol, rel[:, 4:].max()
+    assert np.all(avr.cycles[:, 0] > 0)  # every step was marked

@@ -218,3 +218,57 @@ def test_library_cache_and_build_errors(projects, tmp_path):
     assert "-Werror" in str(info.value) or "error" in str(info.value)
     with pytest.raises(SilBuildError):
         build_core_library(tmp_path / "nothing", tmp_path / "n")
+
+
+def _replay_bit_exact(spec, project, kind, traj, duration_s, tmp_path):
+    """Replay a short float32 model run into the core and into a fresh Python controller fed
+    the core's reference: states identical, u to 1e-6 of its peak, flags consistent."""
+    run = simulate(spec, traj, kind, dtype=np.float32, duration_s=duration_s)
+    sil = SilController(project, build_dir=tmp_path / "lib")
+    dist = Disturbances(spec.experiment.disturbance, traj)
+    py = make_controller(kind, spec.controller.gains_for(kind, traj), spec.robot, spec.supply,
+                         spec.controller.anti_windup, spec.controller.period_s, np.float32,
+                         dist.psi_rad, dist.lever_m)
+    umax = float(np.abs(run.u_cmd).max())
+    vmax = spec.supply.voltage_v
+    frozen = saturated = 0
+    for k, meas in _measurements(spec, run):
+        was_sat = py._sat  # the reference's anti-windup input for this sample
+        o = sil.step(meas)
+        ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
+        p = py.step(meas, ref)
+        for name in ("sigma", "lam", "mu", "sigmadot"):
+            assert tuple(map(float, getattr(o, name))) == tuple(map(float, getattr(p, name))), (k, name)
+        assert max(abs(float(a) - float(b)) for a, b in zip(o.u_v, p.u_v)) <= 1e-6 * umax, k
+        last = sil.last
+        assert tuple(last.u_applied_v) == pytest.approx([min(vmax, max(-vmax, u)) for u in o.u_v], abs=0)
+        is_sat = any(abs(u) > vmax for u in o.u_v)
+        assert bool(last.flags & 0x01) == is_sat
+        expect_frozen = (spec.controller.anti_windup == "freeze" and kind != "pid" and k > 0 and was_sat)
+        assert bool(last.flags & 0x02) == expect_frozen, k
+        frozen += expect_frozen
+        saturated += is_sat
+        duty = [min(255, int(abs(u) * (255.0 / vmax) + 0.5)) for u in last.u_applied_v]
+        assert list(last.duty) == duty
+        assert last.dir_bits == sum(1 << i for i, u in enumerate(last.u_applied_v) if u < 0)
+    return frozen, saturated
+
+
+@pytest.mark.parametrize("kind", ("arsmc", "pid"))
+def test_baselines_bit_exact(spec, kind, tmp_path):
+    for traj in TRAJS:
+        generate(spec, tmp_path / traj, kind, traj)
+        _replay_bit_exact(spec, tmp_path / traj, kind, traj, 3.0, tmp_path / f"b{traj}")
+
+
+@pytest.mark.parametrize("kind", ("arssmc", "arsmc"))
+def test_clip_and_anti_windup_freeze_bit_exact(spec, kind, tmp_path):
+    """A 12 V supply that clips (the paper's robot needs far more) with anti-windup "freeze":
+    the saturation, frozen-adaptation flags, duties and directions follow the reference."""
+    from dataclasses import replace
+
+    s = replace(spec, supply=replace(spec.supply, saturate=True),
+                controller=replace(spec.controller, anti_windup="freeze"))
+    generate(s, tmp_path / "p", kind, "I")
+    frozen, saturated = _replay_bit_exact(s, tmp_path / "p", kind, "I", 2.0, tmp_path)
+    assert frozen > 100 and saturated > 100  # the paths were exercised

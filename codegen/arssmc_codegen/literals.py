@@ -70,3 +70,24 @@ def c_float_list(values) -> str:
 
 def c_byte_list(data: bytes) -> str:
     return "{ " + ", ".join(f"0x{b:02x}u" for b in data) + " }"
+
+
+def c_string_body(text: str) -> str:
+    """``text`` for use between double quotes in C: ASCII only, quotes and backslashes escaped."""
+    out = []
+    for ch in text:
+        if ch in ('"', "\\", "?"):  # "?" escaped too: no trigraphs
+            out.append("\\" + ch)
+        elif " " <= ch <= "~":
+            out.append(ch)
+        else:
+            out.append("\\?")
+    return "".join(out)
+
+
+def comment_safe(text: str) -> str:
+    """One line of text that cannot end a C comment or break an ini/markdown comment."""
+    text = text.replace("*/", "* /").replace("-->", "- ->")
+    while "??" in text:  # no trigraphs (-Wtrigraphs warns inside comments too)
+        text = text.replace("??", "? ?")
+    return " ".join(text.split())

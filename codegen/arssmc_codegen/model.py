@@ -40,7 +40,7 @@ from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
 
 from . import __version__ as GENERATOR_VERSION
-from .literals import c_byte_list, c_float, c_float_list, c_uint, c_ulong, f32
+from .literals import c_byte_list, c_float, c_float_list, c_string_body, c_uint, c_ulong, comment_safe, f32
 from .pins import F_CPU_HZ, PinPlan, plan_pins
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -113,14 +113,16 @@ class FirmwareModel:
     generator_version: str
     rt_version: int
     protocol_version: int
-    spec_name: str
+    spec_name: str  # for comments and markdown (comment_safe)
+    spec_name_c: str  # between C double quotes
     spec_file: str
     spec_sha256: str
     spec_sha8: str  # C initializer of the first 8 bytes
     controller_kind: str  # "arssmc" | "arsmc" | "pid"
     controller_macro: str  # "ARSSMC" ...
     controller_kind_id: int  # protocol enum controller_kind
-    trajectory_name: str
+    trajectory_name: str  # comment_safe
+    trajectory_name_c: str
     trajectory_kind: str  # "eight" | "piecewise"
     law_template: str
     reference_template: str
@@ -273,7 +275,7 @@ def gain_vectors(kind: str, g, period_s: float) -> tuple[tuple[str, tuple[float,
 def _gain_sections(kind: str, g, period_s: float, traj_name: str):
     vecs = gain_vectors(kind, g, period_s)
     return tuple(
-        (f"gains ({kind}, trajectory {traj_name}), axis {axis}",
+        (f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
          tuple(_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs))
         for i, (suffix, axis) in enumerate(AXES))
 
@@ -413,7 +415,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         )),
         ("drift model f and closed-form g+", _model_section(spec, period_s)),
         *_gain_sections(kind, gains, period_s, traj.name),
-        (f"reference trajectory {traj.name} ({traj_kind})", ref_defs),
+        (f"reference trajectory {comment_safe(traj.name)} ({traj_kind})", ref_defs),
         ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),
         ("control-step region ids for rt_hal_mark_begin/end (GPIOR0 on the AVR)", tuple(
             _ud(f"CTL_PHASE_{name.upper()}", i, f"{name} region") for name, i in
@@ -436,14 +438,16 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         generator_version=GENERATOR_VERSION,
         rt_version=rt_version,
         protocol_version=proto_version,
-        spec_name=spec.name,
-        spec_file=Path(spec.source).name if spec.source else "<dict>",
+        spec_name=comment_safe(spec.name),
+        spec_name_c=c_string_body(spec.name),
+        spec_file=comment_safe(Path(spec.source).name if spec.source else "<dict>"),
         spec_sha256=sha,
         spec_sha8=c_byte_list(bytes.fromhex(sha[:16])),
         controller_kind=kind,
         controller_macro=kind.upper(),
         controller_kind_id=kind_ids[kind],
-        trajectory_name=traj.name,
+        trajectory_name=comment_safe(traj.name),
+        trajectory_name_c=c_string_body(traj.name),
         trajectory_kind=traj_kind,
         law_template=f"control_law_{kind}.h.j2",
         reference_template=f"reference_{traj_kind}.h.j2",

@@ -176,6 +176,8 @@ COMMANDS: list[Command] = [
             help="stop when the mesh size falls below this (default 1/4096)"),
         arg("--backend", choices=("numba", "python"), default="numba",
             help="evaluator: compiled closed loop (ARSSMC) or the Python reference model"),
+        arg("--confirm", choices=("model", "sil", "none"), default="model",
+            help="rerun the written spec on the reference model (default) or the SIL core"),
         arg("--no-progress", action="store_true", help="no progress bar"),
         arg("--out", type=Path, required=True, metavar="TUNED.toml", help="where to write the tuned spec"))),
 ]

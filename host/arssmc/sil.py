@@ -141,6 +141,8 @@ def build_core_library(project_dir: str | Path, build_dir: str | Path | None = N
 class SilController:
     """The generated control core behind the reference controllers' ``reset``/``step``."""
 
+    float32 = True  # the core computes in float32 (as the AVR): arssmc.sim records it so
+
     def __init__(self, project_dir: str | Path, build_dir: str | Path | None = None):
         self.project_dir = Path(project_dir)
         manifest = self.project_dir / "arssmc_project.json"
@@ -198,66 +200,18 @@ class SilController:
 def closed_loop(spec, trajectory, controller, duration_s: float | None = None):
     """Close the loop of ``controller`` (e.g. a :class:`SilController`) with the Python plant.
 
-    The same sample order as :func:`arssmc.sim.simulate` (``t_k = k / rate``; sensor; controller
-    with ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k``; clip; RK4 plant over the
-    period with the voltages held), without its divergence bounds: the run stops early only on
-    a non-finite plant state or output. With pose-only feedback the velocity passed is ``None``
-    (the generated core runs its own estimator). Returns a :class:`arssmc.sim.RunResult` with
-    ``board = "sil"``.
+    :func:`arssmc.sim.simulate` with ``controller=``: the same sample order, sensor, plant and
+    divergence checks as the model run. With pose-only feedback the core ignores the velocity
+    the sim passes (the generated core runs its own estimator). Returns the
+    :class:`arssmc.sim.RunResult` with ``board = "sil"``.
     """
-    import math
+    from dataclasses import replace
 
-    import numpy as np
+    from .sim import simulate
 
-    from .plant import Plant
-    from .scenario import Disturbances
-    from .sensor import PoseSensor
-    from .sim import RunResult, Status
-    from .trajectory import load_trajectory
-
-    traj = load_trajectory(trajectory)
-    ctl_spec = spec.controller
-    rate = float(ctl_spec.rate_hz)
-    h = 1.0 / rate
-    duration = float(duration_s if duration_s is not None
-                     else (spec.experiment.duration_s or traj.duration_s))
-    n_steps = int(round(duration * rate))
-    dist = Disturbances(spec.experiment.disturbance, traj.name)
-    plant = Plant(spec.robot, spec.supply, dist, traj.initial_pose)
-    sensor = PoseSensor(spec.sensor, ctl_spec.feedback)
-    controller.reset()
-    rows = []
-    status = Status("ok")
-    for k in range(n_steps + 1):
-        t = k / rate
-        st = plant.state
-        if not all(math.isfinite(v) for v in st):
-            status = Status("diverged", t, f"non-finite plant state at t = {t:.6g} s")
-            break
-        pose_m, vel_m = sensor.measure(t, st)
-        ref = traj.reference(t)
-        out = controller.step((pose_m, vel_m, dist.f_ex(t)), ref)
-        u = tuple(float(v) for v in out.u_v)
-        if not all(math.isfinite(v) for v in u):
-            status = Status("diverged", t, f"non-finite controller output at t = {t:.6g} s")
-            break
-        ua = plant.advance(u, t, h, ctl_spec.plant_substeps) if k < n_steps else plant.clip(u)
-        rows.append((t, *st, *ref[0], *ref[1], *u, *ua, *out.sigma, *out.lam, *out.mu, *out.sigmadot))
-    a = np.array(rows, dtype=np.float64).reshape(-1, 1 + 6 + 3 + 3 + 4 + 4 + 12)
-    col = iter(range(a.shape[1]))
-
-    def take(width: int) -> np.ndarray:
-        idx = [next(col) for _ in range(width)]
-        return np.ascontiguousarray(a[:, idx[0]:idx[-1] + 1]) if width > 1 else a[:, idx[0]].copy()
-
-    t_arr, pose, vel, ref_p, ref_v = take(1), take(3), take(3), take(3), take(3)
-    u_cmd, u_app, sig, lam, mu, sd = take(4), take(4), take(3), take(3), take(3), take(3)
-    return RunResult(
-        spec_name=spec.name, spec_sha256=spec.sha256, board="sil",
-        controller=getattr(controller, "kind", None) or ctl_spec.kind, trajectory=traj.name,
-        rate_hz=rate, duration_s=duration, t=t_arr, pose=pose, vel=vel, ref=ref_p, u_cmd=u_cmd,
-        u=u_app, sigma=sig, lam=lam, mu=mu, sigmadot=sd, status=status, ref_vel=ref_v,
-        dtype="float32")
+    run = simulate(spec, trajectory, getattr(controller, "kind", None), duration_s=duration_s,
+                   controller=controller)
+    return replace(run, board="sil")
 
 
 # ============================================================================ the core on simavr

@@ -419,6 +419,11 @@ class TuneProblem:
     backend: str = "numba"
     mc_spread: float = 0.0
     mc_seed: int = 0
+    names: tuple[str, ...] = ()  # the trajectories' names (override tables are keyed by name)
+
+    def name(self, trajectory: str) -> str:
+        """The name of a tuned trajectory (``"I"``, ``"II"``, or a trajectory file's name)."""
+        return dict(zip(self.trajectories, self.names)).get(trajectory, trajectory)
 
     @property
     def period_s(self) -> float:
@@ -426,12 +431,12 @@ class TuneProblem:
 
     def x0(self) -> tuple[float, ...]:
         """The spec's gains of the first trajectory, as the start point."""
-        g = self.spec.controller.gains_for(self.kind, self.trajectories[0])
+        g = self.spec.controller.gains_for(self.kind, self.name(self.trajectories[0]))
         return tuple(getattr(g, f)[j] for f, j in self.fields)
 
     def gains(self, x: Sequence[float], trajectory: str):
         """The gain set a trajectory runs with for the point ``x``."""
-        g = self.spec.controller.gains_for(self.kind, trajectory)
+        g = self.spec.controller.gains_for(self.kind, self.name(trajectory))
         values = {f: list(getattr(g, f)) for f, _ in self.fields}
         for (f, j), v in zip(self.fields, x):
             values[f][j] = float(v)
@@ -529,7 +534,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
         if base not in names or (axis is not None and axis not in AXES):
             raise TuneError("--bounds", f"expected GAIN or GAIN.AXIS with GAIN in {', '.join(names)} "
                                         f"and AXIS in x, y, phi, got {key!r}")
-    g0 = spec.controller.gains_for(kind, trajs[0])
+    trajectories_obj = {t: load_trajectory(t) for t in trajs}
+    g0 = spec.controller.gains_for(kind, trajectories_obj[trajs[0]].name)
     pairs, params = [], []
     for f in names:
         for j, a in enumerate(AXES):
@@ -539,10 +545,12 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                 lo, hi = (v / DEFAULT_SPAN, v * DEFAULT_SPAN) if v > 0 else FALLBACK_BOUNDS
             pairs.append((f, j))
             params.append(Param(f"{f}.{a}", float(lo), float(hi), log=f not in linear, digits=digits))
-    trajectories_obj = {t: load_trajectory(t) for t in trajs}
     robots = [spec.robot]
     if monte_carlo < 0:
         raise TuneError("--monte-carlo", f"expected a count >= 0, got {monte_carlo}")
+    if monte_carlo and backend != "numba":
+        raise TuneError("--monte-carlo", "Monte-Carlo plants need the numba backend (the reference "
+                                         "model's plant always simulates the spec's robot)")
     if monte_carlo:
         if not 0 <= mc_spread < 1:
             raise TuneError("--mc-spread", f"expected a fraction in [0, 1), got {mc_spread:g}")
@@ -569,12 +577,14 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           params=tuple(params), scenarios=tuple(scen), weights=weights,
                           margin=float(margin), backend=backend,
                           mc_spread=float(mc_spread) if monte_carlo else 0.0,
-                          mc_seed=int(mc_seed) if monte_carlo else 0)
+                          mc_seed=int(mc_seed) if monte_carlo else 0,
+                          names=tuple(trajectories_obj[t].name for t in trajs))
     # the disturbance windows must exist for every trajectory (SpecError before any process)
     from .scenario import Disturbances
 
-    for t, tr in trajectories_obj.items():
-        Disturbances(spec.experiment.disturbance, tr.name)
+    if "spec" in disturbances:
+        for tr in trajectories_obj.values():
+            Disturbances(spec.experiment.disturbance, tr.name)
     return problem
 
 
@@ -674,7 +684,9 @@ def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.nda
     if s.disturbance == "none":
         d = dataclasses.replace(spec.experiment.disturbance, kind="none")
         spec = dataclasses.replace(spec, experiment=dataclasses.replace(spec.experiment, disturbance=d))
-    run = _simulate_with_plant(spec, traj, p.kind, s.robot, s.duration_s)
+    from .sim import simulate
+
+    run = simulate(spec, traj, kind=p.kind, dtype=np.float32, duration_s=s.duration_s)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     out = np.full(N_RESULT, np.nan)
     status, t_bad = OK, math.nan
@@ -696,51 +708,6 @@ def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.nda
     out[17] = cost
     out[18] = m.samples
     return out
-
-
-def _simulate_with_plant(spec: Spec, traj, kind: str, plant_robot: Robot, duration_s: float):
-    """:func:`arssmc.sim.simulate` in float32, the plant simulating ``plant_robot``."""
-    from . import sim
-
-    if plant_robot == spec.robot:
-        return sim.simulate(spec, traj, kind=kind, dtype=np.float32, duration_s=duration_s)
-    # a plant other than the controller's model: the simulator's own loop, its own pieces
-    from array import array
-
-    from .controllers import make_controller
-    from .estimator import VelocityEstimator
-    from .plant import Plant
-    from .scenario import Disturbances
-    from .sensor import PoseSensor
-
-    c = spec.controller
-    h = c.period_s
-    dist = Disturbances(spec.experiment.disturbance, traj.name)
-    plant = Plant(plant_robot, spec.supply, dist, traj.initial_pose)
-    ctl = make_controller(kind, c.gains_for(kind, traj.name), spec.robot, spec.supply,
-                          c.anti_windup, h, np.float32, dist.psi_rad, dist.lever_m)
-    sensor = PoseSensor(spec.sensor, c.feedback)
-    est = VelocityEstimator(c.estimator_cutoff_hz, h, np.float32) if c.feedback == "pose" else None
-    rec = {k: array("d") for k in ("t", "pose", "vel", "ref", "ref_vel", "u_cmd", "u", "sigma",
-                                   "lam", "mu", "sigmadot")}
-    old = np.seterr(all="ignore")
-    try:
-        status = sim._loop(plant, ctl, sensor, est, traj, dist, float(c.rate_hz), c.plant_substeps,
-                           int(round(duration_s / h)), float(spec.experiment.divergence_error_m),
-                           float(spec.experiment.divergence_voltage_v), rec)
-    finally:
-        np.seterr(**old)
-
-    def arr(key, width):
-        a = np.frombuffer(rec[key], dtype=np.float64).copy()
-        return a.reshape(-1, width) if width > 1 else a
-
-    return sim.RunResult(
-        spec_name=spec.name, spec_sha256=spec.sha256, board="model", controller=kind,
-        trajectory=traj.name, rate_hz=float(c.rate_hz), duration_s=duration_s, t=arr("t", 1),
-        pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3), u_cmd=arr("u_cmd", 4),
-        u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3), mu=arr("mu", 3),
-        sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3), dtype="float32")
 
 
 _WORKER: Objective | None = None  # per worker process, set by the pool initializer
@@ -908,13 +875,14 @@ def tuned_spec_text(problem: TuneProblem, source_text: str, x: Sequence[float],
     kind = p.kind
     ov = c.overrides.get(kind, {})
     names = tuple(dict.fromkeys(f for f, _ in p.fields))
-    if len(p.trajectories) == 1 and p.trajectories[0] in ov:
-        target = f"controller.{kind}.overrides.{p.trajectories[0]}"
+    tnames = [p.name(t) for t in p.trajectories]
+    if len(tnames) == 1 and tnames[0] in ov:
+        target = f"controller.{kind}.overrides.{tnames[0]}"
         comment = {}
     else:
         target = f"controller.{kind}"
         comment = {f"controller.{kind}.overrides.{t}": (set(names), f"tuned: superseded by [{target}]")
-                   for t in p.trajectories if t in ov}
+                   for t in tnames if t in ov}
     g = p.gains(x, p.trajectories[0])
     values = {target: {f: getattr(g, f) for f in names},
               "controller": {"rate_hz": c.rate_hz, "plant_rate_hz": c.plant_rate_hz}}
@@ -925,7 +893,7 @@ def tuned_spec_text(problem: TuneProblem, source_text: str, x: Sequence[float],
     text = "".join(f"{HEADER_PREFIX} {h}\n" for h in header) + text
     check = parse_spec(tomllib.loads(text), source="<tuned>")
     for t in p.trajectories:
-        got = check.controller.gains_for(kind, t)
+        got = check.controller.gains_for(kind, p.name(t))
         want = p.gains(x, t)
         if got != want:
             raise RuntimeError(f"tuned spec text does not reproduce the gains of trajectory {t}: "
@@ -1089,7 +1057,56 @@ def run_cli(args) -> int:
             vals = [res.x[k] for k, (ff, _) in enumerate(problem.fields) if ff == f]
             print(f"  {f:<6} = {_fmt_value(vals)}")
     print(f"wrote {out}")
+    if args.confirm != "none":
+        confirm(out, problem, args.confirm, final_d)
     return 0
+
+
+def confirm(path: str | Path, problem: TuneProblem, how: str = "model",
+            tuned: list[dict] | None = None) -> list[dict]:
+    """Run the written spec on each tuned trajectory (nominal robot, the spec's disturbance)
+    independently of the tuner's evaluator and print the IAE per axis beside the tuner's.
+
+    ``how``: ``"model"`` (:func:`arssmc.sim.simulate`, float32) or ``"sil"`` (the generated
+    control core built for the host, :func:`arssmc.sil.closed_loop`). Returns one dict per run.
+    """
+    import tempfile
+
+    from .metrics import compute_metrics
+    from .sim import simulate
+
+    spec = load_spec(path)
+    rows = []
+    for t in problem.trajectories:
+        dur = next(s.duration_s for s in problem.scenarios if s.trajectory == t)
+        if how == "sil":
+            from .sil import SilBuildError, SilController, closed_loop
+
+            try:
+                from arssmc_codegen.generate import generate
+
+                with tempfile.TemporaryDirectory(prefix="arssmc-tune-") as tmp:
+                    generate(spec, Path(tmp) / "project", trajectory=t)
+                    ctl = SilController(Path(tmp) / "project", build_dir=Path(tmp) / "build")
+                    run = closed_loop(spec, t, ctl, duration_s=dur)
+            except (ImportError, SilBuildError) as exc:
+                print(f"confirm on SIL skipped: {str(exc).splitlines()[0]}")
+                return rows
+        else:
+            run = simulate(spec, t, dtype=np.float32, duration_s=dur)
+        m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+        rows.append({"trajectory": t, "status": run.status.state, "iae": m.iae,
+                     "max_abs_u_v": max(m.max_abs_u_v), "energy_v2s": sum(m.energy_v2s)})
+    label = "SIL core (host build)" if how == "sil" else "reference model (float32)"
+    print(f"confirmed on the {label}, {spec.controller.rate_hz:g} Hz, the spec's disturbance:")
+    mine = {d["label"]: d for d in (tuned or [])}
+    for r in rows:
+        d = mine.get(f"{r['trajectory']}/spec/nominal")
+        tun = f"  (tuner: {d['iae_x']:.4g}, {d['iae_y']:.4g}, {d['iae_phi']:.4g})" if d else ""
+        print(f"  {r['trajectory']}: {r['status']}, IAE (x, y, phi) = ({r['iae'][0]:.4g}, "
+              f"{r['iae'][1]:.4g}, {r['iae'][2]:.4g}){tun}, max |u| {r['max_abs_u_v']:.4g} V, "
+              f"energy {r['energy_v2s']:.4g} V^2 s")
+    return rows
 
 
 # ---------------------------------------------------------------------------- helpers

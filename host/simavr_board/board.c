@@ -24,7 +24,8 @@
  *     and port registers (simavr does not toggle phase-correct PWM pins);
  *   - reports the level of digital "direction" pins from their PORT bits;
  *   - time-stamps code regions the firmware marks through GPIOR0
- *     (v = 1..127 begins region v, 0x80|v ends it).
+ *     (v = 1..127 begins region v, 0x80|v ends it, 0 is ignored; the
+ *     firmware must not use GPIOR0 for anything else).
  *
  * Control channel: text lines on stdin, exactly one reply line per command
  * on stdout (flushed). Diagnostics go to stderr only; stdout is reserved for
@@ -106,6 +107,7 @@
 #define RXEN0_MASK 0x10
 #define TX_DRAIN_IDLE_MS 250       /* give up draining when the host reads nothing */
 #define TX_VISIBLE_MS 100          /* longest wait for written bytes to reach the slave */
+#define N_TTY_FULL 4095            /* a full line-discipline read buffer (Linux N_TTY) */
 #define RX_WAIT_MS 2000            /* longest wait for bytes the host says it wrote */
 
 /* ------------------------------------------------------------------ */
@@ -442,10 +444,10 @@ static void pins_update(board_t *b)
 
 /*
  * Register-access hook. simavr raises these IRQs on reads too, so the value
- * is ignored and the derived state is recomputed from the registers. A write
- * to the high byte of a 16-bit OCR/ICR register only lands in the (TEMP-like)
- * high byte; the duty is recomputed when the low byte is written, as the
- * hardware latches 16-bit values.
+ * is ignored and the derived state is recomputed from the registers. Of the
+ * 16-bit OCR/ICR registers only the low-byte address is hooked: the compiler
+ * writes the high byte first, and the new value counts once the low byte is
+ * written, as the hardware latches it (no half-written duty is reported).
  */
 static void reg_hook(avr_irq_t *irq, uint32_t value, void *param)
 {
@@ -722,7 +724,7 @@ static void pty_publish(board_t *b, int inq0, uint64_t written0)
 		struct pollfd p = { .fd = b->pts, .events = POLLIN };
 		poll(&p, 1, 0);
 		int q = slave_inq(b);
-		if (q < 0 || (uint64_t)q >= want || q == 0 || q < last)
+		if (q < 0 || (uint64_t)q >= want || q == 0 || q < last || q >= N_TTY_FULL)
 			return;
 		last = q;
 		if ((now_s() - t0) * 1000.0 > TX_VISIBLE_MS) {

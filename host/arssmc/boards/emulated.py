@@ -43,6 +43,18 @@ Control channel of the harness (one reply line per command; ``board.c`` has the 
     QUIT              -> OK bye
     (any error)       -> ERR <reason>
 
+PWM duties come from the timer registers (simavr does not toggle phase-correct PWM pins):
+phase-correct modes give ``OCR / TOP``, fast PWM modes ``(OCR + 1) / (TOP + 1)`` (what the
+pin really does; timer 0, pins 4 and 13, under Arduino's init), inverted for COM = 3; a
+disconnected channel (Arduino's ``analogWrite(0)`` / ``(255)``) gives its PORT bit, 0 or 1.
+TOP follows the waveform mode (0xFF/0x1FF/0x3FF, ICRn or OCRnA).
+
+Determinism: a lockstep slice waits until every byte written through an
+:meth:`EmulatedBoard.open_serial` port has reached the harness (pty writes arrive with a
+small kernel delay), and returns only when all the firmware's output of the slice is
+readable. Bytes written to the pty by other means should be announced with
+:meth:`EmulatedBoard.count_written`.
+
 Regions: the firmware writes ``v`` (1..127) to GPIOR0 to begin region ``v`` and
 ``0x80 | v`` to end it; a duration counts the cycles between the two marker writes
 (from the end of the begin-marker instruction to the start of the end-marker one).
@@ -378,12 +390,12 @@ class EmulatedBoard:
                                       start_new_session=True)
         try:
             line = self._read_line(min(self.reply_timeout_s, 30.0))
+            if not line.startswith("READY"):
+                raise EmulatorError(f"harness did not start: {line}{self._stderr_tail()}")
         except EmulatorError:
             self._kill()
+            self.close()
             raise
-        if not line.startswith("READY"):
-            self._kill()
-            raise EmulatorError(f"harness did not start: {line}{self._stderr_tail()}")
         self.ready = _fields(line)
         self.pty_path = self.ready["pty"]
         return self
@@ -492,8 +504,19 @@ class EmulatedBoard:
 
     # -- running ------------------------------------------------------------------
 
+    def count_written(self, n: int) -> None:
+        """Tell the board that ``n`` more bytes were written to its pty by other means
+        than an :meth:`open_serial` port (which counts by itself), so the next slice
+        waits for them too."""
+        self._written.add(int(n))
+
     def run_cycles(self, n: int) -> SliceResult:
-        """Run exactly ``n`` more cycles (slices are laid end to end on absolute targets)."""
+        """Run exactly ``n`` more cycles, in lockstep whatever the mode.
+
+        Slices are laid end to end on absolute targets: a slice that ended a few cycles
+        late (instructions are not divisible) makes the next one shorter, so after k
+        calls of ``n`` the board is within one instruction of ``k * n`` cycles.
+        """
         n = int(n)
         if n < 0:
             raise ValueError(f"n: expected >= 0 cycles, got {n}")

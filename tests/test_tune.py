@@ -1,0 +1,365 @@
+"""Gain tuning: the pattern search on problems with a known optimum, the checkpoint, the fast
+evaluator against the reference model, the tuned spec file, and one quick real tune."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arssmc import cli, tune, tune_eval
+from arssmc.metrics import compute_metrics
+from arssmc.sim import simulate
+from arssmc.errors import SpecError
+from arssmc.spec import load_spec, parse_spec
+from arssmc.trajectory import load_trajectory
+from arssmc.tune import Checkpoint, Outcome, Param, TuneError, pattern_search
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "profiles" / "paper.toml"
+MEGA = ROOT / "profiles" / "mega-adk.toml"
+
+
+def batch(f, log=None):
+    """A batch evaluator of the plain function ``f`` (feasible everywhere); logs every point."""
+
+    def evaluate(points, bound):
+        if log is not None:
+            log.extend(points)
+        return [Outcome(True, float(f(x))) for x in points]
+
+    return evaluate
+
+
+def rosenbrock(x):
+    return 100.0 * (x[1] - x[0] ** 2) ** 2 + (1.0 - x[0]) ** 2
+
+
+LOG_OPT = (2.5e-3, 0.7, 3300.0)
+
+
+def log_quadratic(x):
+    return sum((math.log10(v) - math.log10(c)) ** 2 for v, c in zip(x, LOG_OPT))
+
+
+# ---------------------------------------------------------------------------- parameters
+def test_param_log_scaling_round_trips_and_rounds():
+    p = Param("k", 1e-3, 1e3, log=True)
+    assert p.encode(1.0) == pytest.approx(0.5)
+    assert p.decode(0.5) == 1.0
+    assert p.decode(0.25) == pytest.approx(10 ** -1.5, rel=1e-6)
+    assert p.decode(-1.0) == 1e-3 and p.decode(2.0) == 1e3  # clipped to the box
+    assert p.encode(1e9) == 1.0 and p.encode(0.0) == 0.0
+    assert p.decode(0.123456789) == float(f"{p.decode(0.123456789):.6g}")  # 6 significant digits
+    lin = Param("k", -2.0, 2.0)
+    assert lin.encode(0.0) == 0.5 and lin.decode(0.75) == 1.0
+
+
+def test_param_rejects_bad_bounds():
+    with pytest.raises(TuneError, match="bounds.k"):
+        Param("k", 1.0, 1.0)
+    with pytest.raises(TuneError, match="log-scaled"):
+        Param("k", 0.0, 1.0, log=True)
+
+
+# ---------------------------------------------------------------------------- the search
+def test_converges_on_rosenbrock_with_bounds():
+    ps = [Param("a", -2.0, 2.0), Param("b", -2.0, 2.0)]
+    r = pattern_search(batch(rosenbrock), ps, (-1.2, 1.0), iterations=3000, initial_step=0.1,
+                       min_step=1e-9)
+    assert r.outcome.feasible and r.outcome.cost < 1e-4
+    assert r.x == pytest.approx((1.0, 1.0), abs=1e-2)
+    assert r.outcome.cost < r.start.cost
+
+
+def test_log_scaling_finds_an_optimum_spanning_decades():
+    ps = [Param(f"p{i}", 1e-6, 1e6, log=True) for i in range(3)]
+    r = pattern_search(batch(log_quadratic), ps, (1.0, 1.0, 1.0), iterations=500)
+    assert r.stop.startswith("mesh size")
+    for got, want in zip(r.x, LOG_OPT):
+        assert got == pytest.approx(want, rel=2e-3)
+    # the same budget on a linear scale does not resolve the small parameter
+    lin = [Param(f"p{i}", 1e-6, 1e6) for i in range(3)]
+    r_lin = pattern_search(batch(log_quadratic), lin, (1.0, 1.0, 1.0), iterations=500)
+    assert r_lin.outcome.cost > 100 * r.outcome.cost + 1e-6
+
+
+def test_respects_bounds_and_ends_on_the_active_bound():
+    seen = []
+    ps = [Param("a", 0.5, 3.0), Param("b", 1e-2, 10.0, log=True)]
+    f = lambda x: (x[0] - 5.0) ** 2 + (math.log(x[1]) - math.log(1e-4)) ** 2  # optimum outside
+    r = pattern_search(batch(f, seen), ps, (1.0, 1.0), iterations=300)
+    assert all(0.5 <= a <= 3.0 and 1e-2 <= b <= 10.0 for a, b in seen)
+    assert r.x == (3.0, 1e-2)
+
+
+def test_infeasible_start_is_led_to_the_feasible_optimum():
+    """Feasible: a <= 1 (and b >= 0.2). The violation grades infeasible points; the optimum
+    (1, 0.5) lies on the edge. (With coordinate directions only, a constraint oblique to the
+    axes can stall a pattern search on its edge; the tuner's constraints are graded by time.)"""
+
+    def evaluate(points, bound):
+        out = []
+        for a, b in points:
+            excess = max(a - 1.0, 0.0) + max(0.2 - b, 0.0)
+            if excess > 0:
+                out.append(Outcome(False, math.nan, violation=excess, note="a > 1"))
+            else:
+                out.append(Outcome(True, (a - 2.0) ** 2 + (b - 0.5) ** 2))
+        return out
+
+    ps = [Param("a", 0.0, 4.0), Param("b", 0.0, 4.0)]
+    r = pattern_search(evaluate, ps, (3.0, 3.0), iterations=2000, min_step=1e-7)
+    assert not r.start.feasible and r.outcome.feasible
+    assert r.x[0] <= 1.0
+    assert r.x == pytest.approx((1.0, 0.5), abs=1e-4)
+
+
+def test_path_does_not_depend_on_the_batch_size():
+    ps = [Param("a", -2.0, 2.0), Param("b", -2.0, 2.0)]
+    runs = [pattern_search(batch(rosenbrock), ps, (-1.2, 1.0), iterations=200, batch=b)
+            for b in (1, 3, 8)]
+    assert len({(r.x, r.outcome.cost, r.iterations, r.polled) for r in runs}) == 1
+    assert runs[0].evaluations <= runs[1].evaluations <= runs[2].evaluations
+
+
+# ---------------------------------------------------------------------------- checkpoint
+class Interrupt(Exception):
+    pass
+
+
+def test_resumes_from_a_checkpoint_to_the_identical_result(tmp_path):
+    ps = [Param("a", -2.0, 2.0), Param("b", -2.0, 2.0)]
+    opts = dict(iterations=400, initial_step=0.1, batch=2)
+    reference = pattern_search(batch(rosenbrock), ps, (-1.2, 1.0), **opts)
+
+    path = tmp_path / "ckpt.jsonl"
+    calls = {"n": 0}
+
+    def dying(points, bound):
+        calls["n"] += len(points)
+        if calls["n"] > 300:
+            raise Interrupt
+        return batch(rosenbrock)(points, bound)
+
+    with pytest.raises(Interrupt):
+        pattern_search(dying, ps, (-1.2, 1.0), checkpoint=Checkpoint(path, "fp"), **opts)
+    done = len(path.read_text().splitlines()) - 1
+    assert 250 <= done <= 300  # every finished batch was written
+    with path.open("a") as fh:  # a torn last line, as after a kill during a write
+        fh.write('{"x": [0.1, ')
+    resumed = pattern_search(batch(rosenbrock), ps, (-1.2, 1.0), checkpoint=Checkpoint(path, "fp"),
+                             **opts)
+    assert (resumed.x, resumed.outcome, resumed.iterations, resumed.polled) == \
+        (reference.x, reference.outcome, reference.iterations, reference.polled)
+    assert resumed.evaluations == reference.evaluations - done  # nothing finished was redone
+    assert resumed.history == reference.history
+    for line in path.read_text().splitlines():  # the torn line was cut off
+        json.loads(line)
+    again = pattern_search(batch(rosenbrock), ps, (-1.2, 1.0), checkpoint=Checkpoint(path, "fp"),
+                           **opts)
+    assert again.evaluations == 0 and again.x == reference.x
+
+
+def test_checkpoint_of_another_problem_is_refused(tmp_path):
+    path = tmp_path / "ckpt.jsonl"
+    ps = [Param("a", -2.0, 2.0)]
+    pattern_search(batch(lambda x: x[0] ** 2), ps, (1.0,), iterations=3, checkpoint=Checkpoint(path, "one"))
+    with pytest.raises(TuneError, match="another tuning problem"):
+        pattern_search(batch(lambda x: x[0] ** 2), ps, (1.0,), iterations=3,
+                       checkpoint=Checkpoint(path, "two"))
+
+
+def test_pruned_outcomes_answer_only_lower_bounds():
+    o = Outcome(True, 2.0, pruned=True)
+    assert o.valid_for(1.5) and o.valid_for(2.0) and not o.valid_for(2.5)
+    assert not o.valid_for(math.inf)
+    assert o.rank() > Outcome(True, 1e9).rank()
+    assert Outcome(True, 1e9).rank() < Outcome(False, math.nan, 1e-9).rank()
+    assert Outcome.from_json(json.loads(json.dumps(o.to_json()))) == o
+    nf = Outcome(False, math.nan, 0.5, note="x")
+    back = Outcome.from_json(json.loads(json.dumps(nf.to_json())))
+    assert not back.feasible and back.violation == 0.5 and math.isnan(back.cost)
+
+
+# ---------------------------------------------------------------------------- evaluator
+def _short(spec_path, rate, duration, **kw):
+    spec = load_spec(spec_path).with_rate(rate)
+    return spec, tune_eval.prepare(spec, load_trajectory("I"), duration, **kw)
+
+
+@pytest.mark.parametrize("spec_path, rate, duration", [(MEGA, 200.0, 12.0), (PAPER, 2000.0, 3.0)])
+def test_compiled_loop_matches_the_reference_model(spec_path, rate, duration):
+    """mega-adk: pose-only feedback, noise, estimator, clip, anti-windup, mu cap; paper: true
+    velocities, no clip. Only float32 sin/cos may differ in the last bit (module docstring)."""
+    spec, prep = _short(spec_path, rate, duration)
+    g = spec.controller.gains_for("arssmc", "I")
+    r = tune_eval.run(prep, g)
+    run = simulate(spec, "I", dtype=np.float32, duration_s=duration)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok" and r[0] == tune_eval.OK
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-4, abs=1e-9)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-4)
+    assert r[9:13] == pytest.approx(m.tv_v, rel=1e-3)
+    assert r[13] == pytest.approx(m.saturated_fraction, abs=1e-3)
+    assert r[14:17] == pytest.approx(m.mu_max, rel=1e-3, abs=1e-9)
+    assert r[18] == m.samples
+
+
+def test_compiled_loop_flags_the_sampled_data_condition_and_prunes():
+    spec, prep = _short(PAPER, 200.0, 5.0)
+    g = spec.controller.gains_for("arssmc", "I")
+    h = spec.controller.period_s
+    limits = [2 * d / (k * h) for d, k in zip(g.delta, g.kd)]
+    r = tune_eval.run(prep, g, limits=limits)
+    assert r[0] == tune_eval.CONDITION and r[1] < 1.0  # the paper's gains at 200 Hz
+    free = tune_eval.run(prep, g)
+    assert free[0] == tune_eval.DIVERGED  # without the check it diverges later
+    assert free[1] > r[1]
+    spec, prep = _short(MEGA, 200.0, 5.0)
+    g = spec.controller.gains_for("arssmc", "I")
+    full = tune_eval.run(prep, g)
+    cut = tune_eval.run(prep, g, bound=0.5 * full[17])
+    assert cut[0] == tune_eval.PRUNED and cut[17] >= 0.5 * full[17] and cut[1] < 5.0
+
+
+def test_monte_carlo_plant_matches_the_reference_model_with_that_plant(monkeypatch):
+    """The compiled loop with a perturbed plant = the reference model whose Plant simulates the
+    perturbed robot while the controller keeps the nominal one."""
+    import arssmc.sim as sim
+
+    spec = load_spec(MEGA)
+    p = tune.build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=3, duration_s=4.0)
+    assert [s.plant for s in p.scenarios] == [0, 1, 2]
+    robot = p.scenarios[2].robot
+    assert robot != spec.robot and robot.mass_kg != spec.robot.mass_kg
+    assert abs(robot.alpha_n_per_v / spec.robot.alpha_n_per_v - 1) <= 0.1
+    x = p.x0()
+    r = tune.Objective(p).run_scenario(2, x)
+    real_plant = sim.Plant
+    monkeypatch.setattr(sim, "Plant", lambda _robot, *a, **k: real_plant(robot, *a, **k))
+    run = simulate(spec, "I", dtype=np.float32, duration_s=4.0)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-4)
+    nominal = tune.Objective(p).run_scenario(0, x)
+    assert abs(nominal[2] - r[2]) > 1e-3 * r[2]  # the perturbation matters
+    with pytest.raises(TuneError, match="numba"):
+        tune.build_problem(spec, ["I"], 200.0, monte_carlo=1, backend="python")
+
+
+def test_python_backend_gives_the_same_outcome():
+    spec = load_spec(MEGA)
+    prob = {b: tune.build_problem(spec, ["I"], 200.0, duration_s=3.0, backend=b)
+            for b in ("numba", "python")}
+    x = prob["numba"].x0()
+    out = {b: tune.Objective(q).evaluate(x) for b, q in prob.items()}
+    assert out["numba"].feasible and out["python"].feasible
+    assert out["numba"].cost == pytest.approx(out["python"].cost, rel=1e-4)
+    assert prob["numba"].fingerprint() != prob["python"].fingerprint()
+
+
+# ---------------------------------------------------------------------------- spec file
+def test_tuned_spec_keeps_the_file_and_reproduces_the_gains():
+    text = MEGA.read_text()
+    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "delta"])
+    x = (41.5, 42.5, 43.5, 0.25, 0.3, 0.35)
+    out = tune.tuned_spec_text(p, text, x, ["first line", "second line"])
+    assert out.startswith("# tuned: first line\n# tuned: second line\n# Default MCU profile")
+    spec = parse_spec(tomllib.loads(out))
+    g = spec.controller.gains_for("arssmc", "I")
+    assert g.kp == (41.5, 42.5, 43.5) and g.delta == (0.25, 0.3, 0.35)
+    assert g.ki == (20.0, 20.0, 20.0) and g.mu_max == (5.0, 5.0, 5.0)
+    assert "kp = [41.5, 42.5, 43.5]" in out and "delta = [0.25, 0.3, 0.35]" in out
+    assert out.count("\n") == text.count("\n") + 2  # same lines, in place
+    assert tune.tuned_spec_text(p, out, x, ["again"]).startswith("# tuned: again\n# Default")
+
+
+def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
+    p = tune.build_problem(load_spec(PAPER), ["I", "II"], 200.0, fields=["kd"], duration_s=1.0)
+    out = tune.tuned_spec_text(p, PAPER.read_text(), (1.0, 2.0, 3.0))
+    spec = parse_spec(tomllib.loads(out))
+    assert spec.controller.rate_hz == 200.0 and spec.controller.plant_rate_hz == 8000.0
+    for t in ("I", "II"):
+        assert spec.controller.gains_for("arssmc", t).kd == (1.0, 2.0, 3.0)
+    assert spec.controller.gains_for("arssmc", "II").kp == (142.6, 167.8, 136.7)  # untouched
+    assert "# kd = [23.8, 19.2, 16.4]  # tuned: superseded by [controller.arssmc]" in out
+    one = tune.build_problem(load_spec(PAPER), ["II"], 200.0, fields=["kd"], duration_s=1.0)
+    out = tune.tuned_spec_text(one, PAPER.read_text(), (1.0, 2.0, 3.0))
+    spec = parse_spec(tomllib.loads(out))
+    assert spec.controller.gains_for("arssmc", "II").kd == (1.0, 2.0, 3.0)
+    assert spec.controller.gains_for("arssmc", "I").kd == (23.4, 18.6, 6.74)
+
+
+def test_user_trajectory_file_without_disturbance(tmp_path):
+    path = tmp_path / "square.toml"
+    path.write_text('[trajectory]\nname = "sq"\nwaypoints = [[0, 0, 0, 0], [4, 0.2, 0, 0]]\n')
+    with pytest.raises(SpecError, match="'paper' windows"):
+        tune.build_problem(load_spec(MEGA), [str(path)], 200.0)
+    p = tune.build_problem(load_spec(MEGA), [str(path)], 200.0, disturbances=["none"], fields=["kp"])
+    assert p.name(str(path)) == "sq" and p.scenarios[0].duration_s == 4.0
+    o = tune.Objective(p).evaluate(p.x0())
+    assert o.feasible and o.cost > 0
+    out = tune.tuned_spec_text(p, MEGA.read_text(), (30.0, 31.0, 32.0))
+    assert parse_spec(tomllib.loads(out)).controller.gains_for("arssmc", "sq").kp == (30.0, 31.0, 32.0)
+
+
+def test_edit_toml_handles_multiline_arrays_and_missing_keys():
+    text = "[a]\nk = [1,\n  2, 3]  # c\nj = 1\n\n[b]\nz = 2\n"
+    out = tune.edit_toml_tables(text, {"a": {"k": (4.0, 5.0, 6.0), "new": 7.0}})
+    assert tomllib.loads(out) == {"a": {"k": [4.0, 5.0, 6.0], "j": 1, "new": 7.0}, "b": {"z": 2}}
+    assert "k = [4.0, 5.0, 6.0]  # c" in out
+    with pytest.raises(TuneError, match=r"\[c\]"):
+        tune.edit_toml_tables(text, {"c": {"k": 1.0}})
+
+
+# ---------------------------------------------------------------------------- command line
+def test_option_errors_exit_2(tmp_path, capsys):
+    base = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--out", str(tmp_path / "o.toml"),
+            "--no-progress", "--jobs", "1", "--iterations", "1", "--duration", "0.5"]
+    assert cli.main(base + ["--weights", "speed=1"]) == 2
+    assert "--weights" in capsys.readouterr().err
+    assert cli.main(base + ["--bounds", "kp=3"]) == 2
+    assert cli.main(base + ["--params", "lam"]) == 2
+    assert cli.main(base + ["--controller", "pid"]) == 2  # numba backend: ARSSMC only
+    assert "--backend" in capsys.readouterr().err
+    assert not (tmp_path / "o.toml").exists()
+
+
+def test_quick_real_tune_improves_a_bad_start(tmp_path, capsys):
+    """mega-adk with 10x too small kp and ki, 4 s of trajectory I, 12 iterations."""
+    bad = tmp_path / "bad.toml"
+    text = MEGA.read_text()
+    text = text.replace("kp = [40.0, 40.0, 40.0]\nki = [20.0, 20.0, 20.0]\nkd = [2.0, 2.0, 2.0]\nkappa",
+                        "kp = [4.0, 4.0, 4.0]\nki = [2.0, 2.0, 2.0]\nkd = [2.0, 2.0, 2.0]\nkappa", 1)
+    assert "kp = [4.0, 4.0, 4.0]" in text
+    bad.write_text(text)
+    out = tmp_path / "tuned.toml"
+    ck = tmp_path / "ck.jsonl"
+    args = ["tune", "--spec", str(bad), "--trajectory", "I", "--duration", "4", "--iterations", "12",
+            "--jobs", "2", "--no-progress", "--checkpoint", str(ck), "--out", str(out),
+            "--weights", "iae=1,tv=1e-6"]
+    assert cli.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "wrote" in printed
+    head = [ln for ln in out.read_text().splitlines() if ln.startswith("# tuned:")]
+    assert any(ln.startswith("# tuned: command: arssmc tune --spec") for ln in head)
+    start = float(next(ln for ln in head if "start cost" in ln).rsplit("start cost ", 1)[1])
+    final = float(next(ln for ln in head if ln.startswith("# tuned: final cost:")).split(": ", 2)[2])
+    assert final < 0.8 * start
+    tuned = load_spec(out)
+    g = tuned.controller.gains_for("arssmc", "I")
+    assert g != load_spec(bad).controller.gains_for("arssmc", "I")
+    run = simulate(tuned, "I", dtype=np.float32, duration_s=4.0)  # the reference model agrees
+    m = compute_metrics(run, supply_voltage_v=tuned.supply.voltage_v)
+    assert run.status.state == "ok"
+    assert sum(m.iae) + 1e-6 * sum(m.tv_v) == pytest.approx(final, rel=1e-4)
+    # resuming the finished tune from its checkpoint evaluates nothing and writes the same file
+    first = out.read_text()
+    assert cli.main(args[:-2] + ["--jobs", "1"] + args[-2:]) == 0
+    assert "0 evaluations run" in capsys.readouterr().out
+    assert out.read_text() == first
