@@ -141,6 +141,10 @@ static void send_hello(app_state *a)
     m.rate_hz = (uint16_t)CTL_RATE_HZ;
     m.baud = (uint32_t)CTL_BAUD;
     arssmc_hello_pack(rt_link_tx_body(&a->link), &m);
+    /* A leading delimiter ends whatever partial frame the host holds (a frame cut by a
+     * reset), so the HELLO after a reset is never glued to it and lost. */
+    static const uint8_t kDelimiter = 0;
+    rt_hal_serial_write(&kDelimiter, 1);
     send_body(a, ARSSMC_MSG_HELLO, ARSSMC_HELLO_BODY_LEN);
 }
 
