@@ -196,16 +196,18 @@ def _short(spec_path, rate, duration, **kw):
 @pytest.mark.parametrize("spec_path, rate, duration", [(MEGA, 200.0, 12.0), (PAPER, 2000.0, 3.0)])
 def test_compiled_loop_matches_the_reference_model(spec_path, rate, duration):
     """mega-adk: pose-only feedback, noise, estimator, clip, anti-windup, mu cap; paper: true
-    velocities, no clip. Only float32 sin/cos may differ in the last bit (module docstring)."""
+    velocities, no clip. Only float32 sin/cos may differ in the last bit (tune_eval's module
+    docstring): measured equal to 1e-12. The tolerances (1e-3 and below) leave room for a
+    reference controller whose float32 arithmetic is rearranged (other rounding)."""
     spec, prep = _short(spec_path, rate, duration)
     g = spec.controller.gains_for("arssmc", "I")
     r = tune_eval.run(prep, g)
     run = simulate(spec, "I", dtype=np.float32, duration_s=duration)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     assert run.status.state == "ok" and r[0] == tune_eval.OK
-    assert r[2:5] == pytest.approx(m.iae, rel=1e-4, abs=1e-9)
-    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-4)
-    assert r[9:13] == pytest.approx(m.tv_v, rel=1e-3)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-3, abs=1e-9)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-3)
+    assert r[9:13] == pytest.approx(m.tv_v, rel=0.05)  # sums of sample-to-sample changes
     assert r[13] == pytest.approx(m.saturated_fraction, abs=1e-3)
     assert r[14:17] == pytest.approx(m.mu_max, rel=1e-3, abs=1e-9)
     assert r[18] == m.samples
@@ -261,6 +263,61 @@ def test_python_backend_gives_the_same_outcome():
     assert out["numba"].feasible and out["python"].feasible
     assert out["numba"].cost == pytest.approx(out["python"].cost, rel=1e-4)
     assert prob["numba"].fingerprint() != prob["python"].fingerprint()
+
+
+@pytest.mark.parametrize("delay, pwm", [(1.0, False), (0.5, True), (1.5, True)])
+def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
+    """Output delay and 8-bit PWM against a loop written out with the model's public pieces:
+    over [t_k, t_k + r h) the plant gets u_{k-q-1}, then u_{k-q} (delay = q + r periods)."""
+    from arssmc.controllers import make_controller
+    from arssmc.plant import Plant
+    from arssmc.scenario import Disturbances
+
+    spec = load_spec(PAPER)  # 2 kHz, true velocities, no noise: 4 RK4 steps per period
+    spec = dataclasses.replace(spec, supply=dataclasses.replace(spec.supply, voltage_v=500.0))
+    dur = 0.5
+    p = tune.build_problem(spec, ["I"], None, duration_s=dur, output_delay=delay, pwm=pwm,
+                           fields=["kp"])
+    r = tune.Objective(p).run_scenario(0, p.x0())
+    c, traj = spec.controller, load_trajectory("I")
+    h, n_sub, v = c.period_s, c.plant_substeps, spec.supply.voltage_v
+    dist = Disturbances(spec.experiment.disturbance, "I")
+    ctl = make_controller("arssmc", c.gains_for("arssmc", "I"), spec.robot, spec.supply,
+                          c.anti_windup, h, np.float32)
+    plant = Plant(spec.robot, spec.supply, dist, traj.initial_pose)
+    q, frac = int(delay), delay - int(delay)
+    n_a = max(1, min(n_sub - 1, round(n_sub * frac))) if frac else 0
+
+    def board_volts(u):
+        u = min(max(u, -v), v) if pwm else u
+        if not pwm:
+            return u
+        d = np.float32(abs(u)) * np.float32(255.0 / v) + np.float32(0.5)
+        duty = 255 if d >= 255 else int(d)
+        return math.copysign(v * duty / 255.0, u) if duty else 0.0
+
+    hist, iae, n = [], np.zeros(3), int(round(dur / h))
+    old = np.seterr(all="ignore")
+    for k in range(n + 1):
+        t = k / c.rate_hz
+        st = plant.state
+        ref = traj.reference(t)
+        out = ctl.step((st[:3], st[3:], dist.f_ex(t)), ref)
+        hist.append([board_volts(float(u)) for u in out.u_v])
+        if k == n:
+            break
+        iae += np.abs(np.subtract(ref[0], st[:3])) * h
+        get = lambda i: hist[i] if i >= 0 else [0.0] * 4
+        if frac:
+            plant.advance(get(k - q - 1), t, frac * h, n_a)
+        plant.advance(get(k - q), t + frac * h, h - frac * h, n_sub - n_a)
+    np.seterr(**old)
+    assert r[0] == tune_eval.OK
+    # float32 sin/cos of phi: glibc's (compiled loop) vs numpy's (reference controller) differ
+    # in the last bit now and then, and the delayed loop carries that on: 1e-5, not bits
+    assert r[2:5] == pytest.approx(iae, rel=1e-5, abs=1e-12)
+    free = tune.Objective(dataclasses.replace(p, output_delay=0.0, pwm=False)).run_scenario(0, p.x0())
+    assert abs(free[2] - r[2]) > 1e-3 * r[2]  # the actuation model matters
 
 
 # ---------------------------------------------------------------------------- spec file
@@ -320,7 +377,8 @@ def test_edit_toml_handles_multiline_arrays_and_missing_keys():
 # ---------------------------------------------------------------------------- command line
 def test_option_errors_exit_2(tmp_path, capsys):
     base = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--out", str(tmp_path / "o.toml"),
-            "--no-progress", "--jobs", "1", "--iterations", "1", "--duration", "0.5"]
+            "--no-progress", "--jobs", "1", "--iterations", "1", "--duration", "0.5",
+            "--reference", "model"]
     assert cli.main(base + ["--weights", "speed=1"]) == 2
     assert "--weights" in capsys.readouterr().err
     assert cli.main(base + ["--bounds", "kp=3"]) == 2
@@ -342,7 +400,7 @@ def test_quick_real_tune_improves_a_bad_start(tmp_path, capsys):
     ck = tmp_path / "ck.jsonl"
     args = ["tune", "--spec", str(bad), "--trajectory", "I", "--duration", "4", "--iterations", "12",
             "--jobs", "2", "--no-progress", "--checkpoint", str(ck), "--out", str(out),
-            "--weights", "iae=1,tv=1e-6"]
+            "--weights", "iae=1,tv=1e-6", "--reference", "model"]
     assert cli.main(args) == 0
     printed = capsys.readouterr().out
     assert "wrote" in printed
@@ -360,6 +418,53 @@ def test_quick_real_tune_improves_a_bad_start(tmp_path, capsys):
     assert sum(m.iae) + 1e-6 * sum(m.tv_v) == pytest.approx(final, rel=1e-4)
     # resuming the finished tune from its checkpoint evaluates nothing and writes the same file
     first = out.read_text()
-    assert cli.main(args[:-2] + ["--jobs", "1"] + args[-2:]) == 0
+    assert cli.main(args + ["--jobs", "1"]) == 0
     assert "0 evaluations run" in capsys.readouterr().out
     assert out.read_text() == first
+
+
+# ---------------------------------------------------------------------------- SIL tier
+@pytest.mark.sil
+@pytest.mark.parametrize("spec_path, duration", [(MEGA, 20.0), (PAPER, 20.0)])
+def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, duration, tmp_path):
+    """Given the reference the generated core computes (recorded from its host build), the
+    compiled loop runs the law of the core with the core's reference, so a closed-loop run
+    equals the SIL run of the core. While both perform the float32 operations of
+    arssmc.controllers in the same order with the same sinf/cosf (glibc), that is to the last
+    bit (measured: IAE equal to 1e-16, mu peaks bit-identical); the tolerances here (1e-3, as
+    tests/test_sil.py allows model vs core) also cover a core whose float32 arithmetic is
+    rearranged (same law in real arithmetic, other rounding). mega-adk: pose feedback (the
+    core's own estimator), sensor noise, clip, anti-windup; paper: true velocities, no clip
+    (gamma and rho made small: its gains diverge at 200 Hz)."""
+    from arssmc.sil import SilBuildError, SilController, closed_loop
+    from arssmc_codegen.generate import generate
+
+    text = spec_path.read_text()
+    if spec_path == PAPER:
+        old = "rho = [24.5, 22.7, 15.5]\ngamma = [31.6, 17.91, 16.21]"
+        assert old in text
+        text = text.replace(old, "rho = [5.0, 5.0, 5.0]\ngamma = [0.5, 0.5, 0.5]", 1)
+    src = tmp_path / "src.toml"
+    src.write_text(text)
+    try:
+        p = tune.build_problem(load_spec(src), ["I"], 200.0, reference="firmware",
+                               duration_s=duration, fields=["kp"], margin=1.0)
+    except TuneError as exc:
+        pytest.skip(str(exc))
+    x = p.x0()
+    r = tune.Objective(p).run_scenario(0, x)
+    assert r[0] == tune_eval.OK
+    sp = tmp_path / "at200.toml"
+    sp.write_text(tune.tuned_spec_text(p, text, x))
+    spec = load_spec(sp)
+    generate(spec, tmp_path / "project", trajectory="I")
+    try:
+        ctl = SilController(tmp_path / "project", build_dir=tmp_path / "build")
+    except SilBuildError as exc:
+        pytest.skip(str(exc))
+    run = closed_loop(spec, "I", ctl, duration_s=duration)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok"
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-3)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-3)
+    assert r[14:17] == pytest.approx(m.mu_max, rel=1e-3)

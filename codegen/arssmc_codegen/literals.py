@@ -38,6 +38,18 @@ def c_float(x: float) -> str:
     return f"({text}f)" if text.startswith("-") else text + "f"
 
 
+def f32_bits(x: float) -> int:
+    """The IEEE binary32 bit pattern of ``x`` rounded to float32."""
+    return int(np.array(np.float32(x), dtype=np.float32).view(np.uint32))
+
+
+def c_hex32(n: int) -> str:
+    """A 32-bit unsigned C literal in hex: ``0x3f490fdbul``."""
+    if not 0 <= n < 2 ** 32:
+        raise ValueError(f"expected a 32-bit unsigned value, got {n}")
+    return f"0x{n:08x}ul"
+
+
 def parse_c_float(text: str) -> float:
     """Inverse of :func:`c_float` (for tests and readers of config.h)."""
     t = text.strip()

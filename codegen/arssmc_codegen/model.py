@@ -6,8 +6,9 @@ microseconds and CPU cycles, the estimator coefficients, the compiled reference 
 (analytic figure eight with a reduced phase, or a segment table in ticks), pins and timers,
 baud, fail-safe, the spec's hash and the version numbers. The templates only substitute.
 
-Float constants are computed in float64 with the *same expressions* as the Python reference
-controllers (:mod:`arssmc.controllers`, :mod:`arssmc.estimator`) and rounded once to float32
+Float constants are computed in float64 with the *same expressions* as the float32 path of the
+Python reference controllers (:mod:`arssmc.controllers`, :mod:`arssmc.estimator`; the float32
+path is the firmware's arithmetic, operation for operation) and rounded once to float32
 (:func:`arssmc_codegen.literals.c_float`), so the generated control core and the float32
 reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
 
@@ -16,8 +17,9 @@ count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulat
 
 - Trajectory I (the figure eight, period 2 pi): with ``2 pi = K h + r`` (``K`` whole ticks,
   ``0 <= r < h``) and ``k = m K + j`` the phase is ``t mod 2 pi = j h - m r``; the board keeps
-  the integers ``j``, ``m`` and evaluates one ``sinf``/``cosf`` pair of that small phase, then
-  closed forms of the position, velocity and acceleration (one division).
+  the integers ``j``, ``m`` and evaluates one sin/cos pair of that small phase (the firmware's
+  own polynomial, :func:`arssmc.controllers.sincos32`), then closed forms of the position,
+  velocity and acceleration (one division).
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
   corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
@@ -35,12 +37,15 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
+                                SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
 from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
 
 from . import __version__ as GENERATOR_VERSION
-from .literals import c_byte_list, c_float, c_float_list, c_string_body, c_uint, c_ulong, comment_safe, f32
+from .literals import (c_byte_list, c_float, c_float_list, c_hex32, c_string_body, c_uint, c_ulong,
+                       comment_safe, f32, f32_bits)
 from .pins import F_CPU_HZ, PinPlan, plan_pins
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -179,6 +184,10 @@ def _fd(name: str, x: float, doc: str) -> Define:
     return Define(name, c_float(x), doc, f32(x))
 
 
+def _bits(name: str, x: float, doc: str) -> Define:
+    return Define(name, c_hex32(f32_bits(x)), doc, f32_bits(x))
+
+
 def _fv(name: str, xs, doc: str) -> Define:
     xs = tuple(float(v) for v in xs)
     return Define(name, c_float_list(xs), doc, tuple(f32(v) for v in xs))
@@ -240,44 +249,123 @@ def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
 AXES = (("X", "x"), ("Y", "y"), ("PHI", "phi"))
 
 
-def gain_vectors(kind: str, g, period_s: float) -> tuple[tuple[str, tuple[float, ...], str], ...]:
-    """``(NAME, (x, y, phi) in float64, doc)`` of the law's gains, folded as in
-    controllers.Arssmc/Arsmc/Pid._setup (``h2 = period_s / 2``)."""
+def gain_vectors(kind: str, g, period_s: float, robot=None
+                 ) -> tuple[tuple[str, tuple[float, ...], str], ...]:
+    """``(NAME, (x, y, phi) in float64, doc)`` of the law's gains as the firmware uses them:
+    folded as the float32 path of controllers.Arssmc/Arsmc/Pid._setup (``h2 = period_s / 2``;
+    PID also needs ``robot`` for the g+ scales it folds in)."""
     h2 = 0.5 * period_s
-    out = [("KP", g.kp, "kp"), ("KI", g.ki, "ki"), ("KD", g.kd, "kd")]
     if kind == "arssmc":
-        out += [
-            ("KAPPA", g.kappa, "kappa (sigma decay of eq. 22)"),
+        out = [
+            ("KP", g.kp, "kp"),
+            ("KD", g.kd, "kd"),
+            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
+            ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
             ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
-            ("KAPPA_OVER_KD", [k / d for k, d in zip(g.kappa, g.kd)], "kappa / kd"),
+            ("KWD", [1.0 / (h2 * d) for d in g.kd], "1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn"),
             ("H2_RHO", [h2 * x for x in g.rho], "(h/2) rho: Heun step of lambda"),
-            ("H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
-            ("INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
-            ("LAMBDA0", g.lambda0, "initial lambda"),
-            ("MU0", g.mu0, "initial mu"),
+            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
+             "(h/2) gamma / delta: Heun step of mu / delta"),
+            ("DELTA", g.delta, "delta (boundary layer)"),
             ("LAMBDA_MAX", g.lambda_max, "cap on lambda (CTL_INF: none)"),
-            ("MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
+             "cap on mu / delta (CTL_INF: none)"),
+            ("LAMBDA0", g.lambda0, "initial lambda"),
+            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
         ]
     elif kind == "arsmc":
-        out += [
+        out = [
+            ("KP", g.kp, "kp"),
+            ("KD", g.kd, "kd"),
+            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
             ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
             ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
             ("LAM", g.lam, "fixed linear switching gain"),
-            ("H2_GAMMA", [h2 * x for x in g.gamma], "(h/2) gamma: Heun step of mu"),
-            ("INV_DELTA", [1.0 / x for x in g.delta], "1 / delta (boundary layer)"),
-            ("MU0", g.mu0, "initial mu"),
-            ("MU_MAX", g.mu_max, "cap on mu (CTL_INF: none)"),
+            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
+             "(h/2) gamma / delta: Heun step of mu / delta"),
+            ("DELTA", g.delta, "delta (boundary layer)"),
+            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
+             "cap on mu / delta (CTL_INF: none)"),
+            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
+        ]
+    else:
+        mc = _model_values(robot)
+        scale = (mc["ku"], mc["ku"], mc["kr"])
+        out = [
+            ("KP_SCALED", [p * c for p, c in zip(g.kp, scale)], "kp times the g+ scale (ku, ku, kr)"),
+            ("KD_SCALED", [d * c for d, c in zip(g.kd, scale)], "kd times the g+ scale"),
+            ("KIH2_SCALED", [h2 * i * c for i, c in zip(g.ki, scale)], "ki h/2 times the g+ scale"),
         ]
     return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
 
 
-def _gain_sections(kind: str, g, period_s: float, traj_name: str):
-    vecs = gain_vectors(kind, g, period_s)
-    return tuple(
-        (f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
-         tuple(_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs))
-        for i, (suffix, axis) in enumerate(AXES))
+def _model_values(robot) -> dict:
+    """ku and kr (float64), as controllers.model_constants."""
+    M, I = robot.mass_kg, robot.inertia_kgm2
+    alpha, L = robot.alpha_n_per_v, robot.lever_m
+    return {"ku": M / (2.0 * alpha), "kr": I / (2.0 * alpha * L)}
+
+
+def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
+    vecs = gain_vectors(kind, g, period_s, robot)
+    sections = []
+    for i, (suffix, axis) in enumerate(AXES):
+        defs = [_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs]
+        if kind != "pid":
+            defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i],
+                              "bit pattern of delta (|x| <= delta by an integer compare)"))
+        sections.append((f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
+                         tuple(defs)))
+    caps = []
+    if kind == "arssmc":
+        caps.append(_flag("CTL_LAW_LAMBDA_CAPPED", any(math.isfinite(v) for v in g.lambda_max),
+                          "some axis has a finite lambda_max"))
+    if kind != "pid":
+        caps.append(_flag("CTL_LAW_MU_CAPPED", any(math.isfinite(v) for v in g.mu_max),
+                          "some axis has a finite mu_max"))
+    if caps:
+        sections.append((f"caps ({kind})", tuple(caps)))
+    return tuple(sections)
+
+
+def _sincos_section() -> tuple[Define, ...]:
+    """The firmware's sin/cos (controllers.sincos32): coefficients and reduction tables."""
+    n = SINCOS_N_TABLE
+    return (
+        _fd("CTL_SC_S1", SINCOS_S[0], "sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf)"),
+        _fd("CTL_SC_S2", SINCOS_S[1], "sin: S2"),
+        _fd("CTL_SC_S3", SINCOS_S[2], "sin: S3"),
+        _fd("CTL_SC_C1", SINCOS_C[0], "cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf)"),
+        _fd("CTL_SC_C2", SINCOS_C[1], "cos: C2"),
+        _fd("CTL_SC_C3", SINCOS_C[2], "cos: C3"),
+        _ud("CTL_SC_N_TABLE", n, "table reduction for |x| <= (N - 1/2) pi/2"),
+        Define("CTL_SC_LIMIT_BITS", "{ " + ", ".join(c_hex32(f32_bits(v)) for v in SINCOS_LIMITS) + " }",
+               "bit patterns of (n + 1/2) pi/2, n = 0 .. N-1", tuple(f32_bits(v) for v in SINCOS_LIMITS)),
+        _fv("CTL_SC_NP1", SINCOS_NP1, "n P1, P1 = pi/2 to 20 bits (exact)"),
+        _fv("CTL_SC_NP2", SINCOS_NP2, "n P2, P2 = pi/2 - P1"),
+        _fd("CTL_SC_P1", SINCOS_P1, "P1 (reduction beyond the table)"),
+        _fd("CTL_SC_P2", SINCOS_P2, "P2"),
+        _fd("CTL_SC_TWO_OVER_PI", SINCOS_TWO_OVER_PI, "2 / pi"),
+        _fd("CTL_SC_MAGIC", SINCOS_MAGIC, "1.5 2^23: x + MAGIC rounds x to an integer"),
+    )
+
+
+def _model_flags(spec: Spec) -> tuple[Define, ...]:
+    """Which terms of g+(phi) (w - f) the float32 path (controllers._allocate32) keeps."""
+    r = spec.robot
+    d = spec.experiment.disturbance
+    M, I = r.mass_kg, r.inertia_kgm2
+    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
+    beta = r.beta_kg_per_s
+    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
+    kfx, kfy = f32((r.friction_x + 2.0 * beta) / M), f32((r.friction_y + 2.0 * beta) / M)
+    return (
+        _flag("CTL_KF_ISOTROPIC", kfx == kfy, "CTL_KFX == CTL_KFY: drag applied in the world frame"),
+        _flag("CTL_KCX_NONZERO", f32(math.cos(psi) / M) != 0.0, "CTL_KCX != 0"),
+        _flag("CTL_KSY_NONZERO", f32(math.sin(psi) / M) != 0.0, "CTL_KSY != 0"),
+        _flag("CTL_KPSI_NONZERO", f32((a * math.cos(psi) - (b - h) * math.sin(psi)) / I) != 0.0,
+              "CTL_KPSI != 0"),
+    )
 
 
 def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]:
@@ -292,8 +380,6 @@ def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]
         _fd("CTL_REF_PHASE_REM", r, "r = 2 pi - K h, rad: phase = j h - m r for k = m K + j"),
         _fd("CTL_REF_AX", ax, "x amplitude, m"),
         _fd("CTL_REF_AY", ay, "y amplitude, m"),
-        _fd("CTL_REF_NEG_AX", -ax, "-ax, m"),
-        _fd("CTL_REF_NEG_2AY", -2.0 * ay, "-2 ay, m"),
     )
 
 
@@ -402,8 +488,9 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         )),
         ("supply and PWM", (
             _fd("CTL_VMAX", vmax, "supply voltage, V: |u| above it saturates"),
-            _fd("CTL_NEG_VMAX", -vmax, "-supply voltage, V"),
+            _bits("CTL_VMAX_BITS", vmax, "bit pattern of CTL_VMAX (|u| > V_supply by an integer compare)"),
             _fd("CTL_PWM_SCALE", 255.0 / vmax, "255 / V_supply: duty counts per volt"),
+            _fd("CTL_PWM_ROUND", 2.0 ** 23, "2^23: x + 2^23 rounds x in [0, 2^23) to an integer (low bits)"),
             _flag("CTL_FREEZE", ctl.anti_windup == "freeze",
                   "anti-windup: freeze lambda/mu while the previous output saturated"),
         )),
@@ -413,8 +500,9 @@ def build_model(spec: Spec, controller_kind: str | None = None,
             _fd("CTL_EST_A", est_a, "a = exp(-2 pi fc h): v = a v + b (p - p_prev)"),
             _fd("CTL_EST_B", est_b, "b = (1 - a) / h, 1/s"),
         )),
-        ("drift model f and closed-form g+", _model_section(spec, period_s)),
-        *_gain_sections(kind, gains, period_s, traj.name),
+        ("drift model f and closed-form g+", _model_section(spec, period_s) + _model_flags(spec)),
+        ("sin/cos of the firmware (arssmc.controllers.sincos32)", _sincos_section()),
+        *_gain_sections(kind, gains, period_s, traj.name, spec.robot),
         (f"reference trajectory {comment_safe(traj.name)} ({traj_kind})", ref_defs),
         ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),
         ("control-step region ids for rt_hal_mark_begin/end (GPIOR0 on the AVR)", tuple(

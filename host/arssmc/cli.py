@@ -2,7 +2,8 @@
 
 Exit codes: 0 when the command completed (a diverged run is a reported result, not a
 failure), 2 on an invalid spec, trajectory or command line (``error: <message>`` on stderr,
-no traceback), 1 on any other failure (``--traceback`` shows it).
+no traceback), 1 on any other failure (``--traceback`` shows it); ``timing`` exits 3 when its
+verdict is INFEASIBLE.
 
 Adding a command = one function ``cmd_name(args) -> int`` plus one line in :data:`COMMANDS`
 naming it, its help and its arguments (shared argument declarations below, or new ``arg()``
@@ -131,6 +132,13 @@ def cmd_hil(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def cmd_timing(args: argparse.Namespace) -> int:
+    """Real-time feasibility report of the spec's firmware (arssmc.timing); exit 3 when INFEASIBLE."""
+    from .timing import cmd_timing as run
+
+    return run(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """The README's main job: default MCU profile, trajectory I, emulated board, lockstep."""
     from .hil_cli import cmd_demo as run
@@ -147,6 +155,10 @@ COMMANDS: list[Command] = [
             (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
+    Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
+            "sampled-data stability, verdict (exit 3 when INFEASIBLE)", cmd_timing,
+            (SPEC, CONTROLLER, RATE, DURATION, JSON, JOBS,
+             arg("--sweep", action="store_true", help="also report the highest feasible control rate"))),
     Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
         SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
                   help="trajectories the gains are tuned over (all = I and II)"),
@@ -169,17 +181,26 @@ COMMANDS: list[Command] = [
         arg("--params", default=None, metavar="G,...", help="gains to tune (default: all of the law)"),
         arg("--bounds", default=None, metavar="G[.AXIS]=LO:HI,...",
             help="bounds per gain (default: start/100 .. start*100)"),
-        arg("--linear", default=None, metavar="G,...", help="gains searched on a linear scale (default: log)"),
+        arg("--linear", default=None, metavar="G,...",
+            help="gains searched on a linear scale (default: log)"),
         arg("--step", type=_positive_float, default=1.0 / 16, metavar="F",
             help="initial mesh size, fraction of each (log) range (default 1/16)"),
         arg("--min-step", type=_positive_float, default=1.0 / 4096, metavar="F",
             help="stop when the mesh size falls below this (default 1/4096)"),
         arg("--backend", choices=("numba", "python"), default="numba",
             help="evaluator: compiled closed loop (ARSSMC) or the Python reference model"),
+        arg("--reference", choices=("firmware", "model"), default="firmware",
+            help="reference given to the controller: the firmware core's own (recorded once from "
+                 "its host build; default) or the reference model's"),
+        arg("--output-delay", type=float, default=0.0, metavar="PERIODS",
+            help="board-like: the new voltages act this many periods after each sample (default 0)"),
+        arg("--pwm", action="store_true",
+            help="board-like: 8-bit PWM of the supply (and its clip) on the applied voltages"),
         arg("--confirm", choices=("model", "sil", "none"), default="model",
             help="rerun the written spec on the reference model (default) or the SIL core"),
         arg("--no-progress", action="store_true", help="no progress bar"),
-        arg("--out", type=Path, required=True, metavar="TUNED.toml", help="where to write the tuned spec"))),
+        arg("--out", type=Path, required=True, metavar="TUNED.toml",
+            help="where to write the tuned spec"))),
 ]
 
 

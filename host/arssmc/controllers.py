@@ -87,13 +87,61 @@ with ``kfx = (beta_x + 2 beta)/M``, ``kfy = (beta_y + 2 beta)/M``, ``kfz = (beta
 
 dtype
 -----
-``float64`` (or ``float``): plain Python floats. ``float32``: every constant above (gain ratios,
-``h``, ``h2 rho``, ``h2 gamma``, ``1/delta``, model constants) is computed in float64 and
-rounded once to float32; the inputs are rounded to float32; every arithmetic result is a
-``numpy.float32`` (correctly rounded IEEE binary32, as the AVR's 32-bit ``double``), and
-``sin``/``cos`` are float32 functions of the float32 phi. The evaluation order is the one
-written above (left to right, parentheses as shown). ``controller.constants`` lists the
-folded constants (float64) by name.
+``float64`` (or ``float``): plain Python floats, the arithmetic written above, ``math.sin``/``cos``.
+
+``float32``: the *firmware's* arithmetic, operation for operation, so that the generated
+control core (``codegen/arssmc_codegen/templates``) agrees with it to the last bit on the host
+and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~130 cycles
+per multiply, ~115 per add) does fewer operations; every rearrangement is exact in real
+arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
+float64 and rounded once to float32 (``controller.constants`` lists them, float64, by name), the
+inputs are rounded to float32, every arithmetic result is a ``numpy.float32`` (IEEE binary32,
+round to nearest even, as avr-libc), evaluated left to right with the parentheses shown; a
+comparison of floats is exact (the firmware compares their bit patterns). Per axis j
+(``P = kp e + kd edot`` is shared by the predictor and the output):
+
+ARSSMC. No explicit integral: the states are ``sigma``, ``lam``, ``mus = mu / delta`` and the
+linear combinations ``A``, ``B`` of the integral and sigma that the next predictor needs (with
+``Y = ki z - kappa sigma``: ``A = Y + ki h e1 - kappa h sd1``, ``B = Y + ki h/2 e1 - kappa h/2 sd1``),
+plus ``sd1``, the previous output's sigmadot (= F of the previous sample)::
+
+    P    = kp e + kd edot;  ke = (ki h/2) e
+    sd2  = P + A;  T = sd1 + sd2                          # not at sample 0
+    Y    = (B + ke) - (kappa h/2) sd2                     # Y = 0 at sample 0
+    lam  = lam + (h/2 rho) (sigma T + h (sd1 sd2))        # not while frozen; then the cap
+    mus  = mus + (h/2 gamma / delta) (|sd1| + |sd2|)      # not while frozen; then the cap
+    sigma = sigma + (h/2) T
+    sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
+    M    = mus sd  if |sd| <= delta  else  copysign(mus delta, sd)   # = mu sat(sd / delta)
+    w    = (((kp/kd) edot + (1/(h/2 kd)) Dn) + acc_ref + lam sigma) + M
+
+(``ki e - kappa sd = Dn / (h/2)``, so the output's ``(ki e - kappa sd) / kd`` is ``Dn / (h/2 kd)``.)
+Output ``mu = mus delta``.
+
+ARSMC. States ``Z = ki z`` through ``E = Z + ki h/2 e1`` and ``Zp = Z + ki h e1``, ``s1``, ``mus``::
+
+    P = kp e + kd edot;  ke = (ki h/2) e
+    Z = E + ke;  s2 = P + Zp                              # not at sample 0 (Z = 0 there)
+    mus = mus + (h/2 gamma / delta) (|s1| + |s2|)         # not while frozen; then the cap
+    s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
+    w = (((kp/kd) edot + (ki/kd) e) + acc_ref + lam s) + M(s)
+
+PID, with the g+ scale ``c_j`` (``ku`` for x and y, ``kr`` for phi) folded into its gains::
+
+    P = (c kp) e + (c kd) edot;  ke = (c ki h/2) e
+    Z = E + ke                                            # not at sample 0 (Z = 0 there)
+    w = P + Z;  E = Z + ke
+
+Allocation: ``c, s = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
+``numpy.sin``). When ``kfx == kfy`` (float32; isotropic drag, e.g. friction_x = friction_y)::
+
+    Wx = w_x + kfx xd;  Wy = w_y + kfx yd
+    arx = c Wx + s Wy [+ fex kcx];  ary = c Wy - s Wx [- fex ksy]   # [...] only if the constant is not 0
+    aph = w_phi + kfz phid [- fex kpsi]
+
+else the lines of the float64 path above (``vxr``, ``vyr``). PID: no f terms. Then
+``p = ku (arx + ary); m = ku (ary - arx); r = kr aph`` (PID: ``p = arx + ary``, ``m = ary - arx``,
+``r = aph``) and ``u = (m + r, p - r, m - r, p + r)``.
 """
 
 from __future__ import annotations
@@ -122,6 +170,79 @@ def _dtype_tools(dtype):
     if dtype in (float, np.float64, "float64", None) or (isinstance(dtype, np.dtype) and dtype == np.float64):
         return float, math.sin, math.cos, False
     raise ValueError(f"dtype: expected float64 or float32, got {dtype!r}")
+
+
+# ----------------------------------------------------------------------------- float32 sin/cos
+# The firmware's sin/cos (one reduction, both functions): avr-libc's sinf + cosf cost ~3,500
+# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce).
+# Reduction: |x| in ((n - 1/2) pi/2, (n + 1/2) pi/2] for n = 0 .. SINCOS_N_TABLE - 1 by comparison
+# with SINCOS_LIMITS, then y = (|x| - n P1) - n P2 (Cody-Waite: P1 = pi/2 to 20 bits, so n P1
+# is exact and, by Sterbenz's lemma, so is |x| - n P1; P2 = pi/2 - P1). Beyond the table:
+# n = rint(|x| 2/pi) by the 1.5 2^23 trick, y = (|x| - n P1) - n P2 with rounded products.
+# On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
+# coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
+# the exact values. Then the quadrant n mod 4 and the sign of x.
+SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
+SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
+SINCOS_N_TABLE = 9
+SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
+SINCOS_P2 = math.pi / 2 - SINCOS_P1
+SINCOS_TWO_OVER_PI = 2.0 / math.pi
+SINCOS_MAGIC = 1.5 * 2.0 ** 23  # x + MAGIC rounds x (|x| < 2^22) to an integer, in the low bits
+SINCOS_LIMITS = tuple((n + 0.5) * math.pi / 2 for n in range(SINCOS_N_TABLE))  # float64; rounded once
+SINCOS_NP1 = tuple(n * SINCOS_P1 for n in range(SINCOS_N_TABLE))  # exact in float32
+SINCOS_NP2 = tuple(n * SINCOS_P2 for n in range(SINCOS_N_TABLE))  # float64; rounded once
+
+_f32 = np.float32
+_S = tuple(_f32(v) for v in SINCOS_S)
+_C = tuple(_f32(v) for v in SINCOS_C)
+_LIM = tuple(_f32(v) for v in SINCOS_LIMITS)
+_NP1 = tuple(_f32(v) for v in SINCOS_NP1)
+_NP2 = tuple(_f32(v) for v in SINCOS_NP2)
+_P1, _P2 = _f32(SINCOS_P1), _f32(SINCOS_P2)
+_TWO_OVER_PI, _MAGIC = _f32(SINCOS_TWO_OVER_PI), _f32(SINCOS_MAGIC)
+_HALF, _ONE = _f32(0.5), _f32(1.0)
+
+
+def sincos32(x) -> tuple:
+    """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
+    x = _f32(x)
+    ax = np.abs(x)
+    n = 0
+    while n < SINCOS_N_TABLE and not ax <= _LIM[n]:  # NaN runs off the table, as in the C
+        n += 1
+    if n == 0:
+        y = ax
+        q = 0
+    elif n < SINCOS_N_TABLE:
+        y = (ax - _NP1[n]) - _NP2[n]
+        q = n & 3
+    else:
+        m = ax * _TWO_OVER_PI + _MAGIC
+        fn = m - _MAGIC
+        q = int(np.array(m, dtype=np.float32).view(np.uint32)) & 3
+        y = (ax - fn * _P1) - fn * _P2
+    S1, S2, S3 = _S
+    C1, C2, C3 = _C
+    z = y * y
+    s = y + (y * z) * ((S3 * z + S2) * z + S1)
+    c = _ONE + z * (((C3 * z + C2) * z + C1) * z - _HALF)
+    if q == 1:
+        s, c = c, -s
+    elif q == 2:
+        s, c = -s, -c
+    elif q == 3:
+        s, c = -c, s
+    if np.signbit(x):
+        s = -s
+    return s, c
+
+
+def mu_term32(mus, sd, delta):
+    """``mu sat(sd / delta)`` of the float32 path, with ``mus = mu / delta``."""
+    if np.abs(sd) <= delta:
+        return mus * sd
+    return np.copysign(mus * delta, sd)
 
 
 def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0) -> dict:
@@ -210,9 +331,51 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
+    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool, prescaled: bool = False):
+        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype)."""
+        kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = self._m
+        s, c = sincos32(phi)
+        if model and kfx == kfy:
+            xd, yd, phid = vel
+            wx = wx + kfx * xd
+            wy = wy + kfx * yd
+            arx = c * wx + s * wy
+            ary = c * wy - s * wx
+            if kcx != 0:
+                arx = arx + fex * kcx
+            if ksy != 0:
+                ary = ary - fex * ksy
+            aph = wp + kfz * phid
+            if kpsi != 0:
+                aph = aph - fex * kpsi
+        else:
+            arx = c * wx + s * wy
+            ary = c * wy - s * wx
+            aph = wp
+            if model:
+                xd, yd, phid = vel
+                vxr = c * xd + s * yd
+                vyr = c * yd - s * xd
+                arx = arx + (kfx * vxr + fex * kcx)
+                ary = ary + (kfy * vyr - fex * ksy)
+                aph = aph + (kfz * phid - fex * kpsi)
+        if prescaled:
+            p = arx + ary
+            m = ary - arx
+            r = aph
+        else:
+            p = ku * (arx + ary)
+            m = ku * (ary - arx)
+            r = kr * aph
+        return (m + r, p - r, m - r, p + r)
+
     def _saturated(self, u) -> bool:
         vm = self._vmax
         return abs(u[0]) > vm or abs(u[1]) > vm or abs(u[2]) > vm or abs(u[3]) > vm
+
+    def _scaled(self, name: str, values, scale) -> tuple:
+        """A float32-path constant: ``values[j] * scale[j]`` in float64, recorded, rounded once."""
+        return self._vec(name, [float(v) * float(c) for v, c in zip(values, scale)])
 
 
 class Arssmc(_Controller):
@@ -240,15 +403,73 @@ class Arssmc(_Controller):
 
         self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
                              self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
+        # float32 path (module docstring, dtype)
+        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
+        self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
+        self._kwd = self._vec("kwd", [1.0 / (h2 * d) for d in g.kd])
+        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
+        self._dl = self._vec("delta", g.delta)
+        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
+        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
+        self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpd, self._kwd,
+                               self._kl, self._kms, self._dl, self._lmax, self._mmaxs))
 
     def reset(self) -> None:
         zero = self._zero
-        # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
-        self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
+        if self.float32:
+            # per axis: (sigma, lam, mu / delta, A, B, previous sigmadot)
+            self._st = [(zero, self._lam0[j], self._mu0s[j], zero, zero, zero) for j in range(3)]
+        else:
+            # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
+            self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
         self._first = True
         self._sat = False
 
+    def _step32(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        h, h2 = self._h, self._h2
+        st = self._st
+        first = self._first
+        adapt = not (self._freeze and self._sat)
+        w = [None, None, None]
+        outs = []
+        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmax, mmaxs) in enumerate(self._ax32):
+            sig, lam, mus, A, B, s1 = st[j]
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            P = kp * e + kd * ed
+            ke = kih2 * e
+            if first:
+                y = self._zero
+            else:
+                sd2 = P + A
+                T = s1 + sd2
+                y = (B + ke) - kaph2 * sd2
+                if adapt:
+                    lam = lam + kl * (sig * T + h * (s1 * sd2))
+                    mus = mus + kms * (abs(s1) + abs(sd2))
+                    if lam > lmax:
+                        lam = lmax
+                    if mus > mmaxs:
+                        mus = mmaxs
+                sig = sig + h2 * T
+            sd = P + y
+            dn = ke - kaph2 * sd
+            B = y + dn
+            A = B + dn
+            w[j] = (((kpd * ed + kwd * dn) + racc[j]) + lam * sig) + mu_term32(mus, sd, dl)
+            st[j] = (sig, lam, mus, A, B, sd)
+            outs.append((sig, lam, mus * dl, sd))
+        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
+        self._first = False
+        self._sat = self._saturated(u)
+        a, b, c = outs
+        return ControlOutput(u, (a[0], b[0], c[0]), (a[1], b[1], c[1]), (a[2], b[2], c[2]),
+                             (a[3], b[3], c[3]))
+
     def step(self, meas, ref) -> ControlOutput:
+        if self.float32:
+            return self._step32(meas, ref)
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
         h, h2, one = self._h, self._h2, self._one
         st = self._st
@@ -303,17 +524,60 @@ class Arsmc(_Controller):
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
+        # float32 path (module docstring, dtype)
+        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
+        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
+        self._dl = self._vec("delta", g.delta)
+        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
+        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._mu = list(self._mu0)
+        self._mu = list(self._mu0s if self.float32 else self._mu0)
         self._e1 = [zero, zero, zero]
         self._s1 = [zero, zero, zero]
+        self._zp = [zero, zero, zero]  # float32 path: Zp; self._e1 holds E, self._z holds Z
         self._first = True
         self._sat = False
 
+    def _step32(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        first = self._first
+        adapt = not (self._freeze and self._sat)
+        Zs, Es, Zps, s1v, mus = self._z, self._e1, self._zp, self._s1, self._mu
+        so = [None, None, None]
+        mo = [None, None, None]
+        w = [None, None, None]
+        for j in range(3):
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            P = self._kp[j] * e + self._kd[j] * ed
+            ke = self._kih2[j] * e
+            if first:
+                Z = self._zero
+            else:
+                Z = Es[j] + ke
+                s2 = P + Zps[j]
+                if adapt:
+                    m = mus[j] + self._kms[j] * (abs(s1v[j]) + abs(s2))
+                    mus[j] = m if not m > self._mmaxs[j] else self._mmaxs[j]
+            s = P + Z
+            E = Z + ke
+            Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
+            w[j] = (((self._kpd[j] * ed + self._kid[j] * e) + racc[j]) + self._lamf[j] * s) \
+                + mu_term32(mus[j], s, self._dl[j])
+            so[j] = s
+            mo[j] = mus[j] * self._dl[j]
+        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
+        self._first = False
+        self._sat = self._saturated(u)
+        zero = self._zero
+        return ControlOutput(u, tuple(so), self._lamf, tuple(mo), (zero, zero, zero))
+
     def step(self, meas, ref) -> ControlOutput:
+        if self.float32:
+            return self._step32(meas, ref)
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
         h, h2, one = self._h, self._h2, self._one
         kp, ki, kd = self._kp, self._ki, self._kd
@@ -358,15 +622,44 @@ class Pid(_Controller):
         self._kp = self._vec("kp", g.kp)
         self._ki = self._vec("ki", g.ki)
         self._kd = self._vec("kd", g.kd)
+        # float32 path: the g+ scales folded into the gains (module docstring, dtype)
+        mc = self.constants
+        scale = (mc["ku"], mc["ku"], mc["kr"])
+        h2 = 0.5 * self.period_s
+        self._kpu = self._scaled("kp_scaled", g.kp, scale)
+        self._kdu = self._scaled("kd_scaled", g.kd, scale)
+        self._kih2u = self._scaled("kih2_scaled", [h2 * i for i in g.ki], scale)
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._e1 = [zero, zero, zero]
+        self._e1 = [zero, zero, zero]  # float32 path: E
         self._first = True
         self._sat = False
 
+    def _step32(self, meas, ref) -> ControlOutput:
+        pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
+        first = self._first
+        Es = self._e1
+        w = [None, None, None]
+        for j in range(3):
+            e = pos[j] - pose[j]
+            ed = rvel[j] - vel[j]
+            P = self._kpu[j] * e + self._kdu[j] * ed
+            ke = self._kih2u[j] * e
+            Z = self._zero if first else Es[j] + ke
+            w[j] = P + Z
+            Es[j] = Z + ke
+        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False, prescaled=True)
+        self._first = False
+        self._sat = self._saturated(u)
+        zero = self._zero
+        z3 = (zero, zero, zero)
+        return ControlOutput(u, z3, z3, z3, z3)
+
     def step(self, meas, ref) -> ControlOutput:
+        if self.float32:
+            return self._step32(meas, ref)
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
         h2 = self._h2
         kp, ki, kd = self._kp, self._ki, self._kd

@@ -253,11 +253,12 @@ int main(void)
         GPIOR0 = 5; ctl_law(&g_st, &out); GPIOR0 = 0x85;
         GPIOR0 = 7; ctl_output(&g_st, &out); GPIOR0 = 0x87;
         GPIOR0 = 0x81;
+        ctl_diag(&g_st, &out); /* diagnostics: outside the step, as in main.cpp */
         for (uint8_t j = 0; j < 3; ++j) {
-            out.ref_pos[j] = g_st.ax[j].ref_pos;
-            out.ref_vel[j] = g_st.ax[j].ref_vel;
-            out.ref_acc[j] = g_st.ax[j].ref_acc;
-            out.vel[j] = g_st.ax[j].vel;
+            out.ref_pos[j] = g_st.in[j].ref_pos;
+            out.ref_vel[j] = g_st.in[j].ref_vel;
+            out.ref_acc[j] = g_st.in[j].ref_acc;
+            out.vel[j] = g_st.in[j].vel;
         }
         for (uint8_t i = 0; i < sizeof out; ++i) {
             g_out[i] = ((const uint8_t *)&out)[i];

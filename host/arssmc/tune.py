@@ -31,12 +31,17 @@ Three layers, usable apart:
    mean over the scenarios of ``1 - t_bad / T`` (how early it failed). With a feasible
    incumbent, runs stop as soon as their partial cost reaches the incumbent's (pruning).
 3. Evaluation backends (``backend``): ``"numba"`` (:mod:`arssmc.tune_eval`, the whole closed
-   loop compiled, no per-step Python) and ``"python"`` (the reference model,
+   loop compiled, no per-step Python; ARSSMC) and ``"python"`` (the reference model,
    :mod:`arssmc.sim`, float32; any controller kind, slow). Candidates are spread over local
    processes (:class:`Evaluator`). The generated firmware core has its gains compiled in, so
-   evaluating candidates on it would mean regenerating and recompiling per candidate; the
-   tuner evaluates the reference equations instead and the final gains are then confirmed
-   with the Python reference model (and on the SIL / emulated board by their own commands).
+   evaluating candidates *on* it would mean generating and compiling a core per candidate
+   (``benchmarks/bench_tune.py --sil`` measures that). Instead, with ``reference="firmware"``
+   the controller is given the reference the core computes itself (float32, from its tick
+   count; recorded once from the core's host build, :func:`firmware_references`): the
+   compiled loop then performs the core's float32 operations in the core's order with the
+   same ``sinf``/``cosf``, and its runs equal the SIL runs of the core bit for bit
+   (``tests/test_tune.py``, SIL tier). :func:`confirm` reruns the written spec on the
+   reference model or on the SIL core.
 
 :func:`tuned_spec_text` writes the result: the input spec's text with the tuned gain values
 (and the target rate) replaced in place, comments kept, and a header comment recording the
@@ -62,7 +67,7 @@ import numpy as np
 
 from . import __version__
 from .errors import SpecError
-from .spec import GAIN_TYPES, Robot, Spec, load_spec, parse_spec
+from .spec import Robot, Spec, load_spec, parse_spec
 
 CHECKPOINT_SCHEMA = "arssmc.tune-checkpoint/1"
 TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
@@ -362,7 +367,8 @@ def pattern_search(evaluate: BatchEvaluate, params: Sequence[Param], x0: Sequenc
         if checkpoint is not None:
             checkpoint.close()
     return SearchResult(x=x, outcome=best, start_x=start_x, start=start, iterations=it,
-                        polled=stats["polled"], evaluations=stats["new"], cached=stats["cached"], step=step, stop=stop,
+                        polled=stats["polled"], evaluations=stats["new"], cached=stats["cached"],
+                        step=step, stop=stop,
                         history=history)
 
 
@@ -401,7 +407,8 @@ class Scenario:
 
     @property
     def label(self) -> str:
-        return f"{self.trajectory}/{self.disturbance}/" + ("nominal" if self.plant == 0 else f"mc{self.plant}")
+        plant = "nominal" if self.plant == 0 else f"mc{self.plant}"
+        return f"{self.trajectory}/{self.disturbance}/{plant}"
 
 
 @dataclass(frozen=True)
@@ -420,6 +427,16 @@ class TuneProblem:
     mc_spread: float = 0.0
     mc_seed: int = 0
     names: tuple[str, ...] = ()  # the trajectories' names (override tables are keyed by name)
+    reference: str = "model"  # what the controller is given: "model" or "firmware" (module doc)
+    controller_refs: tuple = ()  # "firmware": one (samples, 9) array per trajectory
+    output_delay: float = 0.0  # board-like actuation (tune_eval.prepare): delay in periods
+    pwm: bool = False  # and 8-bit PWM of the supply
+
+    def controller_reference(self, trajectory: str) -> np.ndarray | None:
+        """The recorded firmware reference of a tuned trajectory (None for ``"model"``)."""
+        if not self.controller_refs:
+            return None
+        return self.controller_refs[self.trajectories.index(trajectory)]
 
     def name(self, trajectory: str) -> str:
         """The name of a tuned trajectory (``"I"``, ``"II"``, or a trajectory file's name)."""
@@ -461,6 +478,9 @@ class TuneProblem:
             "scenarios": [{"label": s.label, "duration_s": s.duration_s,
                            "robot": dataclasses.asdict(s.robot)} for s in self.scenarios],
             "weights": dataclasses.asdict(self.weights), "margin": self.margin,
+            "reference": self.reference, "output_delay": self.output_delay, "pwm": self.pwm,
+            "controller_refs_sha256": [hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+                                       for a in self.controller_refs],
         }
 
     def fingerprint(self) -> str:
@@ -472,7 +492,11 @@ class TuneProblem:
         labels = ", ".join(s.label for s in self.scenarios[:6]) + (", ..." if n > 6 else "")
         return (f"mean over {n} scenario(s) [{labels}] of {self.weights.describe()} "
                 f"(IAE in m s / rad s, E in V^2 s, TV in V); controller float32 at "
-                f"{self.spec.controller.rate_hz:g} Hz")
+                f"{self.spec.controller.rate_hz:g} Hz, given the "
+                + ("reference the firmware core computes" if self.reference == "firmware"
+                   else "float32 of the exact reference")
+                + (f"; outputs act {self.output_delay:g} period(s) late" if self.output_delay else "")
+                + ("; 8-bit PWM of the supply" if self.pwm else ""))
 
     def feasibility_text(self) -> str:
         return ("infeasible if a run diverges or max mu_j > 2 delta_j / (kd_j h) / "
@@ -486,7 +510,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   disturbances: Sequence[str] = ("spec",), monte_carlo: int = 0,
                   mc_spread: float = 0.1, mc_seed: int = 1, duration_s: float | None = None,
                   plant_rate_hz: float | None = None, backend: str = "numba",
-                  digits: int = 6) -> TuneProblem:
+                  digits: int = 6, reference: str = "model", output_delay: float = 0.0,
+                  pwm: bool = False) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
     ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
@@ -495,6 +520,12 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     ``disturbances``: "spec" and/or "none". ``monte_carlo``: number of perturbed plants added
     to the nominal one; each of mass, inertia, friction x/y/z, alpha, beta is scaled by a factor
     drawn uniformly from ``1 +- mc_spread`` (``numpy.random.default_rng(mc_seed)``).
+    ``reference``: ``"model"`` gives the controller ``float32(trajectory.reference(t))``;
+    ``"firmware"`` gives it the reference the generated firmware core computes itself (float32,
+    from its tick count), recorded once from the core's host build (needs a C++ compiler, see
+    :func:`firmware_references`), so candidates see the float32 reference noise the board sees.
+    ``output_delay`` (periods) and ``pwm``: board-like actuation, see
+    :func:`arssmc.tune_eval.prepare` (numba backend only).
     """
     from .trajectory import load_trajectory
 
@@ -548,6 +579,11 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     robots = [spec.robot]
     if monte_carlo < 0:
         raise TuneError("--monte-carlo", f"expected a count >= 0, got {monte_carlo}")
+    if not (math.isfinite(output_delay) and 0.0 <= output_delay <= 10.0):
+        raise TuneError("--output-delay", f"expected 0 .. 10 periods, got {output_delay:g}")
+    if (output_delay or pwm) and backend != "numba":
+        raise TuneError("--output-delay" if output_delay else "--pwm",
+                        "board-like actuation needs the numba backend")
     if monte_carlo and backend != "numba":
         raise TuneError("--monte-carlo", "Monte-Carlo plants need the numba backend (the reference "
                                          "model's plant always simulates the spec's robot)")
@@ -573,12 +609,22 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
         for d in dict.fromkeys(disturbances):
             for i, rb in enumerate(robots):
                 scen.append(Scenario(t, d, i, rb, dur))
+    if reference not in ("model", "firmware"):
+        raise TuneError("--reference", f"expected model or firmware, got {reference!r}")
+    refs: tuple = ()
+    if reference == "firmware":
+        h = spec.controller.period_s
+        samples = [max(int(round(s.duration_s / h)) + 1 for s in scen if s.trajectory == t)
+                   for t in trajs]
+        refs = tuple(firmware_references(spec, kind, trajs, samples))
     problem = TuneProblem(spec=spec, kind=kind, trajectories=trajs, fields=tuple(pairs),
                           params=tuple(params), scenarios=tuple(scen), weights=weights,
                           margin=float(margin), backend=backend,
                           mc_spread=float(mc_spread) if monte_carlo else 0.0,
                           mc_seed=int(mc_seed) if monte_carlo else 0,
-                          names=tuple(trajectories_obj[t].name for t in trajs))
+                          names=tuple(trajectories_obj[t].name for t in trajs),
+                          reference=reference, controller_refs=refs,
+                          output_delay=float(output_delay), pwm=bool(pwm))
     # the disturbance windows must exist for every trajectory (SpecError before any process)
     from .scenario import Disturbances
 
@@ -606,8 +652,11 @@ class Objective:
             for i, s in enumerate(problem.scenarios):
                 key = (s.trajectory, s.disturbance)
                 if key not in base:
-                    base[key] = tune_eval.prepare(problem.spec, self._traj[s.trajectory], s.duration_s,
-                                                  None, "none" if s.disturbance == "none" else None)
+                    base[key] = tune_eval.prepare(
+                        problem.spec, self._traj[s.trajectory], s.duration_s, None,
+                        "none" if s.disturbance == "none" else None,
+                        problem.controller_reference(s.trajectory), problem.output_delay,
+                        problem.pwm)
                 prep = base[key]
                 if s.plant != 0:
                     from .plant import plant_params
@@ -654,7 +703,8 @@ class Objective:
             if acc >= budget:
                 return Outcome(True, bound, pruned=True, note=f"pruned after {s.label}")
         if notes:
-            return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + (" ..." if len(notes) > 2 else ""))
+            more = " ..." if len(notes) > 2 else ""
+            return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + more)
         return Outcome(True, acc / n)
 
     def details(self, x: Sequence[float]) -> list[dict]:
@@ -674,6 +724,7 @@ class Objective:
 def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.ndarray:
     """One scenario on the reference model (:mod:`arssmc.sim`, float32) -> RESULT_FIELDS vector."""
     from .metrics import compute_metrics
+    from .scenario import Disturbances
     from .tune_eval import CONDITION, DIVERGED, N_RESULT, OK
 
     spec = p.spec
@@ -686,7 +737,17 @@ def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.nda
         spec = dataclasses.replace(spec, experiment=dataclasses.replace(spec.experiment, disturbance=d))
     from .sim import simulate
 
-    run = simulate(spec, traj, kind=p.kind, dtype=np.float32, duration_s=s.duration_s)
+    ctl = None
+    cref = p.controller_reference(s.trajectory)
+    if cref is not None:
+        from .controllers import make_controller
+
+        c = spec.controller
+        dist = Disturbances(spec.experiment.disturbance, traj.name)
+        ctl = _GivenReference(make_controller(p.kind, gains, spec.robot, spec.supply, c.anti_windup,
+                                              c.period_s, np.float32, dist.psi_rad, dist.lever_m), cref)
+    run = simulate(spec, traj, kind=p.kind, dtype=np.float32, duration_s=s.duration_s,
+                   controller=ctl)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     out = np.full(N_RESULT, np.nan)
     status, t_bad = OK, math.nan
@@ -707,6 +768,70 @@ def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.nda
     out[14:17] = m.mu_max
     out[17] = cost
     out[18] = m.samples
+    return out
+
+
+class _GivenReference:
+    """A reference controller that is given a recorded reference instead of the sim's."""
+
+    float32 = True
+
+    def __init__(self, controller, reference: np.ndarray):
+        self._c = controller
+        self._ref = reference
+        self._k = 0
+
+    def reset(self) -> None:
+        self._c.reset()
+        self._k = 0
+
+    def step(self, meas, ref=None):
+        r = self._ref[self._k]
+        self._k += 1
+        return self._c.step(meas, (tuple(r[0:3]), tuple(r[3:6]), tuple(r[6:9])))
+
+
+def firmware_references(spec: Spec, kind: str, trajectories: Sequence[str],
+                        samples: Sequence[int]) -> list[np.ndarray]:
+    """The reference the generated control core computes at samples ``0 .. n-1`` of each trajectory.
+
+    For each trajectory the firmware project of ``spec`` is generated into a temporary
+    directory (:func:`arssmc_codegen.generate.generate`), its core built for the host and
+    stepped ``n`` times (:class:`arssmc.sil.SilController`, fed the exact reference pose so
+    nothing saturates); each row is the core's ``ref_pos, ref_vel, ref_acc`` (float32 values).
+    The reference depends on the tick count only, not on the gains, so it is recorded once.
+    """
+    import tempfile
+
+    from .trajectory import load_trajectory
+
+    try:
+        from arssmc_codegen.generate import generate
+
+        from .sil import SilBuildError, SilController
+    except ImportError as exc:  # pragma: no cover - both are part of the project
+        raise TuneError("--reference", f"the firmware reference needs the code generator and "
+                                       f"arssmc.sil ({exc}); use --reference model") from None
+    rate = spec.controller.rate_hz
+    out = []
+    for t, n in zip(trajectories, samples):
+        traj = load_trajectory(t)
+        with tempfile.TemporaryDirectory(prefix="arssmc-tune-ref-") as tmp:
+            generate(spec, Path(tmp) / "project", controller_kind=kind, trajectory=t)
+            try:
+                ctl = SilController(Path(tmp) / "project", build_dir=Path(tmp) / "build")
+            except SilBuildError as exc:
+                first = str(exc).splitlines()[0]
+                raise TuneError("--reference", f"building the firmware core for the host failed "
+                                               f"({first}); use --reference model") from None
+            ctl.reset()
+            arr = np.empty((n, 9))
+            for k in range(n):
+                pos, vel, _acc = traj.reference(k / rate)
+                ctl.step((pos, vel, 0.0))
+                rp, rv, ra = ctl.reference()
+                arr[k, 0:3], arr[k, 3:6], arr[k, 6:9] = rp, rv, ra
+        out.append(arr)
     return out
 
 
@@ -930,7 +1055,8 @@ def parse_weights(text: str | None) -> Weights:
         except KeyError:
             raise TuneError("--weights", f"expected keys iae, energy, tv, saturation, got {key!r}") from None
         except ValueError:
-            raise TuneError("--weights", f"expected KEY=NUMBER (iae=X or iae=X:Y:PHI), got {item!r}") from None
+            raise TuneError("--weights",
+                            f"expected KEY=NUMBER (iae=X or iae=X:Y:PHI), got {item!r}") from None
     vals = [*kw.get("iae", w.iae), *(kw.get(k, 0.0) for k in ("energy", "tv", "saturation"))]
     if not all(math.isfinite(v) and v >= 0 for v in vals):
         raise TuneError("--weights", f"expected finite weights >= 0, got {text!r}")
@@ -970,9 +1096,13 @@ def command_text(args) -> str:
             ("--mc-spread", args.mc_spread if args.monte_carlo else None),
             ("--seed", args.seed if args.monte_carlo else None), ("--duration", args.duration),
             ("--step", args.step), ("--min-step", args.min_step), ("--backend", args.backend),
+            ("--reference", args.reference), ("--output-delay", args.output_delay or None),
+            ("--pwm", "" if args.pwm else None),
             ("--out", args.out)]
     for flag, v in opts:
-        if v is not None and v is not False:
+        if v == "":
+            parts.append(flag)
+        elif v is not None and v is not False:
             parts += [flag, _num_text(v) if isinstance(v, float) else str(v)]
     return shlex.join(parts)
 
@@ -995,7 +1125,8 @@ def run_cli(args) -> int:
         bounds=parse_bounds(args.bounds), linear=_split(args.linear),
         weights=parse_weights(args.weights), margin=args.margin, disturbances=dist,
         monte_carlo=args.monte_carlo, mc_spread=args.mc_spread, mc_seed=args.seed,
-        duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend)
+        duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend,
+        reference=args.reference, output_delay=args.output_delay, pwm=args.pwm)
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
     jobs = args.jobs or min(2, os.cpu_count() or 1)

@@ -2,19 +2,23 @@
 
 :func:`closed_loop` runs what :func:`arssmc.sim.simulate` runs for an ARSSMC controller in
 float32 (sensor -> estimator -> controller -> clip -> plant, the same order, the same
-divergence rules), without any per-step Python: the plant step is the RK4 kernel of :mod:`arssmc.plant`
-(``plant._rk4_advance``, plain ``math`` code) compiled here by ``numba.njit``, the controller is the arithmetic of
-:class:`arssmc.controllers.Arssmc` written out in numba float32 (every constant folded in
-float64 and rounded once, the same evaluation order, no fast-math so no re-association and
-no FMA contraction), the estimator that of :class:`arssmc.estimator.VelocityEstimator`.
-The run is measured on the fly as :func:`arssmc.metrics.compute_metrics` would measure it
-(IAE, control energy and total variation of the applied voltage, share of saturated samples,
-largest mu reached), so nothing is recorded.
+divergence rules), without any per-step Python: the plant step is the RK4 kernel of
+:mod:`arssmc.plant` (``plant._rk4_advance``, plain ``math`` code) compiled here by
+``numba.njit``, the controller is the arithmetic of :class:`arssmc.controllers.Arssmc`
+written out in numba float32 (every constant folded in float64 and rounded once, the same
+evaluation order, no fast-math so no re-association and no FMA contraction), the estimator
+that of :class:`arssmc.estimator.VelocityEstimator`. The run is measured on the fly as
+:func:`arssmc.metrics.compute_metrics` would measure it (IAE, control energy and total
+variation of the applied voltage, share of saturated samples, largest mu reached), so
+nothing is recorded.
 
 What is precomputed in Python, once per scenario (:func:`prepare`): the reference at every
 sample (``trajectory.reference(t_k)``), ``F_ex(t_k)``, the sensor noise (the stream of
 :class:`arssmc.sensor.PoseSensor`: ``default_rng(seed)`` normals in blocks, times the
-deviations), the plant parameter tuple and the xi rows.
+deviations), the plant parameter tuple and the xi rows. The reference the *controller* is
+given may be another array than the one the errors are measured against: the tuner can
+feed it the reference the generated firmware core computes itself (float32, from its tick
+count), recorded once from the core's host build (:func:`arssmc.tune.firmware_references`).
 
 Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 
@@ -26,7 +30,9 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 Agreement with the Python reference is to float32 rounding of ``sin``/``cos`` only (numba
 calls the C library's ``sinf``/``cosf``; numpy's float32 ``sin`` is its own SIMD code and
 differs in the last bit for about one argument in ten); ``tests/test_tune.py`` compares the
-two over whole runs.
+two over whole runs. Given the firmware core's own reference, a run equals the SIL run of
+the generated core (:mod:`arssmc.sil`, which calls the same glibc ``sinf``/``cosf``) to the
+last bit (tested in the SIL tier).
 
 Result vector (:data:`RESULT_FIELDS`): ``status`` (:data:`OK`, :data:`DIVERGED`,
 :data:`CONDITION`, :data:`PRUNED`), ``t_bad`` (time of divergence / of the violation / of
@@ -83,10 +89,12 @@ class Prepared:
     """Everything of one scenario that does not depend on the gains (see :func:`prepare`)."""
 
     consts: np.ndarray  # (13,) float32, CONST_NAMES
-    iflags: np.ndarray  # (6,) int64: freeze, estimator, latency, n_steps, n_sub, clip
-    scal: np.ndarray  # (8,) float64: rate, e_max, u_max, v_supply, fex_n, fex_t0, fex_t1, duration
+    iflags: np.ndarray  # (7,) int64: freeze, estimator, latency, n_steps, n_sub, clip, pwm
+    scal: np.ndarray  # (9,) float64: rate, e_max, u_max, v_supply, fex_n, fex_t0, fex_t1, duration,
+    #                   output delay (periods)
     quant: np.ndarray  # (3,) float64
-    ref: np.ndarray  # (N + 1, 9) float64: pos, vel, acc at t_k
+    ref: np.ndarray  # (N + 1, 9) float64: pos, vel, acc at t_k (the errors that are measured)
+    cref: np.ndarray  # (N + 1, 9): the reference the controller is given (rounded to float32)
     fex: np.ndarray  # (N + 1,) float64
     noise: np.ndarray  # (N + 1, 3) float64 (already times the deviations)
     x0: np.ndarray  # (6,) float64
@@ -100,12 +108,25 @@ _NO_TERM = (0.0, 0.0, 0.0, 0.0, math.inf, math.inf, 0.0)  # window (inf, inf]: n
 
 
 def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot | None = None,
-            disturbance_kind: str | None = None) -> Prepared:
+            disturbance_kind: str | None = None,
+            controller_reference: np.ndarray | None = None, output_delay: float = 0.0,
+            pwm: bool = False) -> Prepared:
     """Precompute one scenario of ``spec`` (at its control rate) on ``traj``.
 
     ``plant_robot``: the robot the *plant* simulates (Monte-Carlo parameter errors); the
     controller always uses ``spec.robot``. ``disturbance_kind``: ``"none"`` drops F_ex and xi
-    (None: the spec's disturbance).
+    (None: the spec's disturbance). ``controller_reference``: (at least N + 1, 9) pos/vel/acc
+    given to the controller instead of ``traj.reference(t_k)`` (e.g. the reference the
+    generated firmware core computes in float32 from its tick count); the tracking errors
+    that are measured stay those against ``traj.reference``.
+
+    Board-like actuation (the model has neither): ``output_delay`` (periods, >= 0) holds the
+    previous voltages for that long after each sample before the new ones act, as when the
+    pose frame's transfer and the control step take time on the MCU (``d = q + r``: over
+    ``[t_k, t_k + r h)`` the plant sees ``u_{k-q-1}``, then ``u_{k-q}``; zero before the first
+    output); ``pwm`` makes the applied voltage what the board's 8-bit PWM gives: clipped to
+    the supply whatever ``supply.saturate`` says, duty ``(uint8)(|u| 255 / V + 0.5)`` (float32,
+    as the generated core), voltage ``V duty / 255``.
     """
     ctl = spec.controller
     if ctl.kind != "arssmc":
@@ -148,12 +169,21 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     # views (3-4x faster than a 2-D array here); a row that is never active pads an empty set
     terms = tuple(tuple(float(v) for v in r) for r in dist.term_rows()) or (_NO_TERM,)
     iflags = np.array([ctl.anti_windup == "freeze", ctl.feedback == "pose", s.latency_periods,
-                       n_steps, ctl.plant_substeps, spec.supply.saturate], dtype=np.int64)
+                       n_steps, ctl.plant_substeps, spec.supply.saturate, pwm], dtype=np.int64)
+    if not (output_delay >= 0.0 and math.isfinite(output_delay)):
+        raise ValueError(f"output_delay: expected a number of periods >= 0, got {output_delay!r}")
     scal = np.array([rate, spec.experiment.divergence_error_m, spec.experiment.divergence_voltage_v,
                      spec.supply.voltage_v, dist.f_ex_n, dist.f_ex_start_s, dist.f_ex_end_s,
-                     duration_s], dtype=np.float64)
+                     duration_s, output_delay], dtype=np.float64)
     quant = np.array([s.position_quantum_m, s.position_quantum_m, s.angle_quantum_rad])
-    return Prepared(consts, iflags, scal, quant, ref, fex, noise, x0,
+    if controller_reference is None:
+        cref = ref
+    else:
+        cref = np.ascontiguousarray(np.asarray(controller_reference, dtype=np.float64)[: n_steps + 1])
+        if cref.shape != ref.shape:
+            raise ValueError(f"controller_reference: expected at least {n_steps + 1} rows of 9, "
+                             f"got shape {np.shape(controller_reference)}")
+    return Prepared(consts, iflags, scal, quant, ref, cref, fex, noise, x0,
                     plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s))
 
 
@@ -166,13 +196,13 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     """
     out = np.empty(N_RESULT)
     closed_loop(fold_gains(gains, prep.period_s), prep.consts, prep.iflags, prep.scal, prep.quant,
-                prep.ref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
+                prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
                 np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
                 float(bound), out)
     return out
 
 
-def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms, limits, weights,
+def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
                  bound, out):
     """The compiled loop (see the module docstring); writes the result vector into ``out``."""
     kernel = _KERNEL
@@ -188,12 +218,24 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
     n_steps = iflags[3]
     n_sub = iflags[4]
     clip = iflags[5] != 0
+    pwm = iflags[6] != 0
     rate = scal[0]
     e_max = scal[1]
     u_max = scal[2]
     vsup = scal[3]
     fex_n, fex_t0, fex_t1 = scal[4], scal[5], scal[6]
     h = 1.0 / rate
+    delay = scal[8]
+    dq = int(delay)  # whole periods of output delay
+    dr = delay - dq  # and the fraction
+    n_a = 0  # RK4 steps of the first part of a period (the older voltages)
+    if dr > 0.0:
+        n_a = int(round(n_sub * dr))
+        n_a = 1 if n_a < 1 else (n_sub - 1 if n_a > n_sub - 1 and n_sub > 1 else n_a)
+    n_b = n_sub - n_a if n_sub - n_a >= 1 else 1
+    u_hist = np.zeros((dq + 2, 4))  # applied voltages of the last dq + 2 samples
+    pwm_scale = f32(255.0 / vsup)
+    half32 = f32(0.5)
     # controller states (float32)
     z = np.zeros(3, dtype=np.float32)
     sig = np.zeros(3, dtype=np.float32)
@@ -278,8 +320,8 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
                 pj, vj = p1, v1
             else:
                 pj, vj = p2, v2
-            e = f32(ref[k, j]) - pj
-            ed = f32(ref[k, 3 + j]) - vj
+            e = f32(cref[k, j]) - pj
+            ed = f32(cref[k, 3 + j]) - vj
             kp = cg[0, j]
             ki = cg[1, j]
             kd = cg[2, j]
@@ -302,7 +344,7 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
             sd = kp * e + ki * z[j] + kd * ed - kap * sig[j]
             r = sd * cg[9, j]
             sat = -one if r < -one else (one if r > one else r)
-            w[j] = (cg[4, j] * ed + cg[5, j] * e + f32(ref[k, 6 + j]) - cg[6, j] * sd
+            w[j] = (cg[4, j] * ed + cg[5, j] * e + f32(cref[k, 6 + j]) - cg[6, j] * sd
                     + lam[j] * sig[j] + mu[j] * sat)
             e1[j] = e
             sd1[j] = sd
@@ -346,11 +388,21 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
         a2_ = u2
         a3_ = u3
         a4_ = u4
-        if clip:
+        if clip or pwm:
             a1_ = -vsup if a1_ < -vsup else (vsup if a1_ > vsup else a1_)
             a2_ = -vsup if a2_ < -vsup else (vsup if a2_ > vsup else a2_)
             a3_ = -vsup if a3_ < -vsup else (vsup if a3_ > vsup else a3_)
             a4_ = -vsup if a4_ < -vsup else (vsup if a4_ > vsup else a4_)
+        if pwm:
+            a1_ = _pwm_volts(a1_, vsup, pwm_scale, half32)
+            a2_ = _pwm_volts(a2_, vsup, pwm_scale, half32)
+            a3_ = _pwm_volts(a3_, vsup, pwm_scale, half32)
+            a4_ = _pwm_volts(a4_, vsup, pwm_scale, half32)
+        us = k % (dq + 2)
+        u_hist[us, 0] = a1_
+        u_hist[us, 1] = a2_
+        u_hist[us, 2] = a3_
+        u_hist[us, 3] = a4_
         # --- measure this (recorded) sample
         covered += 1
         if not (abs(u1) <= vsup and abs(u2) <= vsup and abs(u3) <= vsup and abs(u4) <= vsup):
@@ -397,8 +449,25 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
             t_bad = t
             break
         if k < n_steps:
-            x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, t, h,
-                                             n_sub, p, terms, fex_n, fex_t0, fex_t1)
+            if delay == 0.0:
+                x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, t, h,
+                                                 n_sub, p, terms, fex_n, fex_t0, fex_t1)
+            else:
+                if dr > 0.0:  # older voltages over [t, t + dr h)
+                    i = k - dq - 1
+                    b1 = b2 = b3 = b4 = 0.0
+                    if i >= 0:
+                        r_ = i % (dq + 2)
+                        b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
+                    x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t,
+                                                     dr * h, n_a, p, terms, fex_n, fex_t0, fex_t1)
+                i = k - dq
+                b1 = b2 = b3 = b4 = 0.0
+                if i >= 0:
+                    r_ = i % (dq + 2)
+                    b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
+                x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t + dr * h,
+                                                 h - dr * h, n_b, p, terms, fex_n, fex_t0, fex_t1)
     out[0] = status
     out[1] = t_bad
     out[2] = iae[0]
@@ -415,6 +484,17 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, fexs, noise, x0, p, terms
 
 
 import numba  # noqa: E402  (a dependency of the tuner's fast path)
+
+
+@numba.njit(cache=True)
+def _pwm_volts(u, vsup, scale32, half32):
+    """The voltage an 8-bit PWM of the supply gives for ``u`` (already within +-vsup)."""
+    mag = np.float32(-u if u < 0.0 else u)
+    d = mag * scale32 + half32
+    duty = 255 if d >= np.float32(255.0) else int(d)
+    v = vsup * duty / 255.0
+    return -v if u < 0.0 else v
+
 
 _KERNEL = numba.njit(cache=True)(_rk4_advance)  # the plant's own RK4 source, compiled
 closed_loop = numba.njit(cache=True)(_closed_loop)

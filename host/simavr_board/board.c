@@ -4,7 +4,8 @@
  *
  * Usage:
  *   arssmc-board [--baud N] [--pwm P,P,..] [--dir P,P,..] [--max-cycles N]
- *                [--pairs N] [--batch N] [--verbose N] firmware.elf
+ *                [--pairs N] [--batch N] [--paint ADDR] [--profile PC,..]
+ *                [--snap ID] [--verbose N] firmware.elf
  *
  *   --baud N        line rate for pacing host bytes (default 115200)
  *   --pwm P,..      Arduino Mega pins 2..13, 44..46 whose duty is reported
@@ -12,6 +13,13 @@
  *   --max-cycles N  safety cap on emulated cycles (state "capped" once reached)
  *   --pairs N       keep up to N (region, begin, end) triples for PAIRS
  *   --batch N       simavr run_cycle_limit (1 = stock, one instruction per call)
+ *   --paint ADDR    stack painting: fill data addresses ADDR..RAMEND with
+ *                   0xA5 before the CPU first runs and at every reset (pass
+ *                   the firmware's end of .bss/.noinit, e.g. __heap_start)
+ *   --profile PC,.. time every call of the functions at these byte
+ *                   addresses (at most 8; needs --batch 1)
+ *   --snap ID       at every begin of region ID, record the cumulative ISR and
+ *                   call counters (for SNAPS; buffer size as --pairs, 4096 if 0)
  *   --verbose N     simavr log level on stderr (default 2 = errors)
  *
  * The board
@@ -62,6 +70,31 @@
  *   RESET         avr_reset (the pty stays, the cycle count is not rewound),
  *                 reply OK cycle=<n> resets=<k>
  *   STATS         OK cycle=<n> state=<s> key=value ... counters
+ *   STACK [lo]    OK from=<lo> lowest=<a> ramend=<r> used=<n>: the lowest
+ *                 address at or above <lo> (default: the --paint address)
+ *                 whose byte is no longer the paint pattern 0xA5, and
+ *                 used = ramend - lowest + 1 (0 if untouched): the stack's
+ *                 high-water mark since start or the last reset (a pushed
+ *                 byte that happens to equal 0xA5 at the very bottom would
+ *                 be missed)
+ *   ISR           OK vectors=<k> [<vec>:<count>:<sum>:<max>:<c0>:<s0>:<c1>:
+ *                 <s1>:<c2>:<s2> ...]  per interrupt vector taken since
+ *                 start: count, total and longest duration in cycles, from
+ *                 the vector entry to the start of its RETI (simavr charges
+ *                 no cycles for the interrupt response and 4 for RETI; the
+ *                 ATmega2560 takes 5 + 5). c0/s0: entries while a GPIOR0
+ *                 region was open, c1/s1: outside regions during a profiled
+ *                 call, c2/s2: neither (count and cycles)
+ *   CALLS         OK calls=<k> [<pc>:<count>:<sum>:<min>:<max>:<ocount>:
+ *                 <osum>:<omin>:<omax> ...]  per --profile function: calls
+ *                 completed since start, cycles from the end of the CALL to
+ *                 the end of the RET (interrupts included); o* = the calls
+ *                 that began while no GPIOR0 region was open
+ *   SNAPS         OK snaps=<k> dropped=<d> [<cycle>:<pcount>:<psum>:<c0>:<s0>:
+ *                 <c1>:<s1>:<c2>:<s2> ...]  (needs --snap ID; emptied): at each
+ *                 begin of region ID, the totals so far of the profiled calls
+ *                 that began outside regions (count, cycles) and of the ISRs
+ *                 per context as in ISR (summed over vectors)
  *   QUIT          OK bye, then exit 0
  * Errors reply "ERR <reason>". <s> is running|sleeping|crashed|done|capped.
  * The process also exits 0 on stdin EOF, SIGTERM/SIGINT/SIGHUP (a running
@@ -109,6 +142,11 @@
 #define TX_VISIBLE_MS 100          /* longest wait for written bytes to reach the slave */
 #define N_TTY_FULL 4095            /* a full line-discipline read buffer (Linux N_TTY) */
 #define RX_WAIT_MS 2000            /* longest wait for bytes the host says it wrote */
+#define STACK_PATTERN 0xA5         /* --paint fill byte */
+#define N_VECTORS 64
+#define MAX_PROFILE 8
+#define SPL_ADDR 0x5D
+#define SPH_ADDR 0x5E
 
 /* ------------------------------------------------------------------ */
 /* byte queue (grows, never drops)                                     */
@@ -261,6 +299,35 @@ typedef struct {
 	uint64_t begin, end;
 } pair_t;
 
+/* one interrupt vector's accounting (ISR command) */
+typedef struct {
+	uint64_t count, sum, max;
+	uint64_t ctx_count[3], ctx_sum[3];   /* 0 in a region, 1 in a profiled call, 2 idle */
+	uint64_t begin;
+	int running, ctx;
+} isr_acct_t;
+
+typedef struct {
+	struct board_t *b;
+	uint8_t vec;
+} isr_hook_t;
+
+/* one --profile function */
+typedef struct {
+	uint32_t pc;                /* byte address of its entry */
+	int active, outside;
+	uint16_t sp0;               /* SP right after the CALL */
+	uint64_t begin;
+	uint64_t count, sum, min, max;
+	uint64_t ocount, osum, omin, omax;
+} prof_t;
+
+/* totals at a region begin (--snap) */
+typedef struct {
+	uint64_t cycle, pcount, psum;
+	uint64_t ctx_count[3], ctx_sum[3];
+} snap_t;
+
 typedef struct board_t {
 	avr_io_t io;                /* our own "module": its reset() runs on every MCU reset */
 	avr_t *avr;
@@ -299,6 +366,19 @@ typedef struct board_t {
 	pair_t *pairs;
 	size_t pairs_cap, pairs_len;
 	uint64_t pairs_dropped;
+
+	/* stack painting, interrupt and call accounting */
+	int paint;                  /* --paint given */
+	uint16_t paint_from;
+	isr_acct_t isr[N_VECTORS];
+	isr_hook_t isr_hooks[N_VECTORS];
+	prof_t prof[MAX_PROFILE];
+	int n_prof;
+	uint64_t isr_ctx_count[3], isr_ctx_sum[3];   /* over all vectors */
+	int snap_id;                /* --snap region id, 0 = off */
+	snap_t *snaps;
+	size_t snaps_cap, snaps_len;
+	uint64_t snaps_dropped;
 
 	/* slice control */
 	int stop;
@@ -470,6 +550,8 @@ static void hook_addr(board_t *b, uint16_t addr)
 /* ------------------------------------------------------------------ */
 /* regions (GPIOR0 markers)                                            */
 
+static void snap_take(struct board_t *b);
+
 static avr_cycle_count_t region_begin_timer(avr_t *avr, avr_cycle_count_t when, void *param)
 {
 	(void)when;
@@ -480,6 +562,8 @@ static avr_cycle_count_t region_begin_timer(avr_t *avr, avr_cycle_count_t when, 
 		region_t *r = &b->reg[id];
 		r->open = 1;
 		r->begin = avr->cycle;   /* the marker instruction has completed */
+		if (id == b->snap_id && b->snaps)
+			snap_take(b);
 	}
 	return 0;
 }
@@ -541,9 +625,144 @@ static void gpior0_write(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
 			region_t *r = &b->reg[b->begin_pending];
 			r->open = 1;
 			r->begin = avr->cycle;
+			if (b->begin_pending == b->snap_id && b->snaps)
+				snap_take(b);
 		}
 		b->begin_pending = id;
 		avr_cycle_timer_register(avr, 0, region_begin_timer, b);
+	}
+}
+
+/* ------------------------------------------------------------------ */
+/* stack painting, interrupt and call accounting                       */
+
+static int region_any_open(board_t *b)
+{
+	if (b->begin_pending)
+		return 1;
+	for (int i = 1; i < N_REGIONS; i++)
+		if (b->reg[i].open)
+			return 1;
+	return 0;
+}
+
+static int prof_any_active(board_t *b)
+{
+	for (int i = 0; i < b->n_prof; i++)
+		if (b->prof[i].active)
+			return 1;
+	return 0;
+}
+
+static void stack_paint(board_t *b)
+{
+	avr_t *avr = b->avr;
+	if (!b->paint)
+		return;
+	for (uint32_t a = b->paint_from; a <= avr->ramend; a++)
+		avr->data[a] = STACK_PATTERN;
+}
+
+/* the RUNNING irq of one vector: 1 when the CPU enters it, 0 at its RETI */
+static void isr_hook(avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	isr_hook_t *h = param;
+	board_t *b = h->b;
+	isr_acct_t *a = &b->isr[h->vec];
+	uint64_t now = b->avr->cycle;
+	if (value) {
+		if (a->running)
+			return;
+		a->running = 1;
+		a->begin = now;
+		a->ctx = region_any_open(b) ? 0 : prof_any_active(b) ? 1 : 2;
+		return;
+	}
+	if (!a->running)
+		return;
+	a->running = 0;
+	uint64_t d = now - a->begin;
+	a->count++;
+	a->sum += d;
+	if (d > a->max)
+		a->max = d;
+	a->ctx_count[a->ctx]++;
+	a->ctx_sum[a->ctx] += d;
+	b->isr_ctx_count[a->ctx]++;
+	b->isr_ctx_sum[a->ctx] += d;
+}
+
+static void snap_take(board_t *b)
+{
+	if (b->snaps_len >= b->snaps_cap) {
+		b->snaps_dropped++;
+		return;
+	}
+	snap_t *s = &b->snaps[b->snaps_len++];
+	s->cycle = b->avr->cycle;
+	s->pcount = s->psum = 0;
+	for (int i = 0; i < b->n_prof; i++) {
+		s->pcount += b->prof[i].ocount;
+		s->psum += b->prof[i].osum;
+	}
+	for (int c = 0; c < 3; c++) {
+		s->ctx_count[c] = b->isr_ctx_count[c];
+		s->ctx_sum[c] = b->isr_ctx_sum[c];
+	}
+}
+
+static void isr_hooks_install(board_t *b)
+{
+	avr_int_table_p t = &b->avr->interrupts;
+	for (int i = 0; i < t->vector_count; i++) {
+		avr_int_vector_t *v = t->vector[i];
+		if (!v || v->vector >= N_VECTORS)
+			continue;
+		b->isr_hooks[v->vector].b = b;
+		b->isr_hooks[v->vector].vec = v->vector;
+		avr_irq_register_notify(v->irq + AVR_INT_IRQ_RUNNING, isr_hook, &b->isr_hooks[v->vector]);
+	}
+}
+
+static uint16_t sp_get(avr_t *avr)
+{
+	return (uint16_t)(avr->data[SPL_ADDR] | (avr->data[SPH_ADDR] << 8));
+}
+
+/* after every instruction (--batch 1): enter/leave the profiled functions */
+static void prof_step(board_t *b)
+{
+	avr_t *avr = b->avr;
+	for (int i = 0; i < b->n_prof; i++) {
+		prof_t *p = &b->prof[i];
+		if (!p->active) {
+			if (avr->pc == p->pc) {
+				p->active = 1;
+				p->sp0 = sp_get(avr);
+				p->begin = avr->cycle;
+				p->outside = !region_any_open(b);
+			}
+			continue;
+		}
+		if (sp_get(avr) <= p->sp0)
+			continue;
+		p->active = 0;   /* its RET has popped the return address */
+		uint64_t d = avr->cycle - p->begin;
+		if (!p->count || d < p->min)
+			p->min = d;
+		if (d > p->max)
+			p->max = d;
+		p->count++;
+		p->sum += d;
+		if (p->outside) {
+			if (!p->ocount || d < p->omin)
+				p->omin = d;
+			if (d > p->omax)
+				p->omax = d;
+			p->ocount++;
+			p->osum += d;
+		}
 	}
 }
 
@@ -864,6 +1083,8 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 		double tb = now_s();
 		while (!b->stop && avr->cycle < end) {
 			int s = avr_run(avr);
+			if (b->n_prof)
+				prof_step(b);
 			if (s == cpu_Done || s == cpu_Crashed)
 				break;
 		}
@@ -981,6 +1202,82 @@ static void cmd_stats(board_t *b)
 		b->resets, b->tx_written, b->cycles_run, b->busy_s, b->wall_run_s, mhz);
 }
 
+static void cmd_stack(board_t *b, const char *arg)
+{
+	avr_t *avr = b->avr;
+	unsigned long lo = b->paint_from;
+	if (arg) {
+		char *endp = NULL;
+		lo = strtoul(arg, &endp, 0);
+		if (!endp || *endp || lo > avr->ramend) {
+			reply(b, "ERR STACK needs a data address <= %u", (unsigned)avr->ramend);
+			return;
+		}
+	} else if (!b->paint) {
+		reply(b, "ERR STACK: start the harness with --paint ADDR (or give an address)");
+		return;
+	}
+	uint32_t a = (uint32_t)lo;
+	while (a <= avr->ramend && avr->data[a] == STACK_PATTERN)
+		a++;
+	reply(b, "OK from=%lu lowest=%u ramend=%u used=%u", lo, (unsigned)a, (unsigned)avr->ramend,
+		(unsigned)(avr->ramend + 1 - a));
+}
+
+static void cmd_isr(board_t *b)
+{
+	FILE *o = b->ctl;
+	int k = 0;
+	for (int v = 0; v < N_VECTORS; v++)
+		if (b->isr[v].count)
+			k++;
+	fprintf(o, "OK vectors=%d", k);
+	for (int v = 0; v < N_VECTORS; v++) {
+		isr_acct_t *a = &b->isr[v];
+		if (!a->count)
+			continue;
+		fprintf(o, " %d:%" PRIu64 ":%" PRIu64 ":%" PRIu64, v, a->count, a->sum, a->max);
+		for (int c = 0; c < 3; c++)
+			fprintf(o, ":%" PRIu64 ":%" PRIu64, a->ctx_count[c], a->ctx_sum[c]);
+	}
+	fputc('\n', o);
+	fflush(o);
+}
+
+static void cmd_snaps(board_t *b)
+{
+	FILE *o = b->ctl;
+	if (!b->snaps) {
+		reply(b, "ERR SNAPS: start the harness with --snap ID");
+		return;
+	}
+	fprintf(o, "OK snaps=%zu dropped=%" PRIu64, b->snaps_len, b->snaps_dropped);
+	for (size_t i = 0; i < b->snaps_len; i++) {
+		snap_t *s = &b->snaps[i];
+		fprintf(o, " %" PRIu64 ":%" PRIu64 ":%" PRIu64, s->cycle, s->pcount, s->psum);
+		for (int c = 0; c < 3; c++)
+			fprintf(o, ":%" PRIu64 ":%" PRIu64, s->ctx_count[c], s->ctx_sum[c]);
+	}
+	fputc('\n', o);
+	fflush(o);
+	b->snaps_len = 0;
+	b->snaps_dropped = 0;
+}
+
+static void cmd_calls(board_t *b)
+{
+	FILE *o = b->ctl;
+	fprintf(o, "OK calls=%d", b->n_prof);
+	for (int i = 0; i < b->n_prof; i++) {
+		prof_t *p = &b->prof[i];
+		fprintf(o, " %" PRIu32 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64
+			":%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64, p->pc, p->count, p->sum,
+			p->min, p->max, p->ocount, p->osum, p->omin, p->omax);
+	}
+	fputc('\n', o);
+	fflush(o);
+}
+
 /* board set-up that has to be (re)applied after avr_init and avr_reset */
 static void board_configure(board_t *b)
 {
@@ -1015,6 +1312,11 @@ static void board_io_reset(avr_io_t *io)
 	b->begin_pending = 0;
 	for (int i = 0; i < N_REGIONS; i++)
 		b->reg[i].open = 0;
+	for (int v = 0; v < N_VECTORS; v++)
+		b->isr[v].running = 0;   /* an ISR cut short by the reset never returns */
+	for (int i = 0; i < b->n_prof; i++)
+		b->prof[i].active = 0;
+	stack_paint(b);
 	board_configure(b);
 	pins_update(b);
 	b->resets++;
@@ -1093,6 +1395,14 @@ static int command(board_t *b, char *line)
 		cmd_reset(b);
 	} else if (!strcmp(cmd, "STATS")) {
 		cmd_stats(b);
+	} else if (!strcmp(cmd, "STACK")) {
+		cmd_stack(b, arg);
+	} else if (!strcmp(cmd, "ISR")) {
+		cmd_isr(b);
+	} else if (!strcmp(cmd, "CALLS")) {
+		cmd_calls(b);
+	} else if (!strcmp(cmd, "SNAPS")) {
+		cmd_snaps(b);
 	} else if (!strcmp(cmd, "QUIT")) {
 		reply(b, "OK bye");
 		return 1;
@@ -1128,7 +1438,8 @@ static void usage(void)
 {
 	fprintf(stderr,
 		"usage: arssmc-board [--baud N] [--pwm P,..] [--dir P,..] [--max-cycles N]\n"
-		"                    [--pairs N] [--batch N] [--verbose LEVEL] firmware.elf\n");
+		"                    [--pairs N] [--batch N] [--paint ADDR] [--profile PC,..]\n"
+		"                    [--snap ID] [--verbose LEVEL] firmware.elf\n");
 }
 
 static void fatal_ready(FILE *ctl, const char *fmt, const char *arg)
@@ -1154,7 +1465,8 @@ int main(int argc, char **argv)
 {
 	static board_t board;
 	board_t *b = &board;
-	const char *elf = NULL, *pwm_arg = NULL, *dir_arg = NULL;
+	const char *elf = NULL, *pwm_arg = NULL, *dir_arg = NULL, *prof_arg = NULL, *paint_arg = NULL,
+		*snap_arg = NULL;
 	b->baud = 115200;
 	b->ptm = b->pts = -1;
 	b->ppid = getppid();
@@ -1191,6 +1503,15 @@ int main(int argc, char **argv)
 			i++;
 		} else if (!strcmp(a, "--pairs") && v) {
 			b->pairs_cap = strtoull(v, NULL, 10);
+			i++;
+		} else if (!strcmp(a, "--paint") && v) {
+			paint_arg = v;
+			i++;
+		} else if (!strcmp(a, "--profile") && v) {
+			prof_arg = v;
+			i++;
+		} else if (!strcmp(a, "--snap") && v) {
+			snap_arg = v;
 			i++;
 		} else if (!strcmp(a, "--verbose") && v) {
 			g_log_level = atoi(v);
@@ -1249,6 +1570,49 @@ int main(int argc, char **argv)
 		p->pin = pins[i];
 		p->port = port_addr(mega_pins[p->pin][0]);
 		p->mask = (uint8_t)(1u << (mega_pins[p->pin][1] - '0'));
+	}
+	if (prof_arg) {
+		char *dup = strdup(prof_arg), *save = NULL;
+		for (char *tok = strtok_r(dup, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+			char *endp;
+			unsigned long pc = strtoul(tok, &endp, 0);
+			if (*endp || b->n_prof >= MAX_PROFILE || pc >= (1ul << 18)) {
+				free(dup);
+				fatal_ready(b->ctl, "bad --profile list %s (at most 8 byte addresses)", prof_arg);
+				return 2;
+			}
+			b->prof[b->n_prof++].pc = (uint32_t)pc;
+		}
+		free(dup);
+		if (b->n_prof && b->batch != 1) {
+			fatal_ready(b->ctl, "%s", "--profile needs --batch 1 (it checks every instruction)");
+			return 2;
+		}
+	}
+	if (paint_arg) {
+		char *endp;
+		unsigned long a = strtoul(paint_arg, &endp, 0);
+		if (*endp || a < 0x200 || a > 0x21FF) {
+			fatal_ready(b->ctl, "bad --paint address %s (expected SRAM 0x200..0x21FF)", paint_arg);
+			return 2;
+		}
+		b->paint = 1;
+		b->paint_from = (uint16_t)a;
+	}
+	if (snap_arg) {
+		char *endp;
+		long id = strtol(snap_arg, &endp, 10);
+		if (*endp || id < 1 || id >= N_REGIONS) {
+			fatal_ready(b->ctl, "bad --snap region %s (expected 1..127)", snap_arg);
+			return 2;
+		}
+		b->snap_id = (int)id;
+		b->snaps_cap = b->pairs_cap ? b->pairs_cap : 4096;
+		b->snaps = calloc(b->snaps_cap, sizeof(snap_t));
+		if (!b->snaps) {
+			fatal_ready(b->ctl, "%s", "out of memory for --snap");
+			return 2;
+		}
 	}
 	if (b->pairs_cap) {
 		b->pairs = calloc(b->pairs_cap, sizeof(pair_t));
@@ -1333,6 +1697,8 @@ int main(int argc, char **argv)
 	b->io.kind = "arssmc-board";
 	b->io.reset = board_io_reset;
 	avr_register_io(avr, &b->io);
+	isr_hooks_install(b);
+	stack_paint(b);   /* the CPU has not run yet: crt0 sets up .data/.bss below */
 
 	{
 		FILE *o = b->ctl;
@@ -1407,6 +1773,7 @@ int main(int argc, char **argv)
 	free(b->rxq.buf);
 	free(b->txq.buf);
 	free(b->pairs);
+	free(b->snaps);
 	fclose(b->ctl);
 	return 0;
 }

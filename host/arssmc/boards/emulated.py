@@ -40,6 +40,10 @@ Control channel of the harness (one reply line per command; ``board.c`` has the 
     PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end> ...
     RESET             -> OK cycle=<n> resets=<k>
     STATS             -> OK cycle=<n> state=<s> key=value ...
+    STACK [lo]        -> OK from=<lo> lowest=<a> ramend=<r> used=<n>   (needs --paint ADDR)
+    ISR               -> OK vectors=<k> <vec>:<count>:<sum>:<max>:<c0>:<s0>:<c1>:<s1>:<c2>:<s2> ...
+    CALLS             -> OK calls=<k> <pc>:<count>:<sum>:<min>:<max>:<ocount>:<osum>:<omin>:<omax> ...
+    SNAPS             -> OK snaps=<k> dropped=<d> <cycle>:<pcount>:<psum>:<c0>:<s0>:<c1>:<s1>:<c2>:<s2> ...
     QUIT              -> OK bye
     (any error)       -> ERR <reason>
 
@@ -58,6 +62,22 @@ readable. Bytes written to the pty by other means should be announced with
 Regions: the firmware writes ``v`` (1..127) to GPIOR0 to begin region ``v`` and
 ``0x80 | v`` to end it; a duration counts the cycles between the two marker writes
 (from the end of the begin-marker instruction to the start of the end-marker one).
+
+Measuring aids (used by ``arssmc timing``):
+
+- stack painting (``stack_paint_from``): the harness fills the data space from that address
+  up to RAMEND with 0xA5 before the CPU first runs and after every reset;
+  :meth:`EmulatedBoard.stack` reports the lowest address that lost the pattern, i.e. the
+  stack's high-water mark (:func:`elf_symbols` reads ``__heap_start``/``__bss_end``);
+- interrupt accounting (always on): :meth:`EmulatedBoard.interrupts` gives per vector the
+  count and cycles of every ISR run, split by what it interrupted (a marked region, a
+  profiled call, neither);
+- call profiling (``profile_pcs``, lockstep with ``batch_cycles=1``): every call of the
+  functions at those byte addresses is timed; :meth:`EmulatedBoard.calls`;
+- snapshots (``snap_region``): at every begin of that region the harness records the
+  running totals of the profiled calls made outside regions and of the ISRs per context,
+  so the work between two control steps can be told apart exactly;
+  :meth:`EmulatedBoard.snapshots`.
 """
 
 from __future__ import annotations
@@ -148,6 +168,160 @@ class SliceResult:
     def time_s(self) -> float:
         """Emulated time at the end of the slice, in seconds."""
         return self.cycle / F_CPU
+
+
+@dataclass(frozen=True)
+class StackMark:
+    """Stack high-water mark from painting (:meth:`EmulatedBoard.stack`).
+
+    Attributes
+    ----------
+    from_addr : int
+        First data address scanned (the paint start).
+    lowest_addr : int
+        Lowest address at or above ``from_addr`` that no longer holds the pattern
+        (``ramend + 1`` when none).
+    ramend : int
+        Last SRAM address (0x21FF on the ATmega2560).
+    used_bytes : int
+        ``ramend + 1 - lowest_addr``: deepest stack since start or the last reset.
+    """
+
+    from_addr: int
+    lowest_addr: int
+    ramend: int
+    used_bytes: int
+
+    @property
+    def free_bytes(self) -> int:
+        """Painted bytes never touched: the gap left between static data and the stack."""
+        return self.lowest_addr - self.from_addr
+
+
+@dataclass(frozen=True)
+class IsrStats:
+    """Cycles of one interrupt vector's ISR runs since start (:meth:`EmulatedBoard.interrupts`).
+
+    Durations run from the vector entry to the start of the RETI as simavr times them; the
+    ATmega2560 adds 5 cycles of interrupt response and 5 of RETI to each
+    (:data:`ISR_HW_OVERHEAD_CYCLES`).
+
+    Attributes
+    ----------
+    vector, count, sum_cycles, max_cycles : int
+    in_region_count, in_region_cycles : int
+        Runs that began while a GPIOR0-marked region was open.
+    in_call_count, in_call_cycles : int
+        Runs that began outside regions during a profiled call.
+    idle_count, idle_cycles : int
+        Runs that began outside both.
+    """
+
+    vector: int
+    count: int
+    sum_cycles: int
+    max_cycles: int
+    in_region_count: int
+    in_region_cycles: int
+    in_call_count: int
+    in_call_cycles: int
+    idle_count: int
+    idle_cycles: int
+
+    @property
+    def mean_cycles(self) -> float:
+        return self.sum_cycles / self.count if self.count else math.nan
+
+
+@dataclass(frozen=True)
+class CallStats:
+    """Cycles of the calls of one profiled function (:meth:`EmulatedBoard.calls`).
+
+    A call lasts from the end of its CALL to the end of its RET (interrupts included);
+    ``outside_*`` covers the calls that began while no GPIOR0 region was open.
+    """
+
+    pc: int
+    count: int
+    sum_cycles: int
+    min_cycles: int
+    max_cycles: int
+    outside_count: int
+    outside_sum_cycles: int
+    outside_min_cycles: int
+    outside_max_cycles: int
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Running totals at one begin of the ``snap_region`` (:meth:`EmulatedBoard.snapshots`).
+
+    ``call_*``: profiled calls that began outside any region (count, cycles); ``isr_*``:
+    ISR runs per context as in :class:`IsrStats`, summed over the vectors.
+    """
+
+    cycle: int
+    call_count: int
+    call_cycles: int
+    isr_in_region_count: int
+    isr_in_region_cycles: int
+    isr_in_call_count: int
+    isr_in_call_cycles: int
+    isr_idle_count: int
+    isr_idle_cycles: int
+
+
+ISR_HW_OVERHEAD_CYCLES = 10
+"""Cycles to add to a measured ISR duration for the ATmega2560's real cost: 5 of interrupt
+response (3-byte PC push and jump; simavr charges none) and 5 of RETI (excluded from the
+measured duration)."""
+
+SIMAVR_ISR_SHORTFALL_CYCLES = 6
+"""Cycles per interrupt by which simavr's timeline is shorter than the ATmega2560's (it charges
+0 for the response instead of 5, and 4 for RETI instead of 5): a marked region that an ISR ran
+in is this much longer on the real MCU per ISR."""
+
+VECTOR_NAMES = {23: "TIMER0_OVF", 25: "USART0_RX", 26: "USART0_UDRE", 27: "USART0_TX"}
+"""ATmega2560 vector numbers of the interrupts an Arduino firmware normally runs."""
+
+
+def elf_symbols(elf_path: str | os.PathLike) -> dict[str, int]:
+    """``{name: value}`` of the ELF's symbol table (32-bit little-endian ELF, as avr-gcc writes).
+
+    Data-space symbols keep their 0x800000 offset (``__bss_end`` = 0x8005b3); subtract it for
+    a data address.
+    """
+    import struct
+
+    data = Path(elf_path).read_bytes()
+    if data[:4] != b"\x7fELF" or data[4] != 1 or data[5] != 1:
+        raise EmulatorError(f"{elf_path}: expected a 32-bit little-endian ELF file")
+    shoff, = struct.unpack_from("<I", data, 0x20)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x2E)
+    sections = [struct.unpack_from("<IIIIIIIIII", data, shoff + i * shentsize) for i in range(shnum)]
+    out: dict[str, int] = {}
+    for sh in sections:
+        if sh[1] != 2:  # SHT_SYMTAB
+            continue
+        strtab = sections[sh[6]]
+        str_off = strtab[4]
+        for j in range(sh[5] // 16):
+            name_off, value, _size, _info, _other, _shndx = struct.unpack_from("<IIIBBH", data, sh[4] + 16 * j)
+            if not name_off:
+                continue
+            end = data.index(b"\0", str_off + name_off)
+            out[data[str_off + name_off:end].decode("latin-1")] = value
+    return out
+
+
+def stack_paint_address(elf_path: str | os.PathLike) -> int:
+    """Data address where a firmware's free RAM begins (end of .data/.bss/.noinit, the heap start)."""
+    syms = elf_symbols(elf_path)
+    names = ("__heap_start", "__noinit_end", "_end", "__bss_end", "__data_end")
+    found = [syms[n] & 0xFFFF for n in names if n in syms and syms[n] >= 0x800000]
+    if not found:
+        raise EmulatorError(f"{elf_path}: none of {', '.join(names)} in its symbol table")
+    return max(found)
 
 
 @dataclass(frozen=True)
@@ -320,13 +494,25 @@ class EmulatedBoard:
         Longest wait for one control reply (a slice), in wall seconds.
     harness : str or os.PathLike or None
         Harness executable; default :func:`harness_path`.
+    stack_paint_from : int or None
+        Paint the data space from this address to RAMEND (0xA5) before the CPU runs and at
+        every reset, for :meth:`stack` (:func:`stack_paint_address` gives the firmware's
+        heap start).
+    profile_pcs : iterable of int
+        Flash byte addresses of functions whose calls :meth:`calls` times (at most 8;
+        needs ``batch_cycles=1``).
+    snap_region : int or None
+        Region id at whose every begin the harness records running totals
+        (:meth:`snapshots`).
     """
 
     def __init__(self, elf_path: str | os.PathLike, pwm_pins: Iterable[int] = (),
                  dir_pins: Iterable[int] = (), baud: int = 115200, mode: str = "lockstep",
                  *, max_cycles: int | None = None, record_pairs: int = 0,
                  batch_cycles: int = 1, reply_timeout_s: float = 120.0,
-                 harness: str | os.PathLike | None = None):
+                 harness: str | os.PathLike | None = None,
+                 stack_paint_from: int | None = None, profile_pcs: Iterable[int] = (),
+                 snap_region: int | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
         self.elf_path = Path(elf_path)
@@ -344,6 +530,18 @@ class EmulatedBoard:
             raise ValueError(f"batch_cycles: expected 1..1000000, got {batch_cycles}")
         if record_pairs < 0:
             raise ValueError(f"record_pairs: expected >= 0, got {record_pairs}")
+        if stack_paint_from is not None and not 0x200 <= int(stack_paint_from) <= 0x21FF:
+            raise ValueError(f"stack_paint_from: expected an SRAM address 0x200..0x21FF, got {stack_paint_from!r}")
+        self.profile_pcs = tuple(int(pc) for pc in profile_pcs)
+        if len(self.profile_pcs) > 8 or any(not 0 <= pc < 1 << 18 for pc in self.profile_pcs):
+            raise ValueError(f"profile_pcs: expected at most 8 flash byte addresses, got {profile_pcs!r}")
+        if self.profile_pcs and int(batch_cycles) != 1:
+            raise ValueError("profile_pcs: call profiling needs batch_cycles=1")
+        self.stack_paint_from = None if stack_paint_from is None else int(stack_paint_from)
+        if snap_region is not None and not 1 <= int(snap_region) <= 127:
+            raise ValueError(f"snap_region: expected a region id 1..127, got {snap_region!r}")
+        self.snap_region = None if snap_region is None else int(snap_region)
+        self.snaps_dropped = 0
         self.baud = int(baud)
         self.mode = mode
         self.max_cycles = max_cycles
@@ -384,6 +582,12 @@ class EmulatedBoard:
             cmd += ["--pairs", str(self.record_pairs)]
         if self.batch_cycles != 1:
             cmd += ["--batch", str(self.batch_cycles)]
+        if self.stack_paint_from is not None:
+            cmd += ["--paint", str(self.stack_paint_from)]
+        if self.profile_pcs:
+            cmd += ["--profile", ",".join(map(str, self.profile_pcs))]
+        if self.snap_region is not None:
+            cmd += ["--snap", str(self.snap_region)]
         cmd.append(str(self.elf_path))
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, cwd=self._tmpdir,
@@ -573,6 +777,39 @@ class EmulatedBoard:
     def reset(self) -> int:
         """Reset the MCU (the pty stays open); returns the cycle count (not rewound)."""
         return int(_fields(self._command("RESET"))["cycle"])
+
+    def stack(self, from_addr: int | None = None) -> StackMark:
+        """The stack's high-water mark (needs ``stack_paint_from``, or give ``from_addr``)."""
+        cmd = "STACK" if from_addr is None else f"STACK {int(from_addr)}"
+        f = _fields(self._command(cmd))
+        return StackMark(int(f["from"]), int(f["lowest"]), int(f["ramend"]), int(f["used"]))
+
+    def interrupts(self) -> dict[int, IsrStats]:
+        """Per interrupt vector, every ISR run since start (see :class:`IsrStats`)."""
+        line = self._command("ISR")
+        out: dict[int, IsrStats] = {}
+        for tok in line.split()[2:]:
+            vals = [int(v) for v in tok.split(":")]
+            out[vals[0]] = IsrStats(*vals)
+        return out
+
+    def calls(self) -> dict[int, CallStats]:
+        """Per profiled function (``profile_pcs``), its calls since start (see :class:`CallStats`)."""
+        line = self._command("CALLS")
+        out: dict[int, CallStats] = {}
+        for tok in line.split()[2:]:
+            vals = [int(v) for v in tok.split(":")]
+            out[vals[0]] = CallStats(*vals)
+        return out
+
+    def snapshots(self) -> list[Snapshot]:
+        """Totals recorded at each begin of ``snap_region`` since the last call (buffer of
+        ``record_pairs`` entries, 4096 if 0; the overflow is counted in :attr:`snaps_dropped`)."""
+        if self.snap_region is None:
+            raise EmulatorError("snapshots: construct the board with snap_region")
+        line = self._command("SNAPS")
+        self.snaps_dropped += int(_fields(line)["dropped"])
+        return [Snapshot(*(int(v) for v in tok.split(":"))) for tok in line.split()[3:]]
 
     def stats(self) -> dict[str, str]:
         """Harness counters (cycle, bytes in/out, XOFF events, emulation speed...)."""

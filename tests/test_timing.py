@@ -1,0 +1,328 @@
+"""arssmc.timing without the emulator: budgets, the sampled-data condition, .su parsing, verdict."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arssmc import cli, timing
+from arssmc.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+MEGA = ROOT / "profiles" / "mega-adk.toml"
+MEGA500 = ROOT / "profiles" / "mega-adk-500hz.toml"
+PAPER = ROOT / "profiles" / "paper.toml"
+
+
+# ---------------------------------------------------------------------------- budgets
+def test_period_and_wire_sizes():
+    assert timing.period_cycles(200) == 80_000
+    assert timing.period_cycles(500) == 32_000
+    sizes = timing.wire_sizes()
+    # payload = type 1 + seq 2 + body + crc 2; wire = payload + COBS code byte + delimiter
+    assert sizes["POSE"] == 1 + 2 + 32 + 2 + 2 == 39
+    assert sizes["TELEMETRY"] == 47
+    assert sizes["DIAG"] == 1 + 2 + 40 + 2 + 2
+
+
+def test_serial_budget_at_200_hz_115200():
+    s = timing.serial_budget(200, 115200)
+    up, down = s["host_to_board"], s["board_to_host"]
+    assert up["bytes_per_period"] == 39 and down["bytes_per_period"] == 47
+    assert up["real"]["utilisation"] == pytest.approx(39 * 200 * 10 / 115200)  # 67.7 %
+    assert up["simavr"]["utilisation"] == pytest.approx(39 * 200 * 11 / 115200)  # 74.5 %
+    assert down["real"]["utilisation"] == pytest.approx(0.8160, abs=1e-4)
+    assert down["real"]["transfer_ms"] == pytest.approx(47 * 10 / 115200 * 1e3)
+    assert s["max_rate_hz_real"] == pytest.approx(11520 / 47)  # 245 Hz: TELEMETRY limits
+    assert s["max_rate_hz_simavr"] == pytest.approx(115200 / 11 / 47)
+    assert up["real"]["ok"] and down["real"]["ok"]
+
+
+def test_serial_budget_counts_diag_frames_and_fails_beyond_the_line():
+    s = timing.serial_budget(200, 115200, diag_every=4)
+    assert s["board_to_host"]["bytes_per_period"] == pytest.approx(47 + 47 / 4)
+    fast = timing.serial_budget(2000, 115200)
+    assert not fast["board_to_host"]["real"]["ok"]
+    assert fast["board_to_host"]["real"]["utilisation"] == pytest.approx(8.16, abs=1e-2)
+    s500 = timing.serial_budget(500, 500000)
+    assert s500["board_to_host"]["real"]["utilisation"] == pytest.approx(0.47)
+
+
+def test_cpu_budget_arithmetic_and_limited_rate():
+    b = timing.cpu_budget(40_000, 400, 8_000, 80_000, 0.7)
+    assert b["busy_cycles"] == 48_400
+    assert b["utilisation"] == pytest.approx(0.605)
+    assert b["ok"] and b["margin"] == pytest.approx(0.095)
+    assert not timing.cpu_budget(50_000, 400, 8_000, 80_000, 0.7)["ok"]
+    # 0.7 budget, 0.5 % of the CPU taken by timer 0, 20,000 cycles per period -> 556 Hz
+    assert timing.cpu_limited_rate(20_000, 0.005, 0.7) == pytest.approx(0.695 * 16e6 / 20_000)
+    assert timing.cpu_limited_rate(20_000, 0.8, 0.7) == 0.0
+
+
+def test_valid_rates_are_the_generators():
+    assert timing._valid_rate(200) and timing._valid_rate(500) and timing._valid_rate(2000)
+    assert not timing._valid_rate(300)  # 3333.3 us
+    assert not timing._valid_rate(150.5)
+
+
+# ---------------------------------------------------------------------------- sampled data
+def test_sampled_data_limit_on_known_numbers():
+    mega = load_spec(MEGA).controller.gains_for("arssmc", "I")
+    assert timing.sampled_data_limit("arssmc", mega, 0, 0.005) == pytest.approx(100.0)  # 2*0.5/(2*0.005)
+    assert timing.sampled_data_limit("arssmc", mega, 0, 0.002) == pytest.approx(250.0)
+    paper = load_spec(PAPER).controller
+    g1 = paper.gains_for("arssmc", "I")
+    # paper Sect. 7.1, axis y: 2 * 0.1 / (18.6 * 0.005) = 2.15 at 200 Hz, 21.5 at 2 kHz
+    assert timing.sampled_data_limit("arssmc", g1, 1, 0.005) == pytest.approx(0.2 / (18.6 * 0.005))
+    assert timing.sampled_data_limit("arssmc", g1, 1, 0.0005) == pytest.approx(21.505, abs=1e-3)
+    g2 = paper.gains_for("arssmc", "II")  # the overrides: delta 0.08, kd_x 23.8
+    assert timing.sampled_data_limit("arssmc", g2, 0, 0.005) == pytest.approx(0.16 / (23.8 * 0.005))
+    arsmc = load_spec(MEGA).controller.gains_for("arsmc", "I")
+    # ARSMC: delta (2 / (kd h) - lam) = 0.5 (200 - 0.5)
+    assert timing.sampled_data_limit("arsmc", arsmc, 0, 0.005) == pytest.approx(0.5 * (200 - 0.5))
+    assert timing.sampled_data_limit("pid", None, 0, 0.005) == math.inf
+
+
+def test_mu_trend_growing_capped_and_flat():
+    t = np.linspace(0, 10, 1001)
+    g = timing.mu_trend(t, 0.5 * t)
+    assert g["growing"] and g["slope_per_s"] == pytest.approx(0.5) and g["max"] == pytest.approx(5.0)
+    c = timing.mu_trend(t, np.minimum(t, 3.0), cap=3.0)
+    assert c["at_cap"] and not c["growing"]
+    f = timing.mu_trend(t, np.where(t < 5, t, 5.0))
+    assert not f["growing"] and f["final"] == 5.0
+    assert timing.mu_trend([], [])["max"] == 0.0
+
+
+def test_sampled_data_axis_margin_and_outlook():
+    t = np.linspace(0, 10, 101)
+    a = timing.sampled_data_axis(5.0, timing.mu_trend(t, 0.5 * t), limit=100.0)
+    assert a["ok"] and a["margin"] == pytest.approx(20.0)
+    assert a["time_to_limit_s"] == pytest.approx(190.0)  # (100 - 5) / 0.5
+    capped = timing.sampled_data_axis(5.0, timing.mu_trend(t, 0.5 * t), limit=100.0, cap=5.0)
+    assert capped["cap_below_limit"] and "time_to_limit_s" not in capped
+    bad = timing.sampled_data_axis(287.0, {"growing": True, "slope_per_s": 1, "final": 287}, limit=2.15)
+    assert not bad["ok"] and bad["margin"] < 0.01
+
+
+def test_chatter_check_flags_a_period_two_oscillation():
+    rate = 200.0
+    n = 2000
+    t = np.arange(n) / rate
+    smooth = np.column_stack([np.sin(t)] * 4)
+    fast_t = np.arange(10 * n) / (10 * rate)
+    fast = np.column_stack([np.sin(fast_t)] * 4)
+    ok = timing.chatter_check(smooth, rate, fast, 10 * rate)
+    assert ok["ok"] and ok["tv_ratio"] == pytest.approx(1.0, abs=0.05)
+    alternating = smooth + 0.5 * (-1.0) ** np.arange(n)[:, None]
+    bad = timing.chatter_check(alternating, rate, fast, 10 * rate)
+    assert not bad["ok"] and bad["tv_ratio"] > 10 and bad["hf_share"] > 0.5
+    diverged = timing.chatter_check(smooth, rate, fast, 10 * rate, slow_ok=False)
+    assert not diverged["ok"]
+
+
+def test_block_means_and_chatter_metrics():
+    u = np.arange(20.0).reshape(10, 2)
+    m = timing.block_means(u, 5)
+    assert m.shape == (2, 2) and m[0, 0] == pytest.approx(4.0)
+    assert timing.chatter_metrics(np.ones((100, 4)), 200)["tv_per_s"] == 0.0
+    step = np.zeros((201, 1))
+    step[100:] = 3.0
+    assert timing.chatter_metrics(step, 200)["tv_per_s"] == pytest.approx(3.0)  # 3 V over 1 s
+
+
+# ---------------------------------------------------------------------------- .su files
+SU_TEXT = """\
+main.cpp:118:13:motors_off()\t3\tstatic
+HardwareSerial.cpp:80:6:HardwareSerial::_tx_udr_empty_irq()\t8\tstatic
+control_core.cpp:79:6:ctl_law\t63\tstatic
+protocol_messages.h:111:23:arssmc_pose_check(unsigned char const*, unsigned char*)\t9\tstatic
+alloca.c:3:6:uses_vla\t12\tdynamic
+bounded.c:7:6:uses_small_vla\t20\tdynamic,bounded
+not a stack usage line
+"""
+
+
+def test_parse_su_keeps_names_with_colons_and_qualifiers():
+    entries = timing.parse_su(SU_TEXT)
+    assert len(entries) == 6
+    e = entries[1]
+    assert (e.file, e.line, e.function, e.bytes, e.qualifier) == (
+        "HardwareSerial.cpp", 80, "HardwareSerial::_tx_udr_empty_irq()", 8, "static")
+    assert entries[3].function == "arssmc_pose_check(unsigned char const*, unsigned char*)"
+    assert [x.bounded for x in entries] == [True, True, True, True, False, True]
+
+
+def test_load_su_and_summary(tmp_path):
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "a.cpp.su").write_text(SU_TEXT)
+    (tmp_path / "b.c.su").write_text("b.c:1:1:big\t300\tstatic\n")
+    entries = timing.load_su(tmp_path)
+    assert entries[0].function == "big" and entries[0].bytes == 300
+    s = timing.su_summary(entries, top=2)
+    assert [x["function"] for x in s["largest"]] == ["big", "ctl_law"]
+    assert s["unbounded"] == ["alloca.c:3:uses_vla"]
+    assert s["functions"] == 7
+
+
+# ---------------------------------------------------------------------------- steps
+def test_stats_histogram_and_phase_assignment():
+    s = timing.stats([1, 2, 3, 4])
+    assert s["max"] == 4 and s["mean"] == 2.5 and s["count"] == 4
+    h = timing.histogram([0, 1, 2, 3, 4, 10], bins=5)
+    assert len(h["edges"]) == 6 and sum(h["counts"]) == 6 and h["counts"][-1] == 1
+    begin = np.array([100, 1000, 2000])
+    end = begin + 500
+    sub_b = np.array([110, 150, 1100, 2600])  # the last begins after step 3 ended
+    sub_d = np.array([10, 20, 30, 40])
+    assert timing.assign_to_steps(begin, end, sub_b, sub_d).tolist() == [30, 30, 0]
+
+
+def test_schedule_check_counts_overruns_and_slips():
+    p = 80_000
+    b = np.arange(10) * p + 100
+    ok = timing.schedule_check(b, b + 60_000, p)
+    assert ok["overruns"] == 0 and ok["slips"] == 0 and ok["late_max_cycles"] == 0
+    long = (b + 60_000).copy()
+    long[3] = b[3] + 85_000  # runs past its period
+    assert timing.schedule_check(b, long, p)["overruns"] == 1
+    slipped = np.concatenate([b[:5], b[5:] + int(2.5 * p)])  # a start 2.5 periods late
+    sc = timing.schedule_check(slipped, slipped + 1000, p)
+    assert sc["slips"] == 1 and sc["overruns"] == 2  # the two lost periods
+
+
+def test_cross_check_within_64_cycles_after_a_constant_offset():
+    rng = np.random.default_rng(3)
+    t1 = rng.integers(0, 10**9, 2000)
+    interval = rng.integers(40_000, 60_000, 2000)
+    a, b = 40, 66  # code between the markers and the timer samples
+    fw = 64 * ((t1 + a + interval) // 64) - 64 * ((t1 + a) // 64)  # micros() x 16
+    emu = interval + a + b
+    xc = timing.cross_check(fw, emu, max_isr_cycles=155)
+    assert xc["ok"] and xc["within_64"] == 1.0 and xc["fw_multiple_of_64"]
+    assert xc["offset_cycles"] == pytest.approx(a + b, abs=8)
+    fw_isr = fw.copy()
+    fw_isr[::50] -= 140  # an ISR landed between a marker and a sample: the firmware reads less
+    assert timing.cross_check(fw_isr, emu, max_isr_cycles=155)["ok"]
+    assert not timing.cross_check(fw, emu + rng.integers(0, 5000, 2000), max_isr_cycles=155)["ok"]
+    assert not timing.cross_check(fw, emu + 1000, max_isr_cycles=155)["ok"]  # offset beyond the code
+    assert not timing.cross_check([], [], 100)["ok"]
+
+
+def test_per_period_extra_from_snapshots():
+    begin = np.array([1000, 81000, 161000])
+    # (cycle, calls, call cycles, c0, s0, c1, s1, c2, s2)
+    snaps = [(1000, 0, 0, 0, 0, 0, 0, 0, 0),
+             (81000, 100, 20_000, 50, 5000, 4, 400, 2, 300),
+             (161000, 200, 41_000, 100, 10000, 9, 900, 3, 400)]
+    dec, isr, hw = timing.per_period_extra(begin, snaps, empty_poll_cycles=131)
+    assert dec[0] == 20_000 - 100 * 131 + 6 * 4
+    assert isr[0] == 300 + 10 * 2
+    assert hw[0] == 6 * 50
+    assert dec[1] == 21_000 - 100 * 131 + 6 * 5
+    assert math.isnan(dec[2])  # no snapshot after the last step
+
+
+# ---------------------------------------------------------------------------- verdict
+def test_verdict_lists_every_failing_reason():
+    checks = [timing.Check("cpu", True, "50 %", "<= 70 %", "+20 %"),
+              timing.Check("sampled-data I y", False, "mu 287", "< 2.15", "x0.0075", "sampled-data condition"),
+              timing.Check("cpu2", False, "90 %", "<= 70 %", "-20 %")]
+    v = timing.verdict(checks)
+    assert v["verdict"] == "INFEASIBLE" and not v["feasible"]
+    assert v["reasons"] == ["sampled-data condition", "cpu2: 90 % vs <= 70 %"]
+    assert timing.verdict(checks[:1])["verdict"] == "FEASIBLE"
+
+
+def _synthetic_emulator_run(traj: str, step: int, n: int = 200, rate: float = 200.0) -> timing.EmulatorRun:
+    period = timing.period_cycles(rate)
+    begin = (np.arange(n) * period + 5000).astype(np.int64)
+    steps = np.full(n, step, dtype=np.int64)
+    steps[:3] = 9000  # before START: no control law
+    phases = {name: np.full(n, 1000, dtype=np.int64) for name, _ in timing.PHASES}
+    for name in ("estimator", "reference", "law", "heun", "pwm"):
+        phases[name][:3] = 0
+    fw = 64 * ((steps - 8000 - 106) // 64)
+    extra = np.full(n, 7000.0)
+    extra[-1] = np.nan
+    return timing.EmulatorRun(
+        trajectory=traj, kind="arssmc", rate_hz=rate, status={"state": "ok", "time_s": None, "reason": None},
+        periods=n, board_s=n / rate, wall_s=1.0, step_begin=begin, step_cycles=steps, phases=phases,
+        fw_step_cycles=fw, fw_status=np.full(n, 1), fw_overruns_last=0, emu_fw_interval=steps - 8000,
+        decode_after=extra, isr_after=extra / 7, step_isr_hw=extra / 20, snaps_dropped=0,
+        isr={23: {"count": 5 * n, "sum": 5 * n * 92, "max": 93}, 25: {"count": 39 * n, "sum": 39 * n * 77, "max": 77}},
+        calls={"outside_count": 1000, "outside_min": 131}, stack={"used_bytes": 191},
+        build={"flash_bytes": 12_880, "ram_bytes": 949, "flash_max": 253_952, "ram_max": 8192},
+        link={}, pairs_dropped=0)
+
+
+def _synthetic_model_run(traj: str, rate: float, mu_end: float, ok: bool = True, wiggle: float = 0.0):
+    n = int(10 * rate) + 1
+    t = np.arange(n) / rate
+    mu = np.column_stack([np.linspace(0, mu_end, n)] * 3)
+    u = np.column_stack([np.sin(t)] * 4) + wiggle * (-1.0) ** np.arange(n)[:, None]
+    return timing.ModelRun(traj, rate, ok, "ok" if ok else "diverged at 4 s", t, mu, u)
+
+
+def _synthetic_report(spec, step: int, mu_end: float, wiggle: float = 0.0):
+    emu = {t: _synthetic_emulator_run(t, step) for t in timing.TRAJECTORIES}
+    slow = {t: _synthetic_model_run(t, 200.0, mu_end, wiggle=wiggle) for t in timing.TRAJECTORIES}
+    fast = {t: _synthetic_model_run(t, 2000.0, mu_end) for t in timing.TRAJECTORIES}
+    cpu = timing.cpu_section(spec, emu)
+    doc = {"spec": {"name": spec.name, "sha256": spec.sha256}, "controller": "arssmc", "rate_hz": 200.0,
+           "period_s": 0.005, "baud": 115200, "board": "synthetic", "trajectories": list(timing.TRAJECTORIES),
+           "cpu": cpu, "firmware": timing.firmware_section(spec, emu, cpu["interrupts"]["max_isr_cycles_hw"]),
+           "serial": timing.serial_budget(200.0, 115200),
+           "memory": {k: v for k, v in timing.memory_section(emu).items()},
+           "sampled_data": timing.sampled_data_section(spec, "arssmc", slow, emu),
+           "chatter": timing.chatter_section(spec, slow, fast),
+           "runs": {t: {"emulator": emu[t].status, "emulator_periods": emu[t].periods,
+                        "emulator_board_s": emu[t].board_s} for t in timing.TRAJECTORIES}}
+    doc["verdict"] = timing.verdict(timing.build_checks(doc))
+    return doc
+
+
+def test_report_aggregation_feasible_and_infeasible():
+    spec = load_spec(MEGA)
+    doc = _synthetic_report(spec, step=40_000, mu_end=3.0)
+    b = doc["cpu"]["budget"]
+    # busy = step + 6/ISR in the step + decode + ISRs outside: 40,000 + 350 + 7,000 + 1,000
+    assert b["busy_cycles"] == pytest.approx(48_350)
+    assert b["utilisation"] == pytest.approx(48_350 / 80_000)
+    assert doc["cpu"]["step"]["max"] == 40_000 and doc["cpu"]["step"]["running_steps"]["count"] == 2 * 197
+    assert doc["cpu"]["interrupts"]["vectors"]["TIMER0_OVF"]["mean_cycles_hw"] == pytest.approx(102)
+    assert doc["firmware"]["trajectories"]["I"]["cross_check"]["ok"]
+    assert doc["memory"]["ram_total_bytes"] == 949 + 191
+    assert doc["verdict"]["verdict"] == "FEASIBLE", doc["verdict"]["reasons"]
+    text = timing.format_report(doc)
+    assert "7. verdict: FEASIBLE" in text and "USART0_RX" in text and "mu < 2 delta / (kd h)" in text
+
+    bad = _synthetic_report(spec, step=60_000, mu_end=150.0, wiggle=2.0)
+    reasons = " | ".join(bad["verdict"]["reasons"])
+    assert bad["verdict"]["verdict"] == "INFEASIBLE"
+    assert "CPU" in reasons and "sampled-data condition" in reasons and "chatter" in reasons
+    assert "7. verdict: INFEASIBLE" in timing.format_report(bad)
+
+
+# ---------------------------------------------------------------------------- profiles, CLI
+def test_500_hz_profile_is_retuned_for_its_rate():
+    spec = load_spec(MEGA500)
+    c = spec.controller
+    assert c.rate_hz == 500 and spec.board.baud == 500_000 and c.plant_substeps == 10
+    g = c.gains_for("arssmc", "I")
+    for j in range(3):
+        limit = timing.sampled_data_limit("arssmc", g, j, c.period_s)
+        assert g.mu_max[j] * 20 <= limit  # the cap keeps a 20x margin at 500 Hz
+    link = timing.serial_budget(c.rate_hz, spec.board.baud)
+    assert link["board_to_host"]["real"]["utilisation"] < 0.5
+
+
+def test_timing_command_is_registered():
+    parser = cli.build_parser()
+    args = parser.parse_args(["timing", "--spec", "profiles/mega-adk.toml", "--sweep", "--duration", "3",
+                              "--json", "out.json", "--controller", "pid", "--rate", "100"])
+    assert args.run is cli.cmd_timing and args.sweep and args.duration == 3.0 and args.rate == 100.0
+    assert cli.main(["timing", "--spec", str(MEGA), "--duration", "-1"]) == 2
