@@ -168,7 +168,68 @@ def test_load_su_and_summary(tmp_path):
     assert s["functions"] == 7
 
 
+DISASSEMBLY = """
+00000100 <main>:
+ 100:	cf 93       	push	r28
+ 102:	df 93       	push	r29
+ 104:	cd b7       	in	r28, 0x3d	; 61
+ 106:	de b7       	in	r29, 0x3e	; 62
+ 108:	c6 57       	subi	r28, 0x76	; 118
+ 10a:	d1 09       	sbc	r29, r1
+ 10c:	0e 94 a0 00 	call	0x140	; 0x140 <leaf>
+ 110:	0e 94 b0 00 	call	0x160	; 0x160 <virtual_caller>
+ 114:	ff cf       	rjmp	.-2      	; 0x114 <main+0x14>
+
+00000140 <leaf>:
+ 140:	00 d0       	rcall	.+0      	; 0x142 <leaf+0x2>
+ 142:	0f 92       	push	r0
+ 144:	08 95       	ret
+
+00000150 <target>:
+ 150:	1f 93       	push	r17
+ 152:	08 95       	ret
+
+00000160 <virtual_caller>:
+ 160:	1f 93       	push	r17
+ 162:	19 95       	eicall
+ 164:	0c 94 40 00 	jmp	0x80	; 0x80 <__tablejump2__>
+
+00000080 <__tablejump2__>:
+  80:	19 94       	eijmp
+
+000001a0 <__vector_25>:
+ 1a0:	1f 92       	push	r1
+ 1a2:	0f 92       	push	r0
+ 1a4:	0e 94 a0 00 	call	0x140	; 0x140 <leaf>
+ 1a8:	18 95       	reti
+"""
+
+
+def test_static_stack_from_a_disassembly():
+    funcs = timing.parse_disassembly(DISASSEMBLY)
+    assert funcs[0x100]["name"] == "main" and len(funcs[0x100]["insns"]) == 9
+    assert timing.frame_bytes(funcs[0x100]["insns"]) == 2 + 118
+    assert timing.frame_bytes(funcs[0x140]["insns"]) == 3 + 1  # rcall .+0 allocates a 3-byte PC
+    # .data holds the word address of `target` (a vtable entry): the eicall may reach it
+    r = timing.static_stack(funcs, data_words=[0x150 // 2, 0x1234])
+    assert r["indirect_targets"] == ["target"] and r["indirect_call_sites"] == ["virtual_caller"]
+    # main 120 + max(call leaf 3 + 4, call virtual_caller 3 + (1 + 3 + 1)) = 128; + 3 main's return
+    assert r["main_bytes"] == 120 + 3 + 5 + 3
+    assert r["isr_bytes"] == 2 + 3 + 4 + 3 and r["worst_isr"] == "__vector_25"
+    assert r["bound_bytes"] == r["main_bytes"] + r["isr_bytes"]
+    assert r["main_chain"] == ["main", "virtual_caller", "target"]
+
+
 # ---------------------------------------------------------------------------- steps
+def test_phase_ids_from_the_generated_config(tmp_path):
+    assert timing.phase_ids(tmp_path) == (1, dict((n, i) for n, i in timing.PHASES))
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "config.h").write_text(
+        "#define CTL_PHASE_STEP 11u /* step region */\n#define CTL_PHASE_LAW 15u\n#define CTL_PHASE_TELEMETRY 18u\n")
+    step, ids = timing.phase_ids(tmp_path)
+    assert step == 11 and ids["law"] == 15 and ids["telemetry"] == 18 and ids["decode"] == 2
+
+
 def test_stats_histogram_and_phase_assignment():
     s = timing.stats([1, 2, 3, 4])
     assert s["max"] == 4 and s["mean"] == 2.5 and s["count"] == 4
@@ -219,10 +280,10 @@ def test_per_period_extra_from_snapshots():
              (81000, 100, 20_000, 50, 5000, 4, 400, 2, 300),
              (161000, 200, 41_000, 100, 10000, 9, 900, 3, 400)]
     dec, isr, hw = timing.per_period_extra(begin, snaps, empty_poll_cycles=131)
-    assert dec[0] == 20_000 - 100 * 131 + 6 * 4
+    assert dec[0] == 20_000 - 100 * 131 + 5 * 4
     assert isr[0] == 300 + 10 * 2
-    assert hw[0] == 6 * 50
-    assert dec[1] == 21_000 - 100 * 131 + 6 * 5
+    assert hw[0] == 5 * 50
+    assert dec[1] == 21_000 - 100 * 131 + 5 * 5
     assert math.isnan(dec[2])  # no snapshot after the last step
 
 
@@ -255,7 +316,7 @@ def _synthetic_emulator_run(traj: str, step: int, n: int = 200, rate: float = 20
         decode_after=extra, isr_after=extra / 7, step_isr_hw=extra / 20, snaps_dropped=0,
         isr={23: {"count": 5 * n, "sum": 5 * n * 92, "max": 93}, 25: {"count": 39 * n, "sum": 39 * n * 77, "max": 77}},
         calls={"outside_count": 1000, "outside_min": 131}, stack={"used_bytes": 191},
-        build={"flash_bytes": 12_880, "ram_bytes": 949, "flash_max": 253_952, "ram_max": 8192},
+        build={"flash_bytes": 12_880, "ram_bytes": 949, "flash_max": 253_952, "ram_max": 8192},  # no ELF
         link={}, pairs_dropped=0)
 
 
@@ -289,7 +350,7 @@ def test_report_aggregation_feasible_and_infeasible():
     spec = load_spec(MEGA)
     doc = _synthetic_report(spec, step=40_000, mu_end=3.0)
     b = doc["cpu"]["budget"]
-    # busy = step + 6/ISR in the step + decode + ISRs outside: 40,000 + 350 + 7,000 + 1,000
+    # busy = step + step_isr_hw + decode + ISRs outside: 40,000 + 350 + 7,000 + 1,000
     assert b["busy_cycles"] == pytest.approx(48_350)
     assert b["utilisation"] == pytest.approx(48_350 / 80_000)
     assert doc["cpu"]["step"]["max"] == 40_000 and doc["cpu"]["step"]["running_steps"]["count"] == 2 * 197

@@ -196,20 +196,20 @@ def _short(spec_path, rate, duration, **kw):
 @pytest.mark.parametrize("spec_path, rate, duration", [(MEGA, 200.0, 12.0), (PAPER, 2000.0, 3.0)])
 def test_compiled_loop_matches_the_reference_model(spec_path, rate, duration):
     """mega-adk: pose-only feedback, noise, estimator, clip, anti-windup, mu cap; paper: true
-    velocities, no clip. Only float32 sin/cos may differ in the last bit (tune_eval's module
-    docstring): measured equal to 1e-12. The tolerances (1e-3 and below) leave room for a
-    reference controller whose float32 arithmetic is rearranged (other rounding)."""
+    velocities, no clip. The compiled law is the reference's float32 path operation for
+    operation, so the runs are the same to the last bit; the metrics differ by summation order
+    only (numpy sums pairwise)."""
     spec, prep = _short(spec_path, rate, duration)
     g = spec.controller.gains_for("arssmc", "I")
     r = tune_eval.run(prep, g)
     run = simulate(spec, "I", dtype=np.float32, duration_s=duration)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     assert run.status.state == "ok" and r[0] == tune_eval.OK
-    assert r[2:5] == pytest.approx(m.iae, rel=1e-3, abs=1e-9)
-    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-3)
-    assert r[9:13] == pytest.approx(m.tv_v, rel=0.05)  # sums of sample-to-sample changes
-    assert r[13] == pytest.approx(m.saturated_fraction, abs=1e-3)
-    assert r[14:17] == pytest.approx(m.mu_max, rel=1e-3, abs=1e-9)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12, abs=1e-18)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-12)
+    assert r[9:13] == pytest.approx(m.tv_v, rel=1e-12)
+    assert r[13] == m.saturated_fraction
+    assert tuple(r[14:17]) == m.mu_max  # float32 values: bit for bit
     assert r[18] == m.samples
 
 
@@ -313,11 +313,23 @@ def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
         plant.advance(get(k - q), t + frac * h, h - frac * h, n_sub - n_a)
     np.seterr(**old)
     assert r[0] == tune_eval.OK
-    # float32 sin/cos of phi: glibc's (compiled loop) vs numpy's (reference controller) differ
-    # in the last bit now and then, and the delayed loop carries that on: 1e-5, not bits
-    assert r[2:5] == pytest.approx(iae, rel=1e-5, abs=1e-12)
-    free = tune.Objective(dataclasses.replace(p, output_delay=0.0, pwm=False)).run_scenario(0, p.x0())
+    assert r[2:5] == pytest.approx(iae, rel=1e-12, abs=1e-18)
+    plain = tune.build_problem(spec, ["I"], None, duration_s=dur, fields=["kp"])
+    free = tune.Objective(plain).run_scenario(0, p.x0())
     assert abs(free[2] - r[2]) > 1e-3 * r[2]  # the actuation model matters
+
+
+def test_several_output_delays_are_scenarios():
+    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=[1.5, 2.0], pwm=True,
+                           duration_s=2.0, fields=["kp"])
+    assert [s.label for s in p.scenarios] == ["I/spec/nominal/delay1.5", "I/spec/nominal/delay2"]
+    obj = tune.Objective(p)
+    one = [tune.Objective(tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=d,
+                                             pwm=True, duration_s=2.0, fields=["kp"])).evaluate(p.x0())
+           for d in (1.5, 2.0)]
+    assert obj.evaluate(p.x0()).cost == pytest.approx((one[0].cost + one[1].cost) / 2, rel=1e-12)
+    with pytest.raises(TuneError, match="numba"):
+        tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=1.0, backend="python")
 
 
 # ---------------------------------------------------------------------------- spec file
@@ -428,14 +440,11 @@ def test_quick_real_tune_improves_a_bad_start(tmp_path, capsys):
 @pytest.mark.parametrize("spec_path, duration", [(MEGA, 20.0), (PAPER, 20.0)])
 def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, duration, tmp_path):
     """Given the reference the generated core computes (recorded from its host build), the
-    compiled loop runs the law of the core with the core's reference, so a closed-loop run
-    equals the SIL run of the core. While both perform the float32 operations of
-    arssmc.controllers in the same order with the same sinf/cosf (glibc), that is to the last
-    bit (measured: IAE equal to 1e-16, mu peaks bit-identical); the tolerances here (1e-3, as
-    tests/test_sil.py allows model vs core) also cover a core whose float32 arithmetic is
-    rearranged (same law in real arithmetic, other rounding). mega-adk: pose feedback (the
-    core's own estimator), sensor noise, clip, anti-windup; paper: true velocities, no clip
-    (gamma and rho made small: its gains diverge at 200 Hz)."""
+    compiled loop runs the core's float32 operations (those of the reference controllers'
+    float32 path, which the core matches bit for bit) with the core's reference, so a
+    closed-loop run equals the SIL run of the core to the last bit. mega-adk: pose feedback
+    (the core's own estimator), sensor noise, clip, anti-windup; paper: true velocities, no
+    clip (gamma and rho made small: its gains diverge at 200 Hz)."""
     from arssmc.sil import SilBuildError, SilController, closed_loop
     from arssmc_codegen.generate import generate
 
@@ -465,6 +474,6 @@ def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, du
     run = closed_loop(spec, "I", ctl, duration_s=duration)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     assert run.status.state == "ok"
-    assert r[2:5] == pytest.approx(m.iae, rel=1e-3)
-    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-3)
-    assert r[14:17] == pytest.approx(m.mu_max, rel=1e-3)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12)  # summation order only
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-12)
+    assert tuple(r[14:17]) == m.mu_max

@@ -263,14 +263,15 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
             ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
             ("KWD", [1.0 / (h2 * d) for d in g.kd], "1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn"),
-            ("H2_RHO", [h2 * x for x in g.rho], "(h/2) rho: Heun step of lambda"),
+            ("H2_RHO_H2", [h2 * x * period_s * period_s for x in g.rho],
+             "(h/2) rho h^2: Heun step of lambda h"),
             ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
              "(h/2) gamma / delta: Heun step of mu / delta"),
             ("DELTA", g.delta, "delta (boundary layer)"),
-            ("LAMBDA_MAX", g.lambda_max, "cap on lambda (CTL_INF: none)"),
+            ("LAMBDA_MAX_H", [v * period_s for v in g.lambda_max], "cap on lambda h (CTL_INF: none)"),
             ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
              "cap on mu / delta (CTL_INF: none)"),
-            ("LAMBDA0", g.lambda0, "initial lambda"),
+            ("LAMBDA0_H", [v * period_s for v in g.lambda0], "initial lambda h"),
             ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
         ]
     elif kind == "arsmc":
@@ -485,6 +486,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         ("fixed step (Heun)", (
             _fd("CTL_H", period_s, "h = control period, s"),
             _fd("CTL_H2", 0.5 * period_s, "h / 2, s"),
+            _fd("CTL_INV_H", 1.0 / period_s, "1 / h, 1/s"),
         )),
         ("supply and PWM", (
             _fd("CTL_VMAX", vmax, "supply voltage, V: |u| above it saturates"),

@@ -157,7 +157,13 @@ COMMANDS: list[Command] = [
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
             "sampled-data stability, verdict (exit 3 when INFEASIBLE)", cmd_timing,
-            (SPEC, CONTROLLER, RATE, DURATION, JSON, JOBS,
+            (SPEC, CONTROLLER, RATE,
+             arg("--duration", type=_positive_float, default=None, metavar="S",
+                 help="seconds of each trajectory (default: the spec's, else the whole trajectory)"),
+             arg("--json", type=Path, default=None, metavar="FILE",
+                 help="write the report (schema arssmc.timing/1) as JSON"),
+             arg("--jobs", type=_positive_int, default=None, metavar="N",
+                 help="parallel processes (default 2: one per trajectory)"),
              arg("--sweep", action="store_true", help="also report the highest feasible control rate"))),
     Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
         SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
@@ -192,8 +198,9 @@ COMMANDS: list[Command] = [
         arg("--reference", choices=("firmware", "model"), default="firmware",
             help="reference given to the controller: the firmware core's own (recorded once from "
                  "its host build; default) or the reference model's"),
-        arg("--output-delay", type=float, default=0.0, metavar="PERIODS",
-            help="board-like: the new voltages act this many periods after each sample (default 0)"),
+        arg("--output-delay", default=None, metavar="P[,P...]",
+            help="board-like: the new voltages act P periods after each sample (several: one "
+                 "scenario each; default 0)"),
         arg("--pwm", action="store_true",
             help="board-like: 8-bit PWM of the supply (and its clip) on the applied voltages"),
         arg("--confirm", choices=("model", "sil", "none"), default="model",

@@ -100,23 +100,26 @@ round to nearest even, as avr-libc), evaluated left to right with the parenthese
 comparison of floats is exact (the firmware compares their bit patterns). Per axis j
 (``P = kp e + kd edot`` is shared by the predictor and the output):
 
-ARSSMC. No explicit integral: the states are ``sigma``, ``lam``, ``mus = mu / delta`` and the
-linear combinations ``A``, ``B`` of the integral and sigma that the next predictor needs (with
-``Y = ki z - kappa sigma``: ``A = Y + ki h e1 - kappa h sd1``, ``B = Y + ki h/2 e1 - kappa h/2 sd1``),
-plus ``sd1``, the previous output's sigmadot (= F of the previous sample)::
+ARSSMC. No explicit integral: the states are ``sigs = sigma / h``, ``lams = lam h``,
+``mus = mu / delta`` (so ``lam sigma = lams sigs`` and the Heun steps of sigma and lambda lose a
+multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the next
+predictor needs (with ``Y = ki z - kappa sigma``: ``A = Y + ki h e1 - kappa h sd1``,
+``B = Y + ki h/2 e1 - kappa h/2 sd1``), plus ``sd1``, the previous output's sigmadot (= F of the
+previous sample)::
 
     P    = kp e + kd edot;  ke = (ki h/2) e
     sd2  = P + A;  T = sd1 + sd2                          # not at sample 0
     Y    = (B + ke) - (kappa h/2) sd2                     # Y = 0 at sample 0
-    lam  = lam + (h/2 rho) (sigma T + h (sd1 sd2))        # not while frozen; then the cap
-    mus  = mus + (h/2 gamma / delta) (|sd1| + |sd2|)      # not while frozen; then the cap
-    sigma = sigma + (h/2) T
+    lams = lams + (h/2 rho h^2) (sigs T + sd1 sd2)        # not while frozen; then the cap (lambda_max h)
+    mus  = mus + (h/2 gamma / delta) (|sd1| + |sd2|)      # not while frozen; then the cap (mu_max / delta)
+    sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
     M    = mus sd  if |sd| <= delta  else  copysign(mus delta, sd)   # = mu sat(sd / delta)
-    w    = (((kp/kd) edot + (1/(h/2 kd)) Dn) + acc_ref + lam sigma) + M
+    w    = (((kp/kd) edot + (1/(h/2 kd)) Dn) + acc_ref + lams sigs) + M
 
-(``ki e - kappa sd = Dn / (h/2)``, so the output's ``(ki e - kappa sd) / kd`` is ``Dn / (h/2 kd)``.)
-Output ``mu = mus delta``.
+(``ki e - kappa sd = Dn / (h/2)``, so the output's ``(ki e - kappa sd) / kd`` is ``Dn / (h/2 kd)``;
+``h (sigma T + h sd1 sd2) = h^2 (sigs T + sd1 sd2)``.) Outputs ``sigma = sigs h``,
+``lam = lams (1/h)``, ``mu = mus delta``.
 
 ARSMC. States ``Z = ki z`` through ``E = Z + ki h/2 e1`` and ``Zp = Z + ki h e1``, ``s1``, ``mus``::
 
@@ -411,14 +414,21 @@ class Arssmc(_Controller):
         self._dl = self._vec("delta", g.delta)
         self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
         self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
+        h = self.period_s
+        self._kls = self._vec("h2_rho_h2", [h2 * r * h * h for r in g.rho])
+        self._lam0s = self._vec("lambda0_h", [v * h for v in g.lambda0])
+        self._lmaxs = self._vec("lambda_max_h", [v * h for v in g.lambda_max])
+        self._half = self._cast(0.5)
+        self._inv_h = self._cast(1.0 / h)
+        self.constants["inv_h"] = 1.0 / h
         self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpd, self._kwd,
-                               self._kl, self._kms, self._dl, self._lmax, self._mmaxs))
+                               self._kls, self._kms, self._dl, self._lmaxs, self._mmaxs))
 
     def reset(self) -> None:
         zero = self._zero
         if self.float32:
-            # per axis: (sigma, lam, mu / delta, A, B, previous sigmadot)
-            self._st = [(zero, self._lam0[j], self._mu0s[j], zero, zero, zero) for j in range(3)]
+            # per axis: (sigma / h, lam h, mu / delta, A, B, previous sigmadot)
+            self._st = [(zero, self._lam0s[j], self._mu0s[j], zero, zero, zero) for j in range(3)]
         else:
             # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
             self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
@@ -433,8 +443,9 @@ class Arssmc(_Controller):
         adapt = not (self._freeze and self._sat)
         w = [None, None, None]
         outs = []
-        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmax, mmaxs) in enumerate(self._ax32):
-            sig, lam, mus, A, B, s1 = st[j]
+        half, inv_h = self._half, self._inv_h
+        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmaxs, mmaxs) in enumerate(self._ax32):
+            sigs, lams, mus, A, B, s1 = st[j]
             e = pos[j] - pose[j]
             ed = rvel[j] - vel[j]
             P = kp * e + kd * ed
@@ -446,20 +457,20 @@ class Arssmc(_Controller):
                 T = s1 + sd2
                 y = (B + ke) - kaph2 * sd2
                 if adapt:
-                    lam = lam + kl * (sig * T + h * (s1 * sd2))
+                    lams = lams + kl * (sigs * T + s1 * sd2)
                     mus = mus + kms * (abs(s1) + abs(sd2))
-                    if lam > lmax:
-                        lam = lmax
+                    if lams > lmaxs:
+                        lams = lmaxs
                     if mus > mmaxs:
                         mus = mmaxs
-                sig = sig + h2 * T
+                sigs = sigs + T * half
             sd = P + y
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            w[j] = (((kpd * ed + kwd * dn) + racc[j]) + lam * sig) + mu_term32(mus, sd, dl)
-            st[j] = (sig, lam, mus, A, B, sd)
-            outs.append((sig, lam, mus * dl, sd))
+            w[j] = (((kpd * ed + kwd * dn) + racc[j]) + lams * sigs) + mu_term32(mus, sd, dl)
+            st[j] = (sigs, lams, mus, A, B, sd)
+            outs.append((sigs * h, lams * inv_h, mus * dl, sd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)

@@ -223,6 +223,8 @@ AVR_CXXFLAGS = ("-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics", "-
                 "-ffunction-sections", "-fdata-sections", "-flto", "-Wall", "-Wextra", "-Werror",
                 "-DF_CPU=16000000L")
 AVR_LDFLAGS = ("-Os", "-mmcu=atmega2560", "-Wl,--gc-sections", "-flto", "-fuse-linker-plugin")
+AVR_ASFLAGS = ("-mmcu=atmega2560", "-x", "assembler-with-cpp")
+AVR_FASTFP = "ctl_fastfp.S"
 AVR_PHASES = (("step", 1), ("estimator", 3), ("reference", 4), ("law", 5), ("heun", 6), ("pwm", 7))
 
 _AVR_DRIVER = r"""
@@ -296,7 +298,7 @@ static void sync(struct avr_irq_t *irq, uint32_t v, void *p)
 {
     (void)irq; (void)p;
     if (v == 1) {
-        unsigned char buf[256];
+        unsigned char buf[4096];
         if (fread(buf, 1, in_size, fin) != in_size) { done = 1; return; }
         memcpy(avr->data + in_addr, buf, in_size);
     } else if (v == 2) {
@@ -315,7 +317,7 @@ int main(int argc, char **argv)
     in_addr = (unsigned)strtoul(argv[2], 0, 0); out_addr = (unsigned)strtoul(argv[3], 0, 0);
     in_size = (unsigned)strtoul(argv[4], 0, 0); out_size = (unsigned)strtoul(argv[5], 0, 0);
     fin = fopen(argv[6], "rb"); fout = fopen(argv[7], "wb");
-    if (!fin || !fout || in_size > 256) { fprintf(stderr, "bad files/sizes\n"); return 2; }
+    if (!fin || !fout || in_size > 4096) { fprintf(stderr, "bad files/sizes\n"); return 2; }
     avr = avr_make_mcu_by_name("atmega2560");
     if (!avr) return 2;
     avr_init(avr);
@@ -344,6 +346,108 @@ class AvrCoreRun:
     def phase_cycles(self, name: str):
         ids = dict(AVR_PHASES)
         return self.cycles[:, ids[name] - 1]
+
+
+_AVR_FLOAT_DRIVER = r"""
+/* arssmc.sil: float32 +, - and * on the emulated ATmega2560, CHUNK operand pairs per request
+ * (GPIOR1 = 1: g_in holds the pairs; GPIOR1 = 2: g_out holds a+b, a-b, a*b of each pair).
+ * Region marks: 1 the adds, 2 the subtracts, 3 the multiplies of a chunk. */
+#include <avr/io.h>
+#include <stdint.h>
+
+#define CHUNK 64
+volatile float g_in[2 * CHUNK];
+volatile float g_out[3 * CHUNK];
+
+int main(void)
+{
+    for (;;) {
+        GPIOR1 = 1;
+        GPIOR0 = 1;
+        for (uint8_t i = 0; i < CHUNK; ++i) {
+            g_out[3 * i] = g_in[2 * i] + g_in[2 * i + 1];
+        }
+        GPIOR0 = 0x81;
+        GPIOR0 = 2;
+        for (uint8_t i = 0; i < CHUNK; ++i) {
+            g_out[3 * i + 1] = g_in[2 * i] - g_in[2 * i + 1];
+        }
+        GPIOR0 = 0x82;
+        GPIOR0 = 3;
+        for (uint8_t i = 0; i < CHUNK; ++i) {
+            g_out[3 * i + 2] = g_in[2 * i] * g_in[2 * i + 1];
+        }
+        GPIOR0 = 0x83;
+        GPIOR1 = 2;
+    }
+}
+"""
+FLOAT_CHUNK = 64
+
+
+class AvrFloatRun:
+    """Outputs of :func:`run_float_ops_on_avr`: float32 bit patterns (uint32) of a+b, a-b, a*b,
+    and the cycles of each chunk's loops (mark ids 1 add, 2 subtract, 3 multiply)."""
+
+    def __init__(self, add, sub, mul, cycles):
+        self.add, self.sub, self.mul, self.cycles = add, sub, mul, cycles
+
+
+def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=()) -> AvrFloatRun:
+    """``a + b``, ``a - b`` and ``a * b`` (float32 arrays of equal length) computed on simavr
+    by avr-g++ code (-Os, the firmware's flags), linked with ``extra_sources`` (e.g. a
+    generated ``src/ctl_fastfp.S``) before avr-libc's libm."""
+    import numpy as np
+
+    why = avr_tools_missing()
+    if why:
+        raise SilBuildError(why)
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "avr_float_driver.cpp").write_text(_AVR_FLOAT_DRIVER)
+    (work / "avr_harness.c").write_text(_AVR_HARNESS)
+    harness = work / "avr_harness"
+    _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
+         "building the simavr harness")
+    objs = []
+    for src in (work / "avr_float_driver.cpp", *map(Path, extra_sources)):
+        obj = work / (src.stem + ".o")
+        if src.suffix == ".S":
+            _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj],
+                 f"assembling {src.name}")
+        else:
+            _run(["avr-g++", *AVR_CXXFLAGS, "-c", src, "-o", obj], f"compiling {src.name}")
+        objs.append(obj)
+    elf = work / "float.elf"
+    _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the float test")
+    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    addr = {}
+    for line in syms.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] in ("g_in", "g_out"):
+            addr[parts[2]] = int(parts[0], 16) & 0xFFFF
+    if set(addr) != {"g_in", "g_out"}:
+        raise SilBuildError(f"g_in/g_out not found in {elf}")
+    a = np.asarray(a, dtype=np.float32)
+    b = np.asarray(b, dtype=np.float32)
+    n = len(a)
+    pad = (-n) % FLOAT_CHUNK
+    pairs = np.zeros((n + pad, 2), dtype="<f4")
+    pairs[:n, 0], pairs[:n, 1] = a, b
+    (work / "inputs.bin").write_bytes(pairs.tobytes())
+    out_size = 3 * 4 * FLOAT_CHUNK
+    _run([harness, elf, addr["g_in"], addr["g_out"], 2 * 4 * FLOAT_CHUNK, out_size,
+          work / "inputs.bin", work / "outputs.bin"], "running the float test on simavr")
+    raw = (work / "outputs.bin").read_bytes()
+    rec = out_size + 32
+    chunks = (n + pad) // FLOAT_CHUNK
+    if len(raw) != chunks * rec:
+        raise SilBuildError(f"simavr returned {len(raw) // rec} chunks of {chunks}")
+    res = np.frombuffer(b"".join(raw[i * rec:i * rec + out_size] for i in range(chunks)),
+                        dtype="<u4").reshape(-1, 3)[:n]
+    cyc = np.frombuffer(b"".join(raw[i * rec + out_size:(i + 1) * rec] for i in range(chunks)),
+                        dtype="<u4").reshape(chunks, 8)[:, :3]
+    return AvrFloatRun(res[:, 0].copy(), res[:, 1].copy(), res[:, 2].copy(), cyc)
 
 
 def avr_tools_missing() -> str | None:
@@ -389,6 +493,11 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
         obj = work / (src.stem + ".o")
         _run(["avr-g++", *AVR_CXXFLAGS, "-I", project / "src", "-c", src, "-o", obj],
              f"compiling {src.name} for the ATmega2560")
+        objs.append(obj)
+    fastfp = project / "src" / AVR_FASTFP
+    if fastfp.is_file():  # the firmware's float32 +, -, * (before avr-libc's, as in the build)
+        obj = work / "ctl_fastfp.o"
+        _run(["avr-gcc", *AVR_ASFLAGS, "-c", fastfp, "-o", obj], f"assembling {AVR_FASTFP}")
         objs.append(obj)
     _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the AVR core")
     syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout

@@ -4,8 +4,8 @@
 
 1. **Step time.** The generated firmware runs trajectories I and II on the emulated board in
    lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
-   exactly through the firmware's GPIOR0 markers (region 1 = the step; 2 decode,
-   3 estimator, 4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry, see ``src/main.cpp``):
+   exactly through the firmware's GPIOR0 markers (ids from the generated ``src/config.h``:
+   1 = the step; 2 decode, 3 estimator, 4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry):
    worst case, mean, percentiles, a histogram, per-phase worst/mean.
 2. **On-board counters.** The firmware's own ``step_cycles`` (``micros()`` based: 64-cycle
    resolution, from just after the step's begin marker to just before the telemetry phase)
@@ -17,15 +17,17 @@
    main loop's link decoding outside the step (``poll_serial`` is profiled: its calls outside
    marked regions, minus the cost of an empty poll) + the ISRs that ran outside both, with
    the ATmega2560's interrupt overhead that simavr does not charge (5 cycles of response,
-   5 of RETI vs simavr's 0 and 4). Interrupt cycles are measured per vector on the emulator
+   5 of RETI; simavr charges 5 for both). Interrupt cycles are measured per vector on the emulator
    (USART0 RX per received byte, UDRE per sent byte, timer-0 overflow every 1024 us).
    Against ``controller.cpu_budget_fraction`` of the period (default 0.7).
 4. **Serial budget.** Wire bytes per period per direction (firmware/protocol.toml) against
    the line rate: 10 bits a byte on a real 8N1 UART, 11 as simavr counts; the highest
    control rate the link allows.
-5. **Memory.** Flash and static RAM from the ELF's sections; the stack's high-water mark
-   measured by stack painting on the emulated board (both runs); the compiler's
-   ``-fstack-usage`` frames (``.su``) listed as a cross-check; against the 8 KB SRAM.
+5. **Memory.** Flash and static RAM from the ELF's sections; the stack: its high-water mark
+   measured by stack painting on the emulated board (both runs) and a static bound from the
+   call graph of the final code (frames from the prologues, the deepest ISR on top), the
+   larger of the two counting; the compiler's ``-fstack-usage`` frames (``.su``, pre-LTO)
+   listed as a cross-check; against the 8 KB SRAM.
 6. **Sampled-data stability.** Inside the boundary layer ARSSMC behaves like
    ``sigma_ddot = -(kd mu / delta) sigma_dot``: with a zero-order hold at period h it is
    stable only while ``mu < 2 delta / (kd h)`` (ARSMC: ``mu < delta (2/(kd h) - lam)``).
@@ -57,6 +59,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, VECTOR_NAMES
 from .spec import Spec
 
 SCHEMA = "arssmc.timing/1"
@@ -73,16 +76,14 @@ UART_BITS_REAL = 10  # 8N1 on a real UART: start + 8 data + stop
 UART_BITS_SIMAVR = 11  # simavr's USART counts 11 bit times per 8N1 frame
 MICROS_RESOLUTION_CYCLES = 64  # micros() advances every 4 us = 64 cycles (timer 0, prescaler 64)
 TIMER0_OVF_HZ = F_CPU / (64 * 256)  # Arduino's timer 0: one overflow ISR every 1.024 ms
-ISR_HW_OVERHEAD_CYCLES = 10  # response 5 + RETI 5 on a 3-byte-PC AVR, not in a measured ISR
-SIMAVR_ISR_SHORTFALL_CYCLES = 6  # simavr charges 0 + 4 of those 10
 CHATTER_RATE_FACTOR = 10  # the reference run of the chatter check is this much faster
 CHATTER_TV_RATIO = 2.0  # chatter: TV per second above this multiple of the fast run's
 TREND_TAIL_FRACTION = 0.1  # "still growing": mu's rise over the last 10 % of the run
-CROSS_CHECK_SHARE = 0.9  # share of steps whose firmware figure must be within 64 cycles
+CROSS_CHECK_SHARE = 0.5  # share of steps whose firmware figure must be within 64 cycles (the
+# rest had an ISR between a marker and a timer sample: at 500 kbaud a received byte every 352 cycles)
 CROSS_CHECK_SLACK_CYCLES = 16  # the offset is estimated (median), and micros() has a 2-cycle branch
 LINK_BUDGET = 1.0  # a direction must carry its bytes within one period
 SWEEP_RATES_HZ = (50, 80, 100, 125, 160, 200, 250, 400, 500, 625, 800, 1000, 1250, 2000)
-VECTOR_NAMES = {23: "TIMER0_OVF", 25: "USART0_RX", 26: "USART0_UDRE", 27: "USART0_TX"}
 DEFAULT_WORK_DIR = Path(__file__).resolve().parents[2] / "build" / "timing"
 
 
@@ -279,6 +280,151 @@ def su_summary(entries: Sequence[StackUsage], top: int = 8) -> dict[str, Any]:
                      "writes no call graph, so the worst-case depth is the measured high-water mark")}
 
 
+# ---------------------------------------------------------------------------- static stack
+_FUNC = re.compile(r"^([0-9a-f]+) <(.+)>:$")
+_INSN = re.compile(r"^\s*([0-9a-f]+):\s+(?:[0-9a-f]{2} )+\s*(\S+)\s*([^;]*)(?:;(.*))?$")
+_TARGET = re.compile(r"0x([0-9a-f]+)\s*<([^>]*)>")
+
+
+def _elf_section(data: bytes, name: str) -> bytes:
+    """Contents of one section of a 32-bit little-endian ELF (empty if absent or NOBITS)."""
+    import struct
+
+    shoff, = struct.unpack_from("<I", data, 0x20)
+    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x2E)
+    secs = [struct.unpack_from("<IIIIIIIIII", data, shoff + i * shentsize) for i in range(shnum)]
+    strtab = secs[shstrndx][4]
+    for sh in secs:
+        end = data.index(b"\0", strtab + sh[0])
+        if data[strtab + sh[0]:end].decode("latin-1") == name and sh[1] != 8:
+            return data[sh[4]:sh[4] + sh[5]]
+    return b""
+
+
+def parse_disassembly(text: str) -> dict[int, dict[str, Any]]:
+    """Functions of ``avr-objdump -d -C`` output: ``{entry: {name, insns: [(addr, op, args, target)]}}``."""
+    funcs: dict[int, dict[str, Any]] = {}
+    cur = None
+    for line in text.splitlines():
+        m = _FUNC.match(line)
+        if m:
+            cur = {"name": m[2], "insns": []}
+            funcs[int(m[1], 16)] = cur
+            continue
+        m = _INSN.match(line)
+        if m and cur is not None:
+            t = _TARGET.search(m[4] or "")
+            cur["insns"].append((int(m[1], 16), m[2], m[3].strip(), int(t[1], 16) if t else None))
+    return funcs
+
+
+def frame_bytes(insns: Sequence[tuple]) -> int:
+    """Bytes a function puts on the stack itself: pushes, ``rcall .+0`` (3-byte PC) and the frame
+    allocated after ``in r28, 0x3d`` (``sbiw r28, N`` or ``subi r28, lo`` / ``sbc(i) r29, hi``)."""
+    total = 0
+    for i, (_a, op, args, _t) in enumerate(insns):
+        if op == "push":
+            total += 1
+        elif op == "rcall" and args.replace(" ", "") == ".+0":
+            total += 3
+        elif op == "in" and args.replace(" ", "") == "r28,0x3d":
+            for _a2, op2, args2, _t2 in insns[i + 1:i + 5]:
+                a2 = args2.replace(" ", "")
+                if op2 == "sbiw" and a2.startswith("r28,"):
+                    total += int(a2.split(",")[1], 0)
+                    break
+                if op2 == "subi" and a2.startswith("r28,"):
+                    lo = int(a2.split(",")[1], 0)
+                    hi = 0
+                    j = insns.index((_a2, op2, args2, _t2))
+                    if j + 1 < len(insns) and insns[j + 1][1] == "sbci" and insns[j + 1][2].replace(" ", "").startswith("r29,"):
+                        hi = int(insns[j + 1][2].replace(" ", "").split(",")[1], 0)
+                    n = lo + 256 * hi
+                    if n < 0x8000:
+                        total += n
+                    break
+    return total
+
+
+def static_stack(funcs: Mapping[int, Mapping[str, Any]], data_words: Iterable[int] = (),
+                 pc_bytes: int = 3) -> dict[str, Any]:
+    """Worst-case stack depth from the call graph of the final (post-LTO) code.
+
+    depth(f) = frame(f) + max over its calls of (return address + depth(callee)), tail jumps
+    to another function counted like calls without a return address; an indirect call
+    (``icall``/``eicall``) may reach any function whose word address is stored in .data (the
+    vtables; ``data_words``). ``ijmp``/``eijmp`` (``__tablejump2__``: switch tables and the
+    constructor table) continue in the caller's code and add nothing. The bound is ``main``'s
+    depth plus its return address plus the deepest ISR (``__vector_N``, plus the PC the
+    interrupt pushes); Arduino's ISRs do not nest.
+    """
+    funcs = {a: f for a, f in funcs.items() if f["name"] != "__vectors"}
+    by_name = {f["name"]: a for a, f in funcs.items()}
+    indirect = sorted({2 * w for w in data_words if 2 * w in funcs and funcs[2 * w]["name"] != "__vectors"})
+    edges: dict[int, list[tuple[int, int]]] = {}
+    indirect_sites: list[str] = []
+    for a, f in funcs.items():
+        out = []
+        for _ia, op, args, target in f["insns"]:
+            if op in ("call", "rcall") and target in funcs and target != a:
+                out.append((target, pc_bytes))
+            elif op in ("jmp", "rjmp") and target in funcs and target != a:
+                out.append((target, 0))
+            elif op in ("icall", "eicall"):
+                out.extend((t, pc_bytes) for t in indirect if t != a)
+                indirect_sites.append(f["name"])
+        edges[a] = out
+    memo: dict[int, tuple[int, tuple[str, ...]]] = {}
+    recursive: set[str] = set()
+    active: set[int] = set()
+
+    def depth(a: int) -> tuple[int, tuple[str, ...]]:
+        if a in memo:
+            return memo[a]
+        if a in active:
+            recursive.add(funcs[a]["name"])
+            return 0, ()
+        active.add(a)
+        own = frame_bytes(funcs[a]["insns"])
+        best, chain = 0, ()
+        for t, ret in edges.get(a, ()):
+            d, c = depth(t)
+            if ret + d > best:
+                best, chain = ret + d, c
+        active.discard(a)
+        memo[a] = (own + best, (funcs[a]["name"],) + chain)
+        return memo[a]
+
+    if "main" not in by_name:
+        return {"available": False, "reason": "no main in the disassembly"}
+    main_d, main_chain = depth(by_name["main"])
+    isrs = {n: depth(a) for n, a in by_name.items() if re.fullmatch(r"__vector_\d+", n) and n != "__vector_0"}
+    worst_isr = max(isrs.items(), key=lambda kv: kv[1][0], default=(None, (0, ())))
+    return {"available": True, "bound_bytes": main_d + pc_bytes + worst_isr[1][0] + pc_bytes,
+            "main_bytes": main_d + pc_bytes, "isr_bytes": worst_isr[1][0] + pc_bytes,
+            "worst_isr": worst_isr[0], "main_chain": list(main_chain), "isr_chain": list(worst_isr[1][1]),
+            "indirect_call_sites": sorted(set(indirect_sites)),
+            "indirect_targets": [funcs[t]["name"] for t in indirect], "recursive": sorted(recursive),
+            "note": "frames from the final code's prologues (pushes, frame allocation), call graph from "
+                    "its disassembly; indirect calls may reach any function stored in .data (vtables)"}
+
+
+def static_stack_of_elf(elf_path: str | Path) -> dict[str, Any]:
+    """:func:`static_stack` of a firmware ELF, through avr-objdump (unavailable without it)."""
+    import shutil
+    import subprocess
+
+    objdump = shutil.which("avr-objdump")
+    if objdump is None:
+        return {"available": False, "reason": "avr-objdump not found"}
+    proc = subprocess.run([objdump, "-d", "-C", str(elf_path)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"available": False, "reason": proc.stderr.strip()[-200:]}
+    data = _elf_section(Path(elf_path).read_bytes(), ".data")
+    words = [int.from_bytes(data[i:i + 2], "little") for i in range(0, len(data) - 1, 2)]
+    return static_stack(parse_disassembly(proc.stdout), words)
+
+
 # ---------------------------------------------------------------------------- steps
 def histogram(values: Sequence[float], bins: int = 12) -> dict[str, list]:
     """Counts in ``bins`` equal bins from min to max (edges has bins + 1 entries)."""
@@ -356,10 +502,11 @@ def cross_check(fw_cycles: Sequence[int], emu_cycles: Sequence[int], max_isr_cyc
     The firmware samples timer 0 a few instructions after the step's begin marker and before
     the telemetry marker, so ``fw = emu - offset + q`` with ``|q| < 64`` (two readings of a
     64-cycle clock) and ``offset`` the code outside the two samples: constant, plus any ISR
-    that lands in those few instructions (then the firmware reads less). The offset is
-    estimated as ``-median(fw - emu)``; the check wants :data:`CROSS_CHECK_SHARE` of the steps
-    within 64 cycles of ``emu - offset``, none outside ``(-64 - 2 max_isr, +64)`` widened by
-    :data:`CROSS_CHECK_SLACK_CYCLES`, and an offset of 0..400 cycles.
+    that lands in those few instructions (then the firmware reads less, by that ISR). The
+    offset is estimated as ``-median`` of the ISR-free cluster of ``fw - emu`` (the densest
+    128-cycle window of its values); the check wants no step outside
+    ``(-64 - 2 max_isr, +64)`` widened by :data:`CROSS_CHECK_SLACK_CYCLES`, at least
+    :data:`CROSS_CHECK_SHARE` of them within 64 cycles, and an offset of 0..400 cycles.
     """
     fw = np.asarray(fw_cycles, dtype=np.int64)
     emu = np.asarray(emu_cycles, dtype=np.int64)
@@ -367,7 +514,11 @@ def cross_check(fw_cycles: Sequence[int], emu_cycles: Sequence[int], max_isr_cyc
     if n == 0:
         return {"steps": 0, "ok": False, "reason": "no telemetry frames to compare"}
     d = fw[:n] - emu[:n]
-    offset = float(-np.median(d))
+    # the ISR-free steps: the densest window of 128 cycles (the width of the quantisation error)
+    ds = np.sort(d)
+    hi_idx = np.searchsorted(ds, ds + 2 * MICROS_RESOLUTION_CYCLES, side="left")
+    i = int(np.argmax(hi_idx - np.arange(ds.size)))
+    offset = float(-np.median(ds[i:hi_idx[i]]))
     r = d + offset
     within = float(np.mean(np.abs(r) < MICROS_RESOLUTION_CYCLES))
     lo = -MICROS_RESOLUTION_CYCLES - 2 * max_isr_cycles - CROSS_CHECK_SLACK_CYCLES
@@ -390,9 +541,9 @@ def per_period_extra(step_begin: np.ndarray, snaps: Sequence[Sequence[int]], emp
     runs in a region / in such a call / idle). For the period from step k to step k+1:
 
     - decode = call cycles - calls x ``empty_poll_cycles`` (the work beyond polling an empty
-      UART) + 6 per ISR inside those calls (simavr's shortfall);
+      UART) + 5 per ISR inside those calls (simavr's shortfall);
     - isr = idle ISR cycles + 10 per idle ISR (response + RETI);
-    - step_hw = 6 per ISR inside the step.
+    - step_hw = 5 per ISR inside the step.
 
     Returns three arrays aligned with ``step_begin`` (NaN where no snapshot pair exists).
     """
@@ -477,7 +628,7 @@ class EmulatorRun:
     # (NaN where a snapshot is missing, and for the last step): hw cycles beyond the step
     decode_after: np.ndarray  # poll_serial work outside the step (minus empty polls, + ISR hw)
     isr_after: np.ndarray  # ISRs outside the step and poll_serial (measured + 10 each)
-    step_isr_hw: np.ndarray  # 6 cycles per ISR inside the step (simavr's shortfall)
+    step_isr_hw: np.ndarray  # 5 cycles per ISR inside the step (simavr's shortfall)
     snaps_dropped: int
     isr: dict[int, dict[str, int]]
     calls: dict[str, int] | None
@@ -513,6 +664,19 @@ def build_firmware(spec: Spec, kind: str, trajectory: str, project: Path) -> dic
             "build_dir": str(res.elf_path.parent)}
 
 
+def phase_ids(project: Path) -> tuple[int, dict[str, int]]:
+    """The step's region id and ``{phase: id}`` from the generated ``src/config.h``
+    (``#define CTL_PHASE_<NAME> <id>u``); the defaults of :data:`PHASES` when absent."""
+    found: dict[str, int] = {}
+    cfg = Path(project) / "src" / "config.h"
+    if cfg.is_file():
+        for m in re.finditer(r"^#define CTL_PHASE_(\w+) (\d+)u?\b", cfg.read_text(), re.M):
+            found[m[1].lower()] = int(m[2])
+    step = found.pop("step", STEP_REGION)
+    ids = {name: found.get(name, rid) for name, rid in PHASES}
+    return step, ids
+
+
 def _poll_serial_pc(elf: Path) -> int | None:
     """Entry of the firmware's ``poll_serial`` (the link decoder the main loop calls)."""
     from .boards.emulated import elf_symbols
@@ -545,7 +709,7 @@ def _measuring_board_class():
             return data
 
     class MeasuringBoard(EmulatedRigBoard):
-        def __init__(self, elf_path: Path, spec: Spec):
+        def __init__(self, elf_path: Path, spec: Spec, step_region: int = STEP_REGION):
             super().__init__(elf_path, spec)
             wheels = spec.board.wheels
             self.poll_pc = _poll_serial_pc(Path(elf_path))
@@ -554,7 +718,7 @@ def _measuring_board_class():
                                      mode="lockstep", record_pairs=8192,
                                      stack_paint_from=stack_paint_address(elf_path),
                                      profile_pcs=(self.poll_pc,) if self.poll_pc is not None else (),
-                                     snap_region=STEP_REGION)
+                                     snap_region=step_region)
             self.frames: list = []
             self.snaps: list = []
             self.final: tuple | None = None
@@ -586,20 +750,21 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
     spec = spec.with_controller(kind)
     project = project_dir(spec, kind, trajectory, work_dir)
     build = build_firmware(spec, kind, trajectory, project)
-    board = _measuring_board_class()(Path(build["elf"]), spec)
+    step_id, ids = phase_ids(project)
+    board = _measuring_board_class()(Path(build["elf"]), spec, step_id)
     t0 = time.monotonic()
     res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s)
     wall = time.monotonic() - t0
 
     rc, rb = board.region_cycles(), board.region_begin_cycles()
-    b1 = np.asarray(rb.get(STEP_REGION, []), dtype=np.int64)
-    d1 = np.asarray(rc.get(STEP_REGION, []), dtype=np.int64)
+    b1 = np.asarray(rb.get(step_id, []), dtype=np.int64)
+    d1 = np.asarray(rc.get(step_id, []), dtype=np.int64)
     e1 = b1 + d1
     phases = {name: assign_to_steps(b1, e1, np.asarray(rb.get(rid, []), dtype=np.int64),
                                     np.asarray(rc.get(rid, []), dtype=np.int64))
-              for name, rid in PHASES}
-    # the firmware's interval: step begin marker .. telemetry begin marker (region 8's begin)
-    b8 = np.asarray(rb.get(8, []), dtype=np.int64)
+              for name, rid in ids.items()}
+    # the firmware's interval: step begin marker .. the telemetry phase's begin marker
+    b8 = np.asarray(rb.get(ids["telemetry"], []), dtype=np.int64)
     first8 = np.full(b1.size, -1, dtype=np.int64)
     if b8.size and b1.size:
         idx = np.searchsorted(b1, b8, side="right") - 1
@@ -812,7 +977,7 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
     budget["empty_poll_cycles"] = empty_poll
     budget["decode_measured"] = empty_poll is not None
     budget["note"] = ("busy cycles of each board period (step start to next step start), the worst "
-                      "one: its step (simavr cycles, ISRs inside included) + 6 cycles per ISR in the "
+                      "one: its step (simavr cycles, ISRs inside included) + 5 cycles per ISR in the "
                       "step (ATmega2560 interrupt overhead simavr does not charge) + the main loop's "
                       "poll_serial work outside the step (calls minus an empty poll) + the ISRs "
                       "outside both (measured + 10)")
@@ -872,13 +1037,20 @@ def memory_section(emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
     stack = max(stacks) if stacks else None
     first = next(iter(emu.values()))
     su = su_summary(load_su(first.build["build_dir"])) if first.build.get("build_dir") else {}
-    total = ram + (stack or 0)
+    statics = {t: (static_stack_of_elf(r.build["elf"]) if r.build.get("elf") else {"available": False})
+               for t, r in emu.items()}
+    bounds = [d["bound_bytes"] for d in statics.values() if d.get("available")]
+    static_bound = max(bounds) if bounds else None
+    worst = max([v for v in (stack, static_bound) if v is not None], default=None)
+    total = ram + (worst or 0)
     return {"flash_bytes": flash, "flash_max": flash_max, "flash_fraction": flash / flash_max,
-            "static_ram_bytes": ram, "stack_high_water_bytes": stack, "sram_bytes": ram_max,
+            "static_ram_bytes": ram, "stack_high_water_bytes": stack, "stack_static_bound_bytes": static_bound,
+            "stack_worst_bytes": worst, "sram_bytes": ram_max,
             "ram_total_bytes": total, "ram_free_bytes": ram_max - total, "ram_fraction": total / ram_max,
-            "stack_source": "measured: stack painting (0xA5) on the emulated board over both runs",
+            "stack_source": ("worst of the measured high-water mark (stack painting, 0xA5, on the emulated "
+                             "board over both runs) and the static bound (call graph of the final code)"),
             "per_trajectory": {t: {"flash_bytes": r.build["flash_bytes"], "ram_bytes": r.build["ram_bytes"],
-                                   "stack": r.stack} for t, r in emu.items()},
+                                   "stack": r.stack, "static_stack": statics[t]} for t, r in emu.items()},
             "su": su}
 
 
@@ -930,12 +1102,12 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
         checks.append(Check("flash", mem["flash_bytes"] <= mem["flash_max"], f"{mem['flash_bytes']:,} B",
                             f"<= {mem['flash_max']:,} B", f"{mem['flash_max'] - mem['flash_bytes']:,} B",
                             "flash: the firmware does not fit"))
-        ok = mem["stack_high_water_bytes"] is not None and mem["ram_total_bytes"] <= mem["sram_bytes"]
+        ok = mem["stack_worst_bytes"] is not None and mem["ram_total_bytes"] <= mem["sram_bytes"]
         checks.append(Check("ram", ok, f"{mem['static_ram_bytes']:,} B static + "
-                            f"{mem['stack_high_water_bytes'] or 0:,} B stack",
+                            f"{mem['stack_worst_bytes'] or 0:,} B stack",
                             f"<= {mem['sram_bytes']:,} B", f"{mem['ram_free_bytes']:,} B",
-                            "RAM: static data + measured stack exceed the SRAM" if mem[
-                                "stack_high_water_bytes"] is not None else "RAM: no stack measurement"))
+                            "RAM: static data + worst-case stack exceed the SRAM" if mem[
+                                "stack_worst_bytes"] is not None else "RAM: no stack figure"))
     sd = doc["sampled_data"]
     if sd.get("applicable"):
         for t, tr in sd["trajectories"].items():
@@ -943,8 +1115,8 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
                 checks.append(Check(
                     f"sampled-data {t} {ax}", a["ok"], f"mu_max {a['mu_max']:.4g}",
                     f"< {a['limit']:.4g}", f"x{a['margin']:.3g}",
-                    f"sampled-data condition on trajectory {t}, axis {ax}: mu reached {a['mu_max']:.4g} "
-                    f">= 2 delta/(kd h) = {a['limit']:.4g} at {sd['rate_hz']:g} Hz"))
+                    f"sampled-data condition {sd['condition']} on trajectory {t}, axis {ax}: mu reached "
+                    f"{a['mu_max']:.4g} >= {a['limit']:.4g} at {sd['rate_hz']:g} Hz"))
     for t, c in doc["chatter"].items():
         checks.append(Check(
             f"chatter {t}", c["ok"], f"TV {c['tv_per_s']:.4g} V/s = x{c['tv_ratio']:.3g} of "
@@ -1164,9 +1336,12 @@ def format_report(doc: Mapping[str, Any]) -> str:
     m = doc["memory"]
     if m:
         L.append(f"5. memory: flash {m['flash_bytes']:,} / {m['flash_max']:,} B ({_pct(m['flash_fraction'])}); "
-                 f"RAM {m['static_ram_bytes']:,} B static + {m['stack_high_water_bytes'] or 0:,} B stack "
-                 f"(measured high-water mark) = {m['ram_total_bytes']:,} / {m['sram_bytes']:,} B "
-                 f"({_pct(m['ram_fraction'])}), {m['ram_free_bytes']:,} B free")
+                 f"RAM {m['static_ram_bytes']:,} B static (.data+.bss) + {m['stack_worst_bytes'] or 0:,} B stack "
+                 f"= {m['ram_total_bytes']:,} / {m['sram_bytes']:,} B ({_pct(m['ram_fraction'])}), "
+                 f"{m['ram_free_bytes']:,} B free")
+        L.append(f"   stack: measured high-water mark {m['stack_high_water_bytes'] or 0:,} B (painting, both runs); "
+                 f"static bound {m['stack_static_bound_bytes'] if m['stack_static_bound_bytes'] is not None else '-'} B "
+                 f"(call graph of the final code, deepest ISR on top)")
         if m.get("su", {}).get("largest"):
             big = ", ".join(f"{e['function']} {e['bytes']}" for e in m["su"]["largest"][:4])
             unb = m["su"]["unbounded"]
@@ -1203,11 +1378,19 @@ def format_report(doc: Mapping[str, Any]) -> str:
     sw = doc.get("sweep")
     if sw:
         L.append("")
+        rows = sw["rates"]
+        sd_ok = [r["rate_hz"] for r in rows if r["sampled_data_ok"]]
+        if not sd_ok:
+            sd_text = "sampled-data condition fails at every rate tried"
+        elif len(sd_ok) == len(rows):
+            sd_text = f"sampled-data condition holds at every rate tried ({rows[0]['rate_hz']:g}-{rows[-1]['rate_hz']:g} Hz)"
+        else:
+            sd_text = f"sampled-data condition holds from {sw['sampled_data_min_hz']:g} Hz"
+        best = sw["highest_feasible_hz"]
         L.append(f"sweep: CPU-limited max {sw['cpu_limited_max_hz']:.0f} Hz, link-limited max "
-                 f"{sw['link_limited_max_hz']:.0f} Hz (simavr {sw['link_limited_max_hz_simavr']:.0f}), "
-                 f"sampled-data min {sw['sampled_data_min_hz'] or 'none'} Hz -> highest feasible: "
-                 f"{sw['highest_feasible_hz'] or 'none'}"
-                 + (" Hz" if sw["highest_feasible_hz"] else ""))
+                 f"{sw['link_limited_max_hz']:.0f} Hz at {doc['baud']} baud (simavr "
+                 f"{sw['link_limited_max_hz_simavr']:.0f}), {sd_text} -> highest feasible rate: "
+                 + (f"{best:g} Hz" if best else "none"))
         L.append(f"   {'rate':>6} {'CPU':>7} {'link':>7} {'mu/limit':>9}  feasible")
         for row in sw["rates"]:
             L.append(f"   {row['rate_hz']:>6g} {_pct(row['cpu_utilisation']):>7} {_pct(row['link_utilisation']):>7} "

@@ -38,9 +38,10 @@ Three layers, usable apart:
    (``benchmarks/bench_tune.py --sil`` measures that). Instead, with ``reference="firmware"``
    the controller is given the reference the core computes itself (float32, from its tick
    count; recorded once from the core's host build, :func:`firmware_references`): the
-   compiled loop then performs the core's float32 operations in the core's order with the
-   same ``sinf``/``cosf``, and its runs equal the SIL runs of the core bit for bit
-   (``tests/test_tune.py``, SIL tier). :func:`confirm` reruns the written spec on the
+   compiled loop performs the core's float32 operations (the reference controllers' float32
+   path, its ``sincos32``), so its runs equal the SIL runs of the core bit for bit
+   (``tests/test_tune.py``, SIL tier). Optional board-like actuation (an output delay of
+   the pose transfer plus the step, the 8-bit PWM) brings it close to the emulated board. :func:`confirm` reruns the written spec on the
    reference model or on the SIL core.
 
 :func:`tuned_spec_text` writes the result: the input spec's text with the tuned gain values
@@ -404,11 +405,13 @@ class Scenario:
     plant: int  # 0: the nominal robot; i > 0: Monte-Carlo sample i
     robot: Robot  # what the plant simulates (the controller uses spec.robot)
     duration_s: float
+    output_delay: float = 0.0  # board-like actuation: periods until new voltages act
 
     @property
     def label(self) -> str:
         plant = "nominal" if self.plant == 0 else f"mc{self.plant}"
-        return f"{self.trajectory}/{self.disturbance}/{plant}"
+        delay = f"/delay{self.output_delay:g}" if self.output_delay else ""
+        return f"{self.trajectory}/{self.disturbance}/{plant}{delay}"
 
 
 @dataclass(frozen=True)
@@ -429,7 +432,7 @@ class TuneProblem:
     names: tuple[str, ...] = ()  # the trajectories' names (override tables are keyed by name)
     reference: str = "model"  # what the controller is given: "model" or "firmware" (module doc)
     controller_refs: tuple = ()  # "firmware": one (samples, 9) array per trajectory
-    output_delay: float = 0.0  # board-like actuation (tune_eval.prepare): delay in periods
+    output_delays: tuple[float, ...] = (0.0,)  # board-like actuation (tune_eval.prepare)
     pwm: bool = False  # and 8-bit PWM of the supply
 
     def controller_reference(self, trajectory: str) -> np.ndarray | None:
@@ -478,7 +481,7 @@ class TuneProblem:
             "scenarios": [{"label": s.label, "duration_s": s.duration_s,
                            "robot": dataclasses.asdict(s.robot)} for s in self.scenarios],
             "weights": dataclasses.asdict(self.weights), "margin": self.margin,
-            "reference": self.reference, "output_delay": self.output_delay, "pwm": self.pwm,
+            "reference": self.reference, "output_delays": list(self.output_delays), "pwm": self.pwm,
             "controller_refs_sha256": [hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
                                        for a in self.controller_refs],
         }
@@ -495,7 +498,8 @@ class TuneProblem:
                 f"{self.spec.controller.rate_hz:g} Hz, given the "
                 + ("reference the firmware core computes" if self.reference == "firmware"
                    else "float32 of the exact reference")
-                + (f"; outputs act {self.output_delay:g} period(s) late" if self.output_delay else "")
+                + (f"; outputs act {'/'.join(f'{d:g}' for d in self.output_delays)} period(s) late"
+                   if any(self.output_delays) else "")
                 + ("; 8-bit PWM of the supply" if self.pwm else ""))
 
     def feasibility_text(self) -> str:
@@ -510,8 +514,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   disturbances: Sequence[str] = ("spec",), monte_carlo: int = 0,
                   mc_spread: float = 0.1, mc_seed: int = 1, duration_s: float | None = None,
                   plant_rate_hz: float | None = None, backend: str = "numba",
-                  digits: int = 6, reference: str = "model", output_delay: float = 0.0,
-                  pwm: bool = False) -> TuneProblem:
+                  digits: int = 6, reference: str = "model",
+                  output_delay: float | Sequence[float] = 0.0, pwm: bool = False) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
     ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
@@ -524,8 +528,9 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     ``"firmware"`` gives it the reference the generated firmware core computes itself (float32,
     from its tick count), recorded once from the core's host build (needs a C++ compiler, see
     :func:`firmware_references`), so candidates see the float32 reference noise the board sees.
-    ``output_delay`` (periods) and ``pwm``: board-like actuation, see
-    :func:`arssmc.tune_eval.prepare` (numba backend only).
+    ``output_delay`` (periods; several values: each is a scenario, for gains that stand an
+    uncertain latency) and ``pwm``: board-like actuation, see :func:`arssmc.tune_eval.prepare`
+    (numba backend only).
     """
     from .trajectory import load_trajectory
 
@@ -573,16 +578,19 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
             v = float(getattr(g0, f)[j])
             lo, hi = bounds.get(f"{f}.{a}", bounds.get(f, (None, None)))
             if lo is None:
-                lo, hi = (v / DEFAULT_SPAN, v * DEFAULT_SPAN) if v > 0 else FALLBACK_BOUNDS
+                lo, hi = ((float(f"{v / DEFAULT_SPAN:.{digits}g}"), float(f"{v * DEFAULT_SPAN:.{digits}g}"))
+                          if v > 0 else FALLBACK_BOUNDS)
             pairs.append((f, j))
             params.append(Param(f"{f}.{a}", float(lo), float(hi), log=f not in linear, digits=digits))
     robots = [spec.robot]
     if monte_carlo < 0:
         raise TuneError("--monte-carlo", f"expected a count >= 0, got {monte_carlo}")
-    if not (math.isfinite(output_delay) and 0.0 <= output_delay <= 10.0):
-        raise TuneError("--output-delay", f"expected 0 .. 10 periods, got {output_delay:g}")
-    if (output_delay or pwm) and backend != "numba":
-        raise TuneError("--output-delay" if output_delay else "--pwm",
+    delays = tuple(dict.fromkeys(float(d) for d in (
+        output_delay if isinstance(output_delay, (list, tuple)) else (output_delay,))))
+    if not delays or not all(math.isfinite(d) and 0.0 <= d <= 10.0 for d in delays):
+        raise TuneError("--output-delay", f"expected delays of 0 .. 10 periods, got {output_delay!r}")
+    if (any(delays) or pwm) and backend != "numba":
+        raise TuneError("--output-delay" if any(delays) else "--pwm",
                         "board-like actuation needs the numba backend")
     if monte_carlo and backend != "numba":
         raise TuneError("--monte-carlo", "Monte-Carlo plants need the numba backend (the reference "
@@ -608,7 +616,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                     else (spec.experiment.duration_s or trajectories_obj[t].duration_s))
         for d in dict.fromkeys(disturbances):
             for i, rb in enumerate(robots):
-                scen.append(Scenario(t, d, i, rb, dur))
+                for dl in delays:
+                    scen.append(Scenario(t, d, i, rb, dur, dl))
     if reference not in ("model", "firmware"):
         raise TuneError("--reference", f"expected model or firmware, got {reference!r}")
     refs: tuple = ()
@@ -624,7 +633,7 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           mc_seed=int(mc_seed) if monte_carlo else 0,
                           names=tuple(trajectories_obj[t].name for t in trajs),
                           reference=reference, controller_refs=refs,
-                          output_delay=float(output_delay), pwm=bool(pwm))
+                          output_delays=delays, pwm=bool(pwm))
     # the disturbance windows must exist for every trajectory (SpecError before any process)
     from .scenario import Disturbances
 
@@ -648,14 +657,14 @@ class Objective:
             from . import tune_eval
 
             self._te = tune_eval
-            base: dict[tuple[str, str], Any] = {}
+            base: dict[tuple[str, str, float], Any] = {}
             for i, s in enumerate(problem.scenarios):
-                key = (s.trajectory, s.disturbance)
+                key = (s.trajectory, s.disturbance, s.output_delay)
                 if key not in base:
                     base[key] = tune_eval.prepare(
                         problem.spec, self._traj[s.trajectory], s.duration_s, None,
                         "none" if s.disturbance == "none" else None,
-                        problem.controller_reference(s.trajectory), problem.output_delay,
+                        problem.controller_reference(s.trajectory), s.output_delay,
                         problem.pwm)
                 prep = base[key]
                 if s.plant != 0:
@@ -1080,6 +1089,16 @@ def parse_bounds(text: str | None) -> dict[str, tuple[float, float]]:
     return out
 
 
+def _delays(text: str | None) -> tuple[float, ...]:
+    """``"1.5"`` or ``"1.25,1.5,2"`` (periods) -> floats; None -> (0,)."""
+    if not text:
+        return (0.0,)
+    try:
+        return tuple(float(v) for v in _split(text))
+    except ValueError:
+        raise TuneError("--output-delay", f"expected PERIODS[,PERIODS...], got {text!r}") from None
+
+
 def _split(text: str | None) -> tuple[str, ...]:
     return tuple(t.strip() for t in text.split(",") if t.strip()) if text else ()
 
@@ -1096,7 +1115,7 @@ def command_text(args) -> str:
             ("--mc-spread", args.mc_spread if args.monte_carlo else None),
             ("--seed", args.seed if args.monte_carlo else None), ("--duration", args.duration),
             ("--step", args.step), ("--min-step", args.min_step), ("--backend", args.backend),
-            ("--reference", args.reference), ("--output-delay", args.output_delay or None),
+            ("--reference", args.reference), ("--output-delay", args.output_delay),
             ("--pwm", "" if args.pwm else None),
             ("--out", args.out)]
     for flag, v in opts:
@@ -1126,10 +1145,10 @@ def run_cli(args) -> int:
         weights=parse_weights(args.weights), margin=args.margin, disturbances=dist,
         monte_carlo=args.monte_carlo, mc_spread=args.mc_spread, mc_seed=args.seed,
         duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend,
-        reference=args.reference, output_delay=args.output_delay, pwm=args.pwm)
+        reference=args.reference, output_delay=_delays(args.output_delay), pwm=args.pwm)
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
-    jobs = args.jobs or min(2, os.cpu_count() or 1)
+    jobs = args.jobs or min(3, os.cpu_count() or 1)  # as the other commands (--jobs help)
     print(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
           f"{problem.spec.controller.rate_hz:g} Hz (plant {problem.spec.controller.plant_rate_hz:g} Hz), "
           f"{len(problem.scenarios)} scenario(s), {jobs} process(es), backend {problem.backend}",
@@ -1188,6 +1207,9 @@ def run_cli(args) -> int:
             vals = [res.x[k] for k, (ff, _) in enumerate(problem.fields) if ff == f]
             print(f"  {f:<6} = {_fmt_value(vals)}")
     print(f"wrote {out}")
+    if not res.outcome.feasible:
+        print("warning: no feasible gains were found (see the final cost); more iterations, a "
+              "larger --step or other --bounds may help", file=sys.stderr)
     if args.confirm != "none":
         confirm(out, problem, args.confirm, final_d)
     return 0
@@ -1232,8 +1254,12 @@ def confirm(path: str | Path, problem: TuneProblem, how: str = "model",
     print(f"confirmed on the {label}, {spec.controller.rate_hz:g} Hz, the spec's disturbance:")
     mine = {d["label"]: d for d in (tuned or [])}
     for r in rows:
-        d = mine.get(f"{r['trajectory']}/spec/nominal")
-        tun = f"  (tuner: {d['iae_x']:.4g}, {d['iae_y']:.4g}, {d['iae_phi']:.4g})" if d else ""
+        d = next((v for k, v in mine.items() if k.startswith(f"{r['trajectory']}/spec/nominal")), None)
+        tun = ""
+        if d and d["status_name"] != "ok":
+            tun = f"  (tuner: {d['status_name']} at t = {d['t_bad']:.4g} s)"
+        elif d:
+            tun = f"  (tuner: {d['iae_x']:.4g}, {d['iae_y']:.4g}, {d['iae_phi']:.4g})"
         print(f"  {r['trajectory']}: {r['status']}, IAE (x, y, phi) = ({r['iae'][0]:.4g}, "
               f"{r['iae'][1]:.4g}, {r['iae'][2]:.4g}){tun}, max |u| {r['max_abs_u_v']:.4g} V, "
               f"energy {r['energy_v2s']:.4g} V^2 s")

@@ -4,7 +4,7 @@
 float32 (sensor -> estimator -> controller -> clip -> plant, the same order, the same
 divergence rules), without any per-step Python: the plant step is the RK4 kernel of
 :mod:`arssmc.plant` (``plant._rk4_advance``, plain ``math`` code) compiled here by
-``numba.njit``, the controller is the arithmetic of :class:`arssmc.controllers.Arssmc`
+``numba.njit``, the controller is the float32 path of :class:`arssmc.controllers.Arssmc`
 written out in numba float32 (every constant folded in float64 and rounded once, the same
 evaluation order, no fast-math so no re-association and no FMA contraction), the estimator
 that of :class:`arssmc.estimator.VelocityEstimator`. The run is measured on the fly as
@@ -27,12 +27,12 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 - pruning: the run stops as soon as its weighted partial cost (which only grows) reaches
   ``bound`` -- its final cost could not be below it.
 
-Agreement with the Python reference is to float32 rounding of ``sin``/``cos`` only (numba
-calls the C library's ``sinf``/``cosf``; numpy's float32 ``sin`` is its own SIMD code and
-differs in the last bit for about one argument in ten); ``tests/test_tune.py`` compares the
-two over whole runs. Given the firmware core's own reference, a run equals the SIL run of
-the generated core (:mod:`arssmc.sil`, which calls the same glibc ``sinf``/``cosf``) to the
-last bit (tested in the SIL tier).
+The law is the float32 path of :class:`arssmc.controllers.Arssmc` operation for operation
+(its states sigma/h, lambda h, mu/delta and the predictor's combinations A, B; its polynomial
+``sincos32``; its allocation), which is the arithmetic of the generated firmware core: a run
+is the reference model's float32 run to the last bit, and, given the core's own reference,
+the SIL run of the core (``tests/test_tune.py``). When that float32 path changes, this law
+must follow it (the tests say so).
 
 Result vector (:data:`RESULT_FIELDS`): ``status`` (:data:`OK`, :data:`DIVERGED`,
 :data:`CONDITION`, :data:`PRUNED`), ``t_bad`` (time of divergence / of the violation / of
@@ -62,26 +62,42 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (14, 3)), as controllers.Arssmc._setup
-GAIN_ROWS = ("kp", "ki", "kd", "kappa", "kp_over_kd", "ki_over_kd", "kappa_over_kd", "h2_rho",
-             "h2_gamma", "inv_delta", "lambda0", "mu0", "lambda_max", "mu_max")
+# rows of the folded ARSSMC gain table (float32, shape (13, 3)): the constants of the float32
+# path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
+GAIN_ROWS = ("kp", "kd", "kih2", "kaph2", "kp_over_kd", "kwd", "h2_rho_h2", "h2_gamma_over_delta",
+             "delta", "lambda_max_h", "mu_max_over_delta", "lambda0_h", "mu0_over_delta")
 # entries of the float32 constant vector
 CONST_NAMES = ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr", "h", "h2", "vmax",
                "est_a", "est_b")
 
 
 def fold_gains(g: ArssmcGains, period_s: float) -> np.ndarray:
-    """The (14, 3) float32 table of :data:`GAIN_ROWS`: each entry computed in float64, rounded once."""
-    h2 = 0.5 * period_s
-    rows = [g.kp, g.ki, g.kd, g.kappa,
+    """The (13, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``)."""
+    h = period_s
+    h2 = 0.5 * h
+    rows = [g.kp, g.kd,
+            [h2 * i for i in g.ki],
+            [h2 * k for k in g.kappa],
             [p / d for p, d in zip(g.kp, g.kd)],
-            [i / d for i, d in zip(g.ki, g.kd)],
-            [k / d for k, d in zip(g.kappa, g.kd)],
-            [h2 * r for r in g.rho],
-            [h2 * y for y in g.gamma],
-            [1.0 / d for d in g.delta],
-            g.lambda0, g.mu0, g.lambda_max, g.mu_max]
+            [1.0 / (h2 * d) for d in g.kd],
+            [h2 * r * h * h for r in g.rho],
+            [h2 * y / d for y, d in zip(g.gamma, g.delta)],
+            g.delta,
+            [v * h for v in g.lambda_max],
+            [m / d for m, d in zip(g.mu_max, g.delta)],
+            [v * h for v in g.lambda0],
+            [m / d for m, d in zip(g.mu0, g.delta)]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
+
+
+def sincos_tables() -> np.ndarray:
+    """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
+    the SINCOS_N_TABLE limits, n P1 and n P2 (each computed in float64, rounded once)."""
+    from . import controllers as c
+
+    vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
+            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2]
+    return np.array(vals, dtype=np.float64).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -195,14 +211,15 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
     """
     out = np.empty(N_RESULT)
-    closed_loop(fold_gains(gains, prep.period_s), prep.consts, prep.iflags, prep.scal, prep.quant,
+    closed_loop(fold_gains(gains, prep.period_s), _SINCOS, prep.consts, prep.iflags, prep.scal,
+                prep.quant,
                 prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
                 np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
                 float(bound), out)
     return out
 
 
-def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
+def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
                  bound, out):
     """The compiled loop (see the module docstring); writes the result vector into ``out``."""
     kernel = _KERNEL
@@ -237,16 +254,21 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p,
     pwm_scale = f32(255.0 / vsup)
     half32 = f32(0.5)
     # controller states (float32)
-    z = np.zeros(3, dtype=np.float32)
-    sig = np.zeros(3, dtype=np.float32)
-    lam = np.empty(3, dtype=np.float32)
-    mu = np.empty(3, dtype=np.float32)
-    e1 = np.zeros(3, dtype=np.float32)
+    sig = np.zeros(3, dtype=np.float32)  # sigma / h
+    lam = np.empty(3, dtype=np.float32)  # lambda h
+    mus = np.empty(3, dtype=np.float32)  # mu / delta
+    sig_o = np.zeros(3, dtype=np.float32)  # outputs sigma, lambda
+    lam_o = np.zeros(3, dtype=np.float32)
+    sA = np.zeros(3, dtype=np.float32)  # the predictor's combinations A, B (controllers.Arssmc)
+    sB = np.zeros(3, dtype=np.float32)
     sd1 = np.zeros(3, dtype=np.float32)
+    mu = np.zeros(3, dtype=np.float32)  # output mu = mus delta
     w = np.zeros(3, dtype=np.float32)
     for j in range(3):
-        lam[j] = cg[10, j]
-        mu[j] = cg[11, j]
+        lam[j] = cg[11, j]
+        mus[j] = cg[12, j]
+    iso = kfx == kfy  # isotropic drag: the allocation's shorter form
+    inv_h32 = f32(1.0 / (1.0 / scal[0]))  # 1/h of the period (rounded once)
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
     hist = np.empty((lat + 1, 6))  # latency ring: measured pose, true velocity
@@ -311,7 +333,7 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p,
             v1 = f32(hist[src, 4])
             v2 = f32(hist[src, 5])
         fex = f32(fexs[k])
-        # --- ARSSMC in float32 (controllers.Arssmc.step)
+        # --- ARSSMC, the float32 path of controllers.Arssmc (the firmware's operations)
         adapt = not (freeze and sat_prev)
         for j in range(3):
             if j == 0:
@@ -322,42 +344,69 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p,
                 pj, vj = p2, v2
             e = f32(cref[k, j]) - pj
             ed = f32(cref[k, 3 + j]) - vj
-            kp = cg[0, j]
-            ki = cg[1, j]
-            kd = cg[2, j]
-            kap = cg[3, j]
-            if not first:
-                a1 = e1[j]
+            kaph2 = cg[3, j]
+            P = cg[0, j] * e + cg[1, j] * ed
+            ke = cg[2, j] * e
+            sg = sig[j]
+            lm = lam[j]
+            ms = mus[j]
+            if first:
+                yv = zero
+            else:
                 s1 = sd1[j]
-                zj = z[j]
-                sj = sig[j]
-                z_p = zj + h32 * a1
-                sig_p = sj + h32 * s1
-                sd2 = kp * e + ki * z_p + kd * ed - kap * sig_p
-                z[j] = zj + h2 * (a1 + e)
+                sd2 = P + sA[j]
+                T = s1 + sd2
+                yv = (sB[j] + ke) - kaph2 * sd2
                 if adapt:
-                    lj = lam[j] + cg[7, j] * (sj * s1 + sig_p * sd2)
-                    mj = mu[j] + cg[8, j] * (abs(s1) + abs(sd2))
-                    lam[j] = lj if lj < cg[12, j] else cg[12, j]
-                    mu[j] = mj if mj < cg[13, j] else cg[13, j]
-                sig[j] = sj + h2 * (s1 + sd2)
-            sd = kp * e + ki * z[j] + kd * ed - kap * sig[j]
-            r = sd * cg[9, j]
-            sat = -one if r < -one else (one if r > one else r)
-            w[j] = (cg[4, j] * ed + cg[5, j] * e + f32(cref[k, 6 + j]) - cg[6, j] * sd
-                    + lam[j] * sig[j] + mu[j] * sat)
-            e1[j] = e
+                    lm = lm + cg[6, j] * (sg * T + s1 * sd2)
+                    ms = ms + cg[7, j] * (abs(s1) + abs(sd2))
+                    if lm > cg[9, j]:
+                        lm = cg[9, j]
+                    if ms > cg[10, j]:
+                        ms = cg[10, j]
+                sg = sg + T * half32
+            sd = P + yv
+            dn = ke - kaph2 * sd
+            bb = yv + dn
+            sB[j] = bb
+            sA[j] = bb + dn
+            dl = cg[8, j]
+            if abs(sd) <= dl:
+                mt = ms * sd
+            else:
+                mt = ms * dl
+                if sd < zero:
+                    mt = -mt
+            w[j] = (((cg[4, j] * ed + cg[5, j] * dn) + f32(cref[k, 6 + j])) + lm * sg) + mt
+            sig[j] = sg
+            lam[j] = lm
+            mus[j] = ms
+            sig_o[j] = sg * h32
+            lam_o[j] = lm * inv_h32
+            mu[j] = ms * dl
             sd1[j] = sd
-        c = np.cos(p2)
-        sn = np.sin(p2)
-        arx = c * w[0] + sn * w[1]
-        ary = c * w[1] - sn * w[0]
-        aph = w[2]
-        vxr = c * v0 + sn * v1
-        vyr = c * v1 - sn * v0
-        arx = arx + (kfx * vxr + fex * kcx)
-        ary = ary + (kfy * vyr - fex * ksy)
-        aph = aph + (kfz * v2 - fex * kpsi)
+        sn, c = _sincos32(p2, sc)
+        if iso:
+            wx = w[0] + kfx * v0
+            wy = w[1] + kfx * v1
+            arx = c * wx + sn * wy
+            ary = c * wy - sn * wx
+            if kcx != zero:
+                arx = arx + fex * kcx
+            if ksy != zero:
+                ary = ary - fex * ksy
+            aph = w[2] + kfz * v2
+            if kpsi != zero:
+                aph = aph - fex * kpsi
+        else:
+            arx = c * w[0] + sn * w[1]
+            ary = c * w[1] - sn * w[0]
+            aph = w[2]
+            vxr = c * v0 + sn * v1
+            vyr = c * v1 - sn * v0
+            arx = arx + (kfx * vxr + fex * kcx)
+            ary = ary + (kfy * vyr - fex * ksy)
+            aph = aph + (kfz * v2 - fex * kpsi)
         pp = ku * (arx + ary)
         mm = ku * (ary - arx)
         rr = kr * aph
@@ -372,8 +421,8 @@ def _closed_loop(cg, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p,
         u3 = np.float64(uc2)
         u4 = np.float64(uc3)
         su = u1 + u2 + u3 + u4
-        sq = np.float64(sig[0] + sig[1] + sig[2] + lam[0] + lam[1] + lam[2] + mu[0] + mu[1] + mu[2]
-                        + sd1[0] + sd1[1] + sd1[2])
+        sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
+                        + mu[1] + mu[2] + sd1[0] + sd1[1] + sd1[2])
         if su - su != 0.0 or sq - sq != 0.0:  # non-finite controller output: not recorded
             status = 1
             t_bad = t
@@ -496,5 +545,39 @@ def _pwm_volts(u, vsup, scale32, half32):
     return -v if u < 0.0 else v
 
 
+@numba.njit(cache=True)
+def _sincos32(x, sc):
+    """``controllers.sincos32`` (the firmware's float32 sin/cos), ``sc`` = :func:`sincos_tables`."""
+    n_table = (len(sc) - 10) // 3
+    ax = abs(x)
+    n = 0
+    while n < n_table and not ax <= sc[10 + n]:  # NaN runs off the table
+        n += 1
+    if n == 0:
+        y = ax
+        q = 0
+    elif n < n_table:
+        y = (ax - sc[10 + n_table + n]) - sc[10 + 2 * n_table + n]
+        q = n & 3
+    else:
+        m = ax * sc[8] + sc[9]
+        fn = m - sc[9]
+        q = int(fn) & 3 if fn == fn else 0  # the low bits of m: fn is a whole number >= 0
+        y = (ax - fn * sc[6]) - fn * sc[7]
+    z = y * y
+    s = y + (y * z) * ((sc[2] * z + sc[1]) * z + sc[0])
+    c = np.float32(1.0) + z * (((sc[5] * z + sc[4]) * z + sc[3]) * z - np.float32(0.5))
+    if q == 1:
+        s, c = c, -s
+    elif q == 2:
+        s, c = -s, -c
+    elif q == 3:
+        s, c = -c, s
+    if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+        s = -s
+    return s, c
+
+
+_SINCOS = sincos_tables()
 _KERNEL = numba.njit(cache=True)(_rk4_advance)  # the plant's own RK4 source, compiled
 closed_loop = numba.njit(cache=True)(_closed_loop)

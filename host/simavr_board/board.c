@@ -81,7 +81,7 @@
  *                 <s1>:<c2>:<s2> ...]  per interrupt vector taken since
  *                 start: count, total and longest duration in cycles, from
  *                 the vector entry to the start of its RETI (simavr charges
- *                 no cycles for the interrupt response and 4 for RETI; the
+ *                 5 cycles for interrupt response and RETI together; the
  *                 ATmega2560 takes 5 + 5). c0/s0: entries while a GPIOR0
  *                 region was open, c1/s1: outside regions during a profiled
  *                 call, c2/s2: neither (count and cycles)

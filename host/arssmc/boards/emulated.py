@@ -272,14 +272,14 @@ class Snapshot:
 
 
 ISR_HW_OVERHEAD_CYCLES = 10
-"""Cycles to add to a measured ISR duration for the ATmega2560's real cost: 5 of interrupt
-response (3-byte PC push and jump; simavr charges none) and 5 of RETI (excluded from the
-measured duration)."""
+"""Cycles to add to a measured ISR duration (vector entry to the start of RETI) for the
+ATmega2560's real cost: 5 of interrupt response (3-byte PC push and jump) and 5 of RETI."""
 
-SIMAVR_ISR_SHORTFALL_CYCLES = 6
-"""Cycles per interrupt by which simavr's timeline is shorter than the ATmega2560's (it charges
-0 for the response instead of 5, and 4 for RETI instead of 5): a marked region that an ISR ran
-in is this much longer on the real MCU per ISR."""
+SIMAVR_ISR_SHORTFALL_CYCLES = 5
+"""Cycles per interrupt by which simavr's timeline is shorter than the ATmega2560's: simavr
+charges 5 for response + RETI together (a ``sei; nop; nop; cli`` region with one empty ISR
+takes 12 cycles in simavr, 17 on the MCU; hil_tests/test_timing_emulated.py), the MCU 10. A
+marked region that an ISR ran in is this much longer on the real MCU per ISR."""
 
 VECTOR_NAMES = {23: "TIMER0_OVF", 25: "USART0_RX", 26: "USART0_UDRE", 27: "USART0_TX"}
 """ATmega2560 vector numbers of the interrupts an Arduino firmware normally runs."""

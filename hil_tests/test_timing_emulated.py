@@ -1,0 +1,245 @@
+"""arssmc timing on the emulated ATmega2560: the harness's measuring aids, then the default profile.
+
+The first tests drive the harness's stack painting, interrupt accounting, call profiling and
+region snapshots with the fixture firmware (``fixtures/board_fixture.c``, whose cycle counts
+are known exactly). The rest run ``timing_report`` on the default profile for a few seconds of
+each trajectory and check its figures against the firmware's own telemetry and the ELF.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arssmc.boards.emulated import (EmulatedBoard, EmulatorError, elf_symbols, harness_path,
+                                    stack_paint_address)
+
+pytestmark = pytest.mark.emulator
+
+FIXTURE_SRC = Path(__file__).parent / "fixtures" / "board_fixture.c"
+TIMER0_ISR_CYCLES = 36  # fixture's TIMER0_OVF: vector jmp 3 + 5 push 10 + in/eor 2 + 2 lds 4 + adiw 2 + 2 sts 4 + 5 pop 10 + out 1
+RET_CYCLES = 5  # RET with a 3-byte PC
+TIMER0_PERIOD = 16384  # fixture: timer 0 /64, 8-bit
+DURATION_S = 4.0  # of each trajectory in the report tests
+OFFSET_RANGE = (64, 160)  # cycles: code between the step/telemetry markers and the micros() samples
+
+
+@pytest.fixture(scope="module")
+def fixture_elf(tmp_path_factory) -> Path:
+    avr_gcc = shutil.which("avr-gcc")
+    if avr_gcc is None:
+        pytest.skip("avr-gcc is not installed (apt-get install gcc-avr avr-libc)")
+    try:
+        harness_path()
+    except EmulatorError as e:
+        pytest.skip(f"simavr harness unavailable: {e}")
+    out = tmp_path_factory.mktemp("timing-fixture") / "board_fixture.elf"
+    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=gnu11", "-Wall",
+                    "-Wextra", "-Werror", "-o", str(out), str(FIXTURE_SRC)], check=True, capture_output=True)
+    return out
+
+
+def test_stack_painting_gives_the_high_water_mark_and_repaints_at_reset(fixture_elf):
+    paint = stack_paint_address(fixture_elf)
+    syms = elf_symbols(fixture_elf)
+    assert paint == max(syms["_end"], syms["__bss_end"]) & 0xFFFF
+    with EmulatedBoard(fixture_elf, stack_paint_from=paint) as board:
+        board.open_serial()
+        board.run_cycles(20 * 16000)
+        mark = board.stack()
+        assert mark.from_addr == paint and mark.ramend == 0x21FF
+        assert 3 <= mark.used_bytes < 64  # main's return address, tx/ISR frames
+        assert mark.lowest_addr + mark.used_bytes == 0x2200
+        assert mark.free_bytes == mark.lowest_addr - paint
+        board.reset()
+        assert board.stack().used_bytes == 0  # repainted by the reset
+        board.run_cycles(20 * 16000)
+        assert board.stack().used_bytes == mark.used_bytes  # the same program, the same depth
+        assert board.stack(0x2000).from_addr == 0x2000
+    with EmulatedBoard(fixture_elf) as board:
+        board.run_cycles(1000)
+        with pytest.raises(EmulatorError, match="--paint"):
+            board.stack()
+
+
+def test_interrupt_accounting_is_cycle_exact(fixture_elf):
+    with EmulatedBoard(fixture_elf) as board:
+        port = board.open_serial()
+        res = board.run_cycles(40 * TIMER0_PERIOD)
+        isr = board.interrupts()
+        t0 = isr[23]  # TIMER0_OVF
+        assert t0.count in (res.cycle // TIMER0_PERIOD - 1, res.cycle // TIMER0_PERIOD)  # the last may be due
+        assert t0.max_cycles == TIMER0_ISR_CYCLES and t0.sum_cycles == TIMER0_ISR_CYCLES * t0.count
+        assert t0.in_region_count + t0.in_call_count + t0.idle_count == t0.count
+        assert 25 not in isr  # nothing received yet
+        port.write(b"0123456789")
+        for _ in range(100):  # the fixture stalls reception 20 ms in every 50
+            board.run_cycles(16000)
+        rx = board.interrupts()[25]  # USART0_RX, one per byte
+        assert rx.count == 10 and rx.sum_cycles == rx.max_cycles * 10  # one straight code path
+
+
+RETI_FIXTURE = r"""
+#include <avr/io.h>
+#include <avr/interrupt.h>
+ISR(TIMER0_OVF_vect, ISR_NAKED) { __asm__ __volatile__("reti"); }
+int main(void)
+{
+    TCCR0B = _BV(CS00);
+    TIMSK0 = _BV(TOIE0);
+    for (;;) {
+        while (!(TIFR0 & _BV(TOV0)))
+            ;
+        /* begin; sei; nop (runs before the pending ISR); ISR = jmp + reti; nop; cli; end */
+        __asm__ __volatile__("ldi r24, 1\n\tldi r25, 0x81\n\tout %[g], r24\n\tsei\n\tnop\n\tnop\n\t"
+                             "cli\n\tout %[g], r25\n\t" :: [g] "I"(_SFR_IO_ADDR(GPIOR0)) : "r24", "r25");
+    }
+}
+"""
+
+
+def test_simavr_charges_5_cycles_of_interrupt_response_and_reti(tmp_path):
+    from arssmc.boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
+
+    avr_gcc = shutil.which("avr-gcc")
+    if avr_gcc is None:
+        pytest.skip("avr-gcc is not installed")
+    src = tmp_path / "reti.c"
+    src.write_text(RETI_FIXTURE)
+    elf = tmp_path / "reti.elf"
+    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-Os", "-o", str(elf), str(src)], check=True)
+    with EmulatedBoard(elf) as board:
+        board.run_cycles(20000)
+        region = board.regions()[1]
+        isr = board.interrupts()[23]
+    assert region.min_cycles == region.max_cycles and abs(region.count - isr.count) <= 1 and isr.count > 10
+    assert isr.max_cycles == 3  # the vector's JMP: entry to the start of RETI
+    # sei 1 + nop 1 + (the vector's jmp 3) + nop 1 + cli 1 = 7, plus simavr's response + RETI;
+    # the ATmega2560 spends 5 + 5 on those
+    assert region.max_cycles - 7 == ISR_HW_OVERHEAD_CYCLES - SIMAVR_ISR_SHORTFALL_CYCLES == 5
+
+
+def test_call_profiling_times_every_call(fixture_elf):
+    pc = elf_symbols(fixture_elf)["fixture_just_return"]
+    with pytest.raises(ValueError, match="batch"):
+        EmulatedBoard(fixture_elf, profile_pcs=[pc], batch_cycles=1000)
+    with EmulatedBoard(fixture_elf, profile_pcs=[pc]) as board:
+        board.open_serial()
+        board.run_cycles(5 * 16000)
+        c = board.calls()[pc]
+        assert (c.count, c.min_cycles, c.max_cycles, c.sum_cycles) == (1, RET_CYCLES, RET_CYCLES, RET_CYCLES)
+        assert c.outside_count == 0  # called inside region 2
+
+
+def test_snapshots_at_each_region_begin(fixture_elf):
+    with EmulatedBoard(fixture_elf, snap_region=3, record_pairs=1000) as board:
+        board.open_serial()
+        board.run_cycles(30 * TIMER0_PERIOD)
+        snaps = board.snapshots()
+        begins = [b for rid, b, _ in board.region_pairs() if rid == 3]
+        assert [s.cycle for s in snaps] == begins and len(snaps) >= 25
+        counts = [s.isr_in_region_count + s.isr_idle_count + s.isr_in_call_count for s in snaps]
+        assert all(b - a == 1 for a, b in zip(counts, counts[1:]))  # one timer-0 ISR per tick
+        assert board.snapshots() == []  # emptied
+        assert board.snaps_dropped == 0
+
+
+# ---------------------------------------------------------------------------- the default profile
+@pytest.fixture(scope="module")
+def report(tmp_path_factory, mega_spec):
+    from arssmc.timing import timing_report
+
+    return timing_report(mega_spec, duration_s=DURATION_S, jobs=2,
+                         work_dir=tmp_path_factory.mktemp("timing"), log=lambda msg: None)
+
+
+@pytest.fixture(scope="module")
+def emulator_run(tmp_path_factory, mega_spec):
+    from arssmc.timing import measure_emulated
+
+    return measure_emulated(mega_spec, "arssmc", "I", DURATION_S, tmp_path_factory.mktemp("timing-run"))
+
+
+def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report):
+    from arssmc.timing import MICROS_RESOLUTION_CYCLES as RES
+
+    r = emulator_run
+    n = r.fw_step_cycles.size
+    assert abs(n - r.step_cycles.size) <= 1 and n >= DURATION_S * 200
+    assert np.all(r.fw_step_cycles % RES == 0)  # micros() x 16
+    d = r.fw_step_cycles - r.emu_fw_interval[:n]
+    offset = -np.median(d[d >= np.median(d) - RES])  # stated: 64..160 cycles, the code around the samples
+    assert OFFSET_RANGE[0] <= offset <= OFFSET_RANGE[1]
+    resid = d + offset
+    max_isr = report["cpu"]["interrupts"]["max_isr_cycles_hw"]
+    assert np.all(resid < RES + 24)  # the offset is estimated; micros() has a 2-cycle branch
+    assert np.all(resid > -RES - 24 - 2 * max_isr)  # an ISR between a marker and a sample
+    # most steps have no ISR in the ~100 cycles around the two timer samples
+    assert np.mean(np.abs(resid) < RES) >= 0.7
+    for traj, fw in report["firmware"]["trajectories"].items():
+        assert fw["cross_check"]["ok"], (traj, fw["cross_check"])
+        assert OFFSET_RANGE[0] <= fw["cross_check"]["offset_cycles"] <= OFFSET_RANGE[1]
+
+
+def test_steps_phases_and_overruns(emulator_run, report):
+    r = emulator_run
+    phase_sum = sum(r.phases[name] for name in r.phases)
+    assert np.all(r.step_cycles >= phase_sum)
+    assert r.running.sum() >= DURATION_S * 200 - 5
+    assert np.all(r.phases["law"][r.running] > 0) and np.all(r.phases["telemetry"] > 0)
+    # the firmware's interval ends where the telemetry phase begins
+    assert np.all(r.emu_fw_interval <= r.step_cycles - r.phases["telemetry"])
+    for traj, fw in report["firmware"]["trajectories"].items():
+        assert fw["fw_overruns"] == 0 and fw["emulator_schedule"]["overruns"] == 0, traj
+        assert fw["emulator_schedule"]["slips"] == 0
+        assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= 1
+    step = report["cpu"]["step"]
+    assert step["max"] == max(t["max"] for t in step["per_trajectory"].values())
+
+
+def test_interrupt_load_matches_the_traffic(report):
+    v = report["cpu"]["interrupts"]["vectors"]
+    assert v["USART0_RX"]["per_period"] == pytest.approx(39, abs=1)  # one per POSE byte
+    assert v["USART0_UDRE"]["per_period"] == pytest.approx(46, abs=1.5)  # TELEMETRY bytes (first one direct)
+    assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
+    b = report["cpu"]["budget"]
+    assert b["decode_measured"] and 4000 < b["decode_outside_cycles"]["mean"] < 20000
+    assert b["busy_cycles"] > b["worst_step_cycles"]
+
+
+def test_memory_figures_come_from_the_elf_and_the_painted_stack(report, emulator_run):
+    from arssmc_codegen import pio
+
+    mem = report["memory"]
+    flash, ram = pio.elf_memory_usage(emulator_run.build["elf"])
+    assert (emulator_run.build["flash_bytes"], emulator_run.build["ram_bytes"]) == (flash, ram)
+    assert mem["flash_bytes"] >= flash and mem["static_ram_bytes"] >= ram
+    assert 64 <= mem["stack_high_water_bytes"] <= 1024
+    # the static bound covers paths the runs never took (HELLO_REQUEST): never below the mark
+    assert mem["stack_high_water_bytes"] <= mem["stack_static_bound_bytes"] <= 2048
+    assert mem["stack_worst_bytes"] == mem["stack_static_bound_bytes"]
+    assert mem["ram_total_bytes"] == mem["static_ram_bytes"] + mem["stack_worst_bytes"]
+    assert mem["sram_bytes"] == 8192 and mem["ram_free_bytes"] > 4096
+    assert mem["su"]["functions"] > 20 and not mem["su"]["unbounded"]
+
+
+def test_default_profile_is_feasible(report):
+    v = report["verdict"]
+    others = [c for c in v["checks"] if c["name"] != "cpu" and not c["ok"]]
+    assert not others, others  # serial, memory, sampled-data, chatter, counters, runs
+    sd = report["sampled_data"]["trajectories"]
+    assert all(a["ok"] and a["margin"] >= 20 for t in sd.values() for a in t["axes"].values())
+    cpu = next(c for c in v["checks"] if c["name"] == "cpu")
+    if not cpu["ok"]:
+        b = report["cpu"]["budget"]
+        pytest.xfail(f"CPU over budget: worst step {b['worst_step_cycles']:,.0f} cycles, "
+                     f"{100 * b['utilisation']:.1f} % of the period > {100 * b['budget']:.0f} % "
+                     "(the generated ARSSMC step is above the issue-5 target of 16,000 cycles)")
+    assert v["verdict"] == "FEASIBLE"
+    util = report["cpu"]["budget"]["utilisation"]
+    if util > 0.5:  # issue 5's target for the default profile, tracked here
+        pytest.xfail(f"FEASIBLE, but the worst case {100 * util:.1f} % misses issue 5's 50 % at 200 Hz")
