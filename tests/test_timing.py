@@ -71,8 +71,10 @@ def test_valid_rates_are_the_generators():
 # ---------------------------------------------------------------------------- sampled data
 def test_sampled_data_limit_on_known_numbers():
     mega = load_spec(MEGA).controller.gains_for("arssmc", "I")
-    assert timing.sampled_data_limit("arssmc", mega, 0, 0.005) == pytest.approx(100.0)  # 2*0.5/(2*0.005)
-    assert timing.sampled_data_limit("arssmc", mega, 0, 0.002) == pytest.approx(250.0)
+    # axis y of the shipped profile: delta 0.5, kd 2 -> 2*0.5/(2*0.005) = 100 at 200 Hz
+    assert mega.kd[1] == 2.0 and mega.delta[1] == 0.5
+    assert timing.sampled_data_limit("arssmc", mega, 1, 0.005) == pytest.approx(100.0)
+    assert timing.sampled_data_limit("arssmc", mega, 1, 0.002) == pytest.approx(250.0)
     paper = load_spec(PAPER).controller
     g1 = paper.gains_for("arssmc", "I")
     # paper Sect. 7.1, axis y: 2 * 0.1 / (18.6 * 0.005) = 2.15 at 200 Hz, 21.5 at 2 kHz

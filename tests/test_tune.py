@@ -22,7 +22,7 @@ from arssmc.tune import Checkpoint, Outcome, Param, TuneError, pattern_search
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "profiles" / "paper.toml"
-MEGA = ROOT / "profiles" / "mega-adk.toml"
+MEGA = ROOT / "tests" / "data" / "mega-adk-untuned.toml"  # hand-picked gains, a fixed input
 
 
 def batch(f, log=None):
