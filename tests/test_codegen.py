@@ -64,8 +64,8 @@ def _num(text: str):
         return tuple(_num(t) for t in text.strip("{} ").split(","))
     if re.fullmatch(r"\d+u?l?", text):
         return int(text.rstrip("ul"))
-    if re.fullmatch(r"0x[0-9a-f]+u", text):
-        return int(text[2:-1], 16)
+    if re.fullmatch(r"0x[0-9a-f]+ul?", text):
+        return int(text[2:].rstrip("ul"), 16)
     return parse_c_float(text)
 
 
@@ -94,8 +94,8 @@ def test_tick_of_a_corner_follows_the_sim_clock():
 def test_project_layout(paper_files):
     assert sorted(paper_files) == [
         "README.md", "arssmc_project.json", "platformio.ini", "src/config.h",
-        "src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/main.cpp",
-        "src/protocol_messages.h", "src/reference.h"]
+        "src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/ctl_fastfp.S",
+        "src/main.cpp", "src/protocol_messages.h", "src/reference.h"]
 
 
 def test_banner_on_every_generated_file(spec, paper_files):
@@ -160,7 +160,11 @@ def test_main_marks_every_phase(paper_files):
         assert f"rt_hal_mark_end(CTL_PHASE_{name})" in main
     assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
     core = paper_files["src/control_core.cpp"]
-    assert core.count("cosf(") == 1 and core.count("sinf(") == 1  # one pair of phi per step
+    assert core.count("cosf(") + core.count("sinf(") == 0  # its own polynomial, not libm's
+    # one sin/cos pair of phi per step (ctl_law) and one of the reference phase (reference.h)
+    law = core[core.index("void ctl_law("):core.index("void ctl_output(")]
+    assert law.count("ctl_sincos(") == 1
+    assert paper_files["src/reference.h"].count("ctl_sincos(") == 1
 
 
 def test_pwm_mode_and_frequency_explicit(paper_files):
@@ -235,24 +239,45 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
          if not v.startswith('"') and k not in ("CTL_INF",)}
     f32 = lambda x: float(np.float32(x))  # noqa: E731
     ref = _reference_constants(spec, kind, traj)
-    # gains, per axis, exactly the float32 of the reference's float64 constants
-    names = {"kp": "KP", "ki": "KI", "kd": "KD", "kappa": "KAPPA", "kp_over_kd": "KP_OVER_KD",
-             "ki_over_kd": "KI_OVER_KD", "kappa_over_kd": "KAPPA_OVER_KD", "h2_rho": "H2_RHO",
-             "h2_gamma": "H2_GAMMA", "inv_delta": "INV_DELTA", "lambda0": "LAMBDA0", "mu0": "MU0",
-             "lambda_max": "LAMBDA_MAX", "mu_max": "MU_MAX", "lam": "LAM"}
-    seen = 0
+    # gains, per axis, exactly the float32 of the reference's float64 constants (its float32
+    # path, the firmware's arithmetic)
+    names = {
+        "arssmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kaph2": "KAPH2", "kp_over_kd": "KP_OVER_KD",
+                   "kwd": "KWD", "h2_rho_h2": "H2_RHO_H2", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
+                   "delta": "DELTA", "lambda_max_h": "LAMBDA_MAX_H", "mu_max_over_delta": "MU_MAX_OVER_DELTA",
+                   "lambda0_h": "LAMBDA0_H", "mu0_over_delta": "MU0_OVER_DELTA"},
+        "arsmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kp_over_kd": "KP_OVER_KD",
+                  "ki_over_kd": "KI_OVER_KD", "lam": "LAM", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
+                  "delta": "DELTA", "mu_max_over_delta": "MU_MAX_OVER_DELTA", "mu0_over_delta": "MU0_OVER_DELTA"},
+        "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED"},
+    }[kind]
     for rname, cname in names.items():
-        if rname not in ref:
-            assert f"CTL_{cname}_X" not in d, cname
-            continue
         for i, ax in enumerate(AXES):
             assert d[f"CTL_{cname}_{ax}"] == f32(ref[rname][i]), (cname, ax)
-            seen += 1
-    assert seen == 3 * {"arssmc": 14, "arsmc": 10, "pid": 3}[kind]
+    per_axis = {k[:-len("_PHI")] for k in d if k.endswith("_PHI")}  # every per-axis constant
+    assert per_axis == {f"CTL_{c}" for c in names.values()} | ({"CTL_DELTA_BITS"} if kind != "pid" else set())
+    if kind != "pid":
+        for i, ax in enumerate(AXES):
+            bits = int(np.array(np.float32(ref["delta"][i])).view(np.uint32))
+            assert d[f"CTL_DELTA_BITS_{ax}"] == bits
     for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"):
         assert d[f"CTL_{rname.upper()}"] == f32(ref[rname]), rname
+    assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx"]) == f32(ref["kfy"]))
+    assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy"]) != 0)
+    assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi"]) != 0)
+    # the firmware's sin/cos: coefficients and reduction tables from arssmc.controllers
+    from arssmc import controllers as C
+    assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
+    assert [d[f"CTL_SC_C{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_C]
+    assert d["CTL_SC_N_TABLE"] == C.SINCOS_N_TABLE
+    assert d["CTL_SC_LIMIT_BITS"] == tuple(int(np.array(np.float32(v)).view(np.uint32)) for v in C.SINCOS_LIMITS)
+    assert d["CTL_SC_NP1"] == tuple(f32(v) for v in C.SINCOS_NP1)
+    assert d["CTL_SC_NP2"] == tuple(f32(v) for v in C.SINCOS_NP2)
+    assert all(f32(v) == v for v in C.SINCOS_NP1)  # n P1 exact
     assert d["CTL_H"] == f32(ref["h"]) and d["CTL_H2"] == f32(ref["h2"])
-    assert d["CTL_VMAX"] == f32(ref["vmax"]) and d["CTL_NEG_VMAX"] == -f32(ref["vmax"])
+    assert d["CTL_VMAX"] == f32(ref["vmax"])
+    assert d["CTL_VMAX_BITS"] == int(np.array(np.float32(ref["vmax"])).view(np.uint32))
+    assert d["CTL_INV_H"] == f32(1.0 / ref["h"]) and d["CTL_PWM_ROUND"] == 2.0 ** 23
     est = VelocityEstimator(spec.controller.estimator_cutoff_hz, spec.controller.period_s)
     assert d["CTL_EST_A"] == f32(est.constants["a"]) and d["CTL_EST_B"] == f32(est.constants["b"])
     # loop, link, supply
@@ -291,7 +316,7 @@ def test_manifest_lists_constants(spec, paper_files):
     fw = doc["firmware"]
     assert fw["controller"] == "arssmc" and fw["rate_hz"] == 2000 and fw["spec"]["sha256"] == spec.sha256
     assert fw["constants"]["CTL_KP_X"] == float(np.float32(121.4))
-    assert fw["constants"]["CTL_MU_MAX_X"] == "inf"
+    assert fw["constants"]["CTL_MU_MAX_OVER_DELTA_X"] == "inf"
     assert fw["phase_ids"]["step"] == 1 and fw["phase_ids"]["telemetry"] == 8
     assert "do not edit" in doc["_generated"]
 
@@ -507,11 +532,11 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("traj", ("I", "II"))
 def test_avr_build_of_the_core_agrees_with_the_host_build(tmp_path, spec, kind, traj):
-    """The core compiled by avr-g++ (-Os -flto, as PlatformIO) and run on simavr gives the host
-    build's numbers. Trajectory II (no trig in the reference): the states to the last bit, u to
-    1e-5 of its peak (avr-libc's sinf/cosf of phi vs glibc's, an ulp or two). Trajectory I also
-    takes sinf/cosf of the reference phase, so the states may differ by those ulps as well
-    (amplified as in the SIL open-loop replay): within 1e-2 of their peak, u within 1e-3."""
+    """The core compiled by avr-g++ (-Os -flto, as PlatformIO) with ctl_fastfp.S and run on
+    simavr gives the host build's numbers to the last bit: the same IEEE float32 operations
+    (the fast routines round like SSE), the same sin/cos polynomial (no libm), the same duties,
+    directions and flags. This also guards the toolchain (Debian's avr-gcc 5.4 has miscompiled
+    at -Os before)."""
     from arssmc.sil import SilController, avr_tools_missing, run_core_on_avr
 
     why = avr_tools_missing()
@@ -524,12 +549,90 @@ def test_avr_build_of_the_core_agrees_with_the_host_build(tmp_path, spec, kind, 
     generate(spec, tmp_path / "p", kind, traj)
     avr = run_core_on_avr(tmp_path / "p", meas, tmp_path / "avr")
     sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
-    host = np.array([[*o.u_v, *o.sigma, *o.lam, *o.mu, *o.sigmadot] for o in (sil.step(m) for m in meas)])
-    got = np.array([[*o.u_v, *o.sigma, *o.lam, *o.mu, *o.sigmadot] for o in avr.outs])
+
+    def row(o):
+        return (*o.u_v, *o.u_applied_v, *o.sigma, *o.lam, *o.mu, *o.sigmadot, *o.ref_pos, *o.ref_vel,
+                *o.ref_acc, *o.vel, *o.duty, o.dir_bits, o.flags, o.tick)
+
+    host = []
+    for m in meas:
+        sil.step(m)
+        host.append(row(sil.last))
+    got = [row(o) for o in avr.outs]
     assert [o.tick for o in avr.outs] == list(range(len(meas)))
-    peak = np.abs(host).max(axis=0) + 1e-30
-    rel = np.abs(got - host) / peak
-    u_tol, s_tol = (1e-3, 1e-2) if traj == "I" else (1e-5, 0.0)
-    assert rel[:, :4].max() <= u_tol, rel[:, :4].max()
-    assert rel[:, 4:].max() <= s_tol, rel[:, 4:].max()
+    bad = [k for k, (a, b) in enumerate(zip(got, host)) if a != b]
+    assert not bad, (len(bad), bad[:5], got[bad[0]] if bad else None, host[bad[0]] if bad else None)
     assert np.all(avr.cycles[:, 0] > 0)  # every step was marked
+
+
+def _float_operands(rng, n):
+    """Operand triples that exercise the fast float routines' paths: sparse mantissas (exact
+    results and rounding ties), all-ones low bits, every exponent distance 0..27, near
+    cancellation, extreme exponents (subnormals, overflow, infinities, NaN), zeros."""
+    def f(sign, exp, mant):
+        return ((sign.astype(np.uint32) << 31) | (exp.astype(np.uint32) << 23)
+                | mant.astype(np.uint32)).view(np.float32)
+
+    def sparse(m):
+        out = np.zeros(m, dtype=np.uint32)
+        for _ in range(3):
+            out |= (1 << rng.integers(0, 23, m)).astype(np.uint32)
+        return out * (rng.random(m) < 0.9)
+
+    k = n // 6
+    e1 = rng.integers(100, 150, k)
+    e2 = np.clip(e1 + rng.integers(-27, 28, k), 1, 254)
+    a = [f(rng.integers(0, 2, k), e1, sparse(k)),
+         f(rng.integers(0, 2, k), rng.integers(1, 255, k), 0x7fffff - rng.integers(0, 8, k)),
+         rng.standard_normal(k).astype(np.float32),
+         f(rng.integers(0, 2, k), rng.integers(0, 256, k), rng.integers(0, 2 ** 23, k)),
+         (rng.standard_normal(k) * 2.0 ** rng.integers(-10, 10, k)).astype(np.float32)]
+    b = [f(rng.integers(0, 2, k), e2, sparse(k)),
+         f(rng.integers(0, 2, k), rng.integers(1, 255, k), rng.integers(0, 2 ** 23, k)),
+         (a[2] * (1 + rng.standard_normal(k).astype(np.float32) * np.float32(2.0 ** -20))).astype(np.float32),
+         f(rng.integers(0, 2, k), rng.choice([0, 1, 2, 3, 25, 26, 60, 127, 200, 251, 252, 253, 254, 255], k),
+           rng.integers(0, 2 ** 23, k)),
+         (rng.standard_normal(k) * 2.0 ** rng.integers(-10, 10, k)).astype(np.float32)]
+    special = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 1e-45, -1e-45, 1.17549435e-38,
+                        3.4028235e38, -3.4028235e38, 1.5, 0.5, 2.0 ** -126, 2.0 ** 127, 1.0000001,
+                        0.99999994, 16777216.0, 16777215.0, 1e-40], dtype=np.float32)
+    sa, sb = np.meshgrid(special, special)
+    a = np.concatenate(a + [sa.ravel()])
+    b = np.concatenate(b + [sb.ravel()])
+    with np.errstate(all="ignore"):
+        p = a * b
+        c = np.where(rng.random(len(a)) < 0.5, -p, (p * 2.0 ** rng.integers(-30, 30, len(a)))).astype(np.float32)
+    return a, b, c
+
+
+@pytest.mark.emulator
+def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
+    """ctl_fastfp.S's __addsf3, __subsf3 and __mulsf3, linked before avr-libc's, give numpy's
+    float32 results bit for bit (round to nearest even; NaN results only need to be NaN) on
+    ~250k structured operand pairs, and a * b + c through both; and they are faster than
+    avr-libc's (cycles per operation, printed)."""
+    from arssmc.sil import AVR_FASTFP, avr_tools_missing, run_float_ops_on_avr
+
+    why = avr_tools_missing()
+    if why:
+        pytest.skip(why)
+    generate(spec, tmp_path / "p")
+    asm = tmp_path / "p" / "src" / AVR_FASTFP
+    rng = np.random.default_rng(2024)
+    a, b, c = _float_operands(rng, 240_000)
+    got = run_float_ops_on_avr(a, b, tmp_path / "fast", [asm], c=c)
+    with np.errstate(all="ignore"):
+        want = {"add": a + b, "sub": a - b, "mul": a * b, "muladd": a * b + c}
+    for name, w in want.items():
+        g = getattr(got, name)
+        nan = np.isnan(g.view(np.float32)) & np.isnan(w)
+        bad = np.nonzero((g != w.view(np.uint32)) & ~nan)[0]
+        assert len(bad) == 0, (name, len(bad), [(hex(int(a.view(np.uint32)[i])), hex(int(b.view(np.uint32)[i])),
+                                                hex(int(g[i])), hex(int(w.view(np.uint32)[i]))) for i in bad[:5]])
+    # speed on typical control-loop operands
+    x = (rng.standard_normal(4800) * 2.0 ** rng.integers(-8, 9, 4800)).astype(np.float32)
+    y = (rng.standard_normal(4800) * 2.0 ** rng.integers(-8, 9, 4800)).astype(np.float32)
+    fast = run_float_ops_on_avr(x, y, tmp_path / "fast", [asm]).cycles.sum(axis=0) / len(x)
+    libc = run_float_ops_on_avr(x, y, tmp_path / "libc").cycles.sum(axis=0) / len(x)
+    print(f"\n  cycles per loop iteration (add, sub, mul, mul-add): fast {fast.round(1)}, avr-libc {libc.round(1)}")
+    assert np.all(fast[:3] < libc[:3])

@@ -1,15 +1,17 @@
 """SIL: the generated control core (host build, ctypes) against the float32 Python reference.
 
-The paper profile (paper gains, 2 kHz, velocity feedback, no supply clip) on whole runs of
-trajectories I (63 s) and II (120 s). Three comparisons, each with its tolerance explained:
+The Python float32 path of :mod:`arssmc.controllers` is the firmware's arithmetic operation
+for operation (folded constants, evaluation order, and the firmware's own sin/cos polynomial
+:func:`arssmc.controllers.sincos32` instead of a libm), so wherever both see the same inputs
+they agree to the last bit. The paper profile (paper gains, 2 kHz, velocity feedback, no
+supply clip) on whole runs of trajectories I (63 s) and II (120 s). Three comparisons, each
+with its tolerance explained:
 
 1. **Law, bit for bit** (windows of 25 s). The Python float32 controller is fed the same
-   measurements *and the reference the core computed itself*. Then every state output
-   (sigma, lambda, mu, sigmadot) must be identical to the last bit: the core performs the
+   measurements *and the reference the core computed itself*. Then every output (u, sigma,
+   lambda, mu, sigmadot) must be identical to the last bit: the core performs the
    reference's float32 operations in the same order (``-ffp-contract=off``: no fused
-   multiply-add). ``u`` is allowed a few float32 ulps (1e-6 of its peak) because
-   ``sinf``/``cosf`` of phi (glibc) and numpy's float32 ``sin``/``cos`` differ by an ulp in
-   about one case in ten; in open loop that never feeds back into the states.
+   multiply-add) and evaluates sin/cos of phi with the same polynomial.
 2. **Open loop, end to end** (whole runs). The measurement sequence of the Python float32
    closed-loop run is replayed into the core, which uses its *own* compiled reference (tick
    count, reduced phase / segment table, evaluated in float32) while the Python controller got
@@ -26,6 +28,10 @@ trajectories I (63 s) and II (120 s). Three comparisons, each with its tolerance
    final lambda/mu within 1e-3 of their peak (lambda changes sign). Total variation of u, a sum of sample-to-sample changes, is
    dominated by float32 rounding noise (volts, notes/paper.md) and the core's own float32
    reference adds to that noise: its tolerance is 35 %.
+
+The core's sin/cos itself is checked bit for bit against :func:`arssmc.controllers.sincos32`
+on arguments covering every reduction path, and its duty rounding against the same rule in
+numpy.
 
 Time: the two float32 model runs (~20 s) are shared by all tests of this file.
 """
@@ -102,8 +108,6 @@ def test_law_bit_exact_given_the_same_reference(spec, projects, model_runs, traj
                          spec.controller.anti_windup, spec.controller.period_s, np.float32,
                          dist.psi_rad, dist.lever_m)
     n = int(WINDOW_S * run.rate_hz) + 1
-    umax = float(np.abs(run.u_cmd[:n]).max())
-    worst_u = 0.0
     for k, meas in _measurements(spec, run):
         if k >= n:
             break
@@ -111,11 +115,9 @@ def test_law_bit_exact_given_the_same_reference(spec, projects, model_runs, traj
         assert sil.last.tick == k
         ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
         p = py.step(meas, ref)
-        for name in ("sigma", "lam", "mu", "sigmadot"):
+        for name in ("u_v", "sigma", "lam", "mu", "sigmadot"):
             a, b = getattr(o, name), getattr(p, name)
             assert tuple(float(v) for v in a) == tuple(float(v) for v in b), (k, name, a, b)
-        worst_u = max(worst_u, max(abs(float(x) - float(y)) for x, y in zip(o.u_v, p.u_v)))
-    assert worst_u <= 1e-6 * umax, (worst_u, umax)
 
 
 @pytest.mark.parametrize("traj", TRAJS)
@@ -220,16 +222,21 @@ def test_library_cache_and_build_errors(projects, tmp_path):
         build_core_library(tmp_path / "nothing", tmp_path / "n")
 
 
+def _duty(u_applied, vmax) -> int:
+    """The core's duty: |u| * float32(255 / V) rounded in float32, then to the nearest integer
+    (ties to even), i.e. within half a count (and a float32 rounding) of |u| 255 / V."""
+    return int(np.rint(np.abs(np.float32(u_applied)) * np.float32(255.0 / vmax)))
+
+
 def _replay_bit_exact(spec, project, kind, traj, duration_s, tmp_path):
     """Replay a short float32 model run into the core and into a fresh Python controller fed
-    the core's reference: states identical, u to 1e-6 of its peak, flags consistent."""
+    the core's reference: outputs identical, flags, duties and directions consistent."""
     run = simulate(spec, traj, kind, dtype=np.float32, duration_s=duration_s)
     sil = SilController(project, build_dir=tmp_path / "lib")
     dist = Disturbances(spec.experiment.disturbance, traj)
     py = make_controller(kind, spec.controller.gains_for(kind, traj), spec.robot, spec.supply,
                          spec.controller.anti_windup, spec.controller.period_s, np.float32,
                          dist.psi_rad, dist.lever_m)
-    umax = float(np.abs(run.u_cmd).max())
     vmax = spec.supply.voltage_v
     frozen = saturated = 0
     for k, meas in _measurements(spec, run):
@@ -237,9 +244,8 @@ def _replay_bit_exact(spec, project, kind, traj, duration_s, tmp_path):
         o = sil.step(meas)
         ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
         p = py.step(meas, ref)
-        for name in ("sigma", "lam", "mu", "sigmadot"):
+        for name in ("u_v", "sigma", "lam", "mu", "sigmadot"):
             assert tuple(map(float, getattr(o, name))) == tuple(map(float, getattr(p, name))), (k, name)
-        assert max(abs(float(a) - float(b)) for a, b in zip(o.u_v, p.u_v)) <= 1e-6 * umax, k
         last = sil.last
         assert tuple(last.u_applied_v) == pytest.approx([min(vmax, max(-vmax, u)) for u in o.u_v], abs=0)
         is_sat = any(abs(u) > vmax for u in o.u_v)
@@ -248,8 +254,8 @@ def _replay_bit_exact(spec, project, kind, traj, duration_s, tmp_path):
         assert bool(last.flags & 0x02) == expect_frozen, k
         frozen += expect_frozen
         saturated += is_sat
-        duty = [min(255, int(abs(u) * (255.0 / vmax) + 0.5)) for u in last.u_applied_v]
-        assert list(last.duty) == duty
+        assert list(last.duty) == [_duty(u, vmax) for u in last.u_applied_v]
+        assert all(abs(abs(u) * 255.0 / vmax - d) <= 0.5 + 1e-4 for u, d in zip(last.u_applied_v, last.duty))
         assert last.dir_bits == sum(1 << i for i, u in enumerate(last.u_applied_v) if u < 0)
     return frozen, saturated
 
@@ -272,3 +278,57 @@ def test_clip_and_anti_windup_freeze_bit_exact(spec, kind, tmp_path):
     generate(s, tmp_path / "p", kind, "I")
     frozen, saturated = _replay_bit_exact(s, tmp_path / "p", kind, "I", 2.0, tmp_path)
     assert frozen > 100 and saturated > 100  # the paths were exercised
+
+
+_SINCOS_DRIVER = r"""
+/* calls the core's static ctl_sincos (the translation unit is included) on binary32 inputs
+ * read from stdin as hex bit patterns, one a line; prints the bit patterns of sin and cos */
+#include <stdio.h>
+#include "control_core.cpp"
+
+int main(void)
+{
+    unsigned long u;
+    while (scanf("%lx", &u) == 1) {
+        const ctl_sc r = ctl_sincos(ctl_float((uint32_t)u));
+        printf("%08lx %08lx\n", (unsigned long)ctl_bits(r.s), (unsigned long)ctl_bits(r.c));
+    }
+    return 0;
+}
+"""
+
+
+def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
+    """ctl_sincos (host build) = controllers.sincos32 on every reduction path: |x| <= pi/4,
+    the table (up to 17 pi/4), beyond it (rounded n), the boundaries, zeros, huge, inf, NaN."""
+    import subprocess
+
+    from arssmc.controllers import SINCOS_LIMITS, sincos32
+
+    src = tmp_path / "sincos_driver.cpp"
+    src.write_text(_SINCOS_DRIVER)
+    exe = tmp_path / "sincos_driver"
+    subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra",
+                    "-Wno-unused-function", "-I", str(projects["I"] / "src"), str(src), "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    rng = np.random.default_rng(11)
+    xs = [np.float32(v) for v in (0.0, -0.0, 1e-30, -1e-38, 1e-45, 0.5, -0.5, 1.0, 3.0, -3.0, 6.283185,
+                                  100.0, -1234.5, 4e6, 3e38, np.inf, -np.inf, np.nan)]
+    for lim in SINCOS_LIMITS:  # both sides of every table boundary
+        b = np.float32(lim)
+        xs += [b, np.nextafter(b, np.float32(0)), np.nextafter(b, np.float32(np.inf)), -b]
+    xs += list(rng.uniform(-15, 15, 4000).astype(np.float32))
+    xs += list((rng.standard_normal(1000) * 10.0 ** rng.uniform(-6, 4, 1000)).astype(np.float32))
+    bits = [int(np.array(x, dtype=np.float32).view(np.uint32)) for x in xs]
+    out = subprocess.run([str(exe)], input="".join(f"{b:08x}\n" for b in bits), capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert len(out) == 2 * len(xs)
+    for i, x in enumerate(xs):
+        with np.errstate(all="ignore"):  # huge, inf, NaN
+            s, c = sincos32(x)
+        got = (int(out[2 * i], 16), int(out[2 * i + 1], 16))
+        want = tuple(int(np.array(v, dtype=np.float32).view(np.uint32)) for v in (s, c))
+        if np.isnan(x) or np.isinf(x):
+            assert all(np.isnan(np.array(g, dtype=np.uint32).view(np.float32)) for g in got), x
+            continue
+        assert got == want, (float(x), [hex(g) for g in got], [hex(w) for w in want])

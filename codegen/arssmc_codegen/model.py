@@ -81,6 +81,37 @@ class Segment:
     doc: str
 
 
+# Arduino Mega pin -> (port letter, bit), from variants/mega/pins_arduino.h
+# (digital_pin_to_port_PGM, digital_pin_to_bit_mask_PGM): for the register-level motor writes.
+MEGA_PIN_PORTS: dict[int, tuple[str, int]] = {
+    0: ("E", 0), 1: ("E", 1), 2: ("E", 4), 3: ("E", 5), 4: ("G", 5), 5: ("E", 3), 6: ("H", 3),
+    7: ("H", 4), 8: ("H", 5), 9: ("H", 6), 10: ("B", 4), 11: ("B", 5), 12: ("B", 6), 13: ("B", 7),
+    14: ("J", 1), 15: ("J", 0), 16: ("H", 1), 17: ("H", 0), 18: ("D", 3), 19: ("D", 2),
+    20: ("D", 1), 21: ("D", 0), 22: ("A", 0), 23: ("A", 1), 24: ("A", 2), 25: ("A", 3),
+    26: ("A", 4), 27: ("A", 5), 28: ("A", 6), 29: ("A", 7), 30: ("C", 7), 31: ("C", 6),
+    32: ("C", 5), 33: ("C", 4), 34: ("C", 3), 35: ("C", 2), 36: ("C", 1), 37: ("C", 0),
+    38: ("D", 7), 39: ("G", 2), 40: ("G", 1), 41: ("G", 0), 42: ("L", 7), 43: ("L", 6),
+    44: ("L", 5), 45: ("L", 4), 46: ("L", 3), 47: ("L", 2), 48: ("L", 1), 49: ("L", 0),
+    50: ("B", 3), 51: ("B", 2), 52: ("B", 1), 53: ("B", 0), 54: ("F", 0), 55: ("F", 1),
+    56: ("F", 2), 57: ("F", 3), 58: ("F", 4), 59: ("F", 5), 60: ("F", 6), 61: ("F", 7),
+    62: ("K", 0), 63: ("K", 1), 64: ("K", 2), 65: ("K", 3), 66: ("K", 4), 67: ("K", 5),
+    68: ("K", 6), 69: ("K", 7),
+}
+IO_SPACE_PORTS = "ABCDEFG"  # PORTA..PORTG are in the I/O space (sbi/cbi, atomic); H..L are not
+
+
+@dataclass(frozen=True)
+class PinWrite:
+    """One direction pin as a port bit: ``port`` (``PORTA``), ``mask`` (``0x01u``) and whether
+    a read-modify-write of it needs interrupts off (ports H..L are outside the I/O space)."""
+
+    pin: int
+    port: str
+    mask: str
+    atomic: bool
+    high_when: str  # C condition on dir_bits: "(dir_bits & 0x01u)" (first pin), "!(...)" (second)
+
+
 @dataclass(frozen=True)
 class WheelPins:
     wheel: int  # 0..3
@@ -91,6 +122,20 @@ class WheelPins:
     timer: int
     channel: str
     dir_text: str  # "22" or "22, 23" (for documentation)
+    # register-level writes on the AVR (main.cpp): the compare register of a phase-correct
+    # timer channel, or "" for a timer-0 (fast PWM) wheel, which keeps analogWrite
+    ocr: str  # "OCR3B"
+    tccra: str  # "TCCR3A"
+    com_bit: str  # "COM3B1": the channel drives the pin (non-inverting)
+    dir_writes: tuple[PinWrite, ...]  # first: high = reverse; second (if any): its complement
+
+
+def pin_write(pin: int, wheel: int, complement: bool) -> PinWrite:
+    port, bit = MEGA_PIN_PORTS[pin]
+    cond = f"dir_bits & 0x{1 << wheel:02x}u"
+    return PinWrite(pin=pin, port=f"PORT{port}", mask=f"0x{1 << bit:02x}u",
+                    atomic=port not in IO_SPACE_PORTS,
+                    high_when=f"(!({cond}))" if complement else f"({cond})")
 
 
 @dataclass(frozen=True)
@@ -512,11 +557,15 @@ def build_model(spec: Spec, controller_kind: str | None = None,
             sorted(PHASE_IDS.items(), key=lambda kv: kv[1]))),
     )
 
+    configurable = {tp.timer for tp in plan.timers if tp.configurable}
     wheels = tuple(
         WheelPins(wheel=w.wheel, number=w.wheel + 1, pwm_pin=w.pwm_pin, dir_a=w.dir_pins[0],
                   dir_b=w.dir_pins[1] if len(w.dir_pins) > 1 else HOLD_NONE,
                   timer=w.timer, channel=w.channel,
-                  dir_text=", ".join(str(p) for p in w.dir_pins))
+                  dir_text=", ".join(str(p) for p in w.dir_pins),
+                  ocr=f"OCR{w.timer}{w.channel}" if w.timer in configurable else "",
+                  tccra=f"TCCR{w.timer}A", com_bit=f"COM{w.timer}{w.channel}1",
+                  dir_writes=tuple(pin_write(p, w.wheel, i > 0) for i, p in enumerate(w.dir_pins)))
         for w in plan.wheels)
     timers = tuple(
         TimerSetup(timer=t.timer, prescaler=t.prescaler, cs_bits=f"0x{t.cs_bits:02x}u",

@@ -216,8 +216,9 @@ def closed_loop(spec, trajectory, controller, duration_s: float | None = None):
 
 # ============================================================================ the core on simavr
 # The same generated control core, compiled for the ATmega2560 with avr-g++ (the flags of the
-# PlatformIO build) and run step by step on simavr: the AVR arithmetic (avr-libc soft float,
-# 32-bit double) checked against the host build, and the exact cycles of every phase.
+# PlatformIO build, the project's ctl_fastfp.S linked before avr-libc as in the firmware) and run
+# step by step on simavr: the AVR arithmetic checked against the host build, and the exact
+# cycles of every phase. run_float_ops_on_avr checks the float routines alone against numpy.
 
 AVR_CXXFLAGS = ("-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics", "-Os", "-mmcu=atmega2560",
                 "-ffunction-sections", "-fdata-sections", "-flto", "-Wall", "-Wextra", "-Werror",
@@ -349,15 +350,17 @@ class AvrCoreRun:
 
 
 _AVR_FLOAT_DRIVER = r"""
-/* arssmc.sil: float32 +, - and * on the emulated ATmega2560, CHUNK operand pairs per request
- * (GPIOR1 = 1: g_in holds the pairs; GPIOR1 = 2: g_out holds a+b, a-b, a*b of each pair).
- * Region marks: 1 the adds, 2 the subtracts, 3 the multiplies of a chunk. */
+/* arssmc.sil: float32 +, -, * and a * b + c on the emulated ATmega2560, CHUNK operand
+ * triples per request (GPIOR1 = 1: g_in holds (a, b, c) triples; GPIOR1 = 2: g_out holds
+ * a+b, a-b, a*b, a*b+c of each). Region marks: 1 adds, 2 subtracts, 3 multiplies,
+ * 4 multiply-adds of a chunk. */
 #include <avr/io.h>
 #include <stdint.h>
 
-#define CHUNK 64
-volatile float g_in[2 * CHUNK];
-volatile float g_out[3 * CHUNK];
+#define CHUNK 48
+volatile float g_in[3 * CHUNK];
+volatile float g_out[4 * CHUNK];
+#define MULADD(a, b, c) ((a) * (b) + (c))
 
 int main(void)
 {
@@ -365,38 +368,44 @@ int main(void)
         GPIOR1 = 1;
         GPIOR0 = 1;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[3 * i] = g_in[2 * i] + g_in[2 * i + 1];
+            g_out[4 * i] = g_in[3 * i] + g_in[3 * i + 1];
         }
         GPIOR0 = 0x81;
         GPIOR0 = 2;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[3 * i + 1] = g_in[2 * i] - g_in[2 * i + 1];
+            g_out[4 * i + 1] = g_in[3 * i] - g_in[3 * i + 1];
         }
         GPIOR0 = 0x82;
         GPIOR0 = 3;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[3 * i + 2] = g_in[2 * i] * g_in[2 * i + 1];
+            g_out[4 * i + 2] = g_in[3 * i] * g_in[3 * i + 1];
         }
         GPIOR0 = 0x83;
+        GPIOR0 = 4;
+        for (uint8_t i = 0; i < CHUNK; ++i) {
+            g_out[4 * i + 3] = MULADD(g_in[3 * i], g_in[3 * i + 1], g_in[3 * i + 2]);
+        }
+        GPIOR0 = 0x84;
         GPIOR1 = 2;
     }
 }
 """
-FLOAT_CHUNK = 64
+FLOAT_CHUNK = 48
 
 
 class AvrFloatRun:
-    """Outputs of :func:`run_float_ops_on_avr`: float32 bit patterns (uint32) of a+b, a-b, a*b,
-    and the cycles of each chunk's loops (mark ids 1 add, 2 subtract, 3 multiply)."""
+    """Outputs of :func:`run_float_ops_on_avr`: float32 bit patterns (uint32) of a+b, a-b, a*b
+    and a*b+c (two roundings: the C expression), and the cycles of each chunk's loops (columns:
+    add, subtract, multiply, multiply-add)."""
 
-    def __init__(self, add, sub, mul, cycles):
-        self.add, self.sub, self.mul, self.cycles = add, sub, mul, cycles
+    def __init__(self, add, sub, mul, muladd, cycles):
+        self.add, self.sub, self.mul, self.muladd, self.cycles = add, sub, mul, muladd, cycles
 
 
-def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=()) -> AvrFloatRun:
-    """``a + b``, ``a - b`` and ``a * b`` (float32 arrays of equal length) computed on simavr
-    by avr-g++ code (-Os, the firmware's flags), linked with ``extra_sources`` (e.g. a
-    generated ``src/ctl_fastfp.S``) before avr-libc's libm."""
+def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -> AvrFloatRun:
+    """``a + b``, ``a - b``, ``a * b`` and ``a * b + c`` (float32 arrays of equal length; ``c``
+    zeros if not given) computed on simavr by avr-g++ code (-Os, the firmware's flags), linked
+    with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``) before avr-libc's libm."""
     import numpy as np
 
     why = avr_tools_missing()
@@ -409,12 +418,12 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=()) -> AvrFlo
     harness = work / "avr_harness"
     _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
          "building the simavr harness")
+    extra_sources = [Path(s) for s in extra_sources]
     objs = []
-    for src in (work / "avr_float_driver.cpp", *map(Path, extra_sources)):
+    for src in (work / "avr_float_driver.cpp", *extra_sources):
         obj = work / (src.stem + ".o")
         if src.suffix == ".S":
-            _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj],
-                 f"assembling {src.name}")
+            _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj], f"assembling {src.name}")
         else:
             _run(["avr-g++", *AVR_CXXFLAGS, "-c", src, "-o", obj], f"compiling {src.name}")
         objs.append(obj)
@@ -430,13 +439,14 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=()) -> AvrFlo
         raise SilBuildError(f"g_in/g_out not found in {elf}")
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
+    c = np.zeros_like(a) if c is None else np.asarray(c, dtype=np.float32)
     n = len(a)
     pad = (-n) % FLOAT_CHUNK
-    pairs = np.zeros((n + pad, 2), dtype="<f4")
-    pairs[:n, 0], pairs[:n, 1] = a, b
-    (work / "inputs.bin").write_bytes(pairs.tobytes())
-    out_size = 3 * 4 * FLOAT_CHUNK
-    _run([harness, elf, addr["g_in"], addr["g_out"], 2 * 4 * FLOAT_CHUNK, out_size,
+    triples = np.zeros((n + pad, 3), dtype="<f4")
+    triples[:n, 0], triples[:n, 1], triples[:n, 2] = a, b, c
+    (work / "inputs.bin").write_bytes(triples.tobytes())
+    out_size = 4 * 4 * FLOAT_CHUNK
+    _run([harness, elf, addr["g_in"], addr["g_out"], 3 * 4 * FLOAT_CHUNK, out_size,
           work / "inputs.bin", work / "outputs.bin"], "running the float test on simavr")
     raw = (work / "outputs.bin").read_bytes()
     rec = out_size + 32
@@ -444,10 +454,10 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=()) -> AvrFlo
     if len(raw) != chunks * rec:
         raise SilBuildError(f"simavr returned {len(raw) // rec} chunks of {chunks}")
     res = np.frombuffer(b"".join(raw[i * rec:i * rec + out_size] for i in range(chunks)),
-                        dtype="<u4").reshape(-1, 3)[:n]
+                        dtype="<u4").reshape(-1, 4)[:n]
     cyc = np.frombuffer(b"".join(raw[i * rec + out_size:(i + 1) * rec] for i in range(chunks)),
-                        dtype="<u4").reshape(chunks, 8)[:, :3]
-    return AvrFloatRun(res[:, 0].copy(), res[:, 1].copy(), res[:, 2].copy(), cyc)
+                        dtype="<u4").reshape(chunks, 8)[:, :4]
+    return AvrFloatRun(res[:, 0].copy(), res[:, 1].copy(), res[:, 2].copy(), res[:, 3].copy(), cyc)
 
 
 def avr_tools_missing() -> str | None:
@@ -469,10 +479,11 @@ def _run(cmd, what: str) -> None:
 def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path) -> AvrCoreRun:
     """Run the project's control core on simavr for each ``(pose3, vel3, f_ex_n)`` measurement.
 
-    The core is built with avr-g++ as in the PlatformIO build (``-Os -flto``), next to a small
-    driver; a harness against libsimavr feeds one measurement per sample into the AVR's RAM and
-    records the output and the exact cycles of each region (mark ids as in main.cpp:
-    1 step, 3 estimator, 4 reference, 6 heun, 5 law, 7 pwm/output).
+    The core is built with avr-g++ as in the PlatformIO build (``-Os -flto``, with the project's
+    ``src/ctl_fastfp.S``), next to a small driver; a harness against libsimavr feeds one
+    measurement per sample into the AVR's RAM and records the output and the exact cycles of
+    each region (mark ids as in main.cpp: 1 step, 3 estimator, 4 reference, 6 heun, 5 law,
+    7 pwm/output; ``ctl_diag`` runs after the step, outside the marks, as in the firmware).
     """
     import numpy as np
 

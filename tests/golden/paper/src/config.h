@@ -33,11 +33,13 @@
 /* ---- fixed step (Heun) */
 #define CTL_H 0.0005f /* h = control period, s */
 #define CTL_H2 0.00025f /* h / 2, s */
+#define CTL_INV_H 2000.0f /* 1 / h, 1/s */
 
 /* ---- supply and PWM */
 #define CTL_VMAX 12.0f /* supply voltage, V: |u| above it saturates */
-#define CTL_NEG_VMAX (-12.0f) /* -supply voltage, V */
+#define CTL_VMAX_BITS 0x41400000ul /* bit pattern of CTL_VMAX (|u| > V_supply by an integer compare) */
 #define CTL_PWM_SCALE 21.25f /* 255 / V_supply: duty counts per volt */
+#define CTL_PWM_ROUND 8388608.0f /* 2^23: x + 2^23 rounds x in [0, 2^23) to an integer (low bits) */
 #define CTL_FREEZE 0 /* anti-windup: freeze lambda/mu while the previous output saturated */
 
 /* ---- velocity (pose-only feedback: on-board estimator) */
@@ -54,62 +56,84 @@
 #define CTL_KPSI 1.1640211f /* (a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m) */
 #define CTL_KU 34.482758f /* g+ translation scale M / (2 alpha), V s^2/m */
 #define CTL_KR 1.8727705f /* g+ rotation scale I / (2 alpha L), V s^2/rad */
+#define CTL_KF_ISOTROPIC 1 /* CTL_KFX == CTL_KFY: drag applied in the world frame */
+#define CTL_KCX_NONZERO 1 /* CTL_KCX != 0 */
+#define CTL_KSY_NONZERO 0 /* CTL_KSY != 0 */
+#define CTL_KPSI_NONZERO 1 /* CTL_KPSI != 0 */
+
+/* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
+#define CTL_SC_S1 (-0.16666655f) /* sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf) */
+#define CTL_SC_S2 0.008332161f /* sin: S2 */
+#define CTL_SC_S3 (-0.00019515296f) /* sin: S3 */
+#define CTL_SC_C1 0.041666646f /* cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf) */
+#define CTL_SC_C2 (-0.0013887316f) /* cos: C2 */
+#define CTL_SC_C3 2.4433157e-05f /* cos: C3 */
+#define CTL_SC_N_TABLE 9u /* table reduction for |x| <= (N - 1/2) pi/2 */
+#define CTL_SC_LIMIT_BITS { 0x3f490fdbul, 0x4016cbe4ul, 0x407b53d1ul, 0x40afeddful, 0x40e231d6ul, 0x410a3ae6ul, 0x41235ce2ul, 0x413c7eddul, 0x4155a0d8ul } /* bit patterns of (n + 1/2) pi/2, n = 0 .. N-1 */
+#define CTL_SC_NP1 { 0.0f, 1.570797f, 3.141594f, 4.712391f, 6.283188f, 7.853985f, 9.424782f, 10.995579f, 12.566376f } /* n P1, P1 = pi/2 to 20 bits (exact) */
+#define CTL_SC_NP2 { (-0.0f), (-6.3975784e-07f), (-1.2795157e-06f), (-1.9192735e-06f), (-2.5590314e-06f), (-3.1987893e-06f), (-3.838547e-06f), (-4.478305e-06f), (-5.1180627e-06f) } /* n P2, P2 = pi/2 - P1 */
+#define CTL_SC_P1 1.570797f /* P1 (reduction beyond the table) */
+#define CTL_SC_P2 (-6.3975784e-07f) /* P2 */
+#define CTL_SC_TWO_OVER_PI 0.63661975f /* 2 / pi */
+#define CTL_SC_MAGIC 1.2582912e+07f /* 1.5 2^23: x + MAGIC rounds x to an integer */
 
 /* ---- gains (arssmc, trajectory I), axis x */
 #define CTL_KP_X 121.4f /* kp */
-#define CTL_KI_X 41.05f /* ki */
 #define CTL_KD_X 23.4f /* kd */
-#define CTL_KAPPA_X 1.8f /* kappa (sigma decay of eq. 22) */
+#define CTL_KIH2_X 0.0102625f /* ki h/2 */
+#define CTL_KAPH2_X 0.00045f /* kappa h/2 */
 #define CTL_KP_OVER_KD_X 5.188034f /* kp / kd */
-#define CTL_KI_OVER_KD_X 1.7542735f /* ki / kd */
-#define CTL_KAPPA_OVER_KD_X 0.07692308f /* kappa / kd */
-#define CTL_H2_RHO_X 0.006125f /* (h/2) rho: Heun step of lambda */
-#define CTL_H2_GAMMA_X 0.0079f /* (h/2) gamma: Heun step of mu */
-#define CTL_INV_DELTA_X 10.0f /* 1 / delta (boundary layer) */
-#define CTL_LAMBDA0_X 0.0f /* initial lambda */
-#define CTL_MU0_X 0.0f /* initial mu */
-#define CTL_LAMBDA_MAX_X CTL_INF /* cap on lambda (CTL_INF: none) */
-#define CTL_MU_MAX_X CTL_INF /* cap on mu (CTL_INF: none) */
+#define CTL_KWD_X 170.94017f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
+#define CTL_H2_RHO_H2_X 1.53125e-09f /* (h/2) rho h^2: Heun step of lambda h */
+#define CTL_H2_GAMMA_OVER_DELTA_X 0.079f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_DELTA_X 0.1f /* delta (boundary layer) */
+#define CTL_LAMBDA_MAX_H_X CTL_INF /* cap on lambda h (CTL_INF: none) */
+#define CTL_MU_MAX_OVER_DELTA_X CTL_INF /* cap on mu / delta (CTL_INF: none) */
+#define CTL_LAMBDA0_H_X 0.0f /* initial lambda h */
+#define CTL_MU0_OVER_DELTA_X 0.0f /* initial mu / delta */
+#define CTL_DELTA_BITS_X 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis y */
 #define CTL_KP_Y 134.7f /* kp */
-#define CTL_KI_Y 36.7f /* ki */
 #define CTL_KD_Y 18.6f /* kd */
-#define CTL_KAPPA_Y 0.67f /* kappa (sigma decay of eq. 22) */
+#define CTL_KIH2_Y 0.009175f /* ki h/2 */
+#define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
 #define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd */
-#define CTL_KI_OVER_KD_Y 1.9731183f /* ki / kd */
-#define CTL_KAPPA_OVER_KD_Y 0.036021505f /* kappa / kd */
-#define CTL_H2_RHO_Y 0.005675f /* (h/2) rho: Heun step of lambda */
-#define CTL_H2_GAMMA_Y 0.0044775f /* (h/2) gamma: Heun step of mu */
-#define CTL_INV_DELTA_Y 10.0f /* 1 / delta (boundary layer) */
-#define CTL_LAMBDA0_Y 0.0f /* initial lambda */
-#define CTL_MU0_Y 0.0f /* initial mu */
-#define CTL_LAMBDA_MAX_Y CTL_INF /* cap on lambda (CTL_INF: none) */
-#define CTL_MU_MAX_Y CTL_INF /* cap on mu (CTL_INF: none) */
+#define CTL_KWD_Y 215.05376f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
+#define CTL_H2_RHO_H2_Y 1.41875e-09f /* (h/2) rho h^2: Heun step of lambda h */
+#define CTL_H2_GAMMA_OVER_DELTA_Y 0.044775f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_DELTA_Y 0.1f /* delta (boundary layer) */
+#define CTL_LAMBDA_MAX_H_Y CTL_INF /* cap on lambda h (CTL_INF: none) */
+#define CTL_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on mu / delta (CTL_INF: none) */
+#define CTL_LAMBDA0_H_Y 0.0f /* initial lambda h */
+#define CTL_MU0_OVER_DELTA_Y 0.0f /* initial mu / delta */
+#define CTL_DELTA_BITS_Y 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis phi */
 #define CTL_KP_PHI 56.0f /* kp */
-#define CTL_KI_PHI 12.1f /* ki */
 #define CTL_KD_PHI 6.74f /* kd */
-#define CTL_KAPPA_PHI 0.13f /* kappa (sigma decay of eq. 22) */
+#define CTL_KIH2_PHI 0.003025f /* ki h/2 */
+#define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
 #define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd */
-#define CTL_KI_OVER_KD_PHI 1.7952522f /* ki / kd */
-#define CTL_KAPPA_OVER_KD_PHI 0.019287834f /* kappa / kd */
-#define CTL_H2_RHO_PHI 0.003875f /* (h/2) rho: Heun step of lambda */
-#define CTL_H2_GAMMA_PHI 0.0040525f /* (h/2) gamma: Heun step of mu */
-#define CTL_INV_DELTA_PHI 10.0f /* 1 / delta (boundary layer) */
-#define CTL_LAMBDA0_PHI 0.0f /* initial lambda */
-#define CTL_MU0_PHI 0.0f /* initial mu */
-#define CTL_LAMBDA_MAX_PHI CTL_INF /* cap on lambda (CTL_INF: none) */
-#define CTL_MU_MAX_PHI CTL_INF /* cap on mu (CTL_INF: none) */
+#define CTL_KWD_PHI 593.4718f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
+#define CTL_H2_RHO_H2_PHI 9.6875e-10f /* (h/2) rho h^2: Heun step of lambda h */
+#define CTL_H2_GAMMA_OVER_DELTA_PHI 0.040525f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_DELTA_PHI 0.1f /* delta (boundary layer) */
+#define CTL_LAMBDA_MAX_H_PHI CTL_INF /* cap on lambda h (CTL_INF: none) */
+#define CTL_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on mu / delta (CTL_INF: none) */
+#define CTL_LAMBDA0_H_PHI 0.0f /* initial lambda h */
+#define CTL_MU0_OVER_DELTA_PHI 0.0f /* initial mu / delta */
+#define CTL_DELTA_BITS_PHI 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+
+/* ---- caps (arssmc) */
+#define CTL_LAW_LAMBDA_CAPPED 0 /* some axis has a finite lambda_max */
+#define CTL_LAW_MU_CAPPED 0 /* some axis has a finite mu_max */
 
 /* ---- reference trajectory I (eight) */
 #define CTL_REF_PERIOD_TICKS 12566ul /* K: whole ticks in one 2 pi period (2 pi = K h + r) */
 #define CTL_REF_PHASE_REM 0.00018530717f /* r = 2 pi - K h, rad: phase = j h - m r for k = m K + j */
 #define CTL_REF_AX 0.3f /* x amplitude, m */
 #define CTL_REF_AY 0.4f /* y amplitude, m */
-#define CTL_REF_NEG_AX (-0.3f) /* -ax, m */
-#define CTL_REF_NEG_2AY (-0.8f) /* -2 ay, m */
 
 /* ---- motor driver pins (Arduino numbering; validated by pins.py) */
 #define CTL_PWM_PINS { 2u, 3u, 5u, 6u } /* PWM pin of wheels 1..4 */

@@ -4,14 +4,17 @@
  * spec 'paper' (paper.toml) sha256 b84c880c9fc2d9b46621be1b630cd07ab7d96efa170586f5d990d9df72ee5c24
  * do not edit: change the spec and run `arssmc generate` again
  *
- * The control core (API and contract in control_core.h). The arithmetic follows the float32
- * reference controllers of host/arssmc/controllers.py operation by operation (same folded
- * constants, same evaluation order), so the host build agrees with them to the last bit
- * except where sinf/cosf differ by an ulp.
+ * The control core (API and contract in control_core.h). The arithmetic is the float32 path
+ * of host/arssmc/controllers.py and estimator.py operation by operation (same folded
+ * constants, same evaluation order, the same sin/cos polynomial, no libm), so the host build
+ * agrees with them to the last bit, and so does the AVR build: its +, - and * are
+ * ctl_fastfp.S (and avr-libc's / and int-to-float), IEEE binary32 round-to-nearest-even like
+ * the host's. Comparisons of floats are integer compares of their bit patterns (an avr-libc
+ * float compare is a ~45-cycle call). benchmarks/bench_step_cycles.py times every phase.
  * Controller: ARSSMC (control_law.h); reference: trajectory I
  * (reference.h); velocity: pose_velocity feedback.
  */
-#include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #include "config.h"
@@ -26,66 +29,205 @@
 #define ctl_rom_read(dst, src, n) memcpy((dst), (src), (n))
 #endif
 
+/* The phases stay separate functions even under LTO (each is called once): inlined into one
+ * caller, their float temporaries share a stack frame beyond the AVR's 63-byte ldd/std reach
+ * and every spill costs four more cycles. */
+#if defined(__GNUC__)
+#define CTL_NOINLINE __attribute__((noinline))
+#else
+#define CTL_NOINLINE
+#endif
+
+/* The laws' per-axis bodies are expanded once per axis (j a constant): the gains become
+ * immediate operands (ldi) instead of table loads, and the state fields fixed offsets. */
+#if defined(__GNUC__)
+#define CTL_AXIS_INLINE static inline __attribute__((always_inline))
+#else
+#define CTL_AXIS_INLINE static inline
+#endif
+
+#define CTL_SIGN_BIT 0x80000000ul
+#define CTL_MAG_MASK 0x7ffffffful
+
+/* ------------------------------------------------------------------ float32 bit views */
+static inline uint32_t ctl_bits(float x)
+{
+    uint32_t u;
+    memcpy(&u, &x, sizeof u);
+    return u;
+}
+
+static inline float ctl_float(uint32_t u)
+{
+    float x;
+    memcpy(&x, &u, sizeof x);
+    return x;
+}
+
+static inline float ctl_abs(float x)
+{
+    return ctl_float(ctl_bits(x) & CTL_MAG_MASK);
+}
+
+/* x > t for a threshold t >= +0 (finite or +inf): the bit patterns of floats >= +0 order as
+ * their values, and every x with the sign bit set is negative as an int32. */
+static inline uint8_t ctl_gt_nonneg(float x, float t)
+{
+    return (int32_t)ctl_bits(x) > (int32_t)ctl_bits(t);
+}
+
+/* x / 2, exactly (x * 0.5f): one less in the exponent field while the result stays normal */
+static inline float ctl_half(float x)
+{
+    const uint32_t u = ctl_bits(x);
+    const uint32_t e = u & 0x7f800000ul;
+    if (e > 0x00800000ul && e != 0x7f800000ul) {
+        return ctl_float(u - 0x00800000ul);
+    }
+    return x * 0.5f; /* zero, subnormal, infinite, NaN */
+}
+
+/* |x| <= t for the bit pattern t_bits of a finite t >= 0 (false for NaN) */
+static inline uint8_t ctl_mag_le(float x, uint32_t t_bits)
+{
+    return (ctl_bits(x) & CTL_MAG_MASK) <= t_bits;
+}
+
+/* ------------------------------------------------------------------ sin and cos */
+typedef struct {
+    float s, c;
+} ctl_sc;
+
+static const uint32_t kScLimit[CTL_SC_N_TABLE] = CTL_SC_LIMIT_BITS;
+static const float kScNp1[CTL_SC_N_TABLE] = CTL_SC_NP1;
+static const float kScNp2[CTL_SC_N_TABLE] = CTL_SC_NP2;
+
+/* sin x and cos x from one reduction (controllers.sincos32): n = nearest multiple of pi/2 by
+ * comparison with (n + 1/2) pi/2, y = (|x| - n P1) - n P2 (exact first step), a minimax
+ * polynomial pair on [-pi/4, pi/4] (9 multiplies, 7 adds), then quadrant and sign. */
+static ctl_sc ctl_sincos(float x)
+{
+    const uint32_t xb = ctl_bits(x);
+    const uint32_t ab = xb & CTL_MAG_MASK;
+    const float ax = ctl_float(ab);
+    float y = ax;
+    uint8_t q = 0;
+    if (ab > kScLimit[0]) {
+        uint8_t n = 1;
+        while (n < (uint8_t)CTL_SC_N_TABLE && ab > kScLimit[n]) {
+            ++n;
+        }
+        if (n < (uint8_t)CTL_SC_N_TABLE) {
+            y = (ax - kScNp1[n]) - kScNp2[n];
+            q = (uint8_t)(n & 3u);
+        } else {
+            const float m = ax * CTL_SC_TWO_OVER_PI + CTL_SC_MAGIC;
+            const float fn = m - CTL_SC_MAGIC;
+            q = (uint8_t)(ctl_bits(m) & 3u);
+            y = (ax - fn * CTL_SC_P1) - fn * CTL_SC_P2;
+        }
+    }
+    const float z = y * y;
+    const float s = y + (y * z) * ((CTL_SC_S3 * z + CTL_SC_S2) * z + CTL_SC_S1);
+    const float c = 1.0f + z * (((CTL_SC_C3 * z + CTL_SC_C2) * z + CTL_SC_C1) * z - 0.5f);
+    ctl_sc r;
+    switch (q) {
+    case 1:
+        r.s = c;
+        r.c = -s;
+        break;
+    case 2:
+        r.s = -s;
+        r.c = -c;
+        break;
+    case 3:
+        r.s = -c;
+        r.c = s;
+        break;
+    default:
+        r.s = s;
+        r.c = c;
+        break;
+    }
+    if (xb & CTL_SIGN_BIT) {
+        r.s = -r.s;
+    }
+    return r;
+}
+
 #include "control_law.h"
 #include "reference.h"
 
-void ctl_reset(ctl_state *st)
+CTL_NOINLINE void ctl_reset(ctl_state *st)
 {
     memset(st, 0, sizeof *st);
     law_reset(st);
     reference_reset(st);
 }
 
-void ctl_input(ctl_state *st, const ctl_meas *meas)
+CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j)
 {
-    st->f_ex_n = meas->f_ex_n;
-    for (uint8_t j = 0; j < 3; ++j) {
-        ctl_axis *a = &st->ax[j];
-        const float p = meas->pose[j];
-        a->pose = p;
+    ctl_axis_in *a = &st->in[j];
+    const float p = meas->pose[j];
+    a->pose = p;
 #if CTL_FEEDBACK_POSE
-        /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
-        if (st->tick == 0) {
-            a->est_v = 0.0f;
-        } else {
-            a->est_v = CTL_EST_A * a->est_v + CTL_EST_B * (p - a->est_p);
-        }
-        a->est_p = p;
-        a->vel = a->est_v;
-#else
-        a->vel = meas->vel[j];
-#endif
+    /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
+    if (st->tick != 0) {
+        a->vel = CTL_EST_A * a->vel + CTL_EST_B * (p - a->est_p);
     }
+    a->est_p = p;
+#else
+    a->vel = meas->vel[j];
+#endif
 }
 
-void ctl_reference(ctl_state *st)
+CTL_NOINLINE void ctl_input(ctl_state *st, const ctl_meas *meas)
+{
+    st->f_ex_n = meas->f_ex_n;
+    ctl_input_axis(st, meas, 0);
+    ctl_input_axis(st, meas, 1);
+    ctl_input_axis(st, meas, 2);
+}
+
+CTL_NOINLINE void ctl_reference(ctl_state *st)
 {
     reference_eval(st);
 }
 
-void ctl_heun(ctl_state *st)
+CTL_NOINLINE void ctl_heun(ctl_state *st)
 {
-    for (uint8_t j = 0; j < 3; ++j) {
-        ctl_axis *a = &st->ax[j];
-        a->e = a->ref_pos - a->pose;
-        a->ed = a->ref_vel - a->vel;
-    }
     st->frozen = (uint8_t)(CTL_FREEZE && CTL_LAW_ADAPTS && st->sat_prev && st->tick != 0);
-    if (st->tick != 0) {
-        law_heun(st, (uint8_t)!st->frozen);
-    }
+    law_heun(st, (uint8_t)(st->tick == 0), (uint8_t)!st->frozen);
 }
 
-void ctl_law(ctl_state *st, ctl_out *out)
+CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 {
     float w[3];
-    law_output(st, w, out);
-    /* u = g+(phi) (w - f): one sin/cos of phi, f in the body frame (controllers._allocate) */
-    const ctl_axis *ax = &st->ax[0];
-    const ctl_axis *ay = &st->ax[1];
-    const ctl_axis *ap = &st->ax[2];
-    const float c = cosf(ap->pose);
-    const float s = sinf(ap->pose);
+    law_output(st, w);
+    /* u = g+(phi) (w - f): one sin/cos of phi (controllers._allocate32) */
+    const ctl_axis_in *ax = &st->in[0];
+    const ctl_axis_in *ay = &st->in[1];
+    const ctl_axis_in *ap = &st->in[2];
+    const ctl_sc t = ctl_sincos(ap->pose);
+    const float c = t.c;
+    const float s = t.s;
+#if CTL_LAW_USES_MODEL && CTL_KF_ISOTROPIC
+    /* kfx == kfy: the drag is added in the world frame, then rotated with w */
+    const float wx = w[0] + CTL_KFX * ax->vel;
+    const float wy = w[1] + CTL_KFX * ay->vel;
+    float arx = c * wx + s * wy;
+    float ary = c * wy - s * wx;
+#if CTL_KCX_NONZERO
+    arx = arx + st->f_ex_n * CTL_KCX;
+#endif
+#if CTL_KSY_NONZERO
+    ary = ary - st->f_ex_n * CTL_KSY;
+#endif
+    float aph = w[2] + CTL_KFZ * ap->vel;
+#if CTL_KPSI_NONZERO
+    aph = aph - st->f_ex_n * CTL_KPSI;
+#endif
+#else
     float arx = c * w[0] + s * w[1];
     float ary = c * w[1] - s * w[0];
     float aph = w[2];
@@ -99,9 +241,17 @@ void ctl_law(ctl_state *st, ctl_out *out)
     (void)ax;
     (void)ay;
 #endif
+#endif
+#if CTL_LAW_PRESCALED
+    /* the g+ scales ku, kr are folded into the law's gains */
+    const float p = arx + ary;
+    const float m = ary - arx;
+    const float r = aph;
+#else
     const float p = CTL_KU * (arx + ary);
     const float m = CTL_KU * (ary - arx);
     const float r = CTL_KR * aph;
+#endif
     st->u[0] = m + r;
     st->u[1] = p - r;
     st->u[2] = m - r;
@@ -111,32 +261,43 @@ void ctl_law(ctl_state *st, ctl_out *out)
     }
 }
 
-void ctl_output(ctl_state *st, ctl_out *out)
+/* clip, duty and direction of wheel i; returns bit 0 saturated, bit 1 NaN */
+CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint8_t i, uint8_t *dirs)
 {
-    uint8_t sat = 0;
-    uint8_t dirs = 0;
-    uint8_t bad = 0;
-    for (uint8_t i = 0; i < 4; ++i) {
-        const float u = st->u[i];
-        float ua = u;
-        if (u > CTL_VMAX) {
-            ua = CTL_VMAX;
-            sat = 1;
-        } else if (u < CTL_NEG_VMAX) {
-            ua = CTL_NEG_VMAX;
-            sat = 1;
-        } else if (!(u == u)) {
-            ua = 0.0f; /* NaN: no drive */
-            bad = 1;
-        }
-        out->u_applied_v[i] = ua;
-        const float mag = ua < 0.0f ? -ua : ua;
-        const float d = mag * CTL_PWM_SCALE + 0.5f;
-        out->duty[i] = d < 255.0f ? (uint8_t)d : (uint8_t)255u;
-        if (ua < 0.0f) {
-            dirs = (uint8_t)(dirs | (1u << i));
+    const float u = st->u[i];
+    const uint32_t ub = ctl_bits(u);
+    uint32_t mag = ub & CTL_MAG_MASK;
+    float ua = u;
+    uint8_t r = 0;
+    if (mag > CTL_VMAX_BITS) {
+        if (mag > 0x7f800000ul) { /* NaN: no drive */
+            ua = 0.0f;
+            mag = 0;
+            r = 2;
+        } else {
+            ua = (ub & CTL_SIGN_BIT) ? -CTL_VMAX : CTL_VMAX;
+            mag = CTL_VMAX_BITS;
+            r = 1;
         }
     }
+    out->u_applied_v[i] = ua;
+    /* duty = |ua| 255 / V_supply rounded to nearest even: adding 2^23 leaves the integer in
+     * the low mantissa bits (0 <= |ua| 255 / V_supply <= 255) */
+    const float d = ctl_float(mag) * CTL_PWM_SCALE + CTL_PWM_ROUND;
+    out->duty[i] = (uint8_t)(ctl_bits(d) & 0xffu);
+    if ((ub & CTL_SIGN_BIT) && mag != 0) {
+        *dirs = (uint8_t)(*dirs | (1u << i));
+    }
+    return r;
+}
+
+CTL_NOINLINE void ctl_output(ctl_state *st, ctl_out *out)
+{
+    uint8_t dirs = 0;
+    const uint8_t r = (uint8_t)(ctl_output_wheel(st, out, 0, &dirs) | ctl_output_wheel(st, out, 1, &dirs)
+                                | ctl_output_wheel(st, out, 2, &dirs) | ctl_output_wheel(st, out, 3, &dirs));
+    const uint8_t sat = (uint8_t)(r & 1u);
+    const uint8_t bad = (uint8_t)((r >> 1) & 1u);
     st->sat_prev = (uint8_t)(sat | bad);
     out->dir_bits = dirs;
     out->flags = (uint8_t)((sat ? CTL_FLAG_SATURATED : 0u) | (st->frozen ? CTL_FLAG_ADAPT_FROZEN : 0u)
@@ -146,6 +307,11 @@ void ctl_output(ctl_state *st, ctl_out *out)
     reference_advance(st);
 }
 
+CTL_NOINLINE void ctl_diag(const ctl_state *st, ctl_out *out)
+{
+    law_diag(st, out);
+}
+
 void ctl_step(ctl_state *st, const ctl_meas *meas, ctl_out *out)
 {
     ctl_input(st, meas);
@@ -153,13 +319,14 @@ void ctl_step(ctl_state *st, const ctl_meas *meas, ctl_out *out)
     ctl_heun(st);
     ctl_law(st, out);
     for (uint8_t j = 0; j < 3; ++j) {
-        const ctl_axis *a = &st->ax[j];
+        const ctl_axis_in *a = &st->in[j];
         out->ref_pos[j] = a->ref_pos;
         out->ref_vel[j] = a->ref_vel;
         out->ref_acc[j] = a->ref_acc;
         out->vel[j] = a->vel;
     }
     ctl_output(st, out);
+    ctl_diag(st, out);
 }
 
 uint16_t ctl_state_size(void)

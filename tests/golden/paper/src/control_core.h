@@ -11,16 +11,20 @@
  * Per control sample k (t = k h, h = CTL_H), in this order:
  *   ctl_input(st, meas)   pose (and velocity, or the on-board estimate of it)      phase 3
  *   ctl_reference(st)     compiled reference at tick k (pos, vel, acc)             phase 4
- *   ctl_heun(st)          errors e, edot; one Heun step of the internal states     phase 6
- *   ctl_law(st, out)      output law, sin/cos of phi once, closed-form g+ -> u     phase 5
+ *   ctl_heun(st)          errors e, edot; one Heun step of the internal states,
+ *                         the output's sigmadot and what the next step needs        phase 6
+ *   ctl_law(st, out)      output law, one sin/cos of phi, closed-form g+ -> u      phase 5
  *   ctl_output(st, out)   clip to the supply, anti-windup flag, duty + direction,
  *                         advance the tick                                         phase 7
- * ctl_step() runs the five in order. ctl_reset() returns to sample 0 (initial states; the
+ *   ctl_diag(st, out)     sigma, lambda, mu, sigmadot into out (diagnostics only: the
+ *                         firmware calls it when it sends DIAG)
+ * ctl_step() runs all six in order. ctl_reset() returns to sample 0 (initial states; the
  * first sample after a reset makes no Heun step, as the Python reference controllers).
+ * The arithmetic is the float32 path of host/arssmc/controllers.py, operation for operation.
  *
  * Outputs: u_v is the commanded voltage before any clip (what the reference controller
  * returns); u_applied_v is clipped to +-CTL_VMAX and drives the PWM:
- *   duty = round(|u_applied| * 255 / V_supply) in 0..255,
+ *   duty = |u_applied| * 255 / V_supply rounded to the nearest integer (ties to even) in 0..255,
  *   direction bit i = 1 when u_i < 0 (first direction pin high = reverse).
  */
 #ifndef ARSSMC_CONTROL_CORE_H
@@ -48,6 +52,7 @@ typedef struct {
 typedef struct {
     float u_v[4];          /* commanded wheel voltages, before the clip */
     float u_applied_v[4];  /* clipped to +-V_supply: what the PWM applies */
+    /* sigma .. sigmadot: written by ctl_diag() (ctl_step calls it; the firmware before DIAG) */
     float sigma[3];        /* ARSSMC sigma / ARSMC s / PID 0 */
     float lam[3];          /* adaptive lambda / ARSMC fixed lam / PID 0 */
     float mu[3];           /* adaptive mu / PID 0 */
@@ -63,25 +68,29 @@ typedef struct {
     uint8_t pad_[2];
 } ctl_out;
 
-/* Per-axis state (x, y, phi): 15 floats, so every field is within the AVR's 63-byte
- * load/store displacement from the axis pointer. */
+/* Per-axis inputs (x, y, phi). */
 typedef struct {
     float pose;     /* this sample's measured pose */
-    float vel;      /* velocity used (measured or estimated), world frame */
+    float vel;      /* velocity used (measured, or the estimator's state), world frame */
     float est_p;    /* estimator: previous pose */
-    float est_v;    /* estimator: velocity estimate */
     float ref_pos;  /* this sample's reference */
     float ref_vel;
     float ref_acc;
-    float e;        /* error ref - measured */
-    float ed;       /* its rate */
-    float z;        /* integral of e */
+} ctl_axis_in;
+
+/* Per-axis law state (meaning per law in control_law.h). Each struct stays below 64 bytes, so
+ * every field is within the AVR's 63-byte load/store displacement from the axis pointer. */
+typedef struct {
+    float ed;       /* this sample's velocity error */
+    float e;        /* ARSMC: this sample's error; PID: P (kp e + kd edot, scaled) */
+    float sd;       /* sigmadot (ARSSMC) / s (ARSMC) of this output: the next F(s_prev, m_prev) */
+    float dn;       /* ARSSMC: ki h/2 e - kappa h/2 sd; PID: Z */
+    float a;        /* next predictor's constant part (A / Zp) */
+    float b;        /* next corrector's constant part (B / E) */
     float sig;      /* ARSSMC sigma */
-    float lam;      /* adaptive lambda (ARSMC: the fixed lam) */
-    float mu;       /* adaptive mu */
-    float e1;       /* previous sample's e */
-    float sd1;      /* previous sample's sigmadot (ARSSMC) or s (ARSMC) */
-} ctl_axis;
+    float lam;      /* adaptive lambda */
+    float mu;       /* adaptive mu / delta */
+} ctl_axis_law;
 
 typedef struct {
     uint32_t tick;        /* index k of the next sample (0 after reset) */
@@ -93,7 +102,8 @@ typedef struct {
     uint8_t pad_;
     float f_ex_n;         /* this sample's measured external force */
     float u[4];           /* last commanded output */
-    ctl_axis ax[3];       /* x, y, phi */
+    ctl_axis_in in[3];    /* x, y, phi */
+    ctl_axis_law lx[3];
 } ctl_state;
 
 void ctl_reset(ctl_state *st);
@@ -102,6 +112,7 @@ void ctl_reference(ctl_state *st);
 void ctl_heun(ctl_state *st);
 void ctl_law(ctl_state *st, ctl_out *out);
 void ctl_output(ctl_state *st, ctl_out *out);
+void ctl_diag(const ctl_state *st, ctl_out *out);
 void ctl_step(ctl_state *st, const ctl_meas *meas, ctl_out *out);
 
 /* sizeof the structs, for callers that allocate them without the header (ctypes). */

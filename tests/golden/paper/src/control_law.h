@@ -9,7 +9,18 @@
  *   mudot = gamma |sigmadot|,  z = int e;
  *   w = (kp/kd) edot + (ki/kd) e + acc_ref - (kappa/kd) sigmadot + lam sigma + mu sat(sigmadot/delta)
  * then u = g+(phi) (w - f) in control_core.cpp. One Heun step per sample from the previous
- * sample (e1, sd1 = F(s_prev, m_prev), stored) and the current one; no step at sample 0.
+ * sample (sd = F(s_prev, m_prev), stored) and the current one; no step at sample 0.
+ *
+ * Arithmetic of the float32 path of controllers.Arssmc (its docstring derives it): no explicit
+ * integral; with Y = ki z - kappa sigma the state keeps A = Y + ki h e1 - kappa h sd1 and
+ * B = Y + ki h/2 e1 - kappa h/2 sd1; sigma as sigma / h, lambda as lambda h (their product is
+ * lambda sigma) and mu as mu / delta:
+ *   P = kp e + kd edot, ke = (ki h/2) e; sd2 = P + A, T = sd1 + sd2, Y = (B + ke) - (kappa h/2) sd2,
+ *   lams += (h/2 rho h^2) (sigs T + sd1 sd2), mus += (h/2 gamma/delta) (|sd1| + |sd2|),
+ *   sigs += T/2; sd = P + Y, Dn = ke - (kappa h/2) sd, B = Y + Dn, A = B + Dn;
+ *   w = (((kp/kd) edot + Dn / (h/2 kd)) + acc_ref + lams sigs) + M,
+ *   M = mus sd if |sd| <= delta else +-mus delta.
+ * Fields of ctl_axis_law: ed, sd, dn, a (A), b (B), sig (sigma / h), lam (lambda h), mu (mu / delta).
  * Included once, by control_core.cpp.
  */
 #ifndef ARSSMC_CONTROL_LAW_H
@@ -17,68 +28,107 @@
 
 #define CTL_LAW_USES_MODEL 1 /* w - f: drift model feed-forward */
 #define CTL_LAW_ADAPTS 1     /* lambda, mu adapt: anti-windup applies */
+#define CTL_LAW_PRESCALED 0  /* w is an acceleration: g+ applies ku, kr */
 
 typedef struct {
-    float kp, ki, kd, kappa, kp_over_kd, ki_over_kd, kappa_over_kd, h2_rho, h2_gamma, inv_delta, lambda0, mu0, lambda_max, mu_max;
+    float kp, kd, kih2, kaph2, kp_over_kd, kwd, h2_rho_h2, h2_gamma_over_delta, delta, lambda_max_h,
+        mu_max_over_delta, lambda0_h, mu0_over_delta;
+    uint32_t delta_bits;
 } law_gains; /* one axis; every field within 63 bytes of the row pointer */
 
 static const law_gains kGains[3] = {
-    { CTL_KP_X, CTL_KI_X, CTL_KD_X, CTL_KAPPA_X, CTL_KP_OVER_KD_X, CTL_KI_OVER_KD_X, CTL_KAPPA_OVER_KD_X, CTL_H2_RHO_X, CTL_H2_GAMMA_X, CTL_INV_DELTA_X, CTL_LAMBDA0_X, CTL_MU0_X, CTL_LAMBDA_MAX_X, CTL_MU_MAX_X },
-    { CTL_KP_Y, CTL_KI_Y, CTL_KD_Y, CTL_KAPPA_Y, CTL_KP_OVER_KD_Y, CTL_KI_OVER_KD_Y, CTL_KAPPA_OVER_KD_Y, CTL_H2_RHO_Y, CTL_H2_GAMMA_Y, CTL_INV_DELTA_Y, CTL_LAMBDA0_Y, CTL_MU0_Y, CTL_LAMBDA_MAX_Y, CTL_MU_MAX_Y },
-    { CTL_KP_PHI, CTL_KI_PHI, CTL_KD_PHI, CTL_KAPPA_PHI, CTL_KP_OVER_KD_PHI, CTL_KI_OVER_KD_PHI, CTL_KAPPA_OVER_KD_PHI, CTL_H2_RHO_PHI, CTL_H2_GAMMA_PHI, CTL_INV_DELTA_PHI, CTL_LAMBDA0_PHI, CTL_MU0_PHI, CTL_LAMBDA_MAX_PHI, CTL_MU_MAX_PHI },
+    { CTL_KP_X, CTL_KD_X, CTL_KIH2_X, CTL_KAPH2_X, CTL_KP_OVER_KD_X, CTL_KWD_X, CTL_H2_RHO_H2_X, CTL_H2_GAMMA_OVER_DELTA_X, CTL_DELTA_X, CTL_LAMBDA_MAX_H_X, CTL_MU_MAX_OVER_DELTA_X, CTL_LAMBDA0_H_X, CTL_MU0_OVER_DELTA_X, CTL_DELTA_BITS_X },
+    { CTL_KP_Y, CTL_KD_Y, CTL_KIH2_Y, CTL_KAPH2_Y, CTL_KP_OVER_KD_Y, CTL_KWD_Y, CTL_H2_RHO_H2_Y, CTL_H2_GAMMA_OVER_DELTA_Y, CTL_DELTA_Y, CTL_LAMBDA_MAX_H_Y, CTL_MU_MAX_OVER_DELTA_Y, CTL_LAMBDA0_H_Y, CTL_MU0_OVER_DELTA_Y, CTL_DELTA_BITS_Y },
+    { CTL_KP_PHI, CTL_KD_PHI, CTL_KIH2_PHI, CTL_KAPH2_PHI, CTL_KP_OVER_KD_PHI, CTL_KWD_PHI, CTL_H2_RHO_H2_PHI, CTL_H2_GAMMA_OVER_DELTA_PHI, CTL_DELTA_PHI, CTL_LAMBDA_MAX_H_PHI, CTL_MU_MAX_OVER_DELTA_PHI, CTL_LAMBDA0_H_PHI, CTL_MU0_OVER_DELTA_PHI, CTL_DELTA_BITS_PHI },
 };
 
 static void law_reset(ctl_state *st)
 {
     for (uint8_t j = 0; j < 3; ++j) {
-        st->ax[j].lam = kGains[j].lambda0;
-        st->ax[j].mu = kGains[j].mu0;
+        st->lx[j].lam = kGains[j].lambda0_h;
+        st->lx[j].mu = kGains[j].mu0_over_delta;
     }
 }
 
-static void law_heun(ctl_state *st, uint8_t adapt)
+CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, uint8_t j)
 {
-    for (uint8_t j = 0; j < 3; ++j) {
-        ctl_axis *a = &st->ax[j];
-        const law_gains *g = &kGains[j];
-        const float e = a->e;
-        const float ed = a->ed;
-        const float a1 = a->e1;
-        const float s1 = a->sd1;
-        const float zj = a->z;
-        const float sj = a->sig;
-        const float z_p = zj + CTL_H * a1;
-        const float sig_p = sj + CTL_H * s1;
-        const float sd2 = g->kp * e + g->ki * z_p + g->kd * ed - g->kappa * sig_p;
-        a->z = zj + CTL_H2 * (a1 + e);
+    const ctl_axis_in *in = &st->in[j];
+    ctl_axis_law *a = &st->lx[j];
+    const law_gains *g = &kGains[j];
+    const float e = in->ref_pos - in->pose;
+    const float ed = in->ref_vel - in->vel;
+    const float p = g->kp * e + g->kd * ed;
+    const float ke = g->kih2 * e;
+    float y = 0.0f;
+    if (!first) {
+        const float s1 = a->sd;
+        const float sd2 = p + a->a;
+        const float tt = s1 + sd2;
+        y = (a->b + ke) - g->kaph2 * sd2;
         if (adapt) {
-            const float lj = a->lam + g->h2_rho * (sj * s1 + sig_p * sd2);
-            const float mj = a->mu + g->h2_gamma * (fabsf(s1) + fabsf(sd2));
-            a->lam = lj < g->lambda_max ? lj : g->lambda_max;
-            a->mu = mj < g->mu_max ? mj : g->mu_max;
+            float l = a->lam + g->h2_rho_h2 * (a->sig * tt + s1 * sd2);
+            float m = a->mu + g->h2_gamma_over_delta * (ctl_abs(s1) + ctl_abs(sd2));
+#if CTL_LAW_LAMBDA_CAPPED
+            if (ctl_gt_nonneg(l, g->lambda_max_h)) {
+                l = g->lambda_max_h;
+            }
+#endif
+#if CTL_LAW_MU_CAPPED
+            if (ctl_gt_nonneg(m, g->mu_max_over_delta)) {
+                m = g->mu_max_over_delta;
+            }
+#endif
+            a->lam = l;
+            a->mu = m;
         }
-        a->sig = sj + CTL_H2 * (s1 + sd2);
+        a->sig = a->sig + ctl_half(tt);
     }
+    const float sd = p + y;
+    const float dn = ke - g->kaph2 * sd;
+    const float b = y + dn;
+    a->ed = ed;
+    a->sd = sd;
+    a->dn = dn;
+    a->b = b;
+    a->a = b + dn;
 }
 
-static void law_output(ctl_state *st, float w[3], ctl_out *out)
+static void law_heun(ctl_state *st, uint8_t first, uint8_t adapt)
+{
+    law_heun_axis(st, first, adapt, 0);
+    law_heun_axis(st, first, adapt, 1);
+    law_heun_axis(st, first, adapt, 2);
+}
+
+CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
+{
+    const ctl_axis_law *a = &st->lx[j];
+    const law_gains *g = &kGains[j];
+    const float sd = a->sd;
+    /* mu sat(sd / delta) = mus sd inside the layer, +-mus delta outside */
+    float f = sd;
+    if (!ctl_mag_le(sd, g->delta_bits)) {
+        f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta : g->delta;
+    }
+    const float v = (g->kp_over_kd * a->ed + g->kwd * a->dn) + st->in[j].ref_acc;
+    w[j] = (v + a->lam * a->sig) + a->mu * f;
+}
+
+static void law_output(ctl_state *st, float w[3])
+{
+    law_output_axis(st, w, 0);
+    law_output_axis(st, w, 1);
+    law_output_axis(st, w, 2);
+}
+
+static void law_diag(const ctl_state *st, ctl_out *out)
 {
     for (uint8_t j = 0; j < 3; ++j) {
-        ctl_axis *a = &st->ax[j];
-        const law_gains *g = &kGains[j];
-        const float e = a->e;
-        const float ed = a->ed;
-        const float sd = g->kp * e + g->ki * a->z + g->kd * ed - g->kappa * a->sig;
-        const float r = sd * g->inv_delta;
-        const float sat = r < -1.0f ? -1.0f : (r > 1.0f ? 1.0f : r);
-        w[j] = g->kp_over_kd * ed + g->ki_over_kd * e + a->ref_acc - g->kappa_over_kd * sd
-               + a->lam * a->sig + a->mu * sat;
-        out->sigma[j] = a->sig;
-        out->lam[j] = a->lam;
-        out->mu[j] = a->mu;
-        out->sigmadot[j] = sd;
-        a->e1 = e;
-        a->sd1 = sd;
+        const ctl_axis_law *a = &st->lx[j];
+        out->sigma[j] = a->sig * CTL_H;
+        out->lam[j] = a->lam * CTL_INV_H;
+        out->mu[j] = a->mu * kGains[j].delta;
+        out->sigmadot[j] = a->sd;
     }
 }
 

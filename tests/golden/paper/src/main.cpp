@@ -51,6 +51,10 @@
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
+#if defined(__AVR__)
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#endif
 #if !defined(ARDUINO)
 #include <time.h>
 #endif
@@ -100,9 +104,65 @@ static void pwm_setup(void)
     /* timer 4, wheels 4: 8-bit phase-correct PWM, prescaler 64 -> 490.2 Hz */
     TCCR4A = (uint8_t)((TCCR4A & 0xfcu) | 0x01u);
     TCCR4B = (uint8_t)((TCCR4B & 0xe0u) | 0x03u);
+    /* compare outputs connected (non-inverting), duty 0: motors_write writes OCRnx directly */
+    OCR3B = 0;
+    TCCR3A = (uint8_t)(TCCR3A | (1u << COM3B1));
+    OCR3C = 0;
+    TCCR3A = (uint8_t)(TCCR3A | (1u << COM3C1));
+    OCR3A = 0;
+    TCCR3A = (uint8_t)(TCCR3A | (1u << COM3A1));
+    OCR4A = 0;
+    TCCR4A = (uint8_t)(TCCR4A | (1u << COM4A1));
 #endif
 }
 
+#if defined(__AVR__)
+/* Register-level PWM and direction writes: what analogWrite and digitalWrite end up doing,
+ * without their per-call pin-table lookups (about 900 cycles a period). The compare outputs
+ * of the phase-correct timers stay connected (pwm_setup): there OCR = 0 holds the pin low and
+ * OCR = 255 high, as analogWrite's digitalWrite special cases do. A wheel on timer 0 (fast
+ * PWM, where OCR = 0 still pulses once a cycle) keeps analogWrite. Ports H..L are outside the
+ * I/O space: their read-modify-write runs with interrupts off, as digitalWrite does. */
+static void motors_write(const uint8_t duty[4], uint8_t dir_bits)
+{
+    /* wheel 1: PWM pin 2 (OCR3B), direction pin(s) 22 */
+    if (dir_bits & 0x01u) {
+        PORTA |= 0x01u;
+    } else {
+        PORTA &= (uint8_t)~0x01u;
+    }
+    OCR3B = duty[0];
+    /* wheel 2: PWM pin 3 (OCR3C), direction pin(s) 23 */
+    if (dir_bits & 0x02u) {
+        PORTA |= 0x02u;
+    } else {
+        PORTA &= (uint8_t)~0x02u;
+    }
+    OCR3C = duty[1];
+    /* wheel 3: PWM pin 5 (OCR3A), direction pin(s) 24 */
+    if (dir_bits & 0x04u) {
+        PORTA |= 0x04u;
+    } else {
+        PORTA &= (uint8_t)~0x04u;
+    }
+    OCR3A = duty[2];
+    /* wheel 4: PWM pin 6 (OCR4A), direction pin(s) 25 */
+    if (dir_bits & 0x08u) {
+        PORTA |= 0x08u;
+    } else {
+        PORTA &= (uint8_t)~0x08u;
+    }
+    OCR4A = duty[3];
+}
+
+static void motors_off(void)
+{
+    OCR3B = 0;
+    OCR3C = 0;
+    OCR3A = 0;
+    OCR4A = 0;
+}
+#else
 static void motors_write(const uint8_t duty[4], uint8_t dir_bits)
 {
     for (uint8_t i = 0; i < 4; ++i) {
@@ -121,6 +181,7 @@ static void motors_off(void)
         rt_hal_pwm_write(kPwmPins[i], 0);
     }
 }
+#endif
 
 /* ------------------------------------------------------------------ link */
 static void send_body(app_state *a, uint8_t type, uint8_t body_len)
@@ -286,6 +347,7 @@ static void control_period(app_state *a)
     if (--a->diag_countdown == 0) {
         arssmc_diag_t d;
         a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
+        ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu of the last sample */
         d.tick = t.tick;
         memcpy(d.sigma, a->out.sigma, sizeof d.sigma);
         memcpy(d.lam, a->out.lam, sizeof d.lam);

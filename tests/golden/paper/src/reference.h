@@ -8,10 +8,13 @@
  *   x = ax cos t / (1 + sin^2 t),  y = ay sin t cos t / (1 + sin^2 t),  phi = 0,
  * with exact derivatives in closed form (s = sin, c = cos, q = s^2, D = 1 + q):
  *   xd  = -ax s (3 - q) / D^2,        xdd = ax c (q (12 - q) - 3) / D^3,
- *   yd  =  ay (1 - 3q) / D^2,         ydd = -2 ay s c (5 - 3q) / D^3.
+ *   yd  =  ay (1 - 3q) / D^2,         ydd = -2 ay s c (5 - 3q) / D^3,
+ * evaluated with g = 1/D, cg = c g, scg = s cg, xa = ax g^2, ya = ay g^2 as
+ *   x = ax cg, y = ay scg, xd = -(s (3 - q)) xa, yd = (1 - 3q) ya,
+ *   xdd = ((q (12 - q) - 3) cg) xa, ydd = -2 ((5 - 3q) scg) ya   (17 multiplies, 7 adds, 1 divide).
  * Time never exists as a float: sample k = m K + j (2 pi = K h + r, CTL_REF_PERIOD_TICKS
  * and CTL_REF_PHASE_REM) has the phase t mod 2 pi = j h - m r, a small number whose float32
- * rounding does not grow with the run time. One sinf/cosf pair, one division.
+ * rounding does not grow with the run time. One sin/cos pair (ctl_sincos), one division.
  * Included once, by control_core.cpp.
  */
 #ifndef ARSSMC_REFERENCE_H
@@ -26,24 +29,27 @@ static void reference_reset(ctl_state *st)
 static void reference_eval(ctl_state *st)
 {
     const float th = (float)st->ref_j * CTL_H - (float)st->ref_m * CTL_REF_PHASE_REM;
-    const float s = sinf(th);
-    const float c = cosf(th);
+    const ctl_sc t = ctl_sincos(th);
+    const float s = t.s;
+    const float c = t.c;
     const float q = s * s;
-    const float iD = 1.0f / (1.0f + q);
-    const float iD2 = iD * iD;
-    const float iD3 = iD2 * iD;
-    const float sc = s * c;
-    const float axc = CTL_REF_AX * c;
+    const float g = 1.0f / (1.0f + q);
+    const float cg = c * g;
+    const float scg = s * cg;
+    const float g2 = g * g;
+    const float xa = CTL_REF_AX * g2;
+    const float ya = CTL_REF_AY * g2;
     const float q3 = 3.0f * q;
-    ctl_axis *x = &st->ax[0];
-    ctl_axis *y = &st->ax[1];
-    ctl_axis *p = &st->ax[2];
-    x->ref_pos = axc * iD;
-    x->ref_vel = CTL_REF_NEG_AX * s * (3.0f - q) * iD2;
-    x->ref_acc = axc * (q * (12.0f - q) - 3.0f) * iD3;
-    y->ref_pos = CTL_REF_AY * sc * iD;
-    y->ref_vel = CTL_REF_AY * (1.0f - q3) * iD2;
-    y->ref_acc = CTL_REF_NEG_2AY * sc * (5.0f - q3) * iD3;
+    ctl_axis_in *x = &st->in[0];
+    ctl_axis_in *y = &st->in[1];
+    ctl_axis_in *p = &st->in[2];
+    x->ref_pos = CTL_REF_AX * cg;
+    x->ref_vel = -((s * (3.0f - q)) * xa);
+    x->ref_acc = ((q * (12.0f - q) - 3.0f) * cg) * xa;
+    y->ref_pos = CTL_REF_AY * scg;
+    y->ref_vel = (1.0f - q3) * ya;
+    const float t5 = ((5.0f - q3) * scg) * ya;
+    y->ref_acc = -(t5 + t5);
     p->ref_pos = 0.0f;
     p->ref_vel = 0.0f;
     p->ref_acc = 0.0f;
