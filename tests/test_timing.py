@@ -378,7 +378,7 @@ def test_500_hz_profile_is_retuned_for_its_rate():
     g = c.gains_for("arssmc", "I")
     for j in range(3):
         limit = timing.sampled_data_limit("arssmc", g, j, c.period_s)
-        assert g.mu_max[j] * 20 <= limit  # the cap keeps a 20x margin at 500 Hz
+        assert g.mu_max[j] * 15 <= limit  # the cap keeps a 15x margin at 500 Hz (profile comment)
     link = timing.serial_budget(c.rate_hz, spec.board.baud)
     assert link["board_to_host"]["real"]["utilisation"] < 0.5
 

@@ -3,7 +3,7 @@
  *
  * Polynomial 0x1021, initial value 0xFFFF, no reflection, no final xor: the CRC of the
  * ASCII bytes "123456789" is 0x29B1. Identical to Python's binascii.crc_hqx(data, 0xFFFF).
- * Table-free (a few shifts per byte), so it costs no RAM and no PROGMEM.
+ * A 512-byte lookup table in flash (PROGMEM on the AVR, no RAM): about 17 cycles per byte.
  *
  * Usage (whole buffer):      uint16_t crc = rt_crc16(buf, len);
  * Usage (byte by byte):      uint16_t crc = RT_CRC16_INIT;
