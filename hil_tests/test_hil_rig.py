@@ -1,9 +1,11 @@
 """The generated firmware on the emulated ATmega2560 (and the native build), closed with the plant.
 
-Tracking bounds were set from measured runs of profiles/mega-adk.toml (200 Hz, pose-only
-feedback with 0.2 mm / 0.4 mrad noise): the emulated board's IAE per axis on trajectory I
-was (0.089, 0.087, 0.0079) and its max |e| (0.0095, 0.0167, 0.0030), the model's almost
-the same; the bounds below leave a margin of about 1.5-2x over those.
+Tracking bounds come from measured runs of profiles/mega-adk.toml (200 Hz, tuned gains,
+pose-only feedback with 0.2 mm / 0.4 mrad noise): on trajectory I the emulated board's IAE
+per axis was (0.0080, 0.0115, 0.0065) and its max |e| (0.0020, 0.0146, 0.0005; the y
+peak is the start from rest against a 0.4 m/s reference); the model gave IAE (0.0087,
+0.0107, 0.0055) on I and (0.0096, 0.0131, 0.0143) on II. The bounds leave about 2x (I) and
+2.5-3x (II, fewer board runs measured) over those.
 """
 
 from __future__ import annotations
@@ -20,9 +22,9 @@ from arssmc.sim import simulate
 
 pytestmark = pytest.mark.emulator
 
-IAE_BOUND_I = (0.15, 0.15, 0.02)
-MAX_E_BOUND_I = (0.02, 0.03, 0.006)
-IAE_BOUND_II = (0.12, 0.18, 0.15)
+IAE_BOUND_I = (0.016, 0.025, 0.013)
+MAX_E_BOUND_I = (0.005, 0.03, 0.002)
+IAE_BOUND_II = (0.03, 0.035, 0.04)
 MAX_E_BOUND_II = (0.015, 0.015, 0.008)
 
 
