@@ -26,11 +26,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=None, help="board seconds (default: 63)")
     ap.add_argument("--slices", type=int, default=4, help="register read-backs per period")
+    ap.add_argument("--batch", type=int, default=1, help="simavr run_cycle_limit (1 = stock)")
     args = ap.parse_args()
     spec = load_spec(REPO / "profiles" / "mega-adk.toml")
     with tempfile.TemporaryDirectory() as tmp:
         project = prepare_firmware(spec, "arssmc", "I", "emulated", Path(tmp) / "fw")
         board = open_board("emulated", spec, project, mode="lockstep")
+        board.emu.batch_cycles = args.batch
         t0 = time.perf_counter()
         res = run_hil(spec, "I", board, duration_s=args.duration, slices=args.slices)
         wall = time.perf_counter() - t0

@@ -156,3 +156,18 @@ def test_two_lockstep_runs_give_identical_logs(mega_spec, firmware, tmp_path):
     b = emulated_run(mega_spec, firmware, "I", tmp_path, "b", duration_s=2.0)
     assert a.log_path.read_bytes() == b.log_path.read_bytes()
     assert len(a.log_path.read_bytes()) > 10000
+
+
+def test_batched_emulation_is_identical_to_stock(mega_spec, firmware, tmp_path):
+    """The rig's default simavr batching (1000 cycles per avr_run) changes nothing observable."""
+    from arssmc.boards import firmware_elf
+    from arssmc.boards.emulated_rig import EmulatedRigBoard
+
+    logs, regions = {}, {}
+    for batch in (1, 1000):
+        board = EmulatedRigBoard(firmware_elf(firmware["I"]), mega_spec, batch_cycles=batch)
+        res = run_hil(mega_spec, "I", board, log_path=tmp_path / f"b{batch}.jsonl", duration_s=3.0)
+        logs[batch] = res.log_path.read_bytes()
+        regions[batch] = board.region_cycles()
+    assert logs[1] == logs[1000]
+    assert regions[1] == regions[1000] and len(regions[1][1]) > 500

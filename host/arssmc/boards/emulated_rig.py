@@ -4,6 +4,10 @@ Lockstep: ``advance(s)`` runs exactly the cycles up to the absolute target ``rou
 (T = board time so far), so slices never drift. Every completed marked region (control
 step = region 1, its phases 2..8) is collected with its exact begin/end cycles; the rig's
 timing report reads them from :meth:`EmulatedRigBoard.region_cycles`.
+
+``batch_cycles`` (simavr's ``run_cycle_limit``, 1 = stock) defaults to 1000: about 1.3x
+faster, and on the generated firmware it gives byte-identical rig logs and identical region
+cycles (``hil_tests/test_hil_rig.py::test_batched_emulation_is_identical_to_stock``).
 """
 
 from __future__ import annotations
@@ -22,12 +26,12 @@ _POLL_EVERY = 200  # slices between two PAIRS reads (well under the capacity)
 class EmulatedRigBoard(Board):
     kind = "emulated"
 
-    def __init__(self, elf_path: str | Path, spec: Spec, mode: str = "lockstep"):
+    def __init__(self, elf_path: str | Path, spec: Spec, mode: str = "lockstep", batch_cycles: int = 1000):
         wheels = spec.board.wheels
         self.lockstep = mode == "lockstep"
         self.emu = EmulatedBoard(Path(elf_path).resolve(), pwm_pins=[w.pwm for w in wheels],
                                  dir_pins=[w.dir[0] for w in wheels], baud=spec.board.baud,
-                                 mode=mode, record_pairs=_PAIRS_CAPACITY)
+                                 mode=mode, record_pairs=_PAIRS_CAPACITY, batch_cycles=batch_cycles)
         self._time_s = 0.0
         self._cycle_target = 0
         self._slices = 0
