@@ -55,12 +55,16 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _no_project(project: Path) -> int:
+    return _err(f"{project} has no platformio.ini: run `arssmc generate --out {project}` first")
+
+
 def cmd_build(args: argparse.Namespace) -> int:
     from . import pio
 
     project = Path(args.dir)
     if not (project / "platformio.ini").is_file():
-        return _err(f"{project} has no platformio.ini: run `arssmc generate --out {project}` first")
+        return _no_project(project)
     try:
         res = pio.build(project, args.env)
     except pio.PioError as exc:
@@ -82,7 +86,7 @@ def cmd_flash(args: argparse.Namespace) -> int:
                     "list them with `pio device list`)")
     project = Path(args.dir)
     if not (project / "platformio.ini").is_file():
-        return _err(f"{project} has no platformio.ini: run `arssmc generate --out {project}` first")
+        return _no_project(project)
     try:
         log = pio.flash(project, args.port)
     except pio.PioError as exc:

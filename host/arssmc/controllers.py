@@ -304,6 +304,15 @@ class _Controller:
         self.constants[name] = tuple(float(v) for v in values)
         return tuple(self._cast(float(v)) for v in values)
 
+    def _surface_gains(self, g, h2: float) -> None:
+        """The PID-type surface gains ARSSMC and ARSMC share, and their folded ratios."""
+        self._kp = self._vec("kp", g.kp)
+        self._ki = self._vec("ki", g.ki)
+        self._kd = self._vec("kd", g.kd)
+        self._kpd = self._vec("kp_over_kd", [p / d for p, d in zip(g.kp, g.kd)])
+        self._kid = self._vec("ki_over_kd", [i / d for i, d in zip(g.ki, g.kd)])
+        self._km = self._vec("h2_gamma", [h2 * y for y in g.gamma])
+
     def _inputs(self, meas, ref):
         pose, vel, fex = meas
         pos, rvel, racc = ref
@@ -389,15 +398,10 @@ class Arssmc(_Controller):
     def _setup(self) -> None:
         g: ArssmcGains = self.gains
         h2 = 0.5 * self.period_s
-        self._kp = self._vec("kp", g.kp)
-        self._ki = self._vec("ki", g.ki)
-        self._kd = self._vec("kd", g.kd)
+        self._surface_gains(g, h2)
         self._kap = self._vec("kappa", g.kappa)
-        self._kpd = self._vec("kp_over_kd", [p / d for p, d in zip(g.kp, g.kd)])
-        self._kid = self._vec("ki_over_kd", [i / d for i, d in zip(g.ki, g.kd)])
         self._kapd = self._vec("kappa_over_kd", [k / d for k, d in zip(g.kappa, g.kd)])
         self._kl = self._vec("h2_rho", [h2 * r for r in g.rho])
-        self._km = self._vec("h2_gamma", [h2 * y for y in g.gamma])
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._lam0 = self._vec("lambda0", g.lambda0)
         self._mu0 = self._vec("mu0", g.mu0)
@@ -525,13 +529,8 @@ class Arsmc(_Controller):
     def _setup(self) -> None:
         g: ArsmcGains = self.gains
         h2 = 0.5 * self.period_s
-        self._kp = self._vec("kp", g.kp)
-        self._ki = self._vec("ki", g.ki)
-        self._kd = self._vec("kd", g.kd)
-        self._kpd = self._vec("kp_over_kd", [p / d for p, d in zip(g.kp, g.kd)])
-        self._kid = self._vec("ki_over_kd", [i / d for i, d in zip(g.ki, g.kd)])
+        self._surface_gains(g, h2)
         self._lamf = self._vec("lam", g.lam)
-        self._km = self._vec("h2_gamma", [h2 * y for y in g.gamma])
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
