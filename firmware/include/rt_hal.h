@@ -4,8 +4,9 @@
  * Two implementations, chosen at compile time:
  *   src/rt_hal_arduino.cpp  (ARDUINO defined): Serial, micros(), analogWrite/digitalWrite;
  *   src/rt_hal_posix.cpp    (neither ARDUINO nor __AVR__): serial over a file
- *       descriptor (a pty or tty path, else stdin/stdout), clock_gettime, and PWM /
- *       pin writes recorded in a struct the host build can report (RT_HAL_POSIX).
+ *       descriptor (a pty or tty path, else stdin/stdout), a clock (the wall clock, or
+ *       in lockstep a virtual clock the host advances), and PWM / pin writes recorded in
+ *       a struct the host build can report (RT_HAL_POSIX; see "POSIX" below).
  * The core modules (crc, cobs, link, failsafe) never call the HAL.
  *
  * Timing:
@@ -14,7 +15,8 @@
  *                    AVR/Arduino: micros() * 16, so 64-cycle resolution (micros() steps
  *                    by 4 us) -- fine for a 5 ms period; the exact count comes from the
  *                    emulator, which timestamps the GPIOR0 markers below.
- *                    POSIX: wall-clock nanoseconds * 16 / 1000 ("16 MHz equivalent").
+ *                    POSIX: clock nanoseconds * 16 / 1000 ("16 MHz equivalent"); in
+ *                    lockstep work takes no virtual time, so step durations read 0.
  *   rt_hal_mark_begin(id) / rt_hal_mark_end(id), id in 0..127: AVR writes id, then
  *                    0x80 | id, to GPIOR0 (one `out` instruction, inlined, no Arduino
  *                    dependency); POSIX records count and the last duration in cycles.
@@ -69,6 +71,43 @@ void rt_hal_mark_end(uint8_t id);
 #endif
 
 #ifdef RT_HAL_POSIX
+/*
+ * POSIX: real time and lockstep.
+ *
+ * Real time (the default): rt_hal_micros() is CLOCK_MONOTONIC since rt_hal_init();
+ * rt_hal_serial_read() returns whatever the fd has; rt_hal_posix_idle() naps 20 us.
+ *
+ * Lockstep (a control channel given by "--clock-fd N" or $ARSSMC_CLOCK_FD = N: fd N is
+ * the firmware's end of a connected AF_UNIX stream socket the host created): time is
+ * virtual, starts at 0 and moves only inside rt_hal_posix_idle(), which the firmware's
+ * main loop calls when it has nothing to do, passing the rt_hal_micros() value it next
+ * needs to wake at. The host drives it with records, all little-endian:
+ *   grant  (host -> firmware, 16 bytes): u64 until_us, u64 host_bytes_total
+ *          "I have written host_bytes_total serial bytes in all so far; run until until_us".
+ *   report (firmware -> host, 24 + 2 * RT_HAL_POSIX_PINS bytes), when the clock reaches
+ *          until_us: u64 now_us, u64 rx_bytes_total (taken from the serial fd),
+ *          u64 tx_bytes_total (written to it), u8 pwm_duty[pins], u8 pin_level[pins] --
+ *          the state at until_us before anything the firmware does at until_us.
+ * On a grant the HAL first takes from the serial fd every byte the host says it wrote
+ * (a pty passes master writes to the slave asynchronously: "nothing readable" is not
+ * "nothing sent"), waiting at most 5 s; it never reads beyond that count. Those bytes
+ * were written at the current virtual time and go through a model of the UART line:
+ * one byte per 10 bit times at the baud of rt_hal_serial_begin(), one after the other;
+ * rt_hal_serial_read() returns a byte only once it has arrived. rt_hal_posix_idle(wake)
+ * advances the clock to the earliest of wake (if it lies ahead), the next byte's arrival
+ * and until_us; at until_us it sends the report and blocks for the next grant. So the
+ * firmware's work takes no virtual time, every deadline and byte is met exactly, and
+ * a run is a function of the grants and bytes alone.
+ * It never hangs: EOF or an error on the control channel, a closed serial port, bytes
+ * the host announced that do not come, a grant going back in time, or a control fd that
+ * is not open end lockstep: serial_eof and clock_eof are set, rt_hal_serial_read()
+ * returns -1 and rt_hal_posix_idle() returns at once, so the main loop ends.
+ * The line queue holds 4096 bytes; bytes beyond that are dropped and counted
+ * (rx_line_dropped), like a UART overrun. TX has no line time: what the firmware wrote
+ * during a grant is on the fd when the report is sent.
+ * HAL state (the port, the wall-clock origin, the virtual clock and its line queue) is
+ * one file-static struct in rt_hal_posix.cpp: the hardware it stands for is global.
+ */
 #define RT_HAL_POSIX_PINS 70u  /* Arduino Mega pin numbers 0..69 */
 #define RT_HAL_POSIX_MARKS 8u  /* marker ids with a recorded duration */
 
@@ -88,14 +127,23 @@ typedef struct {
     uint32_t serial_tx_bytes;
     uint8_t serial_eof;                         /* the input side reached end of file */
     int serial_errno;                           /* last open/read/write error, 0 if none */
+    uint8_t lockstep;                           /* a control channel was given */
+    uint8_t clock_eof;                          /* lockstep ended (channel closed, error) */
+    uint64_t clock_us;                          /* lockstep: virtual time */
+    uint32_t grants;                            /* lockstep: grants received */
+    uint32_t rx_line_dropped;                   /* lockstep: bytes lost to a full line queue */
 } rt_hal_posix_record_t;
 
 /* The serial device to open in rt_hal_serial_begin (NULL: $ARSSMC_SERIAL_PORT if set,
  * else stdin/stdout). The string must outlive the program's use of the HAL. */
 void rt_hal_posix_set_port(const char *path);
-/* Take "--port PATH" or "--port=PATH" from a host main's argv; other arguments are
- * left alone. Returns 1 when a port was given, 0 otherwise. */
+/* Take "--port PATH" / "--port=PATH" and "--clock-fd N" / "--clock-fd=N" from a host
+ * main's argv (call it before any other rt_hal function); other arguments are left
+ * alone. Returns 1 when a port was given, 0 otherwise. */
 int rt_hal_posix_parse_args(int argc, char **argv);
+/* The main loop has nothing to do until rt_hal_micros() reaches wake_us (or a byte
+ * comes): real time naps 20 us; lockstep advances the virtual clock (see above). */
+void rt_hal_posix_idle(uint32_t wake_us);
 const rt_hal_posix_record_t *rt_hal_posix_record(void);
 #endif /* RT_HAL_POSIX */
 

@@ -1,8 +1,14 @@
 /*
  * rt_hal_posix.cpp -- rt_hal for a host build (Linux/POSIX), see rt_hal.h.
  *
- * The hardware is global, so is this HAL's state: one file-static struct, reachable
- * read-only through rt_hal_posix_record().
+ * The hardware is global, so is this HAL's state: one file-static struct (serial port,
+ * wall-clock origin, and in lockstep the virtual clock with its serial line model),
+ * reachable read-only through rt_hal_posix_record().
+ *
+ * Two clock modes (rt_hal.h, "POSIX: real time and lockstep"):
+ *   real time   no control channel: clock_gettime, serial bytes as soon as the fd has them;
+ *   lockstep    a control channel (--clock-fd N / ARSSMC_CLOCK_FD): a virtual clock the host
+ *               advances by grants; host bytes reach the firmware at the line rate.
  */
 #include "rt_hal.h"
 
@@ -14,11 +20,39 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/socket.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
 namespace {
+
+const uint32_t kLineQueueBytes = 4096u;  /* host bytes taken from the fd, not yet read */
+const uint32_t kLineBitsPerByte = 10u;  /* 8N1: start, 8 data, stop */
+const int kHostBytesTimeoutMs = 5000;   /* a grant's bytes must reach the pty by then */
+const size_t kGrantBytes = 16u;         /* u64 until_us, u64 host_bytes_total */
+const size_t kReportBytes = 24u + 2u * RT_HAL_POSIX_PINS;
+
+/* Lockstep: the virtual clock and the serial line between host and firmware. */
+struct virtual_clock {
+    int resolved;           /* mode decided (at first use) */
+    int active;             /* lockstep (else real time) */
+    int fd;                 /* control channel, when active */
+    int arg_given;          /* --clock-fd was given */
+    int arg_fd;             /* its value, -1 if it was not a number */
+    int have_grant;         /* a grant is being run */
+    uint64_t now_us;
+    uint64_t until_us;      /* end of the current grant */
+    uint64_t host_bytes;    /* bytes the host had written in total when it sent the grant */
+    uint64_t taken_bytes;   /* bytes taken from the serial fd in total */
+    uint64_t char_ns;       /* line time of one byte at the baud of rt_hal_serial_begin */
+    uint64_t line_free_ns;  /* when the line has delivered the last byte taken */
+    uint8_t q[kLineQueueBytes];         /* bytes on the line, in order */
+    uint64_t arrive_ns[kLineQueueBytes]; /* when each has been received (stop bit) */
+    uint32_t q_head;
+    uint32_t q_len;
+    uint32_t q_arrived;     /* of q_len, how many have arrived by now_us */
+};
 
 struct posix_hal {
     rt_hal_posix_record_t rec;
@@ -31,6 +65,8 @@ struct posix_hal {
     uint8_t rx_buf[256];
     uint16_t rx_len;
     uint16_t rx_pos;
+    uint64_t tx_total; /* bytes written to the serial fd */
+    virtual_clock clk;
 };
 
 posix_hal hal = {};
@@ -89,6 +125,271 @@ void set_raw(int fd, uint32_t baud)
     tcsetattr(fd, TCSANOW, &tio);
 }
 
+/* ------------------------------------------------------------------ lockstep */
+
+void clock_end(const char *why);
+
+int parse_fd(const char *text)
+{
+    char *end = NULL;
+    const long v = strtol(text, &end, 10);
+    return (end != text && *end == '\0' && v >= 0 && v < 65536) ? (int)v : -1;
+}
+
+/* Decide the clock mode once: --clock-fd, else $ARSSMC_CLOCK_FD, else real time. */
+int lockstep(void)
+{
+    virtual_clock *c = &hal.clk;
+    if (c->resolved) {
+        return c->active;
+    }
+    c->resolved = 1;
+    int fd = -1;
+    const char *source = "--clock-fd";
+    const char *env = getenv("ARSSMC_CLOCK_FD");
+    if (c->arg_given) {
+        fd = c->arg_fd;
+    } else if (env != NULL && env[0] != '\0') {
+        source = "ARSSMC_CLOCK_FD";
+        fd = parse_fd(env);
+    } else {
+        return 0; /* real time */
+    }
+    c->active = 1;
+    c->fd = fd;
+    hal.rec.lockstep = 1;
+    if (fd < 0 || fcntl(fd, F_GETFD) < 0) {
+        fprintf(stderr, "rt_hal_posix: %s: expected the number of an open file descriptor (the "
+                        "firmware's end of the lockstep control channel)\n", source);
+        hal.rec.serial_errno = EBADF;
+        clock_end(NULL); /* lockstep without a clock: the program ends at its first idle */
+    }
+    return 1;
+}
+
+void clock_end(const char *why)
+{
+    if (why != NULL) {
+        fprintf(stderr, "rt_hal_posix: lockstep ends: %s\n", why);
+    }
+    hal.rec.clock_eof = 1;
+    hal.rec.serial_eof = 1; /* the generated main leaves its loop at the next idle */
+}
+
+int recv_all(int fd, uint8_t *buf, size_t len)
+{
+    size_t done = 0;
+    while (done < len) {
+        const ssize_t n = recv(fd, buf + done, len - done, 0);
+        if (n > 0) {
+            done += (size_t)n;
+        } else if (n < 0 && errno == EINTR) {
+            continue;
+        } else {
+            return 0; /* EOF or error */
+        }
+    }
+    return 1;
+}
+
+int send_all(int fd, const uint8_t *buf, size_t len)
+{
+    size_t done = 0;
+    while (done < len) {
+        const ssize_t n = send(fd, buf + done, len - done, MSG_NOSIGNAL);
+        if (n > 0) {
+            done += (size_t)n;
+        } else if (n < 0 && errno == EINTR) {
+            continue;
+        } else {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+uint64_t get_u64le(const uint8_t *p)
+{
+    uint64_t v = 0;
+    for (int i = 7; i >= 0; --i) {
+        v = (v << 8) | p[i];
+    }
+    return v;
+}
+
+void put_u64le(uint8_t *p, uint64_t v)
+{
+    for (int i = 0; i < 8; ++i) {
+        p[i] = (uint8_t)(v >> (8 * i));
+    }
+}
+
+/* Put bytes on the line: written at now_us, each arrives one character time after the
+ * previous one has (or after now, if the line is idle). A full queue drops (a UART overrun). */
+void line_put(const uint8_t *data, size_t n)
+{
+    virtual_clock *c = &hal.clk;
+    for (size_t i = 0; i < n; ++i) {
+        if (c->q_len == kLineQueueBytes) {
+            hal.rec.rx_line_dropped++;
+            continue;
+        }
+        const uint64_t start_ns = c->now_us * 1000u > c->line_free_ns ? c->now_us * 1000u : c->line_free_ns;
+        c->line_free_ns = start_ns + c->char_ns;
+        const uint32_t at = (c->q_head + c->q_len) % kLineQueueBytes;
+        c->q[at] = data[i];
+        c->arrive_ns[at] = c->line_free_ns;
+        c->q_len++;
+    }
+}
+
+/* Mark as arrived every queued byte received by now_us. */
+void line_deliver(void)
+{
+    virtual_clock *c = &hal.clk;
+    while (c->q_arrived < c->q_len &&
+           c->arrive_ns[(c->q_head + c->q_arrived) % kLineQueueBytes] <= c->now_us * 1000u) {
+        c->q_arrived++;
+    }
+}
+
+/* The virtual time (us, rounded up) at which the next byte on the line arrives; 0 if none. */
+uint64_t line_next_arrival_us(void)
+{
+    const virtual_clock *c = &hal.clk;
+    if (c->q_arrived >= c->q_len) {
+        return 0;
+    }
+    const uint64_t ns = c->arrive_ns[(c->q_head + c->q_arrived) % kLineQueueBytes];
+    return (ns + 999u) / 1000u;
+}
+
+int16_t line_pop(void)
+{
+    virtual_clock *c = &hal.clk;
+    if (c->q_arrived == 0) {
+        return -1;
+    }
+    const uint8_t b = c->q[c->q_head];
+    c->q_head = (c->q_head + 1u) % kLineQueueBytes;
+    c->q_len--;
+    c->q_arrived--;
+    hal.rec.serial_rx_bytes++;
+    return b;
+}
+
+/* Take from the serial fd exactly the bytes the host says it wrote before this grant (a
+ * pty delivers master writes to the slave asynchronously: wait for them, bounded). */
+int take_host_bytes(void)
+{
+    virtual_clock *c = &hal.clk;
+    uint8_t buf[256];
+    while (c->taken_bytes < c->host_bytes) {
+        if (!hal.serial_ready) {
+            clock_end("the host wrote bytes but the serial port is not open");
+            return 0;
+        }
+        struct pollfd p;
+        p.fd = hal.fd_in;
+        p.events = POLLIN;
+        p.revents = 0;
+        const int r = poll(&p, 1, kHostBytesTimeoutMs);
+        if (r < 0 && errno == EINTR) {
+            continue;
+        }
+        if (r == 0) {
+            fprintf(stderr, "rt_hal_posix: the host wrote %llu bytes, %llu arrived within %d ms\n",
+                    (unsigned long long)c->host_bytes, (unsigned long long)c->taken_bytes,
+                    kHostBytesTimeoutMs);
+            clock_end("serial bytes missing");
+            return 0;
+        }
+        const uint64_t owed = c->host_bytes - c->taken_bytes;
+        const size_t want = owed < sizeof buf ? (size_t)owed : sizeof buf;
+        const ssize_t n = read(hal.fd_in, buf, want);
+        if (n > 0) {
+            c->taken_bytes += (uint64_t)n;
+            line_put(buf, (size_t)n);
+        } else if (n == 0 || (errno != EAGAIN && errno != EINTR)) {
+            clock_end("the serial port closed");
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Block until the host sends the next grant; take its bytes. 0 when the channel ended. */
+int await_grant(void)
+{
+    virtual_clock *c = &hal.clk;
+    uint8_t g[kGrantBytes];
+    if (!recv_all(c->fd, g, sizeof g)) {
+        clock_end(NULL); /* the host closed the channel: the normal end of a run */
+        return 0;
+    }
+    const uint64_t until_us = get_u64le(g);
+    const uint64_t host_bytes = get_u64le(g + 8);
+    if (until_us < c->now_us || host_bytes < c->host_bytes) {
+        fprintf(stderr, "rt_hal_posix: bad grant until_us=%llu host_bytes=%llu (expected at least "
+                        "%llu and %llu)\n", (unsigned long long)until_us, (unsigned long long)host_bytes,
+                (unsigned long long)c->now_us, (unsigned long long)c->host_bytes);
+        clock_end("protocol error on the control channel");
+        return 0;
+    }
+    c->until_us = until_us;
+    c->host_bytes = host_bytes;
+    c->have_grant = 1;
+    hal.rec.grants++;
+    return take_host_bytes();
+}
+
+/* Tell the host the grant has run: clock, byte totals, and every pin's PWM duty and level. */
+void send_report(void)
+{
+    const virtual_clock *c = &hal.clk;
+    uint8_t r[kReportBytes];
+    put_u64le(r, c->now_us);
+    put_u64le(r + 8, c->taken_bytes);
+    put_u64le(r + 16, hal.tx_total);
+    memcpy(r + 24, hal.rec.pwm_duty, RT_HAL_POSIX_PINS);
+    memcpy(r + 24 + RT_HAL_POSIX_PINS, hal.rec.pin_level, RT_HAL_POSIX_PINS);
+    if (!send_all(c->fd, r, sizeof r)) {
+        clock_end(NULL);
+    }
+}
+
+/* Lockstep idle: advance to the firmware's wake-up, the next byte's arrival or the grant's
+ * end, whichever comes first; at the grant's end report and wait for the next grant. */
+void clock_idle(uint32_t wake_us)
+{
+    virtual_clock *c = &hal.clk;
+    if (hal.rec.clock_eof) {
+        return;
+    }
+    if (!c->have_grant && !await_grant()) {
+        return;
+    }
+    uint64_t next_us = c->until_us;
+    const int32_t to_wake = (int32_t)(wake_us - (uint32_t)c->now_us);
+    if (to_wake > 0 && c->now_us + (uint64_t)to_wake < next_us) {
+        next_us = c->now_us + (uint64_t)to_wake;
+    }
+    const uint64_t arrival_us = line_next_arrival_us();
+    if (arrival_us != 0 && arrival_us < next_us) {
+        next_us = arrival_us > c->now_us ? arrival_us : c->now_us;
+    }
+    c->now_us = next_us;
+    hal.rec.clock_us = c->now_us;
+    line_deliver();
+    if (c->now_us == c->until_us) {
+        c->have_grant = 0;
+        send_report();
+        if (!hal.rec.clock_eof) {
+            (void)await_grant();
+        }
+    }
+}
+
 } /* namespace */
 
 void rt_hal_init(void)
@@ -111,6 +412,12 @@ int rt_hal_posix_parse_args(int argc, char **argv)
         } else if (strncmp(argv[i], "--port=", 7) == 0) {
             hal.port = argv[i] + 7;
             found = 1;
+        } else if (strcmp(argv[i], "--clock-fd") == 0 && i + 1 < argc) {
+            hal.clk.arg_given = 1;
+            hal.clk.arg_fd = parse_fd(argv[++i]);
+        } else if (strncmp(argv[i], "--clock-fd=", 11) == 0) {
+            hal.clk.arg_given = 1;
+            hal.clk.arg_fd = parse_fd(argv[i] + 11);
         }
     }
     return found;
@@ -125,6 +432,8 @@ void rt_hal_serial_begin(uint32_t baud)
 {
     hal_start();
     hal.rec.baud = baud;
+    hal.clk.char_ns = baud ? ((uint64_t)kLineBitsPerByte * 1000000000u + baud / 2u) / baud : 0u;
+    (void)lockstep();
     const char *path = hal.port;
     if (path == NULL || path[0] == '\0') {
         path = getenv("ARSSMC_SERIAL_PORT");
@@ -149,6 +458,9 @@ void rt_hal_serial_begin(uint32_t baud)
 
 int16_t rt_hal_serial_read(void)
 {
+    if (lockstep()) {
+        return line_pop(); /* bytes arrive in rt_hal_posix_idle() */
+    }
     if (hal.rx_pos < hal.rx_len) {
         return hal.rx_buf[hal.rx_pos++];
     }
@@ -189,6 +501,7 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
         if (n > 0) {
             done = (uint8_t)(done + n);
             hal.rec.serial_tx_bytes += (uint32_t)n;
+            hal.tx_total += (uint64_t)n;
             continue;
         }
         if (n < 0 && (errno == EAGAIN || errno == EINTR) && stalls < 50) {
@@ -207,12 +520,28 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
 
 uint32_t rt_hal_micros(void)
 {
+    if (lockstep()) {
+        return (uint32_t)hal.clk.now_us;
+    }
     return (uint32_t)(elapsed_ns() / 1000u);
 }
 
 uint32_t rt_hal_cycles(void)
 {
+    if (lockstep()) {
+        return (uint32_t)(hal.clk.now_us * 16u); /* work takes no virtual time */
+    }
     return (uint32_t)(elapsed_ns() * 16u / 1000u);
+}
+
+void rt_hal_posix_idle(uint32_t wake_us)
+{
+    if (lockstep()) {
+        clock_idle(wake_us);
+        return;
+    }
+    const struct timespec idle = { 0, 20000L }; /* real time: a 20 us nap, then poll again */
+    nanosleep(&idle, 0);
 }
 
 void rt_hal_mark_begin(uint8_t id)

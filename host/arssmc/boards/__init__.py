@@ -1,7 +1,9 @@
 """Boards the host talks to: emulated (simavr), native (host build) and serial (real).
 
 ``open_board(kind, spec, project_dir, port, mode)`` makes the board for ``arssmc hil``; the
-rig (:mod:`arssmc.rig`) is the same code for all three.
+rig (:mod:`arssmc.rig`) is the same code for all three. ``mode``: ``lockstep`` (emulated and
+native boards: board time advances only as the rig asks) or ``realtime`` (every board;
+the only mode of a real one).
 """
 
 from __future__ import annotations
@@ -31,12 +33,12 @@ def open_board(kind: str, spec, project_dir: str | Path | None = None, port: str
         if not elf.is_file():
             raise BoardError(f"emulated board: {elf} not found; run `arssmc build {project_dir}`")
         return EmulatedRigBoard(elf, spec, mode)
-    if mode != "realtime" and kind != "emulated":
-        raise BoardError(f"{kind} board: only --mode realtime is possible (it keeps its own clock)")
     if kind == "native":
         from .native import NativeBoard
 
-        return NativeBoard(native_program(project_dir or "."))
+        return NativeBoard.for_spec(native_program(project_dir or "."), spec, mode)
+    if mode != "realtime" and kind == "serial":
+        raise BoardError(f"{kind} board: only --mode realtime is possible (it keeps its own clock)")
     if kind == "serial":
         from .serial_board import SerialBoard
 

@@ -426,8 +426,7 @@ int main(int argc, char **argv)
             if (rt_hal_posix_record()->serial_eof) {
                 break;
             }
-            const struct timespec idle = { 0, 20000L };
-            nanosleep(&idle, 0);
+            rt_hal_posix_idle(g_app.next_us); /* real time: 20 us nap; lockstep: clock to next event */
         }
     }
     return 0;
