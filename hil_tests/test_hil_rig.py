@@ -1,4 +1,5 @@
-"""The generated firmware on the emulated ATmega2560 (and the native build), closed with the plant.
+"""The generated firmware on the emulated ATmega2560 and on the native board (its host build,
+in lockstep), closed with the plant.
 
 Tracking bounds come from measured runs of profiles/mega-adk.toml (200 Hz, tuned gains,
 pose-only feedback with 0.2 mm / 0.4 mrad noise): on trajectory I the emulated board's IAE
@@ -11,14 +12,17 @@ peak is the start from rest against a 0.4 m/s reference); the model gave IAE (0.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
 
 from arssmc.boards import open_board
 from arssmc.metrics import compute_metrics
+from arssmc.protocol import FrameEncoder, LinkReceiver, decode_flags
 from arssmc.rig import Faults, run_hil
 from arssmc.sim import simulate
+from arssmc.trajectory import load_trajectory
 
 pytestmark = pytest.mark.emulator
 
@@ -97,31 +101,131 @@ def test_model_and_emulated_board_agree(run_i, mega_spec):
     assert dev[0] < 0.006 and dev[1] < 0.006 and dev[2] < 0.003, dev
 
 
-@pytest.mark.slow
-def test_native_board_agrees_with_emulated_board(run_i, mega_spec, firmware, tmp_path):
-    """The host build of the same generated sources, in real time on a pty, for 20 s.
+# ---------------------------------------------------------------------------- native board
+def native_run(spec, firmware, traj, tmp_path, name, mode="lockstep", **kw):
+    board = open_board("native", spec, firmware[traj], mode=mode)
+    return run_hil(spec, traj, board, log_path=tmp_path / f"{name}.jsonl", **kw)
 
-    The native board has no serial line time (a pty delivers a frame at once, the emulated
-    UART takes 3.4 ms at 115200 baud) and real-time scheduling jitter, so its outputs act
-    about a period earlier and less regularly than the emulated board's. Worse, the poses
-    arrive with jitter against the board's own period timer, so some periods see no new pose
-    and some two, and the pose-only velocity estimator's finite difference gets noisy.
-    Measured on an idle machine over 20 s: IAE native (0.0166, 0.0186, 0.0016) against
-    emulated (0.0022, 0.0053, 0.0018). So they agree only as "both track": IAE per axis
-    within 10x and max |e| within 5 cm (x, y) and 0.02 rad; not sample for sample.
+
+@pytest.fixture(scope="module")
+def native_i(mega_spec, firmware, tmp_path_factory):
+    """The whole of trajectory I on the native board in lockstep (about 3-7 s of wall time)."""
+    return native_run(mega_spec, firmware, "I", tmp_path_factory.mktemp("native_i"), "native_I")
+
+
+def _iae_and_paths(a, b):
+    m_a, m_b = (compute_metrics(r, 1.0).iae for r in (a, b))  # IAE does not depend on the supply
+    n = min(len(a.t), len(b.t))
+    return m_a, m_b, np.abs(a.pose[:n] - b.pose[:n]).max(axis=0)
+
+
+def test_native_lockstep_board_agrees_with_emulated_board_within_6_percent(native_i, run_i, mega_spec):
+    """The same generated C++ built by g++ (native) and avr-gcc (emulated), the same plant and
+    pose sensor, both in lockstep. Their control cores are bit-exact (tests/test_sil.py, and
+    the replay test below on the boards); what differs is time: the AVR's step takes
+    1.5-2.3 ms of cycles, so its voltages land two rig slices (2.5 ms) later in each period,
+    while the native step takes no virtual time (and simavr feeds a host byte per 11 bit
+    times, the native line per 10). Measured over the whole trajectory I (63 s): IAE native
+    (0.00816, 0.01115, 0.00619) against emulated (0.00795, 0.01154, 0.00645), i.e. within
+    2.6 / 3.4 / 4.2 % per axis; paths within (0.10, 0.69) mm and 0.20 mrad. Bounds: IAE
+    within 6 % per axis, paths within 1.5 mm and 0.5 mrad, and the same clean link.
     """
-    board = open_board("native", mega_spec, firmware["I"], mode="realtime")
-    res = run_hil(mega_spec, "I", board, log_path=tmp_path / "native.jsonl", duration_s=20.0)
-    assert res.run.status.state == "ok", res.run.status
-    assert res.link["board"]["crc_errors"] == 0
-    n = len(res.run.t)
-    emu = run_i.run
-    e_nat = np.abs(res.run.ref - res.run.pose)
-    e_emu = np.abs(emu.ref[:n] - emu.pose[:n])
+    _check_tracking(native_i, mega_spec, IAE_BOUND_I, MAX_E_BOUND_I)
+    assert native_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0}
+    assert native_i.link["telemetry_frames"] >= 12600
+    iae_nat, iae_emu, dev = _iae_and_paths(native_i.run, run_i.run)
+    for a, b in zip(iae_nat, iae_emu):
+        assert abs(a - b) <= 0.06 * max(a, b), (iae_nat, iae_emu)
+    assert dev[0] < 1.5e-3 and dev[1] < 1.5e-3 and dev[2] < 0.5e-3, dev
+
+
+def test_model_and_native_lockstep_board_agree(native_i, mega_spec):
+    """The native board against the Python model, within the tolerances the model-vs-emulated
+    test states (IAE within 35 % per axis, paths within 6 mm and 3 mrad). Measured: IAE
+    native (0.00816, 0.01115, 0.00619) against the model's (0.00868, 0.01068, 0.00551), i.e.
+    within 6.0 / 4.2 / 10.9 %; paths within (0.35, 1.55) mm and 0.17 mrad."""
+    model = simulate(mega_spec, "I", dtype=np.float32)
+    iae_model, iae_nat, dev = _iae_and_paths(model, native_i.run)
+    for a, b in zip(iae_model, iae_nat):
+        assert abs(a - b) <= 0.35 * max(a, b), (iae_model, iae_nat)
+    assert dev[0] < 0.006 and dev[1] < 0.006 and dev[2] < 0.003, dev
+
+
+def replay_poses(board, spec, poses):
+    """Drive ``board`` open loop: wait for HELLO, COMMAND START, then one POSE per control
+    period (pose, velocity); returns the fields of every TELEMETRY frame of a running step."""
+    enc, rx = FrameEncoder(), LinkReceiver("board_to_host")
+    h = spec.controller.period_s
+    tel = []
+    with board:
+        link = board.open()
+        for _ in range(200):  # 2 s of board time for the boot
+            board.advance(0.01)
+            if any(f.name == "HELLO" for f in rx.feed(link.read_available())):
+                break
+        else:
+            raise AssertionError(f"{board.kind} board: no HELLO within 2 s")
+        link.write(enc.encode("COMMAND", {"op": 1}))
+        for k, (pose, vel) in enumerate(poses):
+            link.write(enc.encode("POSE", {"tick": k, "x_m": pose[0], "y_m": pose[1], "phi_rad": pose[2],
+                                           "vx_mps": vel[0], "vy_mps": vel[1], "wz_radps": vel[2],
+                                           "f_ex_n": 0.0}))
+            for _ in range(4):
+                board.advance(h / 4)
+            tel += [f.fields for f in rx.feed(link.read_available()) if f.name == "TELEMETRY"]
+    return [t for t in tel if "RUNNING" in decode_flags("status", int(t["status"]))]
+
+
+def test_native_and_emulated_boards_give_bit_identical_telemetry_for_the_same_poses(mega_spec, firmware):
+    """The same 2 s pose sequence (trajectory I's reference, pushed off it by a few mm and
+    mrad so that the controller works) sent to both boards: every running step's voltages,
+    duties, direction bits, status and pose seq are identical, tick for tick. Measured: the
+    first 398 steps on both (all of them on the emulated board, whose last TELEMETRY frame
+    is still on its UART when the run ends; the native board's TX has no line time)."""
+    traj = load_trajectory("I")
     h = mega_spec.controller.period_s
-    iae_nat, iae_emu = e_nat.sum(axis=0) * h, e_emu.sum(axis=0) * h
-    assert np.all(iae_nat <= 10 * iae_emu + 1e-3) and np.all(iae_emu <= 10 * iae_nat + 1e-3), (iae_nat, iae_emu)
-    assert e_nat[:, :2].max() < 0.05 and e_nat[:, 2].max() < 0.02, e_nat.max(axis=0)
+    poses = []
+    for k in range(400):
+        t = k * h
+        (x, y, phi), vel, _ = traj.reference(t)
+        poses.append(((x + 3e-3 * math.sin(9 * t), y - 2e-3 * math.cos(5 * t), phi + 4e-3 * math.sin(3 * t)),
+                      vel))
+    runs = {kind: replay_poses(open_board(kind, mega_spec, firmware["I"], mode="lockstep"), mega_spec, poses)
+            for kind in ("native", "emulated")}
+    keys = ("tick", "pose_seq", "u_volts", "duty", "dir_bits", "status")
+    rows = {kind: {int(t["tick"]): tuple(tuple(t[k]) if isinstance(t[k], (list, tuple)) else t[k] for k in keys)
+                   for t in tel} for kind, tel in runs.items()}
+    common = sorted(set(rows["native"]) & set(rows["emulated"]))
+    assert len(common) >= 395 and common == list(range(len(common))), (len(common), common[:5])
+    assert any(abs(v) > 1.0 for k in common for v in rows["native"][k][2])  # it drives
+    diff = [k for k in common if rows["native"][k] != rows["emulated"][k]]
+    assert not diff, (diff[:3], [(rows["native"][k], rows["emulated"][k]) for k in diff[:1]])
+
+
+def test_two_native_lockstep_runs_give_identical_logs(mega_spec, firmware, tmp_path):
+    a = native_run(mega_spec, firmware, "I", tmp_path, "a", duration_s=10.0)
+    b = native_run(mega_spec, firmware, "I", tmp_path, "b", duration_s=10.0)
+    assert a.run.status.state == "ok"
+    assert a.log_path.read_bytes() == b.log_path.read_bytes()
+    assert len(a.log_path.read_bytes()) > 100_000
+
+
+@pytest.mark.slow
+def test_native_board_in_real_time_tracks(mega_spec, firmware, tmp_path):
+    """The native board in real time (its own wall clock, a pty with no line time), 20 s.
+
+    Poses arrive with wall-clock jitter against the board's own period timer, so some
+    periods see no new pose and some two, and how well it tracks depends on the host's
+    load: it is not compared with the other boards (the lockstep tests above do that).
+    Measured on an idle 2-core machine: IAE around (0.002-0.017, 0.005-0.019, 0.0016-0.002)
+    and max |e| (x, y) up to 15 mm. Bounds: it runs the whole 20 s without divergence or
+    link errors, within the trajectory-I max |e| bounds times 3.
+    """
+    res = native_run(mega_spec, firmware, "I", tmp_path, "native_rt", mode="realtime", duration_s=20.0)
+    assert res.run.status.state == "ok", res.run.status
+    assert res.link["board"]["crc_errors"] == 0 and res.link["board"]["framing_errors"] == 0
+    m = compute_metrics(res.run, mega_spec.supply.voltage_v)
+    assert all(a <= 3 * b for a, b in zip(m.max_abs_error, MAX_E_BOUND_I)), m.max_abs_error
 
 
 def test_link_loss_zeroes_every_duty_within_the_failsafe_periods(mega_spec, firmware, tmp_path):

@@ -80,8 +80,9 @@ BOARD = arg("--board", choices=("emulated", "native", "serial"), default="emulat
              help="emulated (simavr ATmega2560), native (host build on a pty) or serial (a real board)")
 PORT = arg("--port", default=None, metavar="P", help="serial port or pyserial URL (--board serial)")
 MODE = arg("--mode", choices=("lockstep", "realtime"), default=None,
-           help="lockstep (emulated board only, deterministic) or realtime (default: lockstep "
-                "for the emulated board, realtime otherwise)")
+           help="lockstep (emulated and native boards: board time advances only as the rig asks, "
+                "deterministic) or realtime (default: lockstep for the emulated and native boards, "
+                "realtime for a serial board)")
 LOG = arg("--log", type=Path, default=None, metavar="FILE", help="per-period log (JSON lines)")
 OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default build/demo)")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
@@ -126,9 +127,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_hil(args: argparse.Namespace) -> int:
     """The generated firmware on a board, closed over serial with the plant."""
     from .hil_cli import cmd_hil as run
+    from .hil_cli import default_mode
 
     if args.mode is None:
-        args.mode = "lockstep" if args.board == "emulated" else "realtime"
+        args.mode = default_mode(args.board)
     return run(args)
 
 

@@ -6,6 +6,10 @@ byte-identical and the PlatformIO build incremental), builds the env the board n
 the rig, prints the metrics table, the link counters and a one-line timing summary, and
 writes the per-period log (JSON lines), the run JSON and figures if asked.
 
+``--mode``: ``lockstep`` (the default for the emulated and the native board: board time
+advances only as the rig asks, so a run is deterministic and immune to host load) or
+``realtime`` (the board keeps its own clock; the only mode of a serial board).
+
 ``demo`` is the README's main job: set up what is missing (PlatformIO core, simavr harness),
 then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep.
 """
@@ -22,6 +26,12 @@ from .spec import Spec
 
 REPO = Path(__file__).resolve().parents[2]
 WORK_DIR = REPO / "build"
+
+
+def default_mode(board: str) -> str:
+    """``--mode`` when not given: lockstep where the rig can own the clock (emulated and
+    native boards), realtime for a real board."""
+    return "realtime" if board == "serial" else "lockstep"
 
 
 def project_dir_for(spec: Spec, kind: str, trajectory: str) -> Path:
@@ -113,6 +123,9 @@ def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> s
                 f"{100 * spec.controller.cpu_budget_fraction:.0f} % budget; mean {step['mean']:,.0f}; "
                 f"{speed} (see `arssmc timing` for the full verdict)")
     fw = timing.get("firmware_step_cycles")
+    if fw and fw["max"] == 0:
+        return (f"timing: no step cycles (a lockstep native board's work takes no virtual time; "
+                f"the emulated board or `arssmc timing` give the AVR's); {speed}")
     if fw:
         return (f"timing: firmware-measured step worst {fw['max']:,} cycles "
                 f"({100 * fw['max'] / period_cycles:.1f} % of the period); {speed}")
