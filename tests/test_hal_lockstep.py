@@ -173,3 +173,16 @@ def test_lockstep_rejects_a_grant_that_goes_back_in_time(driver):
     code, err = host.finish()
     assert code == 0
     assert "bad grant until_us=4000" in err and "expected at least 5000" in err
+
+
+def test_native_board_names_the_expected_mode_and_lockstep_inputs(tmp_path):
+    from arssmc.boards.native import NativeBoard
+    from arssmc.errors import BoardError
+
+    program = tmp_path / "program"
+    program.write_bytes(b"")
+    with pytest.raises(BoardError, match="expected one of lockstep, realtime, got 'fast'"):
+        NativeBoard(program, mode="fast")
+    with pytest.raises(BoardError, match="lockstep needs the wheels' PWM and direction pins"):
+        NativeBoard(program, mode="lockstep")
+    assert NativeBoard(program, mode="realtime").lockstep is False

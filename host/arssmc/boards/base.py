@@ -3,10 +3,10 @@
 The rig only ever talks to a board through a byte stream (the serial link) plus
 :meth:`Board.advance`, which lets ``seconds`` of board time pass:
 
-- a **lockstep** board (the emulator) runs exactly that long and returns what its PWM and
-  direction registers hold at the end (:class:`Readback`), so the plant sees the voltages
-  the firmware really wrote, when it wrote them;
-- a **real-time** board (native, serial, or the emulator paced to the wall clock) is simply
+- a **lockstep** board (the emulator, or the native build on its virtual clock) runs exactly
+  that long and returns what its PWM and direction pins hold at the end (:class:`Readback`),
+  so the plant sees the voltages the firmware really wrote, when it wrote them;
+- a **real-time** board (serial, or the emulator or native build on the wall clock) is simply
   waited for until the wall-clock deadline; it returns ``None`` and the rig takes the
   voltages from the board's telemetry instead.
 """
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Readback:
-    """Register-level view of the motor outputs at the end of a slice (emulated board)."""
+    """Pin-level view of the motor outputs at the end of a slice (lockstep boards)."""
 
     cycle: int
     duties: tuple[float, ...]  # per wheel, in [0, 1]
