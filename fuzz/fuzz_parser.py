@@ -30,6 +30,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 from arssmc import protocol as P
 from arssmc_codegen.protocol_codegen import write_protocol_header
@@ -271,9 +272,15 @@ class Result:
 
 
 def run_c(driver: Path, data: bytes, *, direction: str = "host_to_board",
-          quiet: bool = False) -> Result:
-    """Run the C++ driver on ``data``; parse its event lines and counters."""
+          quiet: bool = False, lost_at: Sequence[int] = ()) -> Result:
+    """Run the C++ driver on ``data``; parse its event lines and counters.
+
+    ``lost_at``: byte offsets before which the driver calls rt_link_input_lost() (the board's
+    serial driver reporting lost bytes there), ascending.
+    """
     args = [str(driver), "rx", direction] + (["--quiet"] if quiet else [])
+    if lost_at:
+        args.append("--lost-at=" + ",".join(str(int(i)) for i in lost_at))
     t0 = time.perf_counter()
     res = subprocess.run(args, input=data, capture_output=True)
     dt = time.perf_counter() - t0

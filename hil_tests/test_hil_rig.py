@@ -51,7 +51,9 @@ def _check_tracking(res, spec, iae_bound, max_bound):
 def test_trajectory_i_tracks_on_the_emulated_board_without_failsafe(run_i, mega_spec):
     _check_tracking(run_i, mega_spec, IAE_BOUND_I, MAX_E_BOUND_I)
     assert run_i.link["telemetry_frames"] >= 12600  # one per period of the 63 s run
-    assert run_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0}
+    assert run_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0,
+                                   "slips": 0}
+    assert run_i.link["overruns"] == 0
 
 
 def test_trajectory_ii_tracks_on_the_emulated_board_without_failsafe(mega_spec, firmware, tmp_path):

@@ -196,6 +196,8 @@ def test_steps_phases_and_overruns(emulator_run, report):
     for traj, fw in report["firmware"]["trajectories"].items():
         assert fw["fw_overruns"] == 0 and fw["emulator_schedule"]["overruns"] == 0, traj
         assert fw["emulator_schedule"]["slips"] == 0
+        assert fw["slips_check"] == {"firmware": 0, "emulator": 0, "steps": fw["telemetry_frames"],
+                                     "ok": True}, traj
         assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= 1
     step = report["cpu"]["step"]
     assert step["max"] == max(t["max"] for t in step["per_trajectory"].values())
@@ -204,7 +206,11 @@ def test_steps_phases_and_overruns(emulator_run, report):
 def test_interrupt_load_matches_the_traffic(report):
     v = report["cpu"]["interrupts"]["vectors"]
     assert v["USART0_RX"]["per_period"] == pytest.approx(39, abs=1)  # one per POSE byte
-    assert v["USART0_UDRE"]["per_period"] == pytest.approx(46, abs=1.5)  # TELEMETRY bytes (first one direct)
+    assert v["USART0_UDRE"]["per_period"] == pytest.approx(49, abs=1.5)  # one per TELEMETRY byte
+    # the driver's ISRs (rt_hal_uart_isr.S), exact: response 5 + jmp 3 + body to reti inclusive
+    assert v["USART0_RX"]["mean_cycles_hw"] == 53 and v["USART0_RX"]["max_cycles_hw"] == 53
+    assert v["USART0_UDRE"]["max_cycles_hw"] == 52  # the last byte of a frame turns UDRIE off
+    assert 50 < v["USART0_UDRE"]["mean_cycles_hw"] < 50 + 2 / 40  # 50 for the others
     assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
     b = report["cpu"]["budget"]
     assert b["decode_measured"] and 4000 < b["decode_outside_cycles"]["mean"] < 20000

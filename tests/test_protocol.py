@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from cobs import cobs
 
@@ -111,11 +112,12 @@ def test_message_table_and_wire_sizes():
         "POSE": (0x01, 32, 39),
         "COMMAND": (0x02, 1, 8),
         "HELLO": (0x81, 18, 25),
-        "TELEMETRY": (0x82, 40, 47),
+        "TELEMETRY": (0x82, 42, 49),
         "DIAG": (0x83, 40, 47),
     }
-    # 200 Hz at 115200 baud 8N1 leaves 57.6 bytes per period and direction
-    assert sizes["POSE"][2] <= 48 and sizes["TELEMETRY"][2] <= 48
+    # 200 Hz at 115200 baud 8N1 leaves 57.6 bytes per period and direction: TELEMETRY (49 B
+    # since it carries slips) takes 85 % of it, POSE 68 %
+    assert sizes["POSE"][2] <= 57 and sizes["TELEMETRY"][2] <= 57
     assert all(m.payload_size <= P.PROTOCOL.max_payload for m in P.PROTOCOL.messages)
 
 
@@ -371,7 +373,7 @@ BAD_SPECS = [
     ('name = "tick", type = "u32"', 'name = "class", type = "u32"',
      r"fields\[0\]\.name: expected a name that is no Python or C\+\+ keyword"),
     ("max_payload = 64", "max_payload = 40", r"messages\[3\] \(TELEMETRY\)\.fields: expected "
-                                              r"a body of at most 35 bytes \(max_payload\), got 40"),
+                                              r"a body of at most 35 bytes \(max_payload\), got 42"),
     ('enum = "command_op"', 'enum = "colour"', r"COMMAND\)\.fields\[0\]\.enum: expected one of"),
     ("RUNNING = 0x01", "RUNNING = 0x03", r"flags\.status\.RUNNING: expected a single bit"),
     ("range = [-50.0, 50.0], doc", "range = [50.0, -50.0], doc", r"range: expected lo < hi"),
@@ -415,8 +417,40 @@ def test_header_banner_version_lock_and_determinism():
         assert f"#define ARSSMC_{m.name}_BODY_LEN {m.body_size}u" in text
         for f in m.fields:
             assert f"#define ARSSMC_{m.name}_OFF_{f.name.upper()} {f.offset}u" in text
-    assert "rt_check_f32(body + 28u, -1000.0f, 1000.0f)" in text
+    # f_ex_n in [-1000, 1000]: the order keys of -1000.0f (~0xC47A0000) and 1000.0f (0x447A0000 | 2^31)
+    assert "rt_check_f32_key(body + 28u, 0x3B85FFFFUL, 0xC47A0000UL);" in text
     assert "if (!(v >= 1u && v <= 4u))" in text
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def _key_of(v: float) -> int:
+    bits = struct.unpack("<I", struct.pack("<f", v))[0]
+    return (~bits & 0xFFFFFFFF) if bits & 0x80000000 else bits | 0x80000000
+
+
+def test_f32_order_keys_accept_exactly_what_the_float_comparison_accepts():
+    """The board checks ranges by comparing order keys (no soft-float): the same verdict as
+    lo <= v <= hi on every finite value, zeros of both signs and the bounds' neighbours."""
+    rng = random.Random(11)
+    bounds = [(-100.0, 100.0), (-1000.0, 1000.0), (0.0, 5.0), (-0.0, 5.0), (-5.0, 0.0), (-5.0, -0.0),
+              (0.0, 0.0), (1.5, 2.5), (-2.5, -1.5), (-3.4e38, 3.4e38)]
+    for lo, hi in bounds:
+        lo, hi = _f32(lo), _f32(hi)
+        klo, khi = PC.f32_order_key(lo, lower=True), PC.f32_order_key(hi, lower=False)
+        probes = [0.0, -0.0, lo, hi, 1e-45, -1e-45, 3.4e38, -3.4e38]
+        for b in (lo, hi):
+            probes += [float(np.nextafter(np.float32(b), np.float32(np.inf))),
+                       float(np.nextafter(np.float32(b), np.float32(-np.inf)))]
+        span = min(2 * max(abs(lo), abs(hi)) + 1, 3.4e38)
+        probes += [_f32(rng.uniform(-span, span)) for _ in range(2000)]
+        probes += [struct.unpack("<f", struct.pack("<I", rng.getrandbits(32)))[0] for _ in range(2000)]
+        for v in map(_f32, probes):  # what the wire carries
+            if not math.isfinite(v):
+                continue
+            assert (klo <= _key_of(v) <= khi) == (lo <= v <= hi), (lo, hi, v)
 
 
 def test_header_is_identical_across_processes():

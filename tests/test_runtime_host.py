@@ -210,6 +210,57 @@ def test_cpp_reports_each_reject_reason_like_python(drivers):
     assert c.counters == {"crc": 1, "framing": 3, "rejected": 6, "accepted": 2}
 
 
+@pytest.mark.sil
+def test_cpp_range_checks_agree_with_python_at_the_bounds(drivers):
+    """The generated checks compare order keys (rt_check_f32_key), not floats: at every bound of
+    every checked POSE field, its float32 neighbours and both zeros, C++ accepts and rejects
+    (with the same detail) exactly what Python's float comparison does."""
+    import numpy as np
+
+    msg = P.PROTOCOL.message("POSE")
+    base = P.encode_body("POSE", fz.valid_fields(msg, random.Random(4)))
+    frames, seq = [], 100
+    for f in msg.fields:
+        if f.base != "f32":
+            continue
+        lo, hi = f.range
+        for b in (lo, hi):
+            for v in (b, np.nextafter(np.float32(b), np.float32(np.inf)),
+                      np.nextafter(np.float32(b), np.float32(-np.inf)), 0.0, -0.0):
+                body = bytearray(base)
+                body[f.offset:f.offset + 4] = struct.pack("<f", float(v))
+                frames.append(P.cobs_frame(P.build_payload(0x01, seq, bytes(body))))
+                seq += 1
+    stream = b"".join(frames)
+    c = fz.run_c(drivers["plain"], stream)
+    py, _ = fz.run_python(stream)
+    assert fz.compare(c, py) == []
+    kinds = [e[0] if e[0] == "A" else P.RejectReason(e[2]).name for e in c.events]
+    assert kinds.count("RANGE") == 2 * 7 and kinds.count("A") == len(frames) - 14  # one step outside each bound
+
+
+@pytest.mark.sil
+def test_lost_input_drops_exactly_the_damaged_frame(drivers):
+    """rt_link_input_lost (the board's serial driver lost bytes here): the frame in progress,
+    or the next one when the loss falls between frames, is dropped once as LOST (framing);
+    a second loss inside a frame already dropped is not counted again."""
+    rng = random.Random(3)
+    msg = P.PROTOCOL.message("POSE")
+    frames = [P.cobs_frame(P.build_payload(0x01, 20 + i, P.encode_body("POSE", fz.valid_fields(msg, rng))))
+              for i in range(5)]
+    starts = [sum(len(f) for f in frames[:i]) for i in range(len(frames))]
+    stream = b"".join(frames)
+    # inside frame 1 (twice), at the first byte of frame 3 (between frames)
+    c = fz.run_c(drivers["plain"], stream, lost_at=[starts[1] + 7, starts[1] + 20, starts[3]])
+    R = P.RejectReason
+    assert [(e[0], e[2]) if e[0] == "R" else (e[0], e[3]) for e in c.events] == [
+        ("A", 20), ("R", R.LOST), ("A", 22), ("R", R.LOST), ("A", 24)]
+    assert c.counters == {"crc": 0, "framing": 2, "rejected": 0, "accepted": 3}
+    assert R.LOST.counter == "framing_errors"
+    # no loss reported: all five accepted
+    assert fz.run_c(drivers["plain"], stream).counters["accepted"] == 5
+
+
 # ------------------------------------------------------------------ differential fuzzing
 
 @pytest.mark.sil
@@ -217,7 +268,9 @@ def test_fuzz_100k_frames_cpp_agrees_with_python(drivers):
     summary = fz.fuzz_once(drivers["sanitized"], random.Random(12345), 100_000)
     assert summary["problems"] == []
     reasons = set(summary["reasons"])
-    assert reasons == {r.name for r in P.RejectReason if r is not P.RejectReason.NONE}
+    # every reason a byte stream can cause (LOST comes from the serial driver, tested above)
+    assert reasons == {r.name for r in P.RejectReason
+                       if r not in (P.RejectReason.NONE, P.RejectReason.LOST)}
     assert summary["events"] >= 90_000
     assert summary["counters"]["accepted"] >= 20_000
     # frames/s of the C++ parser (informative; never a timed assertion)
@@ -374,7 +427,8 @@ def _selftest_stream_header(path: Path, data: bytes, tel: dict) -> None:
         f"static const uint8_t kTelDirBits = {tel['dir_bits']}u;\n"
         f"static const uint8_t kTelStatus = {tel['status']}u;\n"
         f"static const uint32_t kTelStepCycles = {tel['step_cycles']}UL;\n"
-        f"static const uint16_t kTelOverruns = {tel['overruns']}u;\n")
+        f"static const uint16_t kTelOverruns = {tel['overruns']}u;\n"
+        f"static const uint16_t kTelSlips = {tel['slips']}u;\n")
 
 
 @pytest.mark.emulator
@@ -390,7 +444,7 @@ def test_link_on_simavr_agrees_with_python(tmp_path):
     st = fz.make_stream(random.Random(2024), 400)
     tel = dict(seq=7, pose_seq=3, tick=123456, u_volts=[1.0, -0.0, -11.5, 0.1],
                duty=[0, 17, 128, 255], dir_bits=0b1010, status=0x05, step_cycles=80000,
-               overruns=2)
+               overruns=2, slips=1)
     tel["u_volts"] = [fz._f32(v) for v in tel["u_volts"]]
     _selftest_stream_header(gen / "avr_selftest_stream.h", st.data, tel)
     mcu = tmp_path / "mcu.o"
@@ -421,7 +475,7 @@ def test_link_on_simavr_agrees_with_python(tmp_path):
 
     s_line = next(ln for ln in lines if ln.startswith("S "))
     fields = {k: tel[k] for k in ("pose_seq", "tick", "u_volts", "duty", "dir_bits", "status",
-                                  "step_cycles", "overruns")}
+                                  "step_cycles", "overruns", "slips")}
     fields.update(crc_errors=py.counters["crc"], framing_errors=py.counters["framing"],
                   rejected=py.counters["rejected"])
     assert s_line.split()[1] == P.encode_frame("TELEMETRY", tel["seq"], fields).hex()

@@ -24,31 +24,31 @@ def test_period_and_wire_sizes():
     sizes = timing.wire_sizes()
     # payload = type 1 + seq 2 + body + crc 2; wire = payload + COBS code byte + delimiter
     assert sizes["POSE"] == 1 + 2 + 32 + 2 + 2 == 39
-    assert sizes["TELEMETRY"] == 47
+    assert sizes["TELEMETRY"] == 1 + 2 + 42 + 2 + 2 == 49
     assert sizes["DIAG"] == 1 + 2 + 40 + 2 + 2
 
 
 def test_serial_budget_at_200_hz_115200():
     s = timing.serial_budget(200, 115200)
     up, down = s["host_to_board"], s["board_to_host"]
-    assert up["bytes_per_period"] == 39 and down["bytes_per_period"] == 47
+    assert up["bytes_per_period"] == 39 and down["bytes_per_period"] == 49
     assert up["real"]["utilisation"] == pytest.approx(39 * 200 * 10 / 115200)  # 67.7 %
     assert up["simavr"]["utilisation"] == pytest.approx(39 * 200 * 11 / 115200)  # 74.5 %
-    assert down["real"]["utilisation"] == pytest.approx(0.8160, abs=1e-4)
-    assert down["real"]["transfer_ms"] == pytest.approx(47 * 10 / 115200 * 1e3)
-    assert s["max_rate_hz_real"] == pytest.approx(11520 / 47)  # 245 Hz: TELEMETRY limits
-    assert s["max_rate_hz_simavr"] == pytest.approx(115200 / 11 / 47)
+    assert down["real"]["utilisation"] == pytest.approx(0.8507, abs=1e-4)  # 49 * 200 * 10 / 115200
+    assert down["real"]["transfer_ms"] == pytest.approx(49 * 10 / 115200 * 1e3)
+    assert s["max_rate_hz_real"] == pytest.approx(11520 / 49)  # 235 Hz: TELEMETRY limits
+    assert s["max_rate_hz_simavr"] == pytest.approx(115200 / 11 / 49)
     assert up["real"]["ok"] and down["real"]["ok"]
 
 
 def test_serial_budget_counts_diag_frames_and_fails_beyond_the_line():
     s = timing.serial_budget(200, 115200, diag_every=4)
-    assert s["board_to_host"]["bytes_per_period"] == pytest.approx(47 + 47 / 4)
+    assert s["board_to_host"]["bytes_per_period"] == pytest.approx(49 + 47 / 4)
     fast = timing.serial_budget(2000, 115200)
     assert not fast["board_to_host"]["real"]["ok"]
-    assert fast["board_to_host"]["real"]["utilisation"] == pytest.approx(8.16, abs=1e-2)
+    assert fast["board_to_host"]["real"]["utilisation"] == pytest.approx(8.507, abs=1e-3)
     s500 = timing.serial_budget(500, 500000)
-    assert s500["board_to_host"]["real"]["utilisation"] == pytest.approx(0.47)
+    assert s500["board_to_host"]["real"]["utilisation"] == pytest.approx(0.49)
 
 
 def test_cpu_budget_arithmetic_and_limited_rate():
@@ -368,6 +368,39 @@ def test_report_aggregation_feasible_and_infeasible():
     assert bad["verdict"]["verdict"] == "INFEASIBLE"
     assert "CPU" in reasons and "sampled-data condition" in reasons and "chatter" in reasons
     assert "7. verdict: INFEASIBLE" in timing.format_report(bad)
+
+
+def test_firmware_slips_are_cross_checked_against_the_emulator_and_can_fail_the_verdict():
+    spec = load_spec(MEGA)
+    period = timing.period_cycles(200.0)
+    emu = {t: _synthetic_emulator_run(t, 40_000) for t in timing.TRAJECTORIES}
+    fw = timing.firmware_section(spec, emu, 155)["trajectories"]["I"]
+    assert fw["slips_check"] == {"firmware": 0, "emulator": 0, "steps": 200, "ok": True}
+
+    # step 100 starts 2.5 periods late: one slip (two lost periods) in the emulator's times
+    r = emu["I"]
+    r.step_begin = r.step_begin.copy()
+    r.step_begin[100:] += int(2.5 * period)
+    emu["I"].fw_slips_last = 1
+    sl = timing.firmware_section(spec, emu, 155)["trajectories"]["I"]["slips_check"]
+    assert sl["ok"] and sl["emulator"] == 1
+    emu["I"].fw_slips_last = 0  # the firmware missed it: the cross-check fails
+    sl = timing.firmware_section(spec, emu, 155)["trajectories"]["I"]["slips_check"]
+    assert not sl["ok"] and sl["emulator"] == 1
+
+    # a firmware slip the emulator does not see fails the verdict on its own
+    emu = {t: _synthetic_emulator_run(t, 40_000) for t in timing.TRAJECTORIES}
+    emu["II"].fw_slips_last = 3
+    cpu = timing.cpu_section(spec, emu)
+    doc = {"cpu": cpu, "firmware": timing.firmware_section(spec, emu, cpu["interrupts"]["max_isr_cycles_hw"]),
+           "serial": timing.serial_budget(200.0, 115200), "sampled_data": {}, "chatter": {}, "runs": {}}
+    checks = {c.name: c for c in timing.build_checks(doc)}
+    assert checks["slips I"].ok and not checks["slips II"].ok
+    assert checks["overruns II"].ok  # the overrun counters agree; only the slips disagree
+    v = timing.verdict(list(checks.values()))
+    assert v["verdict"] == "INFEASIBLE"
+    assert v["reasons"] == ["slips on trajectory II: the firmware reported 3, the emulator's step start "
+                            "times give 0 over the 200 steps with telemetry"]
 
 
 # ---------------------------------------------------------------------------- profiles, CLI

@@ -12,6 +12,7 @@ no timestamps, sorted enum/flag iteration, messages in file order.
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,20 @@ def _c_float(value: float) -> str:
     if "e" not in text and "." not in text:
         text += ".0"
     return text + "f"
+
+
+def f32_order_key(value: float, *, lower: bool) -> int:
+    """The unsigned 32-bit key of a binary32 value that orders finite floats like ``<``.
+
+    Positive: bits | 0x80000000; negative: ~bits. A zero bound takes the key of -0.0 as a
+    lower bound and of +0.0 as an upper one, so that both zeros pass as they do with the
+    float comparison ``lo <= v <= hi``. The board's rt_check_f32_key compares these keys,
+    with no float arithmetic (rt_link.h).
+    """
+    if value == 0.0:
+        value = -0.0 if lower else 0.0
+    bits = struct.unpack("<I", struct.pack("<f", value))[0]
+    return (~bits & 0xFFFFFFFF) if bits & 0x80000000 else bits | 0x80000000
 
 
 def _c_int(value: int, base: str) -> str:
@@ -109,6 +124,8 @@ def _checks(msg: MessageDef) -> list[dict[str, Any]]:
                 lo, hi = f.range  # type: ignore[misc]
                 checks.append({"kind": "f32", "offset": offset, "lo": _c_float(lo),
                                "hi": _c_float(hi),
+                               "lo_key": f"0x{f32_order_key(lo, lower=True):08X}UL",
+                               "hi_key": f"0x{f32_order_key(hi, lower=False):08X}UL",
                                "label": _comment(f"{name} in [{lo!r}, {hi!r}] {f.unit}")})
                 continue
             cond = _int_reject_cond(f)

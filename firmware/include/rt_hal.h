@@ -2,7 +2,8 @@
  * rt_hal.h -- the hardware abstraction the generated main uses.
  *
  * Two implementations, chosen at compile time:
- *   src/rt_hal_arduino.cpp  (ARDUINO defined): Serial, micros(), analogWrite/digitalWrite;
+ *   src/rt_hal_arduino.cpp  (ARDUINO defined): own USART0 driver (AVR), micros(),
+ *       analogWrite/digitalWrite;
  *   src/rt_hal_posix.cpp    (neither ARDUINO nor __AVR__): serial over a file
  *       descriptor (a pty or tty path, else stdin/stdout), clock_gettime, and PWM /
  *       pin writes recorded in a struct the host build can report (RT_HAL_POSIX).
@@ -20,8 +21,23 @@
  *                    dependency); POSIX records count and the last duration in cycles.
  *
  * Serial: rt_hal_serial_begin(baud) once; rt_hal_serial_read() returns the next byte
- * (0..255) or -1 when none is waiting (never blocks); rt_hal_serial_write() queues len
- * bytes (Arduino: blocks only while the 64-byte TX buffer is full).
+ * (0..255), -1 when none is waiting (never blocks), or RT_HAL_SERIAL_LOST once at the
+ * place where received bytes were lost (the frame in progress is damaged: hand it to
+ * rt_link_input_lost()); rt_hal_serial_write() queues len bytes and never drops any:
+ * it blocks while the TX ring is full. No byte is lost silently.
+ *
+ * AVR serial (src/rt_hal_arduino.cpp): our own USART0 driver, Arduino's HardwareSerial is
+ * not linked. 8N1; U2X chosen for the smaller baud error, normal speed on a tie:
+ *     115200 -> U2X, UBRR 16 = 117,647 baud (+2.1 %, as Arduino's);  500000 -> UBRR 1, exact.
+ * RX: the USART0_RX ISR puts each byte into a RT_HAL_SERIAL_RX_RING-byte ring
+ *     (RT_HAL_SERIAL_RX_RING - 1 usable), read by rt_hal_serial_read(). A full ring, a
+ *     data overrun (DOR0) or a frame error (FE0) records a loss at that ring position
+ *     (the first one until the reader reaches it); a byte with a frame error is dropped.
+ * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte ring (one TELEMETRY
+ *     plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE interrupt.
+ * ISR cost, cycles from the vector's jmp to reti inclusive, + 5 of interrupt response:
+ *     RX 46 per byte (lost-byte paths longer), UDRE 40 per byte, 43 for the last of a burst.
+ * RAM: the two rings + 6 bytes of indices.
  *
  * Pins use Arduino numbering. rt_hal_pwm_write(pin, duty): duty 0..255 exactly as
  * analogWrite takes it; rt_hal_digital_write(pin, level): level 0 = low, else high.
@@ -30,7 +46,14 @@
 #ifndef RT_HAL_H
 #define RT_HAL_H
 
+/* (also read by the driver's assembler file: plain numbers, no C above __ASSEMBLER__) */
+#define RT_HAL_SERIAL_RX_RING 128 /* bytes, power of two, <= 128 (AVR driver) */
+#define RT_HAL_SERIAL_TX_RING 128 /* bytes, power of two, <= 128 (AVR driver) */
+
+#ifndef __ASSEMBLER__
 #include <stdint.h>
+
+#define RT_HAL_SERIAL_LOST (-2)    /* rt_hal_serial_read(): received bytes were lost here */
 
 #if !defined(ARDUINO) && !defined(__AVR__)
 #define RT_HAL_POSIX 1
@@ -103,4 +126,5 @@ const rt_hal_posix_record_t *rt_hal_posix_record(void);
 }
 #endif
 
+#endif /* !__ASSEMBLER__ */
 #endif /* RT_HAL_H */

@@ -9,6 +9,7 @@
  * all of these checks, in this order (the first failure drops the frame, bumps one
  * counter and is recorded in link->last_reject):
  *     framing   oversize, truncated COBS block, payload < 5 bytes  -> framing_errors
+ *               (and bytes lost by the serial driver: rt_link_input_lost)
  *     crc       CRC mismatch                                       -> crc_errors
  *     type      not in the receive table                           -> rejected
  *     length    body length != the table's body_len                -> rejected
@@ -56,7 +57,9 @@ enum {
     RT_REJECT_BAD_LENGTH = 6,   /* detail = body length received */
     RT_REJECT_STALE_SEQ = 7,    /* seq equal to or older than the last accepted */
     RT_REJECT_NOT_FINITE = 8,   /* NaN/Inf; detail = body byte offset of the value */
-    RT_REJECT_RANGE = 9         /* out of range / not an enum member; detail = offset */
+    RT_REJECT_RANGE = 9,        /* out of range / not an enum member; detail = offset */
+    RT_REJECT_LOST = 10         /* framing: the serial driver lost received bytes here
+                                 * (rt_link_input_lost: ring overflow, overrun, frame error) */
 };
 
 /* rt_link_push() results */
@@ -121,6 +124,12 @@ void rt_link_init(rt_link *link, const rt_msg_desc *rx, uint8_t rx_count);
  * was dropped (counted, link->last_reject says why); RT_LINK_IDLE otherwise. */
 uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out);
 
+/* The serial driver lost received bytes at this point of the stream (rt_hal_serial_read()
+ * returned RT_HAL_SERIAL_LOST): the frame in progress, or the next one if the loss fell
+ * between frames, is dropped up to its delimiter, counted once in framing_errors with
+ * reason RT_REJECT_LOST. Returns RT_LINK_DROPPED. */
+uint8_t rt_link_input_lost(rt_link *link);
+
 /* The checks above (from "framing: short" on) applied to one decoded payload; used by
  * rt_link_push and exposed for tests. Counts like rt_link_push. */
 uint8_t rt_link_accept_payload(rt_link *link, const uint8_t *payload, uint8_t len,
@@ -137,6 +146,13 @@ uint8_t rt_seq_newer(uint16_t seq, uint16_t last);
  * (any alignment) gives RT_REJECT_NOT_FINITE for NaN/Inf, RT_REJECT_RANGE outside
  * [lo, hi] (inclusive), else RT_REJECT_NONE. */
 uint8_t rt_check_f32(const uint8_t *p, float lo, float hi);
+
+/* The same check without float arithmetic (what the generated check functions use: about
+ * 30 cycles on the AVR instead of about 150 for two soft-float compares). lo_key/hi_key are
+ * the order keys of the bounds (positive x: bits | 0x80000000, negative: ~bits; a zero lower
+ * bound as -0.0, a zero upper bound as +0.0), computed by the generator
+ * (protocol_codegen.f32_order_key); the result equals rt_check_f32(p, lo, hi). */
+uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key);
 
 /* Where rt_link_send() expects the body: pack it here to avoid a copy
  * (RT_LINK_MAX_BODY bytes available). */

@@ -1,14 +1,162 @@
-/* rt_hal_arduino.cpp -- rt_hal on the Arduino core (the only file that includes Arduino.h). */
+/* rt_hal_arduino.cpp -- rt_hal on the Arduino core (the only file that includes Arduino.h).
+ *
+ * Serial on the AVR is our own USART0 driver, not Arduino's HardwareSerial (whose
+ * Print::write -> HardwareSerial::write path costs ~120 cycles a byte and whose ISRs 77 and
+ * 126 hardware cycles): nothing here references `Serial`, so the core's HardwareSerial0.o,
+ * which holds `Serial` and the USART0 vectors, is never pulled out of the core library and
+ * the vectors below are the only ones. Contract, ring sizes and cycle counts: rt_hal.h.
+ *
+ * Rings: single producer, single consumer, one slot always empty (head == tail: empty),
+ * 8-bit indices (loads and stores of them are atomic on the AVR).
+ *   RX: written by the RX ISR (head), read by rt_hal_serial_read (tail).
+ *   TX: written by rt_hal_serial_write (head), drained by the UDRE ISR (tail); the ISR
+ *       turns its own interrupt off when the ring runs empty, the writer turns it on after
+ *       publishing bytes. Both write UCSR0B as a whole constant (one sts, no read-modify-
+ *       write), and an ISR runs atomically with respect to the writer, so the interrupt is
+ *       never left off with bytes waiting.
+ * Lost input (RX ring full, hardware data overrun, frame error): the RX ISR records the
+ * ring position (the first loss since the reader last saw one), and rt_hal_serial_read
+ * returns RT_HAL_SERIAL_LOST when the reader reaches it, so the frame in progress is
+ * dropped and counted by the link (rt_link_input_lost -> framing_errors). A byte with a
+ * frame error is discarded; the byte that reported a data overrun is kept (the loss is
+ * before it).
+ */
 #ifdef ARDUINO
 
 #include <Arduino.h>
 
 #include "rt_hal.h"
 
-void rt_hal_init(void)
-{
-    /* Arduino's init() has already set up the timers before setup() runs. */
+#if defined(__AVR__)
+#include <avr/interrupt.h>
+#include <avr/io.h>
+
+#define RX_MASK ((uint8_t)(RT_HAL_SERIAL_RX_RING - 1u)) /* the .S file has its own copies */
+#define TX_MASK ((uint8_t)(RT_HAL_SERIAL_TX_RING - 1u))
+typedef char rt_hal_rx_ring_is_pow2[((RT_HAL_SERIAL_RX_RING & (RT_HAL_SERIAL_RX_RING - 1u)) == 0 &&
+                                     RT_HAL_SERIAL_RX_RING <= 128u) ? 1 : -1];
+typedef char rt_hal_tx_ring_is_pow2[((RT_HAL_SERIAL_TX_RING & (RT_HAL_SERIAL_TX_RING - 1u)) == 0 &&
+                                     RT_HAL_SERIAL_TX_RING <= 128u) ? 1 : -1];
+
+/* UCSR0B values: receiver, transmitter and RX interrupt on; plus the UDRE interrupt
+ * (the UDRE ISR writes the first, rt_hal_uart_isr.S). */
+#define UCSRB_ON ((uint8_t)((1u << RXEN0) | (1u << TXEN0) | (1u << RXCIE0)))
+#define UCSRB_ON_UDRIE ((uint8_t)(UCSRB_ON | (1u << UDRIE0)))
+
+/* The driver's state, defined next to its ISRs in rt_hal_uart_isr.S (so that referencing it
+ * links that object out of the library archive: the vector table's weak references alone
+ * would not). Zeroed at startup (.bss). */
+extern "C" {
+extern volatile uint8_t rt_hal_rx_head;
+extern volatile uint8_t rt_hal_rx_tail;
+extern volatile uint8_t rt_hal_rx_lost;    /* a loss is recorded at rt_hal_rx_lost_at */
+extern volatile uint8_t rt_hal_rx_lost_at; /* ring index of the byte after the loss */
+extern volatile uint8_t rt_hal_tx_head;
+extern volatile uint8_t rt_hal_tx_tail;
+extern uint8_t rt_hal_rx_buf[RT_HAL_SERIAL_RX_RING];
+extern uint8_t rt_hal_tx_buf[RT_HAL_SERIAL_TX_RING];
 }
+
+/* |F_CPU / (div * (ubrr + 1)) - baud| for the nearest ubrr; *ubrr_out = that ubrr. */
+static uint32_t baud_error(uint32_t baud, uint8_t div, uint16_t *ubrr_out)
+{
+    const uint32_t step = (uint32_t)div * baud;
+    uint32_t n = (F_CPU + step / 2u) / step; /* ubrr + 1, rounded */
+    if (n < 1u) {
+        n = 1u;
+    } else if (n > 4096u) {
+        n = 4096u;
+    }
+    *ubrr_out = (uint16_t)(n - 1u);
+    const uint32_t actual = F_CPU / ((uint32_t)div * n);
+    return actual > baud ? actual - baud : baud - actual;
+}
+
+void rt_hal_serial_begin(uint32_t baud)
+{
+    uint16_t ubrr16 = 0;
+    uint16_t ubrr8 = 0;
+    const uint32_t err16 = baud_error(baud, 16u, &ubrr16);
+    const uint32_t err8 = baud_error(baud, 8u, &ubrr8);
+    const uint8_t u2x = (uint8_t)(err8 < err16); /* equal: normal speed, 16 samples a bit */
+    const uint16_t ubrr = u2x ? ubrr8 : ubrr16;
+
+    const uint8_t sreg = SREG;
+    cli();
+    UCSR0B = 0;
+    rt_hal_rx_head = rt_hal_rx_tail = 0;
+    rt_hal_tx_head = rt_hal_tx_tail = 0;
+    rt_hal_rx_lost = 0;
+    UCSR0A = (uint8_t)(u2x ? (1u << U2X0) : 0u); /* U2X first: the baud is set by the UBRR writes */
+    UBRR0H = (uint8_t)(ubrr >> 8);
+    UBRR0L = (uint8_t)(ubrr & 0xFFu);
+    UCSR0C = (uint8_t)((1u << UCSZ01) | (1u << UCSZ00)); /* 8N1, asynchronous */
+    UCSR0B = UCSRB_ON;
+    SREG = sreg;
+}
+
+int16_t rt_hal_serial_read(void)
+{
+    const uint8_t t = rt_hal_rx_tail;
+    const uint8_t h = rt_hal_rx_head; /* head before lost: a loss the ISR recorded before
+                                       * storing a byte is seen before that byte */
+    if (rt_hal_rx_lost && rt_hal_rx_lost_at == t) {
+        rt_hal_rx_lost = 0;
+        return RT_HAL_SERIAL_LOST;
+    }
+    if (t == h) {
+        return -1;
+    }
+    const uint8_t c = rt_hal_rx_buf[t];
+    rt_hal_rx_tail = (uint8_t)((t + 1u) & RX_MASK);
+    return c;
+}
+
+/* With interrupts off (never the case in the generated firmware) the UDRE ISR cannot run:
+ * send one byte from the ring by polling, so a full ring still drains. */
+static void tx_poll_one(void)
+{
+    if ((SREG & (1u << SREG_I)) == 0 && (UCSR0A & (1u << UDRE0))) {
+        const uint8_t t = rt_hal_tx_tail;
+        if (t != rt_hal_tx_head) {
+            UDR0 = rt_hal_tx_buf[t];
+            rt_hal_tx_tail = (uint8_t)((t + 1u) & TX_MASK);
+        }
+    }
+}
+
+void rt_hal_serial_write(const uint8_t *data, uint8_t len)
+{
+    uint8_t h = rt_hal_tx_head;
+    while (len != 0) {
+        /* free slots, from one read of tail (the ISR only ever frees more) */
+        uint8_t room = (uint8_t)((rt_hal_tx_tail - h - 1u) & TX_MASK);
+        if (room == 0) {
+            rt_hal_tx_head = h; /* publish what is queued, make sure it drains, wait */
+            UCSR0B = UCSRB_ON_UDRIE;
+            tx_poll_one();
+            continue;
+        }
+        /* copy the contiguous run up to the ring's end: 7 cycles a byte */
+        const uint8_t to_end = (uint8_t)(RT_HAL_SERIAL_TX_RING - h);
+        if (room > to_end) {
+            room = to_end;
+        }
+        if (room > len) {
+            room = len;
+        }
+        len = (uint8_t)(len - room);
+        h = (uint8_t)((h + room) & TX_MASK);
+        uint8_t *dst = &rt_hal_tx_buf[(uint8_t)((h - room) & TX_MASK)];
+        do {
+            *dst++ = *data++;
+        } while (--room != 0);
+    }
+    rt_hal_tx_head = h;
+    UCSR0B = UCSRB_ON_UDRIE;
+}
+
+#else /* Arduino cores other than AVR: the core's Serial */
 
 void rt_hal_serial_begin(uint32_t baud)
 {
@@ -23,6 +171,13 @@ int16_t rt_hal_serial_read(void)
 void rt_hal_serial_write(const uint8_t *data, uint8_t len)
 {
     Serial.write(data, len);
+}
+
+#endif /* __AVR__ */
+
+void rt_hal_init(void)
+{
+    /* Arduino's init() has already set up the timers before setup() runs. */
 }
 
 uint32_t rt_hal_micros(void)

@@ -39,9 +39,23 @@ uint8_t rt_check_f32(const uint8_t *p, float lo, float hi)
     return RT_REJECT_NONE;
 }
 
+uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key)
+{
+    uint32_t bits;
+    memcpy(&bits, p, sizeof(bits));
+    if ((bits & 0x7F800000UL) == 0x7F800000UL) {
+        return RT_REJECT_NOT_FINITE;
+    }
+    const uint32_t key = (bits & 0x80000000UL) ? ~bits : (bits | 0x80000000UL);
+    if (key < lo_key || key > hi_key) {
+        return RT_REJECT_RANGE;
+    }
+    return RT_REJECT_NONE;
+}
+
 static uint8_t drop(rt_link *link, uint8_t reason, uint8_t type, uint16_t seq, uint8_t detail)
 {
-    if (reason <= RT_REJECT_SHORT) {
+    if (reason <= RT_REJECT_SHORT || reason == RT_REJECT_LOST) {
         link->counters.framing_errors++;
     } else if (reason == RT_REJECT_CRC) {
         link->counters.crc_errors++;
@@ -125,6 +139,19 @@ uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out)
     default:
         return RT_LINK_IDLE;
     }
+}
+
+uint8_t rt_link_input_lost(rt_link *link)
+{
+    /* discard up to the next delimiter; the decoder's own errors are reported once each,
+     * so a frame already being discarded (an earlier error) is not counted again */
+    const uint8_t already = link->dec.discard;
+    link->dec.discard = 1;
+    link->dec.fresh = 0;
+    if (already) {
+        return RT_LINK_IDLE;
+    }
+    return drop(link, RT_REJECT_LOST, 0, 0, 0);
 }
 
 uint8_t *rt_link_tx_body(rt_link *link)

@@ -160,6 +160,7 @@ int main(void)
     t.status = kTelStatus;
     t.step_cycles = kTelStepCycles;
     t.overruns = kTelOverruns;
+    t.slips = kTelSlips;
     t.crc_errors = link.counters.crc_errors;
     t.framing_errors = link.counters.framing_errors;
     t.rejected = link.counters.rejected;

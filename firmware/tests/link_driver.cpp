@@ -12,6 +12,8 @@
  *         R <frame#> <reason> <type> <seq> <detail>
  *         C crc=<n> framing=<n> rejected=<n> accepted=<n>
  *       (--quiet: only the C line, for throughput measurements.)
+ *       --lost-at=I,J,...: call rt_link_input_lost() before stdin byte I, J, ... (what the
+ *       board does when its serial driver reports lost bytes); prints its R line if any.
  *       Field values follow the message's field order, arrays flattened; integers in
  *       decimal, floats as the 8 hex digits of their binary32 bits (exact).
  *
@@ -102,6 +104,7 @@ int slots_telemetry(arssmc_telemetry_t *m, slot *s)
     s[n++] = {&m->status, 'b'};
     s[n++] = {&m->step_cycles, 'i'};
     s[n++] = {&m->overruns, 'h'};
+    s[n++] = {&m->slips, 'h'};
     s[n++] = {&m->crc_errors, 'h'};
     s[n++] = {&m->framing_errors, 'h'};
     s[n++] = {&m->rejected, 'h'};
@@ -223,7 +226,9 @@ const rt_msg_desc *table_for(const char *direction, uint8_t *count)
     return arssmc_rx_table_host_to_board(count);
 }
 
-int run_rx(const char *direction, int quiet)
+const unsigned kMaxLost = 64;
+
+int run_rx(const char *direction, int quiet, const unsigned long *lost, unsigned n_lost)
 {
     static rt_link link; /* static: the driver mirrors the board, no big stack frames */
     uint8_t count = 0;
@@ -233,11 +238,22 @@ int run_rx(const char *direction, int quiet)
     setvbuf(stdout, outbuf, _IOFBF, sizeof(outbuf));
 
     unsigned long frame_no = 0;
+    unsigned long offset = 0;
+    unsigned next_lost = 0;
     uint8_t chunk[4096];
     size_t n;
     while ((n = fread(chunk, 1, sizeof(chunk), stdin)) > 0) {
-        for (size_t i = 0; i < n; ++i) {
+        for (size_t i = 0; i < n; ++i, ++offset) {
             rt_link_frame fr;
+            while (next_lost < n_lost && lost[next_lost] == offset) {
+                ++next_lost;
+                if (rt_link_input_lost(&link) == RT_LINK_DROPPED && !quiet) {
+                    const rt_link_reject &r = link.last_reject;
+                    printf("R %lu %u %u %u %u\n", frame_no, (unsigned)r.reason, (unsigned)r.type,
+                           (unsigned)r.seq, (unsigned)r.detail);
+                    ++frame_no;
+                }
+            }
             const uint8_t st = rt_link_push(&link, chunk[i], &fr);
             if (quiet || st == RT_LINK_IDLE) {
                 continue;
@@ -468,8 +484,26 @@ int run_failsafe(unsigned long timeout_periods)
 int main(int argc, char **argv)
 {
     if (argc >= 2 && strcmp(argv[1], "rx") == 0) {
-        const int quiet = argc >= 4 && strcmp(argv[3], "--quiet") == 0;
-        return run_rx(argc >= 3 ? argv[2] : "host_to_board", quiet);
+        int quiet = 0;
+        unsigned long lost[kMaxLost];
+        unsigned n_lost = 0;
+        for (int k = 3; k < argc; ++k) {
+            if (strcmp(argv[k], "--quiet") == 0) {
+                quiet = 1;
+            } else if (strncmp(argv[k], "--lost-at=", 10) == 0) {
+                char *p = argv[k] + 10;
+                while (*p != '\0' && n_lost < kMaxLost) {
+                    char *end = 0;
+                    const unsigned long v = strtoul(p, &end, 10); /* ascending offsets */
+                    if (end == p) {
+                        break;
+                    }
+                    lost[n_lost++] = v;
+                    p = (*end == ',') ? end + 1 : end;
+                }
+            }
+        }
+        return run_rx(argc >= 3 ? argv[2] : "host_to_board", quiet, lost, n_lost);
     }
     if (argc >= 2 && strcmp(argv[1], "tx") == 0) {
         return run_tx();
@@ -483,7 +517,8 @@ int main(int argc, char **argv)
     if (argc >= 2 && strcmp(argv[1], "loop") == 0) {
         return run_loop(argc, argv);
     }
-    fprintf(stderr, "usage: link_driver rx [host_to_board|board_to_host [--quiet]] | tx | crc | "
+    fprintf(stderr, "usage: link_driver rx [host_to_board|board_to_host [--quiet] [--lost-at=I,J]] | "
+                    "tx | crc | "
                     "failsafe N | loop [--port PATH]\n");
     return 2;
 }

@@ -139,11 +139,13 @@ class RejectReason(enum.IntEnum):
     STALE_SEQ = 7  # seq equal to or older than the last accepted one
     NOT_FINITE = 8  # NaN or Inf in a range-checked float (detail = body byte offset)
     RANGE = 9  # value outside its range or enum (detail = body byte offset)
+    LOST = 10  # the board's serial driver lost received bytes inside the frame (never from a byte stream)
 
     @property
     def counter(self) -> str:
         """Name of the :class:`LinkCounters` field this reason increments."""
-        if self in (RejectReason.OVERSIZE, RejectReason.TRUNCATED, RejectReason.SHORT):
+        if self in (RejectReason.OVERSIZE, RejectReason.TRUNCATED, RejectReason.SHORT,
+                    RejectReason.LOST):
             return "framing_errors"
         if self is RejectReason.CRC:
             return "crc_errors"

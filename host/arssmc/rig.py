@@ -14,8 +14,9 @@
    board is waited for on the wall clock and the plant integrates the voltages of the
    newest TELEMETRY frame;
 4. reads the board's frames: TELEMETRY (voltages, duties, status, step cycles, link
-   counters), DIAG (sigma, lambda, mu), HELLO (the MCU has reset: the run stops with
-   status "reset");
+   counters, overruns and slips: ``link.board`` holds the last frame's counters,
+   ``link.overruns`` the frames flagged OVERRUN), DIAG (sigma, lambda, mu), HELLO (the MCU
+   has reset: the run stops with status "reset");
 5. writes one JSON line per period to ``log_path`` and flushes it, so a crash keeps every
    period already measured.
 
@@ -168,6 +169,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                     flags = decode_flags("status", int(tel["status"]))
                     link["failsafe_periods"] += "FAILSAFE" in flags
                     link["stale_periods"] += "STALE_INPUT" in flags
+                    link["overruns"] += "OVERRUN" in flags
                     if board.lockstep and tuple(tel["duty"]) not in recent_duties:
                         link["register_mismatches"] += 1
                 elif f.name == "DIAG":
@@ -285,7 +287,8 @@ def _tel_summary(tel: dict[str, Any] | None) -> dict[str, Any] | None:
 def _board_counters(tel: dict[str, Any] | None) -> dict[str, Any]:
     if tel is None:
         return {"board": None}
-    return {"board": {k: int(tel[k]) for k in ("crc_errors", "framing_errors", "rejected", "overruns")}}
+    return {"board": {k: int(tel[k]) for k in ("crc_errors", "framing_errors", "rejected", "overruns",
+                                                "slips")}}
 
 
 def _timing(board: Board, step_cycles: list[int]) -> dict[str, Any]:

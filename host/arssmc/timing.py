@@ -8,11 +8,14 @@
    1 = the step; 2 decode, 3 estimator, 4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry):
    worst case, mean, percentiles, a histogram, per-phase worst/mean.
 2. **On-board counters.** The firmware's own ``step_cycles`` (``micros()`` based: 64-cycle
-   resolution, from just after the step's begin marker to just before the telemetry phase)
-   and ``overruns`` from every TELEMETRY frame, checked against the emulator's exact figure
-   for the same interval and against overruns/slips recomputed from the emulator's step
-   start times. The firmware counts slips (``app_state.slips``) but TELEMETRY carries no
-   field for them; a slip adds its lost periods to ``overruns``, so the counter covers them.
+   resolution, from just after the step's begin marker to just before the telemetry phase),
+   ``overruns`` and ``slips`` from every TELEMETRY frame, checked against the emulator's exact
+   figure for the same interval and against overruns/slips recomputed from the emulator's
+   step start times (a slip: a period that starts a whole period or more late, skipping the
+   lost periods, which count as overruns). The slips check wants the firmware's count at its
+   last frame to equal the emulator's over the same steps (mod 2^16, the counter wraps), so
+   the same report read from a real board (``--board serial``) carries the figures the
+   emulator vouches for here.
 3. **CPU budget.** Busy cycles per period = worst step (interrupts inside it included) + the
    main loop's link decoding outside the step (``poll_serial`` is profiled: its calls outside
    marked regions, minus the cost of an empty poll) + the ISRs that ran outside both, with
@@ -636,6 +639,7 @@ class EmulatorRun:
     build: dict[str, Any]
     link: dict[str, Any]
     pairs_dropped: int
+    fw_slips_last: int = 0  # TELEMETRY slips of the last frame
     mu_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     mu: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     diag_frames: int = 0
@@ -807,7 +811,8 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
         status={"state": run.status.state, "time_s": run.status.time_s, "reason": run.status.reason},
         periods=len(run.t), board_s=float(run.t[-1]) if len(run.t) else 0.0, wall_s=wall,
         step_begin=b1, step_cycles=d1, phases=phases, fw_step_cycles=fw_steps, fw_status=fw_status,
-        fw_overruns_last=int(tel[-1]["overruns"]) if tel else 0, emu_fw_interval=emu_interval,
+        fw_overruns_last=int(tel[-1]["overruns"]) if tel else 0,
+        fw_slips_last=int(tel[-1]["slips"]) if tel else 0, emu_fw_interval=emu_interval,
         decode_after=decode_after, isr_after=isr_after, step_isr_hw=step_isr_hw,
         snaps_dropped=int(board.emu.snaps_dropped),
         isr=isr or {}, calls=calls, stack=stack, build=build, link=res.link,
@@ -1004,7 +1009,7 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
 
 
 def firmware_section(spec: Spec, emu: Mapping[str, EmulatorRun], max_isr: float) -> dict[str, Any]:
-    """The firmware's own step time and overrun counter, checked against the emulator."""
+    """The firmware's own step time, overrun and slip counters, checked against the emulator."""
     from .protocol import decode_flags
 
     period = period_cycles(spec.controller.rate_hz)
@@ -1014,13 +1019,21 @@ def firmware_section(spec: Spec, emu: Mapping[str, EmulatorRun], max_isr: float)
     for t, r in emu.items():
         overrun_flags = int(sum("OVERRUN" in decode_flags("status", int(s)) for s in r.fw_status))
         sched = schedule_check(r.step_begin, r.step_begin + r.step_cycles, period)
+        # the slips the emulator sees up to the step of the firmware's last frame (one
+        # TELEMETRY per step since boot)
+        n_tel = min(int(r.fw_step_cycles.size), int(r.step_begin.size))
+        emu_slips = schedule_check(r.step_begin[:n_tel], r.step_begin[:n_tel] + r.step_cycles[:n_tel],
+                                   period)["slips"]
+        slips = {"firmware": r.fw_slips_last, "emulator": emu_slips, "steps": n_tel,
+                 "ok": n_tel > 0 and r.fw_slips_last == emu_slips % 65536}
         xc = cross_check(r.fw_step_cycles, r.emu_fw_interval, max_isr)
         tel_vs_steps = int(r.step_cycles.size) - int(r.fw_step_cycles.size)
         out["trajectories"][t] = {
             "telemetry_frames": int(r.fw_step_cycles.size), "steps": int(r.step_cycles.size),
             "unmatched_steps": tel_vs_steps,
             "fw_step_cycles": stats(r.fw_step_cycles), "fw_overruns": r.fw_overruns_last,
-            "fw_overrun_flags": overrun_flags, "emulator_schedule": sched, "cross_check": xc,
+            "fw_overrun_flags": overrun_flags, "fw_slips": r.fw_slips_last, "slips_check": slips,
+            "emulator_schedule": sched, "cross_check": xc,
             "pairs_dropped": r.pairs_dropped}
     return out
 
@@ -1079,6 +1092,12 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
             f"(slips {fw['emulator_schedule']['slips']})", "0", "-",
             f"overruns on trajectory {t}: the firmware counted {fw['fw_overruns']}, the emulator's "
             f"step times give {fw['emulator_schedule']['overruns']}"))
+        sl = fw["slips_check"]
+        checks.append(Check(
+            f"slips {t}", bool(sl["ok"]), f"firmware {sl['firmware']}, emulator {sl['emulator']}",
+            "equal", "-",
+            f"slips on trajectory {t}: the firmware reported {sl['firmware']}, the emulator's step "
+            f"start times give {sl['emulator']} over the {sl['steps']} steps with telemetry"))
         xc = fw["cross_check"]
         checks.append(Check(
             f"cross-check {t}", bool(xc.get("ok")),
@@ -1308,8 +1327,10 @@ def format_report(doc: Mapping[str, Any]) -> str:
                  f"{100 * xc.get('within_64', 0):.1f} % within 64 cycles of the emulator after an offset of "
                  f"{xc.get('offset_cycles', 0):.0f} (residual {xc.get('residual_min', 0):+.0f}..{xc.get('residual_max', 0):+.0f}) "
                  f"{'ok' if xc.get('ok') else 'FAIL'}")
+        sl = fw["slips_check"]
         L.append(f"      overruns: firmware {fw['fw_overruns']} (OVERRUN flags {fw['fw_overrun_flags']}), emulator "
-                 f"{sc['overruns']}, slips {sc['slips']}; start jitter max {sc['late_max_cycles'] / 16:.0f} us")
+                 f"{sc['overruns']}; slips: firmware {sl['firmware']}, emulator {sl['emulator']} "
+                 f"{'ok' if sl['ok'] else 'FAIL'}; start jitter max {sc['late_max_cycles'] / 16:.0f} us")
     L.append("")
     L.append(f"3. CPU budget per period (worst case): {b['worst_step_cycles']:,.0f} step + "
              f"{b['step_isr_hw_cycles']:,.0f} ISR overhead + {b['outside_step_cycles']:,.0f} outside the step "

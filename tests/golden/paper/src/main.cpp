@@ -47,7 +47,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 1
+#if ARSSMC_PROTOCOL_VERSION != 2
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -265,6 +265,11 @@ static uint8_t poll_serial(app_state *a)
     for (;;) {
         const int16_t b = rt_hal_serial_read();
         if (b < 0) {
+            if (b == RT_HAL_SERIAL_LOST) {
+                /* the driver lost bytes here: drop the frame they belonged to (counted) */
+                (void)rt_link_input_lost(&a->link);
+                continue;
+            }
             break;
         }
         any = 1;
@@ -338,6 +343,7 @@ static void control_period(app_state *a)
     t.status = status;
     t.step_cycles = a->step_cycles;
     t.overruns = a->overruns;
+    t.slips = a->slips;
     t.crc_errors = a->link.counters.crc_errors;
     t.framing_errors = a->link.counters.framing_errors;
     t.rejected = a->link.counters.rejected;
