@@ -410,10 +410,24 @@ def test_runtime_compiles_for_avr_warning_free(tmp_path):
     print(f"\nAVR object sizes (text, data, bss): {sizes}; runtime core text {core_text} B")
 
 
-def _selftest_stream_header(path: Path, data: bytes, tel: dict) -> None:
+def _selftest_tx_frames(rng: random.Random, count: int = 40) -> list[tuple[int, int, bytes]]:
+    """(type, seq, body) for the AVR framing check: bodies of 0..59 bytes, zero-heavy (every
+    block length COBS can see here), seqs with zero bytes, an all-zero and an all-0xFF body."""
+    out = [(0x82, 0, bytes(59)), (0x83, 0xFFFF, b"\xff" * 59), (0x81, 0x0100, b""), (0x01, 0x00FF, b"\x00")]
+    for _ in range(count - len(out)):
+        n = rng.randrange(60)
+        body = bytes(0 if rng.random() < 0.4 else rng.randrange(1, 256) for _ in range(n))
+        out.append((rng.choice([0x01, 0x02, 0x81, 0x82, 0x83]), rng.choice([0, 1, 256, rng.randrange(65536)]), body))
+    return out
+
+
+def _selftest_stream_header(path: Path, data: bytes, tel: dict,
+                            tx_frames: list[tuple[int, int, bytes]]) -> None:
     def fl(v):
         return f"{v!r}f"
     rows = ",".join(str(b) for b in data)
+    tx = ",".join(str(b) for t, seq, body in tx_frames
+                  for b in (t, seq & 0xFF, seq >> 8, len(body), *body))
     path.write_text(
         "/* test data for avr_selftest.cpp, written by tests/test_runtime_host.py */\n"
         "#include <avr/pgmspace.h>\n"
@@ -428,7 +442,9 @@ def _selftest_stream_header(path: Path, data: bytes, tel: dict) -> None:
         f"static const uint8_t kTelStatus = {tel['status']}u;\n"
         f"static const uint32_t kTelStepCycles = {tel['step_cycles']}UL;\n"
         f"static const uint16_t kTelOverruns = {tel['overruns']}u;\n"
-        f"static const uint16_t kTelSlips = {tel['slips']}u;\n")
+        f"static const uint16_t kTelSlips = {tel['slips']}u;\n"
+        f"static const uint8_t kTxSpec[] PROGMEM = {{{tx}}}; /* type, seq LE, len, body */\n"
+        f"static const uint8_t kTxCount = {len(tx_frames)}u;\n")
 
 
 @pytest.mark.emulator
@@ -446,7 +462,8 @@ def test_link_on_simavr_agrees_with_python(tmp_path):
                duty=[0, 17, 128, 255], dir_bits=0b1010, status=0x05, step_cycles=80000,
                overruns=2, slips=1)
     tel["u_volts"] = [fz._f32(v) for v in tel["u_volts"]]
-    _selftest_stream_header(gen / "avr_selftest_stream.h", st.data, tel)
+    tx_frames = _selftest_tx_frames(random.Random(77))
+    _selftest_stream_header(gen / "avr_selftest_stream.h", st.data, tel, tx_frames)
     mcu = tmp_path / "mcu.o"
     _run(["avr-gcc", "-mmcu=atmega2560", "-DF_CPU=16000000L", "-Os", "-Wall", "-Wextra", "-Werror",
           f"-I{simavr_inc}", "-c", FIRMWARE / "tests" / "avr_selftest_mcu.c", "-o", mcu])
@@ -479,4 +496,7 @@ def test_link_on_simavr_agrees_with_python(tmp_path):
     fields.update(crc_errors=py.counters["crc"], framing_errors=py.counters["framing"],
                   rejected=py.counters["rejected"])
     assert s_line.split()[1] == P.encode_frame("TELEMETRY", tel["seq"], fields).hex()
+    # rt_link_send's AVR path (CRC and COBS in one assembler loop) frames every body like Python
+    f_lines = [ln.split()[1] for ln in lines if ln.startswith("F ")]
+    assert f_lines == [P.cobs_frame(P.build_payload(t, seq, body)).hex() for t, seq, body in tx_frames]
     print("\nAVR link timing (Timer1 cycles at 16 MHz):", lines[-1])

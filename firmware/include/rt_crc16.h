@@ -20,6 +20,11 @@ extern "C" {
 
 #define RT_CRC16_INIT 0xFFFFu
 
+/* T[t] for t = 0..255: the high bytes at [t], the low bytes at [256 + t]; on the AVR in flash
+ * (PROGMEM, read with lpm) and 256-aligned. For code that fuses the CRC into another loop
+ * (rt_link_send on the AVR). */
+extern const uint8_t rt_crc16_table[512];
+
 /* Fold one byte into a running CRC (start from RT_CRC16_INIT). */
 uint16_t rt_crc16_update(uint16_t crc, uint8_t byte);
 

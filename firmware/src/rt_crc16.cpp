@@ -16,16 +16,16 @@
 #include <avr/pgmspace.h>
 #define RT_CRC16_TABLE const uint8_t PROGMEM
 #define RT_CRC16_ALIGN __attribute__((aligned(256)))
-#define RT_CRC16_READ(i) pgm_read_byte(&kCrcTable[i])
+#define RT_CRC16_READ(i) pgm_read_byte(&rt_crc16_table[i])
 #else
 #define RT_CRC16_TABLE const uint8_t
 #define RT_CRC16_ALIGN
-#define RT_CRC16_READ(i) (kCrcTable[i])
+#define RT_CRC16_READ(i) (rt_crc16_table[i])
 #endif
 
 /* T[t] for t = 0..255: high bytes at [t], low bytes at [256 + t]. 256-aligned on the AVR, so
  * the address of an entry is (page, t): one register move instead of a 16-bit add. */
-static RT_CRC16_TABLE kCrcTable[512] RT_CRC16_ALIGN = {
+RT_CRC16_TABLE rt_crc16_table[512] RT_CRC16_ALIGN = {
     /* high bytes */
     0x00u, 0x10u, 0x20u, 0x30u, 0x40u, 0x50u, 0x60u, 0x70u, 0x81u, 0x91u, 0xa1u, 0xb1u, 0xc1u, 0xd1u, 0xe1u, 0xf1u,
     0x12u, 0x02u, 0x32u, 0x22u, 0x52u, 0x42u, 0x72u, 0x62u, 0x93u, 0x83u, 0xb3u, 0xa3u, 0xd3u, 0xc3u, 0xf3u, 0xe3u,
@@ -91,7 +91,7 @@ uint16_t rt_crc16(const uint8_t *data, uint16_t len)
             "sbiw %[n], 1\n\t"
             "brne 1b\n\t"
             : [hi] "+r"(hi), [lo] "+r"(lo), [t] "=&r"(t), [n] "+w"(len), "+x"(data)
-            : [tab] "i"(kCrcTable)
+            : [tab] "i"(rt_crc16_table)
             : "r30", "r31", "memory");
     }
 #else

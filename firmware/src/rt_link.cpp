@@ -1,6 +1,7 @@
 /* rt_link.cpp -- frame validation, counters and framed sending, see rt_link.h. */
 #include "rt_link.h"
 
+#include <stdint.h>
 #include <string.h>
 
 #include "rt_crc16.h"
@@ -159,13 +160,32 @@ uint8_t *rt_link_tx_body(rt_link *link)
     return link->tx_buf + 1u + RT_LINK_HEADER_LEN;
 }
 
+/*
+ * Framing in place. The payload sits at tx_buf[1 .. n] (n = data_len + 2, the CRC last) and
+ * COBS-encodes into tx_buf[0 .. n + 1]: with the source one byte after the destination, a
+ * non-zero byte keeps its place, each zero byte becomes the code byte of the block after it,
+ * and the code of the block before it (its distance from that block's code byte) goes where
+ * that code byte is; tx_buf[0] is the first code byte, tx_buf[n + 1] the 0x00 delimiter.
+ * Payloads are at most RT_FRAME_MAX_PAYLOAD (< 254) bytes: a block never fills (no 0xFF code).
+ * On the AVR the CRC and the zero scan of type|seq|body are one assembler loop (18 cycles a
+ * non-zero byte, against 17 for the CRC alone plus about 19 for rt_cobs_encode).
+ */
+typedef char rt_link_frame_below_254[(RT_FRAME_MAX_PAYLOAD < 254u) ? 1 : -1];
+
+/* Code byte at tx_buf[code_pos] for a zero found at position p (code_pos < p). */
+static uint8_t close_block(uint8_t *tx_buf, uint8_t code_pos, uint8_t p)
+{
+    tx_buf[code_pos] = (uint8_t)(p - code_pos);
+    return p;
+}
+
 uint8_t rt_link_send(rt_link *link, uint8_t type, const uint8_t *body, uint8_t body_len)
 {
     if (body_len > RT_LINK_MAX_BODY) {
         return 0;
     }
-    /* payload is assembled at tx_buf + 1 and COBS-encoded in place into tx_buf */
-    uint8_t *payload = link->tx_buf + 1;
+    uint8_t *const tx = link->tx_buf;
+    uint8_t *payload = tx + 1;
     uint8_t *dst_body = payload + RT_LINK_HEADER_LEN;
     if (body != dst_body && body_len != 0) {
         memmove(dst_body, body, body_len);
@@ -174,13 +194,72 @@ uint8_t rt_link_send(rt_link *link, uint8_t type, const uint8_t *body, uint8_t b
     payload[1] = (uint8_t)(link->tx_seq & 0xFFu);
     payload[2] = (uint8_t)(link->tx_seq >> 8);
     const uint8_t data_len = (uint8_t)(RT_LINK_HEADER_LEN + body_len);
-    const uint16_t crc = rt_crc16(payload, data_len);
-    payload[data_len] = (uint8_t)(crc & 0xFFu);
-    payload[data_len + 1u] = (uint8_t)(crc >> 8);
-    const uint8_t n = rt_cobs_encode(payload, (uint8_t)(data_len + RT_LINK_CRC_LEN),
-                                     link->tx_buf, (uint8_t)sizeof(link->tx_buf));
-    if (n != 0) {
-        link->tx_seq++;
+    uint8_t code_pos = 0; /* position of the open block's code byte */
+    uint16_t crc;
+#if defined(__AVR__)
+    {
+        /* X walks tx[1 .. data_len]; hi:lo is the CRC register; a zero byte closes a block
+         * (rare: handled out of line); n counts down. */
+        uint8_t hi = (uint8_t)(RT_CRC16_INIT >> 8);
+        uint8_t lo = (uint8_t)(RT_CRC16_INIT & 0xFFu);
+        uint8_t n = data_len; /* >= 3 */
+        uint8_t b;
+        const uint8_t *x = payload;
+        __asm__ volatile(
+            "1:\n\t"
+            "ld %[b], X+\n\t"
+            "mov r30, %[b]\n\t"
+            "eor r30, %[hi]\n\t"
+            "ldi r31, hi8(%[tab])\n\t"
+            "lpm %[hi], Z\n\t"
+            "eor %[hi], %[lo]\n\t"
+            "inc r31\n\t"
+            "lpm %[lo], Z\n\t"
+            "tst %[b]\n\t"
+            "breq 3f\n\t"
+            "2:\n\t"
+            "dec %[n]\n\t"
+            "brne 1b\n\t"
+            "rjmp 4f\n\t"
+            /* zero at position p = X - 1 - tx: tx[code_pos] = p - code_pos; code_pos = p */
+            "3:\n\t"
+            "mov %[b], r26\n\t"
+            "sub %[b], %[txlo]\n\t"
+            "dec %[b]\n\t"                  /* b = p (low-byte arithmetic, tx_buf < 256 B) */
+            "movw r30, %[tx]\n\t"
+            "add r30, %[cp]\n\t"
+            "adc r31, __zero_reg__\n\t"
+            "sub %[cp], %[b]\n\t"
+            "neg %[cp]\n\t"                 /* cp = p - cp */
+            "st Z, %[cp]\n\t"
+            "mov %[cp], %[b]\n\t"
+            "rjmp 2b\n\t"
+            "4:\n\t"
+            : [hi] "+r"(hi), [lo] "+r"(lo), [n] "+r"(n), [b] "=&r"(b), [cp] "+r"(code_pos),
+              "+x"(x)
+            : [tab] "i"(rt_crc16_table), [tx] "r"(tx), [txlo] "r"((uint8_t)(uintptr_t)tx)
+            : "r30", "r31", "memory");
+        crc = (uint16_t)(((uint16_t)hi << 8) | lo);
     }
-    return n;
+#else
+    crc = rt_crc16(payload, data_len);
+    for (uint8_t p = 1; p <= data_len; ++p) {
+        if (tx[p] == 0) {
+            code_pos = close_block(tx, code_pos, p);
+        }
+    }
+#endif
+    const uint8_t n = (uint8_t)(data_len + RT_LINK_CRC_LEN); /* payload length */
+    tx[n - 1u] = (uint8_t)(crc & 0xFFu);
+    tx[n] = (uint8_t)(crc >> 8);
+    if (tx[n - 1u] == 0) {
+        code_pos = close_block(tx, code_pos, (uint8_t)(n - 1u));
+    }
+    if (tx[n] == 0) {
+        code_pos = close_block(tx, code_pos, n);
+    }
+    (void)close_block(tx, code_pos, (uint8_t)(n + 1u)); /* the last block ends at the delimiter */
+    tx[n + 1u] = 0;
+    link->tx_seq++;
+    return (uint8_t)(n + 2u);
 }

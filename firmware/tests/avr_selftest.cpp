@@ -5,7 +5,8 @@
  * -Wall -Wextra -Werror, the generated protocol_messages.h and a test-generated
  * avr_selftest_stream.h that defines
  *     const uint8_t kStream[] PROGMEM;  const uint16_t kStreamLen;   (a fuzz stream)
- *     TELEMETRY field values kTel* for one rt_link_send() check.
+ *     TELEMETRY field values kTel* for one rt_link_send() check, and kTxSpec/kTxCount:
+ *     raw bodies to frame.
  * Runs under `simavr -m atmega2560 -f 16000000` (link with avr_selftest_mcu.c); output
  * goes through the simavr console register (GPIOR1; simavr prints each line as
  * "O:<line>"), in link_driver's format:
@@ -13,6 +14,7 @@
  *     R <frame#> <reason> <type> <seq> <detail>
  *     C crc=<n> framing=<n> rejected=<n> accepted=<n>
  *     S <telemetry frame hex>
+ *     F <frame hex>   (rt_link_send of each kTxSpec entry: type, seq LE, len, body)
  *     T bytes=<n> push_cycles=<n> max_frame_cycles=<n> send_cycles=<n> pose_frames=<n>
  *       pose_cycles_mean=<n> pose_cycles_max=<n>
  *   (frame cycles: the rt_link_push() calls for every byte of a frame, from the byte
@@ -173,6 +175,24 @@ int main(void)
     out_s("S ");
     out_hex(link.tx_buf, n);
     out_c('\r'); /* simavr flushes a console line on CR */
+    {
+        uint16_t at = 0;
+        for (uint8_t k = 0; k < kTxCount; ++k) {
+            const uint8_t type = pgm_read_byte(&kTxSpec[at]);
+            link.tx_seq = (uint16_t)(pgm_read_byte(&kTxSpec[at + 1u]) |
+                                     ((uint16_t)pgm_read_byte(&kTxSpec[at + 2u]) << 8));
+            const uint8_t len = pgm_read_byte(&kTxSpec[at + 3u]);
+            at = (uint16_t)(at + 4u);
+            uint8_t *body = rt_link_tx_body(&link);
+            for (uint8_t i = 0; i < len; ++i) {
+                body[i] = pgm_read_byte(&kTxSpec[at++]);
+            }
+            const uint8_t fn = rt_link_send(&link, type, body, len);
+            out_s("F ");
+            out_hex(link.tx_buf, fn);
+            out_c('\r');
+        }
+    }
     out_s("T bytes=");
     out_u(kStreamLen);
     out_s(" push_cycles=");
