@@ -217,6 +217,19 @@ def test_interrupt_load_matches_the_traffic(report):
     assert b["busy_cycles"] > b["worst_step_cycles"]
 
 
+def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
+    """The firmware's USART0 vectors are the runtime's own (rt_hal_uart_isr.S); Arduino's
+    HardwareSerial/Print are not linked; the telemetry phase (pack, CRC + COBS, ring copy)
+    stays within its measured cost (2,114 cycles worst with this firmware; Arduino's Serial
+    path took 8,407)."""
+    syms = elf_symbols(emulator_run.build["elf"])
+    assert not [k for k in syms if "HardwareSerial" in k or "Print" in k or k == "Serial"]
+    for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
+        assert syms[vec] != syms["__bad_interrupt"]
+    assert {"rt_hal_rx_buf", "rt_hal_tx_buf"} <= set(syms)
+    assert report["cpu"]["phases"]["telemetry"]["max"] <= 2_300
+
+
 def test_memory_figures_come_from_the_elf_and_the_painted_stack(report, emulator_run):
     from arssmc_codegen import pio
 

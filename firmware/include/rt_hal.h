@@ -35,8 +35,10 @@
  *     (the first one until the reader reaches it); a byte with a frame error is dropped.
  * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte ring (one TELEMETRY
  *     plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE interrupt.
- * ISR cost, cycles from the vector's jmp to reti inclusive, + 5 of interrupt response:
- *     RX 46 per byte (lost-byte paths longer), UDRE 40 per byte, 43 for the last of a burst.
+ * ISR cost per byte, ATmega2560 cycles all in (5 interrupt response + 3 vector jmp + the
+ * handler to reti inclusive; measured the same on the emulator): RX 53 (the lost-byte paths
+ * longer), UDRE 50, 52 for the last byte of a burst (it turns the interrupt off). Arduino's
+ * HardwareSerial took 87 and 136 (arssmc timing, same accounting).
  * RAM: the two rings + 6 bytes of indices.
  *
  * Pins use Arduino numbering. rt_hal_pwm_write(pin, duty): duty 0..255 exactly as

@@ -1,10 +1,11 @@
 /* rt_hal_arduino.cpp -- rt_hal on the Arduino core (the only file that includes Arduino.h).
  *
  * Serial on the AVR is our own USART0 driver, not Arduino's HardwareSerial (whose
- * Print::write -> HardwareSerial::write path costs ~120 cycles a byte and whose ISRs 77 and
- * 126 hardware cycles): nothing here references `Serial`, so the core's HardwareSerial0.o,
- * which holds `Serial` and the USART0 vectors, is never pulled out of the core library and
- * the vectors below are the only ones. Contract, ring sizes and cycle counts: rt_hal.h.
+ * Print::write -> HardwareSerial::write path cost ~120 cycles a byte and whose ISRs 87 and
+ * 136, interrupt response included): nothing here references `Serial`, so the core's
+ * HardwareSerial0.o, which holds `Serial` and the USART0 vectors, is never pulled out of the
+ * core library, and the ISRs in rt_hal_uart_isr.S are the only USART0 vectors. Contract,
+ * ring sizes and cycle counts: rt_hal.h.
  *
  * Rings: single producer, single consumer, one slot always empty (head == tail: empty),
  * 8-bit indices (loads and stores of them are atomic on the AVR).

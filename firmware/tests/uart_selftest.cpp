@@ -1,0 +1,59 @@
+/*
+ * uart_selftest.cpp -- the AVR serial driver (src/rt_hal_arduino.cpp, rt_hal_uart_isr.S) on the
+ * emulated ATmega2560, driven by hil_tests/test_uart_driver.py (marker emulator).
+ *
+ * Built with avr-g++ against the Arduino core headers (the driver is the ARDUINO HAL) but only
+ * rt_hal_serial_* are used, so nothing of the core is linked. Protocol on USART0:
+ *   1. sends "R\n", then does not read for STALL_CYCLES while the host sends more bytes than
+ *      the RX ring holds;
+ *   2. reports every rt_hal_serial_read() result until the ring is empty, one token each:
+ *      two hex digits for a byte, "LL" for RT_HAL_SERIAL_LOST, then "\n" (longer than the TX
+ *      ring: the writer blocks while it drains);
+ *   3. echoes every byte it reads from then on (a LOST would be echoed as '!').
+ */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <stdint.h>
+
+#include "rt_hal.h"
+
+#define STALL_CYCLES 1600000UL /* 100 ms: the host's burst has long arrived */
+
+static void put(const char *s, uint8_t n)
+{
+    rt_hal_serial_write((const uint8_t *)s, n);
+}
+
+int main(void)
+{
+    rt_hal_serial_begin(115200);
+    sei();
+    put("R\n", 2);
+    for (volatile uint32_t i = 0; i < STALL_CYCLES / 8u; ++i) {
+    }
+    static const char kHex[] = "0123456789abcdef";
+    for (;;) {
+        const int16_t c = rt_hal_serial_read();
+        if (c == -1) {
+            break;
+        }
+        char tok[2];
+        if (c == RT_HAL_SERIAL_LOST) {
+            tok[0] = tok[1] = 'L';
+        } else {
+            tok[0] = kHex[(uint8_t)c >> 4];
+            tok[1] = kHex[(uint8_t)c & 0x0Fu];
+        }
+        put(tok, 2);
+    }
+    put("\n", 1);
+    for (;;) {
+        const int16_t c = rt_hal_serial_read();
+        if (c >= 0) {
+            const uint8_t b = (uint8_t)c;
+            rt_hal_serial_write(&b, 1);
+        } else if (c == RT_HAL_SERIAL_LOST) {
+            put("!", 1);
+        }
+    }
+}

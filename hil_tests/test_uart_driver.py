@@ -1,0 +1,81 @@
+"""The firmware's own USART0 driver (firmware/src/rt_hal_arduino.cpp, rt_hal_uart_isr.S) on the
+emulated ATmega2560, with the test program firmware/tests/uart_selftest.cpp.
+
+What the driver promises (rt_hal.h): bytes that do not fit the RX ring are never lost
+silently -- the reader gets RT_HAL_SERIAL_LOST exactly once, at the place of the loss; and the
+writer never drops a byte, blocking while the TX ring is full.
+"""
+
+from __future__ import annotations
+
+import random
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from arssmc.boards.emulated import EmulatedBoard, EmulatorError, harness_path
+
+pytestmark = pytest.mark.emulator
+
+REPO = Path(__file__).resolve().parents[1]
+FIRMWARE = REPO / "firmware"
+ARDUINO_AVR = Path("/usr/share/arduino/hardware/arduino/avr")
+SLICE = 80_000  # cycles (5 ms)
+RX_RING = 128  # RT_HAL_SERIAL_RX_RING: 127 bytes usable
+
+
+@pytest.fixture(scope="module")
+def uart_elf(tmp_path_factory) -> Path:
+    cxx = shutil.which("avr-g++")
+    if cxx is None:
+        pytest.skip("avr-g++ is not installed (apt-get install gcc-avr avr-libc)")
+    if not (ARDUINO_AVR / "cores" / "arduino" / "Arduino.h").is_file():
+        pytest.skip("the Arduino AVR core headers are not installed (arduino-core-avr)")
+    try:
+        harness_path()
+    except EmulatorError as e:
+        pytest.skip(f"simavr harness unavailable: {e}")
+    out = tmp_path_factory.mktemp("uart") / "uart_selftest.elf"
+    cmd = [cxx, "-mmcu=atmega2560", "-DF_CPU=16000000L", "-DARDUINO=10807", "-DARDUINO_ARCH_AVR",
+           f"-I{ARDUINO_AVR / 'cores' / 'arduino'}", f"-I{ARDUINO_AVR / 'variants' / 'mega'}",
+           f"-I{FIRMWARE / 'include'}", "-Os", "-std=gnu++11", "-Wall", "-Wextra", "-Werror",
+           "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-o", str(out),
+           str(FIRMWARE / "src" / "rt_hal_arduino.cpp"), str(FIRMWARE / "src" / "rt_hal_uart_isr.S"),
+           str(FIRMWARE / "tests" / "uart_selftest.cpp")]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    return out
+
+
+def _run_until(board: EmulatedBoard, port, got: bytearray, done, max_slices: int = 400) -> bytes:
+    for _ in range(max_slices):
+        board.run_cycles(SLICE)
+        got += port.read(65536)
+        if done(got):
+            break
+    return bytes(got)
+
+
+def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
+    burst = bytes(range(200))  # sent while the program does not read for 100 ms
+    with EmulatedBoard(uart_elf) as board:
+        port = board.open_serial()
+        got = bytearray()
+        assert _run_until(board, port, got, lambda g: len(g) >= 2)[:2] == b"R\n"
+        port.write(burst)
+        report = _run_until(board, port, got, lambda g: g.count(b"\n") >= 2)[2:]
+        # the ring kept the first 127 bytes; the other 73 arrived with the ring full: one
+        # LOST after the kept bytes, nothing else. The report (2 x 128 + 1 characters) is
+        # twice the TX ring: it came through whole because the writer waits.
+        kept = burst[:RX_RING - 1]
+        assert report == (kept.hex() + "LL\n").encode()
+        assert board.interrupts()[25].count == len(burst)  # every byte reached the RX ISR
+
+        # echo: a random burst at line rate comes back whole and in order, no LOST ("!")
+        echo = random.Random(5).randbytes(3000)
+        port.write(echo)
+        got.clear()
+        back = _run_until(board, port, got, lambda g: len(g) >= len(echo))
+        assert back == echo
