@@ -13,11 +13,22 @@ void rt_frame_decoder_init(rt_frame_decoder *dec)
 static uint8_t decoder_overflow(rt_frame_decoder *dec)
 {
     dec->discard = 1;
+    dec->remaining = 0; /* keeps "remaining != 0: inside a block of a frame being decoded" */
     return RT_FRAME_ERR_OVERSIZE;
 }
 
 uint8_t rt_frame_decoder_push(rt_frame_decoder *dec, uint8_t byte)
 {
+    /* Most bytes are data inside a block: remaining != 0 only then (never while fresh or
+     * discarding), so that case needs no other test. */
+    if (byte != 0 && dec->remaining != 0) {
+        if (dec->len >= RT_FRAME_MAX_PAYLOAD) {
+            return decoder_overflow(dec);
+        }
+        dec->buf[dec->len++] = byte;
+        dec->remaining--;
+        return RT_FRAME_NONE;
+    }
     if (byte == 0) {
         uint8_t status;
         if (dec->discard) {
@@ -42,23 +53,15 @@ uint8_t rt_frame_decoder_push(rt_frame_decoder *dec, uint8_t byte)
         dec->fresh = 0;
         dec->len = 0;
     }
-    if (dec->remaining == 0) {
-        /* code byte: first of a block, announcing byte - 1 data bytes */
-        if (dec->zero_pending) {
-            if (dec->len >= RT_FRAME_MAX_PAYLOAD) {
-                return decoder_overflow(dec);
-            }
-            dec->buf[dec->len++] = 0;
+    /* remaining == 0 here: a code byte, first of a block, announcing byte - 1 data bytes */
+    if (dec->zero_pending) {
+        if (dec->len >= RT_FRAME_MAX_PAYLOAD) {
+            return decoder_overflow(dec);
         }
-        dec->remaining = (uint8_t)(byte - 1u);
-        dec->zero_pending = (uint8_t)(byte != 0xFFu);
-        return RT_FRAME_NONE;
+        dec->buf[dec->len++] = 0;
     }
-    if (dec->len >= RT_FRAME_MAX_PAYLOAD) {
-        return decoder_overflow(dec);
-    }
-    dec->buf[dec->len++] = byte;
-    dec->remaining--;
+    dec->remaining = (uint8_t)(byte - 1u);
+    dec->zero_pending = (uint8_t)(byte != 0xFFu);
     return RT_FRAME_NONE;
 }
 

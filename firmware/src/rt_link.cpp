@@ -149,6 +149,7 @@ uint8_t rt_link_input_lost(rt_link *link)
     const uint8_t already = link->dec.discard;
     link->dec.discard = 1;
     link->dec.fresh = 0;
+    link->dec.remaining = 0; /* the decoder's invariant: no block open while discarding */
     if (already) {
         return RT_LINK_IDLE;
     }
