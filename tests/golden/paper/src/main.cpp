@@ -20,9 +20,9 @@
  * reference time advances with the tick, as it does on a real robot.
  *
  * Scheduler: period n starts at next_us; a start later than one whole period skips the lost
- * periods (each counted as an overrun) and re-anchors; a period whose work (step +
- * telemetry) ends after its own length is an overrun too (OVERRUN flag in the next
- * telemetry). Telemetry: tick = the controller sample of this period when RUNNING, else the
+ * periods (each counted as an overrun), counts a slip and re-anchors; a period whose work
+ * (step + telemetry) ends after its own length is an overrun too (OVERRUN flag in the next
+ * telemetry). TELEMETRY carries both counters since boot (overruns, slips). Telemetry: tick = the controller sample of this period when RUNNING, else the
  * number of samples run; step_cycles = rt_hal_cycles() from the start of the period to the
  * start of the telemetry phase.
  *
