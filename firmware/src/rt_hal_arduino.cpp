@@ -58,6 +58,11 @@ extern uint8_t rt_hal_rx_buf[RT_HAL_SERIAL_RX_RING];
 extern uint8_t rt_hal_tx_buf[RT_HAL_SERIAL_TX_RING];
 }
 
+/* The ring bytes are plain memory: keep their accesses on the right side of the index
+ * loads/stores (which are volatile) -- read a slot only after seeing head pass it, publish
+ * head only after the slots are written. No instruction, only an ordering constraint. */
+#define RING_BARRIER() __asm__ volatile("" ::: "memory")
+
 /* |F_CPU / (div * (ubrr + 1)) - baud| for the nearest ubrr; *ubrr_out = that ubrr. */
 static uint32_t baud_error(uint32_t baud, uint8_t div, uint16_t *ubrr_out)
 {
@@ -108,7 +113,9 @@ int16_t rt_hal_serial_read(void)
     if (t == h) {
         return -1;
     }
+    RING_BARRIER();
     const uint8_t c = rt_hal_rx_buf[t];
+    RING_BARRIER(); /* the slot is read before it is handed back to the ISR */
     rt_hal_rx_tail = (uint8_t)((t + 1u) & RX_MASK);
     return c;
 }
@@ -133,6 +140,7 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
         /* free slots, from one read of tail (the ISR only ever frees more) */
         uint8_t room = (uint8_t)((rt_hal_tx_tail - h - 1u) & TX_MASK);
         if (room == 0) {
+            RING_BARRIER();
             rt_hal_tx_head = h; /* publish what is queued, make sure it drains, wait */
             UCSR0B = UCSRB_ON_UDRIE;
             tx_poll_one();
@@ -153,6 +161,7 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
             *dst++ = *data++;
         } while (--room != 0);
     }
+    RING_BARRIER();
     rt_hal_tx_head = h;
     UCSR0B = UCSRB_ON_UDRIE;
 }
