@@ -55,7 +55,9 @@ def _check_tracking(res, spec, iae_bound, max_bound):
 def test_trajectory_i_tracks_on_the_emulated_board_without_failsafe(run_i, mega_spec):
     _check_tracking(run_i, mega_spec, IAE_BOUND_I, MAX_E_BOUND_I)
     assert run_i.link["telemetry_frames"] >= 12600  # one per period of the 63 s run
-    assert run_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0}
+    assert run_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0,
+                                   "slips": 0}
+    assert run_i.link["overruns"] == 0
 
 
 def test_trajectory_ii_tracks_on_the_emulated_board_without_failsafe(mega_spec, firmware, tmp_path):
@@ -131,7 +133,7 @@ def test_native_lockstep_board_agrees_with_emulated_board_within_6_percent(nativ
     within 6 % per axis, paths within 1.5 mm and 0.5 mrad, and the same clean link.
     """
     _check_tracking(native_i, mega_spec, IAE_BOUND_I, MAX_E_BOUND_I)
-    assert native_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0}
+    assert native_i.link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0, "overruns": 0, "slips": 0}
     assert native_i.link["telemetry_frames"] >= 12600
     iae_nat, iae_emu, dev = _iae_and_paths(native_i.run, run_i.run)
     for a, b in zip(iae_nat, iae_emu):

@@ -196,6 +196,8 @@ def test_steps_phases_and_overruns(emulator_run, report):
     for traj, fw in report["firmware"]["trajectories"].items():
         assert fw["fw_overruns"] == 0 and fw["emulator_schedule"]["overruns"] == 0, traj
         assert fw["emulator_schedule"]["slips"] == 0
+        assert fw["slips_check"] == {"firmware": 0, "emulator": 0, "steps": fw["telemetry_frames"],
+                                     "ok": True}, traj
         assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= 1
     step = report["cpu"]["step"]
     assert step["max"] == max(t["max"] for t in step["per_trajectory"].values())
@@ -204,11 +206,28 @@ def test_steps_phases_and_overruns(emulator_run, report):
 def test_interrupt_load_matches_the_traffic(report):
     v = report["cpu"]["interrupts"]["vectors"]
     assert v["USART0_RX"]["per_period"] == pytest.approx(39, abs=1)  # one per POSE byte
-    assert v["USART0_UDRE"]["per_period"] == pytest.approx(46, abs=1.5)  # TELEMETRY bytes (first one direct)
+    assert v["USART0_UDRE"]["per_period"] == pytest.approx(49, abs=1.5)  # one per TELEMETRY byte
+    # the driver's ISRs (rt_hal_uart_isr.S), exact: response 5 + jmp 3 + body to reti inclusive
+    assert v["USART0_RX"]["mean_cycles_hw"] == 53 and v["USART0_RX"]["max_cycles_hw"] == 53
+    assert v["USART0_UDRE"]["max_cycles_hw"] == 52  # the last byte of a frame turns UDRIE off
+    assert 50 < v["USART0_UDRE"]["mean_cycles_hw"] < 50 + 2 / 40  # 50 for the others
     assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
     b = report["cpu"]["budget"]
     assert b["decode_measured"] and 4000 < b["decode_outside_cycles"]["mean"] < 20000
     assert b["busy_cycles"] > b["worst_step_cycles"]
+
+
+def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
+    """The firmware's USART0 vectors are the runtime's own (rt_hal_uart_isr.S); Arduino's
+    HardwareSerial/Print are not linked; the telemetry phase (pack, CRC + COBS, ring copy)
+    stays within its measured cost (2,114 cycles worst with this firmware; Arduino's Serial
+    path took 8,407)."""
+    syms = elf_symbols(emulator_run.build["elf"])
+    assert not [k for k in syms if "HardwareSerial" in k or "Print" in k or k == "Serial"]
+    for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
+        assert syms[vec] != syms["__bad_interrupt"]
+    assert {"rt_hal_rx_buf", "rt_hal_tx_buf"} <= set(syms)
+    assert report["cpu"]["phases"]["telemetry"]["max"] <= 2_300
 
 
 def test_memory_figures_come_from_the_elf_and_the_painted_stack(report, emulator_run):
@@ -236,6 +255,6 @@ def test_default_profile_is_feasible(report):
     cpu = next(c for c in v["checks"] if c["name"] == "cpu")
     assert cpu["ok"], cpu
     assert v["verdict"] == "FEASIBLE"
-    # the spec's budget (70 %) holds; issue 5's 50 % target is measured by `arssmc timing`
-    # and reported, not asserted (60.4 % measured with the current firmware)
-    assert report["cpu"]["budget"]["utilisation"] <= 0.7
+    # the spec's budget (70 %) holds, and issue 5's target of 50 % worst case: 45.7 % over the
+    # whole trajectories I and II with the lean serial path (60.8 % with Arduino's Serial)
+    assert report["cpu"]["budget"]["utilisation"] <= 0.5

@@ -20,9 +20,9 @@
  * reference time advances with the tick, as it does on a real robot.
  *
  * Scheduler: period n starts at next_us; a start later than one whole period skips the lost
- * periods (each counted as an overrun) and re-anchors; a period whose work (step +
- * telemetry) ends after its own length is an overrun too (OVERRUN flag in the next
- * telemetry). Telemetry: tick = the controller sample of this period when RUNNING, else the
+ * periods (each counted as an overrun), counts a slip and re-anchors; a period whose work
+ * (step + telemetry) ends after its own length is an overrun too (OVERRUN flag in the next
+ * telemetry). TELEMETRY carries both counters since boot (overruns, slips). Telemetry: tick = the controller sample of this period when RUNNING, else the
  * number of samples run; step_cycles = rt_hal_cycles() from the start of the period to the
  * start of the telemetry phase.
  *
@@ -47,7 +47,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 1
+#if ARSSMC_PROTOCOL_VERSION != 2
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -265,6 +265,11 @@ static uint8_t poll_serial(app_state *a)
     for (;;) {
         const int16_t b = rt_hal_serial_read();
         if (b < 0) {
+            if (b == RT_HAL_SERIAL_LOST) {
+                /* the driver lost bytes here: drop the frame they belonged to (counted) */
+                (void)rt_link_input_lost(&a->link);
+                continue;
+            }
             break;
         }
         any = 1;
@@ -338,6 +343,7 @@ static void control_period(app_state *a)
     t.status = status;
     t.step_cycles = a->step_cycles;
     t.overruns = a->overruns;
+    t.slips = a->slips;
     t.crc_errors = a->link.counters.crc_errors;
     t.framing_errors = a->link.counters.framing_errors;
     t.rejected = a->link.counters.rejected;
