@@ -31,7 +31,7 @@ from arssmc.trajectory import load_trajectory
 from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
-from arssmc_codegen.model import build_model, last_tick_at_or_before, runtime_version
+from arssmc_codegen.model import build_model, eight_taylor, last_tick_at_or_before, runtime_version
 from arssmc_codegen.render import file_pairs, render
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,10 +161,12 @@ def test_main_marks_every_phase(paper_files):
     assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
     core = paper_files["src/control_core.cpp"]
     assert core.count("cosf(") + core.count("sinf(") == 0  # its own polynomial, not libm's
-    # one sin/cos pair of phi per step (ctl_law) and one of the reference phase (reference.h)
+    # one sin/cos pair of phi per step (ctl_law); the figure eight needs none (Taylor table)
     law = core[core.index("void ctl_law("):core.index("void ctl_output(")]
     assert law.count("ctl_sincos(") == 1
-    assert paper_files["src/reference.h"].count("ctl_sincos(") == 1
+    ref = paper_files["src/reference.h"]
+    code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)
+    assert ref.count("ctl_sincos(") == 0 and "/" not in code  # and no division
 
 
 def test_pwm_mode_and_frequency_explicit(paper_files):
@@ -294,10 +296,24 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # reference
     tr = load_trajectory(traj)
     if traj == "I":
-        K = d["CTL_REF_PERIOD_TICKS"]
-        assert K == math.floor(2 * math.pi * 2000) == 12566
-        assert d["CTL_REF_PHASE_REM"] == f32(2 * math.pi - K / 2000.0)
+        # phase step round(2^64 h / 2 pi): within half a unit of the exact value (to 1e-19 turns)
+        step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
+        assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0  # float64 of ~1.5e15: +-0.3
+        assert d["CTL_REF_NODE_SHIFT"] == 32 - int(math.log2(4 * d["CTL_REF_NODES"]))
+        assert d["CTL_REF_RAD_PER_UNIT"] == f32(2 * math.pi / 2 ** 32)
         assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
+        # the table: Taylor coefficients at the quarter-turn nodes, each rounded once
+        rows = re.findall(r"^\s*\{ \{ ([^}]*) \}, \{ ([^}]*) \} \}, /\* node (\d+) \*/",
+                          files["src/reference.h"], re.MULTILINE)
+        n = d["CTL_REF_NODES"]
+        assert len(rows) == n + 1 and [int(r[2]) for r in rows] == list(range(n + 1))
+        for k in (0, 1, n // 3, n - 1, n):  # against the series at k (pi/2) / n (float64 sin/cos)
+            x, y = eight_taylor(tr.ax, tr.ay, k * (math.pi / 2) / n)
+            for got, f in zip(rows[k][:2], (x, y)):
+                want = (f[0], f[1], f[2], 3 * f[3], 12 * f[4])
+                got = [parse_c_float(v) for v in got.split(",")]
+                assert np.allclose(got, want, rtol=1.2e-7, atol=1e-15), k
+        assert parse_c_float(rows[0][0].split(",")[0]) == f32(tr.ax)  # x(0) = ax
     else:
         segs = tr.segments()
         assert d["CTL_REF_N_SEGMENTS"] == len(segs)
@@ -512,7 +528,9 @@ def _avr_gcc_missing() -> str | None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
-    the ATmega2560 for every controller; ARSSMC within 32 KB flash and 2 KB RAM."""
+    the ATmega2560 for every controller, within 40 KB flash (trajectory I's Taylor table is
+    20.5 KB of it: 513 rows of 40 bytes, PROGMEM; the whole image stays below 64 KB, so the
+    table is within near lpm reach) and 2 KB RAM."""
     why = _avr_gcc_missing()
     if why:
         pytest.skip(why)
@@ -525,7 +543,7 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     with capsys.disabled():
         print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
     assert res.flash_max == 253_952 and res.ram_max == 8_192
-    assert res.flash_bytes <= 32 * 1024 and res.ram_bytes <= 2 * 1024
+    assert res.flash_bytes <= 40 * 1024 and res.ram_bytes <= 2 * 1024
 
 
 @pytest.mark.emulator

@@ -135,11 +135,14 @@ def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp
         got["sigma"][k], got["lam"][k], got["mu"][k], got["sigmadot"][k] = o.sigma, o.lam, o.mu, o.sigmadot
         rp, rv, ra = sil.reference()
         got["ref"][k], got["ref_vel"][k], got["ref_acc"][k] = rp, rv, ra
-    # the compiled reference: a few float32 ulps from the float64 model
+    # the compiled reference: about a float32 ulp from the float64 model (I: the Taylor table,
+    # test_figure_eight_reference_precision; II: the segment table, positions up to 2 m whose
+    # ulp is 2.4e-7, float32 slopes, acceleration +0)
     acc = np.array([tr.reference(float(t))[2] for t in run.t[::50]])
-    assert np.abs(got["ref"] - run.ref).max() <= 1e-6
-    assert np.abs(got["ref_vel"] - run.ref_vel).max() <= 2e-6
-    assert np.abs(got["ref_acc"][::50] - acc).max() <= 5e-6
+    bounds = EIGHT_BOUNDS if traj == "I" else (5e-7, 1e-8, 0.0)
+    assert np.abs(got["ref"] - run.ref).max() <= bounds[0]
+    assert np.abs(got["ref_vel"] - run.ref_vel).max() <= bounds[1]
+    assert np.abs(got["ref_acc"][::50] - acc).max() <= bounds[2]
     # the law's outputs over the whole run
     du = np.abs(got["u"] - run.u_cmd)
     umax = np.abs(run.u_cmd).max()
@@ -150,6 +153,35 @@ def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp
         scale = np.abs(ref).max(axis=0)
         err = np.abs(got[name] - ref).max(axis=0)
         assert np.all(err <= 2e-3 * np.maximum(scale, 1e-12)), (name, err, scale)
+
+
+# Largest error of the core's figure eight against the float64 model (EightTrajectory), over
+# whole runs: about one float32 ulp (ulp(0.3) = 3.0e-8, ulp(0.9..2) = 6e-8..1.2e-7), from the
+# table's rounding, the Horner roundings and the truncation (|b|^3/6 max|f^(3)|: 2.4e-9 m,
+# 8.8e-9 m/s, 6.2e-8 m/s^2); measured 2.9e-8 m, 3.7e-8 m/s, 8.1e-8 m/s^2 at 200 Hz. The phase is
+# an exact integer count, so the error does not grow with the run time (the 1-hour run).
+EIGHT_BOUNDS = (4.5e-8, 6e-8, 1.2e-7)  # pos (m), vel (m/s), acc (m/s^2)
+
+
+@pytest.mark.parametrize("rate, seconds, every", [(200.0, 63.0, 1), (500.0, 63.0, 1),
+                                                  (2000.0, 63.0, 1), (200.0, 3600.0, 37)])
+def test_figure_eight_reference_precision(spec, rate, seconds, every, tmp_path):
+    s = spec.with_rate(rate)
+    generate(s, tmp_path / "p", None, "I")
+    sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
+    tr = load_trajectory("I")
+    zero = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    worst = np.zeros(3)
+    for k in range(int(round(seconds * rate)) + 1):
+        sil.step(zero)
+        if k % every:
+            continue
+        want = tr.reference(k / rate)
+        o = sil.last
+        for i, part in enumerate((o.ref_pos, o.ref_vel, o.ref_acc)):
+            worst[i] = max(worst[i], abs(part[0] - want[i][0]), abs(part[1] - want[i][1]))
+            assert part[2] == 0.0 and not np.signbit(part[2])  # phi: +0
+    assert np.all(worst <= EIGHT_BOUNDS), worst
 
 
 @pytest.mark.parametrize("traj", TRAJS)

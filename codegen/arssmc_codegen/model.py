@@ -189,6 +189,8 @@ class FirmwareModel:
     sections: tuple[tuple[str, tuple[Define, ...]], ...]
     # piecewise reference table (empty for the eight)
     segments: tuple[Segment, ...]
+    # figure-eight Taylor table rows, C initializers (empty for piecewise trajectories)
+    eight_rows: tuple[str, ...]
     # pins
     wheels: tuple[WheelPins, ...]
     timers: tuple[TimerSetup, ...]  # configured by setup()
@@ -414,19 +416,84 @@ def _model_flags(spec: Spec) -> tuple[Define, ...]:
     )
 
 
-def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]:
-    two_pi = 2.0 * math.pi
-    K = int(math.floor(two_pi / period_s))
-    r = two_pi - K * period_s
-    if not 0.0 <= r < period_s:  # pragma: no cover - floor guarantees it
-        raise AssertionError((K, r))
-    ax, ay = traj.ax, traj.ay
-    return (
-        _ud("CTL_REF_PERIOD_TICKS", K, "K: whole ticks in one 2 pi period (2 pi = K h + r)", True),
-        _fd("CTL_REF_PHASE_REM", r, "r = 2 pi - K h, rad: phase = j h - m r for k = m K + j"),
-        _fd("CTL_REF_AX", ax, "x amplitude, m"),
-        _fd("CTL_REF_AY", ay, "y amplitude, m"),
+# Trajectory I on the board: an exact integer phase and a table of local Taylor expansions.
+EIGHT_NODES_PER_QUARTER = 512  # table nodes on [0, pi/2] (2048 per turn): |b| <= pi/2048
+_PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
+
+
+def eight_phase_step(rate_hz: float) -> int:
+    """``round(2^64 h / (2 pi))``, ``h = 1 / rate_hz``: the per-tick increment of the board's
+    64-bit phase (unit: 2^-64 turn), correctly rounded (60-digit decimal arithmetic)."""
+    import decimal
+
+    with decimal.localcontext() as ctx:
+        ctx.prec = 60
+        two64 = decimal.Decimal(2) ** 64
+        step = two64 / (2 * decimal.Decimal(_PI_60) * decimal.Decimal(repr(float(rate_hz))))
+        return int(step.to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+
+
+def _series_mul(a, b):
+    return [sum(a[i] * b[k - i] for i in range(k + 1)) for k in range(len(a))]
+
+
+def _series_div(a, b):
+    q: list[float] = []
+    for k in range(len(a)):
+        q.append((a[k] - sum(q[i] * b[k - i] for i in range(k))) / b[0])
+    return q
+
+
+def eight_taylor(ax: float, ay: float, theta: float, n: int = 6, sc: tuple[float, float] | None = None):
+    """Taylor coefficients ``a_m = f^(m)(theta) / m!`` (m = 0 .. n-1) of the figure eight
+    ``x = ax cos / (1 + sin^2)``, ``y = ay sin cos / (1 + sin^2)`` at ``theta``, by truncated
+    power-series arithmetic in float64 (exact derivatives, no differencing). ``sc``: ``(sin,
+    cos)`` of theta if the caller has them more exactly (the table's nodes)."""
+    s0, c0 = sc if sc is not None else (math.sin(theta), math.cos(theta))
+    d_sin = (s0, c0, -s0, -c0)  # m-th derivative of sin at theta
+    s = [d_sin[m % 4] / math.factorial(m) for m in range(n)]
+    c = [d_sin[(m + 1) % 4] / math.factorial(m) for m in range(n)]
+    d = _series_mul(s, s)
+    d[0] += 1.0
+    x = [ax * v for v in _series_div(c, d)]
+    y = [ay * v for v in _series_div(_series_mul(s, c), d)]
+    return x, y
+
+
+def eight_table(ax: float, ay: float, nodes: int = EIGHT_NODES_PER_QUARTER) -> tuple[tuple[float, ...], ...]:
+    """Rows ``k = 0 .. nodes`` (node ``theta_k = k (pi/2) / nodes`` of the quarter turn) of
+    ``(a0, a1, a2, 3 a3, 12 a4)`` of x, then of y (float64; the board rounds them once). The
+    board evaluates, with ``b`` the offset from the node,
+    ``pos = a0 + b (a1 + b a2)``, ``vel = a1 + b (2 a2 + b 3 a3)``, ``acc = 2 a2 + b (6 a3 + b 12 a4)``."""
+    rows = []
+    for k in range(nodes + 1):
+        # sin and cos of k (pi/2) / nodes from the angle nearer 0: exact 0 and 1 at the ends
+        sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
+        ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
+        x, y = eight_taylor(ax, ay, k * (math.pi / 2) / nodes, sc=(sk, ck))
+        rows.append(tuple(v + 0.0 for f in (x, y) for v in (f[0], f[1], f[2], 3.0 * f[3], 12.0 * f[4])))
+    return tuple(rows)
+
+
+def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[str, ...]]:
+    step = eight_phase_step(rate_hz)
+    n = EIGHT_NODES_PER_QUARTER
+    node_bits = (4 * n).bit_length() - 1  # nodes per turn = 2^node_bits
+    if 4 * n != 1 << node_bits or node_bits > 16:  # pragma: no cover - a power of two, <= 2^16
+        raise AssertionError(n)
+    rows = tuple(f"{{ {c_float_list(r[:5])}, {c_float_list(r[5:])} }}, /* node {k} */"
+                 for k, r in enumerate(eight_table(traj.ax, traj.ay, n)))
+    defs = (
+        _ud("CTL_REF_STEP_HI", step >> 32,
+            "phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word", True),
+        _ud("CTL_REF_STEP_LO", step & 0xFFFFFFFF, "phase step per tick: low word", True),
+        _ud("CTL_REF_NODES", n, "table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows)"),
+        _ud("CTL_REF_NODE_SHIFT", 32 - node_bits, "bits of the phase's high word below the node index"),
+        _fd("CTL_REF_RAD_PER_UNIT", 2.0 * math.pi / 2.0 ** 32, "2 pi / 2^32: rad per unit of the high word"),
+        _fd("CTL_REF_AX", traj.ax, "x amplitude, m (folded into the table)"),
+        _fd("CTL_REF_AY", traj.ay, "y amplitude, m (folded into the table)"),
     )
+    return defs, rows
 
 
 def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
@@ -505,11 +572,12 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         raise SpecError("spec", f"expected a sha256 hex digest, got {sha!r}")
     if isinstance(traj, EightTrajectory):
         traj_kind = "eight"
-        ref_defs = _eight_section(traj, period_s)
+        ref_defs, eight_rows = _eight_section(traj, rate)
         segments: tuple[Segment, ...] = ()
     elif traj.segments():
         traj_kind = "piecewise"
         ref_defs, segments = _piecewise(traj, rate)
+        eight_rows: tuple[str, ...] = ()
     else:
         raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
                                                  f"the figure eight nor piecewise segments")
@@ -600,6 +668,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         anti_windup=ctl.anti_windup,
         sections=sections,
         segments=segments,
+        eight_rows=eight_rows,
         wheels=wheels,
         timers=tuple(t for t, p in zip(timers, plan.timers) if p.configurable),
         fixed_timers=tuple(t for t, p in zip(timers, plan.timers) if not p.configurable),

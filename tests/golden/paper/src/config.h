@@ -130,10 +130,13 @@
 #define CTL_LAW_MU_CAPPED 0 /* some axis has a finite mu_max */
 
 /* ---- reference trajectory I (eight) */
-#define CTL_REF_PERIOD_TICKS 12566ul /* K: whole ticks in one 2 pi period (2 pi = K h + r) */
-#define CTL_REF_PHASE_REM 0.00018530717f /* r = 2 pi - K h, rad: phase = j h - m r for k = m K + j */
-#define CTL_REF_AX 0.3f /* x amplitude, m */
-#define CTL_REF_AY 0.4f /* y amplitude, m */
+#define CTL_REF_STEP_HI 341782ul /* phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word */
+#define CTL_REF_STEP_LO 2739279529ul /* phase step per tick: low word */
+#define CTL_REF_NODES 512u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
+#define CTL_REF_NODE_SHIFT 21u /* bits of the phase's high word below the node index */
+#define CTL_REF_RAD_PER_UNIT 1.4629181e-09f /* 2 pi / 2^32: rad per unit of the high word */
+#define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
+#define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
 
 /* ---- motor driver pins (Arduino numbering; validated by pins.py) */
 #define CTL_PWM_PINS { 2u, 3u, 5u, 6u } /* PWM pin of wheels 1..4 */

@@ -28,6 +28,11 @@
 #define CTL_ROM
 #define ctl_rom_read(dst, src, n) memcpy((dst), (src), (n))
 #endif
+#if defined(__AVR__)
+#define ctl_rom_f32(p) pgm_read_float(p)
+#else
+#define ctl_rom_f32(p) (*(p))
+#endif
 
 /* The phases stay separate functions even under LTO (each is called once): inlined into one
  * caller, their float temporaries share a stack frame beyond the AVR's 63-byte ldd/std reach
@@ -85,6 +90,17 @@ static inline float ctl_half(float x)
         return ctl_float(u - 0x00800000ul);
     }
     return x * 0.5f; /* zero, subnormal, infinite, NaN */
+}
+
+/* 2 x, exactly (x + x): one more in the exponent field while the result stays finite */
+static inline float ctl_twice(float x)
+{
+    const uint32_t u = ctl_bits(x);
+    const uint32_t e = u & 0x7f800000ul;
+    if (e != 0 && e < 0x7f000000ul) {
+        return ctl_float(u + 0x00800000ul);
+    }
+    return x + x; /* zero, subnormal, overflow to infinity, infinite, NaN */
 }
 
 /* |x| <= t for the bit pattern t_bits of a finite t >= 0 (false for NaN) */
@@ -155,8 +171,8 @@ static ctl_sc ctl_sincos(float x)
     return r;
 }
 
-#include "control_law.h"
 #include "reference.h"
+#include "control_law.h"
 
 CTL_NOINLINE void ctl_reset(ctl_state *st)
 {

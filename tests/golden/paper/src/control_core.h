@@ -94,8 +94,8 @@ typedef struct {
 
 typedef struct {
     uint32_t tick;        /* index k of the next sample (0 after reset) */
-    uint32_t ref_j;       /* figure eight: k = ref_m K + ref_j, 0 <= ref_j < K */
-    uint32_t ref_m;
+    uint32_t ref_lo;      /* figure eight: 64-bit phase (unit 2^-64 turn), low word */
+    uint32_t ref_hi;      /* and high word */
     uint8_t ref_seg;      /* piecewise: current segment */
     uint8_t sat_prev;     /* previous output had some |u_i| > V_supply (or NaN) */
     uint8_t frozen;       /* anti-windup holds lambda/mu in this sample */
