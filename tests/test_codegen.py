@@ -244,13 +244,17 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # gains, per axis, exactly the float32 of the reference's float64 constants (its float32
     # path, the firmware's arithmetic)
     names = {
-        "arssmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kaph2": "KAPH2", "kp_over_kd": "KP_OVER_KD",
-                   "kwd": "KWD", "h2_rho_h2": "H2_RHO_H2", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
-                   "delta": "DELTA", "lambda_max_h": "LAMBDA_MAX_H", "mu_max_over_delta": "MU_MAX_OVER_DELTA",
-                   "lambda0_h": "LAMBDA0_H", "mu0_over_delta": "MU0_OVER_DELTA"},
-        "arsmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kp_over_kd": "KP_OVER_KD",
-                  "ki_over_kd": "KI_OVER_KD", "lam": "LAM", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
-                  "delta": "DELTA", "mu_max_over_delta": "MU_MAX_OVER_DELTA", "mu0_over_delta": "MU0_OVER_DELTA"},
+        "arssmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kaph2": "KAPH2",
+                   "c_kp_over_kd": "C_KP_OVER_KD", "c_kwd": "C_KWD", "c_h2_rho_h2": "C_H2_RHO_H2",
+                   "c_h2_gamma_over_delta": "C_H2_GAMMA_OVER_DELTA", "delta": "DELTA",
+                   "c_lambda_max_h": "C_LAMBDA_MAX_H", "c_mu_max_over_delta": "C_MU_MAX_OVER_DELTA",
+                   "c_lambda0_h": "C_LAMBDA0_H", "c_mu0_over_delta": "C_MU0_OVER_DELTA",
+                   "c_scale": "C_SCALE", "inv_c_h": "INV_C_H", "delta_over_c": "DELTA_OVER_C"},
+        "arsmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "c_kp_over_kd": "C_KP_OVER_KD",
+                  "c_ki_over_kd": "C_KI_OVER_KD", "c_lam": "C_LAM", "lam": "LAM",
+                  "c_h2_gamma_over_delta": "C_H2_GAMMA_OVER_DELTA", "delta": "DELTA",
+                  "c_mu_max_over_delta": "C_MU_MAX_OVER_DELTA", "c_mu0_over_delta": "C_MU0_OVER_DELTA",
+                  "c_scale": "C_SCALE", "delta_over_c": "DELTA_OVER_C"},
         "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED"},
     }[kind]
     for rname, cname in names.items():
@@ -262,11 +266,12 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
         for i, ax in enumerate(AXES):
             bits = int(np.array(np.float32(ref["delta"][i])).view(np.uint32))
             assert d[f"CTL_DELTA_BITS_{ax}"] == bits
-    for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"):
+    for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr",
+                  "kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"):
         assert d[f"CTL_{rname.upper()}"] == f32(ref[rname]), rname
-    assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx"]) == f32(ref["kfy"]))
-    assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy"]) != 0)
-    assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi"]) != 0)
+    assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx_u"]) == f32(ref["kfy_u"]))
+    assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx_u"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy_u"]) != 0)
+    assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi_r"]) != 0)
     # the firmware's sin/cos: coefficients and reduction tables from arssmc.controllers
     from arssmc import controllers as C
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
@@ -332,7 +337,7 @@ def test_manifest_lists_constants(spec, paper_files):
     fw = doc["firmware"]
     assert fw["controller"] == "arssmc" and fw["rate_hz"] == 2000 and fw["spec"]["sha256"] == spec.sha256
     assert fw["constants"]["CTL_KP_X"] == float(np.float32(121.4))
-    assert fw["constants"]["CTL_MU_MAX_OVER_DELTA_X"] == "inf"
+    assert fw["constants"]["CTL_C_MU_MAX_OVER_DELTA_X"] == "inf"
     assert fw["phase_ids"]["step"] == 1 and fw["phase_ids"]["telemetry"] == 8
     assert "do not edit" in doc["_generated"]
 

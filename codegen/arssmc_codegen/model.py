@@ -290,6 +290,26 @@ def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
             "(a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m)"),
         _fd("CTL_KU", M / (2.0 * alpha), "g+ translation scale M / (2 alpha), V s^2/m"),
         _fd("CTL_KR", I / (2.0 * alpha * L), "g+ rotation scale I / (2 alpha L), V s^2/rad"),
+    ) + tuple(_fd(f"CTL_{name.upper()}", v, doc) for name, v, doc in _scaled_model(spec))
+
+
+def _scaled_model(spec: Spec) -> tuple[tuple[str, float, str], ...]:
+    """The drift constants times the g+ scale of their row, as the float32 path (controllers
+    ``_Controller.__init__``, names kfx_u ... kpsi_r): the allocation then needs no multiply."""
+    r = spec.robot
+    d = spec.experiment.disturbance
+    M, I = r.mass_kg, r.inertia_kgm2
+    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
+    alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
+    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
+    ku, kr = M / (2.0 * alpha), I / (2.0 * alpha * L)
+    return (
+        ("kfx_u", ku * ((r.friction_x + 2.0 * beta) / M), "ku CTL_KFX, V s/m"),
+        ("kfy_u", ku * ((r.friction_y + 2.0 * beta) / M), "ku CTL_KFY, V s/m"),
+        ("kfz_r", kr * ((r.friction_z + 2.0 * beta * L * L) / I), "kr CTL_KFZ, V s/rad"),
+        ("kcx_u", ku * (math.cos(psi) / M), "ku CTL_KCX, V/N"),
+        ("ksy_u", ku * (math.sin(psi) / M), "ku CTL_KSY, V/N"),
+        ("kpsi_r", kr * ((a * math.cos(psi) - (b - h) * math.sin(psi)) / I), "kr CTL_KPSI, V/N"),
     )
 
 
@@ -300,49 +320,58 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
                  ) -> tuple[tuple[str, tuple[float, ...], str], ...]:
     """``(NAME, (x, y, phi) in float64, doc)`` of the law's gains as the firmware uses them:
     folded as the float32 path of controllers.Arssmc/Arsmc/Pid._setup (``h2 = period_s / 2``;
-    PID also needs ``robot`` for the g+ scales it folds in)."""
+    ``c`` = the g+ scale of the axis, ``ku`` for x and y, ``kr`` for phi, from ``robot``)."""
     h2 = 0.5 * period_s
+    h = period_s
+    mc = _model_values(robot)
+    c = (mc["ku"], mc["ku"], mc["kr"])
     if kind == "arssmc":
         out = [
             ("KP", g.kp, "kp"),
             ("KD", g.kd, "kd"),
             ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
             ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
-            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            ("KWD", [1.0 / (h2 * d) for d in g.kd], "1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn"),
-            ("H2_RHO_H2", [h2 * x * period_s * period_s for x in g.rho],
-             "(h/2) rho h^2: Heun step of lambda h"),
-            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
-             "(h/2) gamma / delta: Heun step of mu / delta"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, g.kd)], "c kp / kd"),
+            ("C_KWD", [s / (h2 * d) for s, d in zip(c, g.kd)],
+             "c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn"),
+            ("C_H2_RHO_H2", [s * h2 * x * h * h for s, x in zip(c, g.rho)],
+             "c (h/2) rho h^2: Heun step of c lambda h"),
+            ("C_H2_GAMMA_OVER_DELTA", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
+             "c (h/2) gamma / delta: Heun step of c mu / delta"),
             ("DELTA", g.delta, "delta (boundary layer)"),
-            ("LAMBDA_MAX_H", [v * period_s for v in g.lambda_max], "cap on lambda h (CTL_INF: none)"),
-            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
-             "cap on mu / delta (CTL_INF: none)"),
-            ("LAMBDA0_H", [v * period_s for v in g.lambda0], "initial lambda h"),
-            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
+            ("C_LAMBDA_MAX_H", [s * v * h for s, v in zip(c, g.lambda_max)],
+             "cap on c lambda h (CTL_INF: none)"),
+            ("C_MU_MAX_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
+             "cap on c mu / delta (CTL_INF: none)"),
+            ("C_LAMBDA0_H", [s * v * h for s, v in zip(c, g.lambda0)], "initial c lambda h"),
+            ("C_MU0_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)], "initial c mu / delta"),
+            ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
+            ("INV_C_H", [1.0 / (s * h) for s in c], "1 / (c h): lambda from the state (diagnostics)"),
+            ("DELTA_OVER_C", [d / s for s, d in zip(c, g.delta)], "delta / c: mu from the state (diagnostics)"),
         ]
     elif kind == "arsmc":
         out = [
             ("KP", g.kp, "kp"),
             ("KD", g.kd, "kd"),
             ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
-            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
-            ("LAM", g.lam, "fixed linear switching gain"),
-            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
-             "(h/2) gamma / delta: Heun step of mu / delta"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, g.kd)], "c kp / kd"),
+            ("C_KI_OVER_KD", [s * i / d for s, i, d in zip(c, g.ki, g.kd)], "c ki / kd"),
+            ("C_LAM", [s * v for s, v in zip(c, g.lam)], "c lam: the fixed linear switching gain, scaled"),
+            ("LAM", g.lam, "fixed linear switching gain (diagnostics)"),
+            ("C_H2_GAMMA_OVER_DELTA", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
+             "c (h/2) gamma / delta: Heun step of c mu / delta"),
             ("DELTA", g.delta, "delta (boundary layer)"),
-            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
-             "cap on mu / delta (CTL_INF: none)"),
-            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
+            ("C_MU_MAX_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
+             "cap on c mu / delta (CTL_INF: none)"),
+            ("C_MU0_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)], "initial c mu / delta"),
+            ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
+            ("DELTA_OVER_C", [d / s for s, d in zip(c, g.delta)], "delta / c: mu from the state (diagnostics)"),
         ]
     else:
-        mc = _model_values(robot)
-        scale = (mc["ku"], mc["ku"], mc["kr"])
         out = [
-            ("KP_SCALED", [p * c for p, c in zip(g.kp, scale)], "kp times the g+ scale (ku, ku, kr)"),
-            ("KD_SCALED", [d * c for d, c in zip(g.kd, scale)], "kd times the g+ scale"),
-            ("KIH2_SCALED", [h2 * i * c for i, c in zip(g.ki, scale)], "ki h/2 times the g+ scale"),
+            ("KP_SCALED", [p * s for p, s in zip(g.kp, c)], "kp times the g+ scale (ku, ku, kr)"),
+            ("KD_SCALED", [d * s for d, s in zip(g.kd, c)], "kd times the g+ scale"),
+            ("KIH2_SCALED", [h2 * i * s for i, s in zip(g.ki, c)], "ki h/2 times the g+ scale"),
         ]
     return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
 
@@ -400,19 +429,12 @@ def _sincos_section() -> tuple[Define, ...]:
 
 def _model_flags(spec: Spec) -> tuple[Define, ...]:
     """Which terms of g+(phi) (w - f) the float32 path (controllers._allocate32) keeps."""
-    r = spec.robot
-    d = spec.experiment.disturbance
-    M, I = r.mass_kg, r.inertia_kgm2
-    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
-    beta = r.beta_kg_per_s
-    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
-    kfx, kfy = f32((r.friction_x + 2.0 * beta) / M), f32((r.friction_y + 2.0 * beta) / M)
+    v = {name: f32(x) for name, x, _doc in _scaled_model(spec)}
     return (
-        _flag("CTL_KF_ISOTROPIC", kfx == kfy, "CTL_KFX == CTL_KFY: drag applied in the world frame"),
-        _flag("CTL_KCX_NONZERO", f32(math.cos(psi) / M) != 0.0, "CTL_KCX != 0"),
-        _flag("CTL_KSY_NONZERO", f32(math.sin(psi) / M) != 0.0, "CTL_KSY != 0"),
-        _flag("CTL_KPSI_NONZERO", f32((a * math.cos(psi) - (b - h) * math.sin(psi)) / I) != 0.0,
-              "CTL_KPSI != 0"),
+        _flag("CTL_KF_ISOTROPIC", v["kfx_u"] == v["kfy_u"], "CTL_KFX_U == CTL_KFY_U: drag applied in the world frame"),
+        _flag("CTL_KCX_NONZERO", v["kcx_u"] != 0.0, "CTL_KCX_U != 0"),
+        _flag("CTL_KSY_NONZERO", v["ksy_u"] != 0.0, "CTL_KSY_U != 0"),
+        _flag("CTL_KPSI_NONZERO", v["kpsi_r"] != 0.0, "CTL_KPSI_R != 0"),
     )
 
 

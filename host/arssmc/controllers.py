@@ -248,6 +248,18 @@ def mu_term32(mus, sd, delta):
     return np.copysign(mus * delta, sd)
 
 
+def is_pos_zero(x) -> bool:
+    """``x`` is +0 (bit pattern 0): the float32 path's test for a reference that is zero."""
+    return x == 0 and math.copysign(1.0, x) > 0
+
+
+def sub_ref32(r, x):
+    """``r - x`` of the float32 path, but ``-x`` when ``r`` is +0 (an axis whose reference is
+    identically zero costs no subtraction on the board; ``-x`` and ``0 - x`` differ only in the
+    sign of a zero result, and this rule fixes which one)."""
+    return -x if is_pos_zero(r) else r - x
+
+
 def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0) -> dict:
     """The folded model constants of ``g+(phi)(w - f)`` (float64), by the docstring's names."""
     M, I = robot.mass_kg, robot.inertia_kgm2
@@ -288,6 +300,13 @@ class _Controller:
         self.constants.update(h=self.period_s, h2=0.5 * self.period_s,
                               vmax=float(supply.voltage_v))
         self._m = tuple(cast(mc[k]) for k in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"))
+        # float32 path: the drift constants times the g+ scale of their row (ku, ku, kr)
+        ku, kr = mc["ku"], mc["kr"]
+        self._gscale = (ku, ku, kr)  # float64
+        scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
+                  "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
+        self.constants.update(scaled)
+        self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -343,9 +362,10 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
-    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool, prescaled: bool = False):
-        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype)."""
-        kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = self._m
+    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
+        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
+        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants."""
+        kfx, kfy, kfz, kcx, ksy, kpsi = self._m32
         s, c = sincos32(phi)
         if model and kfx == kfy:
             xd, yd, phid = vel
@@ -371,14 +391,9 @@ class _Controller:
                 arx = arx + (kfx * vxr + fex * kcx)
                 ary = ary + (kfy * vyr - fex * ksy)
                 aph = aph + (kfz * phid - fex * kpsi)
-        if prescaled:
-            p = arx + ary
-            m = ary - arx
-            r = aph
-        else:
-            p = ku * (arx + ary)
-            m = ku * (ary - arx)
-            r = kr * aph
+        p = arx + ary
+        m = ary - arx
+        r = aph
         return (m + r, p - r, m - r, p + r)
 
     def _saturated(self, u) -> bool:
@@ -410,29 +425,33 @@ class Arssmc(_Controller):
 
         self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
                              self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
-        # float32 path (module docstring, dtype)
+        # float32 path (module docstring, dtype); c = the g+ scale of the axis (ku, ku, kr)
+        c = self._gscale
+        h = self.period_s
         self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
         self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
-        self._kwd = self._vec("kwd", [1.0 / (h2 * d) for d in g.kd])
-        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, g.kd)])
+        self._kwdc = self._vec("c_kwd", [s / (h2 * d) for s, d in zip(c, g.kd)])
+        self._klc = self._vec("c_h2_rho_h2", [s * h2 * r * h * h for s, r in zip(c, g.rho)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)])
         self._dl = self._vec("delta", g.delta)
-        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
-        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
-        h = self.period_s
-        self._kls = self._vec("h2_rho_h2", [h2 * r * h * h for r in g.rho])
-        self._lam0s = self._vec("lambda0_h", [v * h for v in g.lambda0])
-        self._lmaxs = self._vec("lambda_max_h", [v * h for v in g.lambda_max])
+        self._lmaxc = self._vec("c_lambda_max_h", [s * v * h for s, v in zip(c, g.lambda_max)])
+        self._mmaxc = self._vec("c_mu_max_over_delta", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)])
+        self._lam0c = self._vec("c_lambda0_h", [s * v * h for s, v in zip(c, g.lambda0)])
+        self._mu0c = self._vec("c_mu0_over_delta", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)])
+        self._cs = self._vec("c_scale", c)
+        self._ich = self._vec("inv_c_h", [1.0 / (s * h) for s in c])
+        self._dlc = self._vec("delta_over_c", [d / s for s, d in zip(c, g.delta)])
         self._half = self._cast(0.5)
-        self._inv_h = self._cast(1.0 / h)
-        self.constants["inv_h"] = 1.0 / h
-        self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpd, self._kwd,
-                               self._kls, self._kms, self._dl, self._lmaxs, self._mmaxs))
+        self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpdc, self._kwdc,
+                               self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
+                               self._ich, self._dlc))
 
     def reset(self) -> None:
         zero = self._zero
         if self.float32:
-            # per axis: (sigma / h, lam h, mu / delta, A, B, previous sigmadot)
-            self._st = [(zero, self._lam0s[j], self._mu0s[j], zero, zero, zero) for j in range(3)]
+            # per axis: (sigma / h, c lam h, c mu / delta, A, B, previous sigmadot)
+            self._st = [(zero, self._lam0c[j], self._mu0c[j], zero, zero, zero) for j in range(3)]
         else:
             # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
             self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
@@ -447,11 +466,11 @@ class Arssmc(_Controller):
         adapt = not (self._freeze and self._sat)
         w = [None, None, None]
         outs = []
-        half, inv_h = self._half, self._inv_h
-        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmaxs, mmaxs) in enumerate(self._ax32):
+        half = self._half
+        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, ich, dlc) in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
             P = kp * e + kd * ed
             ke = kih2 * e
             if first:
@@ -472,9 +491,12 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            w[j] = (((kpd * ed + kwd * dn) + racc[j]) + lams * sigs) + mu_term32(mus, sd, dl)
+            v = kpd * ed + kwd * dn
+            if not is_pos_zero(racc[j]):
+                v = v + cs * racc[j]
+            w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
             st[j] = (sigs, lams, mus, A, B, sd)
-            outs.append((sigs * h, lams * inv_h, mus * dl, sd))
+            outs.append((sigs * h, lams * ich, mus * dlc, sd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
@@ -534,17 +556,23 @@ class Arsmc(_Controller):
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
-        # float32 path (module docstring, dtype)
+        # float32 path (module docstring, dtype); c = the g+ scale of the axis (ku, ku, kr)
+        c = self._gscale
         self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
-        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, g.kd)])
+        self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, g.kd)])
+        self._lamc = self._vec("c_lam", [s * v for s, v in zip(c, g.lam)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)])
         self._dl = self._vec("delta", g.delta)
-        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
-        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
+        self._mu0c = self._vec("c_mu0_over_delta", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)])
+        self._mmaxc = self._vec("c_mu_max_over_delta", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)])
+        self._cs = self._vec("c_scale", c)
+        self._dlc = self._vec("delta_over_c", [d / s for s, d in zip(c, g.delta)])
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._mu = list(self._mu0s if self.float32 else self._mu0)
+        self._mu = list(self._mu0c if self.float32 else self._mu0)  # float32 path: c mu / delta
         self._e1 = [zero, zero, zero]
         self._s1 = [zero, zero, zero]
         self._zp = [zero, zero, zero]  # float32 path: Zp; self._e1 holds E, self._z holds Z
@@ -560,8 +588,8 @@ class Arsmc(_Controller):
         mo = [None, None, None]
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
             P = self._kp[j] * e + self._kd[j] * ed
             ke = self._kih2[j] * e
             if first:
@@ -570,15 +598,17 @@ class Arsmc(_Controller):
                 Z = Es[j] + ke
                 s2 = P + Zps[j]
                 if adapt:
-                    m = mus[j] + self._kms[j] * (abs(s1v[j]) + abs(s2))
-                    mus[j] = m if not m > self._mmaxs[j] else self._mmaxs[j]
+                    m = mus[j] + self._kmsc[j] * (abs(s1v[j]) + abs(s2))
+                    mus[j] = m if not m > self._mmaxc[j] else self._mmaxc[j]
             s = P + Z
             E = Z + ke
             Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            w[j] = (((self._kpd[j] * ed + self._kid[j] * e) + racc[j]) + self._lamf[j] * s) \
-                + mu_term32(mus[j], s, self._dl[j])
+            v = self._kpdc[j] * ed + self._kidc[j] * e
+            if not is_pos_zero(racc[j]):
+                v = v + self._cs[j] * racc[j]
+            w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
             so[j] = s
-            mo[j] = mus[j] * self._dl[j]
+            mo[j] = mus[j] * self._dlc[j]
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
@@ -653,14 +683,14 @@ class Pid(_Controller):
         Es = self._e1
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
             P = self._kpu[j] * e + self._kdu[j] * ed
             ke = self._kih2u[j] * e
             Z = self._zero if first else Es[j] + ke
             w[j] = P + Z
             Es[j] = Z + ke
-        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False, prescaled=True)
+        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False)
         self._first = False
         self._sat = self._saturated(u)
         zero = self._zero

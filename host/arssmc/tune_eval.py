@@ -28,7 +28,8 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
   ``bound`` -- its final cost could not be below it.
 
 The law is the float32 path of :class:`arssmc.controllers.Arssmc` operation for operation
-(its states sigma/h, lambda h, mu/delta and the predictor's combinations A, B; its polynomial
+(its states sigma/h, c lambda h, c mu/delta with c the g+ scale of the axis, and the
+predictor's combinations A, B; its zero-reference rules; its polynomial
 ``sincos32``; its allocation), which is the arithmetic of the generated firmware core: a run
 is the reference model's float32 run to the last bit, and, given the core's own reference,
 the SIL run of the core (``tests/test_tune.py``). When that float32 path changes, this law
@@ -62,31 +63,39 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (13, 3)): the constants of the float32
+# rows of the folded ARSSMC gain table (float32, shape (16, 3)): the constants of the float32
 # path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
-GAIN_ROWS = ("kp", "kd", "kih2", "kaph2", "kp_over_kd", "kwd", "h2_rho_h2", "h2_gamma_over_delta",
-             "delta", "lambda_max_h", "mu_max_over_delta", "lambda0_h", "mu0_over_delta")
-# entries of the float32 constant vector
-CONST_NAMES = ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr", "h", "h2", "vmax",
+# (c = the g+ scale of the axis: ku, ku, kr)
+GAIN_ROWS = ("kp", "kd", "kih2", "kaph2", "c_kp_over_kd", "c_kwd", "c_h2_rho_h2",
+             "c_h2_gamma_over_delta", "delta", "c_lambda_max_h", "c_mu_max_over_delta",
+             "c_lambda0_h", "c_mu0_over_delta", "c_scale", "inv_c_h", "delta_over_c")
+# entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
+# row's g+ scale, as controllers._Controller)
+CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
                "est_a", "est_b")
 
 
-def fold_gains(g: ArssmcGains, period_s: float) -> np.ndarray:
-    """The (13, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``)."""
+def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """The (16, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
+    ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot (float64, :attr:`Prepared.gscale`)."""
     h = period_s
     h2 = 0.5 * h
+    c = gscale
     rows = [g.kp, g.kd,
             [h2 * i for i in g.ki],
             [h2 * k for k in g.kappa],
-            [p / d for p, d in zip(g.kp, g.kd)],
-            [1.0 / (h2 * d) for d in g.kd],
-            [h2 * r * h * h for r in g.rho],
-            [h2 * y / d for y, d in zip(g.gamma, g.delta)],
+            [s * p / d for s, p, d in zip(c, g.kp, g.kd)],
+            [s / (h2 * d) for s, d in zip(c, g.kd)],
+            [s * h2 * r * h * h for s, r in zip(c, g.rho)],
+            [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
             g.delta,
-            [v * h for v in g.lambda_max],
-            [m / d for m, d in zip(g.mu_max, g.delta)],
-            [v * h for v in g.lambda0],
-            [m / d for m, d in zip(g.mu0, g.delta)]]
+            [s * v * h for s, v in zip(c, g.lambda_max)],
+            [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
+            [s * v * h for s, v in zip(c, g.lambda0)],
+            [s * m / d for s, m, d in zip(c, g.mu0, g.delta)],
+            list(c),
+            [1.0 / (s * h) for s in c],
+            [d / s for s, d in zip(c, g.delta)]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
 
 
@@ -118,6 +127,7 @@ class Prepared:
     terms: tuple  # xi rows (7-tuples of floats), at least one
     period_s: float
     duration_s: float
+    gscale: tuple  # (ku, ku, kr) of the controller's robot, float64 (fold_gains)
 
 
 _NO_TERM = (0.0, 0.0, 0.0, 0.0, math.inf, math.inf, 0.0)  # window (inf, inf]: never active
@@ -159,8 +169,11 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     mc = model_constants(spec.robot, dist.psi_rad, dist.lever_m)
     est_a = math.exp(-2.0 * math.pi * ctl.estimator_cutoff_hz * h)
     est_b = (1.0 - est_a) / h
-    consts = np.array([mc[k] for k in CONST_NAMES[:8]] + [h, 0.5 * h, float(spec.supply.voltage_v),
-                                                          est_a, est_b], dtype=np.float64)
+    ku, kr = mc["ku"], mc["kr"]
+    scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
+              "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"], "ku": ku, "kr": kr}
+    consts = np.array([scaled[k] for k in CONST_NAMES[:8]] + [h, 0.5 * h, float(spec.supply.voltage_v),
+                                                              est_a, est_b], dtype=np.float64)
     consts = consts.astype(np.float32)
     ref = np.empty((n_steps + 1, 9))
     fex = np.empty(n_steps + 1)
@@ -200,7 +213,8 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
             raise ValueError(f"controller_reference: expected at least {n_steps + 1} rows of 9, "
                              f"got shape {np.shape(controller_reference)}")
     return Prepared(consts, iflags, scal, quant, ref, cref, fex, noise, x0,
-                    plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s))
+                    plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s),
+                    (ku, ku, kr))
 
 
 def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
@@ -211,7 +225,7 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
     """
     out = np.empty(N_RESULT)
-    closed_loop(fold_gains(gains, prep.period_s), _SINCOS, prep.consts, prep.iflags, prep.scal,
+    closed_loop(fold_gains(gains, prep.period_s, prep.gscale), _SINCOS, prep.consts, prep.iflags, prep.scal,
                 prep.quant,
                 prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
                 np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
@@ -226,8 +240,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     f32 = np.float32
     one = f32(1.0)
     zero = f32(0.0)
-    kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = (consts[0], consts[1], consts[2], consts[3],
-                                             consts[4], consts[5], consts[6], consts[7])
+    # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
+    kfx, kfy, kfz, kcx, ksy, kpsi = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
     h32, h2, vmax32, est_a, est_b = consts[8], consts[9], consts[10], consts[11], consts[12]
     freeze = iflags[0] != 0
     use_est = iflags[1] != 0
@@ -255,8 +269,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     half32 = f32(0.5)
     # controller states (float32)
     sig = np.zeros(3, dtype=np.float32)  # sigma / h
-    lam = np.empty(3, dtype=np.float32)  # lambda h
-    mus = np.empty(3, dtype=np.float32)  # mu / delta
+    lam = np.empty(3, dtype=np.float32)  # c lambda h
+    mus = np.empty(3, dtype=np.float32)  # c mu / delta
     sig_o = np.zeros(3, dtype=np.float32)  # outputs sigma, lambda
     lam_o = np.zeros(3, dtype=np.float32)
     sA = np.zeros(3, dtype=np.float32)  # the predictor's combinations A, B (controllers.Arssmc)
@@ -268,7 +282,6 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         lam[j] = cg[11, j]
         mus[j] = cg[12, j]
     iso = kfx == kfy  # isotropic drag: the allocation's shorter form
-    inv_h32 = f32(1.0 / (1.0 / scal[0]))  # 1/h of the period (rounded once)
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
     hist = np.empty((lat + 1, 6))  # latency ring: measured pose, true velocity
@@ -342,8 +355,11 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 pj, vj = p1, v1
             else:
                 pj, vj = p2, v2
-            e = f32(cref[k, j]) - pj
-            ed = f32(cref[k, 3 + j]) - vj
+            rp = f32(cref[k, j])
+            rv = f32(cref[k, 3 + j])
+            # controllers.sub_ref32: -x when the reference is +0
+            e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
+            ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
             kaph2 = cg[3, j]
             P = cg[0, j] * e + cg[1, j] * ed
             ke = cg[2, j] * e
@@ -377,13 +393,17 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 mt = ms * dl
                 if sd < zero:
                     mt = -mt
-            w[j] = (((cg[4, j] * ed + cg[5, j] * dn) + f32(cref[k, 6 + j])) + lm * sg) + mt
+            v = cg[4, j] * ed + cg[5, j] * dn
+            ra = f32(cref[k, 6 + j])
+            if not (ra == zero and math.copysign(1.0, ra) > 0.0):  # acc_ref +0: no term
+                v = v + cg[13, j] * ra
+            w[j] = (v + lm * sg) + mt
             sig[j] = sg
             lam[j] = lm
             mus[j] = ms
             sig_o[j] = sg * h32
-            lam_o[j] = lm * inv_h32
-            mu[j] = ms * dl
+            lam_o[j] = lm * cg[14, j]
+            mu[j] = ms * cg[15, j]
             sd1[j] = sd
         sn, c = _sincos32(p2, sc)
         if iso:
@@ -407,9 +427,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             arx = arx + (kfx * vxr + fex * kcx)
             ary = ary + (kfy * vyr - fex * ksy)
             aph = aph + (kfz * v2 - fex * kpsi)
-        pp = ku * (arx + ary)
-        mm = ku * (ary - arx)
-        rr = kr * aph
+        pp = arx + ary
+        mm = ary - arx
+        rr = aph
         uc0 = mm + rr
         uc1 = pp - rr
         uc2 = mm - rr

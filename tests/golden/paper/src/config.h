@@ -56,10 +56,16 @@
 #define CTL_KPSI 1.1640211f /* (a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m) */
 #define CTL_KU 34.482758f /* g+ translation scale M / (2 alpha), V s^2/m */
 #define CTL_KR 1.8727705f /* g+ rotation scale I / (2 alpha L), V s^2/rad */
-#define CTL_KF_ISOTROPIC 1 /* CTL_KFX == CTL_KFY: drag applied in the world frame */
-#define CTL_KCX_NONZERO 1 /* CTL_KCX != 0 */
-#define CTL_KSY_NONZERO 0 /* CTL_KSY != 0 */
-#define CTL_KPSI_NONZERO 1 /* CTL_KPSI != 0 */
+#define CTL_KFX_U 131.14943f /* ku CTL_KFX, V s/m */
+#define CTL_KFY_U 131.14943f /* ku CTL_KFY, V s/m */
+#define CTL_KFZ_R 38.396355f /* kr CTL_KFZ, V s/rad */
+#define CTL_KCX_U 5.7471266f /* ku CTL_KCX, V/N */
+#define CTL_KSY_U 0.0f /* ku CTL_KSY, V/N */
+#define CTL_KPSI_R 2.1799445f /* kr CTL_KPSI, V/N */
+#define CTL_KF_ISOTROPIC 1 /* CTL_KFX_U == CTL_KFY_U: drag applied in the world frame */
+#define CTL_KCX_NONZERO 1 /* CTL_KCX_U != 0 */
+#define CTL_KSY_NONZERO 0 /* CTL_KSY_U != 0 */
+#define CTL_KPSI_NONZERO 1 /* CTL_KPSI_R != 0 */
 
 /* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
 #define CTL_SC_S1 (-0.16666655f) /* sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf) */
@@ -82,15 +88,18 @@
 #define CTL_KD_X 23.4f /* kd */
 #define CTL_KIH2_X 0.0102625f /* ki h/2 */
 #define CTL_KAPH2_X 0.00045f /* kappa h/2 */
-#define CTL_KP_OVER_KD_X 5.188034f /* kp / kd */
-#define CTL_KWD_X 170.94017f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_X 1.53125e-09f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_X 0.079f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_C_KP_OVER_KD_X 178.89774f /* c kp / kd */
+#define CTL_C_KWD_X 5894.489f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
+#define CTL_C_H2_RHO_H2_X 5.2801724e-08f /* c (h/2) rho h^2: Heun step of c lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_X 2.724138f /* c (h/2) gamma / delta: Heun step of c mu / delta */
 #define CTL_DELTA_X 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_X CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_X CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_X 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_X 0.0f /* initial mu / delta */
+#define CTL_C_LAMBDA_MAX_H_X CTL_INF /* cap on c lambda h (CTL_INF: none) */
+#define CTL_C_MU_MAX_OVER_DELTA_X CTL_INF /* cap on c mu / delta (CTL_INF: none) */
+#define CTL_C_LAMBDA0_H_X 0.0f /* initial c lambda h */
+#define CTL_C_MU0_OVER_DELTA_X 0.0f /* initial c mu / delta */
+#define CTL_C_SCALE_X 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_INV_C_H_X 58.0f /* 1 / (c h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_X 0.0029f /* delta / c: mu from the state (diagnostics) */
 #define CTL_DELTA_BITS_X 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis y */
@@ -98,15 +107,18 @@
 #define CTL_KD_Y 18.6f /* kd */
 #define CTL_KIH2_Y 0.009175f /* ki h/2 */
 #define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
-#define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd */
-#define CTL_KWD_Y 215.05376f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_Y 1.41875e-09f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_Y 0.044775f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_C_KP_OVER_KD_Y 249.72191f /* c kp / kd */
+#define CTL_C_KWD_Y 7415.647f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
+#define CTL_C_H2_RHO_H2_Y 4.8922413e-08f /* c (h/2) rho h^2: Heun step of c lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_Y 1.5439655f /* c (h/2) gamma / delta: Heun step of c mu / delta */
 #define CTL_DELTA_Y 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_Y CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_Y 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_Y 0.0f /* initial mu / delta */
+#define CTL_C_LAMBDA_MAX_H_Y CTL_INF /* cap on c lambda h (CTL_INF: none) */
+#define CTL_C_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on c mu / delta (CTL_INF: none) */
+#define CTL_C_LAMBDA0_H_Y 0.0f /* initial c lambda h */
+#define CTL_C_MU0_OVER_DELTA_Y 0.0f /* initial c mu / delta */
+#define CTL_C_SCALE_Y 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_INV_C_H_Y 58.0f /* 1 / (c h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_Y 0.0029f /* delta / c: mu from the state (diagnostics) */
 #define CTL_DELTA_BITS_Y 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis phi */
@@ -114,15 +126,18 @@
 #define CTL_KD_PHI 6.74f /* kd */
 #define CTL_KIH2_PHI 0.003025f /* ki h/2 */
 #define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
-#define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd */
-#define CTL_KWD_PHI 593.4718f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_PHI 9.6875e-10f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_PHI 0.040525f /* (h/2) gamma / delta: Heun step of mu / delta */
+#define CTL_C_KP_OVER_KD_PHI 15.560111f /* c kp / kd */
+#define CTL_C_KWD_PHI 1111.4365f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
+#define CTL_C_H2_RHO_H2_PHI 1.8142464e-09f /* c (h/2) rho h^2: Heun step of c lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_PHI 0.07589403f /* c (h/2) gamma / delta: Heun step of c mu / delta */
 #define CTL_DELTA_PHI 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_PHI CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_PHI 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_PHI 0.0f /* initial mu / delta */
+#define CTL_C_LAMBDA_MAX_H_PHI CTL_INF /* cap on c lambda h (CTL_INF: none) */
+#define CTL_C_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on c mu / delta (CTL_INF: none) */
+#define CTL_C_LAMBDA0_H_PHI 0.0f /* initial c lambda h */
+#define CTL_C_MU0_OVER_DELTA_PHI 0.0f /* initial c mu / delta */
+#define CTL_C_SCALE_PHI 1.8727705f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_INV_C_H_PHI 1067.9365f /* 1 / (c h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_PHI 0.053396825f /* delta / c: mu from the state (diagnostics) */
 #define CTL_DELTA_BITS_PHI 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
 
 /* ---- caps (arssmc) */

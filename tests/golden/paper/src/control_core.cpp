@@ -172,6 +172,27 @@ static ctl_sc ctl_sincos(float x)
 }
 
 #include "reference.h"
+
+/* e = r - x of axis j, or -x when r is +0 (controllers.sub_ref32): the axes whose reference
+ * is identically +0 (CTL_REF_PHI_ZERO: phi) are -x at compile time, the others test r. */
+CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
+{
+    if ((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0) {
+        return -x;
+    }
+    return r - x;
+}
+
+/* v + c acc of axis j, or v when acc is +0 (the float32 path's rule): nothing at all on the
+ * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
+CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
+{
+    if (CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0) {
+        return v;
+    }
+    return v + c * acc;
+}
+
 #include "control_law.h"
 
 CTL_NOINLINE void ctl_reset(ctl_state *st)
@@ -227,21 +248,22 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     const ctl_sc t = ctl_sincos(ap->pose);
     const float c = t.c;
     const float s = t.s;
+    /* w and the drift constants carry the g+ scales (ku, ku, kr): no multiply below */
 #if CTL_LAW_USES_MODEL && CTL_KF_ISOTROPIC
     /* kfx == kfy: the drag is added in the world frame, then rotated with w */
-    const float wx = w[0] + CTL_KFX * ax->vel;
-    const float wy = w[1] + CTL_KFX * ay->vel;
+    const float wx = w[0] + CTL_KFX_U * ax->vel;
+    const float wy = w[1] + CTL_KFX_U * ay->vel;
     float arx = c * wx + s * wy;
     float ary = c * wy - s * wx;
 #if CTL_KCX_NONZERO
-    arx = arx + st->f_ex_n * CTL_KCX;
+    arx = arx + st->f_ex_n * CTL_KCX_U;
 #endif
 #if CTL_KSY_NONZERO
-    ary = ary - st->f_ex_n * CTL_KSY;
+    ary = ary - st->f_ex_n * CTL_KSY_U;
 #endif
-    float aph = w[2] + CTL_KFZ * ap->vel;
+    float aph = w[2] + CTL_KFZ_R * ap->vel;
 #if CTL_KPSI_NONZERO
-    aph = aph - st->f_ex_n * CTL_KPSI;
+    aph = aph - st->f_ex_n * CTL_KPSI_R;
 #endif
 #else
     float arx = c * w[0] + s * w[1];
@@ -250,24 +272,17 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 #if CTL_LAW_USES_MODEL
     const float vxr = c * ax->vel + s * ay->vel;
     const float vyr = c * ay->vel - s * ax->vel;
-    arx = arx + (CTL_KFX * vxr + st->f_ex_n * CTL_KCX);
-    ary = ary + (CTL_KFY * vyr - st->f_ex_n * CTL_KSY);
-    aph = aph + (CTL_KFZ * ap->vel - st->f_ex_n * CTL_KPSI);
+    arx = arx + (CTL_KFX_U * vxr + st->f_ex_n * CTL_KCX_U);
+    ary = ary + (CTL_KFY_U * vyr - st->f_ex_n * CTL_KSY_U);
+    aph = aph + (CTL_KFZ_R * ap->vel - st->f_ex_n * CTL_KPSI_R);
 #else
     (void)ax;
     (void)ay;
 #endif
 #endif
-#if CTL_LAW_PRESCALED
-    /* the g+ scales ku, kr are folded into the law's gains */
     const float p = arx + ary;
     const float m = ary - arx;
     const float r = aph;
-#else
-    const float p = CTL_KU * (arx + ary);
-    const float m = CTL_KU * (ary - arx);
-    const float r = CTL_KR * aph;
-#endif
     st->u[0] = m + r;
     st->u[1] = p - r;
     st->u[2] = m - r;
