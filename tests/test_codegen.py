@@ -244,17 +244,19 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # gains, per axis, exactly the float32 of the reference's float64 constants (its float32
     # path, the firmware's arithmetic)
     names = {
-        "arssmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kaph2": "KAPH2",
-                   "c_kp_over_kd": "C_KP_OVER_KD", "c_kwd": "C_KWD", "c_h2_rho_h2": "C_H2_RHO_H2",
-                   "c_h2_gamma_over_delta": "C_H2_GAMMA_OVER_DELTA", "delta": "DELTA",
-                   "c_lambda_max_h": "C_LAMBDA_MAX_H", "c_mu_max_over_delta": "C_MU_MAX_OVER_DELTA",
-                   "c_lambda0_h": "C_LAMBDA0_H", "c_mu0_over_delta": "C_MU0_OVER_DELTA",
-                   "c_scale": "C_SCALE", "inv_c_h": "INV_C_H", "delta_over_c": "DELTA_OVER_C"},
-        "arsmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "c_kp_over_kd": "C_KP_OVER_KD",
-                  "c_ki_over_kd": "C_KI_OVER_KD", "c_lam": "C_LAM", "lam": "LAM",
-                  "c_h2_gamma_over_delta": "C_H2_GAMMA_OVER_DELTA", "delta": "DELTA",
-                  "c_mu_max_over_delta": "C_MU_MAX_OVER_DELTA", "c_mu0_over_delta": "C_MU0_OVER_DELTA",
-                  "c_scale": "C_SCALE", "delta_over_c": "DELTA_OVER_C"},
+        "arssmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "kaph2": "KAPH2",
+                   "c_kp_over_kd": "C_KP_OVER_KD", "c_over_h2": "C_OVER_H2",
+                   "c_h2_rho_h2_kd3": "C_H2_RHO_H2_KD3",
+                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
+                   "c_kd_lambda_max_h": "C_KD_LAMBDA_MAX_H", "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA",
+                   "c_kd_lambda0_h": "C_KD_LAMBDA0_H", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
+                   "c_scale": "C_SCALE", "kd_h": "KD_H", "kd": "KD", "inv_c_kd_h": "INV_C_KD_H",
+                   "delta_over_c_kd": "DELTA_OVER_C_KD"},
+        "arsmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "c_kp_over_kd": "C_KP_OVER_KD",
+                  "c_ki_over_kd": "C_KI_OVER_KD", "c_kd_lam": "C_KD_LAM", "lam": "LAM",
+                  "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
+                  "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
+                  "c_scale": "C_SCALE", "kd": "KD", "delta_over_c_kd": "DELTA_OVER_C_KD"},
         "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED"},
     }[kind]
     for rname, cname in names.items():
@@ -264,7 +266,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert per_axis == {f"CTL_{c}" for c in names.values()} | ({"CTL_DELTA_BITS"} if kind != "pid" else set())
     if kind != "pid":
         for i, ax in enumerate(AXES):
-            bits = int(np.array(np.float32(ref["delta"][i])).view(np.uint32))
+            bits = int(np.array(np.float32(ref["delta_over_kd"][i])).view(np.uint32))
             assert d[f"CTL_DELTA_BITS_{ax}"] == bits
     for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr",
                   "kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"):
@@ -336,8 +338,8 @@ def test_manifest_lists_constants(spec, paper_files):
     doc = json.loads(paper_files["arssmc_project.json"])
     fw = doc["firmware"]
     assert fw["controller"] == "arssmc" and fw["rate_hz"] == 2000 and fw["spec"]["sha256"] == spec.sha256
-    assert fw["constants"]["CTL_KP_X"] == float(np.float32(121.4))
-    assert fw["constants"]["CTL_C_MU_MAX_OVER_DELTA_X"] == "inf"
+    assert fw["constants"]["CTL_KP_OVER_KD_X"] == float(np.float32(121.4 / 23.4))
+    assert fw["constants"]["CTL_C_KD_MU_MAX_OVER_DELTA_X"] == "inf"
     assert fw["phase_ids"]["step"] == 1 and fw["phase_ids"]["telemetry"] == 8
     assert "do not edit" in doc["_generated"]
 

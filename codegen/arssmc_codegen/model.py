@@ -325,47 +325,49 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
     h = period_s
     mc = _model_values(robot)
     c = (mc["ku"], mc["ku"], mc["kr"])
+    kd = g.kd
+    ckd = [s * d for s, d in zip(c, kd)]
     if kind == "arssmc":
         out = [
-            ("KP", g.kp, "kp"),
-            ("KD", g.kd, "kd"),
-            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
+            ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
             ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
-            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, g.kd)], "c kp / kd"),
-            ("C_KWD", [s / (h2 * d) for s, d in zip(c, g.kd)],
-             "c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn"),
-            ("C_H2_RHO_H2", [s * h2 * x * h * h for s, x in zip(c, g.rho)],
-             "c (h/2) rho h^2: Heun step of c lambda h"),
-            ("C_H2_GAMMA_OVER_DELTA", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
-             "c (h/2) gamma / delta: Heun step of c mu / delta"),
-            ("DELTA", g.delta, "delta (boundary layer)"),
-            ("C_LAMBDA_MAX_H", [s * v * h for s, v in zip(c, g.lambda_max)],
-             "cap on c lambda h (CTL_INF: none)"),
-            ("C_MU_MAX_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
-             "cap on c mu / delta (CTL_INF: none)"),
-            ("C_LAMBDA0_H", [s * v * h for s, v in zip(c, g.lambda0)], "initial c lambda h"),
-            ("C_MU0_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)], "initial c mu / delta"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_OVER_H2", [s / h2 for s in c], "c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd)"),
+            ("C_H2_RHO_H2_KD3", [s * h2 * x * h * h * d ** 3 for s, x, d in zip(c, g.rho, kd)],
+             "c (h/2) rho h^2 kd^3: Heun step of c kd lambda h"),
+            ("C_H2_GAMMA_OVER_DELTA_KD2", [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+             "c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta"),
+            ("DELTA_OVER_KD", [dl / d for dl, d in zip(g.delta, kd)], "delta / kd (boundary layer of sigmadot / kd)"),
+            ("C_KD_LAMBDA_MAX_H", [s * v * h for s, v in zip(ckd, g.lambda_max)],
+             "cap on c kd lambda h (CTL_INF: none)"),
+            ("C_KD_MU_MAX_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+             "cap on c kd mu / delta (CTL_INF: none)"),
+            ("C_KD_LAMBDA0_H", [s * v * h for s, v in zip(ckd, g.lambda0)], "initial c kd lambda h"),
+            ("C_KD_MU0_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)], "initial c kd mu / delta"),
             ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
-            ("INV_C_H", [1.0 / (s * h) for s in c], "1 / (c h): lambda from the state (diagnostics)"),
-            ("DELTA_OVER_C", [d / s for s, d in zip(c, g.delta)], "delta / c: mu from the state (diagnostics)"),
+            ("KD_H", [d * h for d in kd], "kd h: sigma from the state (diagnostics)"),
+            ("KD", kd, "kd: sigmadot from the state (diagnostics)"),
+            ("INV_C_KD_H", [1.0 / (s * h) for s in ckd], "1 / (c kd h): lambda from the state (diagnostics)"),
+            ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
         ]
     elif kind == "arsmc":
         out = [
-            ("KP", g.kp, "kp"),
-            ("KD", g.kd, "kd"),
-            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
-            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, g.kd)], "c kp / kd"),
-            ("C_KI_OVER_KD", [s * i / d for s, i, d in zip(c, g.ki, g.kd)], "c ki / kd"),
-            ("C_LAM", [s * v for s, v in zip(c, g.lam)], "c lam: the fixed linear switching gain, scaled"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
+            ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_KI_OVER_KD", [s * i / d for s, i, d in zip(c, g.ki, kd)], "c ki / kd"),
+            ("C_KD_LAM", [s * v for s, v in zip(ckd, g.lam)], "c kd lam: the fixed linear switching gain, scaled"),
             ("LAM", g.lam, "fixed linear switching gain (diagnostics)"),
-            ("C_H2_GAMMA_OVER_DELTA", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
-             "c (h/2) gamma / delta: Heun step of c mu / delta"),
-            ("DELTA", g.delta, "delta (boundary layer)"),
-            ("C_MU_MAX_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
-             "cap on c mu / delta (CTL_INF: none)"),
-            ("C_MU0_OVER_DELTA", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)], "initial c mu / delta"),
+            ("C_H2_GAMMA_OVER_DELTA_KD2", [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+             "c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta"),
+            ("DELTA_OVER_KD", [dl / d for dl, d in zip(g.delta, kd)], "delta / kd (boundary layer of s / kd)"),
+            ("C_KD_MU_MAX_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+             "cap on c kd mu / delta (CTL_INF: none)"),
+            ("C_KD_MU0_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)], "initial c kd mu / delta"),
             ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
-            ("DELTA_OVER_C", [d / s for s, d in zip(c, g.delta)], "delta / c: mu from the state (diagnostics)"),
+            ("KD", kd, "kd: s from the state (diagnostics)"),
+            ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
         ]
     else:
         out = [
@@ -389,8 +391,8 @@ def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
     for i, (suffix, axis) in enumerate(AXES):
         defs = [_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs]
         if kind != "pid":
-            defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i],
-                              "bit pattern of delta (|x| <= delta by an integer compare)"))
+            defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i] / g.kd[i],
+                              "bit pattern of delta / kd (|x| <= delta / kd by an integer compare)"))
         sections.append((f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
                          tuple(defs)))
     caps = []

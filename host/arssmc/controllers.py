@@ -425,32 +425,38 @@ class Arssmc(_Controller):
 
         self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
                              self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
-        # float32 path (module docstring, dtype); c = the g+ scale of the axis (ku, ku, kr)
+        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
+        # sliding quantities are kept divided by kd, the adaptive states times c kd
         c = self._gscale
         h = self.period_s
-        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
+        kd = g.kd
+        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
         self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
-        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, g.kd)])
-        self._kwdc = self._vec("c_kwd", [s / (h2 * d) for s, d in zip(c, g.kd)])
-        self._klc = self._vec("c_h2_rho_h2", [s * h2 * r * h * h for s, r in zip(c, g.rho)])
-        self._kmsc = self._vec("c_h2_gamma_over_delta", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)])
-        self._dl = self._vec("delta", g.delta)
-        self._lmaxc = self._vec("c_lambda_max_h", [s * v * h for s, v in zip(c, g.lambda_max)])
-        self._mmaxc = self._vec("c_mu_max_over_delta", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)])
-        self._lam0c = self._vec("c_lambda0_h", [s * v * h for s, v in zip(c, g.lambda0)])
-        self._mu0c = self._vec("c_mu0_over_delta", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kwdc = self._vec("c_over_h2", [s / h2 for s in c])
+        self._klc = self._vec("c_h2_rho_h2_kd3", [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
+                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
+        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
+        ckd = [s * d for s, d in zip(c, kd)]
+        self._lmaxc = self._vec("c_kd_lambda_max_h", [s * v * h for s, v in zip(ckd, g.lambda_max)])
+        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
+        self._lam0c = self._vec("c_kd_lambda0_h", [s * v * h for s, v in zip(ckd, g.lambda0)])
+        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
         self._cs = self._vec("c_scale", c)
-        self._ich = self._vec("inv_c_h", [1.0 / (s * h) for s in c])
-        self._dlc = self._vec("delta_over_c", [d / s for s, d in zip(c, g.delta)])
+        self._kdh = self._vec("kd_h", [d * h for d in kd])
+        self._kd32 = self._vec("kd", kd)
+        self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
+        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._half = self._cast(0.5)
-        self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpdc, self._kwdc,
+        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kwdc,
                                self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
-                               self._ich, self._dlc))
+                               self._kdh, self._kd32, self._ich, self._dlc))
 
     def reset(self) -> None:
         zero = self._zero
         if self.float32:
-            # per axis: (sigma / h, c lam h, c mu / delta, A, B, previous sigmadot)
+            # per axis: (sigma / (h kd), c kd lam h, c kd mu / delta, A, B, previous sigmadot / kd)
             self._st = [(zero, self._lam0c[j], self._mu0c[j], zero, zero, zero) for j in range(3)]
         else:
             # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
@@ -467,12 +473,13 @@ class Arssmc(_Controller):
         w = [None, None, None]
         outs = []
         half = self._half
-        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, ich, dlc) in enumerate(self._ax32):
+        for j, (kpd, kih2d, kaph2, ckpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
+                in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
             ed = sub_ref32(rvel[j], vel[j])
-            P = kp * e + kd * ed
-            ke = kih2 * e
+            P = kpd * e + ed
+            ke = kih2d * e
             if first:
                 y = self._zero
             else:
@@ -491,12 +498,12 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            v = kpd * ed + kwd * dn
+            v = ckpd * ed + kwd * dn
             if not is_pos_zero(racc[j]):
                 v = v + cs * racc[j]
             w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
             st[j] = (sigs, lams, mus, A, B, sd)
-            outs.append((sigs * h, lams * ich, mus * dlc, sd))
+            outs.append((sigs * kdh, lams * ich, mus * dlc, sd * kd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
@@ -556,23 +563,28 @@ class Arsmc(_Controller):
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
-        # float32 path (module docstring, dtype); c = the g+ scale of the axis (ku, ku, kr)
+        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
+        # surface is kept divided by kd, mu times c kd
         c = self._gscale
-        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
-        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, g.kd)])
-        self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, g.kd)])
-        self._lamc = self._vec("c_lam", [s * v for s, v in zip(c, g.lam)])
-        self._kmsc = self._vec("c_h2_gamma_over_delta", [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)])
-        self._dl = self._vec("delta", g.delta)
-        self._mu0c = self._vec("c_mu0_over_delta", [s * m / d for s, m, d in zip(c, g.mu0, g.delta)])
-        self._mmaxc = self._vec("c_mu_max_over_delta", [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)])
+        kd = g.kd
+        ckd = [s * d for s, d in zip(c, kd)]
+        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, kd)])
+        self._lamc = self._vec("c_kd_lam", [s * v for s, v in zip(ckd, g.lam)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
+                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
+        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
+        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
+        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
         self._cs = self._vec("c_scale", c)
-        self._dlc = self._vec("delta_over_c", [d / s for s, d in zip(c, g.delta)])
+        self._kd32 = self._vec("kd", kd)
+        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._mu = list(self._mu0c if self.float32 else self._mu0)  # float32 path: c mu / delta
+        self._mu = list(self._mu0c if self.float32 else self._mu0)  # float32 path: c kd mu / delta
         self._e1 = [zero, zero, zero]
         self._s1 = [zero, zero, zero]
         self._zp = [zero, zero, zero]  # float32 path: Zp; self._e1 holds E, self._z holds Z
@@ -590,8 +602,8 @@ class Arsmc(_Controller):
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
             ed = sub_ref32(rvel[j], vel[j])
-            P = self._kp[j] * e + self._kd[j] * ed
-            ke = self._kih2[j] * e
+            P = self._kpd[j] * e + ed
+            ke = self._kih2d[j] * e
             if first:
                 Z = self._zero
             else:
@@ -607,7 +619,7 @@ class Arsmc(_Controller):
             if not is_pos_zero(racc[j]):
                 v = v + self._cs[j] * racc[j]
             w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
-            so[j] = s
+            so[j] = s * self._kd32[j]
             mo[j] = mus[j] * self._dlc[j]
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False

@@ -63,12 +63,13 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (16, 3)): the constants of the float32
+# rows of the folded ARSSMC gain table (float32, shape (17, 3)): the constants of the float32
 # path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
-# (c = the g+ scale of the axis: ku, ku, kr)
-GAIN_ROWS = ("kp", "kd", "kih2", "kaph2", "c_kp_over_kd", "c_kwd", "c_h2_rho_h2",
-             "c_h2_gamma_over_delta", "delta", "c_lambda_max_h", "c_mu_max_over_delta",
-             "c_lambda0_h", "c_mu0_over_delta", "c_scale", "inv_c_h", "delta_over_c")
+# (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd)
+GAIN_ROWS = ("kp_over_kd", "kih2_over_kd", "kaph2", "c_kp_over_kd", "c_over_h2", "c_h2_rho_h2_kd3",
+             "c_h2_gamma_over_delta_kd2", "delta_over_kd", "c_kd_lambda_max_h",
+             "c_kd_mu_max_over_delta", "c_kd_lambda0_h", "c_kd_mu0_over_delta", "c_scale", "kd_h",
+             "kd", "inv_c_kd_h", "delta_over_c_kd")
 # entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
 # row's g+ scale, as controllers._Controller)
 CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
@@ -76,26 +77,30 @@ CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr"
 
 
 def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """The (16, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
+    """The (17, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
     ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot (float64, :attr:`Prepared.gscale`)."""
     h = period_s
     h2 = 0.5 * h
     c = gscale
-    rows = [g.kp, g.kd,
-            [h2 * i for i in g.ki],
+    kd = g.kd
+    ckd = [s * d for s, d in zip(c, kd)]
+    rows = [[p / d for p, d in zip(g.kp, kd)],
+            [h2 * i / d for i, d in zip(g.ki, kd)],
             [h2 * k for k in g.kappa],
-            [s * p / d for s, p, d in zip(c, g.kp, g.kd)],
-            [s / (h2 * d) for s, d in zip(c, g.kd)],
-            [s * h2 * r * h * h for s, r in zip(c, g.rho)],
-            [s * h2 * y / d for s, y, d in zip(c, g.gamma, g.delta)],
-            g.delta,
-            [s * v * h for s, v in zip(c, g.lambda_max)],
-            [s * m / d for s, m, d in zip(c, g.mu_max, g.delta)],
-            [s * v * h for s, v in zip(c, g.lambda0)],
-            [s * m / d for s, m, d in zip(c, g.mu0, g.delta)],
+            [s * p / d for s, p, d in zip(c, g.kp, kd)],
+            [s / h2 for s in c],
+            [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)],
+            [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+            [dl / d for dl, d in zip(g.delta, kd)],
+            [s * v * h for s, v in zip(ckd, g.lambda_max)],
+            [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+            [s * v * h for s, v in zip(ckd, g.lambda0)],
+            [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)],
             list(c),
-            [1.0 / (s * h) for s in c],
-            [d / s for s, d in zip(c, g.delta)]]
+            [d * h for d in kd],
+            list(kd),
+            [1.0 / (s * h) for s in ckd],
+            [dl / s for s, dl in zip(ckd, g.delta)]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
 
 
@@ -279,8 +284,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     mu = np.zeros(3, dtype=np.float32)  # output mu = mus delta
     w = np.zeros(3, dtype=np.float32)
     for j in range(3):
-        lam[j] = cg[11, j]
-        mus[j] = cg[12, j]
+        lam[j] = cg[10, j]
+        mus[j] = cg[11, j]
     iso = kfx == kfy  # isotropic drag: the allocation's shorter form
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
@@ -360,9 +365,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
-            kaph2 = cg[3, j]
-            P = cg[0, j] * e + cg[1, j] * ed
-            ke = cg[2, j] * e
+            kaph2 = cg[2, j]
+            P = cg[0, j] * e + ed
+            ke = cg[1, j] * e
             sg = sig[j]
             lm = lam[j]
             ms = mus[j]
@@ -374,36 +379,36 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 T = s1 + sd2
                 yv = (sB[j] + ke) - kaph2 * sd2
                 if adapt:
-                    lm = lm + cg[6, j] * (sg * T + s1 * sd2)
-                    ms = ms + cg[7, j] * (abs(s1) + abs(sd2))
-                    if lm > cg[9, j]:
-                        lm = cg[9, j]
-                    if ms > cg[10, j]:
-                        ms = cg[10, j]
+                    lm = lm + cg[5, j] * (sg * T + s1 * sd2)
+                    ms = ms + cg[6, j] * (abs(s1) + abs(sd2))
+                    if lm > cg[8, j]:
+                        lm = cg[8, j]
+                    if ms > cg[9, j]:
+                        ms = cg[9, j]
                 sg = sg + T * half32
             sd = P + yv
             dn = ke - kaph2 * sd
             bb = yv + dn
             sB[j] = bb
             sA[j] = bb + dn
-            dl = cg[8, j]
+            dl = cg[7, j]
             if abs(sd) <= dl:
                 mt = ms * sd
             else:
                 mt = ms * dl
                 if sd < zero:
                     mt = -mt
-            v = cg[4, j] * ed + cg[5, j] * dn
+            v = cg[3, j] * ed + cg[4, j] * dn
             ra = f32(cref[k, 6 + j])
             if not (ra == zero and math.copysign(1.0, ra) > 0.0):  # acc_ref +0: no term
-                v = v + cg[13, j] * ra
+                v = v + cg[12, j] * ra
             w[j] = (v + lm * sg) + mt
             sig[j] = sg
             lam[j] = lm
             mus[j] = ms
-            sig_o[j] = sg * h32
-            lam_o[j] = lm * cg[14, j]
-            mu[j] = ms * cg[15, j]
+            sig_o[j] = sg * cg[13, j]
+            lam_o[j] = lm * cg[15, j]
+            mu[j] = ms * cg[16, j]
             sd1[j] = sd
         sn, c = _sincos32(p2, sc)
         if iso:
@@ -442,7 +447,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         u4 = np.float64(uc3)
         su = u1 + u2 + u3 + u4
         sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
-                        + mu[1] + mu[2] + sd1[0] + sd1[1] + sd1[2])
+                        + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
+                        + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
         if su - su != 0.0 or sq - sq != 0.0:  # non-finite controller output: not recorded
             status = 1
             t_bad = t

@@ -84,61 +84,64 @@
 #define CTL_SC_MAGIC 1.2582912e+07f /* 1.5 2^23: x + MAGIC rounds x to an integer */
 
 /* ---- gains (arssmc, trajectory I), axis x */
-#define CTL_KP_X 121.4f /* kp */
-#define CTL_KD_X 23.4f /* kd */
-#define CTL_KIH2_X 0.0102625f /* ki h/2 */
+#define CTL_KP_OVER_KD_X 5.188034f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_X 0.0004385684f /* ki h/2 / kd */
 #define CTL_KAPH2_X 0.00045f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_X 178.89774f /* c kp / kd */
-#define CTL_C_KWD_X 5894.489f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
-#define CTL_C_H2_RHO_H2_X 5.2801724e-08f /* c (h/2) rho h^2: Heun step of c lambda h */
-#define CTL_C_H2_GAMMA_OVER_DELTA_X 2.724138f /* c (h/2) gamma / delta: Heun step of c mu / delta */
-#define CTL_DELTA_X 0.1f /* delta (boundary layer) */
-#define CTL_C_LAMBDA_MAX_H_X CTL_INF /* cap on c lambda h (CTL_INF: none) */
-#define CTL_C_MU_MAX_OVER_DELTA_X CTL_INF /* cap on c mu / delta (CTL_INF: none) */
-#define CTL_C_LAMBDA0_H_X 0.0f /* initial c lambda h */
-#define CTL_C_MU0_OVER_DELTA_X 0.0f /* initial c mu / delta */
+#define CTL_C_OVER_H2_X 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_X 0.0006765434f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_X 1491.6289f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_X 0.0042735045f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_X CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_X CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_X 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_X 0.0f /* initial c kd mu / delta */
 #define CTL_C_SCALE_X 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
-#define CTL_INV_C_H_X 58.0f /* 1 / (c h): lambda from the state (diagnostics) */
-#define CTL_DELTA_OVER_C_X 0.0029f /* delta / c: mu from the state (diagnostics) */
-#define CTL_DELTA_BITS_X 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_KD_H_X 0.0117f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_X 23.4f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_X 2.4786325f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_X 0.00012393162f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_X 0x3b8c08c1ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis y */
-#define CTL_KP_Y 134.7f /* kp */
-#define CTL_KD_Y 18.6f /* kd */
-#define CTL_KIH2_Y 0.009175f /* ki h/2 */
+#define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_Y 0.00049327954f /* ki h/2 / kd */
 #define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_Y 249.72191f /* c kp / kd */
-#define CTL_C_KWD_Y 7415.647f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
-#define CTL_C_H2_RHO_H2_Y 4.8922413e-08f /* c (h/2) rho h^2: Heun step of c lambda h */
-#define CTL_C_H2_GAMMA_OVER_DELTA_Y 1.5439655f /* c (h/2) gamma / delta: Heun step of c mu / delta */
-#define CTL_DELTA_Y 0.1f /* delta (boundary layer) */
-#define CTL_C_LAMBDA_MAX_H_Y CTL_INF /* cap on c lambda h (CTL_INF: none) */
-#define CTL_C_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on c mu / delta (CTL_INF: none) */
-#define CTL_C_LAMBDA0_H_Y 0.0f /* initial c lambda h */
-#define CTL_C_MU0_OVER_DELTA_Y 0.0f /* initial c mu / delta */
+#define CTL_C_OVER_H2_Y 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_Y 0.00031480868f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y 534.1503f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_Y 0.005376344f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_Y CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_Y 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_Y 0.0f /* initial c kd mu / delta */
 #define CTL_C_SCALE_Y 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
-#define CTL_INV_C_H_Y 58.0f /* 1 / (c h): lambda from the state (diagnostics) */
-#define CTL_DELTA_OVER_C_Y 0.0029f /* delta / c: mu from the state (diagnostics) */
-#define CTL_DELTA_BITS_Y 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_KD_H_Y 0.0093f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_Y 18.6f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_Y 3.1182795f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_Y 0.00015591398f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_Y 0x3bb02c0bul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis phi */
-#define CTL_KP_PHI 56.0f /* kp */
-#define CTL_KD_PHI 6.74f /* kd */
-#define CTL_KIH2_PHI 0.003025f /* ki h/2 */
+#define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_PHI 0.00044881305f /* ki h/2 / kd */
 #define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_PHI 15.560111f /* c kp / kd */
-#define CTL_C_KWD_PHI 1111.4365f /* c / (h/2 kd): c (ki e - kappa sigmadot) / kd = C_KWD Dn */
-#define CTL_C_H2_RHO_H2_PHI 1.8142464e-09f /* c (h/2) rho h^2: Heun step of c lambda h */
-#define CTL_C_H2_GAMMA_OVER_DELTA_PHI 0.07589403f /* c (h/2) gamma / delta: Heun step of c mu / delta */
-#define CTL_DELTA_PHI 0.1f /* delta (boundary layer) */
-#define CTL_C_LAMBDA_MAX_H_PHI CTL_INF /* cap on c lambda h (CTL_INF: none) */
-#define CTL_C_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on c mu / delta (CTL_INF: none) */
-#define CTL_C_LAMBDA0_H_PHI 0.0f /* initial c lambda h */
-#define CTL_C_MU0_OVER_DELTA_PHI 0.0f /* initial c mu / delta */
+#define CTL_C_OVER_H2_PHI 7491.082f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_PHI 5.5548963e-07f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI 3.4476833f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_PHI 0.014836796f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_PHI CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_PHI 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_PHI 0.0f /* initial c kd mu / delta */
 #define CTL_C_SCALE_PHI 1.8727705f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
-#define CTL_INV_C_H_PHI 1067.9365f /* 1 / (c h): lambda from the state (diagnostics) */
-#define CTL_DELTA_OVER_C_PHI 0.053396825f /* delta / c: mu from the state (diagnostics) */
-#define CTL_DELTA_BITS_PHI 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_KD_H_PHI 0.00337f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_PHI 6.74f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_PHI 158.44756f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_PHI 0.007922377f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_PHI 0x3c731608ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- caps (arssmc) */
 #define CTL_LAW_LAMBDA_CAPPED 0 /* some axis has a finite lambda_max */

@@ -30,27 +30,28 @@
 #define CTL_LAW_ADAPTS 1     /* lambda, mu adapt: anti-windup applies */
 
 typedef struct {
-    float kp, kd, kih2, kaph2, c_kp_over_kd, c_kwd, c_h2_rho_h2, c_h2_gamma_over_delta, delta,
-        c_lambda_max_h, c_mu_max_over_delta, c_lambda0_h, c_mu0_over_delta, c_scale;
+    float kp_over_kd, kih2_over_kd, kaph2, c_kp_over_kd, c_over_h2, c_h2_rho_h2_kd3,
+        c_h2_gamma_over_delta_kd2, delta_over_kd, c_kd_lambda_max_h, c_kd_mu_max_over_delta,
+        c_kd_lambda0_h, c_kd_mu0_over_delta, c_scale;
     uint32_t delta_bits;
 } law_gains; /* one axis; every field within 63 bytes of the row pointer */
 
 static const law_gains kGains[3] = {
-    { CTL_KP_X, CTL_KD_X, CTL_KIH2_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_KWD_X, CTL_C_H2_RHO_H2_X, CTL_C_H2_GAMMA_OVER_DELTA_X, CTL_DELTA_X, CTL_C_LAMBDA_MAX_H_X, CTL_C_MU_MAX_OVER_DELTA_X, CTL_C_LAMBDA0_H_X, CTL_C_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
-    { CTL_KP_Y, CTL_KD_Y, CTL_KIH2_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_KWD_Y, CTL_C_H2_RHO_H2_Y, CTL_C_H2_GAMMA_OVER_DELTA_Y, CTL_DELTA_Y, CTL_C_LAMBDA_MAX_H_Y, CTL_C_MU_MAX_OVER_DELTA_Y, CTL_C_LAMBDA0_H_Y, CTL_C_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
-    { CTL_KP_PHI, CTL_KD_PHI, CTL_KIH2_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_KWD_PHI, CTL_C_H2_RHO_H2_PHI, CTL_C_H2_GAMMA_OVER_DELTA_PHI, CTL_DELTA_PHI, CTL_C_LAMBDA_MAX_H_PHI, CTL_C_MU_MAX_OVER_DELTA_PHI, CTL_C_LAMBDA0_H_PHI, CTL_C_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
+    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
+    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
+    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
 };
-static const float kDiag[3][2] = { /* 1 / (c h), delta / c */
-    { CTL_INV_C_H_X, CTL_DELTA_OVER_C_X },
-    { CTL_INV_C_H_Y, CTL_DELTA_OVER_C_Y },
-    { CTL_INV_C_H_PHI, CTL_DELTA_OVER_C_PHI },
+static const float kDiag[3][4] = { /* kd h, kd, 1 / (c kd h), delta / (c kd) */
+    { CTL_KD_H_X, CTL_KD_X, CTL_INV_C_KD_H_X, CTL_DELTA_OVER_C_KD_X },
+    { CTL_KD_H_Y, CTL_KD_Y, CTL_INV_C_KD_H_Y, CTL_DELTA_OVER_C_KD_Y },
+    { CTL_KD_H_PHI, CTL_KD_PHI, CTL_INV_C_KD_H_PHI, CTL_DELTA_OVER_C_KD_PHI },
 };
 
 static void law_reset(ctl_state *st)
 {
     for (uint8_t j = 0; j < 3; ++j) {
-        st->lx[j].lam = kGains[j].c_lambda0_h;
-        st->lx[j].mu = kGains[j].c_mu0_over_delta;
+        st->lx[j].lam = kGains[j].c_kd_lambda0_h;
+        st->lx[j].mu = kGains[j].c_kd_mu0_over_delta;
     }
 }
 
@@ -61,8 +62,8 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const law_gains *g = &kGains[j];
     const float e = ctl_error(in->ref_pos, in->pose, j);
     const float ed = ctl_error(in->ref_vel, in->vel, j);
-    const float p = g->kp * e + g->kd * ed;
-    const float ke = g->kih2 * e;
+    const float p = g->kp_over_kd * e + ed;
+    const float ke = g->kih2_over_kd * e;
     float y = 0.0f;
     if (!first) {
         const float s1 = a->sd;
@@ -70,16 +71,16 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
         const float tt = s1 + sd2;
         y = (a->b + ke) - g->kaph2 * sd2;
         if (adapt) {
-            float l = a->lam + g->c_h2_rho_h2 * (a->sig * tt + s1 * sd2);
-            float m = a->mu + g->c_h2_gamma_over_delta * (ctl_abs(s1) + ctl_abs(sd2));
+            float l = a->lam + g->c_h2_rho_h2_kd3 * (a->sig * tt + s1 * sd2);
+            float m = a->mu + g->c_h2_gamma_over_delta_kd2 * (ctl_abs(s1) + ctl_abs(sd2));
 #if CTL_LAW_LAMBDA_CAPPED
-            if (ctl_gt_nonneg(l, g->c_lambda_max_h)) {
-                l = g->c_lambda_max_h;
+            if (ctl_gt_nonneg(l, g->c_kd_lambda_max_h)) {
+                l = g->c_kd_lambda_max_h;
             }
 #endif
 #if CTL_LAW_MU_CAPPED
-            if (ctl_gt_nonneg(m, g->c_mu_max_over_delta)) {
-                m = g->c_mu_max_over_delta;
+            if (ctl_gt_nonneg(m, g->c_kd_mu_max_over_delta)) {
+                m = g->c_kd_mu_max_over_delta;
             }
 #endif
             a->lam = l;
@@ -112,9 +113,9 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     /* mu sat(sd / delta) = mus sd inside the layer, +-mus delta outside */
     float f = sd;
     if (!ctl_mag_le(sd, g->delta_bits)) {
-        f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta : g->delta;
+        f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
     }
-    const float v = ctl_add_acc(g->c_kp_over_kd * a->ed + g->c_kwd * a->dn, st->in[j].ref_acc, g->c_scale, j);
+    const float v = ctl_add_acc(g->c_kp_over_kd * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
     w[j] = (v + a->lam * a->sig) + a->mu * f;
 }
 
@@ -129,10 +130,10 @@ static void law_diag(const ctl_state *st, ctl_out *out)
 {
     for (uint8_t j = 0; j < 3; ++j) {
         const ctl_axis_law *a = &st->lx[j];
-        out->sigma[j] = a->sig * CTL_H;
-        out->lam[j] = a->lam * kDiag[j][0];
-        out->mu[j] = a->mu * kDiag[j][1];
-        out->sigmadot[j] = a->sd;
+        out->sigma[j] = a->sig * kDiag[j][0];
+        out->lam[j] = a->lam * kDiag[j][2];
+        out->mu[j] = a->mu * kDiag[j][3];
+        out->sigmadot[j] = a->sd * kDiag[j][1];
     }
 }
 
