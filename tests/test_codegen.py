@@ -307,7 +307,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
         step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
         assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0  # float64 of ~1.5e15: +-0.3
         assert d["CTL_REF_NODE_SHIFT"] == 32 - int(math.log2(4 * d["CTL_REF_NODES"]))
-        assert d["CTL_REF_RAD_PER_UNIT"] == f32(2 * math.pi / 2 ** 32)
+        assert d["CTL_REF_HALF_RAD_PER_UNIT"] == f32(math.pi / 2 ** 32)
         assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
         # the table: Taylor coefficients at the quarter-turn nodes, each rounded once
         rows = re.findall(r"^\s*\{ \{ ([^}]*) \}, \{ ([^}]*) \} \}, /\* node (\d+) \*/",
@@ -317,7 +317,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
         for k in (0, 1, n // 3, n - 1, n):  # against the series at k (pi/2) / n (float64 sin/cos)
             x, y = eight_taylor(tr.ax, tr.ay, k * (math.pi / 2) / n)
             for got, f in zip(rows[k][:2], (x, y)):
-                want = (f[0], f[1], f[2], 3 * f[3], 12 * f[4])
+                want = (f[0], f[1], 2 * f[2], 12 * f[3], 48 * f[4])
                 got = [parse_c_float(v) for v in got.split(",")]
                 assert np.allclose(got, want, rtol=1.2e-7, atol=1e-15), k
         assert parse_c_float(rows[0][0].split(",")[0]) == f32(tr.ax)  # x(0) = ax

@@ -486,16 +486,17 @@ def eight_taylor(ax: float, ay: float, theta: float, n: int = 6, sc: tuple[float
 
 def eight_table(ax: float, ay: float, nodes: int = EIGHT_NODES_PER_QUARTER) -> tuple[tuple[float, ...], ...]:
     """Rows ``k = 0 .. nodes`` (node ``theta_k = k (pi/2) / nodes`` of the quarter turn) of
-    ``(a0, a1, a2, 3 a3, 12 a4)`` of x, then of y (float64; the board rounds them once). The
-    board evaluates, with ``b`` the offset from the node,
-    ``pos = a0 + b (a1 + b a2)``, ``vel = a1 + b (2 a2 + b 3 a3)``, ``acc = 2 a2 + b (6 a3 + b 12 a4)``."""
+    ``(a0, a1, 2 a2, 12 a3, 48 a4)`` of x, then of y (float64; the board rounds them once).
+    With ``c = b / 2`` (``b`` the offset from the node) the board evaluates
+    ``acc = 2 a2 + c (12 a3 + c 48 a4)`` (Taylor), ``vel = a1 + c (2 a2 + acc)`` and
+    ``pos = a0 + c (a1 + vel)`` (trapezoids: truncation -2 a4 b^3 and -a3 b^3 / 2)."""
     rows = []
     for k in range(nodes + 1):
         # sin and cos of k (pi/2) / nodes from the angle nearer 0: exact 0 and 1 at the ends
         sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
         ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
         x, y = eight_taylor(ax, ay, k * (math.pi / 2) / nodes, sc=(sk, ck))
-        rows.append(tuple(v + 0.0 for f in (x, y) for v in (f[0], f[1], f[2], 3.0 * f[3], 12.0 * f[4])))
+        rows.append(tuple(v + 0.0 for f in (x, y) for v in (f[0], f[1], 2.0 * f[2], 12.0 * f[3], 48.0 * f[4])))
     return tuple(rows)
 
 
@@ -513,7 +514,8 @@ def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define,
         _ud("CTL_REF_STEP_LO", step & 0xFFFFFFFF, "phase step per tick: low word", True),
         _ud("CTL_REF_NODES", n, "table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows)"),
         _ud("CTL_REF_NODE_SHIFT", 32 - node_bits, "bits of the phase's high word below the node index"),
-        _fd("CTL_REF_RAD_PER_UNIT", 2.0 * math.pi / 2.0 ** 32, "2 pi / 2^32: rad per unit of the high word"),
+        _fd("CTL_REF_HALF_RAD_PER_UNIT", math.pi / 2.0 ** 32,
+            "pi / 2^32: half a radian per unit of the high word (c = b / 2)"),
         _fd("CTL_REF_AX", traj.ax, "x amplitude, m (folded into the table)"),
         _fd("CTL_REF_AY", traj.ay, "y amplitude, m (folded into the table)"),
     )

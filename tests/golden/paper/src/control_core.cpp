@@ -92,17 +92,6 @@ static inline float ctl_half(float x)
     return x * 0.5f; /* zero, subnormal, infinite, NaN */
 }
 
-/* 2 x, exactly (x + x): one more in the exponent field while the result stays finite */
-static inline float ctl_twice(float x)
-{
-    const uint32_t u = ctl_bits(x);
-    const uint32_t e = u & 0x7f800000ul;
-    if (e != 0 && e < 0x7f000000ul) {
-        return ctl_float(u + 0x00800000ul);
-    }
-    return x + x; /* zero, subnormal, overflow to infinity, infinite, NaN */
-}
-
 /* |x| <= t for the bit pattern t_bits of a finite t >= 0 (false for NaN) */
 static inline uint8_t ctl_mag_le(float x, uint32_t t_bits)
 {
