@@ -277,6 +277,9 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # the firmware's sin/cos: coefficients and reduction tables from arssmc.controllers
     from arssmc import controllers as C
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
+    assert [d["CTL_SC_T1"], d["CTL_SC_T2"]] == [f32(v) for v in C.SINCOS_SHORT_S]
+    assert [d["CTL_SC_D1"], d["CTL_SC_D2"]] == [f32(v) for v in C.SINCOS_SHORT_C]
+    assert d["CTL_SC_SHORT_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_SHORT_LIMIT)).view(np.uint32))
     assert [d[f"CTL_SC_C{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_C]
     assert d["CTL_SC_N_TABLE"] == C.SINCOS_N_TABLE
     assert d["CTL_SC_LIMIT_BITS"] == tuple(int(np.array(np.float32(v)).view(np.uint32)) for v in C.SINCOS_LIMITS)

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
-                                SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_TWO_OVER_PI)
+                                SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_SHORT_C,
+                                SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
 from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
@@ -411,6 +412,11 @@ def _sincos_section() -> tuple[Define, ...]:
     """The firmware's sin/cos (controllers.sincos32): coefficients and reduction tables."""
     n = SINCOS_N_TABLE
     return (
+        _bits("CTL_SC_SHORT_LIMIT_BITS", SINCOS_SHORT_LIMIT, "bit pattern of pi/8: the short path's bound"),
+        _fd("CTL_SC_T1", SINCOS_SHORT_S[0], "|x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax)"),
+        _fd("CTL_SC_T2", SINCOS_SHORT_S[1], "short sin: T2"),
+        _fd("CTL_SC_D1", SINCOS_SHORT_C[0], "|x| <= pi/8: cos x = 1 + z ((D2 z + D1) z - 1/2) (minimax)"),
+        _fd("CTL_SC_D2", SINCOS_SHORT_C[1], "short cos: D2"),
         _fd("CTL_SC_S1", SINCOS_S[0], "sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf)"),
         _fd("CTL_SC_S2", SINCOS_S[1], "sin: S2"),
         _fd("CTL_SC_S3", SINCOS_S[2], "sin: S3"),

@@ -185,8 +185,16 @@ def _dtype_tools(dtype):
 # On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
 # coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
 # the exact values. Then the quadrant n mod 4 and the sign of x.
+# Short path for |x| <= pi/8 (the heading of a robot that keeps it: phi of trajectory I), tested
+# first: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
+# cos y = 1 + z ((D2 z + D1) z - 1/2) with minimax coefficients for [-pi/8, pi/8] (fitted by
+# Lawson iterations in float64, relative error of sin, absolute of cos): within 0.9 ulp when
+# evaluated in float32; 6 multiplies and 6 adds.
 SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
 SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
+SINCOS_SHORT_LIMIT = math.pi / 8  # float64; rounded once (the C compares bit patterns)
+SINCOS_SHORT_S = (-0.16666463036136786, 0.008290754909119747)  # T1, T2
+SINCOS_SHORT_C = (0.04166632687127489, -0.0013829393658398035)  # D1, D2
 SINCOS_N_TABLE = 9
 SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
 SINCOS_P2 = math.pi / 2 - SINCOS_P1
@@ -205,12 +213,22 @@ _NP2 = tuple(_f32(v) for v in SINCOS_NP2)
 _P1, _P2 = _f32(SINCOS_P1), _f32(SINCOS_P2)
 _TWO_OVER_PI, _MAGIC = _f32(SINCOS_TWO_OVER_PI), _f32(SINCOS_MAGIC)
 _HALF, _ONE = _f32(0.5), _f32(1.0)
+_SHORT_LIM = _f32(SINCOS_SHORT_LIMIT)
+_T = tuple(_f32(v) for v in SINCOS_SHORT_S)
+_D = tuple(_f32(v) for v in SINCOS_SHORT_C)
 
 
 def sincos32(x) -> tuple:
     """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
     x = _f32(x)
     ax = np.abs(x)
+    if ax <= _SHORT_LIM:
+        T1, T2 = _T
+        D1, D2 = _D
+        z = ax * ax
+        s = ax + (ax * z) * (T2 * z + T1)
+        c = _ONE + z * ((D2 * z + D1) * z - _HALF)
+        return (-s if np.signbit(x) else s), c
     n = 0
     while n < SINCOS_N_TABLE and not ax <= _LIM[n]:  # NaN runs off the table, as in the C
         n += 1

@@ -106,11 +106,13 @@ def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.nd
 
 def sincos_tables() -> np.ndarray:
     """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
-    the SINCOS_N_TABLE limits, n P1 and n P2 (each computed in float64, rounded once)."""
+    the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2 (each
+    computed in float64, rounded once)."""
     from . import controllers as c
 
     vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
-            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2]
+            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2,
+            c.SINCOS_SHORT_LIMIT, *c.SINCOS_SHORT_S, *c.SINCOS_SHORT_C]
     return np.array(vals, dtype=np.float64).astype(np.float32)
 
 
@@ -574,8 +576,15 @@ def _pwm_volts(u, vsup, scale32, half32):
 @numba.njit(cache=True)
 def _sincos32(x, sc):
     """``controllers.sincos32`` (the firmware's float32 sin/cos), ``sc`` = :func:`sincos_tables`."""
-    n_table = (len(sc) - 10) // 3
+    n_table = (len(sc) - 15) // 3
     ax = abs(x)
+    if ax <= sc[-5]:  # |x| <= pi/8: the short pair
+        z = ax * ax
+        s = ax + (ax * z) * (sc[-3] * z + sc[-4])
+        c = np.float32(1.0) + z * ((sc[-1] * z + sc[-2]) * z - np.float32(0.5))
+        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+            s = -s
+        return s, c
     n = 0
     while n < n_table and not ax <= sc[10 + n]:  # NaN runs off the table
         n += 1

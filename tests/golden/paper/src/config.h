@@ -68,6 +68,11 @@
 #define CTL_KPSI_NONZERO 1 /* CTL_KPSI_R != 0 */
 
 /* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
+#define CTL_SC_SHORT_LIMIT_BITS 0x3ec90fdbul /* bit pattern of pi/8: the short path's bound */
+#define CTL_SC_T1 (-0.16666463f) /* |x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax) */
+#define CTL_SC_T2 0.008290755f /* short sin: T2 */
+#define CTL_SC_D1 0.041666325f /* |x| <= pi/8: cos x = 1 + z ((D2 z + D1) z - 1/2) (minimax) */
+#define CTL_SC_D2 (-0.0013829394f) /* short cos: D2 */
 #define CTL_SC_S1 (-0.16666655f) /* sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf) */
 #define CTL_SC_S2 0.008332161f /* sin: S2 */
 #define CTL_SC_S3 (-0.00019515296f) /* sin: S3 */

@@ -107,14 +107,24 @@ static const uint32_t kScLimit[CTL_SC_N_TABLE] = CTL_SC_LIMIT_BITS;
 static const float kScNp1[CTL_SC_N_TABLE] = CTL_SC_NP1;
 static const float kScNp2[CTL_SC_N_TABLE] = CTL_SC_NP2;
 
-/* sin x and cos x from one reduction (controllers.sincos32): n = nearest multiple of pi/2 by
- * comparison with (n + 1/2) pi/2, y = (|x| - n P1) - n P2 (exact first step), a minimax
- * polynomial pair on [-pi/4, pi/4] (9 multiplies, 7 adds), then quadrant and sign. */
+/* sin x and cos x from one reduction (controllers.sincos32): |x| <= pi/8 first, by a short
+ * minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
+ * y = (|x| - n P1) - n P2 (exact first step), a minimax polynomial pair on [-pi/4, pi/4]
+ * (9 multiplies, 7 adds), then quadrant and sign. */
 static ctl_sc ctl_sincos(float x)
 {
     const uint32_t xb = ctl_bits(x);
     const uint32_t ab = xb & CTL_MAG_MASK;
     const float ax = ctl_float(ab);
+    ctl_sc r;
+    if (ab <= CTL_SC_SHORT_LIMIT_BITS) {
+        /* |x| <= pi/8: no reduction, the short minimax pair (6 multiplies, 6 adds) */
+        const float z = ax * ax;
+        const float s = ax + (ax * z) * (CTL_SC_T2 * z + CTL_SC_T1);
+        r.c = 1.0f + z * ((CTL_SC_D2 * z + CTL_SC_D1) * z - 0.5f);
+        r.s = (xb & CTL_SIGN_BIT) ? -s : s;
+        return r;
+    }
     float y = ax;
     uint8_t q = 0;
     if (ab > kScLimit[0]) {
@@ -135,7 +145,6 @@ static ctl_sc ctl_sincos(float x)
     const float z = y * y;
     const float s = y + (y * z) * ((CTL_SC_S3 * z + CTL_SC_S2) * z + CTL_SC_S1);
     const float c = 1.0f + z * (((CTL_SC_C3 * z + CTL_SC_C2) * z + CTL_SC_C1) * z - 0.5f);
-    ctl_sc r;
     switch (q) {
     case 1:
         r.s = c;
