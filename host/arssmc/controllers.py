@@ -91,60 +91,85 @@ dtype
 
 ``float32``: the *firmware's* arithmetic, operation for operation, so that the generated
 control core (``codegen/arssmc_codegen/templates``) agrees with it to the last bit on the host
-and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~130 cycles
-per multiply, ~115 per add) does fewer operations; every rearrangement is exact in real
-arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
+and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~97 cycles
+per multiply, ~90 per add with the call) does fewer operations; every rearrangement is exact in
+real arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
 float64 and rounded once to float32 (``controller.constants`` lists them, float64, by name), the
 inputs are rounded to float32, every arithmetic result is a ``numpy.float32`` (IEEE binary32,
 round to nearest even, as avr-libc), evaluated left to right with the parentheses shown; a
-comparison of floats is exact (the firmware compares their bit patterns). Per axis j
-(``P = kp e + kd edot`` is shared by the predictor and the output):
+comparison of floats is exact (the firmware compares their bit patterns).
 
-ARSSMC. No explicit integral: the states are ``sigs = sigma / h``, ``lams = lam h``,
-``mus = mu / delta`` (so ``lam sigma = lams sigs`` and the Heun steps of sigma and lambda lose a
-multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the next
-predictor needs (with ``Y = ki z - kappa sigma``: ``A = Y + ki h e1 - kappa h sd1``,
-``B = Y + ki h/2 e1 - kappa h/2 sd1``), plus ``sd1``, the previous output's sigmadot (= F of the
-previous sample)::
+Three rules shared by the laws:
 
-    P    = kp e + kd edot;  ke = (ki h/2) e
+- *Zero reference* (:func:`sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
+  except that a reference that is +0 gives ``-pose`` (``-vel``); and the ``acc_ref`` term is left
+  out when ``acc_ref`` is +0 (:func:`is_pos_zero`). Exact in real arithmetic; it only fixes the
+  sign of a zero. The firmware drops those operations at compile time on the axes whose
+  reference is identically +0 (phi on trajectory I; every acceleration of a piecewise
+  trajectory) and tests for +0 on the others.
+- *g+ scale folded*: ``c_j`` = the g+ scale of axis j (``ku`` for x and y, ``kr`` for phi). The
+  laws compute ``c_j w_j`` directly (their gains, adaptive states and caps carry ``c_j``, and
+  ``c_j acc_ref`` is one multiply), the drift constants carry it too (``kfx_u = ku kfx``,
+  ``kfy_u = ku kfy``, ``kfz_r = kr kfz``, ``kcx_u = ku kcx``, ``ksy_u = ku ksy``,
+  ``kpsi_r = kr kpsi``), so the allocation multiplies by no scale.
+- *Surface over kd* (ARSSMC, ARSMC): the sliding quantities are kept divided by ``kd``, so
+  ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
+  ``c kd`` so that their products with the sliding quantities need no other factor.
+
+Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
+the output):
+
+ARSSMC. No explicit integral: the states are ``sigs = sigma / (h kd)``, ``lams = c kd lam h``,
+``mus = c kd mu / delta`` (so ``c lam sigma = lams sigs`` and the Heun steps of sigma and lambda
+lose a multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the
+next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1 - kappa h sd1) / kd``,
+``B = Y + (ki h/2 e1 - kappa h/2 sd1) / kd``), plus ``sd1``, the previous output's sigmadot / kd
+(= F of the previous sample, over kd)::
+
+    P    = (kp/kd) e + edot;  ke = (ki h/2 / kd) e
     sd2  = P + A;  T = sd1 + sd2                          # not at sample 0
     Y    = (B + ke) - (kappa h/2) sd2                     # Y = 0 at sample 0
-    lams = lams + (h/2 rho h^2) (sigs T + sd1 sd2)        # not while frozen; then the cap (lambda_max h)
-    mus  = mus + (h/2 gamma / delta) (|sd1| + |sd2|)      # not while frozen; then the cap (mu_max / delta)
+    lams = lams + (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2) # not while frozen; then the cap (c kd lambda_max h)
+    mus  = mus + (c h/2 gamma / delta kd^2) (|sd1| + |sd2|)   # not while frozen; then the cap (c kd mu_max / delta)
     sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
-    M    = mus sd  if |sd| <= delta  else  copysign(mus delta, sd)   # = mu sat(sd / delta)
-    w    = (((kp/kd) edot + (1/(h/2 kd)) Dn) + acc_ref + lams sigs) + M
+    M    = mus sd  if |sd| <= delta/kd  else  copysign(mus (delta/kd), sd)   # = c mu sat(sigmadot / delta)
+    v    = (c kp/kd) edot + (c / (h/2)) Dn  [+ c acc_ref]
+    w    = (v + lams sigs) + M                            # = c w_j
 
-(``ki e - kappa sd = Dn / (h/2)``, so the output's ``(ki e - kappa sd) / kd`` is ``Dn / (h/2 kd)``;
-``h (sigma T + h sd1 sd2) = h^2 (sigs T + sd1 sd2)``.) Outputs ``sigma = sigs h``,
-``lam = lams (1/h)``, ``mu = mus delta``.
+(``(ki e - kappa sigmadot) / kd = Dn / (h/2)``; ``h (sigma T + h sd1 sd2)`` in the unscaled
+states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
+``mu = mus (delta / (c kd))``, ``sigmadot = sd kd``.
 
-ARSMC. States ``Z = ki z`` through ``E = Z + ki h/2 e1`` and ``Zp = Z + ki h e1``, ``s1``, ``mus``::
+ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = Z + (ki h / kd) e1``,
+``s1`` (the previous s / kd), ``mus = c kd mu / delta``::
 
-    P = kp e + kd edot;  ke = (ki h/2) e
+    P = (kp/kd) e + edot;  ke = (ki h/2 / kd) e
     Z = E + ke;  s2 = P + Zp                              # not at sample 0 (Z = 0 there)
-    mus = mus + (h/2 gamma / delta) (|s1| + |s2|)         # not while frozen; then the cap
+    mus = mus + (c h/2 gamma / delta kd^2) (|s1| + |s2|)  # not while frozen; then the cap
     s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
-    w = (((kp/kd) edot + (ki/kd) e) + acc_ref + lam s) + M(s)
+    v = (c kp/kd) edot + (c ki/kd) e  [+ c acc_ref]
+    w = (v + (c kd lam) s) + M(s),  M with delta/kd as for ARSSMC
 
-PID, with the g+ scale ``c_j`` (``ku`` for x and y, ``kr`` for phi) folded into its gains::
+Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
+
+PID, with the g+ scale ``c_j`` folded into its gains::
 
     P = (c kp) e + (c kd) edot;  ke = (c ki h/2) e
     Z = E + ke                                            # not at sample 0 (Z = 0 there)
     w = P + Z;  E = Z + ke
 
-Allocation: ``c, s = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
-``numpy.sin``). When ``kfx == kfy`` (float32; isotropic drag, e.g. friction_x = friction_y)::
+Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
+``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y)::
 
-    Wx = w_x + kfx xd;  Wy = w_y + kfx yd
-    arx = c Wx + s Wy [+ fex kcx];  ary = c Wy - s Wx [- fex ksy]   # [...] only if the constant is not 0
-    aph = w_phi + kfz phid [- fex kpsi]
+    Wx = w_x + kfx_u xd;  Wy = w_y + kfx_u yd
+    arx = c Wx + s Wy [+ fex kcx_u];  ary = c Wy - s Wx [- fex ksy_u]   # [...] only if the constant is not 0
+    aph = w_phi + kfz_r phid [- fex kpsi_r]
 
-else the lines of the float64 path above (``vxr``, ``vyr``). PID: no f terms. Then
-``p = ku (arx + ary); m = ku (ary - arx); r = kr aph`` (PID: ``p = arx + ary``, ``m = ary - arx``,
-``r = aph``) and ``u = (m + r, p - r, m - r, p + r)``.
+else ``arx = (c w_x + s w_y) + (kfx_u vxr + fex kcx_u)``, ``ary = (c w_y - s w_x) + (kfy_u vyr -
+fex ksy_u)``, ``aph = w_phi + (kfz_r phid - fex kpsi_r)`` (``vxr``, ``vyr`` as in float64). PID: no
+f terms. Then ``p = arx + ary``, ``m = ary - arx``, ``r = aph`` and
+``u = (m + r, p - r, m - r, p + r)``.
 """
 
 from __future__ import annotations
