@@ -11,16 +11,19 @@
  * then u = g+(phi) (w - f) in control_core.cpp. One Heun step per sample from the previous
  * sample (sd = F(s_prev, m_prev), stored) and the current one; no step at sample 0.
  *
- * Arithmetic of the float32 path of controllers.Arssmc (its docstring derives it): no explicit
- * integral; with Y = ki z - kappa sigma the state keeps A = Y + ki h e1 - kappa h sd1 and
- * B = Y + ki h/2 e1 - kappa h/2 sd1; sigma as sigma / h, lambda as lambda h (their product is
- * lambda sigma) and mu as mu / delta:
- *   P = kp e + kd edot, ke = (ki h/2) e; sd2 = P + A, T = sd1 + sd2, Y = (B + ke) - (kappa h/2) sd2,
- *   lams += (h/2 rho h^2) (sigs T + sd1 sd2), mus += (h/2 gamma/delta) (|sd1| + |sd2|),
+ * Arithmetic of the float32 path of controllers.Arssmc (its docstring derives it). c is the
+ * g+ scale of the axis (ku, ku, kr): w comes out as c w, so the allocation multiplies by no
+ * scale. The sliding quantities are kept over kd; no explicit integral: with
+ * Y = (ki z - kappa sigma) / kd the state keeps A = Y + (ki h e1 - kappa h sd1) / kd and
+ * B = Y + (ki h/2 e1 - kappa h/2 sd1) / kd; sigma as sigma / (h kd), lambda as c kd lambda h
+ * (their product is c lambda sigma) and mu as c kd mu / delta:
+ *   P = (kp/kd) e + edot, ke = (ki h/2 / kd) e; sd2 = P + A, T = sd1 + sd2,
+ *   Y = (B + ke) - (kappa h/2) sd2,
+ *   lams += (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2), mus += (c h/2 gamma/delta kd^2) (|sd1| + |sd2|),
  *   sigs += T/2; sd = P + Y, Dn = ke - (kappa h/2) sd, B = Y + Dn, A = B + Dn;
- *   w = (((kp/kd) edot + Dn / (h/2 kd)) + acc_ref + lams sigs) + M,
- *   M = mus sd if |sd| <= delta else +-mus delta.
- * Fields of ctl_axis_law: ed, sd, dn, a (A), b (B), sig (sigma / h), lam (lambda h), mu (mu / delta).
+ *   w = ((c kp/kd) edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M,
+ *   M = mus sd if |sd| <= delta/kd else +-mus delta/kd   (ctl_add_acc: no term when acc_ref is +0).
+ * Fields of ctl_axis_law: ed, sd (sigmadot / kd), dn, a (A), b (B), sig, lam, mu (as above).
  * Included once, by control_core.cpp.
  */
 #ifndef ARSSMC_CONTROL_LAW_H
