@@ -210,3 +210,18 @@ def test_velocity_estimator(dtype, tol):
     np.testing.assert_allclose(np.array(v, dtype=float), (0.5, -1.0, 0.0), atol=tol)
     est.reset()
     assert tuple(float(x) for x in est.update((5.0, 5.0, 5.0))) == (0.0, 0.0, 0.0)
+
+
+def test_float32_zero_reference_rules():
+    """sub_ref32 and is_pos_zero (the float32 path's zero-reference rules, mirrored by the
+    firmware core): a +0 reference gives -x (so -0 for x = +0), any other reference r - x."""
+    from arssmc.controllers import is_pos_zero, sub_ref32
+
+    f = np.float32
+    assert is_pos_zero(f(0.0)) and not is_pos_zero(f(-0.0)) and not is_pos_zero(f(1e-45))
+    r = sub_ref32(f(0.0), f(0.0))
+    assert r == 0.0 and np.signbit(r)  # -x, not 0 - x = +0
+    r = sub_ref32(f(-0.0), f(0.0))
+    assert r == 0.0 and np.signbit(r)  # -0 - +0 = -0: the subtraction
+    assert sub_ref32(f(0.0), f(0.25)) == f(-0.25) and sub_ref32(f(1.0), f(0.25)) == f(0.75)
+    assert type(sub_ref32(f(0.0), f(0.5))) is np.float32

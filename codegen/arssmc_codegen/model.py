@@ -15,11 +15,11 @@ reference start from bit-identical constants (``tests/test_codegen.py`` checks e
 Reference trajectory on the board (notes/paper.md, float32 hygiene): time is the integer tick
 count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulate`), never a float clock.
 
-- Trajectory I (the figure eight, period 2 pi): with ``2 pi = K h + r`` (``K`` whole ticks,
-  ``0 <= r < h``) and ``k = m K + j`` the phase is ``t mod 2 pi = j h - m r``; the board keeps
-  the integers ``j``, ``m`` and evaluates one sin/cos pair of that small phase (the firmware's
-  own polynomial, :func:`arssmc.controllers.sincos32`), then closed forms of the position,
-  velocity and acceleration (one division).
+- Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
+  (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
+  2048 nodes per turn picks a row of a table of local Taylor coefficients of x and y
+  (:func:`eight_table`, the quarter turn by symmetry), evaluated in float32 at the offset from
+  the node: no sin/cos, no division, and an error that does not grow with the run time.
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
   corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the

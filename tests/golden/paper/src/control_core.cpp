@@ -8,7 +8,7 @@
  * of host/arssmc/controllers.py and estimator.py operation by operation (same folded
  * constants, same evaluation order, the same sin/cos polynomial, no libm), so the host build
  * agrees with them to the last bit, and so does the AVR build: its +, - and * are
- * ctl_fastfp.S (and avr-libc's / and int-to-float), IEEE binary32 round-to-nearest-even like
+ * ctl_fastfp.S (and avr-libc's int-to-float), IEEE binary32 round-to-nearest-even like
  * the host's. Comparisons of floats are integer compares of their bit patterns (an avr-libc
  * float compare is a ~45-cycle call). benchmarks/bench_step_cycles.py times every phase.
  * Controller: ARSSMC (control_law.h); reference: trajectory I
