@@ -31,7 +31,7 @@ from arssmc.trajectory import load_trajectory
 from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
-from arssmc_codegen.model import build_model, last_tick_at_or_before, runtime_version
+from arssmc_codegen.model import build_model, eight_taylor, last_tick_at_or_before, runtime_version
 from arssmc_codegen.render import file_pairs, render
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,10 +161,12 @@ def test_main_marks_every_phase(paper_files):
     assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
     core = paper_files["src/control_core.cpp"]
     assert core.count("cosf(") + core.count("sinf(") == 0  # its own polynomial, not libm's
-    # one sin/cos pair of phi per step (ctl_law) and one of the reference phase (reference.h)
+    # one sin/cos pair of phi per step (ctl_law); the figure eight needs none (Taylor table)
     law = core[core.index("void ctl_law("):core.index("void ctl_output(")]
     assert law.count("ctl_sincos(") == 1
-    assert paper_files["src/reference.h"].count("ctl_sincos(") == 1
+    ref = paper_files["src/reference.h"]
+    code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)
+    assert ref.count("ctl_sincos(") == 0 and "/" not in code  # and no division
 
 
 def test_pwm_mode_and_frequency_explicit(paper_files):
@@ -242,13 +244,19 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # gains, per axis, exactly the float32 of the reference's float64 constants (its float32
     # path, the firmware's arithmetic)
     names = {
-        "arssmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kaph2": "KAPH2", "kp_over_kd": "KP_OVER_KD",
-                   "kwd": "KWD", "h2_rho_h2": "H2_RHO_H2", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
-                   "delta": "DELTA", "lambda_max_h": "LAMBDA_MAX_H", "mu_max_over_delta": "MU_MAX_OVER_DELTA",
-                   "lambda0_h": "LAMBDA0_H", "mu0_over_delta": "MU0_OVER_DELTA"},
-        "arsmc": {"kp": "KP", "kd": "KD", "kih2": "KIH2", "kp_over_kd": "KP_OVER_KD",
-                  "ki_over_kd": "KI_OVER_KD", "lam": "LAM", "h2_gamma_over_delta": "H2_GAMMA_OVER_DELTA",
-                  "delta": "DELTA", "mu_max_over_delta": "MU_MAX_OVER_DELTA", "mu0_over_delta": "MU0_OVER_DELTA"},
+        "arssmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "kaph2": "KAPH2",
+                   "c_kp_over_kd": "C_KP_OVER_KD", "c_over_h2": "C_OVER_H2",
+                   "c_h2_rho_h2_kd3": "C_H2_RHO_H2_KD3",
+                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
+                   "c_kd_lambda_max_h": "C_KD_LAMBDA_MAX_H", "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA",
+                   "c_kd_lambda0_h": "C_KD_LAMBDA0_H", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
+                   "c_scale": "C_SCALE", "kd_h": "KD_H", "kd": "KD", "inv_c_kd_h": "INV_C_KD_H",
+                   "delta_over_c_kd": "DELTA_OVER_C_KD"},
+        "arsmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "c_kp_over_kd": "C_KP_OVER_KD",
+                  "c_ki_over_kd": "C_KI_OVER_KD", "c_kd_lam": "C_KD_LAM", "lam": "LAM",
+                  "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
+                  "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
+                  "c_scale": "C_SCALE", "kd": "KD", "delta_over_c_kd": "DELTA_OVER_C_KD"},
         "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED"},
     }[kind]
     for rname, cname in names.items():
@@ -258,16 +266,20 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert per_axis == {f"CTL_{c}" for c in names.values()} | ({"CTL_DELTA_BITS"} if kind != "pid" else set())
     if kind != "pid":
         for i, ax in enumerate(AXES):
-            bits = int(np.array(np.float32(ref["delta"][i])).view(np.uint32))
+            bits = int(np.array(np.float32(ref["delta_over_kd"][i])).view(np.uint32))
             assert d[f"CTL_DELTA_BITS_{ax}"] == bits
-    for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"):
+    for rname in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr",
+                  "kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"):
         assert d[f"CTL_{rname.upper()}"] == f32(ref[rname]), rname
-    assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx"]) == f32(ref["kfy"]))
-    assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy"]) != 0)
-    assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi"]) != 0)
+    assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx_u"]) == f32(ref["kfy_u"]))
+    assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx_u"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy_u"]) != 0)
+    assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi_r"]) != 0)
     # the firmware's sin/cos: coefficients and reduction tables from arssmc.controllers
     from arssmc import controllers as C
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
+    assert [d["CTL_SC_T1"], d["CTL_SC_T2"]] == [f32(v) for v in C.SINCOS_SHORT_S]
+    assert [d["CTL_SC_D1"], d["CTL_SC_D2"]] == [f32(v) for v in C.SINCOS_SHORT_C]
+    assert d["CTL_SC_SHORT_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_SHORT_LIMIT)).view(np.uint32))
     assert [d[f"CTL_SC_C{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_C]
     assert d["CTL_SC_N_TABLE"] == C.SINCOS_N_TABLE
     assert d["CTL_SC_LIMIT_BITS"] == tuple(int(np.array(np.float32(v)).view(np.uint32)) for v in C.SINCOS_LIMITS)
@@ -294,10 +306,24 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # reference
     tr = load_trajectory(traj)
     if traj == "I":
-        K = d["CTL_REF_PERIOD_TICKS"]
-        assert K == math.floor(2 * math.pi * 2000) == 12566
-        assert d["CTL_REF_PHASE_REM"] == f32(2 * math.pi - K / 2000.0)
+        # phase step round(2^64 h / 2 pi): within half a unit of the exact value (to 1e-19 turns)
+        step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
+        assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0  # float64 of ~1.5e15: +-0.3
+        assert d["CTL_REF_NODE_SHIFT"] == 32 - int(math.log2(4 * d["CTL_REF_NODES"]))
+        assert d["CTL_REF_HALF_RAD_PER_UNIT"] == f32(math.pi / 2 ** 32)
         assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
+        # the table: Taylor coefficients at the quarter-turn nodes, each rounded once
+        rows = re.findall(r"^\s*\{ \{ ([^}]*) \}, \{ ([^}]*) \} \}, /\* node (\d+) \*/",
+                          files["src/reference.h"], re.MULTILINE)
+        n = d["CTL_REF_NODES"]
+        assert len(rows) == n + 1 and [int(r[2]) for r in rows] == list(range(n + 1))
+        for k in (0, 1, n // 3, n - 1, n):  # against the series at k (pi/2) / n (float64 sin/cos)
+            x, y = eight_taylor(tr.ax, tr.ay, k * (math.pi / 2) / n)
+            for got, f in zip(rows[k][:2], (x, y)):
+                want = (f[0], f[1], 2 * f[2], 12 * f[3], 48 * f[4])
+                got = [parse_c_float(v) for v in got.split(",")]
+                assert np.allclose(got, want, rtol=1.2e-7, atol=1e-15), k
+        assert parse_c_float(rows[0][0].split(",")[0]) == f32(tr.ax)  # x(0) = ax
     else:
         segs = tr.segments()
         assert d["CTL_REF_N_SEGMENTS"] == len(segs)
@@ -315,8 +341,8 @@ def test_manifest_lists_constants(spec, paper_files):
     doc = json.loads(paper_files["arssmc_project.json"])
     fw = doc["firmware"]
     assert fw["controller"] == "arssmc" and fw["rate_hz"] == 2000 and fw["spec"]["sha256"] == spec.sha256
-    assert fw["constants"]["CTL_KP_X"] == float(np.float32(121.4))
-    assert fw["constants"]["CTL_MU_MAX_OVER_DELTA_X"] == "inf"
+    assert fw["constants"]["CTL_KP_OVER_KD_X"] == float(np.float32(121.4 / 23.4))
+    assert fw["constants"]["CTL_C_KD_MU_MAX_OVER_DELTA_X"] == "inf"
     assert fw["phase_ids"]["step"] == 1 and fw["phase_ids"]["telemetry"] == 8
     assert "do not edit" in doc["_generated"]
 
@@ -512,7 +538,9 @@ def _avr_gcc_missing() -> str | None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
-    the ATmega2560 for every controller; ARSSMC within 32 KB flash and 2 KB RAM."""
+    the ATmega2560 for every controller, within 40 KB flash (trajectory I's Taylor table is
+    20.5 KB of it: 513 rows of 40 bytes, PROGMEM; the whole image stays below 64 KB, so the
+    table is within near lpm reach) and 2 KB RAM."""
     why = _avr_gcc_missing()
     if why:
         pytest.skip(why)
@@ -525,7 +553,7 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     with capsys.disabled():
         print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
     assert res.flash_max == 253_952 and res.ram_max == 8_192
-    assert res.flash_bytes <= 32 * 1024 and res.ram_bytes <= 2 * 1024
+    assert res.flash_bytes <= 40 * 1024 and res.ram_bytes <= 2 * 1024
 
 
 @pytest.mark.emulator

@@ -15,11 +15,11 @@ reference start from bit-identical constants (``tests/test_codegen.py`` checks e
 Reference trajectory on the board (notes/paper.md, float32 hygiene): time is the integer tick
 count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulate`), never a float clock.
 
-- Trajectory I (the figure eight, period 2 pi): with ``2 pi = K h + r`` (``K`` whole ticks,
-  ``0 <= r < h``) and ``k = m K + j`` the phase is ``t mod 2 pi = j h - m r``; the board keeps
-  the integers ``j``, ``m`` and evaluates one sin/cos pair of that small phase (the firmware's
-  own polynomial, :func:`arssmc.controllers.sincos32`), then closed forms of the position,
-  velocity and acceleration (one division).
+- Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
+  (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
+  2048 nodes per turn picks a row of a table of local Taylor coefficients of x and y
+  (:func:`eight_table`, the quarter turn by symmetry), evaluated in float32 at the offset from
+  the node: no sin/cos, no division, and an error that does not grow with the run time.
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
   corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
@@ -38,7 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
-                                SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_TWO_OVER_PI)
+                                SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_SHORT_C,
+                                SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
 from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
@@ -189,6 +190,8 @@ class FirmwareModel:
     sections: tuple[tuple[str, tuple[Define, ...]], ...]
     # piecewise reference table (empty for the eight)
     segments: tuple[Segment, ...]
+    # figure-eight Taylor table rows, C initializers (empty for piecewise trajectories)
+    eight_rows: tuple[str, ...]
     # pins
     wheels: tuple[WheelPins, ...]
     timers: tuple[TimerSetup, ...]  # configured by setup()
@@ -288,6 +291,26 @@ def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
             "(a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m)"),
         _fd("CTL_KU", M / (2.0 * alpha), "g+ translation scale M / (2 alpha), V s^2/m"),
         _fd("CTL_KR", I / (2.0 * alpha * L), "g+ rotation scale I / (2 alpha L), V s^2/rad"),
+    ) + tuple(_fd(f"CTL_{name.upper()}", v, doc) for name, v, doc in _scaled_model(spec))
+
+
+def _scaled_model(spec: Spec) -> tuple[tuple[str, float, str], ...]:
+    """The drift constants times the g+ scale of their row, as the float32 path (controllers
+    ``_Controller.__init__``, names kfx_u ... kpsi_r): the allocation then needs no multiply."""
+    r = spec.robot
+    d = spec.experiment.disturbance
+    M, I = r.mass_kg, r.inertia_kgm2
+    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
+    alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
+    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
+    ku, kr = M / (2.0 * alpha), I / (2.0 * alpha * L)
+    return (
+        ("kfx_u", ku * ((r.friction_x + 2.0 * beta) / M), "ku CTL_KFX, V s/m"),
+        ("kfy_u", ku * ((r.friction_y + 2.0 * beta) / M), "ku CTL_KFY, V s/m"),
+        ("kfz_r", kr * ((r.friction_z + 2.0 * beta * L * L) / I), "kr CTL_KFZ, V s/rad"),
+        ("kcx_u", ku * (math.cos(psi) / M), "ku CTL_KCX, V/N"),
+        ("ksy_u", ku * (math.sin(psi) / M), "ku CTL_KSY, V/N"),
+        ("kpsi_r", kr * ((a * math.cos(psi) - (b - h) * math.sin(psi)) / I), "kr CTL_KPSI, V/N"),
     )
 
 
@@ -298,49 +321,60 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
                  ) -> tuple[tuple[str, tuple[float, ...], str], ...]:
     """``(NAME, (x, y, phi) in float64, doc)`` of the law's gains as the firmware uses them:
     folded as the float32 path of controllers.Arssmc/Arsmc/Pid._setup (``h2 = period_s / 2``;
-    PID also needs ``robot`` for the g+ scales it folds in)."""
+    ``c`` = the g+ scale of the axis, ``ku`` for x and y, ``kr`` for phi, from ``robot``)."""
     h2 = 0.5 * period_s
+    h = period_s
+    mc = _model_values(robot)
+    c = (mc["ku"], mc["ku"], mc["kr"])
+    kd = g.kd
+    ckd = [s * d for s, d in zip(c, kd)]
     if kind == "arssmc":
         out = [
-            ("KP", g.kp, "kp"),
-            ("KD", g.kd, "kd"),
-            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
+            ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
             ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
-            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            ("KWD", [1.0 / (h2 * d) for d in g.kd], "1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn"),
-            ("H2_RHO_H2", [h2 * x * period_s * period_s for x in g.rho],
-             "(h/2) rho h^2: Heun step of lambda h"),
-            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
-             "(h/2) gamma / delta: Heun step of mu / delta"),
-            ("DELTA", g.delta, "delta (boundary layer)"),
-            ("LAMBDA_MAX_H", [v * period_s for v in g.lambda_max], "cap on lambda h (CTL_INF: none)"),
-            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
-             "cap on mu / delta (CTL_INF: none)"),
-            ("LAMBDA0_H", [v * period_s for v in g.lambda0], "initial lambda h"),
-            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_OVER_H2", [s / h2 for s in c], "c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd)"),
+            ("C_H2_RHO_H2_KD3", [s * h2 * x * h * h * d ** 3 for s, x, d in zip(c, g.rho, kd)],
+             "c (h/2) rho h^2 kd^3: Heun step of c kd lambda h"),
+            ("C_H2_GAMMA_OVER_DELTA_KD2", [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+             "c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta"),
+            ("DELTA_OVER_KD", [dl / d for dl, d in zip(g.delta, kd)], "delta / kd (boundary layer of sigmadot / kd)"),
+            ("C_KD_LAMBDA_MAX_H", [s * v * h for s, v in zip(ckd, g.lambda_max)],
+             "cap on c kd lambda h (CTL_INF: none)"),
+            ("C_KD_MU_MAX_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+             "cap on c kd mu / delta (CTL_INF: none)"),
+            ("C_KD_LAMBDA0_H", [s * v * h for s, v in zip(ckd, g.lambda0)], "initial c kd lambda h"),
+            ("C_KD_MU0_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)], "initial c kd mu / delta"),
+            ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
+            ("KD_H", [d * h for d in kd], "kd h: sigma from the state (diagnostics)"),
+            ("KD", kd, "kd: sigmadot from the state (diagnostics)"),
+            ("INV_C_KD_H", [1.0 / (s * h) for s in ckd], "1 / (c kd h): lambda from the state (diagnostics)"),
+            ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
         ]
     elif kind == "arsmc":
         out = [
-            ("KP", g.kp, "kp"),
-            ("KD", g.kd, "kd"),
-            ("KIH2", [h2 * i for i in g.ki], "ki h/2"),
-            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, g.kd)], "kp / kd"),
-            ("KI_OVER_KD", [i / d for i, d in zip(g.ki, g.kd)], "ki / kd"),
-            ("LAM", g.lam, "fixed linear switching gain"),
-            ("H2_GAMMA_OVER_DELTA", [h2 * y / d for y, d in zip(g.gamma, g.delta)],
-             "(h/2) gamma / delta: Heun step of mu / delta"),
-            ("DELTA", g.delta, "delta (boundary layer)"),
-            ("MU_MAX_OVER_DELTA", [m / d for m, d in zip(g.mu_max, g.delta)],
-             "cap on mu / delta (CTL_INF: none)"),
-            ("MU0_OVER_DELTA", [m / d for m, d in zip(g.mu0, g.delta)], "initial mu / delta"),
+            ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
+            ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
+            ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_KI_OVER_KD", [s * i / d for s, i, d in zip(c, g.ki, kd)], "c ki / kd"),
+            ("C_KD_LAM", [s * v for s, v in zip(ckd, g.lam)], "c kd lam: the fixed linear switching gain, scaled"),
+            ("LAM", g.lam, "fixed linear switching gain (diagnostics)"),
+            ("C_H2_GAMMA_OVER_DELTA_KD2", [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+             "c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta"),
+            ("DELTA_OVER_KD", [dl / d for dl, d in zip(g.delta, kd)], "delta / kd (boundary layer of s / kd)"),
+            ("C_KD_MU_MAX_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+             "cap on c kd mu / delta (CTL_INF: none)"),
+            ("C_KD_MU0_OVER_DELTA", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)], "initial c kd mu / delta"),
+            ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
+            ("KD", kd, "kd: s from the state (diagnostics)"),
+            ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
         ]
     else:
-        mc = _model_values(robot)
-        scale = (mc["ku"], mc["ku"], mc["kr"])
         out = [
-            ("KP_SCALED", [p * c for p, c in zip(g.kp, scale)], "kp times the g+ scale (ku, ku, kr)"),
-            ("KD_SCALED", [d * c for d, c in zip(g.kd, scale)], "kd times the g+ scale"),
-            ("KIH2_SCALED", [h2 * i * c for i, c in zip(g.ki, scale)], "ki h/2 times the g+ scale"),
+            ("KP_SCALED", [p * s for p, s in zip(g.kp, c)], "kp times the g+ scale (ku, ku, kr)"),
+            ("KD_SCALED", [d * s for d, s in zip(g.kd, c)], "kd times the g+ scale"),
+            ("KIH2_SCALED", [h2 * i * s for i, s in zip(g.ki, c)], "ki h/2 times the g+ scale"),
         ]
     return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
 
@@ -358,8 +392,8 @@ def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
     for i, (suffix, axis) in enumerate(AXES):
         defs = [_fd(f"CTL_{name}_{suffix}", vs[i], doc) for name, vs, doc in vecs]
         if kind != "pid":
-            defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i],
-                              "bit pattern of delta (|x| <= delta by an integer compare)"))
+            defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i] / g.kd[i],
+                              "bit pattern of delta / kd (|x| <= delta / kd by an integer compare)"))
         sections.append((f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
                          tuple(defs)))
     caps = []
@@ -378,6 +412,11 @@ def _sincos_section() -> tuple[Define, ...]:
     """The firmware's sin/cos (controllers.sincos32): coefficients and reduction tables."""
     n = SINCOS_N_TABLE
     return (
+        _bits("CTL_SC_SHORT_LIMIT_BITS", SINCOS_SHORT_LIMIT, "bit pattern of pi/8: the short path's bound"),
+        _fd("CTL_SC_T1", SINCOS_SHORT_S[0], "|x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax)"),
+        _fd("CTL_SC_T2", SINCOS_SHORT_S[1], "short sin: T2"),
+        _fd("CTL_SC_D1", SINCOS_SHORT_C[0], "|x| <= pi/8: cos x = 1 + z ((D2 z + D1) z - 1/2) (minimax)"),
+        _fd("CTL_SC_D2", SINCOS_SHORT_C[1], "short cos: D2"),
         _fd("CTL_SC_S1", SINCOS_S[0], "sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf)"),
         _fd("CTL_SC_S2", SINCOS_S[1], "sin: S2"),
         _fd("CTL_SC_S3", SINCOS_S[2], "sin: S3"),
@@ -398,35 +437,95 @@ def _sincos_section() -> tuple[Define, ...]:
 
 def _model_flags(spec: Spec) -> tuple[Define, ...]:
     """Which terms of g+(phi) (w - f) the float32 path (controllers._allocate32) keeps."""
-    r = spec.robot
-    d = spec.experiment.disturbance
-    M, I = r.mass_kg, r.inertia_kgm2
-    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
-    beta = r.beta_kg_per_s
-    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
-    kfx, kfy = f32((r.friction_x + 2.0 * beta) / M), f32((r.friction_y + 2.0 * beta) / M)
+    v = {name: f32(x) for name, x, _doc in _scaled_model(spec)}
     return (
-        _flag("CTL_KF_ISOTROPIC", kfx == kfy, "CTL_KFX == CTL_KFY: drag applied in the world frame"),
-        _flag("CTL_KCX_NONZERO", f32(math.cos(psi) / M) != 0.0, "CTL_KCX != 0"),
-        _flag("CTL_KSY_NONZERO", f32(math.sin(psi) / M) != 0.0, "CTL_KSY != 0"),
-        _flag("CTL_KPSI_NONZERO", f32((a * math.cos(psi) - (b - h) * math.sin(psi)) / I) != 0.0,
-              "CTL_KPSI != 0"),
+        _flag("CTL_KF_ISOTROPIC", v["kfx_u"] == v["kfy_u"], "CTL_KFX_U == CTL_KFY_U: drag applied in the world frame"),
+        _flag("CTL_KCX_NONZERO", v["kcx_u"] != 0.0, "CTL_KCX_U != 0"),
+        _flag("CTL_KSY_NONZERO", v["ksy_u"] != 0.0, "CTL_KSY_U != 0"),
+        _flag("CTL_KPSI_NONZERO", v["kpsi_r"] != 0.0, "CTL_KPSI_R != 0"),
     )
 
 
-def _eight_section(traj: EightTrajectory, period_s: float) -> tuple[Define, ...]:
-    two_pi = 2.0 * math.pi
-    K = int(math.floor(two_pi / period_s))
-    r = two_pi - K * period_s
-    if not 0.0 <= r < period_s:  # pragma: no cover - floor guarantees it
-        raise AssertionError((K, r))
-    ax, ay = traj.ax, traj.ay
-    return (
-        _ud("CTL_REF_PERIOD_TICKS", K, "K: whole ticks in one 2 pi period (2 pi = K h + r)", True),
-        _fd("CTL_REF_PHASE_REM", r, "r = 2 pi - K h, rad: phase = j h - m r for k = m K + j"),
-        _fd("CTL_REF_AX", ax, "x amplitude, m"),
-        _fd("CTL_REF_AY", ay, "y amplitude, m"),
+# Trajectory I on the board: an exact integer phase and a table of local Taylor expansions.
+EIGHT_NODES_PER_QUARTER = 512  # table nodes on [0, pi/2] (2048 per turn): |b| <= pi/2048
+_PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
+
+
+def eight_phase_step(rate_hz: float) -> int:
+    """``round(2^64 h / (2 pi))``, ``h = 1 / rate_hz``: the per-tick increment of the board's
+    64-bit phase (unit: 2^-64 turn), correctly rounded (60-digit decimal arithmetic)."""
+    import decimal
+
+    with decimal.localcontext() as ctx:
+        ctx.prec = 60
+        two64 = decimal.Decimal(2) ** 64
+        step = two64 / (2 * decimal.Decimal(_PI_60) * decimal.Decimal(repr(float(rate_hz))))
+        return int(step.to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+
+
+def _series_mul(a, b):
+    return [sum(a[i] * b[k - i] for i in range(k + 1)) for k in range(len(a))]
+
+
+def _series_div(a, b):
+    q: list[float] = []
+    for k in range(len(a)):
+        q.append((a[k] - sum(q[i] * b[k - i] for i in range(k))) / b[0])
+    return q
+
+
+def eight_taylor(ax: float, ay: float, theta: float, n: int = 6, sc: tuple[float, float] | None = None):
+    """Taylor coefficients ``a_m = f^(m)(theta) / m!`` (m = 0 .. n-1) of the figure eight
+    ``x = ax cos / (1 + sin^2)``, ``y = ay sin cos / (1 + sin^2)`` at ``theta``, by truncated
+    power-series arithmetic in float64 (exact derivatives, no differencing). ``sc``: ``(sin,
+    cos)`` of theta if the caller has them more exactly (the table's nodes)."""
+    s0, c0 = sc if sc is not None else (math.sin(theta), math.cos(theta))
+    d_sin = (s0, c0, -s0, -c0)  # m-th derivative of sin at theta
+    s = [d_sin[m % 4] / math.factorial(m) for m in range(n)]
+    c = [d_sin[(m + 1) % 4] / math.factorial(m) for m in range(n)]
+    d = _series_mul(s, s)
+    d[0] += 1.0
+    x = [ax * v for v in _series_div(c, d)]
+    y = [ay * v for v in _series_div(_series_mul(s, c), d)]
+    return x, y
+
+
+def eight_table(ax: float, ay: float, nodes: int = EIGHT_NODES_PER_QUARTER) -> tuple[tuple[float, ...], ...]:
+    """Rows ``k = 0 .. nodes`` (node ``theta_k = k (pi/2) / nodes`` of the quarter turn) of
+    ``(a0, a1, 2 a2, 12 a3, 48 a4)`` of x, then of y (float64; the board rounds them once).
+    With ``c = b / 2`` (``b`` the offset from the node) the board evaluates
+    ``acc = 2 a2 + c (12 a3 + c 48 a4)`` (Taylor), ``vel = a1 + c (2 a2 + acc)`` and
+    ``pos = a0 + c (a1 + vel)`` (trapezoids: truncation -2 a4 b^3 and -a3 b^3 / 2)."""
+    rows = []
+    for k in range(nodes + 1):
+        # sin and cos of k (pi/2) / nodes from the angle nearer 0: exact 0 and 1 at the ends
+        sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
+        ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
+        x, y = eight_taylor(ax, ay, k * (math.pi / 2) / nodes, sc=(sk, ck))
+        rows.append(tuple(v + 0.0 for f in (x, y) for v in (f[0], f[1], 2.0 * f[2], 12.0 * f[3], 48.0 * f[4])))
+    return tuple(rows)
+
+
+def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[str, ...]]:
+    step = eight_phase_step(rate_hz)
+    n = EIGHT_NODES_PER_QUARTER
+    node_bits = (4 * n).bit_length() - 1  # nodes per turn = 2^node_bits
+    if 4 * n != 1 << node_bits or node_bits > 16:  # pragma: no cover - a power of two, <= 2^16
+        raise AssertionError(n)
+    rows = tuple(f"{{ {c_float_list(r[:5])}, {c_float_list(r[5:])} }}, /* node {k} */"
+                 for k, r in enumerate(eight_table(traj.ax, traj.ay, n)))
+    defs = (
+        _ud("CTL_REF_STEP_HI", step >> 32,
+            "phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word", True),
+        _ud("CTL_REF_STEP_LO", step & 0xFFFFFFFF, "phase step per tick: low word", True),
+        _ud("CTL_REF_NODES", n, "table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows)"),
+        _ud("CTL_REF_NODE_SHIFT", 32 - node_bits, "bits of the phase's high word below the node index"),
+        _fd("CTL_REF_HALF_RAD_PER_UNIT", math.pi / 2.0 ** 32,
+            "pi / 2^32: half a radian per unit of the high word (c = b / 2)"),
+        _fd("CTL_REF_AX", traj.ax, "x amplitude, m (folded into the table)"),
+        _fd("CTL_REF_AY", traj.ay, "y amplitude, m (folded into the table)"),
     )
+    return defs, rows
 
 
 def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
@@ -505,11 +604,12 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         raise SpecError("spec", f"expected a sha256 hex digest, got {sha!r}")
     if isinstance(traj, EightTrajectory):
         traj_kind = "eight"
-        ref_defs = _eight_section(traj, period_s)
+        ref_defs, eight_rows = _eight_section(traj, rate)
         segments: tuple[Segment, ...] = ()
     elif traj.segments():
         traj_kind = "piecewise"
         ref_defs, segments = _piecewise(traj, rate)
+        eight_rows: tuple[str, ...] = ()
     else:
         raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
                                                  f"the figure eight nor piecewise segments")
@@ -600,6 +700,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         anti_windup=ctl.anti_windup,
         sections=sections,
         segments=segments,
+        eight_rows=eight_rows,
         wheels=wheels,
         timers=tuple(t for t, p in zip(timers, plan.timers) if p.configurable),
         fixed_timers=tuple(t for t, p in zip(timers, plan.timers) if not p.configurable),

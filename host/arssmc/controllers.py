@@ -91,60 +91,85 @@ dtype
 
 ``float32``: the *firmware's* arithmetic, operation for operation, so that the generated
 control core (``codegen/arssmc_codegen/templates``) agrees with it to the last bit on the host
-and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~130 cycles
-per multiply, ~115 per add) does fewer operations; every rearrangement is exact in real
-arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
+and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~97 cycles
+per multiply, ~90 per add with the call) does fewer operations; every rearrangement is exact in
+real arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
 float64 and rounded once to float32 (``controller.constants`` lists them, float64, by name), the
 inputs are rounded to float32, every arithmetic result is a ``numpy.float32`` (IEEE binary32,
 round to nearest even, as avr-libc), evaluated left to right with the parentheses shown; a
-comparison of floats is exact (the firmware compares their bit patterns). Per axis j
-(``P = kp e + kd edot`` is shared by the predictor and the output):
+comparison of floats is exact (the firmware compares their bit patterns).
 
-ARSSMC. No explicit integral: the states are ``sigs = sigma / h``, ``lams = lam h``,
-``mus = mu / delta`` (so ``lam sigma = lams sigs`` and the Heun steps of sigma and lambda lose a
-multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the next
-predictor needs (with ``Y = ki z - kappa sigma``: ``A = Y + ki h e1 - kappa h sd1``,
-``B = Y + ki h/2 e1 - kappa h/2 sd1``), plus ``sd1``, the previous output's sigmadot (= F of the
-previous sample)::
+Three rules shared by the laws:
 
-    P    = kp e + kd edot;  ke = (ki h/2) e
+- *Zero reference* (:func:`sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
+  except that a reference that is +0 gives ``-pose`` (``-vel``); and the ``acc_ref`` term is left
+  out when ``acc_ref`` is +0 (:func:`is_pos_zero`). Exact in real arithmetic; it only fixes the
+  sign of a zero. The firmware drops those operations at compile time on the axes whose
+  reference is identically +0 (phi on trajectory I; every acceleration of a piecewise
+  trajectory) and tests for +0 on the others.
+- *g+ scale folded*: ``c_j`` = the g+ scale of axis j (``ku`` for x and y, ``kr`` for phi). The
+  laws compute ``c_j w_j`` directly (their gains, adaptive states and caps carry ``c_j``, and
+  ``c_j acc_ref`` is one multiply), the drift constants carry it too (``kfx_u = ku kfx``,
+  ``kfy_u = ku kfy``, ``kfz_r = kr kfz``, ``kcx_u = ku kcx``, ``ksy_u = ku ksy``,
+  ``kpsi_r = kr kpsi``), so the allocation multiplies by no scale.
+- *Surface over kd* (ARSSMC, ARSMC): the sliding quantities are kept divided by ``kd``, so
+  ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
+  ``c kd`` so that their products with the sliding quantities need no other factor.
+
+Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
+the output):
+
+ARSSMC. No explicit integral: the states are ``sigs = sigma / (h kd)``, ``lams = c kd lam h``,
+``mus = c kd mu / delta`` (so ``c lam sigma = lams sigs`` and the Heun steps of sigma and lambda
+lose a multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the
+next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1 - kappa h sd1) / kd``,
+``B = Y + (ki h/2 e1 - kappa h/2 sd1) / kd``), plus ``sd1``, the previous output's sigmadot / kd
+(= F of the previous sample, over kd)::
+
+    P    = (kp/kd) e + edot;  ke = (ki h/2 / kd) e
     sd2  = P + A;  T = sd1 + sd2                          # not at sample 0
     Y    = (B + ke) - (kappa h/2) sd2                     # Y = 0 at sample 0
-    lams = lams + (h/2 rho h^2) (sigs T + sd1 sd2)        # not while frozen; then the cap (lambda_max h)
-    mus  = mus + (h/2 gamma / delta) (|sd1| + |sd2|)      # not while frozen; then the cap (mu_max / delta)
+    lams = lams + (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2) # not while frozen; then the cap (c kd lambda_max h)
+    mus  = mus + (c h/2 gamma / delta kd^2) (|sd1| + |sd2|)   # not while frozen; then the cap (c kd mu_max / delta)
     sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
-    M    = mus sd  if |sd| <= delta  else  copysign(mus delta, sd)   # = mu sat(sd / delta)
-    w    = (((kp/kd) edot + (1/(h/2 kd)) Dn) + acc_ref + lams sigs) + M
+    M    = mus sd  if |sd| <= delta/kd  else  copysign(mus (delta/kd), sd)   # = c mu sat(sigmadot / delta)
+    v    = (c kp/kd) edot + (c / (h/2)) Dn  [+ c acc_ref]
+    w    = (v + lams sigs) + M                            # = c w_j
 
-(``ki e - kappa sd = Dn / (h/2)``, so the output's ``(ki e - kappa sd) / kd`` is ``Dn / (h/2 kd)``;
-``h (sigma T + h sd1 sd2) = h^2 (sigs T + sd1 sd2)``.) Outputs ``sigma = sigs h``,
-``lam = lams (1/h)``, ``mu = mus delta``.
+(``(ki e - kappa sigmadot) / kd = Dn / (h/2)``; ``h (sigma T + h sd1 sd2)`` in the unscaled
+states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
+``mu = mus (delta / (c kd))``, ``sigmadot = sd kd``.
 
-ARSMC. States ``Z = ki z`` through ``E = Z + ki h/2 e1`` and ``Zp = Z + ki h e1``, ``s1``, ``mus``::
+ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = Z + (ki h / kd) e1``,
+``s1`` (the previous s / kd), ``mus = c kd mu / delta``::
 
-    P = kp e + kd edot;  ke = (ki h/2) e
+    P = (kp/kd) e + edot;  ke = (ki h/2 / kd) e
     Z = E + ke;  s2 = P + Zp                              # not at sample 0 (Z = 0 there)
-    mus = mus + (h/2 gamma / delta) (|s1| + |s2|)         # not while frozen; then the cap
+    mus = mus + (c h/2 gamma / delta kd^2) (|s1| + |s2|)  # not while frozen; then the cap
     s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
-    w = (((kp/kd) edot + (ki/kd) e) + acc_ref + lam s) + M(s)
+    v = (c kp/kd) edot + (c ki/kd) e  [+ c acc_ref]
+    w = (v + (c kd lam) s) + M(s),  M with delta/kd as for ARSSMC
 
-PID, with the g+ scale ``c_j`` (``ku`` for x and y, ``kr`` for phi) folded into its gains::
+Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
+
+PID, with the g+ scale ``c_j`` folded into its gains::
 
     P = (c kp) e + (c kd) edot;  ke = (c ki h/2) e
     Z = E + ke                                            # not at sample 0 (Z = 0 there)
     w = P + Z;  E = Z + ke
 
-Allocation: ``c, s = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
-``numpy.sin``). When ``kfx == kfy`` (float32; isotropic drag, e.g. friction_x = friction_y)::
+Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
+``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y)::
 
-    Wx = w_x + kfx xd;  Wy = w_y + kfx yd
-    arx = c Wx + s Wy [+ fex kcx];  ary = c Wy - s Wx [- fex ksy]   # [...] only if the constant is not 0
-    aph = w_phi + kfz phid [- fex kpsi]
+    Wx = w_x + kfx_u xd;  Wy = w_y + kfx_u yd
+    arx = c Wx + s Wy [+ fex kcx_u];  ary = c Wy - s Wx [- fex ksy_u]   # [...] only if the constant is not 0
+    aph = w_phi + kfz_r phid [- fex kpsi_r]
 
-else the lines of the float64 path above (``vxr``, ``vyr``). PID: no f terms. Then
-``p = ku (arx + ary); m = ku (ary - arx); r = kr aph`` (PID: ``p = arx + ary``, ``m = ary - arx``,
-``r = aph``) and ``u = (m + r, p - r, m - r, p + r)``.
+else ``arx = (c w_x + s w_y) + (kfx_u vxr + fex kcx_u)``, ``ary = (c w_y - s w_x) + (kfy_u vyr -
+fex ksy_u)``, ``aph = w_phi + (kfz_r phid - fex kpsi_r)`` (``vxr``, ``vyr`` as in float64). PID: no
+f terms. Then ``p = arx + ary``, ``m = ary - arx``, ``r = aph`` and
+``u = (m + r, p - r, m - r, p + r)``.
 """
 
 from __future__ import annotations
@@ -185,8 +210,16 @@ def _dtype_tools(dtype):
 # On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
 # coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
 # the exact values. Then the quadrant n mod 4 and the sign of x.
+# Short path for |x| <= pi/8 (the heading of a robot that keeps it: phi of trajectory I), tested
+# first: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
+# cos y = 1 + z ((D2 z + D1) z - 1/2) with minimax coefficients for [-pi/8, pi/8] (fitted by
+# Lawson iterations in float64, relative error of sin, absolute of cos): within 0.9 ulp when
+# evaluated in float32; 6 multiplies and 6 adds.
 SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
 SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
+SINCOS_SHORT_LIMIT = math.pi / 8  # float64; rounded once (the C compares bit patterns)
+SINCOS_SHORT_S = (-0.16666463036136786, 0.008290754909119747)  # T1, T2
+SINCOS_SHORT_C = (0.04166632687127489, -0.0013829393658398035)  # D1, D2
 SINCOS_N_TABLE = 9
 SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
 SINCOS_P2 = math.pi / 2 - SINCOS_P1
@@ -205,12 +238,22 @@ _NP2 = tuple(_f32(v) for v in SINCOS_NP2)
 _P1, _P2 = _f32(SINCOS_P1), _f32(SINCOS_P2)
 _TWO_OVER_PI, _MAGIC = _f32(SINCOS_TWO_OVER_PI), _f32(SINCOS_MAGIC)
 _HALF, _ONE = _f32(0.5), _f32(1.0)
+_SHORT_LIM = _f32(SINCOS_SHORT_LIMIT)
+_T = tuple(_f32(v) for v in SINCOS_SHORT_S)
+_D = tuple(_f32(v) for v in SINCOS_SHORT_C)
 
 
 def sincos32(x) -> tuple:
     """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
     x = _f32(x)
     ax = np.abs(x)
+    if ax <= _SHORT_LIM:
+        T1, T2 = _T
+        D1, D2 = _D
+        z = ax * ax
+        s = ax + (ax * z) * (T2 * z + T1)
+        c = _ONE + z * ((D2 * z + D1) * z - _HALF)
+        return (-s if np.signbit(x) else s), c
     n = 0
     while n < SINCOS_N_TABLE and not ax <= _LIM[n]:  # NaN runs off the table, as in the C
         n += 1
@@ -246,6 +289,18 @@ def mu_term32(mus, sd, delta):
     if np.abs(sd) <= delta:
         return mus * sd
     return np.copysign(mus * delta, sd)
+
+
+def is_pos_zero(x) -> bool:
+    """``x`` is +0 (bit pattern 0): the float32 path's test for a reference that is zero."""
+    return x == 0 and math.copysign(1.0, x) > 0
+
+
+def sub_ref32(r, x):
+    """``r - x`` of the float32 path, but ``-x`` when ``r`` is +0 (an axis whose reference is
+    identically zero costs no subtraction on the board; ``-x`` and ``0 - x`` differ only in the
+    sign of a zero result, and this rule fixes which one)."""
+    return -x if is_pos_zero(r) else r - x
 
 
 def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0) -> dict:
@@ -288,6 +343,13 @@ class _Controller:
         self.constants.update(h=self.period_s, h2=0.5 * self.period_s,
                               vmax=float(supply.voltage_v))
         self._m = tuple(cast(mc[k]) for k in ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr"))
+        # float32 path: the drift constants times the g+ scale of their row (ku, ku, kr)
+        ku, kr = mc["ku"], mc["kr"]
+        self._gscale = (ku, ku, kr)  # float64
+        scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
+                  "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
+        self.constants.update(scaled)
+        self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -343,9 +405,10 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
-    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool, prescaled: bool = False):
-        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype)."""
-        kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = self._m
+    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
+        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
+        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants."""
+        kfx, kfy, kfz, kcx, ksy, kpsi = self._m32
         s, c = sincos32(phi)
         if model and kfx == kfy:
             xd, yd, phid = vel
@@ -371,14 +434,9 @@ class _Controller:
                 arx = arx + (kfx * vxr + fex * kcx)
                 ary = ary + (kfy * vyr - fex * ksy)
                 aph = aph + (kfz * phid - fex * kpsi)
-        if prescaled:
-            p = arx + ary
-            m = ary - arx
-            r = aph
-        else:
-            p = ku * (arx + ary)
-            m = ku * (ary - arx)
-            r = kr * aph
+        p = arx + ary
+        m = ary - arx
+        r = aph
         return (m + r, p - r, m - r, p + r)
 
     def _saturated(self, u) -> bool:
@@ -410,29 +468,39 @@ class Arssmc(_Controller):
 
         self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
                              self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
-        # float32 path (module docstring, dtype)
-        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
-        self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
-        self._kwd = self._vec("kwd", [1.0 / (h2 * d) for d in g.kd])
-        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
-        self._dl = self._vec("delta", g.delta)
-        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
-        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
+        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
+        # sliding quantities are kept divided by kd, the adaptive states times c kd
+        c = self._gscale
         h = self.period_s
-        self._kls = self._vec("h2_rho_h2", [h2 * r * h * h for r in g.rho])
-        self._lam0s = self._vec("lambda0_h", [v * h for v in g.lambda0])
-        self._lmaxs = self._vec("lambda_max_h", [v * h for v in g.lambda_max])
+        kd = g.kd
+        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
+        self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kwdc = self._vec("c_over_h2", [s / h2 for s in c])
+        self._klc = self._vec("c_h2_rho_h2_kd3", [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
+                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
+        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
+        ckd = [s * d for s, d in zip(c, kd)]
+        self._lmaxc = self._vec("c_kd_lambda_max_h", [s * v * h for s, v in zip(ckd, g.lambda_max)])
+        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
+        self._lam0c = self._vec("c_kd_lambda0_h", [s * v * h for s, v in zip(ckd, g.lambda0)])
+        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
+        self._cs = self._vec("c_scale", c)
+        self._kdh = self._vec("kd_h", [d * h for d in kd])
+        self._kd32 = self._vec("kd", kd)
+        self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
+        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._half = self._cast(0.5)
-        self._inv_h = self._cast(1.0 / h)
-        self.constants["inv_h"] = 1.0 / h
-        self._ax32 = tuple(zip(self._kp, self._kd, self._kih2, self._kaph2, self._kpd, self._kwd,
-                               self._kls, self._kms, self._dl, self._lmaxs, self._mmaxs))
+        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kwdc,
+                               self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
+                               self._kdh, self._kd32, self._ich, self._dlc))
 
     def reset(self) -> None:
         zero = self._zero
         if self.float32:
-            # per axis: (sigma / h, lam h, mu / delta, A, B, previous sigmadot)
-            self._st = [(zero, self._lam0s[j], self._mu0s[j], zero, zero, zero) for j in range(3)]
+            # per axis: (sigma / (h kd), c kd lam h, c kd mu / delta, A, B, previous sigmadot / kd)
+            self._st = [(zero, self._lam0c[j], self._mu0c[j], zero, zero, zero) for j in range(3)]
         else:
             # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
             self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
@@ -447,13 +515,14 @@ class Arssmc(_Controller):
         adapt = not (self._freeze and self._sat)
         w = [None, None, None]
         outs = []
-        half, inv_h = self._half, self._inv_h
-        for j, (kp, kd, kih2, kaph2, kpd, kwd, kl, kms, dl, lmaxs, mmaxs) in enumerate(self._ax32):
+        half = self._half
+        for j, (kpd, kih2d, kaph2, ckpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
+                in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
-            P = kp * e + kd * ed
-            ke = kih2 * e
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
+            P = kpd * e + ed
+            ke = kih2d * e
             if first:
                 y = self._zero
             else:
@@ -472,9 +541,12 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            w[j] = (((kpd * ed + kwd * dn) + racc[j]) + lams * sigs) + mu_term32(mus, sd, dl)
+            v = ckpd * ed + kwd * dn
+            if not is_pos_zero(racc[j]):
+                v = v + cs * racc[j]
+            w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
             st[j] = (sigs, lams, mus, A, B, sd)
-            outs.append((sigs * h, lams * inv_h, mus * dl, sd))
+            outs.append((sigs * kdh, lams * ich, mus * dlc, sd * kd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
@@ -534,17 +606,28 @@ class Arsmc(_Controller):
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
-        # float32 path (module docstring, dtype)
-        self._kih2 = self._vec("kih2", [h2 * i for i in g.ki])
-        self._kms = self._vec("h2_gamma_over_delta", [h2 * y / d for y, d in zip(g.gamma, g.delta)])
-        self._dl = self._vec("delta", g.delta)
-        self._mu0s = self._vec("mu0_over_delta", [m / d for m, d in zip(g.mu0, g.delta)])
-        self._mmaxs = self._vec("mu_max_over_delta", [m / d for m, d in zip(g.mu_max, g.delta)])
+        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
+        # surface is kept divided by kd, mu times c kd
+        c = self._gscale
+        kd = g.kd
+        ckd = [s * d for s, d in zip(c, kd)]
+        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
+        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, kd)])
+        self._lamc = self._vec("c_kd_lam", [s * v for s, v in zip(ckd, g.lam)])
+        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
+                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
+        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
+        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
+        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
+        self._cs = self._vec("c_scale", c)
+        self._kd32 = self._vec("kd", kd)
+        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._mu = list(self._mu0s if self.float32 else self._mu0)
+        self._mu = list(self._mu0c if self.float32 else self._mu0)  # float32 path: c kd mu / delta
         self._e1 = [zero, zero, zero]
         self._s1 = [zero, zero, zero]
         self._zp = [zero, zero, zero]  # float32 path: Zp; self._e1 holds E, self._z holds Z
@@ -560,25 +643,27 @@ class Arsmc(_Controller):
         mo = [None, None, None]
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
-            P = self._kp[j] * e + self._kd[j] * ed
-            ke = self._kih2[j] * e
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
+            P = self._kpd[j] * e + ed
+            ke = self._kih2d[j] * e
             if first:
                 Z = self._zero
             else:
                 Z = Es[j] + ke
                 s2 = P + Zps[j]
                 if adapt:
-                    m = mus[j] + self._kms[j] * (abs(s1v[j]) + abs(s2))
-                    mus[j] = m if not m > self._mmaxs[j] else self._mmaxs[j]
+                    m = mus[j] + self._kmsc[j] * (abs(s1v[j]) + abs(s2))
+                    mus[j] = m if not m > self._mmaxc[j] else self._mmaxc[j]
             s = P + Z
             E = Z + ke
             Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            w[j] = (((self._kpd[j] * ed + self._kid[j] * e) + racc[j]) + self._lamf[j] * s) \
-                + mu_term32(mus[j], s, self._dl[j])
-            so[j] = s
-            mo[j] = mus[j] * self._dl[j]
+            v = self._kpdc[j] * ed + self._kidc[j] * e
+            if not is_pos_zero(racc[j]):
+                v = v + self._cs[j] * racc[j]
+            w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
+            so[j] = s * self._kd32[j]
+            mo[j] = mus[j] * self._dlc[j]
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
         self._first = False
         self._sat = self._saturated(u)
@@ -653,14 +738,14 @@ class Pid(_Controller):
         Es = self._e1
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
-            ed = rvel[j] - vel[j]
+            e = sub_ref32(pos[j], pose[j])
+            ed = sub_ref32(rvel[j], vel[j])
             P = self._kpu[j] * e + self._kdu[j] * ed
             ke = self._kih2u[j] * e
             Z = self._zero if first else Es[j] + ke
             w[j] = P + Z
             Es[j] = Z + ke
-        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False, prescaled=True)
+        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False)
         self._first = False
         self._sat = self._saturated(u)
         zero = self._zero

@@ -28,7 +28,8 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
   ``bound`` -- its final cost could not be below it.
 
 The law is the float32 path of :class:`arssmc.controllers.Arssmc` operation for operation
-(its states sigma/h, lambda h, mu/delta and the predictor's combinations A, B; its polynomial
+(its states sigma/h, c lambda h, c mu/delta with c the g+ scale of the axis, and the
+predictor's combinations A, B; its zero-reference rules; its polynomial
 ``sincos32``; its allocation), which is the arithmetic of the generated firmware core: a run
 is the reference model's float32 run to the last bit, and, given the core's own reference,
 the SIL run of the core (``tests/test_tune.py``). When that float32 path changes, this law
@@ -62,41 +63,56 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (13, 3)): the constants of the float32
+# rows of the folded ARSSMC gain table (float32, shape (17, 3)): the constants of the float32
 # path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
-GAIN_ROWS = ("kp", "kd", "kih2", "kaph2", "kp_over_kd", "kwd", "h2_rho_h2", "h2_gamma_over_delta",
-             "delta", "lambda_max_h", "mu_max_over_delta", "lambda0_h", "mu0_over_delta")
-# entries of the float32 constant vector
-CONST_NAMES = ("kfx", "kfy", "kfz", "kcx", "ksy", "kpsi", "ku", "kr", "h", "h2", "vmax",
+# (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd)
+GAIN_ROWS = ("kp_over_kd", "kih2_over_kd", "kaph2", "c_kp_over_kd", "c_over_h2", "c_h2_rho_h2_kd3",
+             "c_h2_gamma_over_delta_kd2", "delta_over_kd", "c_kd_lambda_max_h",
+             "c_kd_mu_max_over_delta", "c_kd_lambda0_h", "c_kd_mu0_over_delta", "c_scale", "kd_h",
+             "kd", "inv_c_kd_h", "delta_over_c_kd")
+# entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
+# row's g+ scale, as controllers._Controller)
+CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
                "est_a", "est_b")
 
 
-def fold_gains(g: ArssmcGains, period_s: float) -> np.ndarray:
-    """The (13, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``)."""
+def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """The (17, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
+    ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot (float64, :attr:`Prepared.gscale`)."""
     h = period_s
     h2 = 0.5 * h
-    rows = [g.kp, g.kd,
-            [h2 * i for i in g.ki],
+    c = gscale
+    kd = g.kd
+    ckd = [s * d for s, d in zip(c, kd)]
+    rows = [[p / d for p, d in zip(g.kp, kd)],
+            [h2 * i / d for i, d in zip(g.ki, kd)],
             [h2 * k for k in g.kappa],
-            [p / d for p, d in zip(g.kp, g.kd)],
-            [1.0 / (h2 * d) for d in g.kd],
-            [h2 * r * h * h for r in g.rho],
-            [h2 * y / d for y, d in zip(g.gamma, g.delta)],
-            g.delta,
-            [v * h for v in g.lambda_max],
-            [m / d for m, d in zip(g.mu_max, g.delta)],
-            [v * h for v in g.lambda0],
-            [m / d for m, d in zip(g.mu0, g.delta)]]
+            [s * p / d for s, p, d in zip(c, g.kp, kd)],
+            [s / h2 for s in c],
+            [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)],
+            [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
+            [dl / d for dl, d in zip(g.delta, kd)],
+            [s * v * h for s, v in zip(ckd, g.lambda_max)],
+            [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
+            [s * v * h for s, v in zip(ckd, g.lambda0)],
+            [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)],
+            list(c),
+            [d * h for d in kd],
+            list(kd),
+            [1.0 / (s * h) for s in ckd],
+            [dl / s for s, dl in zip(ckd, g.delta)]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
 
 
 def sincos_tables() -> np.ndarray:
     """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
-    the SINCOS_N_TABLE limits, n P1 and n P2 (each computed in float64, rounded once)."""
+    the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2 (each
+    computed in float64, rounded once)."""
     from . import controllers as c
 
     vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
-            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2]
+            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2,
+            c.SINCOS_SHORT_LIMIT, *c.SINCOS_SHORT_S, *c.SINCOS_SHORT_C]
     return np.array(vals, dtype=np.float64).astype(np.float32)
 
 
@@ -118,6 +134,7 @@ class Prepared:
     terms: tuple  # xi rows (7-tuples of floats), at least one
     period_s: float
     duration_s: float
+    gscale: tuple  # (ku, ku, kr) of the controller's robot, float64 (fold_gains)
 
 
 _NO_TERM = (0.0, 0.0, 0.0, 0.0, math.inf, math.inf, 0.0)  # window (inf, inf]: never active
@@ -159,8 +176,11 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     mc = model_constants(spec.robot, dist.psi_rad, dist.lever_m)
     est_a = math.exp(-2.0 * math.pi * ctl.estimator_cutoff_hz * h)
     est_b = (1.0 - est_a) / h
-    consts = np.array([mc[k] for k in CONST_NAMES[:8]] + [h, 0.5 * h, float(spec.supply.voltage_v),
-                                                          est_a, est_b], dtype=np.float64)
+    ku, kr = mc["ku"], mc["kr"]
+    scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
+              "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"], "ku": ku, "kr": kr}
+    consts = np.array([scaled[k] for k in CONST_NAMES[:8]] + [h, 0.5 * h, float(spec.supply.voltage_v),
+                                                              est_a, est_b], dtype=np.float64)
     consts = consts.astype(np.float32)
     ref = np.empty((n_steps + 1, 9))
     fex = np.empty(n_steps + 1)
@@ -200,7 +220,8 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
             raise ValueError(f"controller_reference: expected at least {n_steps + 1} rows of 9, "
                              f"got shape {np.shape(controller_reference)}")
     return Prepared(consts, iflags, scal, quant, ref, cref, fex, noise, x0,
-                    plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s))
+                    plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s),
+                    (ku, ku, kr))
 
 
 def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
@@ -211,7 +232,7 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
     """
     out = np.empty(N_RESULT)
-    closed_loop(fold_gains(gains, prep.period_s), _SINCOS, prep.consts, prep.iflags, prep.scal,
+    closed_loop(fold_gains(gains, prep.period_s, prep.gscale), _SINCOS, prep.consts, prep.iflags, prep.scal,
                 prep.quant,
                 prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
                 np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
@@ -226,8 +247,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     f32 = np.float32
     one = f32(1.0)
     zero = f32(0.0)
-    kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = (consts[0], consts[1], consts[2], consts[3],
-                                             consts[4], consts[5], consts[6], consts[7])
+    # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
+    kfx, kfy, kfz, kcx, ksy, kpsi = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
     h32, h2, vmax32, est_a, est_b = consts[8], consts[9], consts[10], consts[11], consts[12]
     freeze = iflags[0] != 0
     use_est = iflags[1] != 0
@@ -255,8 +276,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     half32 = f32(0.5)
     # controller states (float32)
     sig = np.zeros(3, dtype=np.float32)  # sigma / h
-    lam = np.empty(3, dtype=np.float32)  # lambda h
-    mus = np.empty(3, dtype=np.float32)  # mu / delta
+    lam = np.empty(3, dtype=np.float32)  # c lambda h
+    mus = np.empty(3, dtype=np.float32)  # c mu / delta
     sig_o = np.zeros(3, dtype=np.float32)  # outputs sigma, lambda
     lam_o = np.zeros(3, dtype=np.float32)
     sA = np.zeros(3, dtype=np.float32)  # the predictor's combinations A, B (controllers.Arssmc)
@@ -265,10 +286,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     mu = np.zeros(3, dtype=np.float32)  # output mu = mus delta
     w = np.zeros(3, dtype=np.float32)
     for j in range(3):
-        lam[j] = cg[11, j]
-        mus[j] = cg[12, j]
+        lam[j] = cg[10, j]
+        mus[j] = cg[11, j]
     iso = kfx == kfy  # isotropic drag: the allocation's shorter form
-    inv_h32 = f32(1.0 / (1.0 / scal[0]))  # 1/h of the period (rounded once)
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
     hist = np.empty((lat + 1, 6))  # latency ring: measured pose, true velocity
@@ -342,11 +362,14 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 pj, vj = p1, v1
             else:
                 pj, vj = p2, v2
-            e = f32(cref[k, j]) - pj
-            ed = f32(cref[k, 3 + j]) - vj
-            kaph2 = cg[3, j]
-            P = cg[0, j] * e + cg[1, j] * ed
-            ke = cg[2, j] * e
+            rp = f32(cref[k, j])
+            rv = f32(cref[k, 3 + j])
+            # controllers.sub_ref32: -x when the reference is +0
+            e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
+            ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
+            kaph2 = cg[2, j]
+            P = cg[0, j] * e + ed
+            ke = cg[1, j] * e
             sg = sig[j]
             lm = lam[j]
             ms = mus[j]
@@ -358,32 +381,36 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 T = s1 + sd2
                 yv = (sB[j] + ke) - kaph2 * sd2
                 if adapt:
-                    lm = lm + cg[6, j] * (sg * T + s1 * sd2)
-                    ms = ms + cg[7, j] * (abs(s1) + abs(sd2))
-                    if lm > cg[9, j]:
-                        lm = cg[9, j]
-                    if ms > cg[10, j]:
-                        ms = cg[10, j]
+                    lm = lm + cg[5, j] * (sg * T + s1 * sd2)
+                    ms = ms + cg[6, j] * (abs(s1) + abs(sd2))
+                    if lm > cg[8, j]:
+                        lm = cg[8, j]
+                    if ms > cg[9, j]:
+                        ms = cg[9, j]
                 sg = sg + T * half32
             sd = P + yv
             dn = ke - kaph2 * sd
             bb = yv + dn
             sB[j] = bb
             sA[j] = bb + dn
-            dl = cg[8, j]
+            dl = cg[7, j]
             if abs(sd) <= dl:
                 mt = ms * sd
             else:
                 mt = ms * dl
                 if sd < zero:
                     mt = -mt
-            w[j] = (((cg[4, j] * ed + cg[5, j] * dn) + f32(cref[k, 6 + j])) + lm * sg) + mt
+            v = cg[3, j] * ed + cg[4, j] * dn
+            ra = f32(cref[k, 6 + j])
+            if not (ra == zero and math.copysign(1.0, ra) > 0.0):  # acc_ref +0: no term
+                v = v + cg[12, j] * ra
+            w[j] = (v + lm * sg) + mt
             sig[j] = sg
             lam[j] = lm
             mus[j] = ms
-            sig_o[j] = sg * h32
-            lam_o[j] = lm * inv_h32
-            mu[j] = ms * dl
+            sig_o[j] = sg * cg[13, j]
+            lam_o[j] = lm * cg[15, j]
+            mu[j] = ms * cg[16, j]
             sd1[j] = sd
         sn, c = _sincos32(p2, sc)
         if iso:
@@ -407,9 +434,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             arx = arx + (kfx * vxr + fex * kcx)
             ary = ary + (kfy * vyr - fex * ksy)
             aph = aph + (kfz * v2 - fex * kpsi)
-        pp = ku * (arx + ary)
-        mm = ku * (ary - arx)
-        rr = kr * aph
+        pp = arx + ary
+        mm = ary - arx
+        rr = aph
         uc0 = mm + rr
         uc1 = pp - rr
         uc2 = mm - rr
@@ -422,7 +449,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         u4 = np.float64(uc3)
         su = u1 + u2 + u3 + u4
         sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
-                        + mu[1] + mu[2] + sd1[0] + sd1[1] + sd1[2])
+                        + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
+                        + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
         if su - su != 0.0 or sq - sq != 0.0:  # non-finite controller output: not recorded
             status = 1
             t_bad = t
@@ -548,8 +576,15 @@ def _pwm_volts(u, vsup, scale32, half32):
 @numba.njit(cache=True)
 def _sincos32(x, sc):
     """``controllers.sincos32`` (the firmware's float32 sin/cos), ``sc`` = :func:`sincos_tables`."""
-    n_table = (len(sc) - 10) // 3
+    n_table = (len(sc) - 15) // 3
     ax = abs(x)
+    if ax <= sc[-5]:  # |x| <= pi/8: the short pair
+        z = ax * ax
+        s = ax + (ax * z) * (sc[-3] * z + sc[-4])
+        c = np.float32(1.0) + z * ((sc[-1] * z + sc[-2]) * z - np.float32(0.5))
+        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+            s = -s
+        return s, c
     n = 0
     while n < n_table and not ax <= sc[10 + n]:  # NaN runs off the table
         n += 1

@@ -56,12 +56,23 @@
 #define CTL_KPSI 1.1640211f /* (a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m) */
 #define CTL_KU 34.482758f /* g+ translation scale M / (2 alpha), V s^2/m */
 #define CTL_KR 1.8727705f /* g+ rotation scale I / (2 alpha L), V s^2/rad */
-#define CTL_KF_ISOTROPIC 1 /* CTL_KFX == CTL_KFY: drag applied in the world frame */
-#define CTL_KCX_NONZERO 1 /* CTL_KCX != 0 */
-#define CTL_KSY_NONZERO 0 /* CTL_KSY != 0 */
-#define CTL_KPSI_NONZERO 1 /* CTL_KPSI != 0 */
+#define CTL_KFX_U 131.14943f /* ku CTL_KFX, V s/m */
+#define CTL_KFY_U 131.14943f /* ku CTL_KFY, V s/m */
+#define CTL_KFZ_R 38.396355f /* kr CTL_KFZ, V s/rad */
+#define CTL_KCX_U 5.7471266f /* ku CTL_KCX, V/N */
+#define CTL_KSY_U 0.0f /* ku CTL_KSY, V/N */
+#define CTL_KPSI_R 2.1799445f /* kr CTL_KPSI, V/N */
+#define CTL_KF_ISOTROPIC 1 /* CTL_KFX_U == CTL_KFY_U: drag applied in the world frame */
+#define CTL_KCX_NONZERO 1 /* CTL_KCX_U != 0 */
+#define CTL_KSY_NONZERO 0 /* CTL_KSY_U != 0 */
+#define CTL_KPSI_NONZERO 1 /* CTL_KPSI_R != 0 */
 
 /* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
+#define CTL_SC_SHORT_LIMIT_BITS 0x3ec90fdbul /* bit pattern of pi/8: the short path's bound */
+#define CTL_SC_T1 (-0.16666463f) /* |x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax) */
+#define CTL_SC_T2 0.008290755f /* short sin: T2 */
+#define CTL_SC_D1 0.041666325f /* |x| <= pi/8: cos x = 1 + z ((D2 z + D1) z - 1/2) (minimax) */
+#define CTL_SC_D2 (-0.0013829394f) /* short cos: D2 */
 #define CTL_SC_S1 (-0.16666655f) /* sin y = y + (y z) ((S3 z + S2) z + S1), z = y^2 (Cephes sinf) */
 #define CTL_SC_S2 0.008332161f /* sin: S2 */
 #define CTL_SC_S3 (-0.00019515296f) /* sin: S3 */
@@ -78,62 +89,77 @@
 #define CTL_SC_MAGIC 1.2582912e+07f /* 1.5 2^23: x + MAGIC rounds x to an integer */
 
 /* ---- gains (arssmc, trajectory I), axis x */
-#define CTL_KP_X 121.4f /* kp */
-#define CTL_KD_X 23.4f /* kd */
-#define CTL_KIH2_X 0.0102625f /* ki h/2 */
+#define CTL_KP_OVER_KD_X 5.188034f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_X 0.0004385684f /* ki h/2 / kd */
 #define CTL_KAPH2_X 0.00045f /* kappa h/2 */
-#define CTL_KP_OVER_KD_X 5.188034f /* kp / kd */
-#define CTL_KWD_X 170.94017f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_X 1.53125e-09f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_X 0.079f /* (h/2) gamma / delta: Heun step of mu / delta */
-#define CTL_DELTA_X 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_X CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_X CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_X 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_X 0.0f /* initial mu / delta */
-#define CTL_DELTA_BITS_X 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_C_KP_OVER_KD_X 178.89774f /* c kp / kd */
+#define CTL_C_OVER_H2_X 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_X 0.0006765434f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_X 1491.6289f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_X 0.0042735045f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_X CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_X CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_X 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_X 0.0f /* initial c kd mu / delta */
+#define CTL_C_SCALE_X 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_KD_H_X 0.0117f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_X 23.4f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_X 2.4786325f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_X 0.00012393162f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_X 0x3b8c08c1ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis y */
-#define CTL_KP_Y 134.7f /* kp */
-#define CTL_KD_Y 18.6f /* kd */
-#define CTL_KIH2_Y 0.009175f /* ki h/2 */
+#define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_Y 0.00049327954f /* ki h/2 / kd */
 #define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
-#define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd */
-#define CTL_KWD_Y 215.05376f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_Y 1.41875e-09f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_Y 0.044775f /* (h/2) gamma / delta: Heun step of mu / delta */
-#define CTL_DELTA_Y 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_Y CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_Y 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_Y 0.0f /* initial mu / delta */
-#define CTL_DELTA_BITS_Y 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_C_KP_OVER_KD_Y 249.72191f /* c kp / kd */
+#define CTL_C_OVER_H2_Y 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_Y 0.00031480868f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y 534.1503f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_Y 0.005376344f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_Y CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_Y CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_Y 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_Y 0.0f /* initial c kd mu / delta */
+#define CTL_C_SCALE_Y 34.482758f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_KD_H_Y 0.0093f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_Y 18.6f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_Y 3.1182795f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_Y 0.00015591398f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_Y 0x3bb02c0bul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis phi */
-#define CTL_KP_PHI 56.0f /* kp */
-#define CTL_KD_PHI 6.74f /* kd */
-#define CTL_KIH2_PHI 0.003025f /* ki h/2 */
+#define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd: P / kd = KP_OVER_KD e + edot */
+#define CTL_KIH2_OVER_KD_PHI 0.00044881305f /* ki h/2 / kd */
 #define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
-#define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd */
-#define CTL_KWD_PHI 593.4718f /* 1 / (h/2 kd): (ki e - kappa sigmadot) / kd = KWD Dn */
-#define CTL_H2_RHO_H2_PHI 9.6875e-10f /* (h/2) rho h^2: Heun step of lambda h */
-#define CTL_H2_GAMMA_OVER_DELTA_PHI 0.040525f /* (h/2) gamma / delta: Heun step of mu / delta */
-#define CTL_DELTA_PHI 0.1f /* delta (boundary layer) */
-#define CTL_LAMBDA_MAX_H_PHI CTL_INF /* cap on lambda h (CTL_INF: none) */
-#define CTL_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on mu / delta (CTL_INF: none) */
-#define CTL_LAMBDA0_H_PHI 0.0f /* initial lambda h */
-#define CTL_MU0_OVER_DELTA_PHI 0.0f /* initial mu / delta */
-#define CTL_DELTA_BITS_PHI 0x3dcccccdul /* bit pattern of delta (|x| <= delta by an integer compare) */
+#define CTL_C_KP_OVER_KD_PHI 15.560111f /* c kp / kd */
+#define CTL_C_OVER_H2_PHI 7491.082f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
+#define CTL_C_H2_RHO_H2_KD3_PHI 5.5548963e-07f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
+#define CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI 3.4476833f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
+#define CTL_DELTA_OVER_KD_PHI 0.014836796f /* delta / kd (boundary layer of sigmadot / kd) */
+#define CTL_C_KD_LAMBDA_MAX_H_PHI CTL_INF /* cap on c kd lambda h (CTL_INF: none) */
+#define CTL_C_KD_MU_MAX_OVER_DELTA_PHI CTL_INF /* cap on c kd mu / delta (CTL_INF: none) */
+#define CTL_C_KD_LAMBDA0_H_PHI 0.0f /* initial c kd lambda h */
+#define CTL_C_KD_MU0_OVER_DELTA_PHI 0.0f /* initial c kd mu / delta */
+#define CTL_C_SCALE_PHI 1.8727705f /* c: the g+ scale of the axis (ku, ku, kr), times acc_ref */
+#define CTL_KD_H_PHI 0.00337f /* kd h: sigma from the state (diagnostics) */
+#define CTL_KD_PHI 6.74f /* kd: sigmadot from the state (diagnostics) */
+#define CTL_INV_C_KD_H_PHI 158.44756f /* 1 / (c kd h): lambda from the state (diagnostics) */
+#define CTL_DELTA_OVER_C_KD_PHI 0.007922377f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_DELTA_BITS_PHI 0x3c731608ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
 
 /* ---- caps (arssmc) */
 #define CTL_LAW_LAMBDA_CAPPED 0 /* some axis has a finite lambda_max */
 #define CTL_LAW_MU_CAPPED 0 /* some axis has a finite mu_max */
 
 /* ---- reference trajectory I (eight) */
-#define CTL_REF_PERIOD_TICKS 12566ul /* K: whole ticks in one 2 pi period (2 pi = K h + r) */
-#define CTL_REF_PHASE_REM 0.00018530717f /* r = 2 pi - K h, rad: phase = j h - m r for k = m K + j */
-#define CTL_REF_AX 0.3f /* x amplitude, m */
-#define CTL_REF_AY 0.4f /* y amplitude, m */
+#define CTL_REF_STEP_HI 341782ul /* phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word */
+#define CTL_REF_STEP_LO 2739279529ul /* phase step per tick: low word */
+#define CTL_REF_NODES 512u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
+#define CTL_REF_NODE_SHIFT 21u /* bits of the phase's high word below the node index */
+#define CTL_REF_HALF_RAD_PER_UNIT 7.3145906e-10f /* pi / 2^32: half a radian per unit of the high word (c = b / 2) */
+#define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
+#define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
 
 /* ---- motor driver pins (Arduino numbering; validated by pins.py) */
 #define CTL_PWM_PINS { 2u, 3u, 5u, 6u } /* PWM pin of wheels 1..4 */

@@ -8,7 +8,7 @@
  * of host/arssmc/controllers.py and estimator.py operation by operation (same folded
  * constants, same evaluation order, the same sin/cos polynomial, no libm), so the host build
  * agrees with them to the last bit, and so does the AVR build: its +, - and * are
- * ctl_fastfp.S (and avr-libc's / and int-to-float), IEEE binary32 round-to-nearest-even like
+ * ctl_fastfp.S (and avr-libc's int-to-float), IEEE binary32 round-to-nearest-even like
  * the host's. Comparisons of floats are integer compares of their bit patterns (an avr-libc
  * float compare is a ~45-cycle call). benchmarks/bench_step_cycles.py times every phase.
  * Controller: ARSSMC (control_law.h); reference: trajectory I
@@ -27,6 +27,11 @@
 #else
 #define CTL_ROM
 #define ctl_rom_read(dst, src, n) memcpy((dst), (src), (n))
+#endif
+#if defined(__AVR__)
+#define ctl_rom_f32(p) pgm_read_float(p)
+#else
+#define ctl_rom_f32(p) (*(p))
 #endif
 
 /* The phases stay separate functions even under LTO (each is called once): inlined into one
@@ -102,14 +107,24 @@ static const uint32_t kScLimit[CTL_SC_N_TABLE] = CTL_SC_LIMIT_BITS;
 static const float kScNp1[CTL_SC_N_TABLE] = CTL_SC_NP1;
 static const float kScNp2[CTL_SC_N_TABLE] = CTL_SC_NP2;
 
-/* sin x and cos x from one reduction (controllers.sincos32): n = nearest multiple of pi/2 by
- * comparison with (n + 1/2) pi/2, y = (|x| - n P1) - n P2 (exact first step), a minimax
- * polynomial pair on [-pi/4, pi/4] (9 multiplies, 7 adds), then quadrant and sign. */
+/* sin x and cos x from one reduction (controllers.sincos32): |x| <= pi/8 first, by a short
+ * minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
+ * y = (|x| - n P1) - n P2 (exact first step), a minimax polynomial pair on [-pi/4, pi/4]
+ * (9 multiplies, 7 adds), then quadrant and sign. */
 static ctl_sc ctl_sincos(float x)
 {
     const uint32_t xb = ctl_bits(x);
     const uint32_t ab = xb & CTL_MAG_MASK;
     const float ax = ctl_float(ab);
+    ctl_sc r;
+    if (ab <= CTL_SC_SHORT_LIMIT_BITS) {
+        /* |x| <= pi/8: no reduction, the short minimax pair (6 multiplies, 6 adds) */
+        const float z = ax * ax;
+        const float s = ax + (ax * z) * (CTL_SC_T2 * z + CTL_SC_T1);
+        r.c = 1.0f + z * ((CTL_SC_D2 * z + CTL_SC_D1) * z - 0.5f);
+        r.s = (xb & CTL_SIGN_BIT) ? -s : s;
+        return r;
+    }
     float y = ax;
     uint8_t q = 0;
     if (ab > kScLimit[0]) {
@@ -130,7 +145,6 @@ static ctl_sc ctl_sincos(float x)
     const float z = y * y;
     const float s = y + (y * z) * ((CTL_SC_S3 * z + CTL_SC_S2) * z + CTL_SC_S1);
     const float c = 1.0f + z * (((CTL_SC_C3 * z + CTL_SC_C2) * z + CTL_SC_C1) * z - 0.5f);
-    ctl_sc r;
     switch (q) {
     case 1:
         r.s = c;
@@ -155,8 +169,29 @@ static ctl_sc ctl_sincos(float x)
     return r;
 }
 
-#include "control_law.h"
 #include "reference.h"
+
+/* e = r - x of axis j, or -x when r is +0 (controllers.sub_ref32): the axes whose reference
+ * is identically +0 (CTL_REF_PHI_ZERO: phi) are -x at compile time, the others test r. */
+CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
+{
+    if ((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0) {
+        return -x;
+    }
+    return r - x;
+}
+
+/* v + c acc of axis j, or v when acc is +0 (the float32 path's rule): nothing at all on the
+ * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
+CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
+{
+    if (CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0) {
+        return v;
+    }
+    return v + c * acc;
+}
+
+#include "control_law.h"
 
 CTL_NOINLINE void ctl_reset(ctl_state *st)
 {
@@ -211,21 +246,22 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     const ctl_sc t = ctl_sincos(ap->pose);
     const float c = t.c;
     const float s = t.s;
+    /* w and the drift constants carry the g+ scales (ku, ku, kr): no multiply below */
 #if CTL_LAW_USES_MODEL && CTL_KF_ISOTROPIC
     /* kfx == kfy: the drag is added in the world frame, then rotated with w */
-    const float wx = w[0] + CTL_KFX * ax->vel;
-    const float wy = w[1] + CTL_KFX * ay->vel;
+    const float wx = w[0] + CTL_KFX_U * ax->vel;
+    const float wy = w[1] + CTL_KFX_U * ay->vel;
     float arx = c * wx + s * wy;
     float ary = c * wy - s * wx;
 #if CTL_KCX_NONZERO
-    arx = arx + st->f_ex_n * CTL_KCX;
+    arx = arx + st->f_ex_n * CTL_KCX_U;
 #endif
 #if CTL_KSY_NONZERO
-    ary = ary - st->f_ex_n * CTL_KSY;
+    ary = ary - st->f_ex_n * CTL_KSY_U;
 #endif
-    float aph = w[2] + CTL_KFZ * ap->vel;
+    float aph = w[2] + CTL_KFZ_R * ap->vel;
 #if CTL_KPSI_NONZERO
-    aph = aph - st->f_ex_n * CTL_KPSI;
+    aph = aph - st->f_ex_n * CTL_KPSI_R;
 #endif
 #else
     float arx = c * w[0] + s * w[1];
@@ -234,24 +270,17 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 #if CTL_LAW_USES_MODEL
     const float vxr = c * ax->vel + s * ay->vel;
     const float vyr = c * ay->vel - s * ax->vel;
-    arx = arx + (CTL_KFX * vxr + st->f_ex_n * CTL_KCX);
-    ary = ary + (CTL_KFY * vyr - st->f_ex_n * CTL_KSY);
-    aph = aph + (CTL_KFZ * ap->vel - st->f_ex_n * CTL_KPSI);
+    arx = arx + (CTL_KFX_U * vxr + st->f_ex_n * CTL_KCX_U);
+    ary = ary + (CTL_KFY_U * vyr - st->f_ex_n * CTL_KSY_U);
+    aph = aph + (CTL_KFZ_R * ap->vel - st->f_ex_n * CTL_KPSI_R);
 #else
     (void)ax;
     (void)ay;
 #endif
 #endif
-#if CTL_LAW_PRESCALED
-    /* the g+ scales ku, kr are folded into the law's gains */
     const float p = arx + ary;
     const float m = ary - arx;
     const float r = aph;
-#else
-    const float p = CTL_KU * (arx + ary);
-    const float m = CTL_KU * (ary - arx);
-    const float r = CTL_KR * aph;
-#endif
     st->u[0] = m + r;
     st->u[1] = p - r;
     st->u[2] = m - r;

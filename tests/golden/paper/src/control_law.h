@@ -11,16 +11,19 @@
  * then u = g+(phi) (w - f) in control_core.cpp. One Heun step per sample from the previous
  * sample (sd = F(s_prev, m_prev), stored) and the current one; no step at sample 0.
  *
- * Arithmetic of the float32 path of controllers.Arssmc (its docstring derives it): no explicit
- * integral; with Y = ki z - kappa sigma the state keeps A = Y + ki h e1 - kappa h sd1 and
- * B = Y + ki h/2 e1 - kappa h/2 sd1; sigma as sigma / h, lambda as lambda h (their product is
- * lambda sigma) and mu as mu / delta:
- *   P = kp e + kd edot, ke = (ki h/2) e; sd2 = P + A, T = sd1 + sd2, Y = (B + ke) - (kappa h/2) sd2,
- *   lams += (h/2 rho h^2) (sigs T + sd1 sd2), mus += (h/2 gamma/delta) (|sd1| + |sd2|),
+ * Arithmetic of the float32 path of controllers.Arssmc (its docstring derives it). c is the
+ * g+ scale of the axis (ku, ku, kr): w comes out as c w, so the allocation multiplies by no
+ * scale. The sliding quantities are kept over kd; no explicit integral: with
+ * Y = (ki z - kappa sigma) / kd the state keeps A = Y + (ki h e1 - kappa h sd1) / kd and
+ * B = Y + (ki h/2 e1 - kappa h/2 sd1) / kd; sigma as sigma / (h kd), lambda as c kd lambda h
+ * (their product is c lambda sigma) and mu as c kd mu / delta:
+ *   P = (kp/kd) e + edot, ke = (ki h/2 / kd) e; sd2 = P + A, T = sd1 + sd2,
+ *   Y = (B + ke) - (kappa h/2) sd2,
+ *   lams += (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2), mus += (c h/2 gamma/delta kd^2) (|sd1| + |sd2|),
  *   sigs += T/2; sd = P + Y, Dn = ke - (kappa h/2) sd, B = Y + Dn, A = B + Dn;
- *   w = (((kp/kd) edot + Dn / (h/2 kd)) + acc_ref + lams sigs) + M,
- *   M = mus sd if |sd| <= delta else +-mus delta.
- * Fields of ctl_axis_law: ed, sd, dn, a (A), b (B), sig (sigma / h), lam (lambda h), mu (mu / delta).
+ *   w = ((c kp/kd) edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M,
+ *   M = mus sd if |sd| <= delta/kd else +-mus delta/kd   (ctl_add_acc: no term when acc_ref is +0).
+ * Fields of ctl_axis_law: ed, sd (sigmadot / kd), dn, a (A), b (B), sig, lam, mu (as above).
  * Included once, by control_core.cpp.
  */
 #ifndef ARSSMC_CONTROL_LAW_H
@@ -28,25 +31,30 @@
 
 #define CTL_LAW_USES_MODEL 1 /* w - f: drift model feed-forward */
 #define CTL_LAW_ADAPTS 1     /* lambda, mu adapt: anti-windup applies */
-#define CTL_LAW_PRESCALED 0  /* w is an acceleration: g+ applies ku, kr */
 
 typedef struct {
-    float kp, kd, kih2, kaph2, kp_over_kd, kwd, h2_rho_h2, h2_gamma_over_delta, delta, lambda_max_h,
-        mu_max_over_delta, lambda0_h, mu0_over_delta;
+    float kp_over_kd, kih2_over_kd, kaph2, c_kp_over_kd, c_over_h2, c_h2_rho_h2_kd3,
+        c_h2_gamma_over_delta_kd2, delta_over_kd, c_kd_lambda_max_h, c_kd_mu_max_over_delta,
+        c_kd_lambda0_h, c_kd_mu0_over_delta, c_scale;
     uint32_t delta_bits;
 } law_gains; /* one axis; every field within 63 bytes of the row pointer */
 
 static const law_gains kGains[3] = {
-    { CTL_KP_X, CTL_KD_X, CTL_KIH2_X, CTL_KAPH2_X, CTL_KP_OVER_KD_X, CTL_KWD_X, CTL_H2_RHO_H2_X, CTL_H2_GAMMA_OVER_DELTA_X, CTL_DELTA_X, CTL_LAMBDA_MAX_H_X, CTL_MU_MAX_OVER_DELTA_X, CTL_LAMBDA0_H_X, CTL_MU0_OVER_DELTA_X, CTL_DELTA_BITS_X },
-    { CTL_KP_Y, CTL_KD_Y, CTL_KIH2_Y, CTL_KAPH2_Y, CTL_KP_OVER_KD_Y, CTL_KWD_Y, CTL_H2_RHO_H2_Y, CTL_H2_GAMMA_OVER_DELTA_Y, CTL_DELTA_Y, CTL_LAMBDA_MAX_H_Y, CTL_MU_MAX_OVER_DELTA_Y, CTL_LAMBDA0_H_Y, CTL_MU0_OVER_DELTA_Y, CTL_DELTA_BITS_Y },
-    { CTL_KP_PHI, CTL_KD_PHI, CTL_KIH2_PHI, CTL_KAPH2_PHI, CTL_KP_OVER_KD_PHI, CTL_KWD_PHI, CTL_H2_RHO_H2_PHI, CTL_H2_GAMMA_OVER_DELTA_PHI, CTL_DELTA_PHI, CTL_LAMBDA_MAX_H_PHI, CTL_MU_MAX_OVER_DELTA_PHI, CTL_LAMBDA0_H_PHI, CTL_MU0_OVER_DELTA_PHI, CTL_DELTA_BITS_PHI },
+    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
+    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
+    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
+};
+static const float kDiag[3][4] = { /* kd h, kd, 1 / (c kd h), delta / (c kd) */
+    { CTL_KD_H_X, CTL_KD_X, CTL_INV_C_KD_H_X, CTL_DELTA_OVER_C_KD_X },
+    { CTL_KD_H_Y, CTL_KD_Y, CTL_INV_C_KD_H_Y, CTL_DELTA_OVER_C_KD_Y },
+    { CTL_KD_H_PHI, CTL_KD_PHI, CTL_INV_C_KD_H_PHI, CTL_DELTA_OVER_C_KD_PHI },
 };
 
 static void law_reset(ctl_state *st)
 {
     for (uint8_t j = 0; j < 3; ++j) {
-        st->lx[j].lam = kGains[j].lambda0_h;
-        st->lx[j].mu = kGains[j].mu0_over_delta;
+        st->lx[j].lam = kGains[j].c_kd_lambda0_h;
+        st->lx[j].mu = kGains[j].c_kd_mu0_over_delta;
     }
 }
 
@@ -55,10 +63,10 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const ctl_axis_in *in = &st->in[j];
     ctl_axis_law *a = &st->lx[j];
     const law_gains *g = &kGains[j];
-    const float e = in->ref_pos - in->pose;
-    const float ed = in->ref_vel - in->vel;
-    const float p = g->kp * e + g->kd * ed;
-    const float ke = g->kih2 * e;
+    const float e = ctl_error(in->ref_pos, in->pose, j);
+    const float ed = ctl_error(in->ref_vel, in->vel, j);
+    const float p = g->kp_over_kd * e + ed;
+    const float ke = g->kih2_over_kd * e;
     float y = 0.0f;
     if (!first) {
         const float s1 = a->sd;
@@ -66,16 +74,16 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
         const float tt = s1 + sd2;
         y = (a->b + ke) - g->kaph2 * sd2;
         if (adapt) {
-            float l = a->lam + g->h2_rho_h2 * (a->sig * tt + s1 * sd2);
-            float m = a->mu + g->h2_gamma_over_delta * (ctl_abs(s1) + ctl_abs(sd2));
+            float l = a->lam + g->c_h2_rho_h2_kd3 * (a->sig * tt + s1 * sd2);
+            float m = a->mu + g->c_h2_gamma_over_delta_kd2 * (ctl_abs(s1) + ctl_abs(sd2));
 #if CTL_LAW_LAMBDA_CAPPED
-            if (ctl_gt_nonneg(l, g->lambda_max_h)) {
-                l = g->lambda_max_h;
+            if (ctl_gt_nonneg(l, g->c_kd_lambda_max_h)) {
+                l = g->c_kd_lambda_max_h;
             }
 #endif
 #if CTL_LAW_MU_CAPPED
-            if (ctl_gt_nonneg(m, g->mu_max_over_delta)) {
-                m = g->mu_max_over_delta;
+            if (ctl_gt_nonneg(m, g->c_kd_mu_max_over_delta)) {
+                m = g->c_kd_mu_max_over_delta;
             }
 #endif
             a->lam = l;
@@ -108,9 +116,9 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     /* mu sat(sd / delta) = mus sd inside the layer, +-mus delta outside */
     float f = sd;
     if (!ctl_mag_le(sd, g->delta_bits)) {
-        f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta : g->delta;
+        f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
     }
-    const float v = (g->kp_over_kd * a->ed + g->kwd * a->dn) + st->in[j].ref_acc;
+    const float v = ctl_add_acc(g->c_kp_over_kd * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
     w[j] = (v + a->lam * a->sig) + a->mu * f;
 }
 
@@ -125,10 +133,10 @@ static void law_diag(const ctl_state *st, ctl_out *out)
 {
     for (uint8_t j = 0; j < 3; ++j) {
         const ctl_axis_law *a = &st->lx[j];
-        out->sigma[j] = a->sig * CTL_H;
-        out->lam[j] = a->lam * CTL_INV_H;
-        out->mu[j] = a->mu * kGains[j].delta;
-        out->sigmadot[j] = a->sd;
+        out->sigma[j] = a->sig * kDiag[j][0];
+        out->lam[j] = a->lam * kDiag[j][2];
+        out->mu[j] = a->mu * kDiag[j][3];
+        out->sigmadot[j] = a->sd * kDiag[j][1];
     }
 }
 
