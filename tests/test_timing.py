@@ -283,7 +283,7 @@ def test_per_period_extra_from_snapshots():
              (161000, 200, 41_000, 100, 10000, 9, 900, 3, 400)]
     dec, isr, hw = timing.per_period_extra(begin, snaps, empty_poll_cycles=131)
     assert dec[0] == 20_000 - 100 * 131 + 5 * 4
-    assert isr[0] == 300 + 10 * 2
+    assert isr[0] == 300 + (10 + 5) * 2  # response + RETI + wake from IDLE sleep per idle ISR
     assert hw[0] == 5 * 50
     assert dec[1] == 21_000 - 100 * 131 + 5 * 5
     assert math.isnan(dec[2])  # no snapshot after the last step

@@ -80,6 +80,17 @@ uint32_t rt_hal_cycles(void);
 void rt_hal_pin_output(uint8_t pin);
 void rt_hal_pwm_write(uint8_t pin, uint8_t duty);
 void rt_hal_digital_write(uint8_t pin, uint8_t level);
+/* The main loop has nothing to do until rt_hal_micros() reaches wake_us (or a byte comes).
+ * AVR: when wake_us is more than RT_HAL_IDLE_GUARD_US away and no received byte or loss
+ * is waiting, the CPU sleeps in IDLE mode until the next interrupt (timers, USART and PWM
+ * keep running; timer 0 overflows every 1,024 us, so a sleep never passes wake_us and
+ * inside the guard the loop polls as before: the period starts exactly as without it).
+ * Saves power on a board and lets simavr skip the idle cycles. Checking the ring and
+ * sleeping happen with interrupts off up to `sei; sleep` (the AVR runs the instruction
+ * after sei before any interrupt), so a byte cannot arrive unseen. POSIX: real time naps
+ * 20 us; lockstep advances the virtual clock (see the POSIX section). */
+void rt_hal_idle(uint32_t wake_us);
+#define RT_HAL_IDLE_GUARD_US 1100u
 
 #if defined(__AVR__)
 static inline void rt_hal_mark_begin(uint8_t id)
@@ -100,11 +111,11 @@ void rt_hal_mark_end(uint8_t id);
  * POSIX: real time and lockstep.
  *
  * Real time (the default): rt_hal_micros() is CLOCK_MONOTONIC since rt_hal_init();
- * rt_hal_serial_read() returns whatever the fd has; rt_hal_posix_idle() naps 20 us.
+ * rt_hal_serial_read() returns whatever the fd has; rt_hal_idle() naps 20 us.
  *
  * Lockstep (a control channel given by "--clock-fd N" or $ARSSMC_CLOCK_FD = N: fd N is
  * the firmware's end of a connected AF_UNIX stream socket the host created): time is
- * virtual, starts at 0 and moves only inside rt_hal_posix_idle(), which the firmware's
+ * virtual, starts at 0 and moves only inside rt_hal_idle(), which the firmware's
  * main loop calls when it has nothing to do, passing the rt_hal_micros() value it next
  * needs to wake at. The host drives it with records, all little-endian:
  *   grant  (host -> firmware, 16 bytes): u64 until_us, u64 host_bytes_total
@@ -118,7 +129,7 @@ void rt_hal_mark_end(uint8_t id);
  * "nothing sent"), waiting at most 5 s; it never reads beyond that count. Those bytes
  * were written at the current virtual time and go through a model of the UART line:
  * one byte per 10 bit times at the baud of rt_hal_serial_begin(), one after the other;
- * rt_hal_serial_read() returns a byte only once it has arrived. rt_hal_posix_idle(wake)
+ * rt_hal_serial_read() returns a byte only once it has arrived. rt_hal_idle(wake)
  * advances the clock to the earliest of wake (if it lies ahead), the next byte's arrival
  * and until_us; at until_us it sends the report and blocks for the next grant. So the
  * firmware's work takes no virtual time, every deadline and byte is met exactly, and
@@ -126,7 +137,7 @@ void rt_hal_mark_end(uint8_t id);
  * It never hangs: EOF or an error on the control channel, a closed serial port, bytes
  * the host announced that do not come, a grant going back in time, or a control fd that
  * is not open end lockstep: serial_eof and clock_eof are set, rt_hal_serial_read()
- * returns -1 and rt_hal_posix_idle() returns at once, so the main loop ends.
+ * returns -1 and rt_hal_idle() returns at once, so the main loop ends.
  * The line queue holds 4096 bytes; bytes beyond that are dropped and counted
  * (rx_line_dropped), like a UART overrun. TX has no line time: what the firmware wrote
  * during a grant is on the fd when the report is sent.
@@ -166,9 +177,6 @@ void rt_hal_posix_set_port(const char *path);
  * main's argv (call it before any other rt_hal function); other arguments are left
  * alone. Returns 1 when a port was given, 0 otherwise. */
 int rt_hal_posix_parse_args(int argc, char **argv);
-/* The main loop has nothing to do until rt_hal_micros() reaches wake_us (or a byte
- * comes): real time naps 20 us; lockstep advances the virtual clock (see above). */
-void rt_hal_posix_idle(uint32_t wake_us);
 const rt_hal_posix_record_t *rt_hal_posix_record(void);
 #endif /* RT_HAL_POSIX */
 

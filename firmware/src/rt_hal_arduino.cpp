@@ -31,6 +31,7 @@
 #if defined(__AVR__)
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 
 #define RX_MASK ((uint8_t)(RT_HAL_SERIAL_RX_RING - 1u)) /* the .S file has its own copies */
 #define TX_MASK ((uint8_t)(RT_HAL_SERIAL_TX_RING - 1u))
@@ -166,7 +167,28 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
     UCSR0B = UCSRB_ON_UDRIE;
 }
 
+void rt_hal_idle(uint32_t wake_us)
+{
+    if ((int32_t)(wake_us - micros()) <= (int32_t)RT_HAL_IDLE_GUARD_US) {
+        return;
+    }
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    cli();
+    if (rt_hal_rx_head == rt_hal_rx_tail && !rt_hal_rx_lost) {
+        sleep_enable();
+        sei();
+        sleep_cpu(); /* runs before any pending interrupt: none can slip in after the check */
+        sleep_disable();
+    }
+    sei();
+}
+
 #else /* Arduino cores other than AVR: the core's Serial */
+
+void rt_hal_idle(uint32_t wake_us)
+{
+    (void)wake_us;
+}
 
 void rt_hal_serial_begin(uint32_t baud)
 {

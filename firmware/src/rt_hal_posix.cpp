@@ -459,7 +459,7 @@ void rt_hal_serial_begin(uint32_t baud)
 int16_t rt_hal_serial_read(void)
 {
     if (lockstep()) {
-        return line_pop(); /* bytes arrive in rt_hal_posix_idle() */
+        return line_pop(); /* bytes arrive in rt_hal_idle() */
     }
     if (hal.rx_pos < hal.rx_len) {
         return hal.rx_buf[hal.rx_pos++];
@@ -534,7 +534,7 @@ uint32_t rt_hal_cycles(void)
     return (uint32_t)(elapsed_ns() * 16u / 1000u);
 }
 
-void rt_hal_posix_idle(uint32_t wake_us)
+void rt_hal_idle(uint32_t wake_us)
 {
     if (lockstep()) {
         clock_idle(wake_us);

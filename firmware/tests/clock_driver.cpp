@@ -7,7 +7,7 @@
  * A fixed-period scheduler like the generated main's (period kPeriodUs on rt_hal_micros()):
  * every byte read is answered on the serial port with a line "B <micros> <byte>", every
  * period with "P <micros> <n>" (n = periods so far), and pin 2's PWM duty is set to n mod
- * 256 (pin 3's level to n mod 2). When idle it calls rt_hal_posix_idle(next period). At the
+ * 256 (pin 3's level to n mod 2). When idle it calls rt_hal_idle(next period). At the
  * end of the input it prints the HAL record to stderr and exits 0.
  */
 #include <stdio.h>
@@ -55,7 +55,7 @@ int main(int argc, char **argv)
             if (rt_hal_posix_record()->serial_eof) {
                 break;
             }
-            rt_hal_posix_idle(next_us);
+            rt_hal_idle(next_us);
         }
     }
     const rt_hal_posix_record_t *r = rt_hal_posix_record();

@@ -62,7 +62,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, VECTOR_NAMES
+from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
 from .spec import Spec
 
 SCHEMA = "arssmc.timing/1"
@@ -545,7 +545,8 @@ def per_period_extra(step_begin: np.ndarray, snaps: Sequence[Sequence[int]], emp
 
     - decode = call cycles - calls x ``empty_poll_cycles`` (the work beyond polling an empty
       UART) + 5 per ISR inside those calls (simavr's shortfall);
-    - isr = idle ISR cycles + 10 per idle ISR (response + RETI);
+    - isr = idle ISR cycles + 15 per idle ISR (response + RETI + the wake from IDLE sleep, an
+      upper bound: :data:`~arssmc.boards.emulated.SLEEP_WAKE_CYCLES`);
     - step_hw = 5 per ISR inside the step.
 
     Returns three arrays aligned with ``step_begin`` (NaN where no snapshot pair exists).
@@ -561,7 +562,7 @@ def per_period_extra(step_begin: np.ndarray, snaps: Sequence[Sequence[int]], emp
     rows[idx[hit]] = sn[hit]
     d = rows[1:] - rows[:-1]
     out[0][:-1] = (d[:, 2] - d[:, 1] * empty_poll_cycles) + SIMAVR_ISR_SHORTFALL_CYCLES * d[:, 5]
-    out[1][:-1] = d[:, 8] + ISR_HW_OVERHEAD_CYCLES * d[:, 7]
+    out[1][:-1] = d[:, 8] + (ISR_HW_OVERHEAD_CYCLES + SLEEP_WAKE_CYCLES) * d[:, 7]
     out[2][:-1] = SIMAVR_ISR_SHORTFALL_CYCLES * d[:, 3]
     return out[0], out[1], out[2]
 
@@ -630,7 +631,7 @@ class EmulatorRun:
     # per board period k = [begin of step k, begin of step k+1), from the harness's snapshots
     # (NaN where a snapshot is missing, and for the last step): hw cycles beyond the step
     decode_after: np.ndarray  # poll_serial work outside the step (minus empty polls, + ISR hw)
-    isr_after: np.ndarray  # ISRs outside the step and poll_serial (measured + 10 each)
+    isr_after: np.ndarray  # ISRs outside the step and poll_serial (measured + 15 each)
     step_isr_hw: np.ndarray  # 5 cycles per ISR inside the step (simavr's shortfall)
     snaps_dropped: int
     isr: dict[int, dict[str, int]]
@@ -985,10 +986,10 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
                       "one: its step (simavr cycles, ISRs inside included) + 5 cycles per ISR in the "
                       "step (ATmega2560 interrupt overhead simavr does not charge) + the main loop's "
                       "poll_serial work outside the step (calls minus an empty poll) + the ISRs "
-                      "outside both (measured + 10)")
+                      "outside both (measured + 10, + 5 for a wake from IDLE sleep)")
     # extrapolation for the sweep: per-period work, and the timer-0 load that scales with time
     t0 = isr.get(23)
-    t0_cost = (t0["sum"] / t0["count"] + ISR_HW_OVERHEAD_CYCLES) if t0 and t0["count"] else 0.0
+    t0_cost = (t0["sum"] / t0["count"] + ISR_HW_OVERHEAD_CYCLES + SLEEP_WAKE_CYCLES) if t0 and t0["count"] else 0.0
     t0_per_period = TIMER0_OVF_HZ * h * t0_cost
     budget["timer0_fraction"] = TIMER0_OVF_HZ * t0_cost / F_CPU
     budget["per_period_cycles_excl_timer0"] = max(0.0, budget["busy_cycles"] - t0_per_period)

@@ -275,6 +275,12 @@ ISR_HW_OVERHEAD_CYCLES = 10
 """Cycles to add to a measured ISR duration (vector entry to the start of RETI) for the
 ATmega2560's real cost: 5 of interrupt response (3-byte PC push and jump) and 5 of RETI."""
 
+SLEEP_WAKE_CYCLES = 5
+"""Extra interrupt response when the interrupt wakes the CPU from a sleep mode (ATmega2560
+datasheet: +5 cycles; IDLE mode has no start-up time). The firmware sleeps in IDLE between
+periods (rt_hal_idle), and simavr does not charge it: arssmc.timing adds it to every ISR
+outside the step and the decoding, an upper bound (some of them interrupt the polling loop)."""
+
 SIMAVR_ISR_SHORTFALL_CYCLES = 5
 """Cycles per interrupt by which simavr's timeline is shorter than the ATmega2560's: simavr
 charges 5 for response + RETI together (a ``sei; nop; nop; cli`` region with one empty ISR

@@ -420,7 +420,9 @@ void setup(void)
 
 void loop(void)
 {
-    (void)app_loop_once(&g_app);
+    if (!app_loop_once(&g_app)) {
+        rt_hal_idle(g_app.next_us); /* sleeps until an interrupt while the period start is > 1.1 ms away */
+    }
 }
 #else
 int main(int argc, char **argv)
@@ -432,7 +434,7 @@ int main(int argc, char **argv)
             if (rt_hal_posix_record()->serial_eof) {
                 break;
             }
-            rt_hal_posix_idle(g_app.next_us); /* real time: 20 us nap; lockstep: clock to next event */
+            rt_hal_idle(g_app.next_us); /* real time: 20 us nap; lockstep: clock to next event */
         }
     }
     return 0;
