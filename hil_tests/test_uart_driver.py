@@ -26,8 +26,10 @@ SLICE = 80_000  # cycles (5 ms)
 RX_RING = 128  # RT_HAL_SERIAL_RX_RING: 127 bytes usable
 
 
-@pytest.fixture(scope="module")
-def uart_elf(tmp_path_factory) -> Path:
+@pytest.fixture(scope="module", params=["read", "runs"])
+def uart_elf(request, tmp_path_factory) -> Path:
+    """The test program reading with rt_hal_serial_read(), or ("runs") with the zero-copy
+    rt_hal_serial_rx_run()/_consume() the generated main uses."""
     cxx = shutil.which("avr-g++")
     if cxx is None:
         pytest.skip("avr-g++ is not installed (apt-get install gcc-avr avr-libc)")
@@ -37,11 +39,12 @@ def uart_elf(tmp_path_factory) -> Path:
         harness_path()
     except EmulatorError as e:
         pytest.skip(f"simavr harness unavailable: {e}")
-    out = tmp_path_factory.mktemp("uart") / "uart_selftest.elf"
+    out = tmp_path_factory.mktemp("uart") / f"uart_selftest_{request.param}.elf"
+    mode = ["-DUART_SELFTEST_RUNS"] if request.param == "runs" else []
     cmd = [cxx, "-mmcu=atmega2560", "-DF_CPU=16000000L", "-DARDUINO=10807", "-DARDUINO_ARCH_AVR",
            f"-I{ARDUINO_AVR / 'cores' / 'arduino'}", f"-I{ARDUINO_AVR / 'variants' / 'mega'}",
            f"-I{FIRMWARE / 'include'}", "-Os", "-std=gnu++11", "-Wall", "-Wextra", "-Werror",
-           "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", "-o", str(out),
+           "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections", *mode, "-o", str(out),
            str(FIRMWARE / "src" / "rt_hal_arduino.cpp"), str(FIRMWARE / "src" / "rt_hal_uart_isr.S"),
            str(FIRMWARE / "tests" / "uart_selftest.cpp")]
     res = subprocess.run(cmd, capture_output=True, text=True)
@@ -70,7 +73,8 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
         # LOST after the kept bytes, nothing else. The report (2 x 128 + 1 characters) is
         # twice the TX ring: it came through whole because the writer waits.
         kept = burst[:RX_RING - 1]
-        assert report == (kept.hex() + "LL\n").encode()
+        ready = "Y" if uart_elf.stem.endswith("_runs") else ""  # rx_ready(): the ring is full
+        assert report == (ready + kept.hex() + "LL\n").encode()
         assert board.interrupts()[25].count == len(burst)  # every byte reached the RX ISR
 
         # echo: a random burst at line rate comes back whole and in order, no LOST ("!")

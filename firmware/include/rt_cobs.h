@@ -5,7 +5,8 @@
  * the encoded bytes contain no 0x00, so a receiver can always find the next frame
  * boundary. Payloads are at most RT_FRAME_MAX_PAYLOAD bytes (the decoder's buffer).
  *
- * Decoder contract (rt_frame_decoder_push):
+ * Decoder contract (rt_frame_decoder_push, one byte; rt_frame_decoder_push_run, a run of
+ * bytes up to the first event -- the same decoder, byte for byte the same results):
  *   - returns RT_FRAME_NONE for every byte that does not complete or break a frame;
  *   - on the delimiter of a well-formed frame returns RT_FRAME_READY: the payload is
  *     dec->buf[0 .. dec->len) and stays valid until the next push;
@@ -56,6 +57,14 @@ void rt_frame_decoder_init(rt_frame_decoder *dec);
 
 /* Feed one received byte; returns one of RT_FRAME_*. */
 uint8_t rt_frame_decoder_push(rt_frame_decoder *dec, uint8_t byte);
+
+/* Feed up to n bytes from src (n may be 0): stops after the first byte whose push would not
+ * return RT_FRAME_NONE and returns that result, else returns RT_FRAME_NONE having taken all
+ * n. *used = the bytes taken (the event's byte included). The same as pushing src[0 .. *used)
+ * one by one, but the data bytes of a block are copied in one tight loop (on the AVR about
+ * 10 cycles a byte instead of about 45 for a call per byte). */
+uint8_t rt_frame_decoder_push_run(rt_frame_decoder *dec, const uint8_t *src, uint8_t n,
+                                  uint8_t *used);
 
 /*
  * COBS-encode len bytes from src into dst and append the 0x00 delimiter.

@@ -27,6 +27,21 @@
  * place where received bytes were lost (the frame in progress is damaged: hand it to
  * rt_link_input_lost()); rt_hal_serial_write() queues len bytes and never drops any:
  * it blocks while the TX ring is full. No byte is lost silently.
+ * Zero-copy receive (what the generated main uses; do not mix with rt_hal_serial_read()
+ * while a run is taken and not consumed):
+ *   rt_hal_serial_rx_ready()     1 when there is something worth decoding: a 0x00 (a frame
+ *                                delimiter) waiting, a loss pending, or the ring at least half
+ *                                full; 0 otherwise (bytes may be waiting: they can wait for
+ *                                their frame's delimiter). Never blocks.
+ *   rt_hal_serial_rx_run(&p)     n > 0: the next n received bytes are p[0 .. n) (contiguous,
+ *                                in order, unchanged until consumed); 0: none waiting;
+ *                                RT_HAL_SERIAL_LOST: received bytes were lost at this point
+ *                                (reported once, as by rt_hal_serial_read).
+ *   rt_hal_serial_rx_consume(k)  the first k (<= n) bytes of the last run are done with; the
+ *                                next run starts after them.
+ *   On the AVR the run is the ring itself, up to the ring's end or a recorded loss; ready()
+ *   looks at each received byte once (about 10 cycles a byte). Elsewhere ready() is always
+ *   1 and a run is one byte from rt_hal_serial_read().
  *
  * AVR serial (src/rt_hal_arduino.cpp): our own USART0 driver, Arduino's HardwareSerial is
  * not linked. 8N1; U2X chosen for the smaller baud error, normal speed on a tie:
@@ -75,6 +90,46 @@ void rt_hal_init(void);
 void rt_hal_serial_begin(uint32_t baud);
 int16_t rt_hal_serial_read(void);
 void rt_hal_serial_write(const uint8_t *data, uint8_t len);
+#if defined(ARDUINO) && defined(__AVR__)
+uint8_t rt_hal_serial_rx_ready(void);
+int16_t rt_hal_serial_rx_run(const uint8_t **run);
+void rt_hal_serial_rx_consume(uint8_t n);
+#else
+/* one byte at a time through rt_hal_serial_read(), held until consumed */
+typedef struct {
+    uint8_t byte;
+    uint8_t held;
+} rt_hal_rx_hold;
+static inline rt_hal_rx_hold *rt_hal_rx_hold_slot(void)
+{
+    static rt_hal_rx_hold slot;
+    return &slot;
+}
+static inline uint8_t rt_hal_serial_rx_ready(void)
+{
+    return 1u;
+}
+static inline int16_t rt_hal_serial_rx_run(const uint8_t **run)
+{
+    rt_hal_rx_hold *const h = rt_hal_rx_hold_slot();
+    if (!h->held) {
+        const int16_t c = rt_hal_serial_read();
+        if (c < 0) {
+            return c == RT_HAL_SERIAL_LOST ? (int16_t)RT_HAL_SERIAL_LOST : (int16_t)0;
+        }
+        h->byte = (uint8_t)c;
+        h->held = 1u;
+    }
+    *run = &h->byte;
+    return 1;
+}
+static inline void rt_hal_serial_rx_consume(uint8_t n)
+{
+    if (n != 0) {
+        rt_hal_rx_hold_slot()->held = 0u;
+    }
+}
+#endif
 uint32_t rt_hal_micros(void);
 uint32_t rt_hal_cycles(void);
 void rt_hal_pin_output(uint8_t pin);

@@ -5,7 +5,9 @@
  *     payload = type u8 | seq u16 LE | body | crc u16 LE,  frame = COBS(payload) 0x00
  *     crc = CRC-16/CCITT-FALSE over type | seq | body.
  *
- * Receive: feed every received byte to rt_link_push(). A frame is accepted only after
+ * Receive: feed every received byte to rt_link_push(), or runs of received bytes to
+ * rt_link_push_run() (the same results; what the generated main uses, straight from the
+ * serial driver's receive ring: rt_hal_serial_rx_run()). A frame is accepted only after
  * all of these checks, in this order (the first failure drops the frame, bumps one
  * counter and is recorded in link->last_reject):
  *     framing   oversize, truncated COBS block, payload < 5 bytes  -> framing_errors
@@ -101,7 +103,7 @@ typedef struct {
 typedef struct {
     uint8_t type;
     uint16_t seq;
-    const uint8_t *body; /* valid until the next rt_link_push() */
+    const uint8_t *body; /* valid until the next rt_link_push() / _push_run() */
     uint8_t body_len;
 } rt_link_frame;
 
@@ -123,6 +125,14 @@ void rt_link_init(rt_link *link, const rt_msg_desc *rx, uint8_t rx_count);
 /* Feed one received byte. RT_LINK_ACCEPTED fills *out; RT_LINK_DROPPED means a frame
  * was dropped (counted, link->last_reject says why); RT_LINK_IDLE otherwise. */
 uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out);
+
+/* Feed up to n bytes of data (n may be 0) up to the first frame event: returns RT_LINK_IDLE
+ * having taken all n, or the first RT_LINK_ACCEPTED / RT_LINK_DROPPED (as rt_link_push would
+ * have returned for the byte that completed or broke the frame) with the bytes after it left
+ * for the next call. *used = bytes taken, the event's byte included. The same as calling
+ * rt_link_push for data[0 .. *used); data bytes are copied in one tight loop. */
+uint8_t rt_link_push_run(rt_link *link, const uint8_t *data, uint8_t n, uint8_t *used,
+                         rt_link_frame *out);
 
 /* The serial driver lost received bytes at this point of the stream (rt_hal_serial_read()
  * returned RT_HAL_SERIAL_LOST): the frame in progress, or the next one if the loss fell
@@ -151,8 +161,24 @@ uint8_t rt_check_f32(const uint8_t *p, float lo, float hi);
  * 30 cycles on the AVR instead of about 150 for two soft-float compares). lo_key/hi_key are
  * the order keys of the bounds (positive x: bits | 0x80000000, negative: ~bits; a zero lower
  * bound as -0.0, a zero upper bound as +0.0), computed by the generator
- * (protocol_codegen.f32_order_key); the result equals rt_check_f32(p, lo, hi). */
-uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key);
+ * (protocol_codegen.f32_order_key); the result equals rt_check_f32(p, lo, hi). Defined here,
+ * inline. */
+static inline uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key)
+{
+    /* inline: with the generator's constant keys a field costs about 25 cycles on the AVR, not
+     * about 80 for a call that saves six registers */
+    const uint8_t b3 = p[3];
+    const uint8_t b2 = p[2];
+    if ((uint8_t)(b3 | 0x80u) == 0xFFu && (b2 & 0x80u) != 0) {
+        return RT_REJECT_NOT_FINITE; /* exponent all ones: Inf or NaN */
+    }
+    const uint32_t bits = ((uint32_t)b3 << 24) | ((uint32_t)b2 << 16) | ((uint32_t)p[1] << 8) | p[0];
+    const uint32_t key = (b3 & 0x80u) ? ~bits : (bits | 0x80000000UL);
+    if (key < lo_key || key > hi_key) {
+        return RT_REJECT_RANGE;
+    }
+    return RT_REJECT_NONE;
+}
 
 /* Where rt_link_send() expects the body: pack it here to avoid a copy
  * (RT_LINK_MAX_BODY bytes available). */

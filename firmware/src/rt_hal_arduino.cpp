@@ -63,6 +63,8 @@ extern uint8_t rt_hal_tx_buf[RT_HAL_SERIAL_TX_RING];
  * head only after the slots are written. No instruction, only an ordering constraint. */
 #define RING_BARRIER() __asm__ volatile("" ::: "memory")
 
+static uint8_t rx_scan; /* see rt_hal_serial_rx_ready() */
+
 /* |F_CPU / (div * (ubrr + 1)) - baud| for the nearest ubrr; *ubrr_out = that ubrr. */
 static uint32_t baud_error(uint32_t baud, uint8_t div, uint16_t *ubrr_out)
 {
@@ -93,6 +95,7 @@ void rt_hal_serial_begin(uint32_t baud)
     rt_hal_rx_head = rt_hal_rx_tail = 0;
     rt_hal_tx_head = rt_hal_tx_tail = 0;
     rt_hal_rx_lost = 0;
+    rx_scan = 0;
     UCSR0A = (uint8_t)(u2x ? (1u << U2X0) : 0u); /* U2X first: the baud is set by the UBRR writes */
     UBRR0H = (uint8_t)(ubrr >> 8);
     UBRR0L = (uint8_t)(ubrr & 0xFFu);
@@ -118,6 +121,64 @@ int16_t rt_hal_serial_read(void)
     RING_BARRIER(); /* the slot is read before it is handed back to the ISR */
     rt_hal_rx_tail = (uint8_t)((t + 1u) & RX_MASK);
     return c;
+}
+
+/* Zero-copy receive (rt_hal.h). rx_scan: the next ring slot ready() has not looked at (between
+ * tail and head in ring order, or behind tail once a consume passed it); it stays on a 0x00
+ * it found until that byte is consumed. Only the reader uses it. */
+uint8_t rt_hal_serial_rx_ready(void)
+{
+    const uint8_t t = rt_hal_rx_tail;
+    const uint8_t h = rt_hal_rx_head;
+    if (rt_hal_rx_lost) {
+        return 1u;
+    }
+    const uint8_t waiting = (uint8_t)((h - t) & RX_MASK);
+    uint8_t s = rx_scan;
+    if ((uint8_t)((s - t) & RX_MASK) > waiting) {
+        s = t; /* consumed past it */
+    }
+    RING_BARRIER();
+    /* the main loop polls far more often than bytes arrive: mostly one new byte a call */
+    while (s != h) {
+        if (rt_hal_rx_buf[s] == 0) {
+            rx_scan = s; /* stays on the 0x00 until it is consumed */
+            return 1u;
+        }
+        s = (uint8_t)((s + 1u) & RX_MASK);
+    }
+    rx_scan = s;
+    return (uint8_t)(waiting >= RT_HAL_SERIAL_RX_RING / 2u);
+}
+
+int16_t rt_hal_serial_rx_run(const uint8_t **run)
+{
+    const uint8_t t = rt_hal_rx_tail;
+    const uint8_t h = rt_hal_rx_head; /* head before lost, as in rt_hal_serial_read */
+    uint8_t n = (uint8_t)((h - t) & RX_MASK);
+    if (rt_hal_rx_lost) {
+        const uint8_t d = (uint8_t)((rt_hal_rx_lost_at - t) & RX_MASK);
+        if (d == 0) {
+            rt_hal_rx_lost = 0;
+            return RT_HAL_SERIAL_LOST;
+        }
+        if (d < n) {
+            n = d; /* the run ends where the bytes were lost */
+        }
+    }
+    const uint8_t to_end = (uint8_t)(RT_HAL_SERIAL_RX_RING - t);
+    if (n > to_end) {
+        n = to_end;
+    }
+    RING_BARRIER();
+    *run = &rt_hal_rx_buf[t];
+    return n;
+}
+
+void rt_hal_serial_rx_consume(uint8_t n)
+{
+    RING_BARRIER(); /* the slots are read before they are handed back to the ISR */
+    rt_hal_rx_tail = (uint8_t)((rt_hal_rx_tail + n) & RX_MASK);
 }
 
 /* With interrupts off (never the case in the generated firmware) the UDRE ISR cannot run:

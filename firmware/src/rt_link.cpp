@@ -40,20 +40,6 @@ uint8_t rt_check_f32(const uint8_t *p, float lo, float hi)
     return RT_REJECT_NONE;
 }
 
-uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key)
-{
-    uint32_t bits;
-    memcpy(&bits, p, sizeof(bits));
-    if ((bits & 0x7F800000UL) == 0x7F800000UL) {
-        return RT_REJECT_NOT_FINITE;
-    }
-    const uint32_t key = (bits & 0x80000000UL) ? ~bits : (bits | 0x80000000UL);
-    if (key < lo_key || key > hi_key) {
-        return RT_REJECT_RANGE;
-    }
-    return RT_REJECT_NONE;
-}
-
 static uint8_t drop(rt_link *link, uint8_t reason, uint8_t type, uint16_t seq, uint8_t detail)
 {
     if (reason <= RT_REJECT_SHORT || reason == RT_REJECT_LOST) {
@@ -128,9 +114,10 @@ uint8_t rt_link_accept_payload(rt_link *link, const uint8_t *payload, uint8_t le
     return RT_LINK_ACCEPTED;
 }
 
-uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out)
+uint8_t rt_link_push_run(rt_link *link, const uint8_t *data, uint8_t n, uint8_t *used,
+                         rt_link_frame *out)
 {
-    switch (rt_frame_decoder_push(&link->dec, byte)) {
+    switch (rt_frame_decoder_push_run(&link->dec, data, n, used)) {
     case RT_FRAME_READY:
         return rt_link_accept_payload(link, link->dec.buf, link->dec.len, out);
     case RT_FRAME_ERR_OVERSIZE:
@@ -140,6 +127,12 @@ uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out)
     default:
         return RT_LINK_IDLE;
     }
+}
+
+uint8_t rt_link_push(rt_link *link, uint8_t byte, rt_link_frame *out)
+{
+    uint8_t used;
+    return rt_link_push_run(link, &byte, 1u, &used, out);
 }
 
 uint8_t rt_link_input_lost(rt_link *link)

@@ -17,9 +17,12 @@
  *     F <frame hex>   (rt_link_send of each kTxSpec entry: type, seq LE, len, body)
  *     T bytes=<n> push_cycles=<n> max_frame_cycles=<n> send_cycles=<n> pose_frames=<n>
  *       pose_cycles_mean=<n> pose_cycles_max=<n>
- *   (frame cycles: the rt_link_push() calls for every byte of a frame, from the byte
- *   after the previous 0x00 to the frame's event; an oversize frame is reported at the
- *   byte that overflows. send_cycles: TELEMETRY pack + rt_link_send.)
+ *   The stream goes to rt_link_push_run() as the generated main feeds it: runs that end at
+ *   a 0x00 (at most 128 bytes, copied from flash to RAM outside the timing), each run until
+ *   it is all taken. push_cycles: all those calls; frame cycles: the calls for a frame's bytes,
+ *   from the byte after the previous 0x00 to the frame's event (one call for a frame that
+ *   fits a run; an oversize frame is reported at the byte that overflows). send_cycles:
+ *   TELEMETRY pack + rt_link_send.
  * Cycle counts come from Timer1 at clk/1 (exact on simavr). Ends with cli + sleep, which
  * simavr takes as "quit".
  */
@@ -89,57 +92,74 @@ int main(void)
     uint32_t pose_cycles = 0;     /* summed over accepted POSE frames */
     uint16_t pose_frames = 0;
     uint16_t max_pose_cycles = 0;
-    for (uint16_t i = 0; i < kStreamLen; ++i) {
-        const uint8_t b = pgm_read_byte(&kStream[i]);
-        rt_link_frame fr;
-        const uint16_t t0 = TCNT1;
-        const uint8_t st = rt_link_push(&link, b, &fr);
-        const uint16_t dt = (uint16_t)(TCNT1 - t0);
-        push_cycles += dt;
-        frame_cycles = (uint16_t)(frame_cycles + dt);
-        if (st == RT_LINK_IDLE) {
+    static uint8_t chunk[128];
+    uint16_t i = 0;
+    while (i < kStreamLen) {
+        uint8_t n = 0;
+        while (i < kStreamLen && n < sizeof chunk) {
+            const uint8_t c = pgm_read_byte(&kStream[i++]);
+            chunk[n++] = c;
+            if (c == 0) {
+                break;
+            }
+        }
+        const uint8_t *p = chunk;
+        uint8_t left = n;
+        while (left != 0) {
+            rt_link_frame fr;
+            uint8_t used;
+            const uint16_t t0 = TCNT1;
+            const uint8_t st = rt_link_push_run(&link, p, left, &used, &fr);
+            const uint16_t dt = (uint16_t)(TCNT1 - t0);
+            const uint8_t b = p[used - 1u]; /* the last byte taken: the event's */
+            p += used;
+            left = (uint8_t)(left - used);
+            push_cycles += dt;
+            frame_cycles = (uint16_t)(frame_cycles + dt);
+            if (st == RT_LINK_IDLE) {
+                if (b == 0) {
+                    frame_cycles = 0; /* an empty frame or the end of a discarded one */
+                }
+                continue;
+            }
+            if (frame_cycles > max_frame_cycles) {
+                max_frame_cycles = frame_cycles;
+            }
+            if (st == RT_LINK_ACCEPTED && fr.type == ARSSMC_MSG_POSE) {
+                pose_cycles += frame_cycles;
+                ++pose_frames;
+                if (frame_cycles > max_pose_cycles) {
+                    max_pose_cycles = frame_cycles;
+                }
+            }
             if (b == 0) {
-                frame_cycles = 0; /* an empty frame or the end of a discarded one */
+                frame_cycles = 0; /* cycles are counted from the byte after a delimiter */
             }
-            continue;
-        }
-        if (frame_cycles > max_frame_cycles) {
-            max_frame_cycles = frame_cycles;
-        }
-        if (st == RT_LINK_ACCEPTED && fr.type == ARSSMC_MSG_POSE) {
-            pose_cycles += frame_cycles;
-            ++pose_frames;
-            if (frame_cycles > max_pose_cycles) {
-                max_pose_cycles = frame_cycles;
+            if (st == RT_LINK_ACCEPTED) {
+                out_s("A ");
+                out_u(frame_no);
+                out_c(' ');
+                out_u(fr.type);
+                out_c(' ');
+                out_u(fr.seq);
+                out_c(' ');
+                out_hex(link.dec.buf, link.dec.len);
+            } else {
+                const rt_link_reject &r = link.last_reject;
+                out_s("R ");
+                out_u(frame_no);
+                out_c(' ');
+                out_u(r.reason);
+                out_c(' ');
+                out_u(r.type);
+                out_c(' ');
+                out_u(r.seq);
+                out_c(' ');
+                out_u(r.detail);
             }
+            out_c('\r'); /* simavr flushes a console line on CR */
+            ++frame_no;
         }
-        if (b == 0) {
-            frame_cycles = 0; /* cycles are counted from the byte after a delimiter */
-        }
-        if (st == RT_LINK_ACCEPTED) {
-            out_s("A ");
-            out_u(frame_no);
-            out_c(' ');
-            out_u(fr.type);
-            out_c(' ');
-            out_u(fr.seq);
-            out_c(' ');
-            out_hex(link.dec.buf, link.dec.len);
-        } else {
-            const rt_link_reject &r = link.last_reject;
-            out_s("R ");
-            out_u(frame_no);
-            out_c(' ');
-            out_u(r.reason);
-            out_c(' ');
-            out_u(r.type);
-            out_c(' ');
-            out_u(r.seq);
-            out_c(' ');
-            out_u(r.detail);
-        }
-        out_c('\r'); /* simavr flushes a console line on CR */
-        ++frame_no;
     }
     out_s("C crc=");
     out_u(link.counters.crc_errors);

@@ -5,9 +5,11 @@
  * protocol_messages.h (g++ -std=gnu++11 -Wall -Wextra -Werror). Modes:
  *
  *   link_driver rx [host_to_board|board_to_host [--quiet]]
- *       Reads bytes from stdin until EOF, feeds them to rt_link_push() with the
- *       generated receive table (default host_to_board, i.e. what the board accepts)
- *       and prints one line per frame event, then the counters:
+ *       Reads bytes from stdin until EOF, feeds them to rt_link_push_run() with the
+ *       generated receive table (default host_to_board, i.e. what the board accepts) in
+ *       runs of 1..200 bytes (lengths from a fixed pseudo-random sequence, so runs start and
+ *       end anywhere in a frame; length 1 is rt_link_push) and prints one line per frame
+ *       event, then the counters:
  *         A <frame#> <type> <seq> <payload hex> <field values...>
  *         R <frame#> <reason> <type> <seq> <detail>
  *         C crc=<n> framing=<n> rejected=<n> accepted=<n>
@@ -242,8 +244,10 @@ int run_rx(const char *direction, int quiet, const unsigned long *lost, unsigned
     unsigned next_lost = 0;
     uint8_t chunk[4096];
     size_t n;
+    uint32_t lcg = 12345u; /* run lengths */
     while ((n = fread(chunk, 1, sizeof(chunk), stdin)) > 0) {
-        for (size_t i = 0; i < n; ++i, ++offset) {
+        size_t i = 0;
+        while (i < n) {
             rt_link_frame fr;
             while (next_lost < n_lost && lost[next_lost] == offset) {
                 ++next_lost;
@@ -254,7 +258,18 @@ int run_rx(const char *direction, int quiet, const unsigned long *lost, unsigned
                     ++frame_no;
                 }
             }
-            const uint8_t st = rt_link_push(&link, chunk[i], &fr);
+            lcg = lcg * 1103515245u + 12345u;
+            size_t run = 1u + (size_t)((lcg >> 16) % 200u);
+            if (run > n - i) {
+                run = n - i;
+            }
+            if (next_lost < n_lost && lost[next_lost] - offset < run) {
+                run = (size_t)(lost[next_lost] - offset); /* >= 1: lost[] > offset here */
+            }
+            uint8_t used = 0;
+            const uint8_t st = rt_link_push_run(&link, chunk + i, (uint8_t)run, &used, &fr);
+            i += used;
+            offset += used;
             if (quiet || st == RT_LINK_IDLE) {
                 continue;
             }

@@ -10,6 +10,10 @@
  *      two hex digits for a byte, "LL" for RT_HAL_SERIAL_LOST, then "\n" (longer than the TX
  *      ring: the writer blocks while it drains);
  *   3. echoes every byte it reads from then on (a LOST would be echoed as '!').
+ * Built with -DUART_SELFTEST_RUNS it reads through the zero-copy calls instead
+ * (rt_hal_serial_rx_run / rt_hal_serial_rx_consume, in runs of at most 5 bytes so runs end
+ * anywhere, the ring's end included), and step 2 starts with "Y" or "N" for
+ * rt_hal_serial_rx_ready() (the ring is full: "Y" expected).
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -32,6 +36,38 @@ int main(void)
     for (volatile uint32_t i = 0; i < STALL_CYCLES / 8u; ++i) {
     }
     static const char kHex[] = "0123456789abcdef";
+#if defined(UART_SELFTEST_RUNS)
+    put(rt_hal_serial_rx_ready() ? "Y" : "N", 1);
+    for (;;) {
+        const uint8_t *run;
+        const int16_t n = rt_hal_serial_rx_run(&run);
+        if (n == 0) {
+            break;
+        }
+        if (n == RT_HAL_SERIAL_LOST) {
+            put("LL", 2);
+            continue;
+        }
+        const uint8_t k = n > 5 ? 5u : (uint8_t)n;
+        for (uint8_t i = 0; i < k; ++i) {
+            const char tok[2] = {kHex[run[i] >> 4], kHex[run[i] & 0x0Fu]};
+            put(tok, 2);
+        }
+        rt_hal_serial_rx_consume(k);
+    }
+    put("\n", 1);
+    for (;;) {
+        const uint8_t *run;
+        const int16_t n = rt_hal_serial_rx_run(&run);
+        if (n > 0) {
+            const uint8_t k = n > 5 ? 5u : (uint8_t)n;
+            rt_hal_serial_write(run, k);
+            rt_hal_serial_rx_consume(k);
+        } else if (n == RT_HAL_SERIAL_LOST) {
+            put("!", 1);
+        }
+    }
+#else
     for (;;) {
         const int16_t c = rt_hal_serial_read();
         if (c == -1) {
@@ -56,4 +92,5 @@ int main(void)
             put("!", 1);
         }
     }
+#endif
 }

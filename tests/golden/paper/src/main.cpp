@@ -257,27 +257,49 @@ static void on_frame(app_state *a, const rt_link_frame *f)
     }
 }
 
-/* Feed every waiting byte to the link; returns 1 if there was any. */
-static uint8_t poll_serial(app_state *a)
+/* Feed every waiting byte to the link, a contiguous run of the receive ring at a time;
+ * returns 1 if there was any. Out of line: called once per frame, not per poll. */
+static __attribute__((noinline)) uint8_t link_drain(app_state *a)
 {
     uint8_t any = 0;
     rt_link_frame f;
     for (;;) {
-        const int16_t b = rt_hal_serial_read();
-        if (b < 0) {
-            if (b == RT_HAL_SERIAL_LOST) {
-                /* the driver lost bytes here: drop the frame they belonged to (counted) */
-                (void)rt_link_input_lost(&a->link);
-                continue;
-            }
+        const uint8_t *run;
+        const int16_t n = rt_hal_serial_rx_run(&run);
+        if (n == 0) {
             break;
         }
-        any = 1;
-        if (rt_link_push(&a->link, (uint8_t)b, &f) == RT_LINK_ACCEPTED) {
-            on_frame(a, &f);
+        if (n < 0) {
+            /* RT_HAL_SERIAL_LOST: the driver lost bytes here: drop the frame they belonged to
+             * (counted) */
+            (void)rt_link_input_lost(&a->link);
+            continue;
         }
+        any = 1;
+        uint8_t left = (uint8_t)n;
+        do {
+            uint8_t used;
+            const uint8_t st = rt_link_push_run(&a->link, run, left, &used, &f);
+            rt_hal_serial_rx_consume(used);
+            run += used;
+            left = (uint8_t)(left - used);
+            if (st == RT_LINK_ACCEPTED) {
+                on_frame(a, &f);
+            }
+        } while (left != 0);
     }
     return any;
+}
+
+/* Decode once there is a frame to decode: its delimiter has arrived, a loss is pending or the
+ * ring is half full (rt_hal_serial_rx_ready; bytes before that wait in the ring). Returns 1 if
+ * it decoded any byte. Not inlined: arssmc timing profiles it by name. */
+static __attribute__((noinline)) uint8_t poll_serial(app_state *a)
+{
+    if (!rt_hal_serial_rx_ready()) {
+        return 0;
+    }
+    return link_drain(a);
 }
 
 /* ------------------------------------------------------------------ one period */
