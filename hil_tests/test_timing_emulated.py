@@ -208,12 +208,17 @@ def test_interrupt_load_matches_the_traffic(report):
     assert v["USART0_RX"]["per_period"] == pytest.approx(39, abs=1)  # one per POSE byte
     assert v["USART0_UDRE"]["per_period"] == pytest.approx(49, abs=1.5)  # one per TELEMETRY byte
     # the driver's ISRs (rt_hal_uart_isr.S), exact: response 5 + jmp 3 + body to reti inclusive
-    assert v["USART0_RX"]["mean_cycles_hw"] == 53 and v["USART0_RX"]["max_cycles_hw"] == 53
+    # RX: 56, 57 for a 0x00 (it also notes the ring index after it); one 0x00 per 39-byte POSE
+    assert v["USART0_RX"]["max_cycles_hw"] == 57
+    assert 56 < v["USART0_RX"]["mean_cycles_hw"] < 56 + 1 / 38
     assert v["USART0_UDRE"]["max_cycles_hw"] == 52  # the last byte of a frame turns UDRIE off
     assert 50 < v["USART0_UDRE"]["mean_cycles_hw"] < 50 + 2 / 40  # 50 for the others
     assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
     b = report["cpu"]["budget"]
-    assert b["decode_measured"] and 4000 < b["decode_outside_cycles"]["mean"] < 20000
+    # poll_serial outside the step, per period (ISRs inside its calls included): 3,543 mean over
+    # the full runs of arssmc timing; 5,776 before the receive path decoded whole frames
+    assert b["decode_measured"] and 3000 < b["decode_outside_cycles"]["mean"] < 4000
+    assert b["empty_poll_cycles"] == 26  # poll_serial with no complete frame: rx_ready() only
     assert b["busy_cycles"] > b["worst_step_cycles"]
 
 

@@ -68,7 +68,8 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
         got = bytearray()
         assert _run_until(board, port, got, lambda g: len(g) >= 2)[:2] == b"R\n"
         port.write(burst)
-        report = _run_until(board, port, got, lambda g: g.count(b"\n") >= 2)[2:]
+        out = _run_until(board, port, got, lambda g: g.count(b"\n") >= 2)
+        report = out[2:out.index(b"\n", 2) + 1]
         # the ring kept the first 127 bytes; the other 73 arrived with the ring full: one
         # LOST after the kept bytes, nothing else. The report (2 x 128 + 1 characters) is
         # twice the TX ring: it came through whole because the writer waits.
@@ -76,6 +77,17 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
         ready = "Y" if uart_elf.stem.endswith("_runs") else ""  # rx_ready(): the ring is full
         assert report == (ready + kept.hex() + "LL\n").encode()
         assert board.interrupts()[25].count == len(burst)  # every byte reached the RX ISR
+
+        if ready:
+            # rt_hal_serial_rx_ready(): bytes without a 0x00 can wait; a 0x00 makes a frame
+            del got[:len(report) + 2]
+            assert _run_until(board, port, got, lambda g: len(g) >= 2) == b"Q\n"
+            port.write(b"\x00")  # a delimiter: ready; taken: not
+            assert _run_until(board, port, got, lambda g: len(g) >= 4)[2:] == b"YN"
+            port.write(b"\x05\x01\x02\x03")  # a frame's first bytes: they can wait
+            assert _run_until(board, port, got, lambda g: len(g) >= 5)[4:] == b"N"
+            port.write(b"\x00")  # its delimiter
+            assert _run_until(board, port, got, lambda g: g.endswith(b"\n"))[5:] == b"YN\n"
 
         # echo: a random burst at line rate comes back whole and in order, no LOST ("!")
         echo = random.Random(5).randbytes(3000)

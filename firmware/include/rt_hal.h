@@ -32,16 +32,20 @@
  *   rt_hal_serial_rx_ready()     1 when there is something worth decoding: a 0x00 (a frame
  *                                delimiter) waiting, a loss pending, or the ring at least half
  *                                full; 0 otherwise (bytes may be waiting: they can wait for
- *                                their frame's delimiter). Never blocks.
+ *                                their frame's delimiter). Never blocks. Never 0 with a 0x00
+ *                                waiting; may be 1 early (AVR: after 128 bytes without a 0x00
+ *                                the last one's ring index can alias into the waiting bytes),
+ *                                which only has them decoded before their frame is complete.
  *   rt_hal_serial_rx_run(&p)     n > 0: the next n received bytes are p[0 .. n) (contiguous,
  *                                in order, unchanged until consumed); 0: none waiting;
  *                                RT_HAL_SERIAL_LOST: received bytes were lost at this point
  *                                (reported once, as by rt_hal_serial_read).
  *   rt_hal_serial_rx_consume(k)  the first k (<= n) bytes of the last run are done with; the
  *                                next run starts after them.
- *   On the AVR the run is the ring itself, up to the ring's end or a recorded loss; ready()
- *   looks at each received byte once (about 10 cycles a byte). Elsewhere ready() is always
- *   1 and a run is one byte from rt_hal_serial_read().
+ *   On the AVR the run is the ring itself, up to the ring's end or a recorded loss; the RX
+ *   ISR notes the ring index after each 0x00 it stores, so ready() is a few compares (an
+ *   empty poll of the generated main: 26 cycles). Elsewhere ready() is always 1 and a run is
+ *   one byte from rt_hal_serial_read().
  *
  * AVR serial (src/rt_hal_arduino.cpp): our own USART0 driver, Arduino's HardwareSerial is
  * not linked. 8N1; U2X chosen for the smaller baud error, normal speed on a tie:
@@ -53,10 +57,10 @@
  * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte ring (one TELEMETRY
  *     plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE interrupt.
  * ISR cost per byte, ATmega2560 cycles all in (5 interrupt response + 3 vector jmp + the
- * handler to reti inclusive; measured the same on the emulator): RX 53 (the lost-byte paths
- * longer), UDRE 50, 52 for the last byte of a burst (it turns the interrupt off). Arduino's
- * HardwareSerial took 87 and 136 (arssmc timing, same accounting).
- * RAM: the two rings + 6 bytes of indices.
+ * handler to reti inclusive; measured the same on the emulator): RX 56, 57 for a 0x00 (the
+ * lost-byte paths longer), UDRE 50, 52 for the last byte of a burst (it turns the interrupt
+ * off). Arduino's HardwareSerial took 87 and 136 (arssmc timing, same accounting).
+ * RAM: the two rings + 7 bytes of indices.
  *
  * Pins use Arduino numbering. rt_hal_pwm_write(pin, duty): duty 0..255 exactly as
  * analogWrite takes it; rt_hal_digital_write(pin, level): level 0 = low, else high.

@@ -52,6 +52,7 @@ extern volatile uint8_t rt_hal_rx_head;
 extern volatile uint8_t rt_hal_rx_tail;
 extern volatile uint8_t rt_hal_rx_lost;    /* a loss is recorded at rt_hal_rx_lost_at */
 extern volatile uint8_t rt_hal_rx_lost_at; /* ring index of the byte after the loss */
+extern volatile uint8_t rt_hal_rx_zero_end; /* ring index after the last 0x00 stored */
 extern volatile uint8_t rt_hal_tx_head;
 extern volatile uint8_t rt_hal_tx_tail;
 extern uint8_t rt_hal_rx_buf[RT_HAL_SERIAL_RX_RING];
@@ -62,8 +63,6 @@ extern uint8_t rt_hal_tx_buf[RT_HAL_SERIAL_TX_RING];
  * loads/stores (which are volatile) -- read a slot only after seeing head pass it, publish
  * head only after the slots are written. No instruction, only an ordering constraint. */
 #define RING_BARRIER() __asm__ volatile("" ::: "memory")
-
-static uint8_t rx_scan; /* see rt_hal_serial_rx_ready() */
 
 /* |F_CPU / (div * (ubrr + 1)) - baud| for the nearest ubrr; *ubrr_out = that ubrr. */
 static uint32_t baud_error(uint32_t baud, uint8_t div, uint16_t *ubrr_out)
@@ -95,7 +94,7 @@ void rt_hal_serial_begin(uint32_t baud)
     rt_hal_rx_head = rt_hal_rx_tail = 0;
     rt_hal_tx_head = rt_hal_tx_tail = 0;
     rt_hal_rx_lost = 0;
-    rx_scan = 0;
+    rt_hal_rx_zero_end = 0;
     UCSR0A = (uint8_t)(u2x ? (1u << U2X0) : 0u); /* U2X first: the baud is set by the UBRR writes */
     UBRR0H = (uint8_t)(ubrr >> 8);
     UBRR0L = (uint8_t)(ubrr & 0xFFu);
@@ -123,32 +122,16 @@ int16_t rt_hal_serial_read(void)
     return c;
 }
 
-/* Zero-copy receive (rt_hal.h). rx_scan: the next ring slot ready() has not looked at (between
- * tail and head in ring order, or behind tail once a consume passed it); it stays on a 0x00
- * it found until that byte is consumed. Only the reader uses it. */
+/* Zero-copy receive (rt_hal.h). A frame is complete when the last 0x00 the ISR stored
+ * (rt_hal_rx_zero_end - 1) is still in the ring: any waiting 0x00 implies that one is. After
+ * 128 bytes without a 0x00 the index can alias into the waiting bytes: a false "ready", which
+ * only decodes bytes early. */
 uint8_t rt_hal_serial_rx_ready(void)
 {
     const uint8_t t = rt_hal_rx_tail;
-    const uint8_t h = rt_hal_rx_head;
-    if (rt_hal_rx_lost) {
-        return 1u;
-    }
-    const uint8_t waiting = (uint8_t)((h - t) & RX_MASK);
-    uint8_t s = rx_scan;
-    if ((uint8_t)((s - t) & RX_MASK) > waiting) {
-        s = t; /* consumed past it */
-    }
-    RING_BARRIER();
-    /* the main loop polls far more often than bytes arrive: mostly one new byte a call */
-    while (s != h) {
-        if (rt_hal_rx_buf[s] == 0) {
-            rx_scan = s; /* stays on the 0x00 until it is consumed */
-            return 1u;
-        }
-        s = (uint8_t)((s + 1u) & RX_MASK);
-    }
-    rx_scan = s;
-    return (uint8_t)(waiting >= RT_HAL_SERIAL_RX_RING / 2u);
+    const uint8_t waiting = (uint8_t)((rt_hal_rx_head - t) & RX_MASK);
+    const uint8_t zero_at = (uint8_t)((rt_hal_rx_zero_end - 1u - t) & RX_MASK);
+    return (uint8_t)(zero_at < waiting || rt_hal_rx_lost || waiting >= RT_HAL_SERIAL_RX_RING / 2u);
 }
 
 int16_t rt_hal_serial_rx_run(const uint8_t **run)

@@ -24,11 +24,12 @@
     .section .bss.rt_hal_uart, "aw", @nobits
     .global __do_clear_bss                 /* .bss is zeroed by the startup code */
     .global rt_hal_rx_head, rt_hal_rx_tail, rt_hal_rx_lost, rt_hal_rx_lost_at
-    .global rt_hal_tx_head, rt_hal_tx_tail, rt_hal_rx_buf, rt_hal_tx_buf
+    .global rt_hal_tx_head, rt_hal_tx_tail, rt_hal_rx_buf, rt_hal_tx_buf, rt_hal_rx_zero_end
 rt_hal_rx_head:    .skip 1                 /* next slot the RX ISR fills */
 rt_hal_rx_tail:    .skip 1                 /* next slot the reader takes */
 rt_hal_rx_lost:    .skip 1                 /* 1: a loss is recorded at rt_hal_rx_lost_at */
 rt_hal_rx_lost_at: .skip 1
+rt_hal_rx_zero_end: .skip 1                /* the slot after the last 0x00 stored */
 rt_hal_tx_head:    .skip 1                 /* next slot the writer fills */
 rt_hal_tx_tail:    .skip 1                 /* next slot the UDRE ISR sends */
 rt_hal_rx_buf:     .skip RT_HAL_SERIAL_RX_RING
@@ -42,7 +43,9 @@ rt_hal_tx_buf:     .skip RT_HAL_SERIAL_TX_RING
 
 /* USART0 receive complete. The byte goes into slot head (always free: one slot is kept
  * empty); head advances unless it would then equal tail (ring full: the byte is lost and
- * the loss recorded). FE0/DOR0 are read before UDR0 (valid until it is read). */
+ * the loss recorded); a stored 0x00 (a frame delimiter) also sets rt_hal_rx_zero_end to the
+ * new head, so the reader knows a frame is complete without looking at the bytes. FE0/DOR0
+ * are read before UDR0 (valid until it is read). */
     .global USART0_RX_vect
     .type USART0_RX_vect, @function
 USART0_RX_vect:
@@ -64,10 +67,13 @@ USART0_RX_vect:
     subi r30, lo8(rt_hal_rx_buf)        /* back to the index (low-byte arithmetic) */
     inc r30
     andi r30, RX_MASK
-    lds r24, rt_hal_rx_tail
-    cp r30, r24
+    lds r31, rt_hal_rx_tail
+    cp r30, r31
     breq .Lrx_full
     sts rt_hal_rx_head, r30
+    tst r24
+    brne .Lrx_done
+    sts rt_hal_rx_zero_end, r30
 .Lrx_done:
     pop r31
     pop r30

@@ -13,7 +13,11 @@
  * Built with -DUART_SELFTEST_RUNS it reads through the zero-copy calls instead
  * (rt_hal_serial_rx_run / rt_hal_serial_rx_consume, in runs of at most 5 bytes so runs end
  * anywhere, the ring's end included), and step 2 starts with "Y" or "N" for
- * rt_hal_serial_rx_ready() (the ring is full: "Y" expected).
+ * rt_hal_serial_rx_ready() (the ring is full: "Y" expected); between steps 2 and 3 it sends
+ * "Q\n", then three rounds of: stall (STALL_CYCLES, while the host sends bytes), report
+ * ready() as "Y" or "N", and (rounds 1 and 3) take all waiting bytes and report ready() again;
+ * then "\n". The host sends a 0x00, then a frame's first bytes, then its delimiter: "YN", "N",
+ * "YN" expected.
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -28,13 +32,18 @@ static void put(const char *s, uint8_t n)
     rt_hal_serial_write((const uint8_t *)s, n);
 }
 
+static void stall(void)
+{
+    for (volatile uint32_t i = 0; i < STALL_CYCLES / 8u; ++i) {
+    }
+}
+
 int main(void)
 {
     rt_hal_serial_begin(115200);
     sei();
     put("R\n", 2);
-    for (volatile uint32_t i = 0; i < STALL_CYCLES / 8u; ++i) {
-    }
+    stall();
     static const char kHex[] = "0123456789abcdef";
 #if defined(UART_SELFTEST_RUNS)
     put(rt_hal_serial_rx_ready() ? "Y" : "N", 1);
@@ -54,6 +63,26 @@ int main(void)
             put(tok, 2);
         }
         rt_hal_serial_rx_consume(k);
+    }
+    put("\n", 1);
+    put("Q\n", 2);
+    for (uint8_t round = 0; round < 3; ++round) {
+        stall();
+        put(rt_hal_serial_rx_ready() ? "Y" : "N", 1);
+        if (round == 1) {
+            continue; /* the frame's first bytes stay in the ring */
+        }
+        for (;;) {
+            const uint8_t *run;
+            const int16_t n = rt_hal_serial_rx_run(&run);
+            if (n == 0) {
+                break;
+            }
+            if (n > 0) {
+                rt_hal_serial_rx_consume((uint8_t)n);
+            }
+        }
+        put(rt_hal_serial_rx_ready() ? "Y" : "N", 1);
     }
     put("\n", 1);
     for (;;) {
