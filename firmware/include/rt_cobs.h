@@ -61,8 +61,8 @@ uint8_t rt_frame_decoder_push(rt_frame_decoder *dec, uint8_t byte);
 /* Feed up to n bytes from src (n may be 0): stops after the first byte whose push would not
  * return RT_FRAME_NONE and returns that result, else returns RT_FRAME_NONE having taken all
  * n. *used = the bytes taken (the event's byte included). The same as pushing src[0 .. *used)
- * one by one, but the data bytes of a block are copied in one tight loop (on the AVR about
- * 10 cycles a byte instead of about 45 for a call per byte). */
+ * one by one, but the data bytes of a block are copied in one tight loop (9 cycles a byte on
+ * the AVR); code bytes and delimiters take the byte-wise path. */
 uint8_t rt_frame_decoder_push_run(rt_frame_decoder *dec, const uint8_t *src, uint8_t n,
                                   uint8_t *used);
 
