@@ -53,6 +53,7 @@ extern volatile uint8_t rt_hal_rx_head;
 extern volatile uint8_t rt_hal_rx_tail;
 extern volatile uint8_t rt_hal_rx_lost;    /* a loss is recorded at rt_hal_rx_lost_at */
 extern volatile uint8_t rt_hal_rx_lost_at; /* ring index of the byte after the loss */
+extern volatile uint8_t rt_hal_rx_zero_end; /* ring index after the last 0x00 stored */
 extern volatile uint8_t rt_hal_tx_head;
 extern volatile uint8_t rt_hal_tx_tail;
 extern uint8_t rt_hal_rx_buf[RT_HAL_SERIAL_RX_RING];
@@ -94,6 +95,7 @@ void rt_hal_serial_begin(uint32_t baud)
     rt_hal_rx_head = rt_hal_rx_tail = 0;
     rt_hal_tx_head = rt_hal_tx_tail = 0;
     rt_hal_rx_lost = 0;
+    rt_hal_rx_zero_end = 0;
     UCSR0A = (uint8_t)(u2x ? (1u << U2X0) : 0u); /* U2X first: the baud is set by the UBRR writes */
     UBRR0H = (uint8_t)(ubrr >> 8);
     UBRR0L = (uint8_t)(ubrr & 0xFFu);
@@ -119,6 +121,48 @@ int16_t rt_hal_serial_read(void)
     RING_BARRIER(); /* the slot is read before it is handed back to the ISR */
     rt_hal_rx_tail = (uint8_t)((t + 1u) & RX_MASK);
     return c;
+}
+
+/* Zero-copy receive (rt_hal.h). A frame is complete when the last 0x00 the ISR stored
+ * (rt_hal_rx_zero_end - 1) is still in the ring: any waiting 0x00 implies that one is. After
+ * 128 bytes without a 0x00 the index can alias into the waiting bytes: a false "ready", which
+ * only decodes bytes early. */
+uint8_t rt_hal_serial_rx_ready(void)
+{
+    const uint8_t t = rt_hal_rx_tail;
+    const uint8_t waiting = (uint8_t)((rt_hal_rx_head - t) & RX_MASK);
+    const uint8_t zero_at = (uint8_t)((rt_hal_rx_zero_end - 1u - t) & RX_MASK);
+    return (uint8_t)(zero_at < waiting || rt_hal_rx_lost || waiting >= RT_HAL_SERIAL_RX_RING / 2u);
+}
+
+int16_t rt_hal_serial_rx_run(const uint8_t **run)
+{
+    const uint8_t t = rt_hal_rx_tail;
+    const uint8_t h = rt_hal_rx_head; /* head before lost, as in rt_hal_serial_read */
+    uint8_t n = (uint8_t)((h - t) & RX_MASK);
+    if (rt_hal_rx_lost) {
+        const uint8_t d = (uint8_t)((rt_hal_rx_lost_at - t) & RX_MASK);
+        if (d == 0) {
+            rt_hal_rx_lost = 0;
+            return RT_HAL_SERIAL_LOST;
+        }
+        if (d < n) {
+            n = d; /* the run ends where the bytes were lost */
+        }
+    }
+    const uint8_t to_end = (uint8_t)(RT_HAL_SERIAL_RX_RING - t);
+    if (n > to_end) {
+        n = to_end;
+    }
+    RING_BARRIER();
+    *run = &rt_hal_rx_buf[t];
+    return n;
+}
+
+void rt_hal_serial_rx_consume(uint8_t n)
+{
+    RING_BARRIER(); /* the slots are read before they are handed back to the ISR */
+    rt_hal_rx_tail = (uint8_t)((rt_hal_rx_tail + n) & RX_MASK);
 }
 
 /* With interrupts off (never the case in the generated firmware) the UDRE ISR cannot run:
