@@ -140,8 +140,8 @@ void rt_hal_pin_output(uint8_t pin);
 void rt_hal_pwm_write(uint8_t pin, uint8_t duty);
 void rt_hal_digital_write(uint8_t pin, uint8_t level);
 /* The main loop has nothing to do until rt_hal_micros() reaches wake_us (or a byte comes).
- * AVR: when wake_us is more than RT_HAL_IDLE_GUARD_US away and no received byte or loss
- * is waiting, the CPU sleeps in IDLE mode until the next interrupt (timers, USART and PWM
+ * AVR: when wake_us is more than RT_HAL_IDLE_GUARD_US away and nothing the link decodes is
+ * waiting (rt_hal_serial_rx_ready() false: a partial frame waits for its next byte), the CPU sleeps in IDLE mode until the next interrupt (timers, USART and PWM
  * keep running; timer 0 overflows every 1,024 us, so a sleep never passes wake_us and
  * inside the guard the loop polls as before: the period starts exactly as without it).
  * Saves power on a board and lets simavr skip the idle cycles. Checking the ring and

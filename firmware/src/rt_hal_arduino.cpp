@@ -218,7 +218,7 @@ void rt_hal_idle(uint32_t wake_us)
     }
     set_sleep_mode(SLEEP_MODE_IDLE);
     cli();
-    if (rt_hal_rx_head == rt_hal_rx_tail && !rt_hal_rx_lost) {
+    if (!rt_hal_serial_rx_ready()) { /* a partial frame waits for its next byte's interrupt */
         sleep_enable();
         sei();
         sleep_cpu(); /* runs before any pending interrupt: none can slip in after the check */
