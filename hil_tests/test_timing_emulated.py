@@ -215,9 +215,10 @@ def test_interrupt_load_matches_the_traffic(report):
     assert 50 < v["USART0_UDRE"]["mean_cycles_hw"] < 50 + 2 / 40  # 50 for the others
     assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
     b = report["cpu"]["budget"]
-    # poll_serial outside the step, per period (ISRs inside its calls included): 3,543 mean over
-    # the full runs of arssmc timing; 5,776 before the receive path decoded whole frames
-    assert b["decode_measured"] and 3000 < b["decode_outside_cycles"]["mean"] < 4000
+    # poll_serial outside the step, per period (ISRs inside its calls included): 2,912 mean in
+    # this run; 3,543 over full runs before the firmware slept between periods (the ISRs that
+    # landed in empty polls now land in the sleep), 5,776 before whole-frame decoding
+    assert b["decode_measured"] and 2500 < b["decode_outside_cycles"]["mean"] < 3300
     assert b["empty_poll_cycles"] == 26  # poll_serial with no complete frame: rx_ready() only
     assert b["busy_cycles"] > b["worst_step_cycles"]
 

@@ -127,12 +127,19 @@ int16_t rt_hal_serial_read(void)
  * (rt_hal_rx_zero_end - 1) is still in the ring: any waiting 0x00 implies that one is. After
  * 128 bytes without a 0x00 the index can alias into the waiting bytes: a false "ready", which
  * only decodes bytes early. */
-uint8_t rt_hal_serial_rx_ready(void)
+/* rt_hal_serial_rx_ready's test, shared with rt_hal_idle and inlined into both (-Os would
+ * otherwise make it a call: 14 cycles more on every empty poll of poll_serial) */
+static inline __attribute__((always_inline)) uint8_t rx_ready(void)
 {
     const uint8_t t = rt_hal_rx_tail;
     const uint8_t waiting = (uint8_t)((rt_hal_rx_head - t) & RX_MASK);
     const uint8_t zero_at = (uint8_t)((rt_hal_rx_zero_end - 1u - t) & RX_MASK);
     return (uint8_t)(zero_at < waiting || rt_hal_rx_lost || waiting >= RT_HAL_SERIAL_RX_RING / 2u);
+}
+
+uint8_t rt_hal_serial_rx_ready(void)
+{
+    return rx_ready();
 }
 
 int16_t rt_hal_serial_rx_run(const uint8_t **run)
@@ -218,7 +225,7 @@ void rt_hal_idle(uint32_t wake_us)
     }
     set_sleep_mode(SLEEP_MODE_IDLE);
     cli();
-    if (!rt_hal_serial_rx_ready()) { /* a partial frame waits for its next byte's interrupt */
+    if (!rx_ready()) { /* a partial frame waits for its next byte's interrupt */
         sleep_enable();
         sei();
         sleep_cpu(); /* runs before any pending interrupt: none can slip in after the check */
