@@ -273,44 +273,49 @@ def last_tick_at_or_before(t_s: float, rate_hz: float) -> int:
 
 
 # ----------------------------------------------------------------------------- sections
-def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
-    """Drift model f and the closed-form g+ (same expressions as controllers.model_constants)."""
+def _drift_constants(spec: Spec) -> dict[str, float]:
+    """The drift model f and the closed-form g+ scales in float64 (the expressions of
+    controllers.model_constants): kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr."""
     r = spec.robot
     d = spec.experiment.disturbance
     M, I = r.mass_kg, r.inertia_kgm2
     a, b, L = r.half_length_m, r.half_width_m, r.lever_m
     alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
     psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
+    return {"kfx": (r.friction_x + 2.0 * beta) / M, "kfy": (r.friction_y + 2.0 * beta) / M,
+            "kfz": (r.friction_z + 2.0 * beta * L * L) / I,
+            "kcx": math.cos(psi) / M, "ksy": math.sin(psi) / M,
+            "kpsi": (a * math.cos(psi) - (b - h) * math.sin(psi)) / I,
+            "ku": M / (2.0 * alpha), "kr": I / (2.0 * alpha * L)}
+
+
+def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
+    """Drift model f and the closed-form g+ (same expressions as controllers.model_constants)."""
+    k = _drift_constants(spec)
     return (
-        _fd("CTL_KFX", (r.friction_x + 2.0 * beta) / M, "(beta_x + 2 beta) / M, 1/s"),
-        _fd("CTL_KFY", (r.friction_y + 2.0 * beta) / M, "(beta_y + 2 beta) / M, 1/s"),
-        _fd("CTL_KFZ", (r.friction_z + 2.0 * beta * L * L) / I, "(beta_z + 2 beta L^2) / I, 1/s"),
-        _fd("CTL_KCX", math.cos(psi) / M, "cos(psi_ex) / M, 1/kg"),
-        _fd("CTL_KSY", math.sin(psi) / M, "sin(psi_ex) / M, 1/kg"),
-        _fd("CTL_KPSI", (a * math.cos(psi) - (b - h) * math.sin(psi)) / I,
-            "(a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m)"),
-        _fd("CTL_KU", M / (2.0 * alpha), "g+ translation scale M / (2 alpha), V s^2/m"),
-        _fd("CTL_KR", I / (2.0 * alpha * L), "g+ rotation scale I / (2 alpha L), V s^2/rad"),
+        _fd("CTL_KFX", k["kfx"], "(beta_x + 2 beta) / M, 1/s"),
+        _fd("CTL_KFY", k["kfy"], "(beta_y + 2 beta) / M, 1/s"),
+        _fd("CTL_KFZ", k["kfz"], "(beta_z + 2 beta L^2) / I, 1/s"),
+        _fd("CTL_KCX", k["kcx"], "cos(psi_ex) / M, 1/kg"),
+        _fd("CTL_KSY", k["ksy"], "sin(psi_ex) / M, 1/kg"),
+        _fd("CTL_KPSI", k["kpsi"], "(a cos psi_ex - (b - h) sin psi_ex) / I, 1/(kg m)"),
+        _fd("CTL_KU", k["ku"], "g+ translation scale M / (2 alpha), V s^2/m"),
+        _fd("CTL_KR", k["kr"], "g+ rotation scale I / (2 alpha L), V s^2/rad"),
     ) + tuple(_fd(f"CTL_{name.upper()}", v, doc) for name, v, doc in _scaled_model(spec))
 
 
 def _scaled_model(spec: Spec) -> tuple[tuple[str, float, str], ...]:
     """The drift constants times the g+ scale of their row, as the float32 path (controllers
     ``_Controller.__init__``, names kfx_u ... kpsi_r): the allocation then needs no multiply."""
-    r = spec.robot
-    d = spec.experiment.disturbance
-    M, I = r.mass_kg, r.inertia_kgm2
-    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
-    alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
-    psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
-    ku, kr = M / (2.0 * alpha), I / (2.0 * alpha * L)
+    k = _drift_constants(spec)
+    ku, kr = k["ku"], k["kr"]
     return (
-        ("kfx_u", ku * ((r.friction_x + 2.0 * beta) / M), "ku CTL_KFX, V s/m"),
-        ("kfy_u", ku * ((r.friction_y + 2.0 * beta) / M), "ku CTL_KFY, V s/m"),
-        ("kfz_r", kr * ((r.friction_z + 2.0 * beta * L * L) / I), "kr CTL_KFZ, V s/rad"),
-        ("kcx_u", ku * (math.cos(psi) / M), "ku CTL_KCX, V/N"),
-        ("ksy_u", ku * (math.sin(psi) / M), "ku CTL_KSY, V/N"),
-        ("kpsi_r", kr * ((a * math.cos(psi) - (b - h) * math.sin(psi)) / I), "kr CTL_KPSI, V/N"),
+        ("kfx_u", ku * k["kfx"], "ku CTL_KFX, V s/m"),
+        ("kfy_u", ku * k["kfy"], "ku CTL_KFY, V s/m"),
+        ("kfz_r", kr * k["kfz"], "kr CTL_KFZ, V s/rad"),
+        ("kcx_u", ku * k["kcx"], "ku CTL_KCX, V/N"),
+        ("ksy_u", ku * k["ksy"], "ku CTL_KSY, V/N"),
+        ("kpsi_r", kr * k["kpsi"], "kr CTL_KPSI, V/N"),
     )
 
 
