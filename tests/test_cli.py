@@ -123,3 +123,17 @@ def test_compare_in_parallel_writes_compare_json_and_figures(tmp_path, capsys):
         assert row in text
     assert "Ours vs paper Table 5" in text and "note: 0.5 s of the 120 s" in text
     assert (figs / "xy_II.png").is_file() and (figs / "mu_arssmc_II.png").is_file()
+
+
+def test_hil_link_summary_shows_every_board_counter():
+    from arssmc.hil_cli import link_summary
+
+    link = {"poses_sent": 100, "telemetry_frames": 99, "register_mismatches": 0, "failsafe_periods": 3,
+            "board": {"crc_errors": 1, "framing_errors": 2, "rejected": 4, "overruns": 5, "slips": 6},
+            "host_rx": {"crc_errors": 7, "framing_errors": 8}}
+    line = link_summary(link)
+    for part in ("100 poses sent", "99 telemetry frames", "crc=1 framing=2 other=4", "host rx crc=7 framing=8",
+                 "register mismatches 0", "fail-safe periods 3", "overruns 5, slips 6"):
+        assert part in line, (part, line)
+    # a board that sent no counters (no TELEMETRY yet) says so instead of inventing zeros
+    assert "overruns ?, slips ?" in link_summary({**link, "board": {}})

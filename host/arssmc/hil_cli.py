@@ -106,7 +106,8 @@ def link_summary(link: dict) -> str:
             f"board rejected crc={b.get('crc_errors', '?')} framing={b.get('framing_errors', '?')} "
             f"other={b.get('rejected', '?')}; host rx crc={h.get('crc_errors', 0)} "
             f"framing={h.get('framing_errors', 0)}; register mismatches "
-            f"{link['register_mismatches']}; fail-safe periods {link['failsafe_periods']}")
+            f"{link['register_mismatches']}; fail-safe periods {link['failsafe_periods']}; "
+            f"overruns {b.get('overruns', '?')}, slips {b.get('slips', '?')} (the board's counters)")
 
 
 def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> str:
