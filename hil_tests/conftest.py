@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 MEGA = REPO / "profiles" / "mega-adk.toml"
+BOARD_FIXTURE_SRC = Path(__file__).parent / "fixtures" / "board_fixture.c"
 
 
 def pytest_addoption(parser):
@@ -46,3 +48,33 @@ def firmware(tmp_path_factory, mega_spec):
         pio.build(project, "host")
         out[traj] = project
     return out
+
+
+def build_elf(out_dir: Path, src: Path, *defines: str) -> Path:
+    """Compile one fixture with avr-gcc (skips the test when the tools are missing)."""
+    from arssmc.boards.emulated import EmulatorError, harness_path
+
+    avr_gcc = shutil.which("avr-gcc")
+    if avr_gcc is None:
+        pytest.skip("avr-gcc is not installed (apt-get install gcc-avr avr-libc)")
+    try:
+        harness_path()
+    except EmulatorError as e:
+        pytest.skip(f"simavr harness unavailable: {e}")
+    out = out_dir / (src.stem + "".join(f"_{d.lower()}" for d in defines) + ".elf")
+    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=gnu11",
+                    "-Wall", "-Wextra", "-Werror", *(f"-D{d}" for d in defines),
+                    "-o", str(out), str(src)], check=True, capture_output=True)
+    return out
+
+
+@pytest.fixture
+def build_fixture(tmp_path):
+    """``build_fixture(src, *defines)``: :func:`build_elf` into the test's tmp_path."""
+    return lambda src, *defines: build_elf(tmp_path, src, *defines)
+
+
+@pytest.fixture(scope="session")
+def fixture_elf(tmp_path_factory) -> Path:
+    """hil_tests/fixtures/board_fixture.c built once (its header lists its exact cycle counts)."""
+    return build_elf(tmp_path_factory.mktemp("fixture"), BOARD_FIXTURE_SRC)

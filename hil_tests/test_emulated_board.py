@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import random
-import shutil
 import signal
 import subprocess
 import threading
@@ -22,33 +21,11 @@ from arssmc.boards.emulated import F_CPU, EmulatedBoard, EmulatorError, harness_
 pytestmark = pytest.mark.emulator
 
 FIXTURES = Path(__file__).parent / "fixtures"
-FIXTURE_SRC = FIXTURES / "board_fixture.c"
 HELLO = b"HELLO arssmc fixture\r\n"
 PWM_PINS = (2, 3, 4, 5, 6, 7, 8, 44, 45, 46)
 DIR_PINS = (22, 23, 24, 25, 26, 27, 28, 29)
 SLICE = 80_000  # 5 ms, one 200 Hz control period
 CHANGE_CYCLE = 20 * 16384  # timer-0 overflow 20: the fixture changes its outputs
-
-
-def build_elf(out_dir: Path, src: Path, *defines: str) -> Path:
-    """Compile one fixture with avr-gcc (skips the test when the tools are missing)."""
-    avr_gcc = shutil.which("avr-gcc")
-    if avr_gcc is None:
-        pytest.skip("avr-gcc is not installed (apt-get install gcc-avr avr-libc)")
-    try:
-        harness_path()
-    except EmulatorError as e:
-        pytest.skip(f"simavr harness unavailable: {e}")
-    out = out_dir / (src.stem + "".join(f"_{d.lower()}" for d in defines) + ".elf")
-    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=gnu11",
-                    "-Wall", "-Wextra", "-Werror", *(f"-D{d}" for d in defines),
-                    "-o", str(out), str(src)], check=True, capture_output=True)
-    return out
-
-
-@pytest.fixture(scope="session")
-def fixture_elf(tmp_path_factory) -> Path:
-    return build_elf(tmp_path_factory.mktemp("fixture"), FIXTURE_SRC)
 
 
 def board_for(elf: Path, **kw) -> EmulatedBoard:
@@ -312,8 +289,8 @@ def test_simavr_batching_gives_the_same_transcript(fixture_elf):
     assert _transcript(fixture_elf, batch_cycles=1000) == _transcript(fixture_elf)
 
 
-def test_watchdog_resets_do_not_stall_the_harness(tmp_path):
-    elf = build_elf(tmp_path, FIXTURES / "misbehave_fixture.c", "MISBEHAVE_WDT")
+def test_watchdog_resets_do_not_stall_the_harness(build_fixture):
+    elf = build_fixture(FIXTURES / "misbehave_fixture.c", "MISBEHAVE_WDT")
     with EmulatedBoard(elf) as board:
         port = board.open_serial()
         res = board.run_seconds(0.2)  # about 11 watchdog periods of 16 ms
@@ -323,8 +300,8 @@ def test_watchdog_resets_do_not_stall_the_harness(tmp_path):
         assert port.read(65536) == b"BOOT\r\n" * (resets + 1)
 
 
-def test_a_crashed_core_is_reported_and_time_still_passes(tmp_path):
-    elf = build_elf(tmp_path, FIXTURES / "misbehave_fixture.c", "MISBEHAVE_CRASH")
+def test_a_crashed_core_is_reported_and_time_still_passes(build_fixture):
+    elf = build_fixture(FIXTURES / "misbehave_fixture.c", "MISBEHAVE_CRASH")
     with EmulatedBoard(elf) as board:
         port = board.open_serial()
         res = board.run_cycles(SLICE)

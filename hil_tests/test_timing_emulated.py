@@ -15,32 +15,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arssmc.boards.emulated import (EmulatedBoard, EmulatorError, elf_symbols, harness_path,
+from arssmc.boards.emulated import (EmulatedBoard, EmulatorError, elf_symbols,
                                     stack_paint_address)
 
 pytestmark = pytest.mark.emulator
 
-FIXTURE_SRC = Path(__file__).parent / "fixtures" / "board_fixture.c"
 TIMER0_ISR_CYCLES = 36  # fixture's TIMER0_OVF: vector jmp 3 + 5 push 10 + in/eor 2 + 2 lds 4 + adiw 2 + 2 sts 4 + 5 pop 10 + out 1
 RET_CYCLES = 5  # RET with a 3-byte PC
 TIMER0_PERIOD = 16384  # fixture: timer 0 /64, 8-bit
 DURATION_S = 4.0  # of each trajectory in the report tests
 OFFSET_RANGE = (64, 160)  # cycles: code between the step/telemetry markers and the micros() samples
-
-
-@pytest.fixture(scope="module")
-def fixture_elf(tmp_path_factory) -> Path:
-    avr_gcc = shutil.which("avr-gcc")
-    if avr_gcc is None:
-        pytest.skip("avr-gcc is not installed (apt-get install gcc-avr avr-libc)")
-    try:
-        harness_path()
-    except EmulatorError as e:
-        pytest.skip(f"simavr harness unavailable: {e}")
-    out = tmp_path_factory.mktemp("timing-fixture") / "board_fixture.elf"
-    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=gnu11", "-Wall",
-                    "-Wextra", "-Werror", "-o", str(out), str(FIXTURE_SRC)], check=True, capture_output=True)
-    return out
 
 
 def test_stack_painting_gives_the_high_water_mark_and_repaints_at_reset(fixture_elf):
