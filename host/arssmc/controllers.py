@@ -321,6 +321,24 @@ def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: flo
     }
 
 
+def _body_accelerations(c, s, vel, fex, wx, wy, wp, model: bool, drift):
+    """``w`` rotated into the body frame by ``(c, s) = (cos phi, sin phi)``, plus (``model``)
+    the drift model's terms with ``drift = (kfx, kfy, kfz, kcx, ksy, kpsi)``: the same
+    operations in the same order for float64 and for the float32 path's general case."""
+    kfx, kfy, kfz, kcx, ksy, kpsi = drift
+    arx = c * wx + s * wy
+    ary = c * wy - s * wx
+    aph = wp
+    if model:
+        xd, yd, phid = vel
+        vxr = c * xd + s * yd
+        vyr = c * yd - s * xd
+        arx = arx + (kfx * vxr + fex * kcx)
+        ary = ary + (kfy * vyr - fex * ksy)
+        aph = aph + (kfz * phid - fex * kpsi)
+    return arx, ary, aph
+
+
 class _Controller:
     kind = ""
 
@@ -387,19 +405,8 @@ class _Controller:
 
     def _allocate(self, phi, vel, fex, wx, wy, wp, model: bool):
         """``g+(phi) (w - f)`` (``model``) or ``g+(phi) w``; see the module docstring."""
-        kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr = self._m
-        c = self._cos(phi)
-        s = self._sin(phi)
-        arx = c * wx + s * wy
-        ary = c * wy - s * wx
-        aph = wp
-        if model:
-            xd, yd, phid = vel
-            vxr = c * xd + s * yd
-            vyr = c * yd - s * xd
-            arx = arx + (kfx * vxr + fex * kcx)
-            ary = ary + (kfy * vyr - fex * ksy)
-            aph = aph + (kfz * phid - fex * kpsi)
+        *drift, ku, kr = self._m
+        arx, ary, aph = _body_accelerations(self._cos(phi), self._sin(phi), vel, fex, wx, wy, wp, model, drift)
         p = ku * (arx + ary)
         m = ku * (ary - arx)
         r = kr * aph
@@ -424,16 +431,7 @@ class _Controller:
             if kpsi != 0:
                 aph = aph - fex * kpsi
         else:
-            arx = c * wx + s * wy
-            ary = c * wy - s * wx
-            aph = wp
-            if model:
-                xd, yd, phid = vel
-                vxr = c * xd + s * yd
-                vyr = c * yd - s * xd
-                arx = arx + (kfx * vxr + fex * kcx)
-                ary = ary + (kfy * vyr - fex * ksy)
-                aph = aph + (kfz * phid - fex * kpsi)
+            arx, ary, aph = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
         p = arx + ary
         m = ary - arx
         r = aph
