@@ -156,11 +156,12 @@ def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp
 
 
 # Largest error of the core's figure eight against the float64 model (EightTrajectory), over
-# whole runs: about one float32 ulp (ulp(0.3) = 3.0e-8, ulp(0.9..2) = 6e-8..1.2e-7), from the
-# table's rounding, the Horner roundings and the truncation (|b|^3/6 max|f^(3)|: 2.4e-9 m,
-# 8.8e-9 m/s, 6.2e-8 m/s^2); measured 2.9e-8 m, 3.7e-8 m/s, 8.1e-8 m/s^2 at 200 Hz. The phase is
-# an exact integer count, so the error does not grow with the run time (the 1-hour run).
-EIGHT_BOUNDS = (4.5e-8, 6e-8, 1.2e-7)  # pos (m), vel (m/s), acc (m/s^2)
+# whole runs: about one float32 ulp for position and velocity (ulp(0.3) = 3.0e-8, ulp(0.9..2) =
+# 6e-8..1.2e-7), from the table's rounding and the Horner roundings; the acceleration's error is
+# its truncation (|b|^3 max|f^(5)| / 6 <= 5.0e-7 m/s^2 at 1024 nodes per turn). Measured 3.3e-8 m,
+# 6.0e-8 m/s, 5.0e-7 m/s^2 (the worst of 200, 500 and 2000 Hz). The phase is an exact integer
+# count, so the error does not grow with the run time (the 1-hour run).
+EIGHT_BOUNDS = (4.5e-8, 8e-8, 6e-7)  # pos (m), vel (m/s), acc (m/s^2)
 
 
 @pytest.mark.parametrize("rate, seconds, every", [(200.0, 63.0, 1), (500.0, 63.0, 1),

@@ -17,7 +17,7 @@ count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulat
 
 - Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
   (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
-  2048 nodes per turn picks a row of a table of local Taylor coefficients of x and y
+  1024 nodes per turn picks a row of a table of local Taylor coefficients of x and y
   (:func:`eight_table`, the quarter turn by symmetry), evaluated in float32 at the offset from
   the node: no sin/cos, no division, and an error that does not grow with the run time.
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
@@ -452,7 +452,7 @@ def _model_flags(spec: Spec) -> tuple[Define, ...]:
 
 
 # Trajectory I on the board: an exact integer phase and a table of local Taylor expansions.
-EIGHT_NODES_PER_QUARTER = 512  # table nodes on [0, pi/2] (2048 per turn): |b| <= pi/2048
+EIGHT_NODES_PER_QUARTER = 256  # table nodes on [0, pi/2] (1024 per turn): |b| <= pi/1024
 _PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
 
 

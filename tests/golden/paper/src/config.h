@@ -155,8 +155,8 @@
 /* ---- reference trajectory I (eight) */
 #define CTL_REF_STEP_HI 341782ul /* phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word */
 #define CTL_REF_STEP_LO 2739279529ul /* phase step per tick: low word */
-#define CTL_REF_NODES 512u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
-#define CTL_REF_NODE_SHIFT 21u /* bits of the phase's high word below the node index */
+#define CTL_REF_NODES 256u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
+#define CTL_REF_NODE_SHIFT 22u /* bits of the phase's high word below the node index */
 #define CTL_REF_HALF_RAD_PER_UNIT 7.3145906e-10f /* pi / 2^32: half a radian per unit of the high word (c = b / 2) */
 #define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
 #define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
