@@ -629,7 +629,9 @@ def _float_operands(rng, n):
     b = np.concatenate(b + [sb.ravel()])
     with np.errstate(all="ignore"):
         p = a * b
-        c = np.where(rng.random(len(a)) < 0.5, -p, (p * 2.0 ** rng.integers(-30, 30, len(a)))).astype(np.float32)
+        r = rng.random(len(a))
+        bits = rng.integers(0, 2 ** 32, len(a), dtype=np.uint64).astype(np.uint32).view(np.float32)
+        c = np.where(r < 0.4, -p, np.where(r < 0.8, p * 2.0 ** rng.integers(-30, 30, len(a)), bits)).astype(np.float32)
     return a, b, c
 
 
@@ -637,8 +639,9 @@ def _float_operands(rng, n):
 def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     """ctl_fastfp.S's __addsf3, __subsf3 and __mulsf3, linked before avr-libc's, give numpy's
     float32 results bit for bit (round to nearest even; NaN results only need to be NaN) on
-    ~250k structured operand pairs, and a * b + c through both; and they are faster than
-    avr-libc's (cycles per operation, printed)."""
+    ~250k structured operand pairs, and a * b + c through both and through ctl_mul_add (c: the
+    negated product, scaled products, random bit patterns); and they are faster than avr-libc's
+    (cycles per operation, printed)."""
     from arssmc.sil import AVR_FASTFP, avr_tools_missing, run_float_ops_on_avr
 
     why = avr_tools_missing()

@@ -360,7 +360,12 @@ _AVR_FLOAT_DRIVER = r"""
 #define CHUNK 48
 volatile float g_in[3 * CHUNK];
 volatile float g_out[4 * CHUNK];
+#if defined(CTL_HAVE_MUL_ADD) /* linked with ctl_fastfp.S: its ctl_mul_add */
+extern "C" float ctl_mul_add(float a, float b, float c);
+#define MULADD(a, b, c) ctl_mul_add((a), (b), (c))
+#else
 #define MULADD(a, b, c) ((a) * (b) + (c))
+#endif
 
 int main(void)
 {
@@ -405,7 +410,8 @@ class AvrFloatRun:
 def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -> AvrFloatRun:
     """``a + b``, ``a - b``, ``a * b`` and ``a * b + c`` (float32 arrays of equal length; ``c``
     zeros if not given) computed on simavr by avr-g++ code (-Os, the firmware's flags), linked
-    with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``) before avr-libc's libm."""
+    with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``) before avr-libc's libm; with
+    ``ctl_fastfp.S`` among them, ``a * b + c`` is its ``ctl_mul_add``."""
     import numpy as np
 
     why = avr_tools_missing()
@@ -419,13 +425,15 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
          "building the simavr harness")
     extra_sources = [Path(s) for s in extra_sources]
+    # the driver's a * b + c is ctl_mul_add when the fast routines are linked
+    defines = ["-DCTL_HAVE_MUL_ADD"] if any(s.name == AVR_FASTFP for s in extra_sources) else []
     objs = []
     for src in (work / "avr_float_driver.cpp", *extra_sources):
         obj = work / (src.stem + ".o")
         if src.suffix == ".S":
             _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj], f"assembling {src.name}")
         else:
-            _run(["avr-g++", *AVR_CXXFLAGS, "-c", src, "-o", obj], f"compiling {src.name}")
+            _run(["avr-g++", *AVR_CXXFLAGS, *defines, "-c", src, "-o", obj], f"compiling {src.name}")
         objs.append(obj)
     elf = work / "float.elf"
     _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the float test")

@@ -98,6 +98,19 @@ static inline uint8_t ctl_mag_le(float x, uint32_t t_bits)
     return (ctl_bits(x) & CTL_MAG_MASK) <= t_bits;
 }
 
+/* fl(fl(a b) + c): the multiply, then the add, each rounded (not a fused multiply-add, so bit
+ * for bit `a * b + c` and the float32 path's a * b + c). On the AVR it is ctl_fastfp.S's
+ * ctl_mul_add, which saves a call, a return and an unpacking; a - b c is ctl_mul_add(-b, c, a)
+ * (negation is exact). */
+#if defined(__AVR__)
+extern "C" float ctl_mul_add(float a, float b, float c);
+#else
+static inline float ctl_mul_add(float a, float b, float c)
+{
+    return a * b + c;
+}
+#endif
+
 /* ------------------------------------------------------------------ sin and cos */
 typedef struct {
     float s, c;
@@ -188,7 +201,7 @@ CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
     if (CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0) {
         return v;
     }
-    return v + c * acc;
+    return ctl_mul_add(c, acc, v);
 }
 
 #include "control_law.h"
@@ -208,7 +221,7 @@ CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t
 #if CTL_FEEDBACK_POSE
     /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
     if (st->tick != 0) {
-        a->vel = CTL_EST_A * a->vel + CTL_EST_B * (p - a->est_p);
+        a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * (p - a->est_p));
     }
     a->est_p = p;
 #else

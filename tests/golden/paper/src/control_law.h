@@ -65,17 +65,17 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const law_gains *g = &kGains[j];
     const float e = ctl_error(in->ref_pos, in->pose, j);
     const float ed = ctl_error(in->ref_vel, in->vel, j);
-    const float p = g->kp_over_kd * e + ed;
+    const float p = ctl_mul_add(g->kp_over_kd, e, ed);
     const float ke = g->kih2_over_kd * e;
     float y = 0.0f;
     if (!first) {
         const float s1 = a->sd;
         const float sd2 = p + a->a;
         const float tt = s1 + sd2;
-        y = (a->b + ke) - g->kaph2 * sd2;
+        y = ctl_mul_add(-g->kaph2, sd2, a->b + ke);
         if (adapt) {
-            float l = a->lam + g->c_h2_rho_h2_kd3 * (a->sig * tt + s1 * sd2);
-            float m = a->mu + g->c_h2_gamma_over_delta_kd2 * (ctl_abs(s1) + ctl_abs(sd2));
+            float l = ctl_mul_add(g->c_h2_rho_h2_kd3, ctl_mul_add(a->sig, tt, s1 * sd2), a->lam);
+            float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, ctl_abs(s1) + ctl_abs(sd2), a->mu);
 #if CTL_LAW_LAMBDA_CAPPED
             if (ctl_gt_nonneg(l, g->c_kd_lambda_max_h)) {
                 l = g->c_kd_lambda_max_h;
@@ -92,7 +92,7 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
         a->sig = a->sig + ctl_half(tt);
     }
     const float sd = p + y;
-    const float dn = ke - g->kaph2 * sd;
+    const float dn = ctl_mul_add(-g->kaph2, sd, ke);
     const float b = y + dn;
     a->ed = ed;
     a->sd = sd;
@@ -118,8 +118,8 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     if (!ctl_mag_le(sd, g->delta_bits)) {
         f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
     }
-    const float v = ctl_add_acc(g->c_kp_over_kd * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
-    w[j] = (v + a->lam * a->sig) + a->mu * f;
+    const float v = ctl_add_acc(ctl_mul_add(g->c_kp_over_kd, a->ed, g->c_over_h2 * a->dn), st->in[j].ref_acc, g->c_scale, j);
+    w[j] = ctl_mul_add(a->mu, f, ctl_mul_add(a->lam, a->sig, v));
 }
 
 static void law_output(ctl_state *st, float w[3])

@@ -16,7 +16,11 @@
  * __mulsf3 do). What is saved: avr-libc's nested calls (__addsf3 -> __addsf3x -> __fp_split3,
  * then __fp_round) and its general-purpose unpacking: in the control step a multiply costs
  * about 97 cycles instead of 132 and an add about 90 instead of 117, call included (measured
- * on simavr). On the host this file assembles to nothing.
+ * on simavr). ctl_mul_add(a, b, c) is fl(fl(a b) + c), the multiply then the add with both
+ * roundings (not a fused multiply-add: bit for bit what `a * b + c` gives), c in r17:r14 (the
+ * ABI's third float argument, call-saved: read, never written); its fast path runs the
+ * multiply's and goes into the add at the second operand's unpacking, so it saves a call, a
+ * return and an unpacking. On the host this file assembles to nothing.
  * Checked against numpy float32 on random and special operands in the emulator tier
  * (tests/test_codegen.py).
  */
@@ -57,6 +61,7 @@ __addsf3:
     subi r26, 1
     cpi r26, 252
     brsh .Ladd_near_special
+.Ladd_b:                        /* ctl_mul_add enters here: a packed, r26 = ea - 1 in 0..251 */
     mov r27, B2
     lsl r27
     mov r27, B3
@@ -354,7 +359,9 @@ __mulsf3:
     brne 6f
     ldi r23, 0x80
     inc r25
-6:  mov A2, r23                 /* pack */
+6:
+
+    mov A2, r23                 /* pack */
     mov A1, r22
     mov A0, r27
     lsl A2
@@ -397,5 +404,129 @@ __mulsf3:
     call __mulsf3x
     jmp __fp_round
     .size __mulsf3, . - __mulsf3
+
+/* ------------------------------------------------------------------------- multiply-add */
+.Lma_near_special:
+    rjmp .Lma_special
+.Lma_hi:
+    cpi r26, 122
+    brsh .Lma_near_special
+    rjmp .Lma_e
+
+    .global ctl_mul_add
+    .type ctl_mul_add, @function
+ctl_mul_add:
+    mov r26, A2                 /* r26 = ea - 1, r27 = eb - 1, both in 0..253 on the fast path */
+    lsl r26
+    mov r26, A3
+    rol r26
+    subi r26, 1
+    cpi r26, 254
+    brsh .Lma_near_special
+    mov r27, B2
+    lsl r27
+    mov r27, B3
+    rol r27
+    subi r27, 1
+    cpi r27, 254
+    brsh .Lma_near_special
+    /* e = ea + eb - 127 = (r26 + r27) - 125; the fast path needs 2 <= e <= 252 */
+    add r26, r27
+    brcs .Lma_hi
+    cpi r26, 127
+    brlo .Lma_near_special
+.Lma_e:
+    subi r26, 125
+    mov r27, A3
+    eor r27, B3
+    bst r27, 7                  /* sign */
+    mov r25, r26                /* e */
+    clr r21                     /* zero */
+    ori A2, 0x80
+    ori B2, 0x80
+    /* 24 x 24 -> 48 bits: p0 r30, p1 r31, p2 r26, p3 r27, p4 r22, p5 r23 */
+    mul A0, B0
+    movw r30, r0
+    mul A0, B2
+    movw r26, r0
+    mul A0, B1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    clr r22                     /* a0 done: p4 */
+    mul A1, B0
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    adc r22, r21
+    mul A1, B1
+    add r26, r0
+    adc r27, r1
+    adc r22, r21
+    mul A1, B2
+    clr r23                     /* a1 done: p5 */
+    add r27, r0
+    adc r22, r1
+    adc r23, r21
+    mul A2, B0
+    add r26, r0
+    adc r27, r1
+    adc r22, r21
+    adc r23, r21
+    mul A2, B1
+    add r27, r0
+    adc r22, r1
+    adc r23, r21
+    mul A2, B2
+    add r22, r0
+    adc r23, r1
+    clr r1
+    /* normalize: the product of two [1, 2) mantissas is in [1, 4) */
+    sbrc r23, 7
+    rjmp 3f
+    lsl r31
+    rol r26
+    rol r27
+    rol r22
+    rol r23
+    rjmp 4f
+3:  inc r25
+4:  sbrs r26, 7                 /* round: mantissa p5:p4:p3, guard p2.7, sticky the rest */
+    rjmp 6f
+    andi r26, 0x7f
+    or r26, r31
+    or r26, r30
+    brne 5f
+    sbrs r27, 0
+    rjmp 6f
+5:  subi r27, 0xff
+    sbci r22, 0xff
+    sbci r23, 0xff
+    brne 6f
+    ldi r23, 0x80
+    inc r25
+6:
+
+    mov A2, r23                 /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    mov A1, r22
+    mov A0, r27
+    mov r26, A3
+    subi r26, 1
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    cpi r26, 252                /* ea - 1 in 1..251: the add's fast path takes over */
+    brsh 1f
+    rjmp .Ladd_b
+1:  rjmp .Ladd_special          /* beyond it: the add's own special cases (registers intact) */
+.Lma_special:                   /* a or b special, or the product over/underflows: both in full */
+    call __mulsf3
+    movw B0, r14
+    movw B2, r16
+    rjmp __addsf3
+    .size ctl_mul_add, . - ctl_mul_add
 
 #endif /* __AVR__ */

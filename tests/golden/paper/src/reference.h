@@ -317,9 +317,9 @@ CTL_AXIS_INLINE void reference_coord(ctl_axis_in *a, const float *t, float c, ui
 {
     const float a1 = ctl_rom_f32(&t[1]);
     const float a2x2 = ctl_rom_f32(&t[2]);
-    const float acc = a2x2 + c * (ctl_rom_f32(&t[3]) + c * ctl_rom_f32(&t[4]));
-    const float vel = a1 + c * (a2x2 + acc);
-    const float pos = ctl_rom_f32(&t[0]) + c * (a1 + vel);
+    const float acc = ctl_mul_add(c, ctl_mul_add(c, ctl_rom_f32(&t[4]), ctl_rom_f32(&t[3])), a2x2);
+    const float vel = ctl_mul_add(c, a2x2 + acc, a1);
+    const float pos = ctl_mul_add(c, a1 + vel, ctl_rom_f32(&t[0]));
     a->ref_pos = (flip & 1u) ? -pos : pos;
     a->ref_vel = (flip & 2u) ? -vel : vel;
     a->ref_acc = (flip & 4u) ? -acc : acc;
