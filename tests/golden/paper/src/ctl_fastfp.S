@@ -37,6 +37,7 @@
 
     .section .text.ctl_fastfp, "ax", @progbits
 
+
 /* ------------------------------------------------------------------------- add, subtract */
     /* out-of-line exits within reach of the fast path's short branches */
 .Ladd_near_special:
@@ -69,34 +70,27 @@ __addsf3:
     subi r27, 1
     cpi r27, 252
     brsh .Ladd_near_special
-    /* |a| >= |b|, else swap (addition commutes) */
+    /* |a| >= |b|: x = a; else x = b (addition commutes), each with its own copy of the rest */
     cp A0, B0
     cpc A1, B1
     cpc A2, B2
     cpc r26, r27
     brsh 1f
-    movw r30, A0
-    movw A0, B0
-    movw B0, r30
-    movw r30, A2
-    movw A2, B2
-    movw B2, r30
-    mov r30, r26
-    mov r26, r27
-    mov r27, r30
-1:  cpi r26, 25                 /* ea >= 26: a subtraction cannot underflow */
+    rjmp .Ladd_swapped
+1:
+    cpi r26, 25                 /* ex >= 26: a subtraction cannot underflow */
     brlo .Ladd_near_libc
     mov r30, r26
-    sub r30, r27                /* d = ea - eb */
+    sub r30, r27                /* d = ex - ey */
     cpi r30, 26
-    brsh .Ladd_ret              /* |b| < ulp(a) / 4: the sum rounds to a */
-    bst A3, 7                   /* sign of the result: that of a */
+    brsh .Ladd_ret              /* |y| < ulp(x) / 4: the sum rounds to x */
+    bst A3, 7                   /* sign of the result: that of x */
     mov r31, A3
     eor r31, B3                 /* bit 7: effective subtraction */
     ori A2, 0x80
     ori B2, 0x80
-    clr r21                     /* G: the 8 bits below b's last bit */
-    clr r25                     /* H: bits shifted out of G (sticky) */
+    clr B3                     /* G: the 8 bits below y's last bit */
+    clr A3                     /* H: bits shifted out of G (sticky) */
     clr r27                     /* S: sticky of whole bytes shifted out */
     tst r30                     /* the usual cases first: d = 0, then 1..4 */
     breq 7f
@@ -107,15 +101,15 @@ __addsf3:
     cpi r30, 16
     brlo 2f
     mov r27, B0                 /* d >= 16: two bytes */
-    mov r21, B1
+    mov B3, B1
     mov B0, B2
     clr B1
     clr B2
     subi r30, 16
     cpi r30, 8
     brlo 3f
-2:  or r27, r21                 /* 8 <= d < 16 (or 24 <= d <= 25): one byte */
-    mov r21, B0
+2:  or r27, B3                 /* 8 <= d < 16 (or 24 <= d <= 25): one byte */
+    mov B3, B0
     mov B0, B1
     mov B1, B2
     clr B2
@@ -127,28 +121,28 @@ __addsf3:
 4:  lsr B2                      /* 1..4 bits right */
     ror B1
     ror B0
-    ror r21
-    ror r25
+    ror B3
+    ror A3
     dec r30
     brne 4b
     rjmp 6f
-5:  or r27, r25                 /* 5..7 bits: a byte right, then 8 - d bits left */
-    mov r25, r21
-    mov r21, B0
+5:  or r27, A3                 /* 5..7 bits: a byte right, then 8 - d bits left */
+    mov A3, B3
+    mov B3, B0
     mov B0, B1
     mov B1, B2
     clr B2
     subi r30, 8
-51: lsl r25
-    rol r21
+51: lsl A3
+    rol B3
     rol B0
     rol B1
     rol B2
     inc r30
     brne 51b
-6:  or r27, r25                 /* jam the sticky bits into G's last bit */
+6:  or r27, A3                 /* jam the sticky bits into G's last bit */
     breq 7f
-    ori r21, 1
+    ori B3, 1
 7:  sbrc r31, 7
     rjmp .Ladd_sub
     add A0, B0                  /* effective addition */
@@ -158,13 +152,13 @@ __addsf3:
     ror A2
     ror A1
     ror A0
-    ror r21
+    ror B3
     brcc 8f
-    ori r21, 1
+    ori B3, 1
 8:  inc r26
     rjmp .Ladd_round
 .Ladd_sub:
-    neg r21                     /* effective subtraction: (a, 0) - (b, G) */
+    neg B3                     /* effective subtraction: (x, 0) - (y, G) */
     sbc A0, B0
     sbc A1, B1
     sbc A2, B2
@@ -172,19 +166,19 @@ __addsf3:
     mov r30, A2
     or r30, A1
     or r30, A0
-    or r30, r21
+    or r30, B3
     breq .Ladd_zero             /* exact cancellation: +0 */
 9:  tst A2                      /* whole bytes (only when d <= 1: exact) */
     brne 10f
     mov A2, A1
     mov A1, A0
-    mov A0, r21
-    clr r21
+    mov A0, B3
+    clr B3
     subi r26, 8
     rjmp 9b
 10: sbrc A2, 7
     rjmp .Ladd_round
-11: lsl r21
+11: lsl B3
     rol A0
     rol A1
     rol A2
@@ -192,9 +186,9 @@ __addsf3:
     sbrs A2, 7
     rjmp 11b
 .Ladd_round:                    /* mantissa A2:A1:A0, G = r21, exponent r26 + 1, sign T */
-    sbrs r21, 7
+    sbrs B3, 7
     rjmp .Ladd_pack
-    andi r21, 0x7f
+    andi B3, 0x7f
     brne 12f
     sbrs A0, 0
     rjmp .Ladd_pack
@@ -217,6 +211,150 @@ __addsf3:
     clr A1
     movw A2, A0
     ret
+
+.Lsw_near_libc:
+    rjmp .Ladd_libc
+.Lsw_ret:
+    movw A0, B0                 /* the sum rounds to b */
+    movw A2, B2
+    ret
+.Ladd_swapped:
+    cpi r27, 25                 /* ex >= 26: a subtraction cannot underflow */
+    brlo .Lsw_near_libc
+    mov r30, r27
+    sub r30, r26                /* d = ex - ey */
+    cpi r30, 26
+    brsh .Lsw_ret              /* |y| < ulp(x) / 4: the sum rounds to x */
+    bst B3, 7                   /* sign of the result: that of x */
+    mov r31, B3
+    eor r31, A3                 /* bit 7: effective subtraction */
+    ori B2, 0x80
+    ori A2, 0x80
+    clr A3                     /* G: the 8 bits below y's last bit */
+    clr B3                     /* H: bits shifted out of G (sticky) */
+    clr r26                     /* S: sticky of whole bytes shifted out */
+    tst r30                     /* the usual cases first: d = 0, then 1..4 */
+    breq 7f
+    cpi r30, 5
+    brlo 4f
+    cpi r30, 8
+    brlo 5f
+    cpi r30, 16
+    brlo 2f
+    mov r26, A0                 /* d >= 16: two bytes */
+    mov A3, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    subi r30, 16
+    cpi r30, 8
+    brlo 3f
+2:  or r26, A3                 /* 8 <= d < 16 (or 24 <= d <= 25): one byte */
+    mov A3, A0
+    mov A0, A1
+    mov A1, A2
+    clr A2
+    subi r30, 8
+3:  tst r30                     /* the rest, 0..7 bits */
+    breq 6f
+    cpi r30, 5
+    brsh 5f
+4:  lsr A2                      /* 1..4 bits right */
+    ror A1
+    ror A0
+    ror A3
+    ror B3
+    dec r30
+    brne 4b
+    rjmp 6f
+5:  or r26, B3                 /* 5..7 bits: a byte right, then 8 - d bits left */
+    mov B3, A3
+    mov A3, A0
+    mov A0, A1
+    mov A1, A2
+    clr A2
+    subi r30, 8
+51: lsl B3
+    rol A3
+    rol A0
+    rol A1
+    rol A2
+    inc r30
+    brne 51b
+6:  or r26, B3                 /* jam the sticky bits into G's last bit */
+    breq 7f
+    ori A3, 1
+7:  sbrc r31, 7
+    rjmp .Lsw_sub
+    add B0, A0                  /* effective addition */
+    adc B1, A1
+    adc B2, A2
+    brcc .Lsw_round
+    ror B2
+    ror B1
+    ror B0
+    ror A3
+    brcc 8f
+    ori A3, 1
+8:  inc r27
+    rjmp .Lsw_round
+.Lsw_sub:
+    neg A3                     /* effective subtraction: (x, 0) - (y, G) */
+    sbc B0, A0
+    sbc B1, A1
+    sbc B2, A2
+    brmi .Lsw_round            /* leading bit still set */
+    mov r30, B2
+    or r30, B1
+    or r30, B0
+    or r30, A3
+    breq .Lsw_zero             /* exact cancellation: +0 */
+9:  tst B2                      /* whole bytes (only when d <= 1: exact) */
+    brne 10f
+    mov B2, B1
+    mov B1, B0
+    mov B0, A3
+    clr A3
+    subi r27, 8
+    rjmp 9b
+10: sbrc B2, 7
+    rjmp .Lsw_round
+11: lsl A3
+    rol B0
+    rol B1
+    rol B2
+    dec r27
+    sbrs B2, 7
+    rjmp 11b
+.Lsw_round:                    /* mantissa A2:A1:A0, G = r21, exponent r26 + 1, sign T */
+    sbrs A3, 7
+    rjmp .Lsw_pack
+    andi A3, 0x7f
+    brne 12f
+    sbrs B0, 0
+    rjmp .Lsw_pack
+12: subi B0, 0xff
+    sbci B1, 0xff
+    sbci B2, 0xff
+    brne .Lsw_pack
+    ldi B2, 0x80
+    inc r27
+.Lsw_pack:
+    inc r27
+    lsl B2
+    lsr r27
+    ror B2
+    movw A0, B0                 /* the sum to r25:r22 */
+    mov A2, B2
+    mov A3, r27
+    bld A3, 7
+    ret
+.Lsw_zero:
+    clr A0
+    clr A1
+    movw A2, A0
+    ret
+
 .Ladd_special:                  /* a or b zero, subnormal, infinite or NaN (registers intact) */
     mov r30, A3
     andi r30, 0x7f
