@@ -327,13 +327,15 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     else:
         segs = tr.segments()
         assert d["CTL_REF_N_SEGMENTS"] == len(segs)
-        rows = re.findall(r"^\s*\{ (\d+)ul, (\d+)ul, \{ ([^}]*) \}, \{ ([^}]*) \} \},",
+        rows = re.findall(r"^\s*\{ (\d+)ul, (\d+)ul, \{ ([^}]*) \}, \{ ([^}]*) \}, \{ ([^}]*) \} \},",
                           files["src/reference.h"], re.MULTILINE)
         assert len(rows) == len(segs)
-        for (k_end, k_anchor, p, s), (t0, t1, p0, slope) in zip(rows, segs):
+        for (k_end, k_anchor, p, s, st), (t0, t1, p0, slope) in zip(rows, segs):
             assert int(k_end) == round(t1 * 2000) and int(k_anchor) == round(t0 * 2000)
             assert tuple(parse_c_float(v) for v in p.split(",")) == tuple(f32(v) for v in p0)
             assert tuple(parse_c_float(v) for v in s.split(",")) == tuple(f32(v) for v in slope)
+            # per-tick step slope h, rounded once (+0 for a coordinate that does not move)
+            assert tuple(parse_c_float(v) for v in st.split(",")) == tuple(f32(v / 2000) for v in slope)
 
 
 def test_manifest_lists_constants(spec, paper_files):

@@ -23,8 +23,9 @@ count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulat
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
   corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
-  position there, so ``pos = p_anchor + slope ((k - k_anchor) h)`` is formed from a local time
-  of at most one segment; after the last segment the final pose is held.
+  position there, so ``pos = p_anchor + (slope h) (k - k_anchor)`` is formed from a local tick
+  count of at most one segment (``slope h`` rounded once, in float64 here); after the last
+  segment the final pose is held.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ class Segment:
     k_anchor: str
     p_anchor: str  # C initializer {x, y, phi}
     slope: str
+    step: str  # slope h: the position's change per tick
     doc: str
 
 
@@ -548,7 +550,7 @@ def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tu
         p_anchor = tuple(p + s * dt for p, s in zip(p0, slope))
         rows.append(Segment(
             k_end=c_ulong(k_end), k_anchor=c_ulong(k_anchor), p_anchor=c_float_list(p_anchor),
-            slope=c_float_list(slope),
+            slope=c_float_list(slope), step=c_float_list(tuple(v / rate_hz for v in slope)),
             doc=f"segment {i}: {t0:g} < t <= {t1:g} s"))
         if k_end >= 2**31 or k_anchor >= 2**31:
             raise SpecError("experiment.trajectory", f"segment {i} ends beyond 2^31 ticks")

@@ -20,18 +20,16 @@
 #include "config.h"
 #include "control_core.h"
 
+/* tables in flash on the AVR (PROGMEM), read a field at a time */
 #if defined(__AVR__)
 #include <avr/pgmspace.h>
 #define CTL_ROM PROGMEM
-#define ctl_rom_read(dst, src, n) memcpy_P((dst), (src), (n))
+#define ctl_rom_f32(p) pgm_read_float(p)
+#define ctl_rom_u32(p) pgm_read_dword(p)
 #else
 #define CTL_ROM
-#define ctl_rom_read(dst, src, n) memcpy((dst), (src), (n))
-#endif
-#if defined(__AVR__)
-#define ctl_rom_f32(p) pgm_read_float(p)
-#else
 #define ctl_rom_f32(p) (*(p))
+#define ctl_rom_u32(p) (*(p))
 #endif
 
 /* The phases stay separate functions even under LTO (each is called once): inlined into one
