@@ -279,6 +279,8 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
     assert [d["CTL_SC_T1"], d["CTL_SC_T2"]] == [f32(v) for v in C.SINCOS_SHORT_S]
     assert [d["CTL_SC_D1"], d["CTL_SC_D2"]] == [f32(v) for v in C.SINCOS_SHORT_C]
+    assert d["CTL_SC_TINY_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_TINY_LIMIT)).view(np.uint32))
+    assert d["CTL_SC_U1"] == f32(C.SINCOS_TINY_S) and f32(C.SINCOS_TINY_LIMIT) == C.SINCOS_TINY_LIMIT
     assert d["CTL_SC_SHORT_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_SHORT_LIMIT)).view(np.uint32))
     assert [d[f"CTL_SC_C{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_C]
     assert d["CTL_SC_N_TABLE"] == C.SINCOS_N_TABLE

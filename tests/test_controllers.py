@@ -225,3 +225,36 @@ def test_float32_zero_reference_rules():
     assert r == 0.0 and np.signbit(r)  # -0 - +0 = -0: the subtraction
     assert sub_ref32(f(0.0), f(0.25)) == f(-0.25) and sub_ref32(f(1.0), f(0.25)) == f(0.75)
     assert type(sub_ref32(f(0.0), f(0.5))) is np.float32
+
+
+def _ulps(got, exact: float) -> float:
+    """|got - exact| in units of float32's ulp at the exact value (2^(e - 24), exact = m 2^e)."""
+    return abs(float(got) - exact) / 2.0 ** (math.frexp(exact)[1] - 24)
+
+
+@pytest.mark.parametrize("lo, hi, sin_ulps, cos_ulps", [
+    (0.0, 2.0 ** -6, 0.51, 0.55),  # the tiny pair: the bounds derived in controllers.py
+    (2.0 ** -6, math.pi / 8, 0.9, 0.9),  # the short minimax pair
+    (math.pi / 8, math.pi / 4, 1.1, 1.1),  # Cephes' pair without reduction
+])
+def test_sincos32_accuracy_per_path(lo, hi, sin_ulps, cos_ulps):
+    """sincos32 against float64 sin/cos over each path's interval (both signs; for the tiny pair
+    also every binade down to 2^-40 and the bound itself): within the ulps the module derives."""
+    from arssmc.controllers import sincos32
+
+    rng = np.random.default_rng(5)
+    f = np.float32
+    xs = rng.uniform(lo, hi, 8000).astype(np.float32)
+    if lo == 0.0:
+        xs = np.concatenate([xs, (f(hi) * 2.0 ** -rng.uniform(0, 34, 4000)).astype(np.float32),
+                             2.0 ** -np.arange(6, 41, dtype=np.float32), [f(hi), np.nextafter(f(hi), f(0))]])
+    xs = xs[(xs > f(lo)) & (xs <= f(hi))]
+    worst_s = worst_c = 0.0
+    for x in np.concatenate([xs, -xs]):
+        s, c = sincos32(x)
+        assert type(s) is np.float32 and type(c) is np.float32
+        worst_s = max(worst_s, _ulps(s, math.sin(float(x))))
+        worst_c = max(worst_c, _ulps(c, math.cos(float(x))))
+    assert worst_s <= sin_ulps and worst_c <= cos_ulps, (worst_s, worst_c)
+    s, c = sincos32(f(-0.0))
+    assert s == 0 and np.signbit(s) and c == 1  # sin(-0) = -0

@@ -331,12 +331,12 @@ int main(void)
 
 
 def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
-    """ctl_sincos (host build) = controllers.sincos32 on every reduction path: |x| <= pi/8 (the
-    short pair), |x| <= pi/4,
+    """ctl_sincos (host build) = controllers.sincos32 on every reduction path: |x| <= 2^-6 (the
+    tiny pair), |x| <= pi/8 (the short pair), |x| <= pi/4,
     the table (up to 17 pi/4), beyond it (rounded n), the boundaries, zeros, huge, inf, NaN."""
     import subprocess
 
-    from arssmc.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, sincos32
+    from arssmc.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, SINCOS_TINY_LIMIT, sincos32
 
     src = tmp_path / "sincos_driver.cpp"
     src.write_text(_SINCOS_DRIVER)
@@ -347,10 +347,11 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
     rng = np.random.default_rng(11)
     xs = [np.float32(v) for v in (0.0, -0.0, 1e-30, -1e-38, 1e-45, 0.5, -0.5, 1.0, 3.0, -3.0, 6.283185,
                                   100.0, -1234.5, 4e6, 3e38, np.inf, -np.inf, np.nan)]
-    for lim in (SINCOS_SHORT_LIMIT, *SINCOS_LIMITS):  # both sides of every boundary
+    for lim in (SINCOS_TINY_LIMIT, SINCOS_SHORT_LIMIT, *SINCOS_LIMITS):  # both sides of every boundary
         b = np.float32(lim)
         xs += [b, np.nextafter(b, np.float32(0)), np.nextafter(b, np.float32(np.inf)), -b]
     xs += list(rng.uniform(-15, 15, 4000).astype(np.float32))
+    xs += list(rng.uniform(-2.0 ** -5, 2.0 ** -5, 2000).astype(np.float32))  # the tiny pair and past it
     xs += list((rng.standard_normal(1000) * 10.0 ** rng.uniform(-6, 4, 1000)).astype(np.float32))
     bits = [int(np.array(x, dtype=np.float32).view(np.uint32)) for x in xs]
     out = subprocess.run([str(exe)], input="".join(f"{b:08x}\n" for b in bits), capture_output=True,

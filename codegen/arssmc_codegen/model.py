@@ -39,7 +39,8 @@ from pathlib import Path
 
 from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
                                 SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_SHORT_C,
-                                SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TWO_OVER_PI)
+                                SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S,
+                                SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
 from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
@@ -417,6 +418,8 @@ def _sincos_section() -> tuple[Define, ...]:
     """The firmware's sin/cos (controllers.sincos32): coefficients and reduction tables."""
     n = SINCOS_N_TABLE
     return (
+        _bits("CTL_SC_TINY_LIMIT_BITS", SINCOS_TINY_LIMIT, "bit pattern of 2^-6: the tiny path's bound"),
+        _fd("CTL_SC_U1", SINCOS_TINY_S, "|x| <= 2^-6: sin x = x + (x z) U1, U1 = -1/6; cos x = 1 - z/2, z = x^2"),
         _bits("CTL_SC_SHORT_LIMIT_BITS", SINCOS_SHORT_LIMIT, "bit pattern of pi/8: the short path's bound"),
         _fd("CTL_SC_T1", SINCOS_SHORT_S[0], "|x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax)"),
         _fd("CTL_SC_T2", SINCOS_SHORT_S[1], "short sin: T2"),

@@ -202,7 +202,8 @@ def _dtype_tools(dtype):
 
 # ----------------------------------------------------------------------------- float32 sin/cos
 # The firmware's sin/cos (one reduction, both functions): avr-libc's sinf + cosf cost ~3,500
-# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce).
+# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce), 6 and 6
+# on the short path, 3 and 2 on the tiny path (both below).
 # Reduction: |x| in ((n - 1/2) pi/2, (n + 1/2) pi/2] for n = 0 .. SINCOS_N_TABLE - 1 by comparison
 # with SINCOS_LIMITS, then y = (|x| - n P1) - n P2 (Cody-Waite: P1 = pi/2 to 20 bits, so n P1
 # is exact and, by Sterbenz's lemma, so is |x| - n P1; P2 = pi/2 - P1). Beyond the table:
@@ -210,16 +211,30 @@ def _dtype_tools(dtype):
 # On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
 # coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
 # the exact values. Then the quadrant n mod 4 and the sign of x.
-# Short path for |x| <= pi/8 (the heading of a robot that keeps it: phi of trajectory I), tested
-# first: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
+# Short path for |x| <= pi/8 (a heading that stays near 0), tested after the tiny path (below)
+# and before the reduction: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
 # cos y = 1 + z ((D2 z + D1) z - 1/2) with minimax coefficients for [-pi/8, pi/8] (fitted by
 # Lawson iterations in float64, relative error of sin, absolute of cos): within 0.9 ulp when
 # evaluated in float32; 6 multiplies and 6 adds.
+# Tiny path for |x| <= 2^-6 (the heading of a robot that holds it: phi of trajectory I stays
+# below 1 mrad), tested before the short one: sin x = x + (x z) U1 with U1 = -1/6 (rounded once),
+# cos x = 1 - z/2 (z/2 exact), z = x^2; 3 multiplies and 2 adds. Accuracy (an ulp is float32's at
+# the exact value: > |v| 2^-24, and 2^-24 for cos x in [1 - 2^-13, 1)), with x^2 <= 2^-12:
+# - sin: the series left out, x^5/120 - ..., is below 2^-24 x / 120; the roundings of z, x z,
+#   (x z) U1 and of U1 itself change x^3/6 by at most 4.01 2^-24 x^3/6 <= 0.00017 2^-24 x; so
+#   x + (x z) U1 is within 0.0085 ulp of sin x, and its rounding within 0.51 ulp;
+# - cos: x^4/24 - ... is below 2^-24 / 24, the rounding of z moves z/2 by at most 2^-24 x^2/2
+#   <= 2^-37; so 1 - z/2 is within 0.042 ulp of cos x, and its rounding within 0.55 ulp
+# (tests/test_controllers.py measures both against float64 over the tier). The bound is set by
+# cos: its dropped x^4/24 must stay well below half an ulp of 1 (2^-25), i.e. z^2/24 < 2^-25,
+# z < 0.87 2^-10, |x| < 0.029; 2^-6 keeps it 12 times smaller, 2^-5 would break it.
 SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
 SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
 SINCOS_SHORT_LIMIT = math.pi / 8  # float64; rounded once (the C compares bit patterns)
 SINCOS_SHORT_S = (-0.16666463036136786, 0.008290754909119747)  # T1, T2
 SINCOS_SHORT_C = (0.04166632687127489, -0.0013829393658398035)  # D1, D2
+SINCOS_TINY_LIMIT = 2.0 ** -6  # exact in float32
+SINCOS_TINY_S = -1.0 / 6.0  # U1; float64, rounded once
 SINCOS_N_TABLE = 9
 SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
 SINCOS_P2 = math.pi / 2 - SINCOS_P1
@@ -241,12 +256,19 @@ _HALF, _ONE = _f32(0.5), _f32(1.0)
 _SHORT_LIM = _f32(SINCOS_SHORT_LIMIT)
 _T = tuple(_f32(v) for v in SINCOS_SHORT_S)
 _D = tuple(_f32(v) for v in SINCOS_SHORT_C)
+_TINY_LIM = _f32(SINCOS_TINY_LIMIT)
+_U1 = _f32(SINCOS_TINY_S)
 
 
 def sincos32(x) -> tuple:
     """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
     x = _f32(x)
     ax = np.abs(x)
+    if ax <= _TINY_LIM:
+        z = ax * ax
+        s = ax + (ax * z) * _U1
+        c = _ONE - z * _HALF  # the firmware halves by the exponent (ctl_half): the same bits
+        return (-s if np.signbit(x) else s), c
     if ax <= _SHORT_LIM:
         T1, T2 = _T
         D1, D2 = _D

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
 from .controllers import model_constants
 from .plant import _rk4_advance, plant_params
 from .scenario import Disturbances
@@ -106,14 +107,22 @@ def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.nd
 
 def sincos_tables() -> np.ndarray:
     """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
-    the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2 (each
-    computed in float64, rounded once)."""
+    the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2, then
+    the tiny path's limit and U1 (each computed in float64, rounded once; indices ``_SC_*``)."""
     from . import controllers as c
 
     vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
             c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2,
-            c.SINCOS_SHORT_LIMIT, *c.SINCOS_SHORT_S, *c.SINCOS_SHORT_C]
+            c.SINCOS_SHORT_LIMIT, *c.SINCOS_SHORT_S, *c.SINCOS_SHORT_C,
+            c.SINCOS_TINY_LIMIT, c.SINCOS_TINY_S]
     return np.array(vals, dtype=np.float64).astype(np.float32)
+
+
+# indices into sincos_tables() (compile-time constants of the numba code)
+_SC_N = _SINCOS_N_TABLE
+_SC_LIM = 10  # the N limits, then N n P1, then N n P2
+_SC_SHORT = 10 + 3 * _SC_N  # short limit, T1, T2, D1, D2
+_SC_TINY = _SC_SHORT + 5  # tiny limit, U1
 
 
 @dataclass(frozen=True)
@@ -576,23 +585,30 @@ def _pwm_volts(u, vsup, scale32, half32):
 @numba.njit(cache=True)
 def _sincos32(x, sc):
     """``controllers.sincos32`` (the firmware's float32 sin/cos), ``sc`` = :func:`sincos_tables`."""
-    n_table = (len(sc) - 15) // 3
+    n_table = _SC_N
     ax = abs(x)
-    if ax <= sc[-5]:  # |x| <= pi/8: the short pair
+    if ax <= sc[_SC_TINY]:  # |x| <= 2^-6: the tiny pair
         z = ax * ax
-        s = ax + (ax * z) * (sc[-3] * z + sc[-4])
-        c = np.float32(1.0) + z * ((sc[-1] * z + sc[-2]) * z - np.float32(0.5))
+        s = ax + (ax * z) * sc[_SC_TINY + 1]
+        c = np.float32(1.0) - z * np.float32(0.5)
+        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+            s = -s
+        return s, c
+    if ax <= sc[_SC_SHORT]:  # |x| <= pi/8: the short pair
+        z = ax * ax
+        s = ax + (ax * z) * (sc[_SC_SHORT + 2] * z + sc[_SC_SHORT + 1])
+        c = np.float32(1.0) + z * ((sc[_SC_SHORT + 4] * z + sc[_SC_SHORT + 3]) * z - np.float32(0.5))
         if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
             s = -s
         return s, c
     n = 0
-    while n < n_table and not ax <= sc[10 + n]:  # NaN runs off the table
+    while n < n_table and not ax <= sc[_SC_LIM + n]:  # NaN runs off the table
         n += 1
     if n == 0:
         y = ax
         q = 0
     elif n < n_table:
-        y = (ax - sc[10 + n_table + n]) - sc[10 + 2 * n_table + n]
+        y = (ax - sc[_SC_LIM + n_table + n]) - sc[_SC_LIM + 2 * n_table + n]
         q = n & 3
     else:
         m = ax * sc[8] + sc[9]

@@ -107,8 +107,9 @@ static const uint32_t kScLimit[CTL_SC_N_TABLE] = CTL_SC_LIMIT_BITS;
 static const float kScNp1[CTL_SC_N_TABLE] = CTL_SC_NP1;
 static const float kScNp2[CTL_SC_N_TABLE] = CTL_SC_NP2;
 
-/* sin x and cos x from one reduction (controllers.sincos32): |x| <= pi/8 first, by a short
- * minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
+/* sin x and cos x from one reduction (controllers.sincos32, which derives the accuracy of each
+ * path): |x| <= 2^-6 first, by the first Taylor terms (3 multiplies, 2 adds); then |x| <= pi/8
+ * by a short minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
  * y = (|x| - n P1) - n P2 (exact first step), a minimax polynomial pair on [-pi/4, pi/4]
  * (9 multiplies, 7 adds), then quadrant and sign. */
 static ctl_sc ctl_sincos(float x)
@@ -117,6 +118,14 @@ static ctl_sc ctl_sincos(float x)
     const uint32_t ab = xb & CTL_MAG_MASK;
     const float ax = ctl_float(ab);
     ctl_sc r;
+    if (ab <= CTL_SC_TINY_LIMIT_BITS) {
+        /* |x| <= 2^-6: sin x = x - x^3/6, cos x = 1 - x^2/2 to within 0.51 / 0.55 ulp */
+        const float z = ax * ax;
+        const float s = ax + (ax * z) * CTL_SC_U1;
+        r.c = 1.0f - ctl_half(z);
+        r.s = (xb & CTL_SIGN_BIT) ? -s : s;
+        return r;
+    }
     if (ab <= CTL_SC_SHORT_LIMIT_BITS) {
         /* |x| <= pi/8: no reduction, the short minimax pair (6 multiplies, 6 adds) */
         const float z = ax * ax;
