@@ -245,7 +245,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # path, the firmware's arithmetic)
     names = {
         "arssmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "kaph2": "KAPH2",
-                   "c_kp_over_kd": "C_KP_OVER_KD", "c_over_h2": "C_OVER_H2",
+                   "c_kp_over_kd": "C_KP_OVER_KD", "c_kp_over_kd_drag": "C_KP_OVER_KD_DRAG", "c_over_h2": "C_OVER_H2",
                    "c_h2_rho_h2_kd3": "C_H2_RHO_H2_KD3",
                    "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                    "c_kd_lambda_max_h": "C_KD_LAMBDA_MAX_H", "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA",
@@ -253,6 +253,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
                    "c_scale": "C_SCALE", "kd_h": "KD_H", "kd": "KD", "inv_c_kd_h": "INV_C_KD_H",
                    "delta_over_c_kd": "DELTA_OVER_C_KD"},
         "arsmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "c_kp_over_kd": "C_KP_OVER_KD",
+                  "c_kp_over_kd_drag": "C_KP_OVER_KD_DRAG",
                   "c_ki_over_kd": "C_KI_OVER_KD", "c_kd_lam": "C_KD_LAM", "lam": "LAM",
                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                   "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",

@@ -312,6 +312,24 @@ def test_clip_and_anti_windup_freeze_bit_exact(spec, kind, tmp_path):
     assert frozen > 100 and saturated > 100  # the paths were exercised
 
 
+@pytest.mark.parametrize("friction_y", (0.02, 0.5))
+@pytest.mark.parametrize("kind", ("arssmc", "arsmc"))
+def test_drift_model_variants_bit_exact(spec, kind, friction_y, tmp_path):
+    """The allocation's other branches: F_ex at an angle with a lever (every drift constant
+    non-zero) on an isotropic robot (drag in the world frame) and on one with friction_y !=
+    friction_x (drag in the body frame); both trajectories, so the heading's drag is folded at
+    compile time (I), by testing its +0 velocity reference (II, 0-20 s) or not at all (II, after 20 s)."""
+    from dataclasses import replace
+
+    d = spec.experiment.disturbance
+    s = replace(spec, robot=replace(spec.robot, friction_y=friction_y),
+                experiment=replace(spec.experiment,
+                                   disturbance=replace(d, f_ex_angle_rad=0.4, f_ex_lever_m=0.05)))
+    for traj, duration_s in (("I", 3.0), ("II", 21.0)):  # II: phi's reference turns at 20 s
+        generate(s, tmp_path / traj, kind, traj)
+        _replay_bit_exact(s, tmp_path / traj, kind, traj, duration_s, tmp_path / f"b{traj}")
+
+
 _SINCOS_DRIVER = r"""
 /* calls the core's static ctl_sincos (the translation unit is included) on binary32 inputs
  * read from stdin as hex bit patterns, one a line; prints the bit patterns of sin and cos */

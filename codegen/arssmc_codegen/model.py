@@ -274,20 +274,29 @@ def last_tick_at_or_before(t_s: float, rate_hz: float) -> int:
 
 
 # ----------------------------------------------------------------------------- sections
+def _robot_constants(robot) -> dict[str, float]:
+    """The drag constants and the closed-form g+ scales in float64 (the expressions of
+    controllers.model_constants): kfx, kfy, kfz, ku, kr."""
+    M, I = robot.mass_kg, robot.inertia_kgm2
+    alpha, beta, L = robot.alpha_n_per_v, robot.beta_kg_per_s, robot.lever_m
+    return {"kfx": (robot.friction_x + 2.0 * beta) / M, "kfy": (robot.friction_y + 2.0 * beta) / M,
+            "kfz": (robot.friction_z + 2.0 * beta * L * L) / I,
+            "ku": M / (2.0 * alpha), "kr": I / (2.0 * alpha * L)}
+
+
 def _drift_constants(spec: Spec) -> dict[str, float]:
     """The drift model f and the closed-form g+ scales in float64 (the expressions of
     controllers.model_constants): kfx, kfy, kfz, kcx, ksy, kpsi, ku, kr."""
     r = spec.robot
     d = spec.experiment.disturbance
     M, I = r.mass_kg, r.inertia_kgm2
-    a, b, L = r.half_length_m, r.half_width_m, r.lever_m
-    alpha, beta = r.alpha_n_per_v, r.beta_kg_per_s
+    a, b = r.half_length_m, r.half_width_m
     psi, h = d.f_ex_angle_rad, d.f_ex_lever_m
-    return {"kfx": (r.friction_x + 2.0 * beta) / M, "kfy": (r.friction_y + 2.0 * beta) / M,
-            "kfz": (r.friction_z + 2.0 * beta * L * L) / I,
+    k = _robot_constants(r)
+    return {"kfx": k["kfx"], "kfy": k["kfy"], "kfz": k["kfz"],
             "kcx": math.cos(psi) / M, "ksy": math.sin(psi) / M,
             "kpsi": (a * math.cos(psi) - (b - h) * math.sin(psi)) / I,
-            "ku": M / (2.0 * alpha), "kr": I / (2.0 * alpha * L)}
+            "ku": k["ku"], "kr": k["kr"]}
 
 
 def _model_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
@@ -332,14 +341,18 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
     h = period_s
     mc = _model_values(robot)
     c = (mc["ku"], mc["ku"], mc["kr"])
+    kf = (mc["kfx_u"], mc["kfy_u"], mc["kfz_r"])
     kd = g.kd
     ckd = [s * d for s, d in zip(c, kd)]
+    drag_doc = ("c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the "
+                "axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds)")
     if kind == "arssmc":
         out = [
             ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
             ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
             ("KAPH2", [h2 * k for k in g.kappa], "kappa h/2"),
             ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_KP_OVER_KD_DRAG", [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, kf)], drag_doc),
             ("C_OVER_H2", [s / h2 for s in c], "c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd)"),
             ("C_H2_RHO_H2_KD3", [s * h2 * x * h * h * d ** 3 for s, x, d in zip(c, g.rho, kd)],
              "c (h/2) rho h^2 kd^3: Heun step of c kd lambda h"),
@@ -363,6 +376,7 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("KP_OVER_KD", [p / d for p, d in zip(g.kp, kd)], "kp / kd: P / kd = KP_OVER_KD e + edot"),
             ("KIH2_OVER_KD", [h2 * i / d for i, d in zip(g.ki, kd)], "ki h/2 / kd"),
             ("C_KP_OVER_KD", [s * p / d for s, p, d in zip(c, g.kp, kd)], "c kp / kd"),
+            ("C_KP_OVER_KD_DRAG", [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, kf)], drag_doc),
             ("C_KI_OVER_KD", [s * i / d for s, i, d in zip(c, g.ki, kd)], "c ki / kd"),
             ("C_KD_LAM", [s * v for s, v in zip(ckd, g.lam)], "c kd lam: the fixed linear switching gain, scaled"),
             ("LAM", g.lam, "fixed linear switching gain (diagnostics)"),
@@ -386,10 +400,11 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
 
 
 def _model_values(robot) -> dict:
-    """ku and kr (float64), as controllers.model_constants."""
-    M, I = robot.mass_kg, robot.inertia_kgm2
-    alpha, L = robot.alpha_n_per_v, robot.lever_m
-    return {"ku": M / (2.0 * alpha), "kr": I / (2.0 * alpha * L)}
+    """ku, kr and the drag constants times them, kfx_u, kfy_u, kfz_r (float64), as
+    controllers.model_constants and controllers._Controller."""
+    k = _robot_constants(robot)
+    ku, kr = k["ku"], k["kr"]
+    return {"ku": ku, "kr": kr, "kfx_u": ku * k["kfx"], "kfy_u": ku * k["kfy"], "kfz_r": kr * k["kfz"]}
 
 
 def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):

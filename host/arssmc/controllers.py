@@ -99,7 +99,7 @@ inputs are rounded to float32, every arithmetic result is a ``numpy.float32`` (I
 round to nearest even, as avr-libc), evaluated left to right with the parentheses shown; a
 comparison of floats is exact (the firmware compares their bit patterns).
 
-Three rules shared by the laws:
+Four rules shared by the laws:
 
 - *Zero reference* (:func:`sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
   except that a reference that is +0 gives ``-pose`` (``-vel``); and the ``acc_ref`` term is left
@@ -115,6 +115,15 @@ Three rules shared by the laws:
 - *Surface over kd* (ARSSMC, ARSMC): the sliding quantities are kept divided by ``kd``, so
   ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
   ``c kd`` so that their products with the sliding quantities need no other factor.
+- *Heading drag in the law, folded at a zero velocity reference* (ARSSMC, ARSMC;
+  :meth:`_Controller._drag_term`): the heading's drag term ``kfz_r phid`` of ``w - f`` is not
+  rotated, so the law adds it to its output ``w_phi`` (last, one multiply and one add). When
+  phi's velocity reference is +0 the zero-reference rule makes ``edot_phi = -phid`` exactly, so
+  the term is ``-kfz_r edot_phi``: the law then multiplies ``edot_phi`` by ``kv = c kp/kd -
+  kfz_r`` (``c_kp_over_kd_drag``) instead of ``c kp/kd`` and adds nothing (one multiply and one
+  add fewer). Exact in real arithmetic, not in float32 (the float32 path's definition, not a
+  rounding-free identity). The firmware folds at compile time where phi's reference is
+  identically +0 (trajectory I) and tests for +0 otherwise.
 
 Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
 the output):
@@ -134,8 +143,8 @@ next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1
     sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
     M    = mus sd  if |sd| <= delta/kd  else  copysign(mus (delta/kd), sd)   # = c mu sat(sigmadot / delta)
-    v    = (c kp/kd) edot + (c / (h/2)) Dn  [+ c acc_ref]
-    w    = (v + lams sigs) + M                            # = c w_j
+    v    = kv edot + (c / (h/2)) Dn  [+ c acc_ref]        # kv = c kp/kd, or c kp/kd - kfz_r (drag folded)
+    w    = (v + lams sigs) + M  [+ kfz_r phid]            # = c w_j; [...] phi, drag not folded
 
 (``(ki e - kappa sigmadot) / kd = Dn / (h/2)``; ``h (sigma T + h sd1 sd2)`` in the unscaled
 states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
@@ -148,8 +157,8 @@ ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = 
     Z = E + ke;  s2 = P + Zp                              # not at sample 0 (Z = 0 there)
     mus = mus + (c h/2 gamma / delta kd^2) (|s1| + |s2|)  # not while frozen; then the cap
     s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
-    v = (c kp/kd) edot + (c ki/kd) e  [+ c acc_ref]
-    w = (v + (c kd lam) s) + M(s),  M with delta/kd as for ARSSMC
+    v = kv edot + (c ki/kd) e  [+ c acc_ref]             # kv as for ARSSMC
+    w = (v + (c kd lam) s) + M(s)  [+ kfz_r phid],  M with delta/kd as for ARSSMC
 
 Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
 
@@ -164,10 +173,10 @@ Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomia
 
     Wx = w_x + kfx_u xd;  Wy = w_y + kfx_u yd
     arx = c Wx + s Wy [+ fex kcx_u];  ary = c Wy - s Wx [- fex ksy_u]   # [...] only if the constant is not 0
-    aph = w_phi + kfz_r phid [- fex kpsi_r]
 
 else ``arx = (c w_x + s w_y) + (kfx_u vxr + fex kcx_u)``, ``ary = (c w_y - s w_x) + (kfy_u vyr -
-fex ksy_u)``, ``aph = w_phi + (kfz_r phid - fex kpsi_r)`` (``vxr``, ``vyr`` as in float64). PID: no
+fex ksy_u)`` (``vxr``, ``vyr`` as in float64). In both cases ``aph = w_phi [- fex kpsi_r]`` (the
+law has added the heading's drag to ``w_phi``, or folded it). PID: no
 f terms. Then ``p = arx + ary``, ``m = ary - arx``, ``r = aph`` and
 ``u = (m + r, p - r, m - r, p + r)``.
 """
@@ -389,7 +398,11 @@ class _Controller:
         scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
                   "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
         self.constants.update(scaled)
+        self._kf_axis = (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"])  # float64: each axis's drag
+        # float32 path: the axes whose drag term the law adds (module docstring, dtype): phi
+        self._drag_axes = (2,)
         self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
+        self._kf32 = self._m32[:3]  # each axis's drag constant, float32 path
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -434,13 +447,23 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
+    def _drag_term(self, j: int, vel_ref) -> tuple:
+        """``(folds, add)`` of the float32 path for axis ``j`` (module docstring, dtype): whether
+        the law takes the axis's drag term into its edot gain (its drag is one the law handles
+        and its velocity reference is +0), and whether it adds the term to its output instead."""
+        if j not in self._drag_axes:
+            return False, False
+        folds = is_pos_zero(vel_ref)
+        return folds, not folds
+
     def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
         """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
-        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants."""
-        kfx, kfy, kfz, kcx, ksy, kpsi = self._m32
+        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants;
+        with the drift model, ``wp`` already includes the heading's drag (:meth:`_drag_term`)."""
+        kfx, kfy, _kfz, kcx, ksy, kpsi = self._m32  # (kfz: in wp)
         s, c = sincos32(phi)
         if model and kfx == kfy:
-            xd, yd, phid = vel
+            xd, yd, _phid = vel
             wx = wx + kfx * xd
             wy = wy + kfx * yd
             arx = c * wx + s * wy
@@ -449,11 +472,11 @@ class _Controller:
                 arx = arx + fex * kcx
             if ksy != 0:
                 ary = ary - fex * ksy
-            aph = wp + kfz * phid
-            if kpsi != 0:
-                aph = aph - fex * kpsi
-        else:
-            arx, ary, aph = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
+        else:  # (its heading term, the float64 path's, is not the float32 path's: left unused)
+            arx, ary, _ = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
+        aph = wp
+        if model and kpsi != 0:
+            aph = aph - fex * kpsi
         p = arx + ary
         m = ary - arx
         r = aph
@@ -496,6 +519,8 @@ class Arssmc(_Controller):
         self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
         self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
         self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kpdcf = self._vec("c_kp_over_kd_drag",
+                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
         self._kwdc = self._vec("c_over_h2", [s / h2 for s in c])
         self._klc = self._vec("c_h2_rho_h2_kd3", [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)])
         self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
@@ -512,7 +537,7 @@ class Arssmc(_Controller):
         self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._half = self._cast(0.5)
-        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kwdc,
+        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kpdcf, self._kwdc,
                                self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
                                self._kdh, self._kd32, self._ich, self._dlc))
 
@@ -536,7 +561,7 @@ class Arssmc(_Controller):
         w = [None, None, None]
         outs = []
         half = self._half
-        for j, (kpd, kih2d, kaph2, ckpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
+        for j, (kpd, kih2d, kaph2, ckpd, ckpdf, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
                 in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
@@ -561,10 +586,13 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            v = ckpd * ed + kwd * dn
+            folds, add_drag = self._drag_term(j, rvel[j])
+            v = (ckpdf if folds else ckpd) * ed + kwd * dn
             if not is_pos_zero(racc[j]):
                 v = v + cs * racc[j]
             w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
+            if add_drag:
+                w[j] = w[j] + self._kf32[j] * vel[j]
             st[j] = (sigs, lams, mus, A, B, sd)
             outs.append((sigs * kdh, lams * ich, mus * dlc, sd * kd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
@@ -633,6 +661,8 @@ class Arsmc(_Controller):
         ckd = [s * d for s, d in zip(c, kd)]
         self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
         self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kpdcf = self._vec("c_kp_over_kd_drag",
+                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
         self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, kd)])
         self._lamc = self._vec("c_kd_lam", [s * v for s, v in zip(ckd, g.lam)])
         self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
@@ -678,10 +708,13 @@ class Arsmc(_Controller):
             s = P + Z
             E = Z + ke
             Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            v = self._kpdc[j] * ed + self._kidc[j] * e
+            folds, add_drag = self._drag_term(j, rvel[j])
+            v = (self._kpdcf[j] if folds else self._kpdc[j]) * ed + self._kidc[j] * e
             if not is_pos_zero(racc[j]):
                 v = v + self._cs[j] * racc[j]
             w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
+            if add_drag:
+                w[j] = w[j] + self._kf32[j] * vel[j]
             so[j] = s * self._kd32[j]
             mo[j] = mus[j] * self._dlc[j]
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)

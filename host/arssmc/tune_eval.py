@@ -64,22 +64,24 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (17, 3)): the constants of the float32
+# rows of the folded ARSSMC gain table (float32, shape (18, 3)): the constants of the float32
 # path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
-# (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd)
+# (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd; kf = the axis's
+# drag constant kfx_u, kfy_u, kfz_r)
 GAIN_ROWS = ("kp_over_kd", "kih2_over_kd", "kaph2", "c_kp_over_kd", "c_over_h2", "c_h2_rho_h2_kd3",
              "c_h2_gamma_over_delta_kd2", "delta_over_kd", "c_kd_lambda_max_h",
              "c_kd_mu_max_over_delta", "c_kd_lambda0_h", "c_kd_mu0_over_delta", "c_scale", "kd_h",
-             "kd", "inv_c_kd_h", "delta_over_c_kd")
+             "kd", "inv_c_kd_h", "delta_over_c_kd", "c_kp_over_kd_drag")
 # entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
 # row's g+ scale, as controllers._Controller)
 CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
                "est_a", "est_b")
 
 
-def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """The (17, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
-    ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot (float64, :attr:`Prepared.gscale`)."""
+def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0), drag=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The (18, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
+    ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot and ``drag`` its drag constants
+    ``(kfx_u, kfy_u, kfz_r)`` (float64, :attr:`Prepared.gscale`, :attr:`Prepared.drag`)."""
     h = period_s
     h2 = 0.5 * h
     c = gscale
@@ -101,7 +103,8 @@ def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0)) -> np.nd
             [d * h for d in kd],
             list(kd),
             [1.0 / (s * h) for s in ckd],
-            [dl / s for s, dl in zip(ckd, g.delta)]]
+            [dl / s for s, dl in zip(ckd, g.delta)],
+            [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, drag)]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
 
 
@@ -144,6 +147,7 @@ class Prepared:
     period_s: float
     duration_s: float
     gscale: tuple  # (ku, ku, kr) of the controller's robot, float64 (fold_gains)
+    drag: tuple  # (kfx_u, kfy_u, kfz_r) of the controller's robot, float64 (fold_gains)
 
 
 _NO_TERM = (0.0, 0.0, 0.0, 0.0, math.inf, math.inf, 0.0)  # window (inf, inf]: never active
@@ -230,7 +234,7 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
                              f"got shape {np.shape(controller_reference)}")
     return Prepared(consts, iflags, scal, quant, ref, cref, fex, noise, x0,
                     plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s),
-                    (ku, ku, kr))
+                    (ku, ku, kr), (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"]))
 
 
 def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
@@ -241,7 +245,7 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
     """
     out = np.empty(N_RESULT)
-    closed_loop(fold_gains(gains, prep.period_s, prep.gscale), _SINCOS, prep.consts, prep.iflags, prep.scal,
+    closed_loop(fold_gains(gains, prep.period_s, prep.gscale, prep.drag), _SINCOS, prep.consts, prep.iflags, prep.scal,
                 prep.quant,
                 prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
                 np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
@@ -373,6 +377,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 pj, vj = p2, v2
             rp = f32(cref[k, j])
             rv = f32(cref[k, 3 + j])
+            # controllers._drag_term: the law adds phi's drag, or takes it into the edot gain
+            # when phi's velocity reference is +0
+            fold = j == 2 and rv == zero and math.copysign(1.0, rv) > 0.0
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
@@ -409,11 +416,13 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 mt = ms * dl
                 if sd < zero:
                     mt = -mt
-            v = cg[3, j] * ed + cg[4, j] * dn
+            v = (cg[17, j] if fold else cg[3, j]) * ed + cg[4, j] * dn
             ra = f32(cref[k, 6 + j])
             if not (ra == zero and math.copysign(1.0, ra) > 0.0):  # acc_ref +0: no term
                 v = v + cg[12, j] * ra
             w[j] = (v + lm * sg) + mt
+            if j == 2 and not fold:
+                w[j] = w[j] + kfz * vj
             sig[j] = sg
             lam[j] = lm
             mus[j] = ms
@@ -431,18 +440,16 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 arx = arx + fex * kcx
             if ksy != zero:
                 ary = ary - fex * ksy
-            aph = w[2] + kfz * v2
-            if kpsi != zero:
-                aph = aph - fex * kpsi
         else:
             arx = c * w[0] + sn * w[1]
             ary = c * w[1] - sn * w[0]
-            aph = w[2]
             vxr = c * v0 + sn * v1
             vyr = c * v1 - sn * v0
             arx = arx + (kfx * vxr + fex * kcx)
             ary = ary + (kfy * vyr - fex * ksy)
-            aph = aph + (kfz * v2 - fex * kpsi)
+        aph = w[2]  # the heading's drag is in w[2]
+        if kpsi != zero:
+            aph = aph - fex * kpsi
         pp = arx + ary
         mm = ary - arx
         rr = aph

@@ -95,6 +95,7 @@
 #define CTL_KIH2_OVER_KD_X 0.0004385684f /* ki h/2 / kd */
 #define CTL_KAPH2_X 0.00045f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_X 178.89774f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_X 47.748306f /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_X 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_X 0.0006765434f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_X 1491.6289f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
@@ -115,6 +116,7 @@
 #define CTL_KIH2_OVER_KD_Y 0.00049327954f /* ki h/2 / kd */
 #define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_Y 249.72191f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_Y 118.57249f /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_Y 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_Y 0.00031480868f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y 534.1503f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
@@ -135,6 +137,7 @@
 #define CTL_KIH2_OVER_KD_PHI 0.00044881305f /* ki h/2 / kd */
 #define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_PHI 15.560111f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_PHI (-22.836243f) /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_PHI 7491.082f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_PHI 5.5548963e-07f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI 3.4476833f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */

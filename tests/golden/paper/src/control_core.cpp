@@ -200,6 +200,24 @@ CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
     return v + c * acc;
 }
 
+/* The heading's drag term of w - f (controllers._Controller._drag_term, laws with the drift
+ * model): the law adds CTL_KFZ_R phid to its output w[2] (ctl_add_drag), or, at a +0 velocity
+ * reference of phi (edot = -phid exactly), takes it into its edot gain instead (c kp/kd - kf,
+ * ctl_drag_folded): at compile time where phi's reference is identically +0 (CTL_REF_PHI_ZERO),
+ * else by testing the reference. */
+CTL_AXIS_INLINE uint8_t ctl_drag_folded(const ctl_state *st, uint8_t j)
+{
+    return (uint8_t)(j == 2 && (CTL_REF_PHI_ZERO || ctl_bits(st->in[2].ref_vel) == 0));
+}
+
+CTL_AXIS_INLINE float ctl_add_drag(float w, const ctl_state *st, uint8_t j, uint8_t folded)
+{
+    if (j != 2 || folded) {
+        return w;
+    }
+    return w + CTL_KFZ_R * st->in[2].vel;
+}
+
 #include "control_law.h"
 
 CTL_NOINLINE void ctl_reset(ctl_state *st)
@@ -268,24 +286,22 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 #if CTL_KSY_NONZERO
     ary = ary - st->f_ex_n * CTL_KSY_U;
 #endif
-    float aph = w[2] + CTL_KFZ_R * ap->vel;
-#if CTL_KPSI_NONZERO
-    aph = aph - st->f_ex_n * CTL_KPSI_R;
-#endif
 #else
     float arx = c * w[0] + s * w[1];
     float ary = c * w[1] - s * w[0];
-    float aph = w[2];
 #if CTL_LAW_USES_MODEL
     const float vxr = c * ax->vel + s * ay->vel;
     const float vyr = c * ay->vel - s * ax->vel;
     arx = arx + (CTL_KFX_U * vxr + st->f_ex_n * CTL_KCX_U);
     ary = ary + (CTL_KFY_U * vyr - st->f_ex_n * CTL_KSY_U);
-    aph = aph + (CTL_KFZ_R * ap->vel - st->f_ex_n * CTL_KPSI_R);
 #else
     (void)ax;
     (void)ay;
 #endif
+#endif
+    float aph = w[2]; /* the law has added the heading's drag (ctl_add_drag) or folded it */
+#if CTL_LAW_USES_MODEL && CTL_KPSI_NONZERO
+    aph = aph - st->f_ex_n * CTL_KPSI_R;
 #endif
     const float p = arx + ary;
     const float m = ary - arx;

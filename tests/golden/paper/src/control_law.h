@@ -21,8 +21,11 @@
  *   Y = (B + ke) - (kappa h/2) sd2,
  *   lams += (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2), mus += (c h/2 gamma/delta kd^2) (|sd1| + |sd2|),
  *   sigs += T/2; sd = P + Y, Dn = ke - (kappa h/2) sd, B = Y + Dn, A = B + Dn;
- *   w = ((c kp/kd) edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M,
- *   M = mus sd if |sd| <= delta/kd else +-mus delta/kd   (ctl_add_acc: no term when acc_ref is +0).
+ *   w = ((kv edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M) [+ kfz_r phid],
+ *   M = mus sd if |sd| <= delta/kd else +-mus delta/kd   (ctl_add_acc: no term when acc_ref is +0);
+ *   the heading's drag term of w - f, kfz_r phid, is added on phi (ctl_add_drag) unless phi's
+ *   velocity reference is +0: then it is folded into kv = c kp/kd - kfz_r (ctl_drag_folded);
+ *   else kv = c kp/kd.
  * Fields of ctl_axis_law: ed, sd (sigmadot / kd), dn, a (A), b (B), sig, lam, mu (as above).
  * Included once, by control_core.cpp.
  */
@@ -33,16 +36,16 @@
 #define CTL_LAW_ADAPTS 1     /* lambda, mu adapt: anti-windup applies */
 
 typedef struct {
-    float kp_over_kd, kih2_over_kd, kaph2, c_kp_over_kd, c_over_h2, c_h2_rho_h2_kd3,
+    float kp_over_kd, kih2_over_kd, kaph2, c_kp_over_kd, c_kp_over_kd_drag, c_over_h2, c_h2_rho_h2_kd3,
         c_h2_gamma_over_delta_kd2, delta_over_kd, c_kd_lambda_max_h, c_kd_mu_max_over_delta,
         c_kd_lambda0_h, c_kd_mu0_over_delta, c_scale;
     uint32_t delta_bits;
 } law_gains; /* one axis; every field within 63 bytes of the row pointer */
 
 static const law_gains kGains[3] = {
-    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
-    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
-    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
+    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_KP_OVER_KD_DRAG_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
+    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_KP_OVER_KD_DRAG_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
+    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_KP_OVER_KD_DRAG_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
 };
 static const float kDiag[3][4] = { /* kd h, kd, 1 / (c kd h), delta / (c kd) */
     { CTL_KD_H_X, CTL_KD_X, CTL_INV_C_KD_H_X, CTL_DELTA_OVER_C_KD_X },
@@ -118,8 +121,10 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     if (!ctl_mag_le(sd, g->delta_bits)) {
         f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
     }
-    const float v = ctl_add_acc(g->c_kp_over_kd * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
-    w[j] = (v + a->lam * a->sig) + a->mu * f;
+    const uint8_t folded = ctl_drag_folded(st, j);
+    const float kv = folded ? g->c_kp_over_kd_drag : g->c_kp_over_kd;
+    const float v = ctl_add_acc(kv * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
+    w[j] = ctl_add_drag((v + a->lam * a->sig) + a->mu * f, st, j, folded);
 }
 
 static void law_output(ctl_state *st, float w[3])
