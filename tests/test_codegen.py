@@ -292,7 +292,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert d["CTL_H"] == f32(ref["h"]) and d["CTL_H2"] == f32(ref["h2"])
     assert d["CTL_VMAX"] == f32(ref["vmax"])
     assert d["CTL_VMAX_BITS"] == int(np.array(np.float32(ref["vmax"])).view(np.uint32))
-    assert d["CTL_INV_H"] == f32(1.0 / ref["h"]) and d["CTL_PWM_ROUND"] == 2.0 ** 23
+    assert d["CTL_INV_H"] == f32(1.0 / ref["h"])
     est = VelocityEstimator(spec.controller.estimator_cutoff_hz, spec.controller.period_s)
     assert d["CTL_EST_A"] == f32(est.constants["a"]) and d["CTL_EST_B"] == f32(est.constants["b"])
     # loop, link, supply

@@ -31,7 +31,7 @@ with its tolerance explained:
 
 The core's sin/cos itself is checked bit for bit against :func:`arssmc.controllers.sincos32`
 on arguments covering every reduction path, and its duty rounding against the same rule in
-numpy.
+numpy (on the replays) and against the float add it replaced (every float32 duty).
 
 Time: the two float32 model runs (~20 s) are shared by all tests of this file.
 """
@@ -328,6 +328,52 @@ def test_drift_model_variants_bit_exact(spec, kind, friction_y, tmp_path):
     for traj, duration_s in (("I", 3.0), ("II", 21.0)):  # II: phi's reference turns at 20 s
         generate(s, tmp_path / traj, kind, traj)
         _replay_bit_exact(s, tmp_path / traj, kind, traj, duration_s, tmp_path / f"b{traj}")
+
+
+_ROUND_DRIVER = r"""
+/* ctl_round_byte (the core's duty rounding, in integers) against the low byte of
+ * fl(d + 2^23) (the float add it replaces) for every binary32 d in [+0, 256), and, for every
+ * |u| in [+0, CTL_VMAX], d = fl(|u| CTL_PWM_SCALE) < 256 (the rounding's precondition).
+ * Prints the number of mismatches, the number of d checked and the largest d. */
+#include <stdio.h>
+#include "control_core.cpp"
+
+int main(void)
+{
+    unsigned long bad = 0, n = 0;
+    const uint32_t end = ctl_bits(256.0f);
+    for (uint32_t db = 0; db < end; ++db, ++n) {
+        const volatile float d = ctl_float(db);
+        const uint8_t want = (uint8_t)(ctl_bits(d + 8388608.0f) & 0xffu);
+        bad += ctl_round_byte(db) != want;
+    }
+    uint32_t dmax = 0;
+    for (uint32_t ub = 0; ub <= CTL_VMAX_BITS; ++ub) {
+        const uint32_t db = ctl_bits(ctl_float(ub) * CTL_PWM_SCALE);
+        dmax = db > dmax ? db : dmax;
+    }
+    printf("%lu %lu %.9g\n", bad, n, (double)ctl_float(dmax));
+    return 0;
+}
+"""
+
+
+def test_duty_rounding_in_integers_is_the_float_add_for_every_duty(projects, tmp_path):
+    """The core rounds the duty fl(|u| CTL_PWM_SCALE) to an integer without a float add
+    (ctl_round_byte); it gives the low byte of fl(d + 2^23), what it replaces, for every one of
+    the 1.13e9 binary32 values d in [+0, 256), and every |u| <= CTL_VMAX gives such a d (the
+    AVR build of the same code is checked against the host's in the emulator tier)."""
+    import subprocess
+
+    src = tmp_path / "round_driver.cpp"
+    src.write_text(_ROUND_DRIVER)
+    exe = tmp_path / "round_driver"
+    subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
+                    "-Wno-unused-function", "-I", str(projects["I"] / "src"), str(src), "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    bad, n, dmax = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    assert int(n) == int(np.array(np.float32(256.0)).view(np.uint32)) and int(bad) == 0
+    assert 255.0 <= float(dmax) < 256.0
 
 
 _SINCOS_DRIVER = r"""

@@ -39,7 +39,6 @@
 #define CTL_VMAX 12.0f /* supply voltage, V: |u| above it saturates */
 #define CTL_VMAX_BITS 0x41400000ul /* bit pattern of CTL_VMAX (|u| > V_supply by an integer compare) */
 #define CTL_PWM_SCALE 21.25f /* 255 / V_supply: duty counts per volt */
-#define CTL_PWM_ROUND 8388608.0f /* 2^23: x + 2^23 rounds x in [0, 2^23) to an integer (low bits) */
 #define CTL_FREEZE 0 /* anti-windup: freeze lambda/mu while the previous output saturated */
 
 /* ---- velocity (pose-only feedback: on-board estimator) */

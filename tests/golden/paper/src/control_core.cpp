@@ -315,6 +315,38 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     }
 }
 
+static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };
+
+/* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
+ * 256, for the bit pattern db of a float d in [+0, 256), computed in integers (no float add;
+ * the SIL tier checks it against the float add for every such d). With eb the biased exponent
+ * and m the 24-bit significand, d = m 2^(k - 23) for eb = 127 + k, k = 0..7 (d >= 1); the
+ * bytes of m shifted left by k (two 8x8 multiplies by 2^k) hold the integer part q in bits
+ * 30..23, the rounding bit in bit 22 and the rest below; d < 1 is decided by eb alone. */
+CTL_AXIS_INLINE uint8_t ctl_round_byte(uint32_t db)
+{
+    const uint8_t b0 = (uint8_t)db;
+    const uint8_t b1 = (uint8_t)(db >> 8);
+    const uint8_t b2 = (uint8_t)(db >> 16);
+    const uint8_t eb = (uint8_t)((uint8_t)((uint8_t)(db >> 24) << 1) | (uint8_t)(b2 >> 7));
+    if (eb < 126u) {
+        return 0; /* d < 1/2 (+0 and subnormals too) */
+    }
+    if (eb == 126u) {
+        return (uint8_t)(((b2 & 0x7fu) | b1 | b0) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
+    }
+    const uint8_t p = kPow2[(uint8_t)(eb - 127u) & 7u]; /* 2^k (d < 256: k <= 7) */
+    const uint16_t hi = (uint16_t)((uint16_t)(uint8_t)(b2 | 0x80u) * p); /* m bits 23..16, << k */
+    const uint16_t lo = (uint16_t)((uint16_t)b1 * p);                    /* m bits 15..8, << k */
+    /* V = hi 2^8 + lo (disjoint bits) = (m >> 8) << k: q = V >> 15, rounding bit = V bit 14 */
+    const uint8_t v1 = (uint8_t)((uint8_t)hi | (uint8_t)(lo >> 8));
+    uint8_t q = (uint8_t)((uint8_t)((uint8_t)(hi >> 8) << 1) | (uint8_t)(v1 >> 7));
+    if ((v1 & 0x40u) && ((v1 & 0x3fu) | (uint8_t)lo | b0 | (q & 1u))) { /* above 1/2, or odd */
+        ++q;
+    }
+    return q;
+}
+
 /* clip, duty and direction of wheel i; returns bit 0 saturated, bit 1 NaN */
 CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint8_t i, uint8_t *dirs)
 {
@@ -335,10 +367,9 @@ CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint
         }
     }
     out->u_applied_v[i] = ua;
-    /* duty = |ua| 255 / V_supply rounded to nearest even: adding 2^23 leaves the integer in
-     * the low mantissa bits (0 <= |ua| 255 / V_supply <= 255) */
-    const float d = ctl_float(mag) * CTL_PWM_SCALE + CTL_PWM_ROUND;
-    out->duty[i] = (uint8_t)(ctl_bits(d) & 0xffu);
+    /* duty = |ua| 255 / V_supply rounded to nearest even (0 <= fl(|ua| CTL_PWM_SCALE) < 256:
+     * |ua| <= CTL_VMAX, and CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2) */
+    out->duty[i] = ctl_round_byte(ctl_bits(ctl_float(mag) * CTL_PWM_SCALE));
     if ((ub & CTL_SIGN_BIT) && mag != 0) {
         *dirs = (uint8_t)(*dirs | (1u << i));
     }
