@@ -213,6 +213,25 @@ def test_compiled_loop_matches_the_reference_model(spec_path, rate, duration):
     assert r[18] == m.samples
 
 
+@pytest.mark.parametrize("friction_y", (None, 0.5))
+def test_compiled_loop_matches_the_reference_model_on_trajectory_ii(friction_y):
+    """Trajectory II (45 s: the x leg, the corner at 20 s, the turn): the zero references and
+    the drag folded where an axis stands still, with isotropic drag (every axis's drag in the
+    law) and without (friction_y != friction_x: only the heading's), bit for bit as above."""
+    spec = load_spec(MEGA).with_rate(200.0)
+    if friction_y is not None:
+        spec = dataclasses.replace(spec, robot=dataclasses.replace(spec.robot, friction_y=friction_y))
+    duration = 45.0
+    prep = tune_eval.prepare(spec, load_trajectory("II"), duration)
+    r = tune_eval.run(prep, spec.controller.gains_for("arssmc", "II"))
+    run = simulate(spec, "II", dtype=np.float32, duration_s=duration)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok" and r[0] == tune_eval.OK
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12, abs=1e-18)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-12)
+    assert tuple(r[14:17]) == m.mu_max
+
+
 def test_compiled_loop_flags_the_sampled_data_condition_and_prunes():
     spec, prep = _short(PAPER, 200.0, 5.0)
     g = spec.controller.gains_for("arssmc", "I")

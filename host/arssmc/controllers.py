@@ -115,15 +115,20 @@ Four rules shared by the laws:
 - *Surface over kd* (ARSSMC, ARSMC): the sliding quantities are kept divided by ``kd``, so
   ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
   ``c kd`` so that their products with the sliding quantities need no other factor.
-- *Heading drag in the law, folded at a zero velocity reference* (ARSSMC, ARSMC;
-  :meth:`_Controller._drag_term`): the heading's drag term ``kfz_r phid`` of ``w - f`` is not
-  rotated, so the law adds it to its output ``w_phi`` (last, one multiply and one add). When
-  phi's velocity reference is +0 the zero-reference rule makes ``edot_phi = -phid`` exactly, so
-  the term is ``-kfz_r edot_phi``: the law then multiplies ``edot_phi`` by ``kv = c kp/kd -
-  kfz_r`` (``c_kp_over_kd_drag``) instead of ``c kp/kd`` and adds nothing (one multiply and one
-  add fewer). Exact in real arithmetic, not in float32 (the float32 path's definition, not a
-  rounding-free identity). The firmware folds at compile time where phi's reference is
-  identically +0 (trajectory I) and tests for +0 otherwise.
+- *Drag in the law, folded at a zero velocity reference* (ARSSMC, ARSMC;
+  :meth:`_Controller._drag_term`): the drag terms of ``w - f`` that the allocation does not
+  rotate -- the heading's ``kfz_r phid`` always, and ``kfx_u xd``, ``kfx_u yd`` when the drag is
+  isotropic (``kfx_u == kfy_u``: then they are added in the world frame) -- are added by the
+  law to its output ``w_j`` (last, one multiply and one add each; ``kf_j`` = ``kfx_u``,
+  ``kfy_u``, ``kfz_r``). Where the reference of axis j stands still (its velocity and its
+  acceleration are +0) the zero-reference rule makes ``edot_j = -vel_j`` exactly, so the term is
+  ``-kf_j edot_j``: the law then multiplies ``edot_j`` by ``kv = c kp/kd - kf_j``
+  (``c_kp_over_kd_drag``) instead of ``c kp/kd`` and adds nothing (one multiply and one add
+  fewer). Exact in real arithmetic, not in float32 (the float32 path's definition, not a
+  rounding-free identity). The firmware decides it at compile time where it can (phi on
+  trajectory I; every acceleration of a piecewise trajectory is +0, and two of its three axes
+  stand still at every sample) and otherwise tests the acceleration, which the ``acc_ref``
+  rule tests anyway, before the velocity.
 
 Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
 the output):
@@ -143,8 +148,8 @@ next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1
     sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
     M    = mus sd  if |sd| <= delta/kd  else  copysign(mus (delta/kd), sd)   # = c mu sat(sigmadot / delta)
-    v    = kv edot + (c / (h/2)) Dn  [+ c acc_ref]        # kv = c kp/kd, or c kp/kd - kfz_r (drag folded)
-    w    = (v + lams sigs) + M  [+ kfz_r phid]            # = c w_j; [...] phi, drag not folded
+    v    = kv edot + (c / (h/2)) Dn  [+ c acc_ref]        # kv = c kp/kd, or c kp/kd - kf_j (drag folded)
+    w    = (v + lams sigs) + M  [+ kf_j vel_j]            # = c w_j; [...] drag in the law, not folded
 
 (``(ki e - kappa sigmadot) / kd = Dn / (h/2)``; ``h (sigma T + h sd1 sd2)`` in the unscaled
 states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
@@ -158,7 +163,7 @@ ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = 
     mus = mus + (c h/2 gamma / delta kd^2) (|s1| + |s2|)  # not while frozen; then the cap
     s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
     v = kv edot + (c ki/kd) e  [+ c acc_ref]             # kv as for ARSSMC
-    w = (v + (c kd lam) s) + M(s)  [+ kfz_r phid],  M with delta/kd as for ARSSMC
+    w = (v + (c kd lam) s) + M(s)  [+ kf_j vel_j],  M with delta/kd as for ARSSMC
 
 Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
 
@@ -169,10 +174,10 @@ PID, with the g+ scale ``c_j`` folded into its gains::
     w = P + Z;  E = Z + ke
 
 Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
-``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y)::
+``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y;
+the law has added ``kfx_u xd``, ``kfx_u yd`` to ``w_x``, ``w_y``, or folded them)::
 
-    Wx = w_x + kfx_u xd;  Wy = w_y + kfx_u yd
-    arx = c Wx + s Wy [+ fex kcx_u];  ary = c Wy - s Wx [- fex ksy_u]   # [...] only if the constant is not 0
+    arx = c w_x + s w_y [+ fex kcx_u];  ary = c w_y - s w_x [- fex ksy_u]   # [...] only if the constant is not 0
 
 else ``arx = (c w_x + s w_y) + (kfx_u vxr + fex kcx_u)``, ``ary = (c w_y - s w_x) + (kfy_u vyr -
 fex ksy_u)`` (``vxr``, ``vyr`` as in float64). In both cases ``aph = w_phi [- fex kpsi_r]`` (the
@@ -399,10 +404,11 @@ class _Controller:
                   "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
         self.constants.update(scaled)
         self._kf_axis = (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"])  # float64: each axis's drag
-        # float32 path: the axes whose drag term the law adds (module docstring, dtype): phi
-        self._drag_axes = (2,)
         self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
         self._kf32 = self._m32[:3]  # each axis's drag constant, float32 path
+        # float32 path: the axes whose drag term the law adds (module docstring, dtype): phi,
+        # and x and y when the drag is isotropic (the allocation adds it in the world frame)
+        self._drag_axes = (0, 1, 2) if self._m32[0] == self._m32[1] else (2,)
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -447,25 +453,24 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
-    def _drag_term(self, j: int, vel_ref) -> tuple:
+    def _drag_term(self, j: int, vel_ref, acc_ref) -> tuple:
         """``(folds, add)`` of the float32 path for axis ``j`` (module docstring, dtype): whether
         the law takes the axis's drag term into its edot gain (its drag is one the law handles
-        and its velocity reference is +0), and whether it adds the term to its output instead."""
+        and its velocity and acceleration references are +0), and whether it adds the term to
+        its output instead."""
         if j not in self._drag_axes:
             return False, False
-        folds = is_pos_zero(vel_ref)
+        folds = is_pos_zero(acc_ref) and is_pos_zero(vel_ref)
         return folds, not folds
 
     def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
         """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
         already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants;
-        with the drift model, ``wp`` already includes the heading's drag (:meth:`_drag_term`)."""
+        with the drift model ``w`` already includes the drag terms the law adds (:meth:`_drag_term`:
+        the heading's, and with isotropic drag those of x and y)."""
         kfx, kfy, _kfz, kcx, ksy, kpsi = self._m32  # (kfz: in wp)
         s, c = sincos32(phi)
         if model and kfx == kfy:
-            xd, yd, _phid = vel
-            wx = wx + kfx * xd
-            wy = wy + kfx * yd
             arx = c * wx + s * wy
             ary = c * wy - s * wx
             if kcx != 0:
@@ -586,7 +591,7 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            folds, add_drag = self._drag_term(j, rvel[j])
+            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
             v = (ckpdf if folds else ckpd) * ed + kwd * dn
             if not is_pos_zero(racc[j]):
                 v = v + cs * racc[j]
@@ -708,7 +713,7 @@ class Arsmc(_Controller):
             s = P + Z
             E = Z + ke
             Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            folds, add_drag = self._drag_term(j, rvel[j])
+            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
             v = (self._kpdcf[j] if folds else self._kpdc[j]) * ed + self._kidc[j] * e
             if not is_pos_zero(racc[j]):
                 v = v + self._cs[j] * racc[j]

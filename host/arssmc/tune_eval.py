@@ -377,9 +377,13 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 pj, vj = p2, v2
             rp = f32(cref[k, j])
             rv = f32(cref[k, 3 + j])
-            # controllers._drag_term: the law adds phi's drag, or takes it into the edot gain
-            # when phi's velocity reference is +0
-            fold = j == 2 and rv == zero and math.copysign(1.0, rv) > 0.0
+            # controllers._drag_term: the law adds the drag of phi (and of x and y when it is
+            # isotropic), or takes it into the edot gain when the reference stands still (its
+            # acceleration and velocity are +0)
+            ra = f32(cref[k, 6 + j])
+            acc0 = ra == zero and math.copysign(1.0, ra) > 0.0
+            in_law = j == 2 or iso
+            fold = in_law and acc0 and rv == zero and math.copysign(1.0, rv) > 0.0
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
@@ -417,12 +421,11 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 if sd < zero:
                     mt = -mt
             v = (cg[17, j] if fold else cg[3, j]) * ed + cg[4, j] * dn
-            ra = f32(cref[k, 6 + j])
-            if not (ra == zero and math.copysign(1.0, ra) > 0.0):  # acc_ref +0: no term
+            if not acc0:  # acc_ref +0: no term
                 v = v + cg[12, j] * ra
             w[j] = (v + lm * sg) + mt
-            if j == 2 and not fold:
-                w[j] = w[j] + kfz * vj
+            if in_law and not fold:
+                w[j] = w[j] + (kfx if j == 0 else (kfy if j == 1 else kfz)) * vj
             sig[j] = sg
             lam[j] = lm
             mus[j] = ms
@@ -431,11 +434,9 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             mu[j] = ms * cg[16, j]
             sd1[j] = sd
         sn, c = _sincos32(p2, sc)
-        if iso:
-            wx = w[0] + kfx * v0
-            wy = w[1] + kfx * v1
-            arx = c * wx + sn * wy
-            ary = c * wy - sn * wx
+        if iso:  # the drag of x and y is in w
+            arx = c * w[0] + sn * w[1]
+            ary = c * w[1] - sn * w[0]
             if kcx != zero:
                 arx = arx + fex * kcx
             if ksy != zero:

@@ -180,42 +180,58 @@ static ctl_sc ctl_sincos(float x)
 
 #include "reference.h"
 
+/* r is +0 (controllers.is_pos_zero), at compile time on the axes whose reference is
+ * identically +0 (CTL_REF_PHI_ZERO: phi) */
+CTL_AXIS_INLINE uint8_t ctl_ref_zero(float r, uint8_t j)
+{
+    return (uint8_t)((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0);
+}
+
 /* e = r - x of axis j, or -x when r is +0 (controllers.sub_ref32): the axes whose reference
  * is identically +0 (CTL_REF_PHI_ZERO: phi) are -x at compile time, the others test r. */
 CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
 {
-    if ((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0) {
-        return -x;
-    }
-    return r - x;
+    return ctl_ref_zero(r, j) ? -x : r - x;
 }
 
-/* v + c acc of axis j, or v when acc is +0 (the float32 path's rule): nothing at all on the
+/* acc of axis j is +0 (the float32 path's rule: then no acc_ref term): at compile time on the
  * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
-CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
+CTL_AXIS_INLINE uint8_t ctl_acc_zero(float acc, uint8_t j)
 {
-    if (CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0) {
+    return (uint8_t)(CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0);
+}
+
+/* v + c acc, or v when acc is +0 (acc_zero = ctl_acc_zero(acc, j)) */
+CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t acc_zero)
+{
+    if (acc_zero) {
         return v;
     }
     return v + c * acc;
 }
 
-/* The heading's drag term of w - f (controllers._Controller._drag_term, laws with the drift
- * model): the law adds CTL_KFZ_R phid to its output w[2] (ctl_add_drag), or, at a +0 velocity
- * reference of phi (edot = -phid exactly), takes it into its edot gain instead (c kp/kd - kf,
- * ctl_drag_folded): at compile time where phi's reference is identically +0 (CTL_REF_PHI_ZERO),
- * else by testing the reference. */
-CTL_AXIS_INLINE uint8_t ctl_drag_folded(const ctl_state *st, uint8_t j)
+/* The drag terms of w - f that the allocation does not rotate (controllers._Controller.
+ * _drag_term; the laws with the drift model): the heading's always, those of x and y when the
+ * drag is isotropic (CTL_KF_ISOTROPIC: added in the world frame). The law adds kf_j vel_j to its
+ * output w[j] (ctl_add_drag), or, where the axis's reference stands still (acceleration and
+ * velocity +0, so edot = -vel exactly), takes it into its edot gain instead (c kp/kd - kf_j,
+ * ctl_drag_folded): decided at compile time where the reference is identically +0
+ * (CTL_REF_PHI_ZERO, CTL_REF_ACC_ZERO), else the acceleration (acc_zero = ctl_acc_zero, which
+ * the acc_ref term needs anyway) is tested before the velocity. */
+#define CTL_DRAG_IN_LAW(j) ((j) == 2 || CTL_KF_ISOTROPIC)
+
+CTL_AXIS_INLINE uint8_t ctl_drag_folded(const ctl_state *st, uint8_t j, uint8_t acc_zero)
 {
-    return (uint8_t)(j == 2 && (CTL_REF_PHI_ZERO || ctl_bits(st->in[2].ref_vel) == 0));
+    return (uint8_t)(CTL_DRAG_IN_LAW(j) && acc_zero && ctl_ref_zero(st->in[j].ref_vel, j));
 }
 
 CTL_AXIS_INLINE float ctl_add_drag(float w, const ctl_state *st, uint8_t j, uint8_t folded)
 {
-    if (j != 2 || folded) {
+    if (!CTL_DRAG_IN_LAW(j) || folded) {
         return w;
     }
-    return w + CTL_KFZ_R * st->in[2].vel;
+    const float kf = j == 0 ? CTL_KFX_U : (j == 1 ? CTL_KFY_U : CTL_KFZ_R);
+    return w + kf * st->in[j].vel;
 }
 
 #include "control_law.h"
@@ -275,11 +291,11 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     const float s = t.s;
     /* w and the drift constants carry the g+ scales (ku, ku, kr): no multiply below */
 #if CTL_LAW_USES_MODEL && CTL_KF_ISOTROPIC
-    /* kfx == kfy: the drag is added in the world frame, then rotated with w */
-    const float wx = w[0] + CTL_KFX_U * ax->vel;
-    const float wy = w[1] + CTL_KFX_U * ay->vel;
-    float arx = c * wx + s * wy;
-    float ary = c * wy - s * wx;
+    /* kfx == kfy: the drag is in the world frame, and the law has added it to w (ctl_add_drag) */
+    (void)ax;
+    (void)ay;
+    float arx = c * w[0] + s * w[1];
+    float ary = c * w[1] - s * w[0];
 #if CTL_KCX_NONZERO
     arx = arx + st->f_ex_n * CTL_KCX_U;
 #endif

@@ -21,11 +21,12 @@
  *   Y = (B + ke) - (kappa h/2) sd2,
  *   lams += (c h/2 rho h^2 kd^3) (sigs T + sd1 sd2), mus += (c h/2 gamma/delta kd^2) (|sd1| + |sd2|),
  *   sigs += T/2; sd = P + Y, Dn = ke - (kappa h/2) sd, B = Y + Dn, A = B + Dn;
- *   w = ((kv edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M) [+ kfz_r phid],
+ *   w = ((kv edot + (c / (h/2)) Dn [+ c acc_ref] + lams sigs) + M) [+ kf_j vel_j],
  *   M = mus sd if |sd| <= delta/kd else +-mus delta/kd   (ctl_add_acc: no term when acc_ref is +0);
- *   the heading's drag term of w - f, kfz_r phid, is added on phi (ctl_add_drag) unless phi's
- *   velocity reference is +0: then it is folded into kv = c kp/kd - kfz_r (ctl_drag_folded);
- *   else kv = c kp/kd.
+ *   the drag term kf_j vel_j of w - f that the allocation does not rotate (phi's; x's and y's
+ *   too when the drag is isotropic) is added (ctl_add_drag) unless the axis's
+ *   reference stands still (acceleration and velocity +0): then it is folded into
+ *   kv = c kp/kd - kf_j (ctl_drag_folded); else kv = c kp/kd.
  * Fields of ctl_axis_law: ed, sd (sigmadot / kd), dn, a (A), b (B), sig, lam, mu (as above).
  * Included once, by control_core.cpp.
  */
@@ -121,9 +122,10 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     if (!ctl_mag_le(sd, g->delta_bits)) {
         f = (ctl_bits(sd) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
     }
-    const uint8_t folded = ctl_drag_folded(st, j);
+    const uint8_t acc_zero = ctl_acc_zero(st->in[j].ref_acc, j);
+    const uint8_t folded = ctl_drag_folded(st, j, acc_zero);
     const float kv = folded ? g->c_kp_over_kd_drag : g->c_kp_over_kd;
-    const float v = ctl_add_acc(kv * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, j);
+    const float v = ctl_add_acc(kv * a->ed + g->c_over_h2 * a->dn, st->in[j].ref_acc, g->c_scale, acc_zero);
     w[j] = ctl_add_drag((v + a->lam * a->sig) + a->mu * f, st, j, folded);
 }
 
