@@ -245,7 +245,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     # path, the firmware's arithmetic)
     names = {
         "arssmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "kaph2": "KAPH2",
-                   "c_kp_over_kd": "C_KP_OVER_KD", "c_over_h2": "C_OVER_H2",
+                   "c_kp_over_kd": "C_KP_OVER_KD", "c_kp_over_kd_drag": "C_KP_OVER_KD_DRAG", "c_over_h2": "C_OVER_H2",
                    "c_h2_rho_h2_kd3": "C_H2_RHO_H2_KD3",
                    "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                    "c_kd_lambda_max_h": "C_KD_LAMBDA_MAX_H", "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA",
@@ -253,6 +253,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
                    "c_scale": "C_SCALE", "kd_h": "KD_H", "kd": "KD", "inv_c_kd_h": "INV_C_KD_H",
                    "delta_over_c_kd": "DELTA_OVER_C_KD"},
         "arsmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "c_kp_over_kd": "C_KP_OVER_KD",
+                  "c_kp_over_kd_drag": "C_KP_OVER_KD_DRAG",
                   "c_ki_over_kd": "C_KI_OVER_KD", "c_kd_lam": "C_KD_LAM", "lam": "LAM",
                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                   "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
@@ -279,6 +280,8 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
     assert [d["CTL_SC_T1"], d["CTL_SC_T2"]] == [f32(v) for v in C.SINCOS_SHORT_S]
     assert [d["CTL_SC_D1"], d["CTL_SC_D2"]] == [f32(v) for v in C.SINCOS_SHORT_C]
+    assert d["CTL_SC_TINY_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_TINY_LIMIT)).view(np.uint32))
+    assert d["CTL_SC_U1"] == f32(C.SINCOS_TINY_S) and f32(C.SINCOS_TINY_LIMIT) == C.SINCOS_TINY_LIMIT
     assert d["CTL_SC_SHORT_LIMIT_BITS"] == int(np.array(np.float32(C.SINCOS_SHORT_LIMIT)).view(np.uint32))
     assert [d[f"CTL_SC_C{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_C]
     assert d["CTL_SC_N_TABLE"] == C.SINCOS_N_TABLE
@@ -289,7 +292,7 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert d["CTL_H"] == f32(ref["h"]) and d["CTL_H2"] == f32(ref["h2"])
     assert d["CTL_VMAX"] == f32(ref["vmax"])
     assert d["CTL_VMAX_BITS"] == int(np.array(np.float32(ref["vmax"])).view(np.uint32))
-    assert d["CTL_INV_H"] == f32(1.0 / ref["h"]) and d["CTL_PWM_ROUND"] == 2.0 ** 23
+    assert d["CTL_INV_H"] == f32(1.0 / ref["h"])
     est = VelocityEstimator(spec.controller.estimator_cutoff_hz, spec.controller.period_s)
     assert d["CTL_EST_A"] == f32(est.constants["a"]) and d["CTL_EST_B"] == f32(est.constants["b"])
     # loop, link, supply

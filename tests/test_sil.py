@@ -31,7 +31,7 @@ with its tolerance explained:
 
 The core's sin/cos itself is checked bit for bit against :func:`arssmc.controllers.sincos32`
 on arguments covering every reduction path, and its duty rounding against the same rule in
-numpy.
+numpy (on the replays) and against the float add it replaced (every float32 duty).
 
 Time: the two float32 model runs (~20 s) are shared by all tests of this file.
 """
@@ -313,6 +313,70 @@ def test_clip_and_anti_windup_freeze_bit_exact(spec, kind, tmp_path):
     assert frozen > 100 and saturated > 100  # the paths were exercised
 
 
+@pytest.mark.parametrize("friction_y", (0.02, 0.5))
+@pytest.mark.parametrize("kind", ("arssmc", "arsmc"))
+def test_drift_model_variants_bit_exact(spec, kind, friction_y, tmp_path):
+    """The allocation's other branches: F_ex at an angle with a lever (every drift constant
+    non-zero) on an isotropic robot (drag in the world frame) and on one with friction_y !=
+    friction_x (drag in the body frame); both trajectories, so the heading's drag is folded at
+    compile time (I), by testing its +0 velocity reference (II, 0-20 s) or not at all (II, after 20 s)."""
+    from dataclasses import replace
+
+    d = spec.experiment.disturbance
+    s = replace(spec, robot=replace(spec.robot, friction_y=friction_y),
+                experiment=replace(spec.experiment,
+                                   disturbance=replace(d, f_ex_angle_rad=0.4, f_ex_lever_m=0.05)))
+    for traj, duration_s in (("I", 3.0), ("II", 21.0)):  # II: phi's reference turns at 20 s
+        generate(s, tmp_path / traj, kind, traj)
+        _replay_bit_exact(s, tmp_path / traj, kind, traj, duration_s, tmp_path / f"b{traj}")
+
+
+_ROUND_DRIVER = r"""
+/* ctl_round_byte (the core's duty rounding, in integers) against the low byte of
+ * fl(d + 2^23) (the float add it replaces) for every binary32 d in [+0, 256), and, for every
+ * |u| in [+0, CTL_VMAX], d = fl(|u| CTL_PWM_SCALE) < 256 (the rounding's precondition).
+ * Prints the number of mismatches, the number of d checked and the largest d. */
+#include <stdio.h>
+#include "control_core.cpp"
+
+int main(void)
+{
+    unsigned long bad = 0, n = 0;
+    const uint32_t end = ctl_bits(256.0f);
+    for (uint32_t db = 0; db < end; ++db, ++n) {
+        const volatile float d = ctl_float(db);
+        const uint8_t want = (uint8_t)(ctl_bits(d + 8388608.0f) & 0xffu);
+        bad += ctl_round_byte(db) != want;
+    }
+    uint32_t dmax = 0;
+    for (uint32_t ub = 0; ub <= CTL_VMAX_BITS; ++ub) {
+        const uint32_t db = ctl_bits(ctl_float(ub) * CTL_PWM_SCALE);
+        dmax = db > dmax ? db : dmax;
+    }
+    printf("%lu %lu %.9g\n", bad, n, (double)ctl_float(dmax));
+    return 0;
+}
+"""
+
+
+def test_duty_rounding_in_integers_is_the_float_add_for_every_duty(projects, tmp_path):
+    """The core rounds the duty fl(|u| CTL_PWM_SCALE) to an integer without a float add
+    (ctl_round_byte); it gives the low byte of fl(d + 2^23), what it replaces, for every one of
+    the 1.13e9 binary32 values d in [+0, 256), and every |u| <= CTL_VMAX gives such a d (the
+    AVR build of the same code is checked against the host's in the emulator tier)."""
+    import subprocess
+
+    src = tmp_path / "round_driver.cpp"
+    src.write_text(_ROUND_DRIVER)
+    exe = tmp_path / "round_driver"
+    subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
+                    "-Wno-unused-function", "-I", str(projects["I"] / "src"), str(src), "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    bad, n, dmax = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    assert int(n) == int(np.array(np.float32(256.0)).view(np.uint32)) and int(bad) == 0
+    assert 255.0 <= float(dmax) < 256.0
+
+
 _SINCOS_DRIVER = r"""
 /* calls the core's static ctl_sincos (the translation unit is included) on binary32 inputs
  * read from stdin as hex bit patterns, one a line; prints the bit patterns of sin and cos */
@@ -332,12 +396,12 @@ int main(void)
 
 
 def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
-    """ctl_sincos (host build) = controllers.sincos32 on every reduction path: |x| <= pi/8 (the
-    short pair), |x| <= pi/4,
+    """ctl_sincos (host build) = controllers.sincos32 on every reduction path: |x| <= 2^-6 (the
+    tiny pair), |x| <= pi/8 (the short pair), |x| <= pi/4,
     the table (up to 17 pi/4), beyond it (rounded n), the boundaries, zeros, huge, inf, NaN."""
     import subprocess
 
-    from arssmc.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, sincos32
+    from arssmc.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, SINCOS_TINY_LIMIT, sincos32
 
     src = tmp_path / "sincos_driver.cpp"
     src.write_text(_SINCOS_DRIVER)
@@ -348,10 +412,11 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
     rng = np.random.default_rng(11)
     xs = [np.float32(v) for v in (0.0, -0.0, 1e-30, -1e-38, 1e-45, 0.5, -0.5, 1.0, 3.0, -3.0, 6.283185,
                                   100.0, -1234.5, 4e6, 3e38, np.inf, -np.inf, np.nan)]
-    for lim in (SINCOS_SHORT_LIMIT, *SINCOS_LIMITS):  # both sides of every boundary
+    for lim in (SINCOS_TINY_LIMIT, SINCOS_SHORT_LIMIT, *SINCOS_LIMITS):  # both sides of every boundary
         b = np.float32(lim)
         xs += [b, np.nextafter(b, np.float32(0)), np.nextafter(b, np.float32(np.inf)), -b]
     xs += list(rng.uniform(-15, 15, 4000).astype(np.float32))
+    xs += list(rng.uniform(-2.0 ** -5, 2.0 ** -5, 2000).astype(np.float32))  # the tiny pair and past it
     xs += list((rng.standard_normal(1000) * 10.0 ** rng.uniform(-6, 4, 1000)).astype(np.float32))
     bits = [int(np.array(x, dtype=np.float32).view(np.uint32)) for x in xs]
     out = subprocess.run([str(exe)], input="".join(f"{b:08x}\n" for b in bits), capture_output=True,

@@ -99,7 +99,7 @@ inputs are rounded to float32, every arithmetic result is a ``numpy.float32`` (I
 round to nearest even, as avr-libc), evaluated left to right with the parentheses shown; a
 comparison of floats is exact (the firmware compares their bit patterns).
 
-Three rules shared by the laws:
+Four rules shared by the laws:
 
 - *Zero reference* (:func:`sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
   except that a reference that is +0 gives ``-pose`` (``-vel``); and the ``acc_ref`` term is left
@@ -115,6 +115,20 @@ Three rules shared by the laws:
 - *Surface over kd* (ARSSMC, ARSMC): the sliding quantities are kept divided by ``kd``, so
   ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
   ``c kd`` so that their products with the sliding quantities need no other factor.
+- *Drag in the law, folded at a zero velocity reference* (ARSSMC, ARSMC;
+  :meth:`_Controller._drag_term`): the drag terms of ``w - f`` that the allocation does not
+  rotate -- the heading's ``kfz_r phid`` always, and ``kfx_u xd``, ``kfx_u yd`` when the drag is
+  isotropic (``kfx_u == kfy_u``: then they are added in the world frame) -- are added by the
+  law to its output ``w_j`` (last, one multiply and one add each; ``kf_j`` = ``kfx_u``,
+  ``kfy_u``, ``kfz_r``). Where the reference of axis j stands still (its velocity and its
+  acceleration are +0) the zero-reference rule makes ``edot_j = -vel_j`` exactly, so the term is
+  ``-kf_j edot_j``: the law then multiplies ``edot_j`` by ``kv = c kp/kd - kf_j``
+  (``c_kp_over_kd_drag``) instead of ``c kp/kd`` and adds nothing (one multiply and one add
+  fewer). Exact in real arithmetic, not in float32 (the float32 path's definition, not a
+  rounding-free identity). The firmware decides it at compile time where it can (phi on
+  trajectory I; every acceleration of a piecewise trajectory is +0, and two of its three axes
+  stand still at every sample) and otherwise tests the acceleration, which the ``acc_ref``
+  rule tests anyway, before the velocity.
 
 Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
 the output):
@@ -134,8 +148,8 @@ next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1
     sigs = sigs + T 0.5                                   # (exact halving)
     sd   = P + Y;  Dn = ke - (kappa h/2) sd;  B = Y + Dn;  A = B + Dn;  sd1 = sd
     M    = mus sd  if |sd| <= delta/kd  else  copysign(mus (delta/kd), sd)   # = c mu sat(sigmadot / delta)
-    v    = (c kp/kd) edot + (c / (h/2)) Dn  [+ c acc_ref]
-    w    = (v + lams sigs) + M                            # = c w_j
+    v    = kv edot + (c / (h/2)) Dn  [+ c acc_ref]        # kv = c kp/kd, or c kp/kd - kf_j (drag folded)
+    w    = (v + lams sigs) + M  [+ kf_j vel_j]            # = c w_j; [...] drag in the law, not folded
 
 (``(ki e - kappa sigmadot) / kd = Dn / (h/2)``; ``h (sigma T + h sd1 sd2)`` in the unscaled
 states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
@@ -148,8 +162,8 @@ ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = 
     Z = E + ke;  s2 = P + Zp                              # not at sample 0 (Z = 0 there)
     mus = mus + (c h/2 gamma / delta kd^2) (|s1| + |s2|)  # not while frozen; then the cap
     s = P + Z;  E = Z + ke;  Zp = E + ke;  s1 = s
-    v = (c kp/kd) edot + (c ki/kd) e  [+ c acc_ref]
-    w = (v + (c kd lam) s) + M(s),  M with delta/kd as for ARSSMC
+    v = kv edot + (c ki/kd) e  [+ c acc_ref]             # kv as for ARSSMC
+    w = (v + (c kd lam) s) + M(s)  [+ kf_j vel_j],  M with delta/kd as for ARSSMC
 
 Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
 
@@ -160,14 +174,14 @@ PID, with the g+ scale ``c_j`` folded into its gains::
     w = P + Z;  E = Z + ke
 
 Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
-``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y)::
+``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y;
+the law has added ``kfx_u xd``, ``kfx_u yd`` to ``w_x``, ``w_y``, or folded them)::
 
-    Wx = w_x + kfx_u xd;  Wy = w_y + kfx_u yd
-    arx = c Wx + s Wy [+ fex kcx_u];  ary = c Wy - s Wx [- fex ksy_u]   # [...] only if the constant is not 0
-    aph = w_phi + kfz_r phid [- fex kpsi_r]
+    arx = c w_x + s w_y [+ fex kcx_u];  ary = c w_y - s w_x [- fex ksy_u]   # [...] only if the constant is not 0
 
 else ``arx = (c w_x + s w_y) + (kfx_u vxr + fex kcx_u)``, ``ary = (c w_y - s w_x) + (kfy_u vyr -
-fex ksy_u)``, ``aph = w_phi + (kfz_r phid - fex kpsi_r)`` (``vxr``, ``vyr`` as in float64). PID: no
+fex ksy_u)`` (``vxr``, ``vyr`` as in float64). In both cases ``aph = w_phi [- fex kpsi_r]`` (the
+law has added the heading's drag to ``w_phi``, or folded it). PID: no
 f terms. Then ``p = arx + ary``, ``m = ary - arx``, ``r = aph`` and
 ``u = (m + r, p - r, m - r, p + r)``.
 """
@@ -202,7 +216,8 @@ def _dtype_tools(dtype):
 
 # ----------------------------------------------------------------------------- float32 sin/cos
 # The firmware's sin/cos (one reduction, both functions): avr-libc's sinf + cosf cost ~3,500
-# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce).
+# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce), 6 and 6
+# on the short path, 3 and 2 on the tiny path (both below).
 # Reduction: |x| in ((n - 1/2) pi/2, (n + 1/2) pi/2] for n = 0 .. SINCOS_N_TABLE - 1 by comparison
 # with SINCOS_LIMITS, then y = (|x| - n P1) - n P2 (Cody-Waite: P1 = pi/2 to 20 bits, so n P1
 # is exact and, by Sterbenz's lemma, so is |x| - n P1; P2 = pi/2 - P1). Beyond the table:
@@ -210,16 +225,30 @@ def _dtype_tools(dtype):
 # On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
 # coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
 # the exact values. Then the quadrant n mod 4 and the sign of x.
-# Short path for |x| <= pi/8 (the heading of a robot that keeps it: phi of trajectory I), tested
-# first: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
+# Short path for |x| <= pi/8 (a heading that stays near 0), tested after the tiny path (below)
+# and before the reduction: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
 # cos y = 1 + z ((D2 z + D1) z - 1/2) with minimax coefficients for [-pi/8, pi/8] (fitted by
 # Lawson iterations in float64, relative error of sin, absolute of cos): within 0.9 ulp when
 # evaluated in float32; 6 multiplies and 6 adds.
+# Tiny path for |x| <= 2^-6 (the heading of a robot that holds it: phi of trajectory I stays
+# below 1 mrad), tested before the short one: sin x = x + (x z) U1 with U1 = -1/6 (rounded once),
+# cos x = 1 - z/2 (z/2 exact), z = x^2; 3 multiplies and 2 adds. Accuracy (an ulp is float32's at
+# the exact value: > |v| 2^-24, and 2^-24 for cos x in [1 - 2^-13, 1)), with x^2 <= 2^-12:
+# - sin: the series left out, x^5/120 - ..., is below 2^-24 x / 120; the roundings of z, x z,
+#   (x z) U1 and of U1 itself change x^3/6 by at most 4.01 2^-24 x^3/6 <= 0.00017 2^-24 x; so
+#   x + (x z) U1 is within 0.0085 ulp of sin x, and its rounding within 0.51 ulp;
+# - cos: x^4/24 - ... is below 2^-24 / 24, the rounding of z moves z/2 by at most 2^-24 x^2/2
+#   <= 2^-37; so 1 - z/2 is within 0.042 ulp of cos x, and its rounding within 0.55 ulp
+# (tests/test_controllers.py measures both against float64 over the tier). The bound is set by
+# cos: its dropped x^4/24 must stay well below half an ulp of 1 (2^-25), i.e. z^2/24 < 2^-25,
+# z < 0.87 2^-10, |x| < 0.029; 2^-6 keeps it 12 times smaller, 2^-5 would break it.
 SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
 SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
 SINCOS_SHORT_LIMIT = math.pi / 8  # float64; rounded once (the C compares bit patterns)
 SINCOS_SHORT_S = (-0.16666463036136786, 0.008290754909119747)  # T1, T2
 SINCOS_SHORT_C = (0.04166632687127489, -0.0013829393658398035)  # D1, D2
+SINCOS_TINY_LIMIT = 2.0 ** -6  # exact in float32
+SINCOS_TINY_S = -1.0 / 6.0  # U1; float64, rounded once
 SINCOS_N_TABLE = 9
 SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
 SINCOS_P2 = math.pi / 2 - SINCOS_P1
@@ -241,12 +270,19 @@ _HALF, _ONE = _f32(0.5), _f32(1.0)
 _SHORT_LIM = _f32(SINCOS_SHORT_LIMIT)
 _T = tuple(_f32(v) for v in SINCOS_SHORT_S)
 _D = tuple(_f32(v) for v in SINCOS_SHORT_C)
+_TINY_LIM = _f32(SINCOS_TINY_LIMIT)
+_U1 = _f32(SINCOS_TINY_S)
 
 
 def sincos32(x) -> tuple:
     """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
     x = _f32(x)
     ax = np.abs(x)
+    if ax <= _TINY_LIM:
+        z = ax * ax
+        s = ax + (ax * z) * _U1
+        c = _ONE - z * _HALF  # the firmware halves by the exponent (ctl_half): the same bits
+        return (-s if np.signbit(x) else s), c
     if ax <= _SHORT_LIM:
         T1, T2 = _T
         D1, D2 = _D
@@ -367,7 +403,12 @@ class _Controller:
         scaled = {"kfx_u": ku * mc["kfx"], "kfy_u": ku * mc["kfy"], "kfz_r": kr * mc["kfz"],
                   "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
         self.constants.update(scaled)
+        self._kf_axis = (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"])  # float64: each axis's drag
         self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
+        self._kf32 = self._m32[:3]  # each axis's drag constant, float32 path
+        # float32 path: the axes whose drag term the law adds (module docstring, dtype): phi,
+        # and x and y when the drag is isotropic (the allocation adds it in the world frame)
+        self._drag_axes = (0, 1, 2) if self._m32[0] == self._m32[1] else (2,)
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -412,26 +453,35 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
+    def _drag_term(self, j: int, vel_ref, acc_ref) -> tuple:
+        """``(folds, add)`` of the float32 path for axis ``j`` (module docstring, dtype): whether
+        the law takes the axis's drag term into its edot gain (its drag is one the law handles
+        and its velocity and acceleration references are +0), and whether it adds the term to
+        its output instead."""
+        if j not in self._drag_axes:
+            return False, False
+        folds = is_pos_zero(acc_ref) and is_pos_zero(vel_ref)
+        return folds, not folds
+
     def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
         """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
-        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants."""
-        kfx, kfy, kfz, kcx, ksy, kpsi = self._m32
+        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants;
+        with the drift model ``w`` already includes the drag terms the law adds (:meth:`_drag_term`:
+        the heading's, and with isotropic drag those of x and y)."""
+        kfx, kfy, _kfz, kcx, ksy, kpsi = self._m32  # (kfz: in wp)
         s, c = sincos32(phi)
         if model and kfx == kfy:
-            xd, yd, phid = vel
-            wx = wx + kfx * xd
-            wy = wy + kfx * yd
             arx = c * wx + s * wy
             ary = c * wy - s * wx
             if kcx != 0:
                 arx = arx + fex * kcx
             if ksy != 0:
                 ary = ary - fex * ksy
-            aph = wp + kfz * phid
-            if kpsi != 0:
-                aph = aph - fex * kpsi
-        else:
-            arx, ary, aph = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
+        else:  # (its heading term, the float64 path's, is not the float32 path's: left unused)
+            arx, ary, _ = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
+        aph = wp
+        if model and kpsi != 0:
+            aph = aph - fex * kpsi
         p = arx + ary
         m = ary - arx
         r = aph
@@ -474,6 +524,8 @@ class Arssmc(_Controller):
         self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
         self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
         self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kpdcf = self._vec("c_kp_over_kd_drag",
+                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
         self._kwdc = self._vec("c_over_h2", [s / h2 for s in c])
         self._klc = self._vec("c_h2_rho_h2_kd3", [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)])
         self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
@@ -490,7 +542,7 @@ class Arssmc(_Controller):
         self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._half = self._cast(0.5)
-        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kwdc,
+        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kpdcf, self._kwdc,
                                self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
                                self._kdh, self._kd32, self._ich, self._dlc))
 
@@ -514,7 +566,7 @@ class Arssmc(_Controller):
         w = [None, None, None]
         outs = []
         half = self._half
-        for j, (kpd, kih2d, kaph2, ckpd, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
+        for j, (kpd, kih2d, kaph2, ckpd, ckpdf, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
                 in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
@@ -539,10 +591,13 @@ class Arssmc(_Controller):
             dn = ke - kaph2 * sd
             B = y + dn
             A = B + dn
-            v = ckpd * ed + kwd * dn
+            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
+            v = (ckpdf if folds else ckpd) * ed + kwd * dn
             if not is_pos_zero(racc[j]):
                 v = v + cs * racc[j]
             w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
+            if add_drag:
+                w[j] = w[j] + self._kf32[j] * vel[j]
             st[j] = (sigs, lams, mus, A, B, sd)
             outs.append((sigs * kdh, lams * ich, mus * dlc, sd * kd))
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
@@ -611,6 +666,8 @@ class Arsmc(_Controller):
         ckd = [s * d for s, d in zip(c, kd)]
         self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
         self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
+        self._kpdcf = self._vec("c_kp_over_kd_drag",
+                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
         self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, kd)])
         self._lamc = self._vec("c_kd_lam", [s * v for s, v in zip(ckd, g.lam)])
         self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
@@ -656,10 +713,13 @@ class Arsmc(_Controller):
             s = P + Z
             E = Z + ke
             Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            v = self._kpdc[j] * ed + self._kidc[j] * e
+            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
+            v = (self._kpdcf[j] if folds else self._kpdc[j]) * ed + self._kidc[j] * e
             if not is_pos_zero(racc[j]):
                 v = v + self._cs[j] * racc[j]
             w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
+            if add_drag:
+                w[j] = w[j] + self._kf32[j] * vel[j]
             so[j] = s * self._kd32[j]
             mo[j] = mus[j] * self._dlc[j]
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)

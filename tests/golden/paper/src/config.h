@@ -39,7 +39,6 @@
 #define CTL_VMAX 12.0f /* supply voltage, V: |u| above it saturates */
 #define CTL_VMAX_BITS 0x41400000ul /* bit pattern of CTL_VMAX (|u| > V_supply by an integer compare) */
 #define CTL_PWM_SCALE 21.25f /* 255 / V_supply: duty counts per volt */
-#define CTL_PWM_ROUND 8388608.0f /* 2^23: x + 2^23 rounds x in [0, 2^23) to an integer (low bits) */
 #define CTL_FREEZE 0 /* anti-windup: freeze lambda/mu while the previous output saturated */
 
 /* ---- velocity (pose-only feedback: on-board estimator) */
@@ -68,6 +67,8 @@
 #define CTL_KPSI_NONZERO 1 /* CTL_KPSI_R != 0 */
 
 /* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
+#define CTL_SC_TINY_LIMIT_BITS 0x3c800000ul /* bit pattern of 2^-6: the tiny path's bound */
+#define CTL_SC_U1 (-0.16666667f) /* |x| <= 2^-6: sin x = x + (x z) U1, U1 = -1/6; cos x = 1 - z/2, z = x^2 */
 #define CTL_SC_SHORT_LIMIT_BITS 0x3ec90fdbul /* bit pattern of pi/8: the short path's bound */
 #define CTL_SC_T1 (-0.16666463f) /* |x| <= pi/8: sin x = x + (x z) (T2 z + T1), z = x^2 (minimax) */
 #define CTL_SC_T2 0.008290755f /* short sin: T2 */
@@ -93,6 +94,7 @@
 #define CTL_KIH2_OVER_KD_X 0.0004385684f /* ki h/2 / kd */
 #define CTL_KAPH2_X 0.00045f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_X 178.89774f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_X 47.748306f /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_X 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_X 0.0006765434f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_X 1491.6289f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
@@ -113,6 +115,7 @@
 #define CTL_KIH2_OVER_KD_Y 0.00049327954f /* ki h/2 / kd */
 #define CTL_KAPH2_Y 0.0001675f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_Y 249.72191f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_Y 118.57249f /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_Y 137931.03f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_Y 0.00031480868f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y 534.1503f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */
@@ -133,6 +136,7 @@
 #define CTL_KIH2_OVER_KD_PHI 0.00044881305f /* ki h/2 / kd */
 #define CTL_KAPH2_PHI 3.25e-05f /* kappa h/2 */
 #define CTL_C_KP_OVER_KD_PHI 15.560111f /* c kp / kd */
+#define CTL_C_KP_OVER_KD_DRAG_PHI (-22.836243f) /* c kp / kd - kf (kf = CTL_KFX_U, CTL_KFY_U, CTL_KFZ_R): the edot gain when the axis's drag is folded into the law (a +0 velocity reference, controllers.drag_folds) */
 #define CTL_C_OVER_H2_PHI 7491.082f /* c / (h/2): c (ki e - kappa sigmadot) / kd = C_OVER_H2 (Dn / kd) */
 #define CTL_C_H2_RHO_H2_KD3_PHI 5.5548963e-07f /* c (h/2) rho h^2 kd^3: Heun step of c kd lambda h */
 #define CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI 3.4476833f /* c (h/2) gamma / delta kd^2: Heun step of c kd mu / delta */

@@ -118,8 +118,9 @@ static const uint32_t kScLimit[CTL_SC_N_TABLE] = CTL_SC_LIMIT_BITS;
 static const float kScNp1[CTL_SC_N_TABLE] = CTL_SC_NP1;
 static const float kScNp2[CTL_SC_N_TABLE] = CTL_SC_NP2;
 
-/* sin x and cos x from one reduction (controllers.sincos32): |x| <= pi/8 first, by a short
- * minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
+/* sin x and cos x from one reduction (controllers.sincos32, which derives the accuracy of each
+ * path): |x| <= 2^-6 first, by the first Taylor terms (3 multiplies, 2 adds); then |x| <= pi/8
+ * by a short minimax pair; else n = nearest multiple of pi/2 by comparison with (n + 1/2) pi/2,
  * y = (|x| - n P1) - n P2 (exact first step), a minimax polynomial pair on [-pi/4, pi/4]
  * (9 multiplies, 7 adds), then quadrant and sign. */
 static ctl_sc ctl_sincos(float x)
@@ -128,6 +129,14 @@ static ctl_sc ctl_sincos(float x)
     const uint32_t ab = xb & CTL_MAG_MASK;
     const float ax = ctl_float(ab);
     ctl_sc r;
+    if (ab <= CTL_SC_TINY_LIMIT_BITS) {
+        /* |x| <= 2^-6: sin x = x - x^3/6, cos x = 1 - x^2/2 to within 0.51 / 0.55 ulp */
+        const float z = ax * ax;
+        const float s = ax + (ax * z) * CTL_SC_U1;
+        r.c = 1.0f - ctl_half(z);
+        r.s = (xb & CTL_SIGN_BIT) ? -s : s;
+        return r;
+    }
     if (ab <= CTL_SC_SHORT_LIMIT_BITS) {
         /* |x| <= pi/8: no reduction, the short minimax pair (6 multiplies, 6 adds) */
         const float z = ax * ax;
@@ -182,24 +191,58 @@ static ctl_sc ctl_sincos(float x)
 
 #include "reference.h"
 
+/* r is +0 (controllers.is_pos_zero), at compile time on the axes whose reference is
+ * identically +0 (CTL_REF_PHI_ZERO: phi) */
+CTL_AXIS_INLINE uint8_t ctl_ref_zero(float r, uint8_t j)
+{
+    return (uint8_t)((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0);
+}
+
 /* e = r - x of axis j, or -x when r is +0 (controllers.sub_ref32): the axes whose reference
  * is identically +0 (CTL_REF_PHI_ZERO: phi) are -x at compile time, the others test r. */
 CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
 {
-    if ((CTL_REF_PHI_ZERO && j == 2) || ctl_bits(r) == 0) {
-        return -x;
-    }
-    return r - x;
+    return ctl_ref_zero(r, j) ? -x : r - x;
 }
 
-/* v + c acc of axis j, or v when acc is +0 (the float32 path's rule): nothing at all on the
+/* acc of axis j is +0 (the float32 path's rule: then no acc_ref term): at compile time on the
  * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
-CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t j)
+CTL_AXIS_INLINE uint8_t ctl_acc_zero(float acc, uint8_t j)
 {
-    if (CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0) {
+    return (uint8_t)(CTL_REF_ACC_ZERO || (CTL_REF_PHI_ZERO && j == 2) || ctl_bits(acc) == 0);
+}
+
+/* v + c acc, or v when acc is +0 (acc_zero = ctl_acc_zero(acc, j)) */
+CTL_AXIS_INLINE float ctl_add_acc(float v, float acc, float c, uint8_t acc_zero)
+{
+    if (acc_zero) {
         return v;
     }
     return ctl_mul_add(c, acc, v);
+}
+
+/* The drag terms of w - f that the allocation does not rotate (controllers._Controller.
+ * _drag_term; the laws with the drift model): the heading's always, those of x and y when the
+ * drag is isotropic (CTL_KF_ISOTROPIC: added in the world frame). The law adds kf_j vel_j to its
+ * output w[j] (ctl_add_drag), or, where the axis's reference stands still (acceleration and
+ * velocity +0, so edot = -vel exactly), takes it into its edot gain instead (c kp/kd - kf_j,
+ * ctl_drag_folded): decided at compile time where the reference is identically +0
+ * (CTL_REF_PHI_ZERO, CTL_REF_ACC_ZERO), else the acceleration (acc_zero = ctl_acc_zero, which
+ * the acc_ref term needs anyway) is tested before the velocity. */
+#define CTL_DRAG_IN_LAW(j) ((j) == 2 || CTL_KF_ISOTROPIC)
+
+CTL_AXIS_INLINE uint8_t ctl_drag_folded(const ctl_state *st, uint8_t j, uint8_t acc_zero)
+{
+    return (uint8_t)(CTL_DRAG_IN_LAW(j) && acc_zero && ctl_ref_zero(st->in[j].ref_vel, j));
+}
+
+CTL_AXIS_INLINE float ctl_add_drag(float w, const ctl_state *st, uint8_t j, uint8_t folded)
+{
+    if (!CTL_DRAG_IN_LAW(j) || folded) {
+        return w;
+    }
+    const float kf = j == 0 ? CTL_KFX_U : (j == 1 ? CTL_KFY_U : CTL_KFZ_R);
+    return ctl_mul_add(kf, st->in[j].vel, w);
 }
 
 #include "control_law.h"
@@ -259,35 +302,33 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     const float s = t.s;
     /* w and the drift constants carry the g+ scales (ku, ku, kr): no multiply below */
 #if CTL_LAW_USES_MODEL && CTL_KF_ISOTROPIC
-    /* kfx == kfy: the drag is added in the world frame, then rotated with w */
-    const float wx = w[0] + CTL_KFX_U * ax->vel;
-    const float wy = w[1] + CTL_KFX_U * ay->vel;
-    float arx = c * wx + s * wy;
-    float ary = c * wy - s * wx;
+    /* kfx == kfy: the drag is in the world frame, and the law has added it to w (ctl_add_drag) */
+    (void)ax;
+    (void)ay;
+    float arx = c * w[0] + s * w[1];
+    float ary = c * w[1] - s * w[0];
 #if CTL_KCX_NONZERO
     arx = arx + st->f_ex_n * CTL_KCX_U;
 #endif
 #if CTL_KSY_NONZERO
     ary = ary - st->f_ex_n * CTL_KSY_U;
 #endif
-    float aph = w[2] + CTL_KFZ_R * ap->vel;
-#if CTL_KPSI_NONZERO
-    aph = aph - st->f_ex_n * CTL_KPSI_R;
-#endif
 #else
     float arx = c * w[0] + s * w[1];
     float ary = c * w[1] - s * w[0];
-    float aph = w[2];
 #if CTL_LAW_USES_MODEL
     const float vxr = c * ax->vel + s * ay->vel;
     const float vyr = c * ay->vel - s * ax->vel;
     arx = arx + (CTL_KFX_U * vxr + st->f_ex_n * CTL_KCX_U);
     ary = ary + (CTL_KFY_U * vyr - st->f_ex_n * CTL_KSY_U);
-    aph = aph + (CTL_KFZ_R * ap->vel - st->f_ex_n * CTL_KPSI_R);
 #else
     (void)ax;
     (void)ay;
 #endif
+#endif
+    float aph = w[2]; /* the law has added the heading's drag (ctl_add_drag) or folded it */
+#if CTL_LAW_USES_MODEL && CTL_KPSI_NONZERO
+    aph = aph - st->f_ex_n * CTL_KPSI_R;
 #endif
     const float p = arx + ary;
     const float m = ary - arx;
@@ -299,6 +340,38 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     for (uint8_t i = 0; i < 4; ++i) {
         out->u_v[i] = st->u[i];
     }
+}
+
+static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };
+
+/* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
+ * 256, for the bit pattern db of a float d in [+0, 256), computed in integers (no float add;
+ * the SIL tier checks it against the float add for every such d). With eb the biased exponent
+ * and m the 24-bit significand, d = m 2^(k - 23) for eb = 127 + k, k = 0..7 (d >= 1); the
+ * bytes of m shifted left by k (two 8x8 multiplies by 2^k) hold the integer part q in bits
+ * 30..23, the rounding bit in bit 22 and the rest below; d < 1 is decided by eb alone. */
+CTL_AXIS_INLINE uint8_t ctl_round_byte(uint32_t db)
+{
+    const uint8_t b0 = (uint8_t)db;
+    const uint8_t b1 = (uint8_t)(db >> 8);
+    const uint8_t b2 = (uint8_t)(db >> 16);
+    const uint8_t eb = (uint8_t)((uint8_t)((uint8_t)(db >> 24) << 1) | (uint8_t)(b2 >> 7));
+    if (eb < 126u) {
+        return 0; /* d < 1/2 (+0 and subnormals too) */
+    }
+    if (eb == 126u) {
+        return (uint8_t)(((b2 & 0x7fu) | b1 | b0) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
+    }
+    const uint8_t p = kPow2[(uint8_t)(eb - 127u) & 7u]; /* 2^k (d < 256: k <= 7) */
+    const uint16_t hi = (uint16_t)((uint16_t)(uint8_t)(b2 | 0x80u) * p); /* m bits 23..16, << k */
+    const uint16_t lo = (uint16_t)((uint16_t)b1 * p);                    /* m bits 15..8, << k */
+    /* V = hi 2^8 + lo (disjoint bits) = (m >> 8) << k: q = V >> 15, rounding bit = V bit 14 */
+    const uint8_t v1 = (uint8_t)((uint8_t)hi | (uint8_t)(lo >> 8));
+    uint8_t q = (uint8_t)((uint8_t)((uint8_t)(hi >> 8) << 1) | (uint8_t)(v1 >> 7));
+    if ((v1 & 0x40u) && ((v1 & 0x3fu) | (uint8_t)lo | b0 | (q & 1u))) { /* above 1/2, or odd */
+        ++q;
+    }
+    return q;
 }
 
 /* clip, duty and direction of wheel i; returns bit 0 saturated, bit 1 NaN */
@@ -321,10 +394,9 @@ CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint
         }
     }
     out->u_applied_v[i] = ua;
-    /* duty = |ua| 255 / V_supply rounded to nearest even: adding 2^23 leaves the integer in
-     * the low mantissa bits (0 <= |ua| 255 / V_supply <= 255) */
-    const float d = ctl_float(mag) * CTL_PWM_SCALE + CTL_PWM_ROUND;
-    out->duty[i] = (uint8_t)(ctl_bits(d) & 0xffu);
+    /* duty = |ua| 255 / V_supply rounded to nearest even (0 <= fl(|ua| CTL_PWM_SCALE) < 256:
+     * |ua| <= CTL_VMAX, and CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2) */
+    out->duty[i] = ctl_round_byte(ctl_bits(ctl_float(mag) * CTL_PWM_SCALE));
     if ((ub & CTL_SIGN_BIT) && mag != 0) {
         *dirs = (uint8_t)(*dirs | (1u << i));
     }
