@@ -132,7 +132,7 @@ static ctl_sc ctl_sincos(float x)
     if (ab <= CTL_SC_TINY_LIMIT_BITS) {
         /* |x| <= 2^-6: sin x = x - x^3/6, cos x = 1 - x^2/2 to within 0.51 / 0.55 ulp */
         const float z = ax * ax;
-        const float s = ax + (ax * z) * CTL_SC_U1;
+        const float s = ctl_mul_add(ax * z, CTL_SC_U1, ax);
         r.c = 1.0f - ctl_half(z);
         r.s = (xb & CTL_SIGN_BIT) ? -s : s;
         return r;
@@ -140,8 +140,8 @@ static ctl_sc ctl_sincos(float x)
     if (ab <= CTL_SC_SHORT_LIMIT_BITS) {
         /* |x| <= pi/8: no reduction, the short minimax pair (6 multiplies, 6 adds) */
         const float z = ax * ax;
-        const float s = ax + (ax * z) * (CTL_SC_T2 * z + CTL_SC_T1);
-        r.c = 1.0f + z * ((CTL_SC_D2 * z + CTL_SC_D1) * z - 0.5f);
+        const float s = ctl_mul_add(ax * z, ctl_mul_add(CTL_SC_T2, z, CTL_SC_T1), ax);
+        r.c = ctl_mul_add(z, ctl_mul_add(ctl_mul_add(CTL_SC_D2, z, CTL_SC_D1), z, -0.5f), 1.0f);
         r.s = (xb & CTL_SIGN_BIT) ? -s : s;
         return r;
     }
@@ -156,15 +156,15 @@ static ctl_sc ctl_sincos(float x)
             y = (ax - kScNp1[n]) - kScNp2[n];
             q = (uint8_t)(n & 3u);
         } else {
-            const float m = ax * CTL_SC_TWO_OVER_PI + CTL_SC_MAGIC;
+            const float m = ctl_mul_add(ax, CTL_SC_TWO_OVER_PI, CTL_SC_MAGIC);
             const float fn = m - CTL_SC_MAGIC;
             q = (uint8_t)(ctl_bits(m) & 3u);
-            y = (ax - fn * CTL_SC_P1) - fn * CTL_SC_P2;
+            y = ctl_mul_add(-fn, CTL_SC_P2, ctl_mul_add(-fn, CTL_SC_P1, ax));
         }
     }
     const float z = y * y;
-    const float s = y + (y * z) * ((CTL_SC_S3 * z + CTL_SC_S2) * z + CTL_SC_S1);
-    const float c = 1.0f + z * (((CTL_SC_C3 * z + CTL_SC_C2) * z + CTL_SC_C1) * z - 0.5f);
+    const float s = ctl_mul_add(y * z, ctl_mul_add(ctl_mul_add(CTL_SC_S3, z, CTL_SC_S2), z, CTL_SC_S1), y);
+    const float c = ctl_mul_add(z, ctl_mul_add(ctl_mul_add(ctl_mul_add(CTL_SC_C3, z, CTL_SC_C2), z, CTL_SC_C1), z, -0.5f), 1.0f);
     switch (q) {
     case 1:
         r.s = c;
@@ -305,22 +305,22 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     /* kfx == kfy: the drag is in the world frame, and the law has added it to w (ctl_add_drag) */
     (void)ax;
     (void)ay;
-    float arx = c * w[0] + s * w[1];
-    float ary = c * w[1] - s * w[0];
+    float arx = ctl_mul_add(c, w[0], s * w[1]);
+    float ary = ctl_mul_add(c, w[1], (-s) * w[0]);
 #if CTL_KCX_NONZERO
-    arx = arx + st->f_ex_n * CTL_KCX_U;
+    arx = ctl_mul_add(st->f_ex_n, CTL_KCX_U, arx);
 #endif
 #if CTL_KSY_NONZERO
-    ary = ary - st->f_ex_n * CTL_KSY_U;
+    ary = ctl_mul_add(-st->f_ex_n, CTL_KSY_U, ary);
 #endif
 #else
-    float arx = c * w[0] + s * w[1];
-    float ary = c * w[1] - s * w[0];
+    float arx = ctl_mul_add(c, w[0], s * w[1]);
+    float ary = ctl_mul_add(c, w[1], (-s) * w[0]);
 #if CTL_LAW_USES_MODEL
-    const float vxr = c * ax->vel + s * ay->vel;
-    const float vyr = c * ay->vel - s * ax->vel;
-    arx = arx + (CTL_KFX_U * vxr + st->f_ex_n * CTL_KCX_U);
-    ary = ary + (CTL_KFY_U * vyr - st->f_ex_n * CTL_KSY_U);
+    const float vxr = ctl_mul_add(c, ax->vel, s * ay->vel);
+    const float vyr = ctl_mul_add(c, ay->vel, (-s) * ax->vel);
+    arx = arx + ctl_mul_add(CTL_KFX_U, vxr, st->f_ex_n * CTL_KCX_U);
+    ary = ary + ctl_mul_add(CTL_KFY_U, vyr, (-st->f_ex_n) * CTL_KSY_U);
 #else
     (void)ax;
     (void)ay;
@@ -328,7 +328,7 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 #endif
     float aph = w[2]; /* the law has added the heading's drag (ctl_add_drag) or folded it */
 #if CTL_LAW_USES_MODEL && CTL_KPSI_NONZERO
-    aph = aph - st->f_ex_n * CTL_KPSI_R;
+    aph = ctl_mul_add(-st->f_ex_n, CTL_KPSI_R, aph);
 #endif
     const float p = arx + ary;
     const float m = ary - arx;

@@ -71,12 +71,25 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const float ed = ctl_error(in->ref_vel, in->vel, j);
     const float p = ctl_mul_add(g->kp_over_kd, e, ed);
     const float ke = g->kih2_over_kd * e;
+    /* the linear part first, then the adaptive states: fewer values live across the calls */
+    a->ed = ed;
     float y = 0.0f;
+    float s1 = 0.0f;
+    float sd2 = 0.0f;
     if (!first) {
-        const float s1 = a->sd;
-        const float sd2 = p + a->a;
-        const float tt = s1 + sd2;
+        s1 = a->sd;
+        sd2 = p + a->a;
         y = ctl_mul_add(-g->kaph2, sd2, a->b + ke);
+    }
+    const float sd = p + y;
+    const float dn = ctl_mul_add(-g->kaph2, sd, ke);
+    const float b = y + dn;
+    a->sd = sd;
+    a->dn = dn;
+    a->b = b;
+    a->a = b + dn;
+    if (!first) {
+        const float tt = s1 + sd2;
         if (adapt) {
             float l = ctl_mul_add(g->c_h2_rho_h2_kd3, ctl_mul_add(a->sig, tt, s1 * sd2), a->lam);
             float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, ctl_abs(s1) + ctl_abs(sd2), a->mu);
@@ -95,14 +108,6 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
         }
         a->sig = a->sig + ctl_half(tt);
     }
-    const float sd = p + y;
-    const float dn = ctl_mul_add(-g->kaph2, sd, ke);
-    const float b = y + dn;
-    a->ed = ed;
-    a->sd = sd;
-    a->dn = dn;
-    a->b = b;
-    a->a = b + dn;
 }
 
 static void law_heun(ctl_state *st, uint8_t first, uint8_t adapt)
