@@ -313,9 +313,12 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
         step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
         assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0  # float64 of ~1.5e15: +-0.3
         assert d["CTL_REF_NODE_SHIFT"] == 32 - int(math.log2(4 * d["CTL_REF_NODES"]))
-        assert d["CTL_REF_HALF_RAD_PER_UNIT"] == f32(math.pi / 2 ** 32)
+        assert d["CTL_REF_PI21"] == round(math.pi * 2 ** 21) and d["CTL_REF_K24"] == round(2 ** 16 / 24)
         assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
-        # the table: Taylor coefficients at the quarter-turn nodes, each rounded once
+        q = {name: d[f"CTL_REF_Q_{name.upper()}"] for name in ("pos", "vel", "acc", "j", "s", "c")}
+        # the paper's amplitudes take the base formats; every Q moves together otherwise
+        assert q == {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
+        # the table: Taylor coefficients at the quarter-turn nodes, each rounded once to its Q
         rows = re.findall(r"^\s*\{ \{ ([^}]*) \}, \{ ([^}]*) \} \}, /\* node (\d+) \*/",
                           files["src/reference.h"], re.MULTILINE)
         n = d["CTL_REF_NODES"]
@@ -323,10 +326,13 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
         for k in (0, 1, n // 3, n - 1, n):  # against the series at k (pi/2) / n (float64 sin/cos)
             x, y = eight_taylor(tr.ax, tr.ay, k * (math.pi / 2) / n)
             for got, f in zip(rows[k][:2], (x, y)):
-                want = (f[0], f[1], 2 * f[2], 12 * f[3], 48 * f[4])
-                got = [parse_c_float(v) for v in got.split(",")]
-                assert np.allclose(got, want, rtol=1.2e-7, atol=1e-15), k
-        assert parse_c_float(rows[0][0].split(",")[0]) == f32(tr.ax)  # x(0) = ax
+                j, s, c, a0, v0, p0 = (int(v.strip().rstrip("l")) for v in got.split(","))
+                assert j % 256 == 0  # J in bits 8..31
+                for v, want, qn in ((j >> 8, 6 * f[3], q["j"]), (s, 12 * f[4], q["s"]),
+                                    (c, 20 * f[5], q["c"]), (a0, 2 * f[2], q["acc"]),
+                                    (v0, f[1], q["vel"]), (p0, f[0], q["pos"])):
+                    assert abs(v - want * 2.0 ** qn) <= 0.5 + 1e-3, (k, v, want)
+        assert rows[0][0].split(",")[5].strip() == f"{round(tr.ax * 2 ** 32)}l"  # x(0) = ax
     else:
         segs = tr.segments()
         assert d["CTL_REF_N_SEGMENTS"] == len(segs)

@@ -18,8 +18,10 @@ count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulat
 - Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
   (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
   1024 nodes per turn picks a row of a table of local Taylor coefficients of x and y
-  (:func:`eight_table`, the quarter turn by symmetry), evaluated in float32 at the offset from
-  the node: no sin/cos, no division, and an error that does not grow with the run time.
+  (:func:`eight_fixed`, the quarter turn by symmetry, integers in Q formats chosen from the
+  amplitudes), evaluated in integer fixed point at the offset from the node and converted to
+  float32 once (:func:`eight_eval_fixed` is the board's arithmetic; :func:`eight_budget` its
+  error): no sin/cos, no division, and an error that does not grow with the run time.
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
   corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
@@ -195,6 +197,8 @@ class FirmwareModel:
     segments: tuple[Segment, ...]
     # figure-eight Taylor table rows, C initializers (empty for piecewise trajectories)
     eight_rows: tuple[str, ...]
+    # figure eight: the assembler's immediates, Q formats and error budget lines (empty for piecewise)
+    eight: dict
     # pins
     wheels: tuple[WheelPins, ...]
     timers: tuple[TimerSetup, ...]  # configured by setup()
@@ -471,9 +475,17 @@ def _model_flags(spec: Spec) -> tuple[Define, ...]:
     )
 
 
-# Trajectory I on the board: an exact integer phase and a table of local Taylor expansions.
+# Trajectory I on the board: an exact integer phase and a table of local Taylor expansions,
+# evaluated in integer fixed point (reference_eight.h.j2; eight_eval_fixed is the same arithmetic).
 EIGHT_NODES_PER_QUARTER = 256  # table nodes on [0, pi/2] (1024 per turn): |b| <= pi/1024
 _PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
+# Fixed-point formats at shift e = 0 (each Q n: value = integer 2^-n); EightFixed.shift lowers
+# all six by the same e, which leaves every product's shift (and the assembler) unchanged.
+EIGHT_Q_BASE = {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
+EIGHT_B_Q = 31  # the offset b in 2^-31 rad (24-bit signed); b^2 2^-39, b^3 2^-44, b^3/6 2^-42
+EIGHT_PI21 = round(math.pi * 2 ** 21)  # 6588397: b = round(r pi), r the offset in 2^-32 turn
+EIGHT_K24 = round(2 ** 16 / 24)  # 2731: b^3/6 (2^-42) = round(b^3 (2^-44) K / 2^16)
+EIGHT_R_MAX = 1 << 21  # |r| <= 2^21 (half a node in 2^-32 turn)
 
 
 def eight_phase_step(rate_hz: float) -> int:
@@ -515,42 +527,249 @@ def eight_taylor(ax: float, ay: float, theta: float, n: int = 6, sc: tuple[float
     return x, y
 
 
+def eight_node_taylor(ax: float, ay: float, k: int, n: int = 6, nodes: int = EIGHT_NODES_PER_QUARTER):
+    """:func:`eight_taylor` at node ``k`` of the quarter turn, ``theta_k = k (pi/2) / nodes``,
+    with sin and cos taken from the angle nearer 0 (exact 0 and 1 at the ends)."""
+    sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
+    ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
+    return eight_taylor(ax, ay, k * (math.pi / 2) / nodes, n=n, sc=(sk, ck))
+
+
 def eight_table(ax: float, ay: float, nodes: int = EIGHT_NODES_PER_QUARTER) -> tuple[tuple[float, ...], ...]:
     """Rows ``k = 0 .. nodes`` (node ``theta_k = k (pi/2) / nodes`` of the quarter turn) of
-    ``(a0, a1, 2 a2, 12 a3, 48 a4)`` of x, then of y (float64; the board rounds them once).
-    With ``c = b / 2`` (``b`` the offset from the node) the board evaluates
-    ``acc = 2 a2 + c (12 a3 + c 48 a4)`` (Taylor), ``vel = a1 + c (2 a2 + acc)`` and
-    ``pos = a0 + c (a1 + vel)`` (trapezoids: truncation -2 a4 b^3 and -a3 b^3 / 2)."""
+    ``(6 a3, 12 a4, 20 a5, 2 a2, a1, a0)`` of x, then of y, in float64: the values the fixed-point
+    table rounds once (:func:`eight_fixed`): jerk, snap / 2 and crackle / 6 at the node, then
+    acceleration, velocity and position."""
     rows = []
     for k in range(nodes + 1):
-        # sin and cos of k (pi/2) / nodes from the angle nearer 0: exact 0 and 1 at the ends
-        sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
-        ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
-        x, y = eight_taylor(ax, ay, k * (math.pi / 2) / nodes, sc=(sk, ck))
-        rows.append(tuple(v + 0.0 for f in (x, y) for v in (f[0], f[1], 2.0 * f[2], 12.0 * f[3], 48.0 * f[4])))
+        x, y = eight_node_taylor(ax, ay, k, nodes=nodes)
+        rows.append(tuple(v + 0.0 for f in (x, y)
+                          for v in (6.0 * f[3], 12.0 * f[4], 20.0 * f[5], 2.0 * f[2], f[1], f[0])))
     return tuple(rows)
 
 
-def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[str, ...]]:
+def _round_half_up(x: float) -> int:
+    return math.floor(x + 0.5)
+
+
+def _rshift_round(x: int, n: int) -> int:
+    """round(x / 2^n), halves up: floor((x + 2^(n-1)) / 2^n), as the board's integer arithmetic."""
+    return (x + (1 << (n - 1))) >> n
+
+
+@dataclass(frozen=True)
+class EightFixed:
+    """The figure-eight table in fixed point and its formats (:func:`eight_fixed`)."""
+
+    shift: int  # e: every Q below is EIGHT_Q_BASE - e
+    q: dict  # "pos", "vel", "acc", "j", "s", "c" -> Q
+    rows: tuple  # per node k = 0 .. 256: ((J, S, C, A0, V0, P0) of x, the same of y), integers
+    budget: dict  # "pos", "vel", "acc" -> dict of error terms (float64, SI units), see eight_budget
+
+
+def _eight_b_powers(r: int) -> tuple[int, int, int, int]:
+    """The board's offset powers at r (unit 2^-32 turn): b (2^-31 rad), b^2 (2^-39), b^3 (2^-44)
+    and b^3 / 6 (2^-42)."""
+    b = _rshift_round(r * EIGHT_PI21, 21)
+    b2 = _rshift_round(b * b, 23)
+    b3 = _rshift_round(b2 * b, 26)
+    b36 = _rshift_round(b3 * EIGHT_K24, 16)
+    return b, b2, b3, b36
+
+
+def _eight_coord(t: tuple[int, ...], bp: tuple[int, int, int, int]) -> tuple[int, int, int]:
+    """pos, vel, acc (Q pos / vel / acc integers) of one coordinate from its row ``t`` = (J, S, C,
+    A0, V0, P0): the arithmetic of reference_eight.h.j2, exactly."""
+    j, s, c, a0, v0, p0 = t
+    b, b2, b3, b36 = bp
+    acc = a0 + _rshift_round(j * b + s * b2 + c * b3, 21)
+    vel = v0 + _rshift_round(((a0 + acc) >> 8) * b - s * b36, 23)
+    pos = p0 + _rshift_round(((v0 + vel) >> 8) * b - (j >> 8) * b36, 23)
+    return pos, vel, acc
+
+
+_EIGHT_FLIP = (0x00, 0x2D, 0x07, 0x2A)  # per quadrant: bit o set = output o changes sign
+
+
+def eight_eval_fixed(fx: EightFixed, u: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """What the board's ``ctl_eight_eval(u, ...)`` stores: ``((pos, vel, acc) of x, (...) of
+    y)``, float32 values, for ``u`` = the rounded high word of the phase + 2^21 (mod 2^32).
+    Each integer result is converted to float32 once (round to nearest even) and scaled by
+    2^-Q exactly; a quadrant's sign change flips the sign bit (so +0 becomes -0)."""
+    import numpy as np
+
+    u &= 0xFFFFFFFF
+    quad = u >> 30
+    k = (u >> 22) & 255
+    r = (u & 0x3FFFFF) - (1 << 21)
+    if quad & 1:
+        k, r = 256 - k, -r
+    flip = _EIGHT_FLIP[quad]
+    bp = _eight_b_powers(r)
+    out = []
+    for n in range(2):
+        ints = _eight_coord(fx.rows[k][n], bp)
+        vals = []
+        for o, (v, name) in enumerate(zip(ints, ("pos", "vel", "acc"))):
+            f = np.float32(v * 2.0 ** -fx.q[name])
+            vals.append(float(-f if flip >> (3 * n + o) & 1 else f))
+        out.append(tuple(vals))
+    return out[0], out[1]
+
+
+def _eight_limits_ok(rows, b_max: int, b2_max: int, b3_max: int, b36_max: int) -> bool:
+    """Every integer of the evaluation fits its width at the extreme offset (bounds by the
+    triangle inequality, each rounding counted as one unit)."""
+    lim31, lim23, lim15 = (1 << 31) - 1, (1 << 23) - 1, (1 << 15) - 1
+    for row in rows:
+        for j, s, c, a0, v0, p0 in row:
+            if abs(j) > lim23 or abs(s) > lim15 or abs(c) > lim15 or max(abs(a0), abs(v0), abs(p0)) > lim31:
+                return False
+            acc = abs(a0) + (abs(j) * b_max + abs(s) * b2_max + abs(c) * b3_max) // (1 << 21) + 1
+            x = abs(a0) + acc
+            vel = abs(v0) + ((x >> 8) * b_max + abs(s) * b36_max) // (1 << 23) + 1
+            y = abs(v0) + vel
+            pos = abs(p0) + ((y >> 8) * b_max + (abs(j) >> 8) * b36_max) // (1 << 23) + 1
+            if max(acc, x, vel, y, pos) > lim31:
+                return False
+    return True
+
+
+def eight_fixed(ax: float, ay: float) -> EightFixed:
+    """The fixed-point table of the figure eight with amplitudes ``ax``, ``ay``: the Taylor
+    coefficients of :func:`eight_table`, each rounded once to its Q format, at the smallest
+    common shift e (the most precision) for which every integer of the evaluation fits its
+    width (J 24 bits, S and C 16, the rest 32). Raises SpecError if none does."""
+    table = eight_table(ax, ay)
+    bp = _eight_b_powers(EIGHT_R_MAX)
+    for e in range(-8, 33):
+        q = {name: base - e for name, base in EIGHT_Q_BASE.items()}
+        if min(q.values()) < 0:
+            break
+        order = ("j", "s", "c", "acc", "vel", "pos")
+        rows = tuple(tuple(tuple(_round_half_up(v * 2.0 ** q[name]) for v, name in zip(r[6 * n:6 * n + 6], order))
+                           for n in range(2)) for r in table)
+        if _eight_limits_ok(rows, *bp):
+            return EightFixed(e, q, rows, eight_budget(ax, ay, q))
+    raise SpecError("experiment.trajectory", f"figure eight amplitudes {ax:g} m, {ay:g} m do not fit "
+                                             f"the board's fixed-point formats")
+
+
+def eight_budget(ax: float, ay: float, q: dict) -> dict:
+    """Bounds of the board's error against the exact figure eight before the float32 rounding,
+    per output (m, m/s, m/s^2), term by term, over the table (B = pi/1024 the largest offset,
+    |a_m| the largest over the nodes, the series to a_9: the rest is below 1e-15):
+
+    - ``trunc``: what the formulas leave out: acc's Taylor tail 30 a6 b^4 + ...; vel's trapezoid
+      (with its b^3 term) overshoots by 5 a5 b^4 and omits 6 a6 b^5 ...; pos's by a4 b^4 +
+      4 a5 b^5 and omits a6 b^6 ...;
+    - ``coef``: the table's roundings, half a unit of each coefficient times its power of B
+      (A0 counts twice in vel, V0 in pos, through A0 + acc and V0 + vel);
+    - ``offset``: the offset's error (the phase's high word rounded, 2^-33 turn; b's rounding and
+      PI21's) times the largest derivative of the output;
+    - ``arith``: the integer roundings (each result; b^2, b^3, b^3/6 and K24's error) and the
+      8-bit truncations of A0 + acc and V0 + vel, plus the computed acc's (vel's) whole bound
+      carried into vel (pos) by b/2;
+
+    ``total`` their sum, ``float32`` half an ulp of the largest value (with a margin of 0.1 %
+    for the values between the nodes), the last rounding."""
+    nodes = EIGHT_NODES_PER_QUARTER
+    big_b = math.pi / (4 * nodes)
+    amax = [0.0] * 10  # max |a_m| over the quarter turn, both coordinates
+    for k in range(nodes + 1):
+        x, y = eight_node_taylor(ax, ay, k, n=10, nodes=nodes)
+        amax = [max(m, abs(u), abs(v)) for m, u, v in zip(amax, x, y)]
+    u = {name: 2.0 ** -qn for name, qn in q.items()}  # one unit of each format
+    # offset: phase rounding (2^-33 turn) + b's rounding (1/2) + |r (PI21 - pi 2^21)| / 2^21 (2^-31 rad)
+    d_b = 2 * math.pi * 2.0 ** -33 + (0.5 + abs(EIGHT_PI21 - math.pi * 2 ** 21)) * 2.0 ** -EIGHT_B_Q
+
+    def deriv(order: int) -> float:  # max |f^(order)| over a node's interval, by its series
+        return sum(math.perm(m, order) * amax[m] * big_b ** (m - order) for m in range(order, 10))
+
+    b_unit = 2.0 ** -EIGHT_B_Q
+    k_err = abs(EIGHT_K24 - 2 ** 16 / 24) * 24 / 2 ** 16  # relative error of b^3/6 from K
+    acc = {
+        "trunc": sum(m * (m - 1) * amax[m] * big_b ** (m - 2) for m in range(6, 10)),
+        "coef": 0.5 * (u["acc"] + u["j"] * big_b + u["s"] * big_b ** 2 + u["c"] * big_b ** 3),
+        "offset": deriv(3) * d_b,
+        "arith": 0.5 * u["acc"] + 12 * amax[4] * 0.5 * 2.0 ** -39 + 20 * amax[5] * 0.6 * 2.0 ** -44,
+    }
+    acc_err = sum(acc.values())
+    vel = {
+        "trunc": sum(m * amax[m] * big_b ** (m - 1) for m in range(6, 10)) + 5 * amax[5] * big_b ** 4,
+        "coef": 0.5 * (u["vel"] + u["acc"] * big_b + u["s"] * big_b ** 3 / 6),
+        "offset": deriv(2) * d_b,
+        "arith": (0.5 * u["vel"] + big_b / 2 * (2.0 ** 8 * u["acc"] + acc_err)
+                  + 12 * amax[4] * (0.6 * 2.0 ** -42 + k_err * big_b ** 3 / 6)),
+    }
+    vel_err = sum(vel.values())
+    pos = {
+        "trunc": amax[4] * big_b ** 4 + 4 * amax[5] * big_b ** 5 + sum(amax[m] * big_b ** m for m in range(6, 10)),
+        "coef": 0.5 * (u["pos"] + u["vel"] * big_b + 2.0 ** 8 * u["j"] * big_b ** 3 / 12),
+        "offset": deriv(1) * d_b,
+        "arith": (0.5 * u["pos"] + big_b / 2 * (2.0 ** 8 * u["vel"] + vel_err)
+                  + 6 * amax[3] * (0.6 * 2.0 ** -42 + k_err * big_b ** 3 / 6) / 2
+                  + 2.0 ** 8 * u["j"] * big_b ** 3 / 12),
+    }
+    peak = {"pos": amax[0], "vel": amax[1], "acc": 2 * amax[2]}
+    out = {}
+    for name, terms in (("pos", pos), ("vel", vel), ("acc", acc)):
+        terms = dict(terms)
+        terms["total"] = sum(terms.values())
+        terms["float32"] = 2.0 ** (math.floor(math.log2(1.001 * peak[name])) - 24)
+        out[name] = terms
+    return out
+
+
+def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[str, ...], EightFixed]:
     step = eight_phase_step(rate_hz)
     n = EIGHT_NODES_PER_QUARTER
     node_bits = (4 * n).bit_length() - 1  # nodes per turn = 2^node_bits
-    if 4 * n != 1 << node_bits or node_bits > 16:  # pragma: no cover - a power of two, <= 2^16
+    if n != 256:  # pragma: no cover - the board's decoding and row stride assume 256
         raise AssertionError(n)
-    rows = tuple(f"{{ {c_float_list(r[:5])}, {c_float_list(r[5:])} }}, /* node {k} */"
-                 for k, r in enumerate(eight_table(traj.ax, traj.ay, n)))
+    fx = eight_fixed(traj.ax, traj.ay)
+    rows = tuple("{ " + ", ".join(f"{{ {j << 8}l, {s}, {c}, {a0}l, {v0}l, {p0}l }}"
+                                  for j, s, c, a0, v0, p0 in row) + f" }}, /* node {k} */"
+                 for k, row in enumerate(fx.rows))
+    q = fx.q
     defs = (
         _ud("CTL_REF_STEP_HI", step >> 32,
             "phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word", True),
         _ud("CTL_REF_STEP_LO", step & 0xFFFFFFFF, "phase step per tick: low word", True),
         _ud("CTL_REF_NODES", n, "table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows)"),
         _ud("CTL_REF_NODE_SHIFT", 32 - node_bits, "bits of the phase's high word below the node index"),
-        _fd("CTL_REF_HALF_RAD_PER_UNIT", math.pi / 2.0 ** 32,
-            "pi / 2^32: half a radian per unit of the high word (c = b / 2)"),
+        _ud("CTL_REF_PI21", EIGHT_PI21, "round(pi 2^21): the offset b = round(r pi), 2^-31 rad", True),
+        _ud("CTL_REF_K24", EIGHT_K24, "round(2^16 / 24): b^3 / 6 (2^-42) from b^3 (2^-44)"),
+        _ud("CTL_REF_Q_POS", q["pos"], "position: Q format (value = integer 2^-Q)"),
+        _ud("CTL_REF_Q_VEL", q["vel"], "velocity: Q format"),
+        _ud("CTL_REF_Q_ACC", q["acc"], "acceleration: Q format"),
+        _ud("CTL_REF_Q_J", q["j"], "table: 6 a3 (jerk), Q format (24 bits)"),
+        _ud("CTL_REF_Q_S", q["s"], "table: 12 a4 (snap / 2), Q format (16 bits)"),
+        _ud("CTL_REF_Q_C", q["c"], "table: 20 a5 (crackle / 6), Q format (16 bits)"),
         _fd("CTL_REF_AX", traj.ax, "x amplitude, m (folded into the table)"),
         _fd("CTL_REF_AY", traj.ay, "y amplitude, m (folded into the table)"),
     )
-    return defs, rows
+    return defs, rows, fx
+
+
+def _eight_template(fx: EightFixed) -> dict:
+    """What reference_eight.h.j2 substitutes: the assembler's immediates (hex bytes of PI21 and
+    K24, the biased exponents 158 - Q of the three outputs), the Q formats and the error budget
+    as comment lines."""
+    q = fx.q
+    names = {"pos": "pos, m", "vel": "vel, m/s", "acc": "acc, m/s^2"}
+    budget = []
+    for name in ("pos", "vel", "acc"):
+        t = fx.budget[name]
+        budget.append(f"{names[name]:12} truncation {t['trunc']:.1e}, coefficients {t['coef']:.1e}, "
+                      f"offset {t['offset']:.1e}, arithmetic {t['arith']:.1e}: {t['total']:.1e}; "
+                      f"+ float32 {t['float32']:.1e}")
+    return {
+        "pi_bytes": tuple(f"0x{(EIGHT_PI21 >> (8 * i)) & 0xFF:02x}" for i in range(3)),
+        "k_bytes": tuple(f"0x{(EIGHT_K24 >> (8 * i)) & 0xFF:02x}" for i in range(2)),
+        "exp_pos": 158 - q["pos"], "exp_vel": 158 - q["vel"], "exp_acc": 158 - q["acc"],
+        "q": dict(q), "shift": fx.shift, "budget": tuple(budget),
+    }
 
 
 def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
@@ -629,12 +848,14 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         raise SpecError("spec", f"expected a sha256 hex digest, got {sha!r}")
     if isinstance(traj, EightTrajectory):
         traj_kind = "eight"
-        ref_defs, eight_rows = _eight_section(traj, rate)
+        ref_defs, eight_rows, eight_fx = _eight_section(traj, rate)
+        eight = _eight_template(eight_fx)
         segments: tuple[Segment, ...] = ()
     elif traj.segments():
         traj_kind = "piecewise"
         ref_defs, segments = _piecewise(traj, rate)
         eight_rows: tuple[str, ...] = ()
+        eight: dict = {}
     else:
         raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
                                                  f"the figure eight nor piecewise segments")
@@ -725,6 +946,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         sections=sections,
         segments=segments,
         eight_rows=eight_rows,
+        eight=eight,
         wheels=wheels,
         timers=tuple(t for t, p in zip(timers, plan.timers) if p.configurable),
         fixed_timers=tuple(t for t, p in zip(timers, plan.timers) if not p.configurable),

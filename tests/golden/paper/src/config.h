@@ -161,7 +161,14 @@
 #define CTL_REF_STEP_LO 2739279529ul /* phase step per tick: low word */
 #define CTL_REF_NODES 256u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
 #define CTL_REF_NODE_SHIFT 22u /* bits of the phase's high word below the node index */
-#define CTL_REF_HALF_RAD_PER_UNIT 7.3145906e-10f /* pi / 2^32: half a radian per unit of the high word (c = b / 2) */
+#define CTL_REF_PI21 6588397ul /* round(pi 2^21): the offset b = round(r pi), 2^-31 rad */
+#define CTL_REF_K24 2731u /* round(2^16 / 24): b^3 / 6 (2^-42) from b^3 (2^-44) */
+#define CTL_REF_Q_POS 32u /* position: Q format (value = integer 2^-Q) */
+#define CTL_REF_Q_VEL 31u /* velocity: Q format */
+#define CTL_REF_Q_ACC 30u /* acceleration: Q format */
+#define CTL_REF_Q_J 20u /* table: 6 a3 (jerk), Q format (24 bits) */
+#define CTL_REF_Q_S 12u /* table: 12 a4 (snap / 2), Q format (16 bits) */
+#define CTL_REF_Q_C 7u /* table: 20 a5 (crackle / 6), Q format (16 bits) */
 #define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
 #define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
 
