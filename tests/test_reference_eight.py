@@ -22,7 +22,7 @@ from arssmc.spec import load_spec
 from arssmc.trajectory import EightTrajectory, load_trajectory
 from arssmc_codegen.generate import generate
 from arssmc_codegen.model import (EIGHT_NODES_PER_QUARTER, EIGHT_R_MAX, _eight_b_powers, _eight_coord,
-                                  eight_eval_fixed, eight_fixed)
+                                  _eight_limits_ok, eight_eval_fixed, eight_fixed)
 
 PAPER = Path(__file__).resolve().parents[1] / "profiles" / "paper.toml"
 needs_gxx = pytest.mark.skipif(shutil.which("g++") is None, reason="no host g++ on PATH")
@@ -56,18 +56,18 @@ def _model_floats(fx, us) -> np.ndarray:
 
 
 def test_formats_and_table_size(fx):
-    """The paper's amplitudes take the base formats (the largest that fit), the table keeps its
-    40 bytes a row (257 rows: 10.3 KB of flash), and every coefficient fits its width."""
+    """The paper's amplitudes take the base formats (the finest that fit: one bit more would
+    overflow), 257 rows (40 bytes each in C: static_assert), every coefficient in its width."""
     assert fx.shift == 0
     assert fx.q == {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
     assert len(fx.rows) == EIGHT_NODES_PER_QUARTER + 1
-    assert 4 + 2 + 2 + 4 + 4 + 4 == 20  # bytes of one coordinate (J in a 32-bit word)
     for row in fx.rows:
         for j, s, c, a0, v0, p0 in row:
             assert abs(j) < 2 ** 23 and abs(s) < 2 ** 15 and abs(c) < 2 ** 15
             assert max(abs(a0), abs(v0), abs(p0)) < 2 ** 31
-    # one shift more precision would overflow (the table is as fine as the widths allow)
-    assert max(abs(a0) + abs(a0) for row in fx.rows for _j, _s, _c, a0, _v, _p in row) * 2 >= 2 ** 31
+    # one bit more precision everywhere would overflow (A0 + acc reaches 1.8 m/s^2 in Q30)
+    finer = tuple(tuple(tuple(2 * v for v in coord) for coord in row) for row in fx.rows)
+    assert not _eight_limits_ok(finer, *_eight_b_powers(EIGHT_R_MAX))
     # x(0) = ax, y'(0) = ay
     assert fx.rows[0][0][5] == round(0.3 * 2 ** 32) and fx.rows[0][1][4] == round(0.4 * 2 ** 31)
 
@@ -123,14 +123,19 @@ extern "C" void eight_eval_many(const uint32_t *u, float *out, int n)
 """
 
 
+AMPLITUDES = [(0.3, 0.4), (2.0, 1.5)]  # the paper's (formats at e = 0) and larger ones (e = 3)
+
+
 @pytest.mark.sil
 @needs_gxx
-def test_host_c_is_the_python_model(tmp_path, fx):
+@pytest.mark.parametrize("amplitudes", AMPLITUDES)
+def test_host_c_is_the_python_model(tmp_path, amplitudes):
     """The host build's ctl_eight_eval (C) stores the Python model's float32 values bit for bit,
     at every quadrant's edges and on 100k random phase words."""
     from arssmc.sil import CXXFLAGS
 
-    generate(load_spec(PAPER), tmp_path / "p", None, "I")
+    fx = eight_fixed(*amplitudes)
+    generate(load_spec(PAPER), tmp_path / "p", None, EightTrajectory(*amplitudes))
     (tmp_path / "drv.cpp").write_text(_HOST_DRIVER)
     lib = tmp_path / "eight.so"
     proc = subprocess.run([shutil.which("g++") or "g++", *CXXFLAGS, "-I", str(tmp_path / "p" / "src"),
@@ -177,7 +182,8 @@ int main(void)
 
 
 @pytest.mark.emulator
-def test_avr_assembler_is_the_python_model(tmp_path, fx):
+@pytest.mark.parametrize("amplitudes", AMPLITUDES)
+def test_avr_assembler_is_the_python_model(tmp_path, amplitudes):
     """The AVR's ctl_eight_eval (assembler, built as the firmware: avr-g++ -Os -flto with
     ctl_fastfp.S) stores the Python model's float32 values bit for bit, at every quadrant's
     edges and on 30k random phase words; its cycles per call are printed."""
@@ -186,7 +192,8 @@ def test_avr_assembler_is_the_python_model(tmp_path, fx):
     why = sil.avr_tools_missing()
     if why:
         pytest.skip(why)
-    generate(load_spec(PAPER), tmp_path / "p", None, "I")
+    fx = eight_fixed(*amplitudes)
+    generate(load_spec(PAPER), tmp_path / "p", None, EightTrajectory(*amplitudes))
     src = tmp_path / "p" / "src"
     work = tmp_path / "avr"
     work.mkdir()

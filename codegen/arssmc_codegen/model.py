@@ -620,10 +620,11 @@ def eight_eval_fixed(fx: EightFixed, u: int) -> tuple[tuple[float, float, float]
 def _eight_limits_ok(rows, b_max: int, b2_max: int, b3_max: int, b36_max: int) -> bool:
     """Every integer of the evaluation fits its width at the extreme offset (bounds by the
     triangle inequality, each rounding counted as one unit)."""
-    lim31, lim23, lim15 = (1 << 31) - 1, (1 << 23) - 1, (1 << 15) - 1
+    lim31, lim15 = (1 << 31) - 1, (1 << 15) - 1
     for row in rows:
         for j, s, c, a0, v0, p0 in row:
-            if abs(j) > lim23 or abs(s) > lim15 or abs(c) > lim15 or max(abs(a0), abs(v0), abs(p0)) > lim31:
+            # J: 24 bits, and J >> 8 negated in 16 (so |J| < 2^23 - 256)
+            if abs(j) > (1 << 23) - 256 or abs(s) > lim15 or abs(c) > lim15 or max(abs(a0), abs(v0), abs(p0)) > lim31:
                 return False
             acc = abs(a0) + (abs(j) * b_max + abs(s) * b2_max + abs(c) * b3_max) // (1 << 21) + 1
             x = abs(a0) + acc
@@ -716,7 +717,7 @@ def eight_budget(ax: float, ay: float, q: dict) -> dict:
     for name, terms in (("pos", pos), ("vel", vel), ("acc", acc)):
         terms = dict(terms)
         terms["total"] = sum(terms.values())
-        terms["float32"] = 2.0 ** (math.floor(math.log2(1.001 * peak[name])) - 24)
+        terms["float32"] = 2.0 ** (math.floor(math.log2(1.001 * peak[name])) - 24) if peak[name] > 0 else 0.0
         out[name] = terms
     return out
 
