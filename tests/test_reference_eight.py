@@ -198,23 +198,10 @@ def test_avr_assembler_is_the_python_model(tmp_path, amplitudes):
     work = tmp_path / "avr"
     work.mkdir()
     (work / "drv.cpp").write_text(_AVR_EIGHT_DRIVER)
-    (work / "avr_harness.c").write_text(sil._AVR_HARNESS)
-    harness = work / "avr_harness"
-    sil._run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
-             "building the simavr harness")
-    sil._run(["avr-g++", *sil.AVR_CXXFLAGS, "-I", src, "-c", work / "drv.cpp", "-o", work / "drv.o"],
-             "compiling the driver")
-    sil._run(["avr-gcc", *sil.AVR_ASFLAGS, "-c", src / sil.AVR_FASTFP, "-o", work / "fastfp.o"],
-             "assembling ctl_fastfp.S")
-    elf = work / "eight.elf"
-    sil._run(["avr-g++", *sil.AVR_LDFLAGS, work / "drv.o", work / "fastfp.o", "-o", elf, "-lm"], "linking")
-    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
-    addr = {p[2]: int(p[0], 16) & 0xFFFF for p in (line.split() for line in syms.splitlines())
-            if len(p) == 3 and p[2] in ("g_in", "g_out")}
+    drv = sil.build_avr_driver(work, [work / "drv.cpp", src / sil.AVR_FASTFP], "eight", include_dir=src)
     us = _phases(30_000)
     (work / "in.bin").write_bytes(us.astype("<u4").tobytes())
-    sil._run([harness, elf, addr["g_in"], addr["g_out"], 4, 24, work / "in.bin", work / "out.bin"],
-             "running on simavr")
+    drv.run(4, 24, work / "in.bin", work / "out.bin", "running on simavr")
     raw = np.frombuffer((work / "out.bin").read_bytes(), dtype="<u4").reshape(-1, 6 + 8)
     assert len(raw) == len(us)
     got, cycles = raw[:, :6], raw[:, 6 + 3]

@@ -414,37 +414,13 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     ``ctl_fastfp.S`` among them, ``a * b + c`` is its ``ctl_mul_add``."""
     import numpy as np
 
-    why = avr_tools_missing()
-    if why:
-        raise SilBuildError(why)
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     (work / "avr_float_driver.cpp").write_text(_AVR_FLOAT_DRIVER)
-    (work / "avr_harness.c").write_text(_AVR_HARNESS)
-    harness = work / "avr_harness"
-    _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
-         "building the simavr harness")
     extra_sources = [Path(s) for s in extra_sources]
     # the driver's a * b + c is ctl_mul_add when the fast routines are linked
     defines = ["-DCTL_HAVE_MUL_ADD"] if any(s.name == AVR_FASTFP for s in extra_sources) else []
-    objs = []
-    for src in (work / "avr_float_driver.cpp", *extra_sources):
-        obj = work / (src.stem + ".o")
-        if src.suffix == ".S":
-            _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj], f"assembling {src.name}")
-        else:
-            _run(["avr-g++", *AVR_CXXFLAGS, *defines, "-c", src, "-o", obj], f"compiling {src.name}")
-        objs.append(obj)
-    elf = work / "float.elf"
-    _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the float test")
-    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
-    addr = {}
-    for line in syms.splitlines():
-        parts = line.split()
-        if len(parts) == 3 and parts[2] in ("g_in", "g_out"):
-            addr[parts[2]] = int(parts[0], 16) & 0xFFFF
-    if set(addr) != {"g_in", "g_out"}:
-        raise SilBuildError(f"g_in/g_out not found in {elf}")
+    drv = build_avr_driver(work, [work / "avr_float_driver.cpp", *extra_sources], "float", defines=defines)
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
     c = np.zeros_like(a) if c is None else np.asarray(c, dtype=np.float32)
@@ -454,9 +430,8 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     triples[:n, 0], triples[:n, 1], triples[:n, 2] = a, b, c
     (work / "inputs.bin").write_bytes(triples.tobytes())
     out_size = 4 * 4 * FLOAT_CHUNK
-    _run([harness, elf, addr["g_in"], addr["g_out"], 3 * 4 * FLOAT_CHUNK, out_size,
-          work / "inputs.bin", work / "outputs.bin"], "running the float test on simavr")
-    raw = (work / "outputs.bin").read_bytes()
+    raw = drv.run(3 * 4 * FLOAT_CHUNK, out_size, work / "inputs.bin", work / "outputs.bin",
+                  "running the float test on simavr")
     rec = out_size + 32
     chunks = (n + pad) // FLOAT_CHUNK
     if len(raw) != chunks * rec:
@@ -484,6 +459,57 @@ def _run(cmd, what: str) -> None:
         raise SilBuildError(f"{what} failed:\n$ {' '.join(str(c) for c in cmd)}\n{proc.stdout}{proc.stderr}")
 
 
+class AvrDriver:
+    """An AVR program built by :func:`build_avr_driver`: its ELF, the simavr harness that runs
+    it, and the data addresses of its ``g_in`` / ``g_out`` buffers."""
+
+    def __init__(self, elf: Path, harness: Path, in_addr: int, out_addr: int):
+        self.elf, self.harness, self.in_addr, self.out_addr = elf, harness, in_addr, out_addr
+
+    def run(self, in_size: int, out_size: int, inputs: Path, outputs: Path, what: str) -> bytes:
+        """Feed ``inputs`` ``in_size`` bytes a request (GPIOR1 = 1); per request the harness
+        writes ``out_size`` bytes of ``g_out`` and 8 uint32 region cycle counts (GPIOR1 = 2)."""
+        _run([self.harness, self.elf, self.in_addr, self.out_addr, in_size, out_size, inputs, outputs], what)
+        return Path(outputs).read_bytes()
+
+
+def build_avr_driver(work_dir: str | Path, sources, name: str, include_dir: str | Path | None = None,
+                     defines=()) -> AvrDriver:
+    """Compile ``sources`` (C++ with the firmware's avr-g++ flags, ``.S`` assembled) into
+    ``work_dir/name.elf`` (linked before avr-libc's libm, as the firmware), and build the simavr
+    harness (:data:`_AVR_HARNESS`) next to it. The program must define ``g_in`` and ``g_out``."""
+    why = avr_tools_missing()
+    if why:
+        raise SilBuildError(why)
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "avr_harness.c").write_text(_AVR_HARNESS)
+    harness = work / "avr_harness"
+    _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
+         "building the simavr harness")
+    include = ["-I", include_dir] if include_dir is not None else []
+    objs = []
+    for src in (Path(x) for x in sources):
+        obj = work / (src.stem + ".o")
+        if src.suffix == ".S":
+            _run(["avr-gcc", *AVR_ASFLAGS, "-c", src, "-o", obj], f"assembling {src.name}")
+        else:
+            _run(["avr-g++", *AVR_CXXFLAGS, *defines, *include, "-c", src, "-o", obj],
+                 f"compiling {src.name} for the ATmega2560")
+        objs.append(obj)
+    elf = work / f"{name}.elf"
+    _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], f"linking {elf.name}")
+    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    addr = {}
+    for line in syms.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] in ("g_in", "g_out"):
+            addr[parts[2]] = int(parts[0], 16) & 0xFFFF  # data space (0x800000 offset dropped)
+    if set(addr) != {"g_in", "g_out"}:
+        raise SilBuildError(f"g_in/g_out not found in {elf}")
+    return AvrDriver(elf, harness, addr["g_in"], addr["g_out"])
+
+
 def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path) -> AvrCoreRun:
     """Run the project's control core on simavr for each ``(pose3, vel3, f_ex_n)`` measurement.
 
@@ -495,38 +521,15 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     """
     import numpy as np
 
-    why = avr_tools_missing()
-    if why:
-        raise SilBuildError(why)
     project = Path(project_dir).resolve()
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     (work / "avr_driver.cpp").write_text(_AVR_DRIVER)
-    (work / "avr_harness.c").write_text(_AVR_HARNESS)
-    harness = work / "avr_harness"
-    _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
-         "building the simavr harness")
-    elf = work / "core.elf"
-    objs = []
-    for src in (project / "src" / "control_core.cpp", work / "avr_driver.cpp"):
-        obj = work / (src.stem + ".o")
-        _run(["avr-g++", *AVR_CXXFLAGS, "-I", project / "src", "-c", src, "-o", obj],
-             f"compiling {src.name} for the ATmega2560")
-        objs.append(obj)
+    sources = [project / "src" / "control_core.cpp", work / "avr_driver.cpp"]
     fastfp = project / "src" / AVR_FASTFP
     if fastfp.is_file():  # the firmware's float32 +, -, * (before avr-libc's, as in the build)
-        obj = work / "ctl_fastfp.o"
-        _run(["avr-gcc", *AVR_ASFLAGS, "-c", fastfp, "-o", obj], f"assembling {AVR_FASTFP}")
-        objs.append(obj)
-    _run(["avr-g++", *AVR_LDFLAGS, *objs, "-o", elf, "-lm"], "linking the AVR core")
-    syms = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
-    addr = {}
-    for line in syms.splitlines():
-        parts = line.split()
-        if len(parts) == 3 and parts[2] in ("g_in", "g_out"):
-            addr[parts[2]] = int(parts[0], 16) & 0xFFFF  # data space (0x800000 offset dropped)
-    if set(addr) != {"g_in", "g_out"}:
-        raise SilBuildError(f"g_in/g_out not found in {elf}")
+        sources.append(fastfp)
+    drv = build_avr_driver(work, sources, "core", include_dir=project / "src")
     inp = bytearray()
     n = 0
     for pose, vel, fex in measurements:
@@ -538,9 +541,8 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
         inp += bytes(m)
         n += 1
     (work / "inputs.bin").write_bytes(bytes(inp))
-    _run([harness, elf, addr["g_in"], addr["g_out"], ctypes.sizeof(CtlMeas), ctypes.sizeof(CtlOut),
-          work / "inputs.bin", work / "outputs.bin"], "running the core on simavr")
-    raw = (work / "outputs.bin").read_bytes()
+    raw = drv.run(ctypes.sizeof(CtlMeas), ctypes.sizeof(CtlOut), work / "inputs.bin", work / "outputs.bin",
+                  "running the core on simavr")
     rec = ctypes.sizeof(CtlOut) + 32
     if len(raw) != n * rec:
         raise SilBuildError(f"simavr returned {len(raw) // rec} samples of {n}")
