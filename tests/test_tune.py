@@ -311,8 +311,7 @@ def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
         u = min(max(u, -v), v) if pwm else u
         if not pwm:
             return u
-        d = np.float32(abs(u)) * np.float32(255.0 / v) + np.float32(0.5)
-        duty = 255 if d >= 255 else int(d)
+        duty = min(255, int(np.rint(np.float32(abs(u)) * np.float32(255.0 / v))))  # ties to even
         return math.copysign(v * duty / 255.0, u) if duty else 0.0
 
     hist, iae, n = [], np.zeros(3), int(round(dur / h))
@@ -496,3 +495,27 @@ def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, du
     assert r[2:5] == pytest.approx(m.iae, rel=1e-12)  # summation order only
     assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-12)
     assert tuple(r[14:17]) == m.mu_max
+
+
+def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
+    """The tuner's simulated 8-bit PWM takes the firmware's duty: fl(|u| scale) rounded to the
+    nearest integer with ties to even (control_core.cpp's ctl_round_byte); at an exact .5 the
+    duty is the even neighbour, elsewhere the nearest, and the sign follows u."""
+    vsup = 12.0
+    scale = np.float32(255.0 / vsup)  # 21.25, exact
+    ties = []
+    for k in range(0, 255):
+        # |u| = (k + 1/2) / 21.25 rounded to float32, then its neighbours: keep the exact ties
+        m = np.float32((k + 0.5) / 21.25)
+        for cand in (np.nextafter(m, np.float32(0)), m, np.nextafter(m, np.float32(1e9))):
+            if float(cand * scale) == k + 0.5:
+                ties.append((k, float(cand)))
+    ks = {k for k, _ in ties}
+    assert len(ks) >= 100 and any(k % 2 for k in ks) and any(k % 2 == 0 for k in ks)
+    for k, mag in ties:
+        want = k if k % 2 == 0 else k + 1
+        assert tune_eval._pwm_volts(mag, vsup, scale) == vsup * want / 255.0
+        assert tune_eval._pwm_volts(-mag, vsup, scale) == -vsup * want / 255.0
+    # off the ties: the nearest duty
+    assert tune_eval._pwm_volts(np.float32(3.0 / 21.25 + 1e-4), vsup, scale) == vsup * 3 / 255.0
+    assert tune_eval._pwm_volts(vsup, vsup, scale) == vsup

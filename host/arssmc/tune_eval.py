@@ -488,10 +488,10 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             a3_ = -vsup if a3_ < -vsup else (vsup if a3_ > vsup else a3_)
             a4_ = -vsup if a4_ < -vsup else (vsup if a4_ > vsup else a4_)
         if pwm:
-            a1_ = _pwm_volts(a1_, vsup, pwm_scale, half32)
-            a2_ = _pwm_volts(a2_, vsup, pwm_scale, half32)
-            a3_ = _pwm_volts(a3_, vsup, pwm_scale, half32)
-            a4_ = _pwm_volts(a4_, vsup, pwm_scale, half32)
+            a1_ = _pwm_volts(a1_, vsup, pwm_scale)
+            a2_ = _pwm_volts(a2_, vsup, pwm_scale)
+            a3_ = _pwm_volts(a3_, vsup, pwm_scale)
+            a4_ = _pwm_volts(a4_, vsup, pwm_scale)
         us = k % (dq + 2)
         u_hist[us, 0] = a1_
         u_hist[us, 1] = a2_
@@ -581,11 +581,12 @@ import numba  # noqa: E402  (a dependency of the tuner's fast path)
 
 
 @numba.njit(cache=True)
-def _pwm_volts(u, vsup, scale32, half32):
-    """The voltage an 8-bit PWM of the supply gives for ``u`` (already within +-vsup)."""
+def _pwm_volts(u, vsup, scale32):
+    """The voltage an 8-bit PWM of the supply gives for ``u`` (already within +-vsup): the
+    firmware's duty, fl(|u| scale32) rounded to the nearest integer, ties to even
+    (control_core.cpp's ctl_round_byte)."""
     mag = np.float32(-u if u < 0.0 else u)
-    d = mag * scale32 + half32
-    duty = 255 if d >= np.float32(255.0) else int(d)
+    duty = min(255, int(np.rint(mag * scale32)))
     v = vsup * duty / 255.0
     return -v if u < 0.0 else v
 
