@@ -359,7 +359,7 @@ int main(void)
     for (uint32_t db = 0; db < end; ++db, ++n) {
         const volatile float d = ctl_float(db);
         const uint8_t want = (uint8_t)(ctl_bits(d + 8388608.0f) & 0xffu);
-        bad += ctl_round_byte(db) != want;
+        bad += ctl_round_byte(ctl_float(db)) != want;
     }
     uint32_t dmax = 0;
     for (uint32_t ub = 0; ub <= CTL_VMAX_BITS; ++ub) {

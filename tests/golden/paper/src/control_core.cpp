@@ -283,10 +283,17 @@ CTL_NOINLINE void ctl_reference(ctl_state *st)
     reference_eval(st);
 }
 
+/* The law's Heun step expanded twice, for sample 0 (no step) and for the others: `first` is
+ * a constant in each, not a flag tested (and kept across the calls) per axis. */
 CTL_NOINLINE void ctl_heun(ctl_state *st)
 {
-    st->frozen = (uint8_t)(CTL_FREEZE && CTL_LAW_ADAPTS && st->sat_prev && st->tick != 0);
-    law_heun(st, (uint8_t)(st->tick == 0), (uint8_t)!st->frozen);
+    if (st->tick == 0) {
+        st->frozen = 0;
+        law_heun(st, 1, 1);
+    } else {
+        st->frozen = (uint8_t)(CTL_FREEZE && CTL_LAW_ADAPTS && st->sat_prev);
+        law_heun(st, 0, (uint8_t)!st->frozen);
+    }
 }
 
 CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
@@ -345,61 +352,70 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };
 
 /* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
- * 256, for the bit pattern db of a float d in [+0, 256), computed in integers (no float add;
- * the SIL tier checks it against the float add for every such d). With eb the biased exponent
- * and m the 24-bit significand, d = m 2^(k - 23) for eb = 127 + k, k = 0..7 (d >= 1); the
- * bytes of m shifted left by k (two 8x8 multiplies by 2^k) hold the integer part q in bits
- * 30..23, the rounding bit in bit 22 and the rest below; d < 1 is decided by eb alone. */
-CTL_AXIS_INLINE uint8_t ctl_round_byte(uint32_t db)
+ * 256, for a float d in [+0, 256), computed in integers (no float add; the SIL tier checks it
+ * against the float add for every such d). It works on the bytes b3..b0 of d's bit pattern
+ * (bytes, not shifts of a uint32_t: avr-gcc widens those into 32-bit registers). With eb the
+ * biased exponent and m the 24-bit significand, d = m 2^(k - 23) for eb = 127 + k, k = 0..7
+ * (d >= 1) and 2^k = p: the bytes of m shifted left by k (two 8x8 multiplies by p) hold the
+ * integer part q in bits 30..23, the rounding bit in bit 22 and the rest below (b0 always);
+ * d < 1 is decided by eb alone. */
+CTL_AXIS_INLINE uint8_t ctl_round_byte(float d)
 {
-    const uint8_t b0 = (uint8_t)db;
-    const uint8_t b1 = (uint8_t)(db >> 8);
-    const uint8_t b2 = (uint8_t)(db >> 16);
-    const uint8_t eb = (uint8_t)((uint8_t)((uint8_t)(db >> 24) << 1) | (uint8_t)(b2 >> 7));
+    uint8_t b[4];
+    memcpy(b, &d, sizeof b);
+    const uint8_t eb = (uint8_t)((uint8_t)(b[3] << 1) | (uint8_t)(b[2] >> 7));
     if (eb < 126u) {
         return 0; /* d < 1/2 (+0 and subnormals too) */
     }
     if (eb == 126u) {
-        return (uint8_t)(((b2 & 0x7fu) | b1 | b0) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
+        return (uint8_t)(((b[2] & 0x7fu) | b[1] | b[0]) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
     }
     const uint8_t p = kPow2[(uint8_t)(eb - 127u) & 7u]; /* 2^k (d < 256: k <= 7) */
-    const uint16_t hi = (uint16_t)((uint16_t)(uint8_t)(b2 | 0x80u) * p); /* m bits 23..16, << k */
-    const uint16_t lo = (uint16_t)((uint16_t)b1 * p);                    /* m bits 15..8, << k */
-    /* V = hi 2^8 + lo (disjoint bits) = (m >> 8) << k: q = V >> 15, rounding bit = V bit 14 */
-    const uint8_t v1 = (uint8_t)((uint8_t)hi | (uint8_t)(lo >> 8));
-    uint8_t q = (uint8_t)((uint8_t)((uint8_t)(hi >> 8) << 1) | (uint8_t)(v1 >> 7));
-    if ((v1 & 0x40u) && ((v1 & 0x3fu) | (uint8_t)lo | b0 | (q & 1u))) { /* above 1/2, or odd */
-        ++q;
+    const uint16_t hi = (uint16_t)((uint16_t)(uint8_t)(b[2] | 0x80u) * p); /* m bits 23..16, << k */
+    const uint16_t lo = (uint16_t)((uint16_t)b[1] * p);                    /* m bits 15..8, << k */
+    /* bits 23..16 of m << k (disjoint parts of hi and lo): q = bits 30..23, rounding bit = 22 */
+    const uint8_t x2 = (uint8_t)((uint8_t)hi | (uint8_t)(lo >> 8));
+    uint8_t q = (uint8_t)((uint8_t)((uint8_t)(hi >> 8) << 1) | (uint8_t)(x2 >> 7));
+    if (x2 & 0x40u) {
+        /* uint8_t temporaries: an int-promoted OR of these costs a register pair */
+        const uint8_t rest = (uint8_t)((uint8_t)((uint8_t)(x2 & 0x3fu) | (uint8_t)lo) | b[0]);
+        if (rest != 0u || (q & 1u)) { /* above 1/2, or a tie to an odd q */
+            ++q;
+        }
     }
     return q;
 }
 
-/* clip, duty and direction of wheel i; returns bit 0 saturated, bit 1 NaN */
+/* clip, u_applied, direction and duty of wheel i: ORs wheel i's direction bit into *dirs and
+ * returns bit 0 saturated, bit 1 NaN. The direction is decided before the duty's multiply
+ * (only the product is live after the call) and from the sign byte and a magnitude test. */
 CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint8_t i, uint8_t *dirs)
 {
     const float u = st->u[i];
     const uint32_t ub = ctl_bits(u);
     uint32_t mag = ub & CTL_MAG_MASK;
+    uint8_t neg = (uint8_t)((uint8_t)(ub >> 24) & 0x80u);
     float ua = u;
     uint8_t r = 0;
     if (mag > CTL_VMAX_BITS) {
         if (mag > 0x7f800000ul) { /* NaN: no drive */
             ua = 0.0f;
             mag = 0;
+            neg = 0;
             r = 2;
         } else {
-            ua = (ub & CTL_SIGN_BIT) ? -CTL_VMAX : CTL_VMAX;
+            ua = neg ? -CTL_VMAX : CTL_VMAX;
             mag = CTL_VMAX_BITS;
             r = 1;
         }
     }
     out->u_applied_v[i] = ua;
-    /* duty = |ua| 255 / V_supply rounded to nearest even (0 <= fl(|ua| CTL_PWM_SCALE) < 256:
-     * |ua| <= CTL_VMAX, and CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2) */
-    out->duty[i] = ctl_round_byte(ctl_bits(ctl_float(mag) * CTL_PWM_SCALE));
-    if ((ub & CTL_SIGN_BIT) && mag != 0) {
+    if (neg && mag != 0) { /* ua < 0 (not -0) */
         *dirs = (uint8_t)(*dirs | (1u << i));
     }
+    /* duty = |ua| 255 / V_supply rounded to nearest even (0 <= fl(|ua| CTL_PWM_SCALE) < 256:
+     * |ua| <= CTL_VMAX, and CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2) */
+    out->duty[i] = ctl_round_byte(ctl_float(mag) * CTL_PWM_SCALE);
     return r;
 }
 

@@ -110,7 +110,7 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     }
 }
 
-static void law_heun(ctl_state *st, uint8_t first, uint8_t adapt)
+CTL_AXIS_INLINE void law_heun(ctl_state *st, uint8_t first, uint8_t adapt)
 {
     law_heun_axis(st, first, adapt, 0);
     law_heun_axis(st, first, adapt, 1);
