@@ -254,28 +254,43 @@ CTL_NOINLINE void ctl_reset(ctl_state *st)
     reference_reset(st);
 }
 
-CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j)
+CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint8_t first)
 {
     ctl_axis_in *a = &st->in[j];
     const float p = meas->pose[j];
     a->pose = p;
 #if CTL_FEEDBACK_POSE
     /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
-    if (st->tick != 0) {
+    if (!first) {
         a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * (p - a->est_p));
     }
     a->est_p = p;
 #else
+    (void)first;
     a->vel = meas->vel[j];
 #endif
+}
+
+CTL_AXIS_INLINE void ctl_input_axes(ctl_state *st, const ctl_meas *meas, uint8_t first)
+{
+    ctl_input_axis(st, meas, 0, first);
+    ctl_input_axis(st, meas, 1, first);
+    ctl_input_axis(st, meas, 2, first);
 }
 
 CTL_NOINLINE void ctl_input(ctl_state *st, const ctl_meas *meas)
 {
     st->f_ex_n = meas->f_ex_n;
-    ctl_input_axis(st, meas, 0);
-    ctl_input_axis(st, meas, 1);
-    ctl_input_axis(st, meas, 2);
+#if CTL_FEEDBACK_POSE
+    /* sample 0 (no estimator step) expanded apart: tick tested once, not per axis */
+    if (st->tick == 0) {
+        ctl_input_axes(st, meas, 1);
+    } else {
+        ctl_input_axes(st, meas, 0);
+    }
+#else
+    ctl_input_axes(st, meas, 0);
+#endif
 }
 
 CTL_NOINLINE void ctl_reference(ctl_state *st)
@@ -340,13 +355,11 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
     const float p = arx + ary;
     const float m = ary - arx;
     const float r = aph;
-    st->u[0] = m + r;
-    st->u[1] = p - r;
-    st->u[2] = m - r;
-    st->u[3] = p + r;
-    for (uint8_t i = 0; i < 4; ++i) {
-        out->u_v[i] = st->u[i];
-    }
+    /* each wheel's voltage stored to both as it comes out of its add (no copy loop after) */
+    out->u_v[0] = st->u[0] = m + r;
+    out->u_v[1] = st->u[1] = p - r;
+    out->u_v[2] = st->u[2] = m - r;
+    out->u_v[3] = st->u[3] = p + r;
 }
 
 static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };
@@ -387,8 +400,8 @@ CTL_AXIS_INLINE uint8_t ctl_round_byte(float d)
 }
 
 /* clip, u_applied, direction and duty of wheel i: ORs wheel i's direction bit into *dirs and
- * returns bit 0 saturated, bit 1 NaN. The direction is decided before the duty's multiply
- * (only the product is live after the call) and from the sign byte and a magnitude test. */
+ * returns bit 0 saturated, bit 1 NaN. The direction (sign byte, magnitude test) is decided
+ * before the duty's multiply, so no float of the wheel is live across that call. */
 CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint8_t i, uint8_t *dirs)
 {
     const float u = st->u[i];

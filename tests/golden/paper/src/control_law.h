@@ -69,45 +69,47 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const law_gains *g = &kGains[j];
     const float e = ctl_error(in->ref_pos, in->pose, j);
     const float ed = ctl_error(in->ref_vel, in->vel, j);
+    a->ed = ed;
     const float p = ctl_mul_add(g->kp_over_kd, e, ed);
     const float ke = g->kih2_over_kd * e;
-    /* the linear part first, then the adaptive states: fewer values live across the calls */
-    a->ed = ed;
+    /* The linear part first, then the adaptive states, and the new sd stored last: until then
+     * the previous one (s1) is read from a->sd where it is needed instead of being kept (or
+     * spilled) across the calls; at most three computed values are live across any call. */
     float y = 0.0f;
-    float s1 = 0.0f;
     float sd2 = 0.0f;
     if (!first) {
-        s1 = a->sd;
         sd2 = p + a->a;
         y = ctl_mul_add(-g->kaph2, sd2, a->b + ke);
     }
     const float sd = p + y;
     const float dn = ctl_mul_add(-g->kaph2, sd, ke);
-    const float b = y + dn;
-    a->sd = sd;
     a->dn = dn;
+    const float b = y + dn;
     a->b = b;
     a->a = b + dn;
     if (!first) {
-        const float tt = s1 + sd2;
+        const float tt = a->sd + sd2;
         if (adapt) {
-            float l = ctl_mul_add(g->c_h2_rho_h2_kd3, ctl_mul_add(a->sig, tt, s1 * sd2), a->lam);
-            float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, ctl_abs(s1) + ctl_abs(sd2), a->mu);
+            /* lam read after q's call (a reload), not before it and kept across it */
+            const float q = ctl_mul_add(a->sig, tt, a->sd * sd2);
+            float l = ctl_mul_add(g->c_h2_rho_h2_kd3, q, a->lam);
 #if CTL_LAW_LAMBDA_CAPPED
             if (ctl_gt_nonneg(l, g->c_kd_lambda_max_h)) {
                 l = g->c_kd_lambda_max_h;
             }
 #endif
+            a->lam = l;
+            float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, ctl_abs(a->sd) + ctl_abs(sd2), a->mu);
 #if CTL_LAW_MU_CAPPED
             if (ctl_gt_nonneg(m, g->c_kd_mu_max_over_delta)) {
                 m = g->c_kd_mu_max_over_delta;
             }
 #endif
-            a->lam = l;
             a->mu = m;
         }
         a->sig = a->sig + ctl_half(tt);
     }
+    a->sd = sd;
 }
 
 CTL_AXIS_INLINE void law_heun(ctl_state *st, uint8_t first, uint8_t adapt)
@@ -130,7 +132,9 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     const uint8_t acc_zero = ctl_acc_zero(st->in[j].ref_acc, j);
     const uint8_t folded = ctl_drag_folded(st, j, acc_zero);
     const float kv = folded ? g->c_kp_over_kd_drag : g->c_kp_over_kd;
-    const float v = ctl_add_acc(ctl_mul_add(kv, a->ed, g->c_over_h2 * a->dn), st->in[j].ref_acc, g->c_scale, acc_zero);
+    /* acc_ref read after this call (not kept across it from the test above: a reload, not a spill) */
+    const float v0 = ctl_mul_add(kv, a->ed, g->c_over_h2 * a->dn);
+    const float v = ctl_add_acc(v0, st->in[j].ref_acc, g->c_scale, acc_zero);
     w[j] = ctl_add_drag(ctl_mul_add(a->mu, f, ctl_mul_add(a->lam, a->sig, v)), st, j, folded);
 }
 
