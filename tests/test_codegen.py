@@ -606,8 +606,11 @@ def test_avr_build_of_the_core_agrees_with_the_host_build(tmp_path, spec, kind, 
 
 def _float_operands(rng, n):
     """Operand triples that exercise the fast float routines' paths: sparse mantissas (exact
-    results and rounding ties), all-ones low bits, every exponent distance 0..27, near
-    cancellation, extreme exponents (subnormals, overflow, infinities, NaN), zeros."""
+    results and rounding ties), all-ones low bits, every exponent distance 0..27 (and 0..30 with
+    full mantissas, both orders), near cancellation and the massive cancellation of exponent
+    distance 0 or 1, extreme exponents (subnormals, overflow, infinities, NaN), zeros, and
+    mantissas whose low byte or two low bytes are zero in a, in b or in both (the multiply's
+    shorter products), over the whole exponent range too."""
     def f(sign, exp, mant):
         return ((sign.astype(np.uint32) << 31) | (exp.astype(np.uint32) << 23)
                 | mant.astype(np.uint32)).view(np.float32)
@@ -618,7 +621,7 @@ def _float_operands(rng, n):
             out |= (1 << rng.integers(0, 23, m)).astype(np.uint32)
         return out * (rng.random(m) < 0.9)
 
-    k = n // 6
+    k = n // 9
     e1 = rng.integers(100, 150, k)
     e2 = np.clip(e1 + rng.integers(-27, 28, k), 1, 254)
     a = [f(rng.integers(0, 2, k), e1, sparse(k)),
@@ -632,6 +635,31 @@ def _float_operands(rng, n):
          f(rng.integers(0, 2, k), rng.choice([0, 1, 2, 3, 25, 26, 60, 127, 200, 251, 252, 253, 254, 255], k),
            rng.integers(0, 2 ** 23, k)),
          (rng.standard_normal(k) * 2.0 ** rng.integers(-10, 10, k)).astype(np.float32)]
+    # exponent distance 0..30 either way, random mantissas
+    e3 = rng.integers(80, 190, k)  # (products >= 2^-126, see below)
+    a.append(f(rng.integers(0, 2, k), e3, rng.integers(0, 2 ** 23, k)))
+    b.append(f(rng.integers(0, 2, k), e3 + rng.integers(-30, 31, k), rng.integers(0, 2 ** 23, k)))
+    # distance 0 or 1 with opposite signs: 1.000xxx - 0.1111yyy and x - x(1 + tiny)
+    s4 = rng.integers(0, 2, k)
+    e4 = rng.integers(70, 200, k)
+    low = rng.integers(0, 2 ** rng.integers(1, 24, k))
+    d4 = rng.integers(0, 2, k)
+    a.append(f(s4, e4, low))
+    b.append(f(1 - s4, e4 - d4, np.where(d4 == 1, 0x7fffff - rng.integers(0, 2 ** rng.integers(1, 24, k)),
+                                         rng.integers(0, 2 ** rng.integers(1, 24, k)))))
+    # zero low byte(s) of either factor: masks (none, low byte, two low bytes) drawn for a and b
+    # (the wide range's products stay >= 2^-126: avr-libc, which the fast paths leave subnormal
+    # results to, flushes a product just below 2^-149 to 0 instead of rounding it up)
+    masks = np.array([0xffffffff, 0xffffff00, 0xffff0000], dtype=np.uint32)
+    ea = rng.integers(1, 255, k)
+    wide = [f(rng.integers(0, 2, k), ea, rng.integers(0, 2 ** 23, k)),
+            f(rng.integers(0, 2, k), np.clip(rng.integers(1, 255, k), 128 - ea, 254), rng.integers(0, 2 ** 23, k))]
+    for x in ([(rng.standard_normal(k) * 2.0 ** rng.integers(-20, 21, k)).astype(np.float32) for _ in range(2)],
+              wide):
+        for v in x:
+            v.view(np.uint32)[:] &= masks[rng.choice(3, k, p=[0.2, 0.5, 0.3])]
+        a.append(x[0])
+        b.append(x[1])
     special = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 1e-45, -1e-45, 1.17549435e-38,
                         3.4028235e38, -3.4028235e38, 1.5, 0.5, 2.0 ** -126, 2.0 ** 127, 1.0000001,
                         0.99999994, 16777216.0, 16777215.0, 1e-40], dtype=np.float32)
@@ -650,7 +678,7 @@ def _float_operands(rng, n):
 def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     """ctl_fastfp.S's __addsf3, __subsf3 and __mulsf3, linked before avr-libc's, give numpy's
     float32 results bit for bit (round to nearest even; NaN results only need to be NaN) on
-    ~250k structured operand pairs, and a * b + c through both and through ctl_mul_add (c: the
+    ~400k structured operand pairs, and a * b + c through both and through ctl_mul_add (c: the
     negated product, scaled products, random bit patterns); and they are faster than avr-libc's
     (cycles per operation, printed)."""
     from arssmc.sil import AVR_FASTFP, avr_tools_missing, run_float_ops_on_avr
@@ -661,7 +689,7 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     generate(spec, tmp_path / "p")
     asm = tmp_path / "p" / "src" / AVR_FASTFP
     rng = np.random.default_rng(2024)
-    a, b, c = _float_operands(rng, 240_000)
+    a, b, c = _float_operands(rng, 400_000)
     got = run_float_ops_on_avr(a, b, tmp_path / "fast", [asm], c=c)
     with np.errstate(all="ignore"):
         want = {"add": a + b, "sub": a - b, "mul": a * b, "muladd": a * b + c}
