@@ -14,13 +14,20 @@
  * (subnormal, infinite or NaN operands, results that could overflow or underflow) goes to
  * avr-libc's own code (__addsf3x / __mulsf3x then __fp_round, exactly what its __addsf3 and
  * __mulsf3 do). What is saved: avr-libc's nested calls (__addsf3 -> __addsf3x -> __fp_split3,
- * then __fp_round) and its general-purpose unpacking: in the control step a multiply costs
- * about 97 cycles instead of 132 and an add about 90 instead of 117, call included (measured
- * on simavr). ctl_mul_add(a, b, c) is fl(fl(a b) + c), the multiply then the add with both
+ * then __fp_round) and its general-purpose unpacking and loops. The add aligns the smaller
+ * operand without losing a bit for distances below 8 (unrolled 1..4-bit right shifts, or a
+ * byte right and 1..3 bits left) and by whole bytes with a sticky byte beyond; the multiply
+ * skips the partial products of a zero low byte, or two, of either factor (constants with
+ * short mantissas: 6 or 3 of the 9 8x8 products); __addsf3 and __mulsf3 round the packed
+ * result, a carry out of the mantissa stepping the exponent. In the control step (trajectory
+ * I, simavr) a multiply costs about 90 cycles and an add about 86, call included (avr-libc:
+ * 132 and 117).
+ * ctl_mul_add(a, b, c) is fl(fl(a b) + c), the multiply then the add with both
  * roundings (not a fused multiply-add: bit for bit what `a * b + c` gives), c in r17:r14 (the
  * ABI's third float argument, call-saved: read, never written); its fast path runs the
  * multiply's and goes into the add at the second operand's unpacking, so it saves a call, a
- * return and an unpacking. On the host this file assembles to nothing.
+ * return and an unpacking; a, by convention the constant, is the factor tested first for
+ * zero low bytes (b in __mulsf3). On the host this file assembles to nothing.
  * Checked against numpy float32 on random and special operands in the emulator tier
  * (tests/test_codegen.py).
  */
@@ -80,137 +87,230 @@ __addsf3:
 1:
     cpi r26, 25                 /* ex >= 26: a subtraction cannot underflow */
     brlo .Ladd_near_libc
-    mov r30, r26
-    sub r30, r27                /* d = ex - ey */
-    cpi r30, 26
-    brsh .Ladd_ret              /* |y| < ulp(x) / 4: the sum rounds to x */
     bst A3, 7                   /* sign of the result: that of x */
     mov r31, A3
     eor r31, B3                 /* bit 7: effective subtraction */
-    ori A2, 0x80
     ori B2, 0x80
-    clr B3                     /* G: the 8 bits below y's last bit */
-    clr A3                     /* H: bits shifted out of G (sticky) */
-    clr r27                     /* S: sticky of whole bytes shifted out */
-    tst r30                     /* the usual cases first: d = 0, then 1..4 */
-    breq 7f
+    mov r30, r26
+    sub r30, r27                /* d = ex - ey */
+    brne .Ladd_d
+    ori A2, 0x80                /* d = 0 */
+    clr r21
+    rjmp .Ladd_addsub
+.Ladd_near_d5:
+    rjmp .Ladd_d5
+.Ladd_d:                        /* d = 1..255 */
+    cpi r30, 26
+    brsh .Ladd_ret
+    ori A2, 0x80
+    clr r21
     cpi r30, 5
-    brlo 4f
-    cpi r30, 8
-    brlo 5f
-    cpi r30, 16
-    brlo 2f
-    mov r27, B0                 /* d >= 16: two bytes */
-    mov B3, B1
-    mov B0, B2
-    clr B1
-    clr B2
-    subi r30, 16
-    cpi r30, 8
-    brlo 3f
-2:  or r27, B3                 /* 8 <= d < 16 (or 24 <= d <= 25): one byte */
-    mov B3, B0
-    mov B0, B1
-    mov B1, B2
-    clr B2
-    subi r30, 8
-3:  tst r30                     /* the rest, 0..7 bits */
-    breq 6f
-    cpi r30, 5
-    brsh 5f
-4:  lsr B2                      /* 1..4 bits right */
+    brsh .Ladd_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Ladd_r1
+    breq .Ladd_r2
+    cpi r30, 4
+    brlo .Ladd_r3
+    lsr B2
     ror B1
     ror B0
-    ror B3
-    ror A3
-    dec r30
-    brne 4b
-    rjmp 6f
-5:  or r27, A3                 /* 5..7 bits: a byte right, then 8 - d bits left */
-    mov A3, B3
-    mov B3, B0
-    mov B0, B1
-    mov B1, B2
-    clr B2
-    subi r30, 8
-51: lsl A3
-    rol B3
-    rol B0
-    rol B1
-    rol B2
-    inc r30
-    brne 51b
-6:  or r27, A3                 /* jam the sticky bits into G's last bit */
-    breq 7f
-    ori B3, 1
-7:  sbrc r31, 7
+    ror r21
+
+.Ladd_r3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_r2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_r1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_addsub:
+    sbrc r31, 7
     rjmp .Ladd_sub
     add A0, B0                  /* effective addition */
     adc A1, B1
     adc A2, B2
-    brcc .Ladd_round
+    brcc .Ladd_pack
     ror A2
     ror A1
     ror A0
-    ror B3
-    brcc 8f
-    ori B3, 1
-8:  inc r26
-    rjmp .Ladd_round
+    ror r21
+    brcc 1f
+    ori r21, 1
+1:  inc r26
+.Ladd_pack:                     /* mantissa L2:L1:L0 (leading bit set), exponent EL + 1, sign T */
+    inc r26
+    mov A3, r26
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r21, 7                   /* round to nearest even on the packed bits: a carry out */
+    ret                         /* of the mantissa steps the exponent, up to 254 at most */
+    andi r21, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
 .Ladd_sub:
-    neg B3                     /* effective subtraction: (x, 0) - (y, G) */
+    neg r21                     /* effective subtraction: (x, 0) - (y, G) */
     sbc A0, B0
     sbc A1, B1
     sbc A2, B2
-    brmi .Ladd_round            /* leading bit still set */
-    mov r30, A2
-    or r30, A1
-    or r30, A0
-    or r30, B3
-    breq .Ladd_zero             /* exact cancellation: +0 */
-9:  tst A2                      /* whole bytes (only when d <= 1: exact) */
-    brne 10f
-    mov A2, A1
-    mov A1, A0
-    mov A0, B3
-    clr B3
-    subi r26, 8
-    rjmp 9b
-10: sbrc A2, 7
-    rjmp .Ladd_round
-11: lsl B3
+    brmi .Ladd_pack             /* leading bit still set */
+    tst A2
+    breq .Ladd_bytes_norm
+    dec r26                      /* one bit left, G's too; more only when d <= 1, and */
+    lsl r21                     /* then G = 0 after it */
     rol A0
     rol A1
     rol A2
+    brmi .Ladd_pack
+.Ladd_norm:
     dec r26
-    sbrs A2, 7
-    rjmp 11b
-.Ladd_round:                    /* mantissa A2:A1:A0, G = r21, exponent r26 + 1, sign T */
-    sbrs B3, 7
+    lsl A0
+    rol A1
+    rol A2
+    brpl .Ladd_norm
     rjmp .Ladd_pack
-    andi B3, 0x7f
-    brne 12f
-    sbrs A0, 0
+.Ladd_bytes_norm:               /* top byte cancelled (d <= 1, G = 0 or 0x80): whole bytes */
+    mov r30, A1
+    or r30, A0
+    or r30, r21
+    breq .Ladd_zero             /* exact cancellation: +0 */
+1:  mov A2, A1
+    mov A1, A0
+    mov A0, r21
+    clr r21
+    subi r26, 8
+    tst A2
+    breq 1b
+    brpl .Ladd_norm
     rjmp .Ladd_pack
-12: subi A0, 0xff
-    sbci A1, 0xff
-    sbci A2, 0xff
-    brne .Ladd_pack
-    ldi A2, 0x80
-    inc r26
-.Ladd_pack:
-    inc r26
-    lsl A2
-    lsr r26
-    ror A2
-    mov A3, r26
-    bld A3, 7
-    ret
 .Ladd_zero:
     clr A0
     clr A1
     movw A2, A0
     ret
+.Ladd_d5:
+    cpi r30, 8
+    brsh .Ladd_d8
+    mov r21, B0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov B0, B1
+    mov B1, B2
+    clr B2
+    cpi r30, 6
+    breq .Ladd_l2
+    brsh .Ladd_l1
+.Ladd_l3:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Ladd_l2:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Ladd_l1:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+    rjmp .Ladd_addsub
+.Ladd_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 4
+    rjmp 1f
+    or r27, r21
+    mov r21, B0
+    clr B0
+1:  cpse r27, r1
+    ori r21, 1
+    cpi r25, 6
+    brlo .Ladd_l3
+    breq .Ladd_l2
+    rjmp .Ladd_l1
+.Ladd_d8:                       /* d = 8..25 */
+    mov r25, r30
+    andi r25, 7                 /* r = d mod 8 */
+    breq .Ladd_bytes
+    cpi r25, 5
+    brsh .Ladd_bl
+    cpi r25, 2
+    brlo .Ladd_br1
+    breq .Ladd_br2
+    cpi r25, 4
+    brlo .Ladd_br3
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_br3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_br2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_br1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Ladd_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Ladd_k23
+    mov r27, r21
+    mov r21, B0
+    mov B0, B1
+    mov B1, B2
+    clr B2
+.Ladd_jam:
+    cpse r27, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Ladd_addsub
+.Ladd_k23:
+    mov r27, r21                 /* two bytes */
+    or r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 3
+    rjmp .Ladd_jam
+    or r27, r21                 /* d = 24, 25: three */
+    mov r21, B0
+    clr B0
+    rjmp .Ladd_jam
 
 .Lsw_near_libc:
     rjmp .Ladd_libc
@@ -221,139 +321,232 @@ __addsf3:
 .Ladd_swapped:
     cpi r27, 25                 /* ex >= 26: a subtraction cannot underflow */
     brlo .Lsw_near_libc
-    mov r30, r27
-    sub r30, r26                /* d = ex - ey */
-    cpi r30, 26
-    brsh .Lsw_ret              /* |y| < ulp(x) / 4: the sum rounds to x */
     bst B3, 7                   /* sign of the result: that of x */
     mov r31, B3
     eor r31, A3                 /* bit 7: effective subtraction */
-    ori B2, 0x80
     ori A2, 0x80
-    clr A3                     /* G: the 8 bits below y's last bit */
-    clr B3                     /* H: bits shifted out of G (sticky) */
-    clr r26                     /* S: sticky of whole bytes shifted out */
-    tst r30                     /* the usual cases first: d = 0, then 1..4 */
-    breq 7f
+    mov r30, r27
+    sub r30, r26                /* d = ex - ey */
+    brne .Lsw_d
+    ori B2, 0x80                /* d = 0 */
+    clr r21
+    rjmp .Lsw_addsub
+.Lsw_near_d5:
+    rjmp .Lsw_d5
+.Lsw_d:                        /* d = 1..255 */
+    cpi r30, 26
+    brsh .Lsw_ret
+    ori B2, 0x80
+    clr r21
     cpi r30, 5
-    brlo 4f
-    cpi r30, 8
-    brlo 5f
-    cpi r30, 16
-    brlo 2f
-    mov r26, A0                 /* d >= 16: two bytes */
-    mov A3, A1
-    mov A0, A2
-    clr A1
-    clr A2
-    subi r30, 16
-    cpi r30, 8
-    brlo 3f
-2:  or r26, A3                 /* 8 <= d < 16 (or 24 <= d <= 25): one byte */
-    mov A3, A0
-    mov A0, A1
-    mov A1, A2
-    clr A2
-    subi r30, 8
-3:  tst r30                     /* the rest, 0..7 bits */
-    breq 6f
-    cpi r30, 5
-    brsh 5f
-4:  lsr A2                      /* 1..4 bits right */
+    brsh .Lsw_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Lsw_r1
+    breq .Lsw_r2
+    cpi r30, 4
+    brlo .Lsw_r3
+    lsr A2
     ror A1
     ror A0
-    ror A3
-    ror B3
-    dec r30
-    brne 4b
-    rjmp 6f
-5:  or r26, B3                 /* 5..7 bits: a byte right, then 8 - d bits left */
-    mov B3, A3
-    mov A3, A0
-    mov A0, A1
-    mov A1, A2
-    clr A2
-    subi r30, 8
-51: lsl B3
-    rol A3
-    rol A0
-    rol A1
-    rol A2
-    inc r30
-    brne 51b
-6:  or r26, B3                 /* jam the sticky bits into G's last bit */
-    breq 7f
-    ori A3, 1
-7:  sbrc r31, 7
+    ror r21
+
+.Lsw_r3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_r2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_r1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_addsub:
+    sbrc r31, 7
     rjmp .Lsw_sub
     add B0, A0                  /* effective addition */
     adc B1, A1
     adc B2, A2
-    brcc .Lsw_round
+    brcc .Lsw_pack
     ror B2
     ror B1
     ror B0
-    ror A3
-    brcc 8f
-    ori A3, 1
-8:  inc r27
-    rjmp .Lsw_round
+    ror r21
+    brcc 1f
+    ori r21, 1
+1:  inc r27
+.Lsw_pack:                     /* mantissa L2:L1:L0 (leading bit set), exponent EL + 1, sign T */
+    movw A0, B0
+    mov A2, B2
+    mov A3, r27
+    inc A3
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r21, 7                   /* round to nearest even on the packed bits: a carry out */
+    ret                         /* of the mantissa steps the exponent, up to 254 at most */
+    andi r21, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
 .Lsw_sub:
-    neg A3                     /* effective subtraction: (x, 0) - (y, G) */
+    neg r21                     /* effective subtraction: (x, 0) - (y, G) */
     sbc B0, A0
     sbc B1, A1
     sbc B2, A2
-    brmi .Lsw_round            /* leading bit still set */
-    mov r30, B2
-    or r30, B1
-    or r30, B0
-    or r30, A3
-    breq .Lsw_zero             /* exact cancellation: +0 */
-9:  tst B2                      /* whole bytes (only when d <= 1: exact) */
-    brne 10f
-    mov B2, B1
-    mov B1, B0
-    mov B0, A3
-    clr A3
-    subi r27, 8
-    rjmp 9b
-10: sbrc B2, 7
-    rjmp .Lsw_round
-11: lsl A3
+    brmi .Lsw_pack             /* leading bit still set */
+    tst B2
+    breq .Lsw_bytes_norm
+    dec r27                      /* one bit left, G's too; more only when d <= 1, and */
+    lsl r21                     /* then G = 0 after it */
     rol B0
     rol B1
     rol B2
+    brmi .Lsw_pack
+.Lsw_norm:
     dec r27
-    sbrs B2, 7
-    rjmp 11b
-.Lsw_round:                    /* mantissa A2:A1:A0, G = r21, exponent r26 + 1, sign T */
-    sbrs A3, 7
+    lsl B0
+    rol B1
+    rol B2
+    brpl .Lsw_norm
     rjmp .Lsw_pack
-    andi A3, 0x7f
-    brne 12f
-    sbrs B0, 0
+.Lsw_bytes_norm:               /* top byte cancelled (d <= 1, G = 0 or 0x80): whole bytes */
+    mov r30, B1
+    or r30, B0
+    or r30, r21
+    breq .Lsw_zero             /* exact cancellation: +0 */
+1:  mov B2, B1
+    mov B1, B0
+    mov B0, r21
+    clr r21
+    subi r27, 8
+    tst B2
+    breq 1b
+    brpl .Lsw_norm
     rjmp .Lsw_pack
-12: subi B0, 0xff
-    sbci B1, 0xff
-    sbci B2, 0xff
-    brne .Lsw_pack
-    ldi B2, 0x80
-    inc r27
-.Lsw_pack:
-    inc r27
-    lsl B2
-    lsr r27
-    ror B2
-    movw A0, B0                 /* the sum to r25:r22 */
-    mov A2, B2
-    mov A3, r27
-    bld A3, 7
-    ret
 .Lsw_zero:
     clr A0
     clr A1
     movw A2, A0
     ret
+.Lsw_d5:
+    cpi r30, 8
+    brsh .Lsw_d8
+    mov r21, A0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov A0, A1
+    mov A1, A2
+    clr A2
+    cpi r30, 6
+    breq .Lsw_l2
+    brsh .Lsw_l1
+.Lsw_l3:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lsw_l2:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lsw_l1:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+    rjmp .Lsw_addsub
+.Lsw_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r26, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 4
+    rjmp 1f
+    or r26, r21
+    mov r21, A0
+    clr A0
+1:  cpse r26, r1
+    ori r21, 1
+    cpi r25, 6
+    brlo .Lsw_l3
+    breq .Lsw_l2
+    rjmp .Lsw_l1
+.Lsw_d8:                       /* d = 8..25 */
+    mov r25, r30
+    andi r25, 7                 /* r = d mod 8 */
+    breq .Lsw_bytes
+    cpi r25, 5
+    brsh .Lsw_bl
+    cpi r25, 2
+    brlo .Lsw_br1
+    breq .Lsw_br2
+    cpi r25, 4
+    brlo .Lsw_br3
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_br3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_br2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_br1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lsw_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Lsw_k23
+    mov r26, r21
+    mov r21, A0
+    mov A0, A1
+    mov A1, A2
+    clr A2
+.Lsw_jam:
+    cpse r26, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Lsw_addsub
+.Lsw_k23:
+    mov r26, r21                 /* two bytes */
+    or r26, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 3
+    rjmp .Lsw_jam
+    or r26, r21                 /* d = 24, 25: three */
+    mov r21, A0
+    clr A0
+    rjmp .Lsw_jam
 
 .Ladd_special:                  /* a or b zero, subnormal, infinite or NaN (registers intact) */
     mov r30, A3
@@ -400,6 +593,8 @@ __addsf3:
 /* ------------------------------------------------------------------------- multiply */
 .Lmul_near_special:
     rjmp .Lmul_special
+.Lmul_near_az:
+    rjmp .Lmul_az
 .Lmul_hi:                       /* the 9-bit sum >= 256: e <= 252 needs sum - 256 <= 121 */
     cpi r26, 122
     brsh .Lmul_near_special
@@ -422,20 +617,25 @@ __mulsf3:
     subi r27, 1
     cpi r27, 254
     brsh .Lmul_near_special
-    /* e = ea + eb - 127 = (r26 + r27) - 125; the fast path needs 2 <= e <= 252 */
+    /* e = ea + eb - 127 = (r26 + r27) - 125; the fast path needs 2 <= e <= 252 (250 in
+       ctl_mul_add, whose product, exponent e + 2 at most, must suit the add's fast path) */
     add r26, r27
     brcs .Lmul_hi
     cpi r26, 127
     brlo .Lmul_near_special
 .Lmul_e:
-    subi r26, 125
-    mov r27, A3
-    eor r27, B3
-    bst r27, 7                  /* sign */
-    mov r25, r26                /* e */
+    eor r21, A3
+    bst r21, 7                  /* sign */
     clr r21                     /* zero */
+    mov r25, r26
+    subi r25, 125               /* e */
     ori A2, 0x80
     ori B2, 0x80
+
+    tst B0
+    breq .Lmul_bz
+    tst A0
+    breq .Lmul_near_az
     /* 24 x 24 -> 48 bits: p0 r30, p1 r31, p2 r26, p3 r27, p4 r22, p5 r23 */
     mul A0, B0
     movw r30, r0
@@ -449,8 +649,7 @@ __mulsf3:
     mul A1, B0
     add r31, r0
     adc r26, r1
-    adc r27, r21
-    adc r22, r21
+    adc r27, r21                /* a0 b + a1 b0 2^8 < 2^32: no carry into p4 */
     mul A1, B1
     add r26, r0
     adc r27, r1
@@ -458,8 +657,7 @@ __mulsf3:
     mul A1, B2
     clr r23                     /* a1 done: p5 */
     add r27, r0
-    adc r22, r1
-    adc r23, r21
+    adc r22, r1                 /* (a1:a0) b < 2^40: none into p5 */
     mul A2, B0
     add r26, r0
     adc r27, r1
@@ -473,40 +671,239 @@ __mulsf3:
     add r22, r0
     adc r23, r1
     clr r1
-    /* normalize: the product of two [1, 2) mantissas is in [1, 4) */
-    sbrc r23, 7
-    rjmp 3f
-    lsl r31
-    rol r26
-    rol r27
-    rol r22
-    rol r23
-    rjmp 4f
-3:  inc r25
-4:  sbrs r26, 7                 /* round: mantissa p5:p4:p3, guard p2.7, sticky the rest */
-    rjmp 6f
-    andi r26, 0x7f
-    or r26, r31
-    or r26, r30
-    brne 5f
-    sbrs r27, 0
-    rjmp 6f
-5:  subi r27, 0xff
-    sbci r22, 0xff
-    sbci r23, 0xff
-    brne 6f
-    ldi r23, 0x80
-    inc r25
-6:
 
-    mov A2, r23                 /* pack */
+    sbrs r23, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmulg_sh
+    inc r25
+.Lmulg_rd:
+    mov A2, r23
     mov A1, r22
     mov A0, r27
+
     lsl A2
     lsr A3
     ror A2
     bld A3, 7
+    sbrs r26, 7
     ret
+    andi r26, 0x7f
+    or r26, r31
+    or r26, r30
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+
+.Lmul_bz:                        /* b0 = 0 */
+    tst B1
+    breq .Lmul_bzz
+    /* z0 = 0: 16 x 24 -> 40 bits: p1 r30, p2 r31, p3 r26, p4 r27, p5 z0 */
+    mul B1, A0
+    movw r30, r0
+    mul B1, A2
+    movw r26, r0
+    mul B1, A1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    mul B2, A0
+    add r31, r0
+    adc r26, r1
+    adc r27, r21                /* z1 x + z2 x0 2^8 < 2^32: no carry into p5 */
+    mul B2, A1
+    add r26, r0
+    adc r27, r1
+    adc B0, r21
+    mul B2, A2
+    add r27, r0
+    adc B0, r1
+    clr r1
+
+    sbrs B0, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmulbz_sh
+    inc r25
+.Lmulbz_rd:
+    mov A2, B0
+    movw A0, r26
+
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r31, 7
+    ret
+    andi r31, 0x7f
+    or r31, r30
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmulbz_sh:
+    lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r26
+    rol r27
+    rol B0
+    rjmp .Lmulbz_rd
+
+
+.Lmul_bzz:                       /* b0 = b1 = 0 */
+    /* z0 = z1 = 0: 8 x 24 -> 32 bits: p2 r30, p3 r31, p4 r26, p5 r27 */
+    mul B2, A0
+    movw r30, r0
+    mul B2, A2
+    movw r26, r0
+    mul B2, A1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    clr r1
+
+    sbrs r27, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmulbzz_sh
+    inc r25
+.Lmulbzz_rd:
+    mov A2, r27
+    mov A1, r26
+    mov A0, r31
+
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r30, 7
+    ret
+    andi r30, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmulbzz_sh:
+    lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r31
+    rol r26
+    rol r27
+    rjmp .Lmulbzz_rd
+
+
+.Lmul_az:                        /* a0 = 0 */
+    tst A1
+    breq .Lmul_azz
+    /* z0 = 0: 16 x 24 -> 40 bits: p1 r30, p2 r31, p3 r26, p4 r27, p5 z0 */
+    mul A1, B0
+    movw r30, r0
+    mul A1, B2
+    movw r26, r0
+    mul A1, B1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    mul A2, B0
+    add r31, r0
+    adc r26, r1
+    adc r27, r21                /* z1 x + z2 x0 2^8 < 2^32: no carry into p5 */
+    mul A2, B1
+    add r26, r0
+    adc r27, r1
+    adc A0, r21
+    mul A2, B2
+    add r27, r0
+    adc A0, r1
+    clr r1
+
+    sbrs A0, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmulaz_sh
+    inc r25
+.Lmulaz_rd:
+    mov A2, A0
+    movw A0, r26
+
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r31, 7
+    ret
+    andi r31, 0x7f
+    or r31, r30
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmulaz_sh:
+    lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r26
+    rol r27
+    rol A0
+    rjmp .Lmulaz_rd
+
+
+.Lmul_azz:                       /* a0 = a1 = 0 */
+    /* z0 = z1 = 0: 8 x 24 -> 32 bits: p2 r30, p3 r31, p4 r26, p5 r27 */
+    mul A2, B0
+    movw r30, r0
+    mul A2, B2
+    movw r26, r0
+    mul A2, B1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    clr r1
+
+    sbrs r27, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmulazz_sh
+    inc r25
+.Lmulazz_rd:
+    mov A2, r27
+    mov A1, r26
+    mov A0, r31
+
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r30, 7
+    ret
+    andi r30, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmulazz_sh:
+    lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r31
+    rol r26
+    rol r27
+    rjmp .Lmulazz_rd
+
+
+.Lmulg_sh:
+    lsl r26                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r27
+    rol r22
+    rol r23
+    rjmp .Lmulg_rd
+
+
 .Lmul_special:                  /* a or b zero, subnormal, infinite or NaN, or over/underflow */
     mov r30, A2                 /* registers intact; 0 * finite = +-0 */
     lsl r30
@@ -546,8 +943,10 @@ __mulsf3:
 /* ------------------------------------------------------------------------- multiply-add */
 .Lma_near_special:
     rjmp .Lma_special
+.Lma_near_bz:
+    rjmp .Lma_bz
 .Lma_hi:
-    cpi r26, 122
+    cpi r26, 120               /* e <= 250: sum - 256 <= 119 */
     brsh .Lma_near_special
     rjmp .Lma_e
 
@@ -568,20 +967,25 @@ ctl_mul_add:
     subi r27, 1
     cpi r27, 254
     brsh .Lma_near_special
-    /* e = ea + eb - 127 = (r26 + r27) - 125; the fast path needs 2 <= e <= 252 */
+    /* e = ea + eb - 127 = (r26 + r27) - 125; the fast path needs 2 <= e <= 252 (250 in
+       ctl_mul_add, whose product, exponent e + 2 at most, must suit the add's fast path) */
     add r26, r27
     brcs .Lma_hi
     cpi r26, 127
     brlo .Lma_near_special
 .Lma_e:
-    subi r26, 125
-    mov r27, A3
-    eor r27, B3
-    bst r27, 7                  /* sign */
-    mov r25, r26                /* e */
+    eor r21, A3
+    bst r21, 7                  /* sign */
     clr r21                     /* zero */
+    mov r25, r26
+    subi r25, 125               /* e */
     ori A2, 0x80
     ori B2, 0x80
+
+    tst A0
+    breq .Lma_az
+    tst B0
+    breq .Lma_near_bz
     /* 24 x 24 -> 48 bits: p0 r30, p1 r31, p2 r26, p3 r27, p4 r22, p5 r23 */
     mul A0, B0
     movw r30, r0
@@ -595,8 +999,7 @@ ctl_mul_add:
     mul A1, B0
     add r31, r0
     adc r26, r1
-    adc r27, r21
-    adc r22, r21
+    adc r27, r21                /* a0 b + a1 b0 2^8 < 2^32: no carry into p4 */
     mul A1, B1
     add r26, r0
     adc r27, r1
@@ -604,8 +1007,7 @@ ctl_mul_add:
     mul A1, B2
     clr r23                     /* a1 done: p5 */
     add r27, r0
-    adc r22, r1
-    adc r23, r21
+    adc r22, r1                 /* (a1:a0) b < 2^40: none into p5 */
     mul A2, B0
     add r26, r0
     adc r27, r1
@@ -619,36 +1021,28 @@ ctl_mul_add:
     add r22, r0
     adc r23, r1
     clr r1
-    /* normalize: the product of two [1, 2) mantissas is in [1, 4) */
-    sbrc r23, 7
-    rjmp 3f
-    lsl r31
-    rol r26
-    rol r27
-    rol r22
-    rol r23
-    rjmp 4f
-3:  inc r25
-4:  sbrs r26, 7                 /* round: mantissa p5:p4:p3, guard p2.7, sticky the rest */
-    rjmp 6f
-    andi r26, 0x7f
+
+    sbrs r23, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmag_sh
+    inc r25
+.Lmag_rd:
+    lsl r26                     /* C: the guard bit; Z: no sticky bit */
+    brcc .Lmag_pk
     or r26, r31
     or r26, r30
-    brne 5f
+    brne 1f
     sbrs r27, 0
-    rjmp 6f
-5:  subi r27, 0xff
-    sbci r22, 0xff
+    rjmp .Lmag_pk
+1:  subi r27, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
+    sbci r22, 0xff               /* then stands for the leading bit that packing drops */
     sbci r23, 0xff
-    brne 6f
-    ldi r23, 0x80
-    inc r25
-6:
-
-    mov A2, r23                 /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    sbci r25, 0xff
+.Lmag_pk:
+    mov A2, r23
     mov A1, r22
     mov A0, r27
-    mov r26, A3
+
+    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
     subi r26, 1
     lsl A2
     lsr A3
@@ -656,10 +1050,230 @@ ctl_mul_add:
     bld A3, 7
     movw B0, r14                /* b = c */
     movw B2, r16
-    cpi r26, 252                /* ea - 1 in 1..251: the add's fast path takes over */
-    brsh 1f
-    rjmp .Ladd_b
-1:  rjmp .Ladd_special          /* beyond it: the add's own special cases (registers intact) */
+    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+
+.Lma_az:                        /* a0 = 0 */
+    tst A1
+    breq .Lma_azz
+    /* z0 = 0: 16 x 24 -> 40 bits: p1 r30, p2 r31, p3 r26, p4 r27, p5 z0 */
+    mul A1, B0
+    movw r30, r0
+    mul A1, B2
+    movw r26, r0
+    mul A1, B1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    mul A2, B0
+    add r31, r0
+    adc r26, r1
+    adc r27, r21                /* z1 x + z2 x0 2^8 < 2^32: no carry into p5 */
+    mul A2, B1
+    add r26, r0
+    adc r27, r1
+    adc A0, r21
+    mul A2, B2
+    add r27, r0
+    adc A0, r1
+    clr r1
+
+    sbrs A0, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmaaz_sh
+    inc r25
+.Lmaaz_rd:
+    lsl r31                     /* C: the guard bit; Z: no sticky bit */
+    brcc .Lmaaz_pk
+    or r31, r30
+    brne 1f
+    sbrs r26, 0
+    rjmp .Lmaaz_pk
+1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
+    sbci r27, 0xff               /* then stands for the leading bit that packing drops */
+    sbci A0, 0xff
+    sbci r25, 0xff
+.Lmaaz_pk:
+    mov A2, A0
+    movw A0, r26
+
+    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    subi r26, 1
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+.Lmaaz_sh:
+    lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r26
+    rol r27
+    rol A0
+    rjmp .Lmaaz_rd
+
+
+.Lma_azz:                       /* a0 = a1 = 0 */
+    /* z0 = z1 = 0: 8 x 24 -> 32 bits: p2 r30, p3 r31, p4 r26, p5 r27 */
+    mul A2, B0
+    movw r30, r0
+    mul A2, B2
+    movw r26, r0
+    mul A2, B1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    clr r1
+
+    sbrs r27, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmaazz_sh
+    inc r25
+.Lmaazz_rd:
+    lsl r30                     /* C: the guard bit; Z: no sticky bit */
+    brcc .Lmaazz_pk
+    brne 1f
+    sbrs r31, 0
+    rjmp .Lmaazz_pk
+1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
+    sbci r26, 0xff               /* then stands for the leading bit that packing drops */
+    sbci r27, 0xff
+    sbci r25, 0xff
+.Lmaazz_pk:
+    mov A2, r27
+    mov A1, r26
+    mov A0, r31
+
+    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    subi r26, 1
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+.Lmaazz_sh:
+    lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r31
+    rol r26
+    rol r27
+    rjmp .Lmaazz_rd
+
+
+.Lma_bz:                        /* b0 = 0 */
+    tst B1
+    breq .Lma_bzz
+    /* z0 = 0: 16 x 24 -> 40 bits: p1 r30, p2 r31, p3 r26, p4 r27, p5 z0 */
+    mul B1, A0
+    movw r30, r0
+    mul B1, A2
+    movw r26, r0
+    mul B1, A1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    mul B2, A0
+    add r31, r0
+    adc r26, r1
+    adc r27, r21                /* z1 x + z2 x0 2^8 < 2^32: no carry into p5 */
+    mul B2, A1
+    add r26, r0
+    adc r27, r1
+    adc B0, r21
+    mul B2, A2
+    add r27, r0
+    adc B0, r1
+    clr r1
+
+    sbrs B0, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmabz_sh
+    inc r25
+.Lmabz_rd:
+    lsl r31                     /* C: the guard bit; Z: no sticky bit */
+    brcc .Lmabz_pk
+    or r31, r30
+    brne 1f
+    sbrs r26, 0
+    rjmp .Lmabz_pk
+1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
+    sbci r27, 0xff               /* then stands for the leading bit that packing drops */
+    sbci B0, 0xff
+    sbci r25, 0xff
+.Lmabz_pk:
+    mov A2, B0
+    movw A0, r26
+
+    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    subi r26, 1
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+.Lmabz_sh:
+    lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r26
+    rol r27
+    rol B0
+    rjmp .Lmabz_rd
+
+
+.Lma_bzz:                       /* b0 = b1 = 0 */
+    /* z0 = z1 = 0: 8 x 24 -> 32 bits: p2 r30, p3 r31, p4 r26, p5 r27 */
+    mul B2, A0
+    movw r30, r0
+    mul B2, A2
+    movw r26, r0
+    mul B2, A1
+    add r31, r0
+    adc r26, r1
+    adc r27, r21
+    clr r1
+
+    sbrs r27, 7                   /* the product of two [1, 2) mantissas is in [1, 4) */
+    rjmp .Lmabzz_sh
+    inc r25
+.Lmabzz_rd:
+    lsl r30                     /* C: the guard bit; Z: no sticky bit */
+    brcc .Lmabzz_pk
+    brne 1f
+    sbrs r31, 0
+    rjmp .Lmabzz_pk
+1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
+    sbci r26, 0xff               /* then stands for the leading bit that packing drops */
+    sbci r27, 0xff
+    sbci r25, 0xff
+.Lmabzz_pk:
+    mov A2, r27
+    mov A1, r26
+    mov A0, r31
+
+    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
+    subi r26, 1
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+.Lmabzz_sh:
+    lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r31
+    rol r26
+    rol r27
+    rjmp .Lmabzz_rd
+
+
+.Lmag_sh:
+    lsl r26                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
+    rol r27
+    rol r22
+    rol r23
+    rjmp .Lmag_rd
+
+
 .Lma_special:                   /* a or b special, or the product over/underflows: both in full */
     call __mulsf3
     movw B0, r14
