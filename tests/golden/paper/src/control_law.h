@@ -99,7 +99,12 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
             }
 #endif
             a->lam = l;
-            float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, ctl_abs(a->sd) + ctl_abs(sd2), a->mu);
+            /* |s1| + |sd2| is |tt| when s1 and sd2 have the same sign (round to nearest is
+             * symmetric): the add is made only when the signs differ; the same bits either way */
+            const float s1 = a->sd;
+            const float sum_abs = ((ctl_bits(s1) ^ ctl_bits(sd2)) & CTL_SIGN_BIT) ? ctl_abs(s1) + ctl_abs(sd2)
+                                                                                 : ctl_abs(tt);
+            float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, sum_abs, a->mu);
 #if CTL_LAW_MU_CAPPED
             if (ctl_gt_nonneg(m, g->c_kd_mu_max_over_delta)) {
                 m = g->c_kd_mu_max_over_delta;
