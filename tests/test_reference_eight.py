@@ -22,7 +22,7 @@ from arssmc.spec import load_spec
 from arssmc.trajectory import EightTrajectory, load_trajectory
 from arssmc_codegen.generate import generate
 from arssmc_codegen.model import (EIGHT_NODES_PER_QUARTER, EIGHT_R_MAX, _eight_b_powers, _eight_coord,
-                                  _eight_limits_ok, eight_eval_fixed, eight_fixed)
+                                  _eight_limits_ok, _eight_offset, eight_eval_fixed, eight_fixed)
 
 PAPER = Path(__file__).resolve().parents[1] / "profiles" / "paper.toml"
 needs_gxx = pytest.mark.skipif(shutil.which("g++") is None, reason="no host g++ on PATH")
@@ -83,7 +83,7 @@ def test_amplitudes_move_every_format_together():
     bp = _eight_b_powers(EIGHT_R_MAX)
     k = 100
     for n in range(2):
-        pos, vel, acc = _eight_coord(big.rows[k][n], bp)
+        pos, vel, acc = _eight_coord(big.rows[k][n], bp, 1)
         want = tr.reference(k * (math.pi / 2) / 256 + EIGHT_R_MAX * 2 * math.pi / 2 ** 32)
         for v, name, w in zip((pos, vel, acc), ("pos", "vel", "acc"), want):
             assert abs(v * 2.0 ** -big.q[name] - w[n]) <= big.budget[name]["total"]
@@ -100,10 +100,10 @@ def test_integer_arithmetic_within_its_budget(fx):
     worst = dict.fromkeys(("pos", "vel", "acc"), 0.0)
     for k in range(n + 1):
         for r in rs:
-            bp = _eight_b_powers(int(r))
+            sg, bp = _eight_offset(int(r))
             want = tr.reference(k * (math.pi / 2) / n + int(r) * 2 * math.pi / 2 ** 32)
             for c in range(2):
-                for v, name, w in zip(_eight_coord(fx.rows[k][c], bp), ("pos", "vel", "acc"), want):
+                for v, name, w in zip(_eight_coord(fx.rows[k][c], bp, sg), ("pos", "vel", "acc"), want):
                     worst[name] = max(worst[name], abs(v * 2.0 ** -fx.q[name] - w[c]))
     print(f"\n  fixed point against float64 (m, m/s, m/s^2): {worst}; budget "
           f"{ {k: v['total'] for k, v in fx.budget.items()} }")

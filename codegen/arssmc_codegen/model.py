@@ -482,8 +482,8 @@ _PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
 # Fixed-point formats at shift e = 0 (each Q n: value = integer 2^-n); EightFixed.shift lowers
 # all six by the same e, which leaves every product's shift (and the assembler) unchanged.
 EIGHT_Q_BASE = {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
-EIGHT_B_Q = 31  # the offset b in 2^-31 rad (24-bit signed); b^2 2^-39, b^3 2^-44, b^3/6 2^-42
-EIGHT_PI21 = round(math.pi * 2 ** 21)  # 6588397: b = round(r pi), r the offset in 2^-32 turn
+EIGHT_B_Q = 31  # b = |offset| in 2^-31 rad (23 bits, sign apart); b^2 2^-39, b^3 2^-44, b^3/6 2^-42
+EIGHT_PI21 = round(math.pi * 2 ** 21)  # 6588397: b = round(|r| pi), r the offset in 2^-32 turn
 EIGHT_K24 = round(2 ** 16 / 24)  # 2731: b^3/6 (2^-42) = round(b^3 (2^-44) K / 2^16)
 EIGHT_R_MAX = 1 << 21  # |r| <= 2^21 (half a node in 2^-32 turn)
 
@@ -567,24 +567,33 @@ class EightFixed:
     budget: dict  # "pos", "vel", "acc" -> dict of error terms (float64, SI units), see eight_budget
 
 
-def _eight_b_powers(r: int) -> tuple[int, int, int, int]:
-    """The board's offset powers at r (unit 2^-32 turn): b (2^-31 rad), b^2 (2^-39), b^3 (2^-44)
-    and b^3 / 6 (2^-42)."""
-    b = _rshift_round(r * EIGHT_PI21, 21)
+def _eight_b_powers(ra: int) -> tuple[int, int, int, int]:
+    """The board's offset powers at ``ra = |r|`` (unit 2^-32 turn), all non-negative: b = |offset|
+    (2^-31 rad), b^2 (2^-39), b^3 (2^-44) and b^3 / 6 (2^-42)."""
+    b = _rshift_round(ra * EIGHT_PI21, 21)
     b2 = _rshift_round(b * b, 23)
     b3 = _rshift_round(b2 * b, 26)
     b36 = _rshift_round(b3 * EIGHT_K24, 16)
     return b, b2, b3, b36
 
 
-def _eight_coord(t: tuple[int, ...], bp: tuple[int, int, int, int]) -> tuple[int, int, int]:
+def _eight_offset(r: int) -> tuple[int, tuple[int, int, int, int]]:
+    """The offset ``r`` (2^-32 turn, after the quadrant's mirroring) as the board splits it: its
+    sign s (-1 if r < 0, else +1) and the powers of its magnitude (:func:`_eight_b_powers`)."""
+    return (-1 if r < 0 else 1), _eight_b_powers(abs(r))
+
+
+def _eight_coord(t: tuple[int, ...], bp: tuple[int, int, int, int], sg: int) -> tuple[int, int, int]:
     """pos, vel, acc (Q pos / vel / acc integers) of one coordinate from its row ``t`` = (J, S, C,
-    A0, V0, P0): the arithmetic of reference_eight.h.j2, exactly."""
+    A0, V0, P0), the powers ``bp`` of the offset's magnitude and its sign ``sg``: the arithmetic
+    of reference_eight.h.j2, exactly. The terms odd in the offset take the sign through an
+    operand (sJ, sC, s (X >> 8), s S, s (Y >> 8)), so every product is signed x non-negative."""
     j, s, c, a0, v0, p0 = t
     b, b2, b3, b36 = bp
-    acc = a0 + _rshift_round(j * b + s * b2 + c * b3, 21)
-    vel = v0 + _rshift_round(((a0 + acc) >> 8) * b - s * b36, 23)
-    pos = p0 + _rshift_round(((v0 + vel) >> 8) * b - (j >> 8) * b36, 23)
+    js, cs = sg * j, sg * c
+    acc = a0 + _rshift_round(js * b + s * b2 + cs * b3, 21)
+    vel = v0 + _rshift_round(sg * ((a0 + acc) >> 8) * b - sg * s * b36, 23)
+    pos = p0 + _rshift_round(sg * ((v0 + vel) >> 8) * b - (js >> 8) * b36, 23)
     return pos, vel, acc
 
 
@@ -605,10 +614,10 @@ def eight_eval_fixed(fx: EightFixed, u: int) -> tuple[tuple[float, float, float]
     if quad & 1:
         k, r = 256 - k, -r
     flip = _EIGHT_FLIP[quad]
-    bp = _eight_b_powers(r)
+    sg, bp = _eight_offset(r)
     out = []
     for n in range(2):
-        ints = _eight_coord(fx.rows[k][n], bp)
+        ints = _eight_coord(fx.rows[k][n], bp, sg)
         vals = []
         for o, (v, name) in enumerate(zip(ints, ("pos", "vel", "acc"))):
             f = np.float32(v * 2.0 ** -fx.q[name])
@@ -619,19 +628,25 @@ def eight_eval_fixed(fx: EightFixed, u: int) -> tuple[tuple[float, float, float]
 
 def _eight_limits_ok(rows, b_max: int, b2_max: int, b3_max: int, b36_max: int) -> bool:
     """Every integer of the evaluation fits its width at the extreme offset (bounds by the
-    triangle inequality, each rounding counted as one unit)."""
+    triangle inequality, each rounding counted as one unit): the coefficients their fields, the
+    results 32 bits, A0 + acc and V0 + vel such that their >> 8 negates in 24 bits, the
+    trapezoid terms 24 bits, and acc's sum (doubled on the board) 48 bits."""
     lim31, lim15 = (1 << 31) - 1, (1 << 15) - 1
     for row in rows:
         for j, s, c, a0, v0, p0 in row:
             # J: 24 bits, and J >> 8 negated in 16 (so |J| < 2^23 - 256)
             if abs(j) > (1 << 23) - 256 or abs(s) > lim15 or abs(c) > lim15 or max(abs(a0), abs(v0), abs(p0)) > lim31:
                 return False
-            acc = abs(a0) + (abs(j) * b_max + abs(s) * b2_max + abs(c) * b3_max) // (1 << 21) + 1
+            acc_sum = abs(j) * b_max + abs(s) * b2_max + abs(c) * b3_max
+            acc = abs(a0) + acc_sum // (1 << 21) + 1
             x = abs(a0) + acc
-            vel = abs(v0) + ((x >> 8) * b_max + abs(s) * b36_max) // (1 << 23) + 1
+            dv = ((x >> 8) * b_max + abs(s) * b36_max) // (1 << 23) + 1
+            vel = abs(v0) + dv
             y = abs(v0) + vel
-            pos = abs(p0) + ((y >> 8) * b_max + (abs(j) >> 8) * b36_max) // (1 << 23) + 1
-            if max(acc, x, vel, y, pos) > lim31:
+            dp = ((y >> 8) * b_max + (abs(j) >> 8) * b36_max) // (1 << 23) + 1
+            pos = abs(p0) + dp
+            if (max(acc, vel, pos) > lim31 or max(x, y) > lim31 - 255 or max(dv, dp) >= 1 << 23
+                    or 2 * acc_sum >= 1 << 47):
                 return False
     return True
 
@@ -754,7 +769,7 @@ def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define,
 
 
 def _eight_template(fx: EightFixed) -> dict:
-    """What reference_eight.h.j2 substitutes: the assembler's immediates (hex bytes of PI21 and
+    """What reference_eight.h.j2 substitutes: the assembler's immediates (hex bytes of 2 PI21 and
     K24, the biased exponents 158 - Q of the three outputs), the Q formats and the error budget
     as comment lines."""
     q = fx.q
@@ -766,7 +781,7 @@ def _eight_template(fx: EightFixed) -> dict:
                       f"offset {t['offset']:.1e}, arithmetic {t['arith']:.1e}: {t['total']:.1e}; "
                       f"+ float32 {t['float32']:.1e}")
     return {
-        "pi_bytes": tuple(f"0x{(EIGHT_PI21 >> (8 * i)) & 0xFF:02x}" for i in range(3)),
+        "pi2_bytes": tuple(f"0x{(2 * EIGHT_PI21 >> (8 * i)) & 0xFF:02x}" for i in range(3)),
         "k_bytes": tuple(f"0x{(EIGHT_K24 >> (8 * i)) & 0xFF:02x}" for i in range(2)),
         "exp_pos": 158 - q["pos"], "exp_vel": 158 - q["vel"], "exp_acc": 158 - q["acc"],
         "q": dict(q), "shift": fx.shift, "budget": tuple(budget),

@@ -30,15 +30,16 @@
  * (common shift e = 0; every product below keeps its shift for any e).
  *
  * Evaluation, all in integers (round(x 2^-n) = (x + 2^(n-1)) >> n, >> arithmetic; every
- * intermediate fits its width, checked by the generator at the extreme offset):
- *   b   = round(r PI21 2^-21)    the offset in 2^-31 rad, 24 bits (PI21 = round(pi 2^21))
+ * intermediate fits its width, checked by the generator at the extreme offset). The offset is
+ * split into its sign s = -1 if r < 0, else +1, and its magnitude, whose powers are all >= 0:
+ *   b   = round(|r| PI21 2^-21)  |offset| in 2^-31 rad, 23 bits (PI21 = round(pi 2^21))
  *   b2  = round(b^2 2^-23)       b^2 in 2^-39;  b3 = round(b2 b 2^-26): b^3 in 2^-44
  *   b36 = round(b3 K24 2^-16)    b^3 / 6 in 2^-42 (K24 = round(2^16 / 24))
- * then per coordinate
- *   acc = A0 + round((J b + S b2 + C b3) 2^-21)                   (Q30: Taylor to b^3)
- *   vel = V0 + round((((A0 + acc) >> 8) b - S b36) 2^-23)         (Q31: the trapezoid of acc
+ * then per coordinate, the odd terms taking s through an operand (sJ = s J, sC = s C):
+ *   acc = A0 + round((sJ b + S b2 + sC b3) 2^-21)                    (Q30: Taylor to b^3)
+ *   vel = V0 + round((s ((A0 + acc) >> 8) b - s S b36) 2^-23)        (Q31: the trapezoid of acc
  *         over the offset, less its residual 2 a4 b^3)
- *   pos = P0 + round((((V0 + vel) >> 8) b - (J >> 8) b36) 2^-23)  (Q32: the trapezoid of vel,
+ *   pos = P0 + round((s ((V0 + vel) >> 8) b - (sJ >> 8) b36) 2^-23)  (Q32: the trapezoid of vel,
  *         less a3 b^3 / 2)
  * and each is converted to float32 (round to nearest even) and scaled by 2^-Q exactly.
  * arssmc_codegen.model.eight_eval_fixed is the same arithmetic in Python.
@@ -51,11 +52,12 @@
  *   acc, m/s^2   truncation 2.2e-09, coefficients 3.2e-09, offset 4.5e-09, arithmetic 4.7e-10: 1.0e-08; + float32 3.0e-08
  * (tests/test_sil.py measures the whole error of the core against the float64 model.)
  *
- * On the AVR ctl_eight_eval is assembler (about 1,700 cycles the two coordinates,
- * benchmarks/bench_step_cycles.py): 24 x 24-bit products from 8 x 8 mul, column by column, a
- * float32 conversion of its own. The host builds the C version below, which computes the same
- * integers and floats; tests/test_codegen.py checks the two bit for bit. Included once, by
- * control_core.cpp.
+ * On the AVR ctl_eight_eval is assembler (about 1,600 cycles the two coordinates,
+ * benchmarks/bench_step_cycles.py): signed x unsigned 24 x 24-bit products from 8 x 8 mul,
+ * column by column, with b, b2, b3 and b36 held doubled (2b < 2^24), so that the sums of vel
+ * and pos end on a byte; a float32 conversion of its own. The host builds the C version below,
+ * which computes the same integers and floats; tests/test_reference_eight.py checks the two bit
+ * for bit against the Python model. Included once, by control_core.cpp.
  */
 #ifndef ARSSMC_REFERENCE_H
 #define ARSSMC_REFERENCE_H
@@ -361,10 +363,12 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     register float *r_y __asm__("r16") = out_y;
     __asm__ volatile (R"ASM(
 ; avr-gcc ABI: r25..r22 = u, r21:r20 = kEight (flash), r19:r18 = &x ref_pos, r17:r16 = &y ref_pos.
-; Kept: r4:r3:r2 b, r7:r6:r5 b2, r10:r9:r8 b3, r12:r11 b36, r13 = 0, r25 the sign flips,
-; X the output pointer (stores at -X: acc, vel, pos), Z the table row. Products are unsigned
-; byte by byte (mul) into the column sums r21..r16, then corrected for negative operands
-; (x y = xu yu - 2^8n [x < 0] yu - 2^8m [y < 0] xu + 2^(8n+8m) [both], modulo 2^48).
+; The offset is split into its sign s (T flag set: s = -1) and magnitude; kept, all unsigned and
+; doubled (so the trapezoids' sums are byte aligned): r4:r3:r2 2b, r7:r6:r5 2 b2, r10:r9:r8
+; 2 b3, r12:r11 2 b36; r13 = 0, r25 the sign flips, X the output pointer (stores at -X: acc,
+; vel, pos), Z the table row. Products signed x unsigned, byte by byte (mul) into the column
+; sums r21..r16, then corrected for a negative signed operand (x y = xu y - 2^8n [x < 0] y,
+; modulo 2^48).
 .macro rf_mac a, b, x, y, z
     mul \a, \b
     add \x, r0
@@ -414,11 +418,18 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     rol r21
     rol r16
 .endm
-; round(((x2 x1 x0) b + (s1 s0) b36) 2^-23), all signed: r21..r16 the sum, result r16:r21:r20:r19
+.macro rf_neg3 x0, x1, x2
+    com \x2
+    com \x1
+    neg \x0
+    sbci \x1, 0xff
+    sbci \x2, 0xff
+.endm
+; round(((x2 x1 x0) 2b + (s1 s0) 2b36) 2^-24), x and s signed: result r16:r21:r20:r19
 .macro rf_trap x0, x1, x2, s0, s1
     mul \x0, r2
     movw r16, r0
-    ldi r18, 0x40
+    ldi r18, 0x80
     clr r19
     clr r20
     clr r21
@@ -435,18 +446,8 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     rf_mac \x2, r3, r19, r20, r21
     rf_mac2 \x2, r4, r20, r21
     rf_sub3 \x2, r2, r3, r4
-    rf_sub3 r4, \x0, \x1, \x2
     rf_sub2l \s1, r11, r12
-    rf_sub2l r12, \s0, \s1
-    sbrs \s1, 7
-    rjmp 1f
-    sbrs r12, 7
-    rjmp 1f
-    subi r20, 0xff
-    sbci r21, 0xff
-1:
     rf_sign
-    rf_shl
 .endm
 ; float32 of (r16:r21:r20:r19) 2^(e0 - 158), round to nearest even, the sign bit flipped if
 ; bit fbit of r25 is set; stored at -X (4 bytes)
@@ -516,8 +517,8 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     lsl r16
     lsr r17
     ror r16
-    bst r0, 7
-    bld r17, 7
+    sbrc r0, 7
+    ori r17, 0x80
 6:
     st -X, r17
     st -X, r16
@@ -541,21 +542,31 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     andi r29, 0x03
     or r28, r29
     clr r29
-    andi r24, 0x3f
-    subi r24, 0x20
+; 4 r -> r24:r23:r22 (24 bits: 4 r = -2^23 reads 0x800000, which is also 4 |r|)
+    lsl r22
+    rol r23
+    rol r24
+    lsl r22
+    rol r23
+    rol r24
+    subi r24, 0x80
+; T = s: r < 0, mirrored in quadrants 1 and 3
+    mov r16, r24
+    lsr r16
+    eor r16, r14
+    bst r16, 6
+    sbrs r24, 7
+    rjmp 1f
+    rf_neg3 r22, r23, r24
+1:
     clr r25
     sbrs r14, 6
     rjmp 1f
-; quadrants 1 and 3: k -> 256 - k, r -> -r, flips 0x2d
+; quadrants 1 and 3: k -> 256 - k, flips 0x2d
     ldi r25, 0x2d
     neg r28
     ldi r29, 1
     sbc r29, r13
-    com r24
-    com r23
-    neg r22
-    sbci r23, 0xff
-    sbci r24, 0xff
 1:
     sbrs r14, 7
     rjmp 1f
@@ -572,13 +583,13 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     subi r31, 0xd8
     add r30, r20
     adc r31, r21
-; b = round(r PI21 2^-21): the offset, 2^-31 rad -> r4:r3:r2
-    ldi r28, 0xed
-    ldi r29, 0x87
-    ldi r25, 0x64
+; b = round(4 |r| (2 PI21) 2^-24): the offset's magnitude, 2^-31 rad; 2b -> r4:r3:r2
+    ldi r28, 0xda
+    ldi r29, 0x0f
+    ldi r25, 0xc9
     mul r22, r28
     movw r16, r0
-    ldi r18, 0x10
+    ldi r18, 0x80
     clr r19
     clr r20
     clr r21
@@ -590,63 +601,51 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     rf_mac r23, r25, r19, r20, r21
     rf_mac r24, r29, r19, r20, r21
     rf_mac2 r24, r25, r20, r21
-    rf_sub3 r24, r28, r29, r25
-    rf_shl
-    rf_shl
-    rf_shl
+    lsl r19
+    rol r20
+    rol r21
     mov r2, r19
     mov r3, r20
     mov r4, r21
-; b2 = round(b^2 2^-23), 2^-39 rad^2 -> r7:r6:r5
-    mov r22, r2
-    mov r23, r3
-    mov r24, r4
-    sbrs r24, 7
-    rjmp 1f
-    com r24
-    com r23
-    neg r22
-    sbci r23, 0xff
-    sbci r24, 0xff
-1:
-    mul r22, r22
+; b2 = round(b^2 2^-23) = round((2b)^2 2^-25), 2^-39 rad^2; 2 b2 -> r7:r6:r5
+    mul r2, r2
     movw r16, r0
-    ldi r18, 0x40
-    clr r19
+    clr r18
+    ldi r19, 0x01
     clr r20
     clr r21
-    mul r22, r23
+    mul r2, r3
     add r17, r0
     adc r18, r1
     adc r19, r13
     add r17, r0
     adc r18, r1
     adc r19, r13
-    mul r22, r24
+    mul r2, r4
     add r18, r0
     adc r19, r1
     adc r20, r13
     add r18, r0
     adc r19, r1
     adc r20, r13
-    rf_mac r23, r23, r18, r19, r20
-    mul r23, r24
+    rf_mac r3, r3, r18, r19, r20
+    mul r3, r4
     add r19, r0
     adc r20, r1
     adc r21, r13
     add r19, r0
     adc r20, r1
     adc r21, r13
-    rf_mac2 r24, r24, r20, r21
-    rf_shl
+    rf_mac2 r4, r4, r20, r21
+    andi r19, 0xfe
     mov r5, r19
     mov r6, r20
     mov r7, r21
-; b3 = round(b2 b 2^-26), 2^-44 rad^3 -> r10:r9:r8
+; b3 = round(b2 b 2^-26) = round((2 b2) (2b) 2^-28), 2^-44 rad^3; 2 b3 -> r10:r9:r8
     mul r5, r2
     movw r16, r0
     clr r18
-    ldi r19, 0x02
+    ldi r19, 0x08
     clr r20
     clr r21
     rf_mac r5, r3, r17, r18, r19
@@ -657,25 +656,26 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     rf_mac r6, r4, r19, r20, r21
     rf_mac r7, r3, r19, r20, r21
     rf_mac2 r7, r4, r20, r21
-    rf_sub3 r4, r5, r6, r7
-    asr r21
+    lsr r21
     ror r20
     ror r19
-    asr r21
+    lsr r21
     ror r20
     ror r19
+    lsr r21
+    ror r20
+    ror r19
+    andi r19, 0xfe
     mov r8, r19
     mov r9, r20
     mov r10, r21
-; b36 = round(b3 K24 2^-16): b^3 over 6, 2^-42 -> r12:r11
+; b36 = round(b3 K24 2^-16) = round((2 b3) K24 2^-17): b^3 / 6, 2^-42; 2 b36 -> r12:r11
     ldi r22, 0xab
     ldi r23, 0x0a
-    ldi r17, 0x80
-    clr r18
-    clr r19
     mul r8, r22
-    add r17, r1
-    adc r18, r13
+    mov r17, r1
+    ldi r18, 0x01
+    clr r19
     rf_mac r8, r23, r17, r18, r19
     rf_mac r9, r22, r17, r18, r19
     mul r9, r23
@@ -686,14 +686,13 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     adc r19, r1
     mul r10, r23
     add r19, r0
-    sbrc r10, 7
-    sub r19, r22
+    andi r18, 0xfe
     mov r11, r18
     mov r12, r19
     mov r25, r14
     ori r25, 0x40
 8:
-; one coordinate (x, then y): J r24:r23:r22, S r15:r14, C r29:r28
+; one coordinate (x, then y): J r24:r23:r22, S r15:r14, C r29:r28; then sJ and sC
     adiw r30, 1
     lpm r22, Z+
     lpm r23, Z+
@@ -702,10 +701,16 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     lpm r15, Z+
     lpm r28, Z+
     lpm r29, Z+
-; acc - A0 = round((J b + S b2 + C b3) 2^-21)
+    brtc 1f
+    rf_neg3 r22, r23, r24
+    com r29
+    neg r28
+    sbci r29, 0xff
+1:
+; acc - A0 = round((sJ 2b + S 2b2 + sC 2b3) 2^-22)
     mul r22, r2
     movw r16, r0
-    ldi r18, 0x10
+    ldi r18, 0x20
     clr r19
     clr r20
     clr r21
@@ -730,25 +735,9 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     rf_mac r29, r10, r19, r20, r21
     rf_mac2 r24, r4, r20, r21
     rf_sub3 r24, r2, r3, r4
-    rf_sub3 r4, r22, r23, r24
     rf_sub3l r15, r5, r6, r7
-    sbrs r29, 7
-    rjmp 1f
-    sub r18, r8
-    sbc r19, r9
-    sbc r20, r10
-    sbc r21, r13
-    sbrc r10, 7
-    inc r21
-1:
-    sbrs r10, 7
-    rjmp 1f
-    sub r19, r28
-    sbc r20, r29
-    sbc r21, r13
-1:
+    rf_sub3l r29, r8, r9, r10
     rf_sign
-    rf_shl
     rf_shl
     rf_shl
 ; acc = A0 + that -> r16:r21:r20:r19; X = A0 + acc -> r29:r28:r22:(r17)
@@ -765,10 +754,15 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     adc r28, r21
     adc r29, r16
     rf_conv 128, 2
-; vel = V0 + round(((X >> 8) b - S b36) 2^-23)
+; vel = V0 + round((s (X >> 8) 2b - s S 2b36) 2^-24)
+    brts 1f
     neg r15
     neg r14
     sbc r15, r13
+    rjmp 2f
+1:
+    rf_neg3 r22, r28, r29
+2:
     rf_trap r22, r28, r29, r14, r15
     lpm r17, Z+
     lpm r22, Z+
@@ -783,10 +777,13 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     adc r28, r21
     adc r29, r16
     rf_conv 127, 1
-; pos = P0 + round(((Y >> 8) b - (J >> 8) b36) 2^-23), Y = V0 + vel
+; pos = P0 + round((s (Y >> 8) 2b - (sJ >> 8) 2b36) 2^-24), Y = V0 + vel
     neg r24
     neg r23
     sbc r24, r13
+    brtc 1f
+    rf_neg3 r22, r28, r29
+1:
     rf_trap r22, r28, r29, r23, r24
     lpm r17, Z+
     lpm r22, Z+
@@ -815,6 +812,7 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
 .purgem rf_sub2l
 .purgem rf_sign
 .purgem rf_shl
+.purgem rf_neg3
 .purgem rf_trap
 .purgem rf_conv
 )ASM"
@@ -853,7 +851,8 @@ static void ctl_eight_eval(uint32_t u, const ctl_eight_row *table, float *out_x,
         r = -r;
     }
     const ctl_eight_row *row = &table[k];
-    const int64_t b = ctl_eight_round(r * (int64_t)CTL_REF_PI21, 21);
+    const int64_t sg = r < 0 ? -1 : 1;
+    const int64_t b = ctl_eight_round((r < 0 ? -r : r) * (int64_t)CTL_REF_PI21, 21);
     const int64_t b2 = ctl_eight_round(b * b, 23);
     const int64_t b3 = ctl_eight_round(b2 * b, 26);
     const int64_t b36 = ctl_eight_round(b3 * (int64_t)CTL_REF_K24, 16);
@@ -861,10 +860,10 @@ static void ctl_eight_eval(uint32_t u, const ctl_eight_row *table, float *out_x,
     for (uint8_t n = 0; n < 2u; ++n) {
         const ctl_eight_coef *t = n ? &row->y : &row->x;
         float *out = n ? out_y : out_x;
-        const int64_t j = t->j >> 8;
-        const int32_t acc = t->a0 + (int32_t)ctl_eight_round(j * b + t->s * b2 + t->c * b3, 21);
-        const int32_t vel = t->v0 + (int32_t)ctl_eight_round((((int64_t)t->a0 + acc) >> 8) * b - t->s * b36, 23);
-        const int32_t pos = t->p0 + (int32_t)ctl_eight_round((((int64_t)t->v0 + vel) >> 8) * b - (j >> 8) * b36, 23);
+        const int64_t js = sg * (t->j >> 8);
+        const int32_t acc = t->a0 + (int32_t)ctl_eight_round(js * b + t->s * b2 + sg * t->c * b3, 21);
+        const int32_t vel = t->v0 + (int32_t)ctl_eight_round(sg * ((((int64_t)t->a0 + acc) >> 8) * b - t->s * b36), 23);
+        const int32_t pos = t->p0 + (int32_t)ctl_eight_round(sg * (((int64_t)t->v0 + vel) >> 8) * b - (js >> 8) * b36, 23);
         out[0] = ctl_eight_float(pos, CTL_REF_Q_POS, flip & 1u);
         out[1] = ctl_eight_float(vel, CTL_REF_Q_VEL, flip & 2u);
         out[2] = ctl_eight_float(acc, CTL_REF_Q_ACC, flip & 4u);
