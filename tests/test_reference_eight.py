@@ -111,6 +111,30 @@ def test_integer_arithmetic_within_its_budget(fx):
         assert w <= fx.budget[name]["total"], (name, w, fx.budget[name])
 
 
+def test_phases_reach_the_mantissa_carry():
+    """The AVR test's phases (30k, the larger amplitudes) include integers whose float32
+    rounding carries into the next power of two (the assembler's separate path for it): 4 of
+    them; none at the paper's amplitudes."""
+    def carries(fx, us):
+        n = 0
+        for u in us:
+            u = int(u)
+            k, r = (u >> 22) & 255, (u & 0x3FFFFF) - EIGHT_R_MAX
+            if u >> 30 & 1:
+                k, r = 256 - k, -r
+            sg, bp = _eight_offset(r)
+            for c in range(2):
+                for v in map(abs, _eight_coord(fx.rows[k][c], bp, sg)):
+                    sh = max(v.bit_length() - 24, 0)
+                    # 24 ones above the rounding point, the rest at least half (a tie rounds to even: up)
+                    n += sh > 0 and v >> sh == 0xFFFFFF and (v & ((1 << sh) - 1)) * 2 >= 1 << sh
+        return n
+
+    us = _phases(30_000)
+    assert carries(eight_fixed(2.0, 1.5), us) == 4
+    assert carries(eight_fixed(0.3, 0.4), us) == 0
+
+
 _HOST_DRIVER = r"""
 #include "control_core.cpp"
 

@@ -52,10 +52,10 @@
  *   acc, m/s^2   truncation 2.2e-09, coefficients 3.2e-09, offset 4.5e-09, arithmetic 4.7e-10: 1.0e-08; + float32 3.0e-08
  * (tests/test_sil.py measures the whole error of the core against the float64 model.)
  *
- * On the AVR ctl_eight_eval is assembler (about 1,600 cycles the two coordinates,
+ * On the AVR ctl_eight_eval is assembler (about 1,450 cycles the two coordinates,
  * benchmarks/bench_step_cycles.py): signed x unsigned 24 x 24-bit products from 8 x 8 mul,
  * column by column, with b, b2, b3 and b36 held doubled (2b < 2^24), so that the sums of vel
- * and pos end on a byte; a float32 conversion of its own. The host builds the C version below,
+ * and pos end on a byte; a float32 conversion of its own (normalizing 4 bits at once by swap). The host builds the C version below,
  * which computes the same integers and floats; tests/test_reference_eight.py checks the two bit
  * for bit against the Python model. Included once, by control_core.cpp.
  */
@@ -466,8 +466,10 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     sbci r21, 0xff
     sbci r16, 0xff
 1:
+    cpi r16, 0x10
+    brsh 7f
     tst r16
-    brne 3f
+    brne 10f
     subi r17, 8
     mov r16, r21
     mov r21, r20
@@ -489,8 +491,27 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     mov r17, r0
     andi r17, 0x80
     rjmp 6f
+; normalize: 4 bits at once (swap) if the top byte is below 0x10, then at most 3 single bits
 3:
-.rept 7
+    cpi r16, 0x10
+    brsh 7f
+10:
+    swap r16
+    swap r21
+    eor r16, r21
+    andi r21, 0xf0
+    eor r16, r21
+    swap r20
+    eor r21, r20
+    andi r20, 0xf0
+    eor r21, r20
+    swap r19
+    eor r20, r19
+    andi r19, 0xf0
+    eor r20, r19
+    subi r17, 4
+7:
+.rept 3
     sbrc r16, 7
     rjmp 2f
     lsl r19
@@ -506,12 +527,11 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     sbrs r20, 0
     rjmp 5f
 4:
-    sec
-    adc r20, r13
-    adc r21, r13
-    adc r16, r13
-    brcc 5f
-    ror r16
+    subi r20, 0xff
+    sbci r21, 0xff
+    sbci r16, 0xff
+    brcs 5f
+    ldi r16, 0x80
     inc r17
 5:
     lsl r16
