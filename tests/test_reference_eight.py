@@ -22,7 +22,7 @@ from arssmc.spec import load_spec
 from arssmc.trajectory import EightTrajectory, load_trajectory
 from arssmc_codegen.generate import generate
 from arssmc_codegen.model import (EIGHT_NODES_PER_QUARTER, EIGHT_R_MAX, _eight_b_powers, _eight_coord,
-                                  _eight_limits_ok, eight_eval_fixed, eight_fixed)
+                                  _eight_limits_ok, _eight_offset, eight_eval_fixed, eight_fixed)
 
 PAPER = Path(__file__).resolve().parents[1] / "profiles" / "paper.toml"
 needs_gxx = pytest.mark.skipif(shutil.which("g++") is None, reason="no host g++ on PATH")
@@ -83,7 +83,7 @@ def test_amplitudes_move_every_format_together():
     bp = _eight_b_powers(EIGHT_R_MAX)
     k = 100
     for n in range(2):
-        pos, vel, acc = _eight_coord(big.rows[k][n], bp)
+        pos, vel, acc = _eight_coord(big.rows[k][n], bp, 1)
         want = tr.reference(k * (math.pi / 2) / 256 + EIGHT_R_MAX * 2 * math.pi / 2 ** 32)
         for v, name, w in zip((pos, vel, acc), ("pos", "vel", "acc"), want):
             assert abs(v * 2.0 ** -big.q[name] - w[n]) <= big.budget[name]["total"]
@@ -100,15 +100,39 @@ def test_integer_arithmetic_within_its_budget(fx):
     worst = dict.fromkeys(("pos", "vel", "acc"), 0.0)
     for k in range(n + 1):
         for r in rs:
-            bp = _eight_b_powers(int(r))
+            sg, bp = _eight_offset(int(r))
             want = tr.reference(k * (math.pi / 2) / n + int(r) * 2 * math.pi / 2 ** 32)
             for c in range(2):
-                for v, name, w in zip(_eight_coord(fx.rows[k][c], bp), ("pos", "vel", "acc"), want):
+                for v, name, w in zip(_eight_coord(fx.rows[k][c], bp, sg), ("pos", "vel", "acc"), want):
                     worst[name] = max(worst[name], abs(v * 2.0 ** -fx.q[name] - w[c]))
     print(f"\n  fixed point against float64 (m, m/s, m/s^2): {worst}; budget "
           f"{ {k: v['total'] for k, v in fx.budget.items()} }")
     for name, w in worst.items():
         assert w <= fx.budget[name]["total"], (name, w, fx.budget[name])
+
+
+def test_phases_reach_the_mantissa_carry():
+    """The AVR test's phases (30k, the larger amplitudes) include integers whose float32
+    rounding carries into the next power of two (the assembler's separate path for it): 4 of
+    them; none at the paper's amplitudes."""
+    def carries(fx, us):
+        n = 0
+        for u in us:
+            u = int(u)
+            k, r = (u >> 22) & 255, (u & 0x3FFFFF) - EIGHT_R_MAX
+            if u >> 30 & 1:
+                k, r = 256 - k, -r
+            sg, bp = _eight_offset(r)
+            for c in range(2):
+                for v in map(abs, _eight_coord(fx.rows[k][c], bp, sg)):
+                    sh = max(v.bit_length() - 24, 0)
+                    # 24 ones above the rounding point, the rest at least half (a tie rounds to even: up)
+                    n += sh > 0 and v >> sh == 0xFFFFFF and (v & ((1 << sh) - 1)) * 2 >= 1 << sh
+        return n
+
+    us = _phases(30_000)
+    assert carries(eight_fixed(2.0, 1.5), us) == 4
+    assert carries(eight_fixed(0.3, 0.4), us) == 0
 
 
 _HOST_DRIVER = r"""
