@@ -364,7 +364,7 @@ __attribute__((noinline)) static void ctl_eight_eval(uint32_t u, const ctl_eight
     __asm__ volatile (R"ASM(
 ; avr-gcc ABI: r25..r22 = u, r21:r20 = kEight (flash), r19:r18 = &x ref_pos, r17:r16 = &y ref_pos.
 ; The offset is split into its sign s (T flag set: s = -1) and magnitude; kept, all unsigned and
-; doubled (so the trapezoids' sums are byte aligned): r4:r3:r2 2b, r7:r6:r5 2 b2, r10:r9:r8
+; times two (so the trapezoids' sums are byte aligned): r4:r3:r2 2b, r7:r6:r5 2 b2, r10:r9:r8
 ; 2 b3, r12:r11 2 b36; r13 = 0, r25 the sign flips, X the output pointer (stores at -X: acc,
 ; vel, pos), Z the table row. Products signed x unsigned, byte by byte (mul) into the column
 ; sums r21..r16, then corrected for a negative signed operand (x y = xu y - 2^8n [x < 0] y,
