@@ -25,9 +25,11 @@
  * ctl_mul_add(a, b, c) is fl(fl(a b) + c), the multiply then the add with both
  * roundings (not a fused multiply-add: bit for bit what `a * b + c` gives), c in r17:r14 (the
  * ABI's third float argument, call-saved: read, never written); its fast path runs the
- * multiply's and goes into the add at the second operand's unpacking, so it saves a call, a
- * return and an unpacking; a, by convention the constant, is the factor tested first for
- * zero low bytes (b in __mulsf3). On the host this file assembles to nothing.
+ * multiply's, rounds the product and goes into its own two copies of the add's fast path
+ * (product >= c or < c in magnitude) with the product still unpacked (mantissa, exponent and
+ * sign in registers), so it saves a call, a return, the product's packing and its unpacking;
+ * a, by convention the constant, is the factor tested first for zero low bytes (b in
+ * __mulsf3). On the host this file assembles to nothing.
  * Checked against numpy float32 on random and special operands in the emulator tier
  * (tests/test_codegen.py).
  */
@@ -69,7 +71,6 @@ __addsf3:
     subi r26, 1
     cpi r26, 252
     brsh .Ladd_near_special
-.Ladd_b:                        /* ctl_mul_add enters here: a packed, r26 = ea - 1 in 0..251 */
     mov r27, B2
     lsl r27
     mov r27, B3
@@ -978,7 +979,7 @@ ctl_mul_add:
     bst r21, 7                  /* sign */
     clr r21                     /* zero */
     mov r25, r26
-    subi r25, 125               /* e */
+    subi r25, 126               /* e - 1 */
     ori A2, 0x80
     ori B2, 0x80
 
@@ -1033,8 +1034,8 @@ ctl_mul_add:
     brne 1f
     sbrs r27, 0
     rjmp .Lmag_pk
-1:  subi r27, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
-    sbci r22, 0xff               /* then stands for the leading bit that packing drops */
+1:  subi r27, 0xff               /* + 1; a carry out (borrow clear) steps e - 1, and */
+    sbci r22, 0xff               /* P5 = 0 then stands for 0x80 (the add sets that bit) */
     sbci r23, 0xff
     sbci r25, 0xff
 .Lmag_pk:
@@ -1042,15 +1043,7 @@ ctl_mul_add:
     mov A1, r22
     mov A0, r27
 
-    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
-    subi r26, 1
-    lsl A2
-    lsr A3
-    ror A2
-    bld A3, 7
-    movw B0, r14                /* b = c */
-    movw B2, r16
-    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+    rjmp .Lma_add               /* r25 = e - 1 in 1..251 (e <= 250) */
 
 .Lma_az:                        /* a0 = 0 */
     tst A1
@@ -1087,23 +1080,15 @@ ctl_mul_add:
     brne 1f
     sbrs r26, 0
     rjmp .Lmaaz_pk
-1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
-    sbci r27, 0xff               /* then stands for the leading bit that packing drops */
+1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e - 1, and */
+    sbci r27, 0xff               /* P5 = 0 then stands for 0x80 (the add sets that bit) */
     sbci A0, 0xff
     sbci r25, 0xff
 .Lmaaz_pk:
     mov A2, A0
     movw A0, r26
 
-    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
-    subi r26, 1
-    lsl A2
-    lsr A3
-    ror A2
-    bld A3, 7
-    movw B0, r14                /* b = c */
-    movw B2, r16
-    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+    rjmp .Lma_add               /* r25 = e - 1 in 1..251 (e <= 250) */
 .Lmaaz_sh:
     lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
     rol r26
@@ -1133,8 +1118,8 @@ ctl_mul_add:
     brne 1f
     sbrs r31, 0
     rjmp .Lmaazz_pk
-1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
-    sbci r26, 0xff               /* then stands for the leading bit that packing drops */
+1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e - 1, and */
+    sbci r26, 0xff               /* P5 = 0 then stands for 0x80 (the add sets that bit) */
     sbci r27, 0xff
     sbci r25, 0xff
 .Lmaazz_pk:
@@ -1142,15 +1127,7 @@ ctl_mul_add:
     mov A1, r26
     mov A0, r31
 
-    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
-    subi r26, 1
-    lsl A2
-    lsr A3
-    ror A2
-    bld A3, 7
-    movw B0, r14                /* b = c */
-    movw B2, r16
-    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+    rjmp .Lma_add               /* r25 = e - 1 in 1..251 (e <= 250) */
 .Lmaazz_sh:
     lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
     rol r31
@@ -1194,23 +1171,15 @@ ctl_mul_add:
     brne 1f
     sbrs r26, 0
     rjmp .Lmabz_pk
-1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
-    sbci r27, 0xff               /* then stands for the leading bit that packing drops */
+1:  subi r26, 0xff               /* + 1; a carry out (borrow clear) steps e - 1, and */
+    sbci r27, 0xff               /* P5 = 0 then stands for 0x80 (the add sets that bit) */
     sbci B0, 0xff
     sbci r25, 0xff
 .Lmabz_pk:
     mov A2, B0
     movw A0, r26
 
-    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
-    subi r26, 1
-    lsl A2
-    lsr A3
-    ror A2
-    bld A3, 7
-    movw B0, r14                /* b = c */
-    movw B2, r16
-    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+    rjmp .Lma_add               /* r25 = e - 1 in 1..251 (e <= 250) */
 .Lmabz_sh:
     lsl r31                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
     rol r26
@@ -1240,8 +1209,8 @@ ctl_mul_add:
     brne 1f
     sbrs r31, 0
     rjmp .Lmabzz_pk
-1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e, and P5 = 0 */
-    sbci r26, 0xff               /* then stands for the leading bit that packing drops */
+1:  subi r31, 0xff               /* + 1; a carry out (borrow clear) steps e - 1, and */
+    sbci r26, 0xff               /* P5 = 0 then stands for 0x80 (the add sets that bit) */
     sbci r27, 0xff
     sbci r25, 0xff
 .Lmabzz_pk:
@@ -1249,15 +1218,7 @@ ctl_mul_add:
     mov A1, r26
     mov A0, r31
 
-    mov r26, r25                /* pack the product as __mulsf3 does; r26 = its ea - 1 */
-    subi r26, 1
-    lsl A2
-    lsr A3
-    ror A2
-    bld A3, 7
-    movw B0, r14                /* b = c */
-    movw B2, r16
-    rjmp .Ladd_b                /* ea - 1 in 1..251 (e <= 250): the add's fast path */
+    rjmp .Lma_add               /* r25 = e - 1 in 1..251 (e <= 250) */
 .Lmabzz_sh:
     lsl r30                     /* [1, 2): one bit left (P2's last bit: in STICKY) */
     rol r31
@@ -1279,6 +1240,490 @@ ctl_mul_add:
     movw B0, r14
     movw B2, r16
     rjmp __addsf3
+.Lma_slow:                      /* c zero or special, or a subtraction that could underflow: */
+.Lmp_near_libc:                 /* the product packed, c restored, and __addsf3 in full */
+    inc r25
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    movw B2, r16
+    rjmp __addsf3
+.Lma_add:                       /* the rounded product: mantissa A2:A0, r25 = e - 1, sign T */
+    movw B0, r14                /* b = c */
+    movw B2, r16
+    mov r27, B2                 /* r27 = ec - 1, 0..251 on the fast path */
+    lsl r27
+    mov r27, B3
+    rol r27
+    subi r27, 1
+    cpi r27, 252
+    brsh .Lma_slow
+    ori A2, 0x80                /* leading bits (after a rounding carry A2:A0 = 0 stood for it) */
+    ori B2, 0x80
+    /* |product| >= |c|: x = the product; else x = c, each with its own copy of the add */
+    cp A0, B0
+    cpc A1, B1
+    cpc A2, B2
+    cpc r25, r27
+    brsh 1f
+    rjmp .Lmc_x
+1:
+    cpi r25, 25                 /* ex >= 26: a subtraction cannot underflow */
+    brlo .Lmp_near_libc
+    bld r31, 7                  /* bit 7: the product's sign (T) xor c's, effective subtraction */
+    eor r31, B3
+    mov r30, r25
+    sub r30, r27                /* d = ex - ey */
+    brne .Lmp_d
+    clr r21
+    rjmp .Lmp_addsub
+.Lmp_near_d5:
+    rjmp .Lmp_d5
+.Lmp_d:                        /* d = 1..255 */
+    clr r21
+    cpi r30, 26
+    brsh .Lmp_pack             /* the sum rounds to the product: packed as it is */
+    cpi r30, 5
+    brsh .Lmp_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Lmp_r1
+    breq .Lmp_r2
+    cpi r30, 4
+    brlo .Lmp_r3
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_r3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_r2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_r1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_addsub:
+    sbrc r31, 7
+    rjmp .Lmp_sub
+    add A0, B0                  /* effective addition */
+    adc A1, B1
+    adc A2, B2
+    brcc .Lmp_pack
+    ror A2
+    ror A1
+    ror A0
+    ror r21
+    brcc 1f
+    ori r21, 1
+1:  inc r25
+.Lmp_pack:                     /* mantissa L2:L1:L0 (leading bit set), exponent EL + 1, sign T */
+    inc A3                      /* EL = A3 */
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r21, 7                   /* round to nearest even on the packed bits: a carry out */
+    ret                         /* of the mantissa steps the exponent, up to 254 at most */
+    andi r21, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmp_sub:
+    neg r21                     /* effective subtraction: (x, 0) - (y, G) */
+    sbc A0, B0
+    sbc A1, B1
+    sbc A2, B2
+    brmi .Lmp_pack             /* leading bit still set */
+    tst A2
+    breq .Lmp_bytes_norm
+    dec r25                      /* one bit left, G's too; more only when d <= 1, and */
+    lsl r21                     /* then G = 0 after it */
+    rol A0
+    rol A1
+    rol A2
+    brmi .Lmp_pack
+.Lmp_norm:
+    dec r25
+    lsl A0
+    rol A1
+    rol A2
+    brpl .Lmp_norm
+    rjmp .Lmp_pack
+.Lmp_bytes_norm:               /* top byte cancelled (d <= 1, G = 0 or 0x80): whole bytes */
+    mov r30, A1
+    or r30, A0
+    or r30, r21
+    breq .Lmp_zero             /* exact cancellation: +0 */
+1:  mov A2, A1
+    mov A1, A0
+    mov A0, r21
+    clr r21
+    subi r25, 8
+    tst A2
+    breq 1b
+    brpl .Lmp_norm
+    rjmp .Lmp_pack
+.Lmp_zero:
+    clr A0
+    clr A1
+    movw A2, A0
+    ret
+.Lmp_d5:
+    cpi r30, 8
+    brsh .Lmp_d8
+    mov r21, B0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov B0, B1
+    mov B1, B2
+    clr B2
+    cpi r30, 6
+    breq .Lmp_l2
+    brsh .Lmp_l1
+.Lmp_l3:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Lmp_l2:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Lmp_l1:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+    rjmp .Lmp_addsub
+.Lmp_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 4
+    rjmp 1f
+    or r27, r21
+    mov r21, B0
+    clr B0
+1:  cpse r27, r1
+    ori r21, 1
+    cpi r26, 6
+    brlo .Lmp_l3
+    breq .Lmp_l2
+    rjmp .Lmp_l1
+.Lmp_d8:                       /* d = 8..25 */
+    mov r26, r30
+    andi r26, 7                 /* r = d mod 8 */
+    breq .Lmp_bytes
+    cpi r26, 5
+    brsh .Lmp_bl
+    cpi r26, 2
+    brlo .Lmp_br1
+    breq .Lmp_br2
+    cpi r26, 4
+    brlo .Lmp_br3
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_br3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_br2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_br1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Lmp_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Lmp_k23
+    mov r27, r21
+    mov r21, B0
+    mov B0, B1
+    mov B1, B2
+    clr B2
+.Lmp_jam:
+    cpse r27, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Lmp_addsub
+.Lmp_k23:
+    mov r27, r21                 /* two bytes */
+    or r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 3
+    rjmp .Lmp_jam
+    or r27, r21                 /* d = 24, 25: three */
+    mov r21, B0
+    clr B0
+    rjmp .Lmp_jam
+
+.Lmc_near_libc:
+    rjmp .Lma_slow
+.Lmc_ret:                       /* the sum rounds to c */
+    movw A0, r14
+    movw A2, r16
+    ret
+.Lmc_x:
+    cpi r27, 25                 /* ex >= 26: a subtraction cannot underflow */
+    brlo .Lmc_near_libc
+    bld r31, 7                  /* bit 7: the product's sign (T) xor c's, effective subtraction */
+    eor r31, B3
+    bst B3, 7                   /* sign of the result: that of x = c */
+    mov r30, r27
+    sub r30, r25                /* d = ex - ey */
+    brne .Lmc_d
+    clr r21
+    rjmp .Lmc_addsub
+.Lmc_near_d5:
+    rjmp .Lmc_d5
+.Lmc_d:                        /* d = 1..255 */
+    clr r21
+    cpi r30, 26
+    brsh .Lmc_ret
+    cpi r30, 5
+    brsh .Lmc_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Lmc_r1
+    breq .Lmc_r2
+    cpi r30, 4
+    brlo .Lmc_r3
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_r3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_r2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_r1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_addsub:
+    sbrc r31, 7
+    rjmp .Lmc_sub
+    add B0, A0                  /* effective addition */
+    adc B1, A1
+    adc B2, A2
+    brcc .Lmc_pack
+    ror B2
+    ror B1
+    ror B0
+    ror r21
+    brcc 1f
+    ori r21, 1
+1:  inc r27
+.Lmc_pack:                     /* mantissa L2:L1:L0 (leading bit set), exponent EL + 1, sign T */
+    movw A0, B0
+    mov A2, B2
+    mov A3, r27
+    inc A3
+    lsl A2
+    lsr A3
+    ror A2
+    bld A3, 7
+    sbrs r21, 7                   /* round to nearest even on the packed bits: a carry out */
+    ret                         /* of the mantissa steps the exponent, up to 254 at most */
+    andi r21, 0x7f
+    brne 1f
+    sbrs A0, 0
+    ret
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci A3, 0xff
+    ret
+.Lmc_sub:
+    neg r21                     /* effective subtraction: (x, 0) - (y, G) */
+    sbc B0, A0
+    sbc B1, A1
+    sbc B2, A2
+    brmi .Lmc_pack             /* leading bit still set */
+    tst B2
+    breq .Lmc_bytes_norm
+    dec r27                      /* one bit left, G's too; more only when d <= 1, and */
+    lsl r21                     /* then G = 0 after it */
+    rol B0
+    rol B1
+    rol B2
+    brmi .Lmc_pack
+.Lmc_norm:
+    dec r27
+    lsl B0
+    rol B1
+    rol B2
+    brpl .Lmc_norm
+    rjmp .Lmc_pack
+.Lmc_bytes_norm:               /* top byte cancelled (d <= 1, G = 0 or 0x80): whole bytes */
+    mov r30, B1
+    or r30, B0
+    or r30, r21
+    breq .Lmc_zero             /* exact cancellation: +0 */
+1:  mov B2, B1
+    mov B1, B0
+    mov B0, r21
+    clr r21
+    subi r27, 8
+    tst B2
+    breq 1b
+    brpl .Lmc_norm
+    rjmp .Lmc_pack
+.Lmc_zero:
+    clr A0
+    clr A1
+    movw A2, A0
+    ret
+.Lmc_d5:
+    cpi r30, 8
+    brsh .Lmc_d8
+    mov r21, A0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov A0, A1
+    mov A1, A2
+    clr A2
+    cpi r30, 6
+    breq .Lmc_l2
+    brsh .Lmc_l1
+.Lmc_l3:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lmc_l2:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lmc_l1:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+    rjmp .Lmc_addsub
+.Lmc_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r25, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 4
+    rjmp 1f
+    or r25, r21
+    mov r21, A0
+    clr A0
+1:  cpse r25, r1
+    ori r21, 1
+    cpi r26, 6
+    brlo .Lmc_l3
+    breq .Lmc_l2
+    rjmp .Lmc_l1
+.Lmc_d8:                       /* d = 8..25 */
+    mov r26, r30
+    andi r26, 7                 /* r = d mod 8 */
+    breq .Lmc_bytes
+    cpi r26, 5
+    brsh .Lmc_bl
+    cpi r26, 2
+    brlo .Lmc_br1
+    breq .Lmc_br2
+    cpi r26, 4
+    brlo .Lmc_br3
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_br3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_br2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_br1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lmc_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Lmc_k23
+    mov r25, r21
+    mov r21, A0
+    mov A0, A1
+    mov A1, A2
+    clr A2
+.Lmc_jam:
+    cpse r25, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Lmc_addsub
+.Lmc_k23:
+    mov r25, r21                 /* two bytes */
+    or r25, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 3
+    rjmp .Lmc_jam
+    or r25, r21                 /* d = 24, 25: three */
+    mov r21, A0
+    clr A0
+    rjmp .Lmc_jam
+
     .size ctl_mul_add, . - ctl_mul_add
 
 #endif /* __AVR__ */
