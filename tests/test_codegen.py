@@ -679,8 +679,9 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     """ctl_fastfp.S's __addsf3, __subsf3 and __mulsf3, linked before avr-libc's, give numpy's
     float32 results bit for bit (round to nearest even; NaN results only need to be NaN) on
     ~400k structured operand pairs, and a * b + c through both and through ctl_mul_add (c: the
-    negated product, scaled products, random bit patterns); and they are faster than avr-libc's
-    (cycles per operation, printed)."""
+    negated product, scaled products, random bit patterns), and a + b, a - b through ctl_add_sub;
+    and they are faster than avr-libc's (cycles per operation, printed), the add-subtract than
+    an add and a subtract."""
     from arssmc.sil import AVR_FASTFP, avr_tools_missing, run_float_ops_on_avr
 
     why = avr_tools_missing()
@@ -692,7 +693,7 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     a, b, c = _float_operands(rng, 400_000)
     got = run_float_ops_on_avr(a, b, tmp_path / "fast", [asm], c=c)
     with np.errstate(all="ignore"):
-        want = {"add": a + b, "sub": a - b, "mul": a * b, "muladd": a * b + c}
+        want = {"add": a + b, "sub": a - b, "mul": a * b, "muladd": a * b + c, "as_sum": a + b, "as_diff": a - b}
     for name, w in want.items():
         g = getattr(got, name)
         nan = np.isnan(g.view(np.float32)) & np.isnan(w)
@@ -704,5 +705,7 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     y = (rng.standard_normal(4800) * 2.0 ** rng.integers(-8, 9, 4800)).astype(np.float32)
     fast = run_float_ops_on_avr(x, y, tmp_path / "fast", [asm]).cycles.sum(axis=0) / len(x)
     libc = run_float_ops_on_avr(x, y, tmp_path / "libc").cycles.sum(axis=0) / len(x)
-    print(f"\n  cycles per loop iteration (add, sub, mul, mul-add): fast {fast.round(1)}, avr-libc {libc.round(1)}")
-    assert np.all(fast[:3] < libc[:3])
+    print(f"\n  cycles per loop iteration (add, sub, mul, mul-add, add-sub): fast {fast.round(1)}, "
+          f"avr-libc {libc.round(1)}")
+    assert np.all(fast < libc)
+    assert fast[4] < fast[0] + fast[1]  # one add-subtract beats an add and a subtract

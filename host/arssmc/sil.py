@@ -352,19 +352,28 @@ class AvrCoreRun:
 _AVR_FLOAT_DRIVER = r"""
 /* arssmc.sil: float32 +, -, * and a * b + c on the emulated ATmega2560, CHUNK operand
  * triples per request (GPIOR1 = 1: g_in holds (a, b, c) triples; GPIOR1 = 2: g_out holds
- * a+b, a-b, a*b, a*b+c of each). Region marks: 1 adds, 2 subtracts, 3 multiplies,
- * 4 multiply-adds of a chunk. */
+ * a+b, a-b, a*b, a*b+c, and a+b, a-b once more from one add-subtract, of each). Region marks:
+ * 1 adds, 2 subtracts, 3 multiplies, 4 multiply-adds, 5 add-subtracts of a chunk. */
 #include <avr/io.h>
 #include <stdint.h>
 
 #define CHUNK 48
 volatile float g_in[3 * CHUNK];
-volatile float g_out[4 * CHUNK];
-#if defined(CTL_HAVE_MUL_ADD) /* linked with ctl_fastfp.S: its ctl_mul_add */
+volatile float g_out[6 * CHUNK];
+typedef struct {
+    float diff, sum;
+} pm;
+#if defined(CTL_HAVE_MUL_ADD) /* linked with ctl_fastfp.S: its ctl_mul_add and ctl_add_sub */
 extern "C" float ctl_mul_add(float a, float b, float c);
+extern "C" pm ctl_add_sub(float a, float b);
 #define MULADD(a, b, c) ctl_mul_add((a), (b), (c))
 #else
 #define MULADD(a, b, c) ((a) * (b) + (c))
+static pm ctl_add_sub(float a, float b)
+{
+    pm r = { a - b, a + b };
+    return r;
+}
 #endif
 
 int main(void)
@@ -373,24 +382,31 @@ int main(void)
         GPIOR1 = 1;
         GPIOR0 = 1;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[4 * i] = g_in[3 * i] + g_in[3 * i + 1];
+            g_out[6 * i] = g_in[3 * i] + g_in[3 * i + 1];
         }
         GPIOR0 = 0x81;
         GPIOR0 = 2;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[4 * i + 1] = g_in[3 * i] - g_in[3 * i + 1];
+            g_out[6 * i + 1] = g_in[3 * i] - g_in[3 * i + 1];
         }
         GPIOR0 = 0x82;
         GPIOR0 = 3;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[4 * i + 2] = g_in[3 * i] * g_in[3 * i + 1];
+            g_out[6 * i + 2] = g_in[3 * i] * g_in[3 * i + 1];
         }
         GPIOR0 = 0x83;
         GPIOR0 = 4;
         for (uint8_t i = 0; i < CHUNK; ++i) {
-            g_out[4 * i + 3] = MULADD(g_in[3 * i], g_in[3 * i + 1], g_in[3 * i + 2]);
+            g_out[6 * i + 3] = MULADD(g_in[3 * i], g_in[3 * i + 1], g_in[3 * i + 2]);
         }
         GPIOR0 = 0x84;
+        GPIOR0 = 5;
+        for (uint8_t i = 0; i < CHUNK; ++i) {
+            const pm r = ctl_add_sub(g_in[3 * i], g_in[3 * i + 1]);
+            g_out[6 * i + 4] = r.sum;
+            g_out[6 * i + 5] = r.diff;
+        }
+        GPIOR0 = 0x85;
         GPIOR1 = 2;
     }
 }
@@ -400,18 +416,21 @@ FLOAT_CHUNK = 48
 
 class AvrFloatRun:
     """Outputs of :func:`run_float_ops_on_avr`: float32 bit patterns (uint32) of a+b, a-b, a*b
-    and a*b+c (two roundings: the C expression), and the cycles of each chunk's loops (columns:
-    add, subtract, multiply, multiply-add)."""
+    and a*b+c (two roundings: the C expression), a+b and a-b of one add-subtract (as_sum,
+    as_diff), and the cycles of each chunk's loops (columns: add, subtract, multiply,
+    multiply-add, add-subtract)."""
 
-    def __init__(self, add, sub, mul, muladd, cycles):
-        self.add, self.sub, self.mul, self.muladd, self.cycles = add, sub, mul, muladd, cycles
+    def __init__(self, res, cycles):
+        self.add, self.sub, self.mul, self.muladd, self.as_sum, self.as_diff = (res[:, k].copy() for k in range(6))
+        self.cycles = cycles
 
 
 def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -> AvrFloatRun:
-    """``a + b``, ``a - b``, ``a * b`` and ``a * b + c`` (float32 arrays of equal length; ``c``
-    zeros if not given) computed on simavr by avr-g++ code (-Os, the firmware's flags), linked
-    with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``) before avr-libc's libm; with
-    ``ctl_fastfp.S`` among them, ``a * b + c`` is its ``ctl_mul_add``."""
+    """``a + b``, ``a - b``, ``a * b``, ``a * b + c`` and ``(a + b, a - b)`` (float32 arrays of
+    equal length; ``c`` zeros if not given) computed on simavr by avr-g++ code (-Os, the
+    firmware's flags), linked with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``)
+    before avr-libc's libm; with ``ctl_fastfp.S`` among them, ``a * b + c`` is its
+    ``ctl_mul_add`` and the pair its ``ctl_add_sub`` (else two operations)."""
     import numpy as np
 
     work = Path(work_dir)
@@ -429,7 +448,7 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     triples = np.zeros((n + pad, 3), dtype="<f4")
     triples[:n, 0], triples[:n, 1], triples[:n, 2] = a, b, c
     (work / "inputs.bin").write_bytes(triples.tobytes())
-    out_size = 4 * 4 * FLOAT_CHUNK
+    out_size = 6 * 4 * FLOAT_CHUNK
     raw = drv.run(3 * 4 * FLOAT_CHUNK, out_size, work / "inputs.bin", work / "outputs.bin",
                   "running the float test on simavr")
     rec = out_size + 32
@@ -437,10 +456,10 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     if len(raw) != chunks * rec:
         raise SilBuildError(f"simavr returned {len(raw) // rec} chunks of {chunks}")
     res = np.frombuffer(b"".join(raw[i * rec:i * rec + out_size] for i in range(chunks)),
-                        dtype="<u4").reshape(-1, 4)[:n]
+                        dtype="<u4").reshape(-1, 6)[:n]
     cyc = np.frombuffer(b"".join(raw[i * rec + out_size:(i + 1) * rec] for i in range(chunks)),
-                        dtype="<u4").reshape(chunks, 8)[:, :4]
-    return AvrFloatRun(res[:, 0].copy(), res[:, 1].copy(), res[:, 2].copy(), res[:, 3].copy(), cyc)
+                        dtype="<u4").reshape(chunks, 8)[:, :5]
+    return AvrFloatRun(res, cyc)
 
 
 def avr_tools_missing() -> str | None:

@@ -109,6 +109,29 @@ static inline float ctl_mul_add(float a, float b, float c)
 }
 #endif
 
+/* fl(a + b) and fl(a - b), each rounded as the single operation is. On the AVR it is
+ * ctl_fastfp.S's ctl_add_sub, which unpacks, compares and aligns the operands once for both;
+ * it follows the ABI of `ctl_pm ctl_add_sub(float, float)` (the members in the order avr-gcc
+ * returns them: diff in r21:r18, sum in r25:r22), but is called from an asm statement with
+ * the operands in those same registers: avr-gcc (5.4) stores a returned 8-byte struct to the
+ * stack and reloads it (32 cycles a call). */
+typedef struct {
+    float diff, sum;
+} ctl_pm;
+static inline ctl_pm ctl_add_sub(float a, float b)
+{
+#if defined(__AVR__)
+    register float sum asm("r22") = a;
+    register float diff asm("r18") = b;
+    /* clobbers r26, r27, r30, r31, r0 (the asm's own scratch) and T, as a libgcc float call */
+    asm("call ctl_add_sub" : "+r"(sum), "+r"(diff) : : "r26", "r27", "r30", "r31");
+    const ctl_pm r = { diff, sum };
+#else
+    const ctl_pm r = { a - b, a + b };
+#endif
+    return r;
+}
+
 /* ------------------------------------------------------------------ sin and cos */
 typedef struct {
     float s, c;
@@ -352,14 +375,15 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 #if CTL_LAW_USES_MODEL && CTL_KPSI_NONZERO
     aph = ctl_mul_add(-st->f_ex_n, CTL_KPSI_R, aph);
 #endif
-    const float p = arx + ary;
-    const float m = ary - arx;
-    const float r = aph;
-    /* each wheel's voltage stored to both as it comes out of its add (no copy loop after) */
-    out->u_v[0] = st->u[0] = m + r;
-    out->u_v[1] = st->u[1] = p - r;
-    out->u_v[2] = st->u[2] = m - r;
-    out->u_v[3] = st->u[3] = p + r;
+    /* p = arx + ary (= ary + arx: the add commutes), m = ary - arx; u0, u2 = m +- r and
+     * u3, u1 = p +- r; each wheel's voltage stored to both as it comes out (no copy loop after) */
+    const ctl_pm pm = ctl_add_sub(ary, arx);
+    const ctl_pm u02 = ctl_add_sub(pm.diff, aph);
+    out->u_v[0] = st->u[0] = u02.sum;
+    out->u_v[2] = st->u[2] = u02.diff;
+    const ctl_pm u31 = ctl_add_sub(pm.sum, aph);
+    out->u_v[1] = st->u[1] = u31.diff;
+    out->u_v[3] = st->u[3] = u31.sum;
 }
 
 static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };

@@ -29,7 +29,12 @@
  * (product >= c or < c in magnitude) with the product still unpacked (mantissa, exponent and
  * sign in registers), so it saves a call, a return, the product's packing and its unpacking;
  * a, by convention the constant, is the factor tested first for zero low bytes (b in
- * __mulsf3). On the host this file assembles to nothing.
+ * __mulsf3).
+ * ctl_add_sub(a, b) returns fl(a + b) in r25:r22 and fl(a - b) in r21:r18 (the ABI of a
+ * returned struct { float diff, sum; }; same clobbers): one unpacking, |a| vs |b| comparison
+ * and alignment for both, then the sum and the difference each normalised and rounded as the
+ * add's own fast path does; off the fast path, __subsf3 then __addsf3 in full. On the host
+ * this file assembles to nothing.
  * Checked against numpy float32 on random and special operands in the emulator tier
  * (tests/test_codegen.py).
  */
@@ -1725,5 +1730,590 @@ ctl_mul_add:
     rjmp .Lmc_jam
 
     .size ctl_mul_add, . - ctl_mul_add
+
+/* ------------------------------------------------------------------------- add and subtract */
+.Las_special:                   /* a or b zero, subnormal, infinite or NaN, or ex < 26 (a, b */
+    push r12                    /* intact): a - b by __subsf3, then a + b by __addsf3 */
+    push r13
+    push r14
+    push r15
+    push r16
+    push r17
+    push r28
+    push r29
+    movw r12, A0                /* a */
+    movw r14, A2
+    movw r16, B0                /* b */
+    movw r28, B2
+    call __subsf3
+    movw B0, r16
+    movw B2, r28
+    movw r16, A0                /* a - b */
+    movw r28, A2
+    movw A0, r12
+    movw A2, r14
+    call __addsf3
+    movw B0, r16
+    movw B2, r28
+    pop r29
+    pop r28
+    pop r17
+    pop r16
+    pop r15
+    pop r14
+    pop r13
+    pop r12
+    ret
+.Las_near_special:
+.Las_near_libc:
+    rjmp .Las_special
+.Las_ret:                       /* x = a, b below half an ulp of it: a + b = a - b = a */
+    movw B0, A0
+    movw B2, A2
+    ret
+
+    .global ctl_add_sub
+    .type ctl_add_sub, @function
+ctl_add_sub:
+    mov r26, A2                 /* r26 = ea - 1, r27 = eb - 1; both in 0..251 on the fast path */
+    lsl r26
+    mov r26, A3
+    rol r26
+    subi r26, 1
+    cpi r26, 252
+    brsh .Las_near_special
+    mov r27, B2
+    lsl r27
+    mov r27, B3
+    rol r27
+    subi r27, 1
+    cpi r27, 252
+    brsh .Las_near_special
+    /* |a| >= |b|: x = a; else x = b, each with its own copy of the rest */
+    cp A0, B0
+    cpc A1, B1
+    cpc A2, B2
+    cpc r26, r27
+    brsh 1f
+    rjmp .Lasw_x
+1:
+    cpi r26, 25                 /* ex >= 26: a subtraction cannot underflow */
+    brlo .Las_near_libc
+    bst A3, 7                   /* sign of the result: that of x */
+    mov r31, A3
+    eor r31, B3                 /* bit 7: effective subtraction */
+    ori B2, 0x80
+    mov r30, r26
+    sub r30, r27                /* d = ex - ey */
+    brne .Las_d
+    ori A2, 0x80                /* d = 0 */
+    clr r21
+    rjmp .Las_addsub
+.Las_near_d5:
+    rjmp .Las_d5
+.Las_d:                        /* d = 1..255 */
+    cpi r30, 26
+    brsh .Las_ret
+    ori A2, 0x80
+    clr r21
+    cpi r30, 5
+    brsh .Las_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Las_r1
+    breq .Las_r2
+    cpi r30, 4
+    brlo .Las_r3
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_r3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_r2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_r1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_addsub:
+    mov r0, r31                 /* bit 7: the signs differ */
+    movw r30, A0                /* the difference: (x, 0) - (y, G) */
+    mov r27, A2
+    mov r25, r21
+    neg r25
+    sbc r30, B0
+    sbc r31, B1
+    sbc r27, B2
+    add A0, B0                  /* the sum */
+    adc A1, B1
+    adc A2, B2
+    mov B2, r26
+    brcc 1f
+    ror A2
+    ror A1
+    ror A0
+    ror r21
+    brcc 2f
+    ori r21, 1
+2:  inc B2
+1:  inc B2                      /* the sum packed, then rounded to nearest even */
+    lsl A2
+    lsr B2
+    ror A2
+    bld B2, 7
+    sbrs r21, 7
+    rjmp .Las_diff
+    andi r21, 0x7f
+    brne 1f
+    sbrs A0, 0
+    rjmp .Las_diff
+1:  subi A0, 0xff
+    sbci A1, 0xff
+    sbci A2, 0xff
+    sbci B2, 0xff
+.Las_diff:
+    tst r27
+    brmi .Las_dpack            /* leading bit still set */
+    breq .Las_bytes_norm
+    dec r26                      /* one bit left, GD's too; more only when d <= 1, and */
+    lsl r25                     /* then GD = 0 after it */
+    rol r30
+    rol r31
+    rol r27
+    brmi .Las_dpack
+.Las_norm:
+    dec r26
+    lsl r30
+    rol r31
+    rol r27
+    brpl .Las_norm
+    rjmp .Las_dpack
+.Las_bytes_norm:               /* top byte cancelled (d <= 1, GD = 0 or 0x80): whole bytes */
+    mov B0, r31
+    or B0, r30
+    or B0, r25
+    brne 1f
+    clr r27                     /* exact cancellation (|a| = |b|): +0 */
+    clr r26
+    rjmp .Las_place
+1:  mov r27, r31
+    mov r31, r30
+    mov r30, r25
+    clr r25
+    subi r26, 8
+    tst r27
+    breq 1b
+    brpl .Las_norm
+.Las_dpack:                    /* the difference packed, then rounded to nearest even */
+    inc r26
+    lsl r27
+    lsr r26
+    ror r27
+    bld r26, 7
+    sbrs r25, 7
+    rjmp .Las_place
+    andi r25, 0x7f
+    brne 1f
+    sbrs r30, 0
+    rjmp .Las_place
+1:  subi r30, 0xff
+    sbci r31, 0xff
+    sbci r27, 0xff
+    sbci r26, 0xff
+.Las_place:
+    sbrc r0, 7
+    rjmp .Las_opp
+    mov A3, B2                  /* a + b = the sum, a - b = the difference */
+    movw B0, r30
+    mov B2, r27
+    mov B3, r26
+    ret
+.Las_opp:                      /* a + b = the difference, a - b = the sum */
+    movw B0, A0
+    mov B3, B2
+    mov B2, A2
+    movw A0, r30
+    mov A2, r27
+    mov A3, r26
+    ret
+
+.Las_d5:
+    cpi r30, 8
+    brsh .Las_d8
+    mov r21, B0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov B0, B1
+    mov B1, B2
+    clr B2
+    cpi r30, 6
+    breq .Las_l2
+    brsh .Las_l1
+.Las_l3:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Las_l2:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+.Las_l1:
+    lsl r21
+    rol B0
+    rol B1
+    rol B2
+
+    rjmp .Las_addsub
+.Las_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 4
+    rjmp 1f
+    or r27, r21
+    mov r21, B0
+    clr B0
+1:  cpse r27, r1
+    ori r21, 1
+    cpi r25, 6
+    brlo .Las_l3
+    breq .Las_l2
+    rjmp .Las_l1
+.Las_d8:                       /* d = 8..25 */
+    mov r25, r30
+    andi r25, 7                 /* r = d mod 8 */
+    breq .Las_bytes
+    cpi r25, 5
+    brsh .Las_bl
+    cpi r25, 2
+    brlo .Las_br1
+    breq .Las_br2
+    cpi r25, 4
+    brlo .Las_br3
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_br3:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_br2:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_br1:
+    lsr B2
+    ror B1
+    ror B0
+    ror r21
+
+.Las_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Las_k23
+    mov r27, r21
+    mov r21, B0
+    mov B0, B1
+    mov B1, B2
+    clr B2
+.Las_jam:
+    cpse r27, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Las_addsub
+.Las_k23:
+    mov r27, r21                 /* two bytes */
+    or r27, B0
+    mov r21, B1
+    mov B0, B2
+    clr B1
+    clr B2
+    sbrs r30, 3
+    rjmp .Las_jam
+    or r27, r21                 /* d = 24, 25: three */
+    mov r21, B0
+    clr B0
+    rjmp .Las_jam
+
+.Lasw_near_libc:
+    rjmp .Las_special
+.Lasw_ret:                      /* x = b, a below half an ulp of it: a + b = b, a - b = -b */
+    movw A0, B0
+    movw A2, B2
+    subi B3, 0x80
+    ret
+.Lasw_x:
+    cpi r27, 25                 /* ex >= 26: a subtraction cannot underflow */
+    brlo .Lasw_near_libc
+    bst B3, 7                   /* sign of the result: that of x */
+    mov r31, B3
+    eor r31, A3                 /* bit 7: effective subtraction */
+    ori A2, 0x80
+    mov r30, r27
+    sub r30, r26                /* d = ex - ey */
+    brne .Lasw_d
+    ori B2, 0x80                /* d = 0 */
+    clr r21
+    rjmp .Lasw_addsub
+.Lasw_near_d5:
+    rjmp .Lasw_d5
+.Lasw_d:                        /* d = 1..255 */
+    cpi r30, 26
+    brsh .Lasw_ret
+    ori B2, 0x80
+    clr r21
+    cpi r30, 5
+    brsh .Lasw_near_d5
+    cpi r30, 2                  /* d = 1..4 */
+    brlo .Lasw_r1
+    breq .Lasw_r2
+    cpi r30, 4
+    brlo .Lasw_r3
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_r3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_r2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_r1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_addsub:
+    mov r0, r31                 /* bit 7: the signs differ */
+    movw r30, B0                /* the difference: (x, 0) - (y, G) */
+    mov r26, B2
+    mov r25, r21
+    neg r25
+    sbc r30, A0
+    sbc r31, A1
+    sbc r26, A2
+    add B0, A0                  /* the sum */
+    adc B1, A1
+    adc B2, A2
+    mov A2, r27
+    brcc 1f
+    ror B2
+    ror B1
+    ror B0
+    ror r21
+    brcc 2f
+    ori r21, 1
+2:  inc A2
+1:  inc A2                      /* the sum packed, then rounded to nearest even */
+    lsl B2
+    lsr A2
+    ror B2
+    bld A2, 7
+    sbrs r21, 7
+    rjmp .Lasw_diff
+    andi r21, 0x7f
+    brne 1f
+    sbrs B0, 0
+    rjmp .Lasw_diff
+1:  subi B0, 0xff
+    sbci B1, 0xff
+    sbci B2, 0xff
+    sbci A2, 0xff
+.Lasw_diff:
+    tst r26
+    brmi .Lasw_dpack            /* leading bit still set */
+    breq .Lasw_bytes_norm
+    dec r27                      /* one bit left, GD's too; more only when d <= 1, and */
+    lsl r25                     /* then GD = 0 after it */
+    rol r30
+    rol r31
+    rol r26
+    brmi .Lasw_dpack
+.Lasw_norm:
+    dec r27
+    lsl r30
+    rol r31
+    rol r26
+    brpl .Lasw_norm
+    rjmp .Lasw_dpack
+.Lasw_bytes_norm:               /* top byte cancelled (d <= 1, GD = 0 or 0x80): whole bytes */
+1:  mov r26, r31
+    mov r31, r30
+    mov r30, r25
+    clr r25
+    subi r27, 8
+    tst r26
+    breq 1b
+    brpl .Lasw_norm
+.Lasw_dpack:                    /* the difference packed, then rounded to nearest even */
+    inc r27
+    lsl r26
+    lsr r27
+    ror r26
+    bld r27, 7
+    sbrs r25, 7
+    rjmp .Lasw_place
+    andi r25, 0x7f
+    brne 1f
+    sbrs r30, 0
+    rjmp .Lasw_place
+1:  subi r30, 0xff
+    sbci r31, 0xff
+    sbci r26, 0xff
+    sbci r27, 0xff
+.Lasw_place:
+    sbrc r0, 7
+    rjmp .Lasw_opp
+    mov A3, A2                  /* a + b = the sum, a - b = -(b - a), the difference */
+    mov A2, B2
+    movw A0, B0
+    movw B0, r30
+    mov B2, r26
+    mov B3, r27
+    subi B3, 0x80
+    ret
+.Lasw_opp:                      /* a + b = the difference, a - b = -(b + (-a)), the sum */
+    mov B3, A2
+    subi B3, 0x80
+    movw A0, r30
+    mov A2, r26
+    mov A3, r27
+    ret
+
+.Lasw_d5:
+    cpi r30, 8
+    brsh .Lasw_d8
+    mov r21, A0                 /* d = 5..7: a byte right, 8 - d bits left */
+    mov A0, A1
+    mov A1, A2
+    clr A2
+    cpi r30, 6
+    breq .Lasw_l2
+    brsh .Lasw_l1
+.Lasw_l3:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lasw_l2:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+.Lasw_l1:
+    lsl r21
+    rol A0
+    rol A1
+    rol A2
+
+    rjmp .Lasw_addsub
+.Lasw_bl:                       /* r = 5..7: d div 8 + 1 = 2 or 3 bytes, jam, 8 - r bits left */
+    mov r26, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 4
+    rjmp 1f
+    or r26, r21
+    mov r21, A0
+    clr A0
+1:  cpse r26, r1
+    ori r21, 1
+    cpi r25, 6
+    brlo .Lasw_l3
+    breq .Lasw_l2
+    rjmp .Lasw_l1
+.Lasw_d8:                       /* d = 8..25 */
+    mov r25, r30
+    andi r25, 7                 /* r = d mod 8 */
+    breq .Lasw_bytes
+    cpi r25, 5
+    brsh .Lasw_bl
+    cpi r25, 2
+    brlo .Lasw_br1
+    breq .Lasw_br2
+    cpi r25, 4
+    brlo .Lasw_br3
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_br3:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_br2:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_br1:
+    lsr A2
+    ror A1
+    ror A0
+    ror r21
+
+.Lasw_bytes:                    /* d div 8 = 1..3 whole bytes */
+    sbrc r30, 4
+    rjmp .Lasw_k23
+    mov r26, r21
+    mov r21, A0
+    mov A0, A1
+    mov A1, A2
+    clr A2
+.Lasw_jam:
+    cpse r26, r1                  /* r1 = 0 */
+    ori r21, 1
+    rjmp .Lasw_addsub
+.Lasw_k23:
+    mov r26, r21                 /* two bytes */
+    or r26, A0
+    mov r21, A1
+    mov A0, A2
+    clr A1
+    clr A2
+    sbrs r30, 3
+    rjmp .Lasw_jam
+    or r26, r21                 /* d = 24, 25: three */
+    mov r21, A0
+    clr A0
+    rjmp .Lasw_jam
+
+    .size ctl_add_sub, . - ctl_add_sub
 
 #endif /* __AVR__ */
