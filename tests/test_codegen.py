@@ -31,7 +31,8 @@ from arssmc.trajectory import load_trajectory
 from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
-from arssmc_codegen.model import build_model, eight_taylor, last_tick_at_or_before, runtime_version
+from arssmc_codegen.model import (build_model, eight_taylor, last_tick_at_or_before, pwm_scale_fields,
+                                  runtime_version)
 from arssmc_codegen.render import file_pairs, render
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -231,6 +232,40 @@ def _reference_constants(spec, kind, traj_name):
     return ctl.constants
 
 
+def _rounding_carries(sig: int) -> bool:
+    """Whether some M sig (M a 24-bit significand), normalized to [2^31, 2^32), rounds to
+    nearest even up out of 24 bits: every M, by brute force."""
+    m = np.arange(2 ** 23, 2 ** 24, dtype=np.uint64)
+    p = m * np.uint64(sig)
+    p = np.where(p < 2 ** 31, p << np.uint64(1), p)
+    low, top = p & np.uint64(0xFF), p >> np.uint64(8)
+    up = (low > 128) | ((low == 128) & (top & np.uint64(1) == 1))
+    return bool(np.any(up & (top == 0xFFFFFF)))
+
+
+@pytest.mark.parametrize("vmax, fields", [
+    (12.0, (170, 121)), (24.0, (170, 122)), (5.0, (204, 120)), (15.0, (136, 121)), (8.5, (240, 121)),
+    (7.4, None), (11.1, None), (400.0, None),  # 255 / V needs more than 8 significand bits
+    (255.0 / 173.0, None), (255.0 / 129.0, None)])  # 173, 129: M sig can round up out of 24 bits
+def test_pwm_scale_fields_choose_the_integer_duty(spec, vmax, fields):
+    """The duty is computed in integers (CTL_PWM_INT, CTL_PWM_SIG, CTL_PWM_EU_MIN) exactly when
+    float32(255 / V) is CTL_PWM_SIG 2^(118 - CTL_PWM_EU_MIN) with CTL_PWM_SIG in 128..255 and
+    no product M CTL_PWM_SIG rounds up out of 24 bits (brute force over M)."""
+    s32 = np.float32(255.0 / vmax)
+    bits = int(np.array(s32).view(np.uint32))
+    sig = 0x80 | (bits >> 16) & 0x7F
+    short = bits & 0xFFFF == 0
+    assert pwm_scale_fields(vmax) == fields
+    assert (fields is not None) == (short and not _rounding_carries(sig))
+    if fields is not None:
+        assert fields[0] * 2.0 ** (118 - fields[1]) == float(s32)
+    d = parse_defines(render(build_model(replace(spec, supply=replace(spec.supply, voltage_v=vmax))))
+                      ["src/config.h"])
+    assert d["CTL_PWM_INT"] == ("1" if fields else "0")
+    assert (d.get("CTL_PWM_SIG"), d.get("CTL_PWM_EU_MIN")) == (
+        (f"{fields[0]}u", f"{fields[1]}u") if fields else (None, None))
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("traj", ("I", "II"))
 def test_every_constant_matches_the_python_reference(spec, kind, traj):
@@ -300,6 +335,9 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert d["CTL_BAUD"] == spec.board.baud
     assert d["CTL_FAILSAFE_PERIODS"] == spec.controller.failsafe_periods
     assert d["CTL_PWM_SCALE"] == f32(255.0 / spec.supply.voltage_v)
+    # 12 V: 255 / V = 21.25 = 170 2^-3, an 8-bit significand: the duty in integers
+    assert (d["CTL_PWM_INT"], d["CTL_PWM_SIG"], d["CTL_PWM_EU_MIN"]) == (1, 170, 121)
+    assert d["CTL_PWM_SIG"] * 2.0 ** (118 - d["CTL_PWM_EU_MIN"]) == d["CTL_PWM_SCALE"]
     assert d["CTL_FREEZE"] == (spec.controller.anti_windup == "freeze")
     assert d["CTL_FEEDBACK_POSE"] == (spec.controller.feedback == "pose")
     assert d["CTL_CONTROLLER_KIND_ID"] == {"arssmc": 1, "arsmc": 2, "pid": 3}[kind]

@@ -344,50 +344,161 @@ def test_drift_model_variants_bit_exact(spec, kind, friction_y, tmp_path):
         _replay_bit_exact(s, tmp_path / traj, kind, traj, duration_s, tmp_path / f"b{traj}")
 
 
-_ROUND_DRIVER = r"""
-/* ctl_round_byte (the core's duty rounding, in integers) against the low byte of
- * fl(d + 2^23) (the float add it replaces) for every binary32 d in [+0, 256), and, for every
- * |u| in [+0, CTL_VMAX], d = fl(|u| CTL_PWM_SCALE) < 256 (the rounding's precondition).
- * Prints the number of mismatches, the number of d checked and the largest d. */
+_DUTY_DRIVER = r"""
+/* ctl_duty (the core's duty from the bits of |u|) against the low byte of
+ * fl(fl(|u| CTL_PWM_SCALE) + 2^23) (the float multiply and the float add that define it) for
+ * every binary32 |u| in [+0, CTL_VMAX]; with the float path (CTL_PWM_INT 0) also
+ * ctl_round_byte against the low byte of fl(d + 2^23) for every binary32 d in [+0, 256).
+ * Prints the mismatches and the number of values checked of each, then the largest
+ * fl(|u| CTL_PWM_SCALE) (the rounding's precondition: below 256). */
 #include <stdio.h>
 #include "control_core.cpp"
 
 int main(void)
 {
-    unsigned long bad = 0, n = 0;
+    unsigned long bad = 0, n = 0, bad_round = 0, n_round = 0;
+    uint32_t dmax = 0;
+    for (uint32_t ub = 0; ub <= CTL_VMAX_BITS; ++ub, ++n) {
+        const volatile float d = ctl_float(ub) * CTL_PWM_SCALE;
+        const uint8_t want = (uint8_t)(ctl_bits(d + 8388608.0f) & 0xffu);
+        bad += ctl_duty(ub) != want;
+        dmax = ctl_bits(d) > dmax ? ctl_bits(d) : dmax;
+    }
+#if !CTL_PWM_INT
     const uint32_t end = ctl_bits(256.0f);
-    for (uint32_t db = 0; db < end; ++db, ++n) {
+    for (uint32_t db = 0; db < end; ++db, ++n_round) {
         const volatile float d = ctl_float(db);
         const uint8_t want = (uint8_t)(ctl_bits(d + 8388608.0f) & 0xffu);
-        bad += ctl_round_byte(ctl_float(db)) != want;
+        bad_round += ctl_round_byte(ctl_float(db)) != want;
     }
-    uint32_t dmax = 0;
-    for (uint32_t ub = 0; ub <= CTL_VMAX_BITS; ++ub) {
-        const uint32_t db = ctl_bits(ctl_float(ub) * CTL_PWM_SCALE);
-        dmax = db > dmax ? db : dmax;
-    }
-    printf("%lu %lu %.9g\n", bad, n, (double)ctl_float(dmax));
+#endif
+    printf("%lu %lu %lu %lu %.9g\n", bad, n, bad_round, n_round, (double)ctl_float(dmax));
     return 0;
 }
 """
 
+# supplies whose 255 / V has an 8-bit significand (21.25 = 170 2^-3, 51 = 204 2^-2: ctl_duty in
+# integers) and two whose has not (34.459461..., 22.972973...: a float multiply)
+PWM_SUPPLIES = ((12.0, True), (5.0, True), (7.4, False), (11.1, False))
 
-def test_duty_rounding_in_integers_is_the_float_add_for_every_duty(projects, tmp_path):
-    """The core rounds the duty fl(|u| CTL_PWM_SCALE) to an integer without a float add
-    (ctl_round_byte); it gives the low byte of fl(d + 2^23), what it replaces, for every one of
-    the 1.13e9 binary32 values d in [+0, 256), and every |u| <= CTL_VMAX gives such a d (the
-    AVR build of the same code is checked against the host's in the emulator tier)."""
+
+@pytest.fixture(scope="module")
+def pwm_projects(spec, tmp_path_factory):
+    """A project of the paper spec for each supply of PWM_SUPPLIES (trajectory I)."""
+    from dataclasses import replace
+
+    base = tmp_path_factory.mktemp("pwm")
+    for vmax, _ in PWM_SUPPLIES:
+        generate(replace(spec, supply=replace(spec.supply, voltage_v=vmax)), base / f"{vmax:g}", None, "I")
+    return {vmax: base / f"{vmax:g}" for vmax, _ in PWM_SUPPLIES}
+
+
+@pytest.mark.parametrize("vmax, integer", PWM_SUPPLIES)
+def test_duty_is_the_float_rounding_for_every_voltage(pwm_projects, vmax, integer, tmp_path):
+    """The duty of every one of the ~1.1e9 binary32 |u| in [+0, CTL_VMAX] (ctl_duty: in
+    integers from the bits of |u| when 255 / V has an 8-bit significand, else fl(|u| 255 / V)
+    rounded by ctl_round_byte) is the low byte of fl(fl(|u| 255 / V) + 2^23), the float32
+    multiply and add that define it; ctl_round_byte is that add for every binary32 d in
+    [+0, 256), and fl(|u| 255 / V) < 256 (the AVR build is checked on simavr below)."""
     import subprocess
 
-    src = tmp_path / "round_driver.cpp"
-    src.write_text(_ROUND_DRIVER)
-    exe = tmp_path / "round_driver"
+    src = tmp_path / "duty_driver.cpp"
+    src.write_text(_DUTY_DRIVER)
+    exe = tmp_path / "duty_driver"
+    project = pwm_projects[vmax]
+    assert f"#define CTL_PWM_INT {int(integer)} " in (project / "src" / "config.h").read_text()
     subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
-                    "-Wno-unused-function", "-I", str(projects["I"] / "src"), str(src), "-o", str(exe)],
+                    "-Wno-unused-function", "-I", str(project / "src"), str(src), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
-    bad, n, dmax = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
-    assert int(n) == int(np.array(np.float32(256.0)).view(np.uint32)) and int(bad) == 0
+    bad, n, bad_round, n_round, dmax = subprocess.run([str(exe)], capture_output=True, text=True,
+                                                      check=True).stdout.split()
+    assert int(n) == int(np.array(np.float32(vmax)).view(np.uint32)) + 1 and int(bad) == 0
+    assert int(n_round) == (0 if integer else int(np.array(np.float32(256.0)).view(np.uint32)))
+    assert int(bad_round) == 0
     assert 255.0 <= float(dmax) < 256.0
+
+
+_AVR_DUTY_DRIVER = r"""
+/* ctl_duty on the emulated ATmega2560 (built as the firmware), 64 values a request
+ * (GPIOR1 = 1: g_in holds bit patterns of |u|; GPIOR1 = 2: g_out holds their duties).
+ * Region 1 marks the 64 calls. */
+#include <avr/io.h>
+#include "control_core.cpp"
+
+volatile uint32_t g_in[64];
+volatile uint8_t g_out[64];
+
+int main(void)
+{
+    for (;;) {
+        GPIOR1 = 1;
+        GPIOR0 = 1;
+        for (uint8_t i = 0; i < 64u; ++i) {
+            g_out[i] = ctl_duty(g_in[i]);
+        }
+        GPIOR0 = 0x81;
+        GPIOR1 = 2;
+    }
+}
+"""
+
+
+def _duty_test_values(vmax) -> np.ndarray:
+    """Bit patterns of |u| in [+0, vmax] for the AVR check: +-300 ulps around every duty's
+    rounding tie (k + 1/2) / S, the ends of every binade from 2^-27 up and, in each, the M
+    (significand) where M s (s: S's 8 leading significand bits) crosses 2^31, M whose M s is a
+    tie of the rounding to 24 bits, zero, the ends of the subnormals, 100k uniform patterns."""
+    rng = np.random.default_rng(5)
+    s32 = np.float32(255.0 / vmax)
+    top = int(np.array(np.float32(vmax)).view(np.uint32))
+    sig = 0x80 | (int(np.array(s32).view(np.uint32)) >> 16) & 0x7F
+    m_cross = -(-(2 ** 31) // sig)  # the first M with M sig >= 2^31
+    parts = [np.arange(0, 64), np.arange(0x7FFFC0, 0x800040), rng.integers(0, top + 1, 100_000)]
+    ties = np.array((np.arange(256) + 0.5) / np.float64(s32), dtype=np.float32).view(np.uint32)
+    parts.append((ties[:, None].astype(np.int64) + np.arange(-300, 301)).ravel())
+    for eu in range(100, (top >> 23) + 1):
+        lo = (eu << 23) - 2 ** 23  # bit pattern of 2^(eu - 127) minus M's leading bit
+        parts += [lo + 2 ** 23 + np.arange(-64, 64), lo + m_cross + np.arange(-64, 64)]
+        m = rng.integers(2 ** 23, 2 ** 24, 40_000)
+        p = m * sig
+        parts.append(lo + m[np.where(p >= 2 ** 31, p % 256 == 128, p % 128 == 64)][:500])
+    u = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in parts]))
+    return u[(u >= 0) & (u <= top)].astype(np.uint32)
+
+
+@pytest.mark.emulator
+@pytest.mark.parametrize("vmax, integer", PWM_SUPPLIES[::2])
+def test_avr_duty_is_the_float_rounding(pwm_projects, vmax, integer, tmp_path):
+    """ctl_duty built for the AVR as in the firmware (-Os -flto, with ctl_fastfp.S) gives
+    numpy's rint(float32(|u|) float32(255 / V)) on ~300k |u| (every duty's rounding tie and
+    the values around it, every binade's ends, the crossing of the product's binade, ties of
+    its rounding to 24 bits, random); cycles per call are printed."""
+    from arssmc import sil
+
+    why = sil.avr_tools_missing()
+    if why:
+        pytest.skip(why)
+    src = pwm_projects[vmax] / "src"
+    work = tmp_path / "avr"
+    work.mkdir()
+    (work / "drv.cpp").write_text(_AVR_DUTY_DRIVER)
+    drv = sil.build_avr_driver(work, [work / "drv.cpp", src / sil.AVR_FASTFP], "duty", include_dir=src)
+    u = _duty_test_values(vmax)
+    n = len(u)
+    ub = np.concatenate([u, np.zeros((-n) % 64, dtype=np.uint32)])
+    (work / "in.bin").write_bytes(ub.astype("<u4").tobytes())
+    raw = np.frombuffer(drv.run(4 * 64, 64, work / "in.bin", work / "out.bin", "running on simavr"),
+                        dtype=np.uint8).reshape(-1, 64 + 32)
+    got = raw[:, :64].ravel()[:n]
+    cycles = raw[:, 64:68].copy().view("<u4").ravel()
+    d = u.view(np.float32) * np.float32(255.0 / vmax)
+    want = np.rint(d).astype(np.uint8)
+    bad = np.nonzero(got != want)[0]
+    assert n > 250_000 and len(bad) == 0, (len(bad), [(hex(int(u[i])), int(got[i]), int(want[i]))
+                                                      for i in bad[:5]])
+    assert np.count_nonzero(d % np.float32(1.0) == np.float32(0.5)) > 200  # the duty's ties
+    print(f"\n  ctl_duty on the AVR ({vmax:g} V, integer path {integer}): "
+          f"{cycles.mean() / 64:.1f} cycles per call (mean of 64)")
 
 
 _SINCOS_DRIVER = r"""

@@ -832,6 +832,40 @@ def _pin_section(plan: PinPlan) -> tuple[Define, ...]:
     )
 
 
+def pwm_scale_fields(vmax: float) -> tuple[int, int] | None:
+    """``(sig, eu_min)`` when the core computes the duty fl(|u| S) rounded to an integer in
+    integers (control_core.cpp's ``ctl_duty``, CTL_PWM_INT), for S = float32(255 / vmax) =
+    ``sig 2^(118 - eu_min)``; None when it multiplies in float (ctl_fastfp.S) instead. The
+    integer path needs an 8-bit significand (sig in 128..255, the low 16 bits of S's zero: 12 V
+    gives 21.25 = 170 2^-3), and that no exact product P = M sig (M a 24-bit significand of |u|,
+    P in [2^30, 2^32)) rounds up out of 24 bits: only a multiple of sig in [2^31 - 64, 2^31) could
+    (doubled, it is within half an ulp of 2^32; M sig <= (2^24 - 1) 255 stays below 2^32 - 128),
+    i.e. 1 <= 2^31 mod sig <= 64. ``eu_min`` (the smallest biased exponent of a |u| whose
+    duty can be non-zero, 252 - S's) must be >= 1 so that subnormal |u| take the zero exit."""
+    bits = f32_bits(255.0 / vmax)
+    frac, eb = bits & 0x7FFFFF, bits >> 23
+    sig, eu_min = 0x80 | (frac >> 16), 252 - eb
+    if frac & 0xFFFF or not 1 <= eu_min <= 254 or 1 <= (1 << 31) % sig <= 64:
+        return None
+    return sig, eu_min
+
+
+def _pwm_scale_section(vmax: float) -> tuple[Define, ...]:
+    fields = pwm_scale_fields(vmax)
+    defs = (
+        _fd("CTL_PWM_SCALE", 255.0 / vmax, "255 / V_supply: duty counts per volt"),
+        _flag("CTL_PWM_INT", fields is not None,
+              "1: the duty from |u|'s bits by an 8-bit significand of CTL_PWM_SCALE (ctl_duty)"),
+    )
+    if fields is None:
+        return defs
+    sig, eu_min = fields
+    return defs + (
+        _ud("CTL_PWM_SIG", sig, "CTL_PWM_SCALE = CTL_PWM_SIG 2^(118 - CTL_PWM_EU_MIN)"),
+        _ud("CTL_PWM_EU_MIN", eu_min, "biased exponents of |u| below it give duty 0"),
+    )
+
+
 # ----------------------------------------------------------------------------- build
 def build_model(spec: Spec, controller_kind: str | None = None,
                 trajectory: str | Path | Trajectory | None = None) -> FirmwareModel:
@@ -898,7 +932,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         ("supply and PWM", (
             _fd("CTL_VMAX", vmax, "supply voltage, V: |u| above it saturates"),
             _bits("CTL_VMAX_BITS", vmax, "bit pattern of CTL_VMAX (|u| > V_supply by an integer compare)"),
-            _fd("CTL_PWM_SCALE", 255.0 / vmax, "255 / V_supply: duty counts per volt"),
+            *_pwm_scale_section(vmax),
             _flag("CTL_FREEZE", ctl.anti_windup == "freeze",
                   "anti-windup: freeze lambda/mu while the previous output saturated"),
         )),

@@ -39,6 +39,9 @@
 #define CTL_VMAX 12.0f /* supply voltage, V: |u| above it saturates */
 #define CTL_VMAX_BITS 0x41400000ul /* bit pattern of CTL_VMAX (|u| > V_supply by an integer compare) */
 #define CTL_PWM_SCALE 21.25f /* 255 / V_supply: duty counts per volt */
+#define CTL_PWM_INT 1 /* 1: the duty from |u|'s bits by an 8-bit significand of CTL_PWM_SCALE (ctl_duty) */
+#define CTL_PWM_SIG 170u /* CTL_PWM_SCALE = CTL_PWM_SIG 2^(118 - CTL_PWM_EU_MIN) */
+#define CTL_PWM_EU_MIN 121u /* biased exponents of |u| below it give duty 0 */
 #define CTL_FREEZE 0 /* anti-windup: freeze lambda/mu while the previous output saturated */
 
 /* ---- velocity (pose-only feedback: on-board estimator) */

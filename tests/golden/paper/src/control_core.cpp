@@ -364,34 +364,30 @@ CTL_NOINLINE void ctl_law(ctl_state *st, ctl_out *out)
 
 static const uint8_t kPow2[8] = { 1u, 2u, 4u, 8u, 16u, 32u, 64u, 128u };
 
-/* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
- * 256, for a float d in [+0, 256), computed in integers (no float add; the SIL tier checks it
- * against the float add for every such d). It works on the bytes b3..b0 of d's bit pattern
- * (bytes, not shifts of a uint32_t: avr-gcc widens those into 32-bit registers). With eb the
- * biased exponent and m the 24-bit significand, d = m 2^(k - 23) for eb = 127 + k, k = 0..7
- * (d >= 1) and 2^k = p: the bytes of m shifted left by k (two 8x8 multiplies by p) hold the
- * integer part q in bits 30..23, the rounding bit in bit 22 and the rest below (b0 always);
- * d < 1 is decided by eb alone. */
-CTL_AXIS_INLINE uint8_t ctl_round_byte(float d)
+/* The low byte of d = s 2^(eb - 150) rounded to the nearest integer (ties to even), for a
+ * biased exponent eb <= 134 and a 24-bit significand s = s2:s1:s0 with s2 >= 0x80 (the
+ * binary32 d in [2^-126, 256) with those fields; eb < 126, any s, gives 0), computed in
+ * integers (bytes, not shifts of a uint32_t: avr-gcc widens those into 32-bit registers). For
+ * eb = 127 + k, k = 0..7 (d >= 1) and 2^k = p, the bytes of s shifted left by k (two 8x8
+ * multiplies by p) hold the integer part q in bits 30..23, the rounding bit in bit 22 and the
+ * rest below (s0 always); d < 1 is decided by eb alone. */
+CTL_AXIS_INLINE uint8_t ctl_round_sig(uint8_t eb, uint8_t s2, uint8_t s1, uint8_t s0)
 {
-    uint8_t b[4];
-    memcpy(b, &d, sizeof b);
-    const uint8_t eb = (uint8_t)((uint8_t)(b[3] << 1) | (uint8_t)(b[2] >> 7));
     if (eb < 126u) {
-        return 0; /* d < 1/2 (+0 and subnormals too) */
+        return 0; /* d < 1/2 */
     }
     if (eb == 126u) {
-        return (uint8_t)(((b[2] & 0x7fu) | b[1] | b[0]) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
+        return (uint8_t)(((s2 & 0x7fu) | s1 | s0) != 0); /* d in [1/2, 1): 1/2 ties to 0 */
     }
     const uint8_t p = kPow2[(uint8_t)(eb - 127u) & 7u]; /* 2^k (d < 256: k <= 7) */
-    const uint16_t hi = (uint16_t)((uint16_t)(uint8_t)(b[2] | 0x80u) * p); /* m bits 23..16, << k */
-    const uint16_t lo = (uint16_t)((uint16_t)b[1] * p);                    /* m bits 15..8, << k */
-    /* bits 23..16 of m << k (disjoint parts of hi and lo): q = bits 30..23, rounding bit = 22 */
+    const uint16_t hi = (uint16_t)((uint16_t)s2 * p); /* s bits 23..16, << k */
+    const uint16_t lo = (uint16_t)((uint16_t)s1 * p); /* s bits 15..8, << k */
+    /* bits 23..16 of s << k (disjoint parts of hi and lo): q = bits 30..23, rounding bit = 22 */
     const uint8_t x2 = (uint8_t)((uint8_t)hi | (uint8_t)(lo >> 8));
     uint8_t q = (uint8_t)((uint8_t)((uint8_t)(hi >> 8) << 1) | (uint8_t)(x2 >> 7));
     if (x2 & 0x40u) {
         /* uint8_t temporaries: an int-promoted OR of these costs a register pair */
-        const uint8_t rest = (uint8_t)((uint8_t)((uint8_t)(x2 & 0x3fu) | (uint8_t)lo) | b[0]);
+        const uint8_t rest = (uint8_t)((uint8_t)((uint8_t)(x2 & 0x3fu) | (uint8_t)lo) | s0);
         if (rest != 0u || (q & 1u)) { /* above 1/2, or a tie to an odd q */
             ++q;
         }
@@ -399,9 +395,75 @@ CTL_AXIS_INLINE uint8_t ctl_round_byte(float d)
     return q;
 }
 
+#if CTL_PWM_INT
+/* The duty of a wheel: for the bit pattern mag of |u| in [+0, CTL_VMAX], the low byte of
+ * fl(|u| CTL_PWM_SCALE) rounded to the nearest integer (ties to even), in integers. With
+ * |u| = M 2^(eu - 150) (M its 24-bit significand, eu its biased exponent) and CTL_PWM_SCALE =
+ * CTL_PWM_SIG 2^(118 - CTL_PWM_EU_MIN) (an 8-bit significand, CTL_PWM_SIG in 128..255: the
+ * generator's condition), the product P = M CTL_PWM_SIG is exact, in [2^30, 2^32); normalized
+ * to [2^31, 2^32) (one left shift when below) and rounded to nearest even to 24 bits as fl()
+ * rounds it (no carry out of 24 bits for this significand: the generator's other condition),
+ * it is the significand of fl(|u| CTL_PWM_SCALE), whose biased exponent is
+ * eu - CTL_PWM_EU_MIN + 126 (1 less when shifted); then ctl_round_sig. eu < CTL_PWM_EU_MIN
+ * (zeros and subnormals too) means fl(|u| CTL_PWM_SCALE) < 1/2: 0. */
+CTL_AXIS_INLINE uint8_t ctl_duty(uint32_t mag)
+{
+    uint8_t b[4];
+    memcpy(b, &mag, sizeof b);
+    const uint8_t eu = (uint8_t)((uint8_t)(b[3] << 1) | (uint8_t)(b[2] >> 7));
+    if (eu < CTL_PWM_EU_MIN) {
+        return 0;
+    }
+    /* P, one 8x8 product per byte of M with the carries in 16 bits (no overflow:
+     * 255 + 255 * 255 < 2^16) */
+    uint16_t t = (uint16_t)((uint16_t)b[0] * CTL_PWM_SIG);
+    uint8_t p0 = (uint8_t)t;
+    t = (uint16_t)((t >> 8) + (uint16_t)b[1] * CTL_PWM_SIG);
+    uint8_t p1 = (uint8_t)t;
+    t = (uint16_t)((t >> 8) + (uint16_t)(uint8_t)(b[2] | 0x80u) * CTL_PWM_SIG);
+    uint8_t eb = (uint8_t)(eu - (uint8_t)(CTL_PWM_EU_MIN - 126u)); /* modulo 256: 125..134 */
+    if (!(t & 0x8000u)) { /* P < 2^31: P + P */
+        uint16_t l = (uint16_t)((uint16_t)((uint16_t)p1 << 8) | p0);
+        const uint8_t c = (uint8_t)(l >> 15);
+        l = (uint16_t)(l << 1);
+        t = (uint16_t)((uint16_t)(t << 1) | c);
+        p0 = (uint8_t)l;
+        p1 = (uint8_t)(l >> 8);
+        --eb;
+    }
+    uint8_t p2 = (uint8_t)t;
+    uint8_t p3 = (uint8_t)(t >> 8);
+    if ((p0 & 0x80u) && ((p0 & 0x7fu) || (p1 & 1u))) { /* above half an ulp, or a tie to odd */
+        if (++p1 == 0u && ++p2 == 0u) {
+            ++p3;
+        }
+    }
+    return ctl_round_sig(eb, p3, p2, p1);
+}
+#else
+/* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
+ * 256, for a float d in [+0, 256), in integers (no float add; the SIL tier checks it against
+ * the float add for every such d): ctl_round_sig of d's fields (+0 and subnormals: eb = 0). */
+CTL_AXIS_INLINE uint8_t ctl_round_byte(float d)
+{
+    uint8_t b[4];
+    memcpy(b, &d, sizeof b);
+    const uint8_t eb = (uint8_t)((uint8_t)(b[3] << 1) | (uint8_t)(b[2] >> 7));
+    return ctl_round_sig(eb, (uint8_t)(b[2] | 0x80u), b[1], b[0]);
+}
+
+/* The duty of a wheel: for the bit pattern mag of |u| in [+0, CTL_VMAX], the low byte of
+ * fl(|u| CTL_PWM_SCALE) rounded to the nearest integer (ties to even); 0 <= fl(|u|
+ * CTL_PWM_SCALE) < 256: CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2. */
+CTL_AXIS_INLINE uint8_t ctl_duty(uint32_t mag)
+{
+    return ctl_round_byte(ctl_float(mag) * CTL_PWM_SCALE);
+}
+#endif
+
 /* clip, u_applied, direction and duty of wheel i: ORs wheel i's direction bit into *dirs and
  * returns bit 0 saturated, bit 1 NaN. The direction (sign byte, magnitude test) is decided
- * before the duty's multiply, so no float of the wheel is live across that call. */
+ * before the duty, so no float of the wheel is live across the float path's multiply. */
 CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint8_t i, uint8_t *dirs)
 {
     const float u = st->u[i];
@@ -426,9 +488,7 @@ CTL_AXIS_INLINE uint8_t ctl_output_wheel(const ctl_state *st, ctl_out *out, uint
     if (neg && mag != 0) { /* ua < 0 (not -0) */
         *dirs = (uint8_t)(*dirs | (1u << i));
     }
-    /* duty = |ua| 255 / V_supply rounded to nearest even (0 <= fl(|ua| CTL_PWM_SCALE) < 256:
-     * |ua| <= CTL_VMAX, and CTL_VMAX CTL_PWM_SCALE <= 255 (1 + 2^-24)^2) */
-    out->duty[i] = ctl_round_byte(ctl_float(mag) * CTL_PWM_SCALE);
+    out->duty[i] = ctl_duty(mag); /* |ua| 255 / V_supply rounded to nearest even */
     return r;
 }
 
