@@ -406,6 +406,104 @@ CTL_AXIS_INLINE uint8_t ctl_round_sig(uint8_t eb, uint8_t s2, uint8_t s1, uint8_
  * it is the significand of fl(|u| CTL_PWM_SCALE), whose biased exponent is
  * eu - CTL_PWM_EU_MIN + 126 (1 less when shifted); then ctl_round_sig. eu < CTL_PWM_EU_MIN
  * (zeros and subnormals too) means fl(|u| CTL_PWM_SCALE) < 1/2: 0. */
+#if defined(__AVR__)
+/* On the AVR the C below in one asm statement, step for step (avr-gcc's build of the C moves
+ * the product's bytes around: 104 cycles worst case a call on simavr, this 79). m: |u|'s
+ * bytes, then P's (p0 in m.A), then the 24 bits (m.D:m.C:m.B); q: 0 until the end (the zero
+ * of the adds); e: eu, then eb, then k; s: CTL_PWM_SIG, then 2^k (from k's bits, no table);
+ * r1 (the zero register) is cleared after each product. The host build runs the C (checked
+ * for every |u|), this is checked against numpy on simavr (tests/test_sil.py). */
+CTL_AXIS_INLINE uint8_t ctl_duty(uint32_t mag)
+{
+    uint8_t q, e, s, c;
+    __asm__(R"ASM(
+    mov  %[e], %C[m]
+    lsl  %[e]
+    mov  %[e], %D[m]
+    rol  %[e]                       ; eu
+    clr  %[q]
+    cpi  %[e], %[eu_min]
+    brsh 8f
+    rjmp 9f                         ; |u| < 2^(eu_min - 127): 0
+8:  set
+    bld  %C[m], 7                   ; M's leading bit
+    ldi  %[s], %[sig]
+    mul  %A[m], %[s]
+    mov  %A[m], r0                  ; p0
+    mov  %[c], r1
+    mul  %B[m], %[s]
+    add  r0, %[c]
+    mov  %B[m], r0                  ; p1
+    mov  %[c], r1
+    adc  %[c], %[q]
+    mul  %C[m], %[s]
+    add  r0, %[c]
+    mov  %C[m], r0                  ; p2
+    mov  %D[m], r1
+    adc  %D[m], %[q]                ; p3
+    clr  r1
+    subi %[e], %[eb_sub]            ; eb = eu - eu_min + 126 (modulo 256)
+    sbrc %D[m], 7
+    rjmp 1f
+    lsl  %A[m]                      ; P < 2^31: P + P, eb - 1
+    rol  %B[m]
+    rol  %C[m]
+    rol  %D[m]
+    dec  %[e]
+1:  sbrs %A[m], 7
+    rjmp 2f                         ; below half an ulp
+    lsl  %A[m]
+    brne 3f                         ; above half
+    sbrs %B[m], 0
+    rjmp 2f                         ; a tie to even
+3:  sec
+    adc  %B[m], %[q]
+    adc  %C[m], %[q]
+    adc  %D[m], %[q]
+2:  cpi  %[e], 126
+    brlo 9f                         ; d < 1/2: 0
+    brne 4f
+    lsl  %D[m]                      ; d in [1/2, 1): 1 unless d = 1/2
+    or   %D[m], %C[m]
+    or   %D[m], %B[m]
+    breq 9f
+    inc  %[q]
+    rjmp 9f
+4:  subi %[e], 127                  ; k = eb - 127, 0..7
+    ldi  %[s], 1
+    sbrc %[e], 1
+    ldi  %[s], 4
+    sbrc %[e], 0
+    lsl  %[s]
+    sbrc %[e], 2
+    swap %[s]                       ; 2^k
+    mul  %C[m], %[s]                ; lo = s1 2^k
+    mov  %[c], r1
+    mov  %C[m], r0
+    mul  %D[m], %[s]                ; hi = s2 2^k
+    or   %[c], r0                   ; x2
+    mov  %[q], r1
+    clr  r1
+    mov  %[e], %[c]
+    lsl  %[e]
+    rol  %[q]                       ; q = (hi >> 8) << 1 | x2 >> 7
+    sbrs %[e], 7
+    rjmp 9f                         ; rounding bit (x2 bit 6) clear
+    lsl  %[e]                       ; x2 bits 5..0
+    or   %[e], %C[m]
+    or   %[e], %B[m]
+    brne 5f                         ; above half
+    sbrs %[q], 0
+    rjmp 9f                         ; a tie to even
+5:  inc  %[q]
+9:
+)ASM"
+            : [m] "+r"(mag), [q] "=&r"(q), [e] "=&d"(e), [s] "=&d"(s), [c] "=&r"(c)
+            : [eu_min] "M"(CTL_PWM_EU_MIN), [sig] "M"(CTL_PWM_SIG),
+              [eb_sub] "M"((CTL_PWM_EU_MIN + 130u) & 0xffu)); /* eu_min - 126 modulo 256 */
+    return q;
+}
+#else
 CTL_AXIS_INLINE uint8_t ctl_duty(uint32_t mag)
 {
     uint8_t b[4];
@@ -440,6 +538,7 @@ CTL_AXIS_INLINE uint8_t ctl_duty(uint32_t mag)
     }
     return ctl_round_sig(eb, p3, p2, p1);
 }
+#endif
 #else
 /* The low byte of fl(d + 2^23), i.e. d rounded to the nearest integer (ties to even) modulo
  * 256, for a float d in [+0, 256), in integers (no float add; the SIL tier checks it against
