@@ -5,8 +5,11 @@ for each controller and trajectory the generated firmware runs the trajectory on
 board in lockstep, closed with the plant, and every control step (GPIOR0 region 1: decode,
 estimator, reference, law, Heun, PWM, telemetry) and each phase is timed exactly. Printed:
 worst and mean cycles of the whole step and of each phase over the steps that ran the law,
-and the core (estimator + reference + law + Heun + PWM write: what issue 5's target covers)
-against the 16,000-cycle target (1.0 ms at 16 MHz).
+and the core (estimator + reference + law + Heun + PWM write: what issue 5's target covers),
+both with the interrupts that landed inside (gross) and net of them (the core's own code:
+each region's duration minus the ISR runs inside it and simavr's response + RETI charge for
+each, exact); the net core is judged against the 16,000-cycle target (1.0 ms at 16 MHz).
+The interrupt load is not lost: ``arssmc timing``'s CPU budget counts it.
 
     .venv/bin/python benchmarks/bench_step_cycles.py [--spec profiles/mega-adk.toml]
         [--duration S] [--controllers arssmc,arsmc,pid] [--trajectories I,II] [--jobs 2]
@@ -69,25 +72,31 @@ def whole_firmware(args) -> int:
             results = list(pool.map(_measure, tasks))
         wall = time.perf_counter() - t0
     names = [n for n, _ in PHASES]
+    print("gross: interrupts inside included; net: the region's own code (ISR runs and their "
+          "response + RETI taken out)")
     print(f"{'controller':10} {'traj':4} {'steps':>6} | {'step max':>9} {'step mean':>9} {'CPU':>6} | "
-          f"{'core max':>9} {'core mean':>9} | " + " ".join(f"{n[:9] + ' max':>13}" for n in names))
-    worst: dict[str, tuple[int, int]] = {}
+          f"{'core max':>9} {'core mean':>9} | {'core net':>9} {'net mean':>9} | "
+          + " ".join(f"{n[:9] + ' net':>13}" for n in names))
+    worst: dict[str, tuple[int, int, int]] = {}
     for kind, traj, r in results:
         run = r.running
         step = r.step_cycles[run]
         core = sum(r.phases[p] for p in CORE_PHASES)[run]
-        cells = " ".join(f"{int(r.phases[n][run].max()) if run.any() else 0:>13,}" for n in names)
+        core_net = sum(r.phases_net[p] for p in CORE_PHASES)[run]
+        cells = " ".join(f"{int(r.phases_net[n][run].max()) if run.any() else 0:>13,}" for n in names)
         print(f"{kind:10} {traj:4} {int(run.sum()):>6} | {int(step.max()):>9,} {step.mean():>9,.0f} "
-              f"{100 * step.max() / period:>5.1f}% | {int(core.max()):>9,} {core.mean():>9,.0f} | {cells}"
+              f"{100 * step.max() / period:>5.1f}% | {int(core.max()):>9,} {core.mean():>9,.0f} | "
+              f"{int(core_net.max()):>9,} {core_net.mean():>9,.0f} | {cells}"
               + ("" if r.status["state"] == "ok" else f"  [{r.status['state']}]"))
-        w = worst.get(kind, (0, 0))
-        worst[kind] = (max(w[0], int(core.max())), max(w[1], int(step.max())))
+        w = worst.get(kind, (0, 0, 0))
+        worst[kind] = (max(w[0], int(core_net.max())), max(w[1], int(core.max())), max(w[2], int(step.max())))
     print(f"({len(results)} runs in {wall:.0f} s wall, {args.jobs} processes)")
-    for kind, (core, step) in worst.items():
-        verdict = "meets" if core <= TARGET_CYCLES else "misses"
-        print(f"{kind.upper()} worst case: core {core:,} cycles = {core / F_CPU * 1e3:.2f} ms, {verdict} the "
-              f"{TARGET_CYCLES:,}-cycle target (issue 5); whole step {step:,} cycles = "
-              f"{step / F_CPU * 1e3:.2f} ms ({'<=' if step <= TARGET_CYCLES else '>'} {TARGET_CYCLES:,})")
+    for kind, (core_net, core, step) in worst.items():
+        verdict = "meets" if core_net <= TARGET_CYCLES else "misses"
+        print(f"{kind.upper()} worst case: core net of interrupts {core_net:,} cycles = "
+              f"{core_net / F_CPU * 1e3:.3f} ms, {verdict} the {TARGET_CYCLES:,}-cycle target (issue 5; "
+              f"interrupts excluded here, counted in arssmc timing's CPU budget); core with the interrupts "
+              f"inside {core:,}; whole step {step:,} cycles = {step / F_CPU * 1e3:.2f} ms")
     return 0
 
 

@@ -143,8 +143,8 @@ def test_region_cycle_counts_are_exact(fixture_elf):
         assert [p[0] for p in pairs[:2]] == [1, 2]
         ticks = [p for p in pairs if p[0] == 3]
         assert len(ticks) == regs2[3].count
-        assert all(e - b == 52 for _, b, e in ticks)
-        starts = [b for _, b, _ in ticks]
+        assert all(t.cycles == 52 and (t.isr_cycles, t.isr_count) == (0, 0) for t in ticks)  # under cli
+        starts = [t.begin for t in ticks]
         assert all(15000 < b2 - b1 < 18000 for b1, b2 in zip(starts, starts[1:]))
         assert board.region_pairs() == []
 

@@ -107,6 +107,66 @@ def test_simavr_charges_5_cycles_of_interrupt_response_and_reti(tmp_path):
     assert region.max_cycles - 7 == ISR_HW_OVERHEAD_CYCLES - SIMAVR_ISR_SHORTFALL_CYCLES == 5
 
 
+NESTED_FIXTURE = r"""
+#include <avr/io.h>
+#include <avr/interrupt.h>
+ISR(TIMER0_OVF_vect, ISR_NAKED) { __asm__ __volatile__("reti"); }
+int main(void)
+{
+    TCCR0B = _BV(CS00);
+    TIMSK0 = TIMER0_IRQ ? _BV(TOIE0) : 0;
+    for (;;) {
+        while (!(TIFR0 & _BV(TOV0)))
+            ;
+        /* begin 2; begin 1; sei; nop; (the pending ISR: jmp + reti); nop; cli; end 1; end 2 */
+        __asm__ __volatile__("ldi r22, 2\n\tldi r23, 0x82\n\tldi r24, 1\n\tldi r25, 0x81\n\t"
+                             "out %[g], r22\n\tout %[g], r24\n\tsei\n\tnop\n\tnop\n\tcli\n\t"
+                             "out %[g], r25\n\tout %[g], r23\n\t"
+                             :: [g] "I"(_SFR_IO_ADDR(GPIOR0)) : "r22", "r23", "r24", "r25");
+        TIFR0 = _BV(TOV0);  /* without the interrupt: clear the flag by hand */
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("irq", [1, 0], ids=["with-isr", "without-isr"])
+def test_isr_runs_inside_each_region_occurrence_are_exact(tmp_path, irq):
+    """Region 1 = ``sei; nop; nop; cli`` (4 cycles of code), region 2 = region 1 plus its end
+    marker and region 1's begin marker (6). With the timer-0 interrupt on, the empty ISR
+    (its vector's JMP, 3 cycles) runs inside both, and simavr adds 5 for response + RETI:
+    the pairs carry that run, and the net cycles are the code's alone, as without it."""
+    from arssmc.boards.emulated import SIMAVR_ISR_CHARGE_CYCLES, RegionPair
+
+    avr_gcc = shutil.which("avr-gcc")
+    if avr_gcc is None:
+        pytest.skip("avr-gcc is not installed")
+    src = tmp_path / "nested.c"
+    src.write_text(NESTED_FIXTURE)
+    elf = tmp_path / "nested.elf"
+    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-Os", f"-DTIMER0_IRQ={irq}", "-o", str(elf), str(src)],
+                   check=True)
+    with EmulatedBoard(elf, record_pairs=1000) as board:
+        board.run_cycles(20000)
+        pairs = board.region_pairs()
+        isr = board.interrupts().get(23)
+    assert SIMAVR_ISR_CHARGE_CYCLES == 5
+    inner = [p for p in pairs if p.region == 1]
+    outer = [p for p in pairs if p.region == 2]
+    assert len(inner) > 10 and len(outer) in (len(inner), len(inner) - 1)  # the slice may end between
+    # each outer occurrence completes right after its inner one
+    assert all(o.begin < i.begin and i.end < o.end for i, o in zip(inner, outer))
+    isr_cycles, isr_count = (3, 1) if irq else (0, 0)
+    assert set(inner) == {RegionPair(1, p.begin, p.end, isr_cycles, isr_count) for p in inner}
+    assert {p.cycles for p in inner} == {4 + irq * (3 + 5)} and {p.net_cycles for p in inner} == {4}
+    assert {(p.cycles, p.isr_cycles, p.isr_count) for p in outer} == {(6 + irq * 8, isr_cycles, isr_count)}
+    assert {p.net_cycles for p in outer} == {6}
+    if irq:  # every run began inside the regions; the last may have ended before the slice did
+        assert isr.max_cycles == 3 and isr.in_region_count == isr.count
+        assert isr.count - sum(p.isr_count for p in inner) in (0, 1)
+    else:
+        assert isr is None
+
+
 def test_call_profiling_times_every_call(fixture_elf):
     pc = elf_symbols(fixture_elf)["fixture_just_return"]
     with pytest.raises(ValueError, match="batch"):
@@ -124,7 +184,7 @@ def test_snapshots_at_each_region_begin(fixture_elf):
         board.open_serial()
         board.run_cycles(30 * TIMER0_PERIOD)
         snaps = board.snapshots()
-        begins = [b for rid, b, _ in board.region_pairs() if rid == 3]
+        begins = [p.begin for p in board.region_pairs() if p.region == 3]
         assert [s.cycle for s in snaps] == begins and len(snaps) >= 25
         counts = [s.isr_in_region_count + s.isr_idle_count + s.isr_in_call_count for s in snaps]
         assert all(b - a == 1 for a, b in zip(counts, counts[1:]))  # one timer-0 ISR per tick
@@ -185,6 +245,25 @@ def test_steps_phases_and_overruns(emulator_run, report):
         assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= 1
     step = report["cpu"]["step"]
     assert step["max"] == max(t["max"] for t in step["per_trajectory"].values())
+
+
+def test_net_of_interrupts_agrees_with_the_interrupt_accounting(emulator_run, report):
+    from arssmc.boards.emulated import SIMAVR_ISR_CHARGE_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
+
+    r = emulator_run
+    for name in r.phases:
+        assert np.all(r.phases_net[name] <= r.phases[name]) and np.all(r.phases_net[name] >= 0), name
+    # per board period, the snapshots count the ISR runs in the step (5 hw cycles each)
+    ok = np.isfinite(r.step_isr_hw)
+    count = np.rint(r.step_isr_hw[ok] / SIMAVR_ISR_SHORTFALL_CYCLES).astype(np.int64)
+    taken_out = (r.step_cycles - r.step_net_cycles)[ok]
+    longest = max(s["max"] for s in r.isr.values())
+    assert np.all(taken_out[count == 0] == 0) and np.mean(count > 0) > 0.5  # most steps have ISRs
+    assert np.all(taken_out >= count * SIMAVR_ISR_CHARGE_CYCLES)
+    assert np.all(taken_out <= count * (longest + SIMAVR_ISR_CHARGE_CYCLES))
+    core, core_net = report["cpu"]["core"], report["cpu"]["core"]["net"]
+    assert core_net["max"] <= core["max"] and core_net["count"] == core["count"]
+    assert report["cpu"]["core"]["meets_target"] == (core_net["max"] <= 16_000)
 
 
 def test_interrupt_load_matches_the_traffic(report):

@@ -308,12 +308,14 @@ def _synthetic_emulator_run(traj: str, step: int, n: int = 200, rate: float = 20
     phases = {name: np.full(n, 1000, dtype=np.int64) for name, _ in timing.PHASES}
     for name in ("estimator", "reference", "law", "heun", "pwm"):
         phases[name][:3] = 0
+    phases_net = {name: p - 40 * (p > 0) for name, p in phases.items()}  # an ISR run of 35 + 5 in each
     fw = 64 * ((steps - 8000 - 106) // 64)
     extra = np.full(n, 7000.0)
     extra[-1] = np.nan
     return timing.EmulatorRun(
         trajectory=traj, kind="arssmc", rate_hz=rate, status={"state": "ok", "time_s": None, "reason": None},
         periods=n, board_s=n / rate, wall_s=1.0, step_begin=begin, step_cycles=steps, phases=phases,
+        step_net_cycles=steps - 400, phases_net=phases_net,
         fw_step_cycles=fw, fw_status=np.full(n, 1), fw_overruns_last=0, emu_fw_interval=steps - 8000,
         decode_after=extra, isr_after=extra / 7, step_isr_hw=extra / 20, snaps_dropped=0,
         isr={23: {"count": 5 * n, "sum": 5 * n * 92, "max": 93}, 25: {"count": 39 * n, "sum": 39 * n * 77, "max": 77}},
@@ -357,11 +359,19 @@ def test_report_aggregation_feasible_and_infeasible():
     assert b["utilisation"] == pytest.approx(48_350 / 80_000)
     assert doc["cpu"]["step"]["max"] == 40_000 and doc["cpu"]["step"]["running_steps"]["count"] == 2 * 197
     assert doc["cpu"]["interrupts"]["vectors"]["TIMER0_OVF"]["mean_cycles_hw"] == pytest.approx(102)
+    core = doc["cpu"]["core"]  # five 1,000-cycle phases, each holding 40 cycles of ISR
+    assert (core["max"], core["net"]["max"], core["net"]["mean"]) == (5000, 4800, 4800) and core["meets_target"]
+    ph = doc["cpu"]["phases"]
+    assert (ph["law"]["max"], ph["law"]["net"]["max"]) == (1000, 960)
+    assert (ph["other"]["max"], ph["other"]["net"]["max"]) == (33_000, 33_000 - 400 + 7 * 40)
+    assert doc["cpu"]["step"]["net_running_steps"]["max"] == 40_000 - 400
     assert doc["firmware"]["trajectories"]["I"]["cross_check"]["ok"]
     assert doc["memory"]["ram_total_bytes"] == 949 + 191
     assert doc["verdict"]["verdict"] == "FEASIBLE", doc["verdict"]["reasons"]
     text = timing.format_report(doc)
     assert "7. verdict: FEASIBLE" in text and "USART0_RX" in text and "mu < 2 delta / (kd h)" in text
+    assert "core net of interrupts: worst 4,800 cycles, mean 4,800; issue-5 target 16,000: met" in text
+    assert "interrupts included: worst 5,000 cycles, mean 5,000" in text
 
     bad = _synthetic_report(spec, step=60_000, mu_end=150.0, wiggle=2.0)
     reasons = " | ".join(bad["verdict"]["reasons"])

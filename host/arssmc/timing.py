@@ -6,7 +6,12 @@
    lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
    exactly through the firmware's GPIOR0 markers (ids from the generated ``src/config.h``:
    1 = the step; 2 decode, 3 estimator, 4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry):
-   worst case, mean, percentiles, a histogram, per-phase worst/mean.
+   worst case, mean, percentiles, a histogram, per-phase worst/mean. Each figure is given
+   gross (the interrupts that landed inside included) and net of interrupts: the region's
+   duration minus the ISR runs inside it and simavr's 5-cycle response + RETI charge for
+   each (exact: the harness attributes every ISR run to the regions it ran in). Issue 5's
+   target (estimator + reference + law + Heun + PWM write <= 16,000 cycles) is judged on the
+   core's own code, net of interrupts; the interrupt load counts in the CPU budget (3.).
 2. **On-board counters.** The firmware's own ``step_cycles`` (``micros()`` based: 64-cycle
    resolution, from just after the step's begin marker to just before the telemetry phase),
    ``overruns`` and ``slips`` from every TELEMETRY frame, checked against the emulator's exact
@@ -623,7 +628,9 @@ class EmulatorRun:
     wall_s: float
     step_begin: np.ndarray
     step_cycles: np.ndarray
-    phases: dict[str, np.ndarray]
+    phases: dict[str, np.ndarray]  # per step, summed over the phase's occurrences in it
+    step_net_cycles: np.ndarray  # step_cycles net of interrupts (RegionPair.net_cycles)
+    phases_net: dict[str, np.ndarray]  # phases net of interrupts
     fw_step_cycles: np.ndarray
     fw_status: np.ndarray
     fw_overruns_last: int
@@ -761,13 +768,17 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
     res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s)
     wall = time.monotonic() - t0
 
-    rc, rb = board.region_cycles(), board.region_begin_cycles()
+    rc, rb, rn = board.region_cycles(), board.region_begin_cycles(), board.region_net_cycles()
     b1 = np.asarray(rb.get(step_id, []), dtype=np.int64)
     d1 = np.asarray(rc.get(step_id, []), dtype=np.int64)
     e1 = b1 + d1
-    phases = {name: assign_to_steps(b1, e1, np.asarray(rb.get(rid, []), dtype=np.int64),
-                                    np.asarray(rc.get(rid, []), dtype=np.int64))
-              for name, rid in ids.items()}
+
+    def per_step(cycles: Mapping[int, list[int]], rid: int) -> np.ndarray:
+        return assign_to_steps(b1, e1, np.asarray(rb.get(rid, []), dtype=np.int64),
+                               np.asarray(cycles.get(rid, []), dtype=np.int64))
+
+    phases = {name: per_step(rc, rid) for name, rid in ids.items()}
+    phases_net = {name: per_step(rn, rid) for name, rid in ids.items()}
     # the firmware's interval: step begin marker .. the telemetry phase's begin marker
     b8 = np.asarray(rb.get(ids["telemetry"], []), dtype=np.int64)
     first8 = np.full(b1.size, -1, dtype=np.int64)
@@ -811,7 +822,9 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
         trajectory=trajectory, kind=kind, rate_hz=spec.controller.rate_hz,
         status={"state": run.status.state, "time_s": run.status.time_s, "reason": run.status.reason},
         periods=len(run.t), board_s=float(run.t[-1]) if len(run.t) else 0.0, wall_s=wall,
-        step_begin=b1, step_cycles=d1, phases=phases, fw_step_cycles=fw_steps, fw_status=fw_status,
+        step_begin=b1, step_cycles=d1, phases=phases,
+        step_net_cycles=np.asarray(rn.get(step_id, []), dtype=np.int64), phases_net=phases_net,
+        fw_step_cycles=fw_steps, fw_status=fw_status,
         fw_overruns_last=int(tel[-1]["overruns"]) if tel else 0,
         fw_slips_last=int(tel[-1]["slips"]) if tel else 0, emu_fw_interval=emu_interval,
         decode_after=decode_after, isr_after=isr_after, step_isr_hw=step_isr_hw,
@@ -921,15 +934,20 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
     steps_all = np.concatenate([r.step_cycles for r in emu.values()]) if emu else np.zeros(0)
     run_mask = np.concatenate([r.running for r in emu.values()]) if emu else np.zeros(0, bool)
     steps_run = steps_all[run_mask]
-    core = {t: sum(r.phases[p] for p in CORE_PHASES) for t, r in emu.items()}
-    phases = {}
-    for name, _ in PHASES:
-        vals = np.concatenate([r.phases[name][r.running] for r in emu.values()])
-        phases[name] = stats(vals)
-    other = np.concatenate([(r.step_cycles - sum(r.phases[p] for p, _ in PHASES))[r.running]
-                            for r in emu.values()])
-    phases["other"] = stats(other)
-    core_all = np.concatenate([core[t][r.running] for t, r in emu.items()])
+
+    def over_running_steps(per_step) -> np.ndarray:  # per_step(run) on the steps that ran the law, all runs
+        return np.concatenate([per_step(r)[r.running] for r in emu.values()])
+
+    steps_net_run = over_running_steps(lambda r: r.step_net_cycles)
+
+    # gross (interrupts inside included) and net of interrupts, over the running steps
+    phases = {name: {**stats(over_running_steps(lambda r: r.phases[name])),
+                     "net": stats(over_running_steps(lambda r: r.phases_net[name]))} for name, _ in PHASES}
+    phases["other"] = {
+        **stats(over_running_steps(lambda r: r.step_cycles - sum(r.phases[p] for p, _ in PHASES))),
+        "net": stats(over_running_steps(lambda r: r.step_net_cycles - sum(r.phases_net[p] for p, _ in PHASES)))}
+    core_all = over_running_steps(lambda r: sum(r.phases[p] for p in CORE_PHASES))
+    core_net = over_running_steps(lambda r: sum(r.phases_net[p] for p in CORE_PHASES))
 
     # interrupt load, per vector (hw cost = measured + 10), and per period
     isr: dict[int, dict[str, float]] = {}
@@ -996,11 +1014,15 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
     return {
         "period_cycles": period,
         "step": {**stats(steps_all), "histogram": histogram(steps_run if steps_run.size else steps_all),
-                 "running_steps": stats(steps_run),
+                 "running_steps": stats(steps_run), "net_running_steps": stats(steps_net_run),
                  "per_trajectory": {t: {**stats(r.step_cycles), "running": stats(r.step_cycles[r.running])}
                                     for t, r in emu.items()}},
-        "core": {**stats(core_all), "phases": list(CORE_PHASES), "target_cycles": CORE_TARGET_CYCLES,
-                 "meets_target": bool(core_all.size and core_all.max() <= CORE_TARGET_CYCLES)},
+        "core": {**stats(core_all), "net": stats(core_net), "phases": list(CORE_PHASES),
+                 "target_cycles": CORE_TARGET_CYCLES,
+                 "meets_target": bool(core_net.size and core_net.max() <= CORE_TARGET_CYCLES),
+                 "note": "gross figures include the interrupts that landed in the core's phases; "
+                         "issue 5's target is judged on the net figures (the core's own code), "
+                         "the interrupt load counts in the CPU budget"},
         "phases": phases,
         "interrupts": {"vectors": isr_doc, "max_isr_cycles_hw": max_isr,
                        "note": "cycles from the vector entry to RETI as simavr times them, + 10 for "
@@ -1311,14 +1333,22 @@ def format_report(doc: Mapping[str, Any]) -> str:
         for lo, hi, c in zip(hist["edges"], hist["edges"][1:], hist["counts"]):
             bar = "#" * max(1 if c else 0, round(30 * c / top))
             L.append(f"     {lo:>8,.0f}-{hi:<8,.0f} {c:>7,} {bar}")
-    L.append(f"   {'phase':10} {'worst':>9} {'mean':>9}")
+    net = st["net_running_steps"]
+    if net["count"]:
+        L.append(f"   net of interrupts (the ISR runs inside and their response + RETI taken out): worst "
+                 f"running step {net['max']:,.0f} cycles, mean {net['mean']:,.0f}")
+    L.append(f"   {'phase':10} {'worst':>9} {'mean':>9} {'net worst':>10} {'net mean':>9}")
     for name, s in cpu["phases"].items():
         if s["count"]:
-            L.append(f"   {name:10} {s['max']:>9,.0f} {s['mean']:>9,.0f}")
+            L.append(f"   {name:10} {s['max']:>9,.0f} {s['mean']:>9,.0f} {s['net']['max']:>10,.0f} "
+                     f"{s['net']['mean']:>9,.0f}")
     core = cpu["core"]
     if core["count"]:
-        L.append(f"   core (estimator+reference+law+heun+pwm): worst {core['max']:,.0f} cycles; issue-5 target "
-                 f"{core['target_cycles']:,}: {'met' if core['meets_target'] else 'MISSED'}")
+        L.append(f"   core (estimator+reference+law+heun+pwm), interrupts included: worst {core['max']:,.0f} "
+                 f"cycles, mean {core['mean']:,.0f}")
+        L.append(f"   core net of interrupts: worst {core['net']['max']:,.0f} cycles, mean {core['net']['mean']:,.0f}; "
+                 f"issue-5 target {core['target_cycles']:,}: {'met' if core['meets_target'] else 'MISSED'} "
+                 f"(the interrupt load counts in the CPU budget, 3.)")
     L.append("")
     L.append("2. on-board counters vs the emulator")
     for t, fw in doc["firmware"]["trajectories"].items():

@@ -11,7 +11,7 @@
  *   --pwm P,..      Arduino Mega pins 2..13, 44..46 whose duty is reported
  *   --dir P,..      Arduino Mega digital pins 0..69 whose PORT bit is reported
  *   --max-cycles N  safety cap on emulated cycles (state "capped" once reached)
- *   --pairs N       keep up to N (region, begin, end) triples for PAIRS
+ *   --pairs N       keep up to N completed region occurrences for PAIRS
  *   --batch N       simavr run_cycle_limit (1 = stock, one instruction per call)
  *   --paint ADDR    stack painting: fill data addresses ADDR..RAMEND with
  *                   0xA5 before the CPU first runs and at every reset (pass
@@ -65,8 +65,11 @@
  *   REGIONS       OK regions=<k> unmatched=<u> [<id>:<count>:<last>:<min>:<max>:
  *                 <sum>:<wcount>:<wmin>:<wmax>:<wsum> ...]  (w* = since the
  *                 previous REGIONS; the window is reset)
- *   PAIRS         OK pairs=<k> dropped=<d> [<id>:<begin>:<end> ...] (needs
- *                 --pairs N; the buffer is emptied)
+ *   PAIRS         OK pairs=<k> dropped=<d> [<id>:<begin>:<end>:<isr_cycles>:
+ *                 <isr_count> ...] (needs --pairs N; the buffer is emptied):
+ *                 every region occurrence completed since the previous PAIRS,
+ *                 in order of completion: its begin and end stamps, and the
+ *                 ISR runs that took place inside it (see below)
  *   RESET         avr_reset (the pty stays, the cycle count is not rewound),
  *                 reply OK cycle=<n> resets=<k>
  *   STATS         OK cycle=<n> state=<s> key=value ... counters
@@ -104,6 +107,25 @@
  * the cycle at which the begin-marker instruction completed and the end stamp
  * the cycle at which the end-marker instruction started: exactly the cycles
  * spent between the two marker writes (interrupts included).
+ *
+ * ISR runs inside a region occurrence (PAIRS <isr_cycles>, <isr_count>): an
+ * ISR run belongs to every occurrence that was open when the CPU entered the
+ * ISR (its begin stamp at or before the entry) and is still open at the RETI;
+ * regions nest, so a run inside a phase also belongs to the enclosing step.
+ * Only outermost runs are counted (an ISR entered while another one runs, if
+ * the firmware ever re-enables interrupts inside one, is already part of the
+ * outer run's duration). <isr_cycles> sums their durations as ISR times them
+ * (vector entry to the start of RETI), <isr_count> counts them; simavr charges
+ * each run another 5 cycles (response + RETI) that are in the region's
+ * duration but not in <isr_cycles>, so the region's own code took
+ *   (end - begin) - <isr_cycles> - 5 * <isr_count>
+ * cycles. Runs are attributed by their entry context, as the ISR command's
+ * c0 is: a run that began before an occurrence opened is not counted in it
+ * (only an ISR writing GPIOR0 itself could open or end a region mid-run), and
+ * no ISR is entered between a begin marker and its stamp (simavr completes
+ * the instruction and runs its cycle timers, which stamp the begin, before it
+ * services interrupts), so every outermost run counted in c0 is counted in
+ * the occurrences open at its entry.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -290,13 +312,16 @@ typedef struct {
 typedef struct {
 	int open;
 	uint64_t begin;
+	uint64_t isr_cycles, isr_count;   /* outermost ISR runs inside the open occurrence */
 	uint64_t count, last, min, max, sum;
 	uint64_t wcount, wmin, wmax, wsum;
 } region_t;
 
+/* one completed region occurrence (PAIRS) */
 typedef struct {
 	uint8_t id;
 	uint64_t begin, end;
+	uint64_t isr_cycles, isr_count;
 } pair_t;
 
 /* one interrupt vector's accounting (ISR command) */
@@ -305,6 +330,7 @@ typedef struct {
 	uint64_t ctx_count[3], ctx_sum[3];   /* 0 in a region, 1 in a profiled call, 2 idle */
 	uint64_t begin;
 	int running, ctx;
+	int outermost;                       /* entered while no other ISR ran */
 } isr_acct_t;
 
 typedef struct {
@@ -375,6 +401,7 @@ typedef struct board_t {
 	prof_t prof[MAX_PROFILE];
 	int n_prof;
 	uint64_t isr_ctx_count[3], isr_ctx_sum[3];   /* over all vectors */
+	int isr_depth;              /* ISR runs entered and not yet returned */
 	int snap_id;                /* --snap region id, 0 = off */
 	snap_t *snaps;
 	size_t snaps_cap, snaps_len;
@@ -552,19 +579,25 @@ static void hook_addr(board_t *b, uint16_t addr)
 
 static void snap_take(struct board_t *b);
 
+/* a new occurrence of region id begins at cycle `begin` */
+static void region_open(board_t *b, int id, uint64_t begin)
+{
+	region_t *r = &b->reg[id];
+	r->open = 1;
+	r->begin = begin;
+	r->isr_cycles = r->isr_count = 0;
+	if (id == b->snap_id && b->snaps)
+		snap_take(b);
+}
+
 static avr_cycle_count_t region_begin_timer(avr_t *avr, avr_cycle_count_t when, void *param)
 {
 	(void)when;
 	board_t *b = param;
 	int id = b->begin_pending;
 	b->begin_pending = 0;
-	if (id > 0) {
-		region_t *r = &b->reg[id];
-		r->open = 1;
-		r->begin = avr->cycle;   /* the marker instruction has completed */
-		if (id == b->snap_id && b->snaps)
-			snap_take(b);
-	}
+	if (id > 0)
+		region_open(b, id, avr->cycle);   /* the marker instruction has completed */
 	return 0;
 }
 
@@ -595,6 +628,8 @@ static void region_end(board_t *b, int id, uint64_t end)
 			b->pairs[b->pairs_len].id = (uint8_t)id;
 			b->pairs[b->pairs_len].begin = r->begin;
 			b->pairs[b->pairs_len].end = end;
+			b->pairs[b->pairs_len].isr_cycles = r->isr_cycles;
+			b->pairs[b->pairs_len].isr_count = r->isr_count;
 			b->pairs_len++;
 		} else {
 			b->pairs_dropped++;
@@ -615,19 +650,12 @@ static void gpior0_write(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
 			/* begin and end in consecutive instructions cannot happen, but be safe */
 			avr_cycle_timer_cancel(avr, region_begin_timer, b);
 			b->begin_pending = 0;
-			b->reg[id].open = 1;
-			b->reg[id].begin = avr->cycle;
+			region_open(b, id, avr->cycle);
 		}
 		region_end(b, id, avr->cycle);   /* the marker instruction starts now */
 	} else {
-		if (b->begin_pending) {
-			/* a previous begin is still waiting for its instruction to finish */
-			region_t *r = &b->reg[b->begin_pending];
-			r->open = 1;
-			r->begin = avr->cycle;
-			if (b->begin_pending == b->snap_id && b->snaps)
-				snap_take(b);
-		}
+		if (b->begin_pending)   /* a previous begin is still waiting for its instruction to finish */
+			region_open(b, b->begin_pending, avr->cycle);
 		b->begin_pending = id;
 		avr_cycle_timer_register(avr, 0, region_begin_timer, b);
 	}
@@ -663,6 +691,19 @@ static void stack_paint(board_t *b)
 		avr->data[a] = STACK_PATTERN;
 }
 
+/* an outermost ISR run entered at `entry` and lasting `d` cycles has returned:
+ * it belongs to every occurrence open since before its entry */
+static void region_add_isr(board_t *b, uint64_t entry, uint64_t d)
+{
+	for (int i = 1; i < N_REGIONS; i++) {
+		region_t *r = &b->reg[i];
+		if (r->open && r->begin <= entry) {
+			r->isr_cycles += d;
+			r->isr_count++;
+		}
+	}
+}
+
 /* the RUNNING irq of one vector: 1 when the CPU enters it, 0 at its RETI */
 static void isr_hook(avr_irq_t *irq, uint32_t value, void *param)
 {
@@ -677,12 +718,17 @@ static void isr_hook(avr_irq_t *irq, uint32_t value, void *param)
 		a->running = 1;
 		a->begin = now;
 		a->ctx = region_any_open(b) ? 0 : prof_any_active(b) ? 1 : 2;
+		a->outermost = b->isr_depth == 0;
+		b->isr_depth++;
 		return;
 	}
 	if (!a->running)
 		return;
 	a->running = 0;
+	b->isr_depth--;
 	uint64_t d = now - a->begin;
+	if (a->outermost)
+		region_add_isr(b, a->begin, d);
 	a->count++;
 	a->sum += d;
 	if (d > a->max)
@@ -1182,7 +1228,8 @@ static void cmd_pairs(board_t *b)
 	FILE *o = b->ctl;
 	fprintf(o, "OK pairs=%zu dropped=%" PRIu64, b->pairs_len, b->pairs_dropped);
 	for (size_t i = 0; i < b->pairs_len; i++)
-		fprintf(o, " %u:%" PRIu64 ":%" PRIu64, b->pairs[i].id, b->pairs[i].begin, b->pairs[i].end);
+		fprintf(o, " %u:%" PRIu64 ":%" PRIu64 ":%" PRIu64 ":%" PRIu64, b->pairs[i].id,
+			b->pairs[i].begin, b->pairs[i].end, b->pairs[i].isr_cycles, b->pairs[i].isr_count);
 	fputc('\n', o);
 	fflush(o);
 	b->pairs_len = 0;
@@ -1314,6 +1361,7 @@ static void board_io_reset(avr_io_t *io)
 		b->reg[i].open = 0;
 	for (int v = 0; v < N_VECTORS; v++)
 		b->isr[v].running = 0;   /* an ISR cut short by the reset never returns */
+	b->isr_depth = 0;
 	for (int i = 0; i < b->n_prof; i++)
 		b->prof[i].active = 0;
 	stack_paint(b);

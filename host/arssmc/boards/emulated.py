@@ -37,7 +37,7 @@ Control channel of the harness (one reply line per command; ``board.c`` has the 
                       -> as RUN, plus wall_s=<f> lag_max_us=<n>
     REGIONS           -> OK regions=<k> unmatched=<u> <id>:<count>:<last>:<min>:<max>:<sum>:
                             <wcount>:<wmin>:<wmax>:<wsum> ...
-    PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end> ...
+    PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end>:<isr_cycles>:<isr_count> ...
     RESET             -> OK cycle=<n> resets=<k>
     STATS             -> OK cycle=<n> state=<s> key=value ...
     STACK [lo]        -> OK from=<lo> lowest=<a> ramend=<r> used=<n>   (needs --paint ADDR)
@@ -61,7 +61,10 @@ readable. Bytes written to the pty by other means should be announced with
 
 Regions: the firmware writes ``v`` (1..127) to GPIOR0 to begin region ``v`` and
 ``0x80 | v`` to end it; a duration counts the cycles between the two marker writes
-(from the end of the begin-marker instruction to the start of the end-marker one).
+(from the end of the begin-marker instruction to the start of the end-marker one),
+interrupts included. Each recorded occurrence (:meth:`EmulatedBoard.region_pairs`) also
+carries the ISR runs that took place inside it, so :attr:`RegionPair.net_cycles` gives the
+cycles of the region's own code exactly.
 
 Measuring aids (used by ``arssmc timing``):
 
@@ -94,7 +97,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 import serial  # pyserial
 
@@ -287,6 +290,12 @@ charges 5 for response + RETI together (a ``sei; nop; nop; cli`` region with one
 takes 12 cycles in simavr, 17 on the MCU; hil_tests/test_timing_emulated.py), the MCU 10. A
 marked region that an ISR ran in is this much longer on the real MCU per ISR."""
 
+SIMAVR_ISR_CHARGE_CYCLES = ISR_HW_OVERHEAD_CYCLES - SIMAVR_ISR_SHORTFALL_CYCLES
+"""Cycles simavr charges per interrupt for response + RETI (5): on simavr's timeline they lie
+inside a region an ISR ran in, but outside the ISR's measured duration (vector entry to the
+start of RETI). The ``sei; nop; nop; cli`` region above: 12 = 4 of its own code + the empty
+ISR's 3 + 5."""
+
 VECTOR_NAMES = {23: "TIMER0_OVF", 25: "USART0_RX", 26: "USART0_UDRE", 27: "USART0_TX"}
 """ATmega2560 vector numbers of the interrupts an Arduino firmware normally runs."""
 
@@ -356,6 +365,34 @@ class RegionStats:
     def mean_cycles(self) -> float:
         """Mean duration since the start, in cycles (NaN if never completed)."""
         return self.sum_cycles / self.count if self.count else math.nan
+
+
+class RegionPair(NamedTuple):
+    """One completed occurrence of a GPIOR0-marked region (:meth:`EmulatedBoard.region_pairs`).
+
+    ``isr_cycles`` / ``isr_count``: the outermost ISR runs that the CPU entered while this
+    occurrence was open and that returned before it ended (regions nest: a run inside a
+    phase also belongs to the enclosing step), their durations as :class:`IsrStats` times
+    them (vector entry to the start of RETI) and their number.
+    """
+
+    region: int
+    begin: int
+    end: int
+    isr_cycles: int
+    isr_count: int
+
+    @property
+    def cycles(self) -> int:
+        """Duration, interrupts included (``end - begin``)."""
+        return self.end - self.begin
+
+    @property
+    def net_cycles(self) -> int:
+        """Cycles of the region's own code: the duration minus its ISR runs and simavr's
+        response + RETI charge for each (:data:`SIMAVR_ISR_CHARGE_CYCLES`), which the
+        duration holds but ``isr_cycles`` does not. Exact on simavr's timeline."""
+        return self.cycles - self.isr_cycles - SIMAVR_ISR_CHARGE_CYCLES * self.isr_count
 
     @property
     def max_s(self) -> float:
@@ -489,8 +526,8 @@ class EmulatedBoard:
     max_cycles : int or None
         Safety cap on the total emulated cycles (state ``capped`` once reached).
     record_pairs : int
-        Capacity of the (begin, end) region pair buffer read by :meth:`region_pairs`;
-        0 disables recording.
+        Capacity of the buffer of completed region occurrences read by
+        :meth:`region_pairs`; 0 disables recording.
     batch_cycles : int
         simavr's ``run_cycle_limit``: how many cycles one ``avr_run`` call may execute
         before returning (it still stops at every cycle timer and pending interrupt).
@@ -765,20 +802,18 @@ class EmulatedBoard:
             out[vals[0]] = RegionStats(*vals[1:10])
         return out
 
-    def region_pairs(self) -> list[tuple[int, int, int]]:
-        """(region id, begin cycle, end cycle) of every region completed since the last call.
+    def region_pairs(self) -> list[RegionPair]:
+        """Every region occurrence completed since the last call, in order of completion:
+        region id, begin and end cycle, and the ISR runs inside it (:class:`RegionPair`).
 
-        Needs ``record_pairs > 0``; pairs beyond that capacity are dropped (and counted).
+        Needs ``record_pairs > 0``; occurrences beyond that capacity are dropped (and
+        counted in :attr:`pairs_dropped`).
         """
         if not self.record_pairs:
             raise EmulatorError("region_pairs: construct the board with record_pairs > 0")
         line = self._command("PAIRS")
         self.pairs_dropped = int(_fields(line)["dropped"])
-        out = []
-        for tok in line.split()[3:]:
-            i, b, e = tok.split(":")
-            out.append((int(i), int(b), int(e)))
-        return out
+        return [RegionPair(*(int(v) for v in tok.split(":"))) for tok in line.split()[3:]]
 
     def reset(self) -> int:
         """Reset the MCU (the pty stays open); returns the cycle count (not rewound)."""

@@ -2,8 +2,10 @@
 
 Lockstep: ``advance(s)`` runs exactly the cycles up to the absolute target ``round(T F_CPU)``
 (T = board time so far), so slices never drift. Every completed marked region (control
-step = region 1, its phases 2..8) is collected with its exact begin/end cycles; the rig's
-timing report reads them from :meth:`EmulatedRigBoard.region_cycles`.
+step = region 1, its phases 2..8) is collected with its exact begin/end cycles and the cycles
+of its own code net of the interrupts inside it; the rig's timing report reads them from
+:meth:`EmulatedRigBoard.region_cycles`, ``arssmc timing`` also from
+:meth:`EmulatedRigBoard.region_net_cycles`.
 
 ``batch_cycles`` (simavr's ``run_cycle_limit``, 1 = stock) defaults to 1000: about 1.3x
 faster, and on the generated firmware it gives byte-identical rig logs and identical region
@@ -37,6 +39,7 @@ class EmulatedRigBoard(Board):
         self._slices = 0
         self._pairs: dict[int, list[int]] = defaultdict(list)
         self._pair_cycles: dict[int, list[int]] = defaultdict(list)
+        self._pair_net: dict[int, list[int]] = defaultdict(list)
 
     def open(self) -> Transport:
         self.emu.start()
@@ -59,9 +62,10 @@ class EmulatedRigBoard(Board):
         self.emu.reset()
 
     def _collect(self) -> None:
-        for rid, begin, end in self.emu.region_pairs():
-            self._pairs[rid].append(end - begin)
-            self._pair_cycles[rid].append(begin)
+        for p in self.emu.region_pairs():
+            self._pairs[p.region].append(p.cycles)
+            self._pair_cycles[p.region].append(p.begin)
+            self._pair_net[p.region].append(p.net_cycles)
 
     def region_cycles(self) -> dict[int, list[int]]:
         """Exact cycles of every completed region, per region id, in order."""
@@ -69,6 +73,12 @@ class EmulatedRigBoard(Board):
 
     def region_begin_cycles(self) -> dict[int, list[int]]:
         return {k: list(v) for k, v in sorted(self._pair_cycles.items())}
+
+    def region_net_cycles(self) -> dict[int, list[int]]:
+        """Per region id, in order, the cycles of every completed region's own code: its
+        duration minus the ISR runs inside it and simavr's response + RETI charge for each
+        (:attr:`~arssmc.boards.emulated.RegionPair.net_cycles`)."""
+        return {k: list(v) for k, v in sorted(self._pair_net.items())}
 
     def region_stats(self) -> dict[str, dict[str, float]]:
         out = {}
