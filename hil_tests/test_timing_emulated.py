@@ -86,16 +86,22 @@ int main(void)
 """
 
 
-def test_simavr_charges_5_cycles_of_interrupt_response_and_reti(tmp_path):
-    from arssmc.boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
-
+def _build_fixture(tmp_path, name: str, source: str, *defines: str):
+    """``source`` compiled for the ATmega2560 (-Os) into ``tmp_path/name.elf``; skips without avr-gcc."""
     avr_gcc = shutil.which("avr-gcc")
     if avr_gcc is None:
         pytest.skip("avr-gcc is not installed")
-    src = tmp_path / "reti.c"
-    src.write_text(RETI_FIXTURE)
-    elf = tmp_path / "reti.elf"
-    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-Os", "-o", str(elf), str(src)], check=True)
+    src = tmp_path / f"{name}.c"
+    src.write_text(source)
+    elf = tmp_path / f"{name}.elf"
+    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-Os", *defines, "-o", str(elf), str(src)], check=True)
+    return elf
+
+
+def test_simavr_charges_5_cycles_of_interrupt_response_and_reti(tmp_path):
+    from arssmc.boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
+
+    elf = _build_fixture(tmp_path, "reti", RETI_FIXTURE)
     with EmulatedBoard(elf) as board:
         board.run_cycles(20000)
         region = board.regions()[1]
@@ -137,14 +143,7 @@ def test_isr_runs_inside_each_region_occurrence_are_exact(tmp_path, irq):
     the pairs carry that run, and the net cycles are the code's alone, as without it."""
     from arssmc.boards.emulated import SIMAVR_ISR_CHARGE_CYCLES, RegionPair
 
-    avr_gcc = shutil.which("avr-gcc")
-    if avr_gcc is None:
-        pytest.skip("avr-gcc is not installed")
-    src = tmp_path / "nested.c"
-    src.write_text(NESTED_FIXTURE)
-    elf = tmp_path / "nested.elf"
-    subprocess.run([avr_gcc, "-mmcu=atmega2560", "-Os", f"-DTIMER0_IRQ={irq}", "-o", str(elf), str(src)],
-                   check=True)
+    elf = _build_fixture(tmp_path, "nested", NESTED_FIXTURE, f"-DTIMER0_IRQ={irq}")
     with EmulatedBoard(elf, record_pairs=1000) as board:
         board.run_cycles(20000)
         pairs = board.region_pairs()
