@@ -543,6 +543,12 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         tel = [f.fields for f in frames if f.name == "TELEMETRY"]
         assert tel and all(not (t["status"] & 0x01) for t in tel)
         os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
+        # this board needs the measured velocity: it refuses POSE_ONLY (unknown type), unfed
+        os.write(pty.fd, enc.encode("POSE_ONLY", {"x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "f_ex_n": 0.0}))
+        frames = pty.read_frames(rx, 2.0, lambda fs: any(f.name == "TELEMETRY" and f.fields["rejected"]
+                                                          for f in fs))
+        refused = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["rejected"]]
+        assert refused and refused[0]["rejected"] == 1 and not refused[0]["status"] & 0x01
         pose = {"tick": 0, "x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "vx_mps": 0.0,
                 "vy_mps": 0.1, "wz_radps": 0.0, "f_ex_n": 0.0}
         running = []
@@ -560,13 +566,66 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         assert first["u_volts"] == pytest.approx(expect, abs=1e-4)
         assert list(first["duty"]) == list(sil.last.duty)
         assert first["dir_bits"] == sil.last.dir_bits
-        assert first["crc_errors"] == 0 and first["rejected"] == 0
+        assert first["crc_errors"] == 0 and first["rejected"] == 1  # the POSE_ONLY above
         # stop sending poses: the fail-safe trips within its periods and zeroes the motors
         frames = pty.read_frames(rx, 2.0, lambda fs: any(f.name == "TELEMETRY" and f.fields["status"] & 0x02
                                                           for f in fs))
         tripped = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["status"] & 0x02]
         assert tripped and list(tripped[0]["duty"]) == [0, 0, 0, 0]
         assert not tripped[0]["status"] & 0x01
+    finally:
+        prog.terminate()
+        try:
+            prog.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover
+            prog.kill()
+        pty.close()
+
+
+@pytest.mark.sil
+@needs_gxx
+def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
+    """A board that estimates the velocity (feedback = "pose", the mega-adk profile) runs on
+    POSE_ONLY frames, its first voltages those of the control core given that pose (the
+    estimator starts from zero velocity: no velocity is needed), and still takes a full POSE."""
+    from arssmc.protocol import FrameEncoder, LinkReceiver
+    from arssmc.sil import SilController
+
+    s = load_spec(ROOT / "profiles" / "mega-adk.toml")
+    assert s.controller.feedback == "pose"
+    generate(s, tmp_path / "p")
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode == 0, proc.stderr
+    pty = _Pty()
+    prog = subprocess.Popen([str(tmp_path / "program"), "--port", pty.path],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
+        assert pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
+        os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
+        pose = {"x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "f_ex_n": 0.0}
+        running = []
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and len(running) < 3:
+            os.write(pty.fd, enc.encode("POSE_ONLY", pose))
+            frames = pty.read_frames(rx, 0.02)
+            running += [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["status"] & 0x01]
+        assert len(running) >= 3, "no RUNNING telemetry after START + POSE_ONLY"
+        first = running[0]
+        assert first["tick"] == 0 and first["rejected"] == 0 and first["crc_errors"] == 0
+        sil = SilController(tmp_path / "p", build_dir=tmp_path / "sil")
+        out = sil.step(((0.29, 0.01, 0.02), (0.0, 0.0, 0.0), 0.0))
+        expect = [max(-12.0, min(12.0, float(u))) for u in out.u_v]
+        assert first["u_volts"] == pytest.approx(expect, abs=1e-4)
+        assert list(first["duty"]) == list(sil.last.duty)
+        # a full POSE is taken too (its velocity unused): its seq is echoed, nothing refused (the
+        # fail-safe may have tripped meanwhile: no pose for 3 periods)
+        seq = enc.seq
+        os.write(pty.fd, enc.encode("POSE", {"tick": 9, **pose, "vx_mps": 1.0, "vy_mps": 0.0, "wz_radps": 0.0}))
+        frames = pty.read_frames(rx, 2.0, lambda fs: any(f.name == "TELEMETRY" and f.fields["pose_seq"] == seq
+                                                          for f in fs))
+        echoed = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["pose_seq"] == seq]
+        assert echoed and echoed[0]["rejected"] == 0
     finally:
         prog.terminate()
         try:

@@ -110,14 +110,16 @@ def test_message_table_and_wire_sizes():
     sizes = {m.name: (m.type_id, m.body_size, m.wire_size) for m in P.PROTOCOL.messages}
     assert sizes == {
         "POSE": (0x01, 32, 39),
+        "POSE_ONLY": (0x03, 16, 23),
         "COMMAND": (0x02, 1, 8),
         "HELLO": (0x81, 18, 25),
         "TELEMETRY": (0x82, 42, 49),
         "DIAG": (0x83, 40, 47),
     }
     # 200 Hz at 115200 baud 8N1 leaves 57.6 bytes per period and direction: TELEMETRY (49 B
-    # since it carries slips) takes 85 % of it, POSE 68 %
+    # since it carries slips) takes 85 % of it, POSE 68 %, POSE_ONLY 40 %
     assert sizes["POSE"][2] <= 57 and sizes["TELEMETRY"][2] <= 57
+    assert sizes["POSE"][2] - sizes["POSE_ONLY"][2] == 16  # no tick, no velocity
     assert all(m.payload_size <= P.PROTOCOL.max_payload for m in P.PROTOCOL.messages)
 
 

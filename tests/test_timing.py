@@ -41,6 +41,16 @@ def test_serial_budget_at_200_hz_115200():
     assert up["real"]["ok"] and down["real"]["ok"]
 
 
+def test_serial_budget_takes_the_pose_frame_the_rig_sends_for_the_feedback():
+    from arssmc.rig import POSE_MESSAGES
+
+    assert POSE_MESSAGES == {"pose": "POSE_ONLY", "pose_velocity": "POSE"}
+    s = timing.serial_budget(500, 500000, pose_message="POSE_ONLY")
+    assert s["frames"]["host_to_board"] == {"POSE_ONLY": 23}
+    assert s["host_to_board"]["bytes_per_period"] == 23  # 1 + 2 + 16 + 2 + 2: no tick, no velocity
+    assert s["host_to_board"]["real"]["utilisation"] == pytest.approx(23 * 500 * 10 / 500000)
+
+
 def test_serial_budget_counts_diag_frames_and_fails_beyond_the_line():
     s = timing.serial_budget(200, 115200, diag_every=4)
     assert s["board_to_host"]["bytes_per_period"] == pytest.approx(49 + 47 / 4)

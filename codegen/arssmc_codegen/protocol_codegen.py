@@ -180,6 +180,8 @@ def build_protocol_model(protocol: Protocol) -> dict[str, Any]:
             "fields": [_field_model(msg, f) for f in msg.fields],
             "checks": checks,
             "has_f32_checks": any(c["kind"] == "f32" for c in checks),
+            "rx_flags": "RT_MSG_SEQ_CHECK" if msg.seq_check else "0u",
+            "rx_check": f"arssmc_{msg.name.lower()}_check" if checks else "0",
         })
     by_name = {m["name"]: m for m in messages}
     rx_tables = []
@@ -188,13 +190,7 @@ def build_protocol_model(protocol: Protocol) -> dict[str, Any]:
         for msg in protocol.messages:
             if msg.direction != direction:
                 continue
-            m = by_name[msg.name]
-            entries.append({
-                "macro": m["macro"],
-                "body_len_macro": f"{m['macro_prefix']}_BODY_LEN",
-                "flags": "RT_MSG_SEQ_CHECK" if msg.seq_check else "0u",
-                "check": f"{m['fn_prefix']}_check" if m["checks"] else "0",
-            })
+            entries.append(f"{by_name[msg.name]['macro_prefix']}_RX_DESC")
         rx_tables.append({"direction": direction.replace("_", " "),
                           "fn_name": f"arssmc_rx_table_{direction}", "entries": entries})
     enums = [{"name": name,

@@ -71,6 +71,16 @@ int slots_pose(arssmc_pose_t *m, slot *s)
     return n;
 }
 
+int slots_pose_only(arssmc_pose_only_t *m, slot *s)
+{
+    int n = 0;
+    s[n++] = {&m->x_m, 'f'};
+    s[n++] = {&m->y_m, 'f'};
+    s[n++] = {&m->phi_rad, 'f'};
+    s[n++] = {&m->f_ex_n, 'f'};
+    return n;
+}
+
 int slots_command(arssmc_command_t *m, slot *s)
 {
     s[0] = {&m->op, 'b'};
@@ -132,6 +142,7 @@ int slots_diag(arssmc_diag_t *m, slot *s)
 /* One union so a message of any type can be unpacked/packed through its slots. */
 union any_msg {
     arssmc_pose_t pose;
+    arssmc_pose_only_t pose_only;
     arssmc_command_t command;
     arssmc_hello_t hello;
     arssmc_telemetry_t telemetry;
@@ -143,6 +154,7 @@ int slots_for(uint8_t type, any_msg *m, slot *s)
 {
     switch (type) {
     case ARSSMC_MSG_POSE: return slots_pose(&m->pose, s);
+    case ARSSMC_MSG_POSE_ONLY: return slots_pose_only(&m->pose_only, s);
     case ARSSMC_MSG_COMMAND: return slots_command(&m->command, s);
     case ARSSMC_MSG_HELLO: return slots_hello(&m->hello, s);
     case ARSSMC_MSG_TELEMETRY: return slots_telemetry(&m->telemetry, s);
@@ -155,6 +167,7 @@ void unpack_any(uint8_t type, const uint8_t *body, any_msg *m)
 {
     switch (type) {
     case ARSSMC_MSG_POSE: arssmc_pose_unpack(body, &m->pose); break;
+    case ARSSMC_MSG_POSE_ONLY: arssmc_pose_only_unpack(body, &m->pose_only); break;
     case ARSSMC_MSG_COMMAND: arssmc_command_unpack(body, &m->command); break;
     case ARSSMC_MSG_HELLO: arssmc_hello_unpack(body, &m->hello); break;
     case ARSSMC_MSG_TELEMETRY: arssmc_telemetry_unpack(body, &m->telemetry); break;
@@ -168,6 +181,9 @@ uint8_t pack_any(uint8_t type, const any_msg *m, uint8_t *body)
 {
     switch (type) {
     case ARSSMC_MSG_POSE: arssmc_pose_pack(body, &m->pose); return ARSSMC_POSE_BODY_LEN;
+    case ARSSMC_MSG_POSE_ONLY:
+        arssmc_pose_only_pack(body, &m->pose_only);
+        return ARSSMC_POSE_ONLY_BODY_LEN;
     case ARSSMC_MSG_COMMAND:
         arssmc_command_pack(body, &m->command);
         return ARSSMC_COMMAND_BODY_LEN;
@@ -305,6 +321,7 @@ int run_rx(const char *direction, int quiet, const unsigned long *lost, unsigned
 uint8_t type_by_name(const char *name)
 {
     if (strcmp(name, "POSE") == 0) return ARSSMC_MSG_POSE;
+    if (strcmp(name, "POSE_ONLY") == 0) return ARSSMC_MSG_POSE_ONLY;
     if (strcmp(name, "COMMAND") == 0) return ARSSMC_MSG_COMMAND;
     if (strcmp(name, "HELLO") == 0) return ARSSMC_MSG_HELLO;
     if (strcmp(name, "TELEMETRY") == 0) return ARSSMC_MSG_TELEMETRY;

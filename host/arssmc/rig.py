@@ -57,6 +57,20 @@ BOOT_TIMEOUT_S = 2.0  # board time allowed until HELLO
 DIR_REVERSE_LEVEL = 1  # a direction pin HIGH means the wheel runs backwards (negative volts)
 
 
+POSE_MESSAGES = {"pose": "POSE_ONLY", "pose_velocity": "POSE"}
+"""The frame the rig sends each period, by ``controller.feedback``: under ``"pose"`` the board
+estimates the velocity itself and is sent none (POSE_ONLY, 16 bytes fewer on the wire)."""
+
+
+def pose_frame_fields(feedback: str, tick: int, pose: Any, vel: Any, f_ex_n: float) -> tuple[str, dict[str, Any]]:
+    """``(message name, fields)`` of the period's measurement frame for ``feedback``."""
+    name = POSE_MESSAGES[feedback]
+    if name == "POSE_ONLY":
+        return name, {"x_m": pose[0], "y_m": pose[1], "phi_rad": pose[2], "f_ex_n": f_ex_n}
+    return name, {"tick": tick, "x_m": pose[0], "y_m": pose[1], "phi_rad": pose[2],
+                  "vx_mps": vel[0], "vy_mps": vel[1], "wz_radps": vel[2], "f_ex_n": f_ex_n}
+
+
 @dataclass(frozen=True)
 class Faults:
     """Faults the rig injects (times are plant/board time in seconds)."""
@@ -142,9 +156,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             ref = traj.reference(t)
             sending = stop_at is None or t < stop_at
             if sending:
-                frame = enc.encode("POSE", {"tick": k, "x_m": pose[0], "y_m": pose[1],
-                                            "phi_rad": pose[2], "vx_mps": vel[0], "vy_mps": vel[1],
-                                            "wz_radps": vel[2], "f_ex_n": dist.f_ex(t)})
+                frame = enc.encode(*pose_frame_fields(ctl.feedback, k, pose, vel, dist.f_ex(t)))
                 if faults.bit_flip_every and k % faults.bit_flip_every == faults.bit_flip_every - 1:
                     frame = _flip_bit(frame, rng)
                     link["bit_flips_sent"] += 1

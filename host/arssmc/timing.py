@@ -68,6 +68,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
+from .rig import POSE_MESSAGES
 from .spec import Spec
 
 SCHEMA = "arssmc.timing/1"
@@ -124,16 +125,17 @@ def link_direction(rate_hz: float, baud: int, bytes_per_period: float) -> dict[s
 
 
 def serial_budget(rate_hz: float, baud: int, diag_every: int = 0,
-                  sizes: Mapping[str, int] | None = None) -> dict[str, Any]:
-    """Bytes per period each way (POSE up; TELEMETRY + DIAG/N down) against the line rate.
+                  sizes: Mapping[str, int] | None = None, pose_message: str = "POSE") -> dict[str, Any]:
+    """Bytes per period each way (``pose_message`` up, POSE or POSE_ONLY as the rig sends for
+    the spec's feedback; TELEMETRY + DIAG/N down) against the line rate.
 
     COMMAND frames (START/STOP) are sent once per run and left out.
     """
     sizes = dict(sizes or wire_sizes())
-    up = float(sizes["POSE"])
+    up = float(sizes[pose_message])
     down = float(sizes["TELEMETRY"]) + (sizes["DIAG"] / diag_every if diag_every else 0.0)
     doc = {"baud": baud, "rate_hz": rate_hz,
-           "frames": {"host_to_board": {"POSE": sizes["POSE"]},
+           "frames": {"host_to_board": {pose_message: sizes[pose_message]},
                       "board_to_host": {"TELEMETRY": sizes["TELEMETRY"],
                                         **({"DIAG": sizes["DIAG"], "diag_every": diag_every}
                                            if diag_every else {})}},
@@ -1219,7 +1221,8 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
         "duration_s": duration_s, "trajectories": list(trajectories),
         "cpu": cpu,
         "firmware": firmware_section(spec, emu, cpu["interrupts"]["max_isr_cycles_hw"]),
-        "serial": serial_budget(rate, spec.board.baud, spec.board.telemetry_diag_every),
+        "serial": serial_budget(rate, spec.board.baud, spec.board.telemetry_diag_every,
+                                pose_message=POSE_MESSAGES[spec.controller.feedback]),
         "memory": memory_section(emu),
         "sampled_data": sampled_data_section(spec, kind, slow, emu),
         "chatter": chatter_section(spec, clean, fast),
@@ -1266,7 +1269,8 @@ def sweep_section(spec: Spec, kind: str, doc: Mapping[str, Any], duration_s: flo
     k = 0
     for r in rates:
         util = r * per_period / F_CPU + budget["timer0_fraction"]
-        s_at = serial_budget(r, spec.board.baud, spec.board.telemetry_diag_every)
+        s_at = serial_budget(r, spec.board.baud, spec.board.telemetry_diag_every,
+                             pose_message=POSE_MESSAGES[spec.controller.feedback])
         link_util = max(s_at["host_to_board"]["real"]["utilisation"], s_at["board_to_host"]["real"]["utilisation"])
         worst_ratio = 0.0
         model_ok = True

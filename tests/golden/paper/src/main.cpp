@@ -4,7 +4,7 @@
  * spec 'paper' (paper.toml) sha256 b84c880c9fc2d9b46621be1b630cd07ab7d96efa170586f5d990d9df72ee5c24
  * do not edit: change the spec and run `arssmc generate` again
  *
- * Firmware glue: serial bytes -> rt_link -> POSE / COMMAND; a fixed-period scheduler on
+ * Firmware glue: serial bytes -> rt_link -> POSE_ONLY (feedback = "pose") / POSE / COMMAND; a fixed-period scheduler on
  * rt_hal_micros() (500 us, 2000 Hz); the control core once per period while
  * running; PWM + direction pins; TELEMETRY every period, DIAG every CTL_DIAG_EVERY periods,
  * HELLO at boot and on HELLO_REQUEST. Same file for the board (Arduino setup()/loop()) and the
@@ -47,7 +47,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 2
+#if ARSSMC_PROTOCOL_VERSION != 3
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -234,22 +234,41 @@ static void on_command(app_state *a, uint8_t op)
     }
 }
 
+static_assert(ARSSMC_POSE_ONLY_OFF_X_M == 0u && ARSSMC_POSE_ONLY_OFF_Y_M == 4u &&
+                  ARSSMC_POSE_ONLY_OFF_PHI_RAD == 8u,
+              "POSE_ONLY's x, y, phi are copied into ctl_meas.pose as one block");
+
+/* A POSE or POSE_ONLY frame, its fields now in a->meas. */
+static void on_pose(app_state *a, const rt_link_frame *f)
+{
+    a->pose_seq = f->seq;
+    a->have_pose = 1;
+    a->fresh = 1;
+    rt_failsafe_feed(&a->fs);
+}
+
 static void on_frame(app_state *a, const rt_link_frame *f)
 {
+#if CTL_FEEDBACK_POSE
+    if (f->type == ARSSMC_MSG_POSE_ONLY) {
+        /* x, y, phi straight into meas.pose (float32 both, the same order) */
+        memcpy(a->meas.pose, f->body + ARSSMC_POSE_ONLY_OFF_X_M, sizeof a->meas.pose);
+        memcpy(&a->meas.f_ex_n, f->body + ARSSMC_POSE_ONLY_OFF_F_EX_N, sizeof a->meas.f_ex_n);
+        on_pose(a, f);
+        return;
+    }
+#endif
     if (f->type == ARSSMC_MSG_POSE) {
         arssmc_pose_t p;
         arssmc_pose_unpack(f->body, &p);
         a->meas.pose[0] = p.x_m;
         a->meas.pose[1] = p.y_m;
         a->meas.pose[2] = p.phi_rad;
-        a->meas.vel[0] = p.vx_mps;
+        a->meas.vel[0] = p.vx_mps; /* unused under feedback = "pose" */
         a->meas.vel[1] = p.vy_mps;
         a->meas.vel[2] = p.wz_radps;
         a->meas.f_ex_n = p.f_ex_n;
-        a->pose_seq = f->seq;
-        a->have_pose = 1;
-        a->fresh = 1;
-        rt_failsafe_feed(&a->fs);
+        on_pose(a, f);
     } else if (f->type == ARSSMC_MSG_COMMAND) {
         arssmc_command_t c;
         arssmc_command_unpack(f->body, &c);
@@ -303,6 +322,21 @@ static __attribute__((noinline)) uint8_t poll_serial(app_state *a)
 }
 
 /* ------------------------------------------------------------------ one period */
+/* Copy `value` (an lvalue) into a TELEMETRY body at FIELD's offset; its size is checked
+ * against the message's field `member`. */
+#define TEL_PUT(body, FIELD, member, value)                                                        \
+    do {                                                                                         \
+        static_assert(sizeof(value) == sizeof(((arssmc_telemetry_t *)0)->member), #member);     \
+        memcpy((body) + ARSSMC_TELEMETRY_OFF_##FIELD, &(value), sizeof(value));                  \
+    } while (0)
+
+/* u_volts, duty and dir_bits: one run of the body, zeroed while not driving */
+static const uint8_t kTelDriveBytes = ARSSMC_TELEMETRY_OFF_STATUS - ARSSMC_TELEMETRY_OFF_U_VOLTS;
+static_assert(ARSSMC_TELEMETRY_OFF_DUTY == ARSSMC_TELEMETRY_OFF_U_VOLTS + 16u &&
+                  ARSSMC_TELEMETRY_OFF_DIR_BITS == ARSSMC_TELEMETRY_OFF_DUTY + 4u &&
+                  ARSSMC_TELEMETRY_OFF_STATUS == ARSSMC_TELEMETRY_OFF_DIR_BITS + 1u,
+              "TELEMETRY: u_volts, duty, dir_bits adjacent");
+
 static void control_period(app_state *a)
 {
     rt_hal_mark_begin(CTL_PHASE_STEP);
@@ -319,8 +353,9 @@ static void control_period(app_state *a)
     }
     a->fresh = 0;
 
-    arssmc_telemetry_t t;
-    memset(&t, 0, sizeof t);
+    /* TELEMETRY is written into the link's transmit body in place (no struct, no pack copy) */
+    uint8_t *const tb = rt_link_tx_body(&a->link);
+    uint32_t tick;
     if (fs == RT_FS_ARMED && a->have_pose) {
         ctl_state *st = &a->ctl;
         ctl_out *out = &a->out;
@@ -347,36 +382,37 @@ static void control_period(app_state *a)
         if (out->flags & CTL_FLAG_ADAPT_FROZEN) {
             status |= (uint8_t)ARSSMC_STATUS_ADAPT_FROZEN;
         }
-        t.tick = out->tick;
-        memcpy(t.u_volts, out->u_applied_v, sizeof t.u_volts);
-        memcpy(t.duty, out->duty, sizeof t.duty);
-        t.dir_bits = out->dir_bits;
+        tick = out->tick;
+        TEL_PUT(tb, U_VOLTS, u_volts, out->u_applied_v);
+        TEL_PUT(tb, DUTY, duty, out->duty);
+        TEL_PUT(tb, DIR_BITS, dir_bits, out->dir_bits);
     } else {
         motors_off();
         if (fs == RT_FS_TRIPPED) {
             status |= (uint8_t)ARSSMC_STATUS_FAILSAFE;
         }
-        t.tick = a->ctl.tick;
+        tick = a->ctl.tick;
+        memset(tb + ARSSMC_TELEMETRY_OFF_U_VOLTS, 0, kTelDriveBytes); /* u_volts, duty, dir_bits */
     }
     a->step_cycles = rt_hal_cycles() - c0;
 
     rt_hal_mark_begin(CTL_PHASE_TELEMETRY);
-    t.pose_seq = a->pose_seq;
-    t.status = status;
-    t.step_cycles = a->step_cycles;
-    t.overruns = a->overruns;
-    t.slips = a->slips;
-    t.crc_errors = a->link.counters.crc_errors;
-    t.framing_errors = a->link.counters.framing_errors;
-    t.rejected = a->link.counters.rejected;
-    arssmc_telemetry_pack(rt_link_tx_body(&a->link), &t);
+    TEL_PUT(tb, POSE_SEQ, pose_seq, a->pose_seq);
+    TEL_PUT(tb, TICK, tick, tick);
+    TEL_PUT(tb, STATUS, status, status);
+    TEL_PUT(tb, STEP_CYCLES, step_cycles, a->step_cycles);
+    TEL_PUT(tb, OVERRUNS, overruns, a->overruns);
+    TEL_PUT(tb, SLIPS, slips, a->slips);
+    TEL_PUT(tb, CRC_ERRORS, crc_errors, a->link.counters.crc_errors);
+    TEL_PUT(tb, FRAMING_ERRORS, framing_errors, a->link.counters.framing_errors);
+    TEL_PUT(tb, REJECTED, rejected, a->link.counters.rejected);
     send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
         arssmc_diag_t d;
         a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
         ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu of the last sample */
-        d.tick = t.tick;
+        d.tick = tick;
         memcpy(d.sigma, a->out.sigma, sizeof d.sigma);
         memcpy(d.lam, a->out.lam, sizeof d.lam);
         memcpy(d.mu, a->out.mu, sizeof d.mu);
@@ -388,6 +424,17 @@ static void control_period(app_state *a)
     rt_hal_mark_end(CTL_PHASE_STEP);
 }
 
+/* The frames this board takes, the one sent every period first (the link looks types up in
+ * order). POSE_ONLY only when the board estimates the velocity itself (feedback = "pose"); a
+ * board that needs the measured velocity refuses it as an unknown type. */
+static const rt_msg_desc kRxTable[] = {
+#if CTL_FEEDBACK_POSE
+    ARSSMC_POSE_ONLY_RX_DESC,
+#endif
+    ARSSMC_POSE_RX_DESC,
+    ARSSMC_COMMAND_RX_DESC,
+};
+
 /* ------------------------------------------------------------------ scheduler */
 static void app_setup(app_state *a)
 {
@@ -395,9 +442,7 @@ static void app_setup(app_state *a)
     rt_hal_init();
     pwm_setup();
     rt_hal_serial_begin((uint32_t)CTL_BAUD);
-    uint8_t rx_count = 0;
-    const rt_msg_desc *rx = arssmc_rx_table_host_to_board(&rx_count);
-    rt_link_init(&a->link, rx, rx_count);
+    rt_link_init(&a->link, kRxTable, (uint8_t)(sizeof kRxTable / sizeof kRxTable[0]));
     rt_failsafe_init(&a->fs, (uint16_t)CTL_FAILSAFE_PERIODS);
     ctl_reset(&a->ctl);
     a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
