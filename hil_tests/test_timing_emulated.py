@@ -306,7 +306,8 @@ def test_memory_figures_come_from_the_elf_and_the_painted_stack(report, emulator
     flash, ram = pio.elf_memory_usage(emulator_run.build["elf"])
     assert (emulator_run.build["flash_bytes"], emulator_run.build["ram_bytes"]) == (flash, ram)
     assert mem["flash_bytes"] >= flash and mem["static_ram_bytes"] >= ram
-    assert 64 <= mem["stack_high_water_bytes"] <= 1024
+    # 61 B in this run since TELEMETRY is packed in place (116 B with a struct on the stack)
+    assert 32 <= mem["stack_high_water_bytes"] <= 1024
     # the static bound covers paths the runs never took (HELLO_REQUEST): never below the mark
     assert mem["stack_high_water_bytes"] <= mem["stack_static_bound_bytes"] <= 2048
     assert mem["stack_worst_bytes"] == mem["stack_static_bound_bytes"]

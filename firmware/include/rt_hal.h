@@ -94,6 +94,14 @@ void rt_hal_init(void);
 void rt_hal_serial_begin(uint32_t baud);
 int16_t rt_hal_serial_read(void);
 void rt_hal_serial_write(const uint8_t *data, uint8_t len);
+/* Zero-copy send: n contiguous bytes to fill, then handed over whole by
+ * rt_hal_serial_tx_commit(k), k <= n (nothing else may be written to the serial port in
+ * between); 0 when no such run is free now (n > RT_HAL_SERIAL_TX_RESERVE_MAX, or on the AVR
+ * the ring too full, or its free space split by the ring's end): then use
+ * rt_hal_serial_write. */
+#define RT_HAL_SERIAL_TX_RESERVE_MAX 64u
+uint8_t *rt_hal_serial_tx_reserve(uint8_t n);
+void rt_hal_serial_tx_commit(uint8_t k);
 #if defined(ARDUINO) && defined(__AVR__)
 uint8_t rt_hal_serial_rx_ready(void);
 int16_t rt_hal_serial_rx_run(const uint8_t **run);

@@ -163,10 +163,11 @@ uint8_t rt_check_f32(const uint8_t *p, float lo, float hi);
  * bound as -0.0, a zero upper bound as +0.0), computed by the generator
  * (protocol_codegen.f32_order_key); the result equals rt_check_f32(p, lo, hi). Defined here,
  * inline. */
-static inline uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key, uint32_t hi_key)
+static inline __attribute__((always_inline)) uint8_t rt_check_f32_key(const uint8_t *p, uint32_t lo_key,
+                                                                       uint32_t hi_key)
 {
-    /* inline: with the generator's constant keys a field costs about 25 cycles on the AVR, not
-     * about 80 for a call that saves six registers */
+    /* always inline (-Os made it a call): with the generator's constant keys a field costs
+     * about 25 cycles on the AVR, not about 80 for a call that saves three registers */
     const uint8_t b3 = p[3];
     const uint8_t b2 = p[2];
     if ((uint8_t)(b3 | 0x80u) == 0xFFu && (b2 & 0x80u) != 0) {
@@ -189,6 +190,14 @@ uint8_t *rt_link_tx_body(rt_link *link);
  * bodies below 248 bytes), or 0 if body_len > RT_LINK_MAX_BODY (nothing sent, tx_seq
  * unchanged). */
 uint8_t rt_link_send(rt_link *link, uint8_t type, const uint8_t *body, uint8_t body_len);
+
+/* The same framing in a caller's buffer (a transmit ring's free run, say: no copy after):
+ * the body already at frame + RT_LINK_BODY_OFFSET, frame holding RT_LINK_WIRE_LEN(body_len)
+ * bytes. Numbers the frame with tx_seq and advances it; returns RT_LINK_WIRE_LEN(body_len),
+ * or 0 if body_len > RT_LINK_MAX_BODY (frame untouched, tx_seq unchanged). */
+#define RT_LINK_BODY_OFFSET (1u + RT_LINK_HEADER_LEN) /* COBS code byte + type + seq */
+#define RT_LINK_WIRE_LEN(body_len) ((body_len) + RT_LINK_OVERHEAD + 2u)
+uint8_t rt_link_frame_in_place(rt_link *link, uint8_t *frame, uint8_t type, uint8_t body_len);
 
 #ifdef __cplusplus
 }

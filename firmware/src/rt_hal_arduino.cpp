@@ -234,6 +234,32 @@ void rt_hal_idle(uint32_t wake_us)
     sei();
 }
 
+/* The free run at head: up to the ring's end, or to the slot before tail. An empty ring
+ * starts over at its beginning first (its UDRE interrupt is off then: the ISR turned it off
+ * with the last byte), so a frame sent once the previous one has gone out is never split. */
+uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
+{
+    uint8_t h = rt_hal_tx_head;
+    uint8_t t = rt_hal_tx_tail;
+    if (t == h && h != 0) {
+        const uint8_t sreg = SREG;
+        cli();
+        rt_hal_tx_head = rt_hal_tx_tail = 0;
+        SREG = sreg;
+        h = t = 0;
+    }
+    const uint16_t end = t > h ? (uint16_t)(t - 1u)
+                               : (uint16_t)(t == 0 ? RT_HAL_SERIAL_TX_RING - 1u : RT_HAL_SERIAL_TX_RING);
+    return (uint16_t)(end - h) >= n ? &rt_hal_tx_buf[h] : 0;
+}
+
+void rt_hal_serial_tx_commit(uint8_t k)
+{
+    RING_BARRIER(); /* the run is written before it is published */
+    rt_hal_tx_head = (uint8_t)((rt_hal_tx_head + k) & TX_MASK);
+    UCSR0B = UCSRB_ON_UDRIE;
+}
+
 #else /* Arduino cores other than AVR: the core's Serial */
 
 void rt_hal_idle(uint32_t wake_us)
@@ -254,6 +280,17 @@ int16_t rt_hal_serial_read(void)
 void rt_hal_serial_write(const uint8_t *data, uint8_t len)
 {
     Serial.write(data, len);
+}
+
+uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
+{
+    (void)n;
+    return 0; /* the core's Serial has its own buffer: rt_hal_serial_write */
+}
+
+void rt_hal_serial_tx_commit(uint8_t k)
+{
+    (void)k;
 }
 
 #endif /* __AVR__ */

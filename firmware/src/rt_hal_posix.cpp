@@ -66,6 +66,7 @@ struct posix_hal {
     uint16_t rx_len;
     uint16_t rx_pos;
     uint64_t tx_total; /* bytes written to the serial fd */
+    uint8_t tx_reserved[RT_HAL_SERIAL_TX_RESERVE_MAX]; /* rt_hal_serial_tx_reserve's run */
     virtual_clock clk;
 };
 
@@ -516,6 +517,17 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
         hal.rec.serial_errno = n < 0 ? errno : EIO;
         return; /* like a UART with nobody listening: the bytes are lost */
     }
+}
+
+/* The reserved run is a buffer of its own here; commit writes it as rt_hal_serial_write. */
+uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
+{
+    return n <= sizeof hal.tx_reserved ? hal.tx_reserved : 0;
+}
+
+void rt_hal_serial_tx_commit(uint8_t k)
+{
+    rt_hal_serial_write(hal.tx_reserved, k);
 }
 
 uint32_t rt_hal_micros(void)

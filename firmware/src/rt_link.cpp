@@ -178,12 +178,19 @@ uint8_t rt_link_send(rt_link *link, uint8_t type, const uint8_t *body, uint8_t b
     if (body_len > RT_LINK_MAX_BODY) {
         return 0;
     }
-    uint8_t *const tx = link->tx_buf;
-    uint8_t *payload = tx + 1;
-    uint8_t *dst_body = payload + RT_LINK_HEADER_LEN;
+    uint8_t *dst_body = link->tx_buf + RT_LINK_BODY_OFFSET;
     if (body != dst_body && body_len != 0) {
         memmove(dst_body, body, body_len);
     }
+    return rt_link_frame_in_place(link, link->tx_buf, type, body_len);
+}
+
+uint8_t rt_link_frame_in_place(rt_link *link, uint8_t *const tx, uint8_t type, uint8_t body_len)
+{
+    if (body_len > RT_LINK_MAX_BODY) {
+        return 0;
+    }
+    uint8_t *payload = tx + 1;
     payload[0] = type;
     payload[1] = (uint8_t)(link->tx_seq & 0xFFu);
     payload[2] = (uint8_t)(link->tx_seq >> 8);
@@ -219,7 +226,7 @@ uint8_t rt_link_send(rt_link *link, uint8_t type, const uint8_t *body, uint8_t b
             "3:\n\t"
             "mov %[b], r26\n\t"
             "sub %[b], %[txlo]\n\t"
-            "dec %[b]\n\t"                  /* b = p (low-byte arithmetic, tx_buf < 256 B) */
+            "dec %[b]\n\t"                  /* b = p (low-byte arithmetic: frames < 256 B) */
             "movw r30, %[tx]\n\t"
             "add r30, %[cp]\n\t"
             "adc r31, __zero_reg__\n\t"

@@ -336,6 +336,8 @@ static_assert(ARSSMC_TELEMETRY_OFF_DUTY == ARSSMC_TELEMETRY_OFF_U_VOLTS + 16u &&
                   ARSSMC_TELEMETRY_OFF_DIR_BITS == ARSSMC_TELEMETRY_OFF_DUTY + 4u &&
                   ARSSMC_TELEMETRY_OFF_STATUS == ARSSMC_TELEMETRY_OFF_DIR_BITS + 1u,
               "TELEMETRY: u_volts, duty, dir_bits adjacent");
+static_assert(ARSSMC_TELEMETRY_WIRE_LEN == RT_LINK_WIRE_LEN(ARSSMC_TELEMETRY_BODY_LEN),
+              "TELEMETRY: the reserved run holds the whole frame");
 
 static void control_period(app_state *a)
 {
@@ -353,10 +355,9 @@ static void control_period(app_state *a)
     }
     a->fresh = 0;
 
-    /* TELEMETRY is written into the link's transmit body in place (no struct, no pack copy) */
-    uint8_t *const tb = rt_link_tx_body(&a->link);
     uint32_t tick;
-    if (fs == RT_FS_ARMED && a->have_pose) {
+    const uint8_t running = (uint8_t)(fs == RT_FS_ARMED && a->have_pose);
+    if (running) {
         ctl_state *st = &a->ctl;
         ctl_out *out = &a->out;
         rt_hal_mark_begin(CTL_PHASE_ESTIMATOR);
@@ -383,20 +384,29 @@ static void control_period(app_state *a)
             status |= (uint8_t)ARSSMC_STATUS_ADAPT_FROZEN;
         }
         tick = out->tick;
-        TEL_PUT(tb, U_VOLTS, u_volts, out->u_applied_v);
-        TEL_PUT(tb, DUTY, duty, out->duty);
-        TEL_PUT(tb, DIR_BITS, dir_bits, out->dir_bits);
     } else {
         motors_off();
         if (fs == RT_FS_TRIPPED) {
             status |= (uint8_t)ARSSMC_STATUS_FAILSAFE;
         }
         tick = a->ctl.tick;
-        memset(tb + ARSSMC_TELEMETRY_OFF_U_VOLTS, 0, kTelDriveBytes); /* u_volts, duty, dir_bits */
     }
     a->step_cycles = rt_hal_cycles() - c0;
 
     rt_hal_mark_begin(CTL_PHASE_TELEMETRY);
+    /* TELEMETRY is written where it is sent from: a free run of the serial transmit ring when
+     * there is one (framed there, no copy; reserved only now, when the previous frame has had
+     * most of a period to go out), else the link's transmit body; no struct, no pack */
+    uint8_t *const frame = rt_hal_serial_tx_reserve(ARSSMC_TELEMETRY_WIRE_LEN);
+    uint8_t *const tb = frame != 0 ? frame + RT_LINK_BODY_OFFSET : rt_link_tx_body(&a->link);
+    if (running) {
+        const ctl_out *out = &a->out;
+        TEL_PUT(tb, U_VOLTS, u_volts, out->u_applied_v);
+        TEL_PUT(tb, DUTY, duty, out->duty);
+        TEL_PUT(tb, DIR_BITS, dir_bits, out->dir_bits);
+    } else {
+        memset(tb + ARSSMC_TELEMETRY_OFF_U_VOLTS, 0, kTelDriveBytes); /* u_volts, duty, dir_bits */
+    }
     TEL_PUT(tb, POSE_SEQ, pose_seq, a->pose_seq);
     TEL_PUT(tb, TICK, tick, tick);
     TEL_PUT(tb, STATUS, status, status);
@@ -406,7 +416,12 @@ static void control_period(app_state *a)
     TEL_PUT(tb, CRC_ERRORS, crc_errors, a->link.counters.crc_errors);
     TEL_PUT(tb, FRAMING_ERRORS, framing_errors, a->link.counters.framing_errors);
     TEL_PUT(tb, REJECTED, rejected, a->link.counters.rejected);
-    send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
+    if (frame != 0) {
+        rt_hal_serial_tx_commit(
+            rt_link_frame_in_place(&a->link, frame, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN));
+    } else {
+        send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
+    }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
         arssmc_diag_t d;
