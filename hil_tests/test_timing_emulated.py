@@ -270,18 +270,18 @@ def test_interrupt_load_matches_the_traffic(report):
     assert v["USART0_RX"]["per_period"] == pytest.approx(39, abs=1)  # one per POSE byte
     assert v["USART0_UDRE"]["per_period"] == pytest.approx(49, abs=1.5)  # one per TELEMETRY byte
     # the driver's ISRs (rt_hal_uart_isr.S), exact: response 5 + jmp 3 + body to reti inclusive
-    # RX: 56, 57 for a 0x00 (it also notes the ring index after it); one 0x00 per 39-byte POSE
-    assert v["USART0_RX"]["max_cycles_hw"] == 57
-    assert 56 < v["USART0_RX"]["mean_cycles_hw"] < 56 + 1 / 38
-    assert v["USART0_UDRE"]["max_cycles_hw"] == 52  # the last byte of a frame turns UDRIE off
-    assert 50 < v["USART0_UDRE"]["mean_cycles_hw"] < 50 + 2 / 40  # 50 for the others
+    # RX: 45, 46 for a 0x00 (it also notes the ring index after it); one 0x00 per 39-byte POSE
+    assert v["USART0_RX"]["max_cycles_hw"] == 46
+    assert 45 < v["USART0_RX"]["mean_cycles_hw"] < 45 + 1 / 38
+    assert v["USART0_UDRE"]["max_cycles_hw"] == 37  # the last byte of a frame turns UDRIE off
+    assert 35 < v["USART0_UDRE"]["mean_cycles_hw"] < 35 + 2 / 40  # 35 for the others
     assert v["TIMER0_OVF"]["per_period"] == pytest.approx(5e-3 / 1.024e-3, abs=0.1)
     b = report["cpu"]["budget"]
     # poll_serial outside the step, per period (ISRs inside its calls included): 2,912 mean in
     # this run; 3,543 over full runs before the firmware slept between periods (the ISRs that
     # landed in empty polls now land in the sleep), 5,776 before whole-frame decoding
     assert b["decode_measured"] and 2500 < b["decode_outside_cycles"]["mean"] < 3300
-    assert b["empty_poll_cycles"] == 26  # poll_serial with no complete frame: rx_ready() only
+    assert b["empty_poll_cycles"] == 24  # poll_serial with no complete frame: rx_ready() only
     assert b["busy_cycles"] > b["worst_step_cycles"]
 
 
@@ -295,6 +295,8 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
     for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
         assert syms[vec] != syms["__bad_interrupt"]
     assert {"rt_hal_rx_buf", "rt_hal_tx_buf"} <= set(syms)
+    # the ISRs address a ring slot as (hi8(ring), index): each ring starts at a multiple of 256
+    assert syms["rt_hal_rx_buf"] % 256 == 0 and syms["rt_hal_tx_buf"] % 256 == 0
     assert report["cpu"]["phases"]["telemetry"]["max"] <= 2_300
 
 

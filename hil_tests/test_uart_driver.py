@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.boards.emulated import EmulatedBoard, EmulatorError, harness_path
+from arssmc.boards.emulated import EmulatedBoard, EmulatorError, elf_symbols, harness_path
 
 pytestmark = pytest.mark.emulator
 
@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 ARDUINO_AVR = Path("/usr/share/arduino/hardware/arduino/avr")
 SLICE = 80_000  # cycles (5 ms)
-RX_RING = 128  # RT_HAL_SERIAL_RX_RING: 127 bytes usable
+RX_RING = 256  # RT_HAL_SERIAL_RX_RING: 255 bytes usable
 
 
 @pytest.fixture(scope="module", params=["read", "runs"])
@@ -49,6 +49,8 @@ def uart_elf(request, tmp_path_factory) -> Path:
            str(FIRMWARE / "tests" / "uart_selftest.cpp")]
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0 and res.stderr == "", res.stderr
+    syms = elf_symbols(out)  # the ISRs need each ring at a multiple of 256 (rt_hal_uart_isr.S)
+    assert syms["rt_hal_rx_buf"] % 256 == 0 and syms["rt_hal_tx_buf"] % 256 == 0
     return out
 
 
@@ -62,7 +64,7 @@ def _run_until(board: EmulatedBoard, port, got: bytearray, done, max_slices: int
 
 
 def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
-    burst = bytes(range(200))  # sent while the program does not read for 100 ms
+    burst = bytes(range(256)) + bytes(range(144))  # sent while the program does not read for 100 ms
     with EmulatedBoard(uart_elf) as board:
         port = board.open_serial()
         got = bytearray()
@@ -70,9 +72,9 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
         port.write(burst)
         out = _run_until(board, port, got, lambda g: g.count(b"\n") >= 2)
         report = out[2:out.index(b"\n", 2) + 1]
-        # the ring kept the first 127 bytes; the other 73 arrived with the ring full: one
-        # LOST after the kept bytes, nothing else. The report (2 x 128 + 1 characters) is
-        # twice the TX ring: it came through whole because the writer waits.
+        # the ring kept the first 255 bytes; the other 145 arrived with the ring full: one
+        # LOST after the kept bytes, nothing else. The report (2 x 256 + 1 characters) is
+        # over twice the TX ring: it came through whole because the writer waits.
         kept = burst[:RX_RING - 1]
         ready = "Y" if uart_elf.stem.endswith("_runs") else ""  # rx_ready(): the ring is full
         assert report == (ready + kept.hex() + "LL\n").encode()

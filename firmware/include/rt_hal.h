@@ -33,7 +33,7 @@
  *                                delimiter) waiting, a loss pending, or the ring at least half
  *                                full; 0 otherwise (bytes may be waiting: they can wait for
  *                                their frame's delimiter). Never blocks. Never 0 with a 0x00
- *                                waiting; may be 1 early (AVR: after 128 bytes without a 0x00
+ *                                waiting; may be 1 early (AVR: after 256 bytes without a 0x00
  *                                the last one's ring index can alias into the waiting bytes),
  *                                which only has them decoded before their frame is complete.
  *   rt_hal_serial_rx_run(&p)     n > 0: the next n received bytes are p[0 .. n) (contiguous,
@@ -44,23 +44,28 @@
  *                                next run starts after them.
  *   On the AVR the run is the ring itself, up to the ring's end or a recorded loss; the RX
  *   ISR notes the ring index after each 0x00 it stores, so ready() is a few compares (an
- *   empty poll of the generated main: 26 cycles). Elsewhere ready() is always 1 and a run is
+ *   empty poll of the generated main: 24 cycles). Elsewhere ready() is always 1 and a run is
  *   one byte from rt_hal_serial_read().
  *
  * AVR serial (src/rt_hal_arduino.cpp): our own USART0 driver, Arduino's HardwareSerial is
  * not linked. 8N1; U2X chosen for the smaller baud error, normal speed on a tie:
  *     115200 -> U2X, UBRR 16 = 117,647 baud (+2.1 %, as Arduino's);  500000 -> UBRR 1, exact.
- * RX: the USART0_RX ISR puts each byte into a RT_HAL_SERIAL_RX_RING-byte ring
+ * RX: the USART0_RX ISR puts each byte into a RT_HAL_SERIAL_RX_RING-byte (256) ring
  *     (RT_HAL_SERIAL_RX_RING - 1 usable), read by rt_hal_serial_read(). A full ring, a
  *     data overrun (DOR0) or a frame error (FE0) records a loss at that ring position
  *     (the first one until the reader reaches it); a byte with a frame error is dropped.
- * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte ring (one TELEMETRY
- *     plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE interrupt.
+ * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte (256) ring (one
+ *     TELEMETRY plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE
+ *     interrupt.
  * ISR cost per byte, ATmega2560 cycles all in (5 interrupt response + 3 vector jmp + the
- * handler to reti inclusive; measured the same on the emulator): RX 56, 57 for a 0x00 (the
- * lost-byte paths longer), UDRE 50, 52 for the last byte of a burst (it turns the interrupt
+ * handler to reti inclusive; measured the same on the emulator): RX 45, 46 for a 0x00 (the
+ * lost-byte paths longer), UDRE 35, 37 for the last byte of a burst (it turns the interrupt
  * off). Arduino's HardwareSerial took 87 and 136 (arssmc timing, same accounting).
- * RAM: the two rings + 7 bytes of indices.
+ * The ISRs save no SREG (they use no instruction that changes it) and keep r30/r31 in
+ * GPIOR1/GPIOR2: the driver owns GPIOR1 and GPIOR2 -- nothing else in the firmware may use
+ * them (GPIOR0 carries the region markers above).
+ * RAM: the two rings + 7 bytes of indices, + the padding before the rings (each starts at a
+ * multiple of 256, the ISRs index them by the low address byte alone; < 256 bytes).
  *
  * Pins use Arduino numbering. rt_hal_pwm_write(pin, duty): duty 0..255 exactly as
  * analogWrite takes it; rt_hal_digital_write(pin, level): level 0 = low, else high.
@@ -70,8 +75,8 @@
 #define RT_HAL_H
 
 /* (also read by the driver's assembler file: plain numbers, no C above __ASSEMBLER__) */
-#define RT_HAL_SERIAL_RX_RING 128 /* bytes, power of two, <= 128 (AVR driver) */
-#define RT_HAL_SERIAL_TX_RING 128 /* bytes, power of two, <= 128 (AVR driver) */
+#define RT_HAL_SERIAL_RX_RING 256 /* bytes; exactly 256 (AVR driver: 8-bit indices that wrap) */
+#define RT_HAL_SERIAL_TX_RING 256 /* bytes; exactly 256 (AVR driver: 8-bit indices that wrap) */
 
 #ifndef __ASSEMBLER__
 #include <stdint.h>

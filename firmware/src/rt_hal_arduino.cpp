@@ -8,7 +8,8 @@
  * ring sizes and cycle counts: rt_hal.h.
  *
  * Rings: single producer, single consumer, one slot always empty (head == tail: empty),
- * 8-bit indices (loads and stores of them are atomic on the AVR).
+ * 256 bytes with 8-bit indices that wrap by themselves (loads and stores of them are atomic
+ * on the AVR; all index arithmetic here is uint8_t, i.e. mod 256).
  *   RX: written by the RX ISR (head), read by rt_hal_serial_read (tail).
  *   TX: written by rt_hal_serial_write (head), drained by the UDRE ISR (tail); the ISR
  *       turns its own interrupt off when the ring runs empty, the writer turns it on after
@@ -33,12 +34,10 @@
 #include <avr/io.h>
 #include <avr/sleep.h>
 
-#define RX_MASK ((uint8_t)(RT_HAL_SERIAL_RX_RING - 1u)) /* the .S file has its own copies */
-#define TX_MASK ((uint8_t)(RT_HAL_SERIAL_TX_RING - 1u))
-typedef char rt_hal_rx_ring_is_pow2[((RT_HAL_SERIAL_RX_RING & (RT_HAL_SERIAL_RX_RING - 1u)) == 0 &&
-                                     RT_HAL_SERIAL_RX_RING <= 128u) ? 1 : -1];
-typedef char rt_hal_tx_ring_is_pow2[((RT_HAL_SERIAL_TX_RING & (RT_HAL_SERIAL_TX_RING - 1u)) == 0 &&
-                                     RT_HAL_SERIAL_TX_RING <= 128u) ? 1 : -1];
+/* 256-byte rings: the ISRs need them (rt_hal_uart_isr.S checks too), and the index
+ * arithmetic below is uint8_t, mod 256 */
+typedef char rt_hal_rx_ring_is_256[RT_HAL_SERIAL_RX_RING == 256u ? 1 : -1];
+typedef char rt_hal_tx_ring_is_256[RT_HAL_SERIAL_TX_RING == 256u ? 1 : -1];
 
 /* UCSR0B values: receiver, transmitter and RX interrupt on; plus the UDRE interrupt
  * (the UDRE ISR writes the first, rt_hal_uart_isr.S). */
@@ -119,21 +118,21 @@ int16_t rt_hal_serial_read(void)
     RING_BARRIER();
     const uint8_t c = rt_hal_rx_buf[t];
     RING_BARRIER(); /* the slot is read before it is handed back to the ISR */
-    rt_hal_rx_tail = (uint8_t)((t + 1u) & RX_MASK);
+    rt_hal_rx_tail = (uint8_t)(t + 1u);
     return c;
 }
 
 /* Zero-copy receive (rt_hal.h). A frame is complete when the last 0x00 the ISR stored
  * (rt_hal_rx_zero_end - 1) is still in the ring: any waiting 0x00 implies that one is. After
- * 128 bytes without a 0x00 the index can alias into the waiting bytes: a false "ready", which
+ * 256 bytes without a 0x00 the index can alias into the waiting bytes: a false "ready", which
  * only decodes bytes early. */
 /* rt_hal_serial_rx_ready's test, shared with rt_hal_idle and inlined into both (-Os would
  * otherwise make it a call: 14 cycles more on every empty poll of poll_serial) */
 static inline __attribute__((always_inline)) uint8_t rx_ready(void)
 {
     const uint8_t t = rt_hal_rx_tail;
-    const uint8_t waiting = (uint8_t)((rt_hal_rx_head - t) & RX_MASK);
-    const uint8_t zero_at = (uint8_t)((rt_hal_rx_zero_end - 1u - t) & RX_MASK);
+    const uint8_t waiting = (uint8_t)(rt_hal_rx_head - t);
+    const uint8_t zero_at = (uint8_t)(rt_hal_rx_zero_end - 1u - t);
     return (uint8_t)(zero_at < waiting || rt_hal_rx_lost || waiting >= RT_HAL_SERIAL_RX_RING / 2u);
 }
 
@@ -146,9 +145,9 @@ int16_t rt_hal_serial_rx_run(const uint8_t **run)
 {
     const uint8_t t = rt_hal_rx_tail;
     const uint8_t h = rt_hal_rx_head; /* head before lost, as in rt_hal_serial_read */
-    uint8_t n = (uint8_t)((h - t) & RX_MASK);
+    uint8_t n = (uint8_t)(h - t);
     if (rt_hal_rx_lost) {
-        const uint8_t d = (uint8_t)((rt_hal_rx_lost_at - t) & RX_MASK);
+        const uint8_t d = (uint8_t)(rt_hal_rx_lost_at - t);
         if (d == 0) {
             rt_hal_rx_lost = 0;
             return RT_HAL_SERIAL_LOST;
@@ -157,9 +156,8 @@ int16_t rt_hal_serial_rx_run(const uint8_t **run)
             n = d; /* the run ends where the bytes were lost */
         }
     }
-    const uint8_t to_end = (uint8_t)(RT_HAL_SERIAL_RX_RING - t);
-    if (n > to_end) {
-        n = to_end;
+    if ((uint8_t)(t + n) < t) {
+        n = (uint8_t)(0u - t); /* the run would pass the ring's end: up to it (256 - t) */
     }
     RING_BARRIER();
     *run = &rt_hal_rx_buf[t];
@@ -169,7 +167,7 @@ int16_t rt_hal_serial_rx_run(const uint8_t **run)
 void rt_hal_serial_rx_consume(uint8_t n)
 {
     RING_BARRIER(); /* the slots are read before they are handed back to the ISR */
-    rt_hal_rx_tail = (uint8_t)((rt_hal_rx_tail + n) & RX_MASK);
+    rt_hal_rx_tail = (uint8_t)(rt_hal_rx_tail + n);
 }
 
 /* With interrupts off (never the case in the generated firmware) the UDRE ISR cannot run:
@@ -180,7 +178,7 @@ static void tx_poll_one(void)
         const uint8_t t = rt_hal_tx_tail;
         if (t != rt_hal_tx_head) {
             UDR0 = rt_hal_tx_buf[t];
-            rt_hal_tx_tail = (uint8_t)((t + 1u) & TX_MASK);
+            rt_hal_tx_tail = (uint8_t)(t + 1u);
         }
     }
 }
@@ -190,7 +188,7 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
     uint8_t h = rt_hal_tx_head;
     while (len != 0) {
         /* free slots, from one read of tail (the ISR only ever frees more) */
-        uint8_t room = (uint8_t)((rt_hal_tx_tail - h - 1u) & TX_MASK);
+        uint8_t room = (uint8_t)(rt_hal_tx_tail - h - 1u);
         if (room == 0) {
             RING_BARRIER();
             rt_hal_tx_head = h; /* publish what is queued, make sure it drains, wait */
@@ -199,16 +197,15 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len)
             continue;
         }
         /* copy the contiguous run up to the ring's end: 7 cycles a byte */
-        const uint8_t to_end = (uint8_t)(RT_HAL_SERIAL_TX_RING - h);
-        if (room > to_end) {
-            room = to_end;
+        if ((uint8_t)(h + room) < h) {
+            room = (uint8_t)(0u - h); /* up to the ring's end (256 - h) */
         }
         if (room > len) {
             room = len;
         }
         len = (uint8_t)(len - room);
-        h = (uint8_t)((h + room) & TX_MASK);
-        uint8_t *dst = &rt_hal_tx_buf[(uint8_t)((h - room) & TX_MASK)];
+        h = (uint8_t)(h + room);
+        uint8_t *dst = &rt_hal_tx_buf[(uint8_t)(h - room)];
         do {
             *dst++ = *data++;
         } while (--room != 0);
