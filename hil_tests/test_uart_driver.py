@@ -90,8 +90,15 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
             assert _run_until(board, port, got, lambda g: len(g) >= 5)[4:] == b"N"
             port.write(b"\x00")  # its delimiter
             assert _run_until(board, port, got, lambda g: g.endswith(b"\n"))[5:] == b"YN\n"
+            # zero-copy send: the empty ring's run starts at its beginning; 200 bytes there; then
+            # no 60-byte run before the ring's end, a 55-byte one at 200
+            got.clear()
+            sent = _run_until(board, port, got, lambda g: len(g) > 200 and g.endswith(b"\n"))
+            assert sent == bytes(range(200)) + b"T00--c8\n"
 
-        # echo: a random burst at line rate comes back whole and in order, no LOST ("!")
+        # echo: a random burst at line rate comes back whole and in order, no LOST ("!"); in
+        # "runs" mode through reserved runs of the transmit ring, rt_hal_serial_write when the
+        # free space is split by the ring's end
         echo = random.Random(5).randbytes(3000)
         port.write(echo)
         got.clear()

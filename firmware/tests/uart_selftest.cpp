@@ -17,13 +17,22 @@
  * "Q\n", then three rounds of: stall (STALL_CYCLES, while the host sends bytes), report
  * ready() as "Y" or "N", and (rounds 1 and 3) take all waiting bytes and report ready() again;
  * then "\n". The host sends a 0x00, then a frame's first bytes, then its delimiter: "YN", "N",
- * "YN" expected.
+ * "YN" expected. Then the zero-copy send (rt_hal_serial_tx_reserve / _commit), with
+ * interrupts off so the ring cannot drain meanwhile: the ring empty, a reserved run starts
+ * at the ring's beginning; 200 bytes 0..199 committed there; a 60-byte run then does not fit
+ * before the ring's end (none), a 55-byte one does, at 200; interrupts on, the 200 bytes go
+ * out, then "T", the run offsets as hex ("00", "--" for none, "c8") and "\n". Its echo step
+ * sends through a reserved run when there is one, else rt_hal_serial_write.
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <stdint.h>
 
 #include "rt_hal.h"
+
+#include <string.h>
+
+extern "C" uint8_t rt_hal_tx_buf[RT_HAL_SERIAL_TX_RING]; /* the driver's ring (rt_hal_uart_isr.S) */
 
 #define STALL_CYCLES 1600000UL /* 100 ms: the host's burst has long arrived */
 
@@ -85,12 +94,36 @@ int main(void)
         put(rt_hal_serial_rx_ready() ? "Y" : "N", 1);
     }
     put("\n", 1);
+    stall(); /* the transmit ring drains */
+    cli();
+    uint8_t *const first = rt_hal_serial_tx_reserve(200);
+    for (uint8_t i = 0; i < 200; ++i) {
+        first[i] = i;
+    }
+    rt_hal_serial_tx_commit(200);
+    const uint8_t *const split = rt_hal_serial_tx_reserve(60);
+    const uint8_t *const rest = rt_hal_serial_tx_reserve(55);
+    sei();
+    const uint8_t *offs[3] = {first, split, rest};
+    put("T", 1);
+    for (uint8_t i = 0; i < 3; ++i) {
+        const uint8_t o = (uint8_t)(offs[i] - rt_hal_tx_buf);
+        const char tok[2] = {offs[i] ? kHex[o >> 4] : '-', offs[i] ? kHex[o & 0x0Fu] : '-'};
+        put(tok, 2);
+    }
+    put("\n", 1);
     for (;;) {
         const uint8_t *run;
         const int16_t n = rt_hal_serial_rx_run(&run);
         if (n > 0) {
             const uint8_t k = n > 5 ? 5u : (uint8_t)n;
-            rt_hal_serial_write(run, k);
+            uint8_t *const dst = rt_hal_serial_tx_reserve(k);
+            if (dst != 0) {
+                memcpy(dst, run, k);
+                rt_hal_serial_tx_commit(k);
+            } else {
+                rt_hal_serial_write(run, k);
+            }
             rt_hal_serial_rx_consume(k);
         } else if (n == RT_HAL_SERIAL_LOST) {
             put("!", 1);
