@@ -4,11 +4,12 @@
  * spec 'paper' (paper.toml) sha256 b84c880c9fc2d9b46621be1b630cd07ab7d96efa170586f5d990d9df72ee5c24
  * do not edit: change the spec and run `arssmc generate` again
  *
- * Firmware glue: serial bytes -> rt_link -> POSE_ONLY (feedback = "pose") / POSE / COMMAND; a fixed-period scheduler on
- * rt_hal_micros() (500 us, 2000 Hz); the control core once per period while
- * running; PWM + direction pins; TELEMETRY every period, DIAG every CTL_DIAG_EVERY periods,
- * HELLO at boot and on HELLO_REQUEST. Same file for the board (Arduino setup()/loop()) and the
- * host build (int main(), POSIX HAL on a pty: --port PATH).
+ * Firmware glue: serial bytes -> rt_link -> POSE_ONLY (feedback = "pose") / POSE / COMMAND;
+ * a fixed-period scheduler on rt_hal_micros() (500 us, 2000 Hz); the
+ * control core once per period while running; PWM + direction pins; TELEMETRY every period,
+ * DIAG every CTL_DIAG_EVERY periods, HELLO at boot and on HELLO_REQUEST. Same file for the
+ * board (Arduino setup()/loop()) and the host build (int main(), POSIX HAL on a pty: --port
+ * PATH).
  *
  * Commands: START arms the fail-safe and clears the pose seq history; the controller runs
  * from the first valid POSE after it. STOP: motors off, disarmed. RESET_STATE: controller
