@@ -104,3 +104,12 @@ def test_rx_overflow_is_reported_once_at_its_place_and_tx_never_drops(uart_elf):
         got.clear()
         back = _run_until(board, port, got, lambda g: len(g) >= len(echo))
         assert back == echo
+
+        # a byte with a frame error (the harness sets FE0 with it) is dropped and the loss is
+        # reported at its place: once, echoed as "!", the bytes around it untouched
+        fed = int(board.stats()["rx_fed"])
+        assert fed == board.interrupts()[25].count  # every byte sent so far has been taken
+        board.frame_error_at(fed + 2)
+        port.write(b"abcdef")
+        got.clear()
+        assert _run_until(board, port, got, lambda g: len(g) >= 6) == b"ab!def"

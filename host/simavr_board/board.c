@@ -98,6 +98,10 @@
  *                 begin of region ID, the totals so far of the profiled calls
  *                 that began outside regions (count, cycles) and of the ISRs
  *                 per context as in ISR (summed over vectors)
+ *   FRAMEERR N    OK rx_fed=<k>: the received byte of feed index N (0-based,
+ *                 counting every byte fed to USART0 since start; N >= k) arrives
+ *                 with a frame error (FE0 set with it, as a broken stop bit
+ *                 gives); one such byte pending at a time
  *   QUIT          OK bye, then exit 0
  * Errors reply "ERR <reason>". <s> is running|sleeping|crashed|done|capped.
  * The process also exits 0 on stdin EOF, SIGTERM/SIGINT/SIGHUP (a running
@@ -377,6 +381,7 @@ typedef struct board_t {
 	int feeding;                /* feed timer armed */
 	uint64_t next_feed;         /* earliest cycle the next byte may be fed */
 	uint64_t rx_host, rx_fed, tx_bytes, xoff_events;
+	uint64_t fe_at;             /* feed index of a byte given a frame error (UINT64_MAX: none) */
 	uint64_t tx_written;        /* bytes written to the pty master */
 
 	/* pins */
@@ -837,8 +842,12 @@ static avr_cycle_count_t feed_timer(avr_t *avr, avr_cycle_count_t when, void *pa
 		b->feeding = 0;
 		return 0;
 	}
-	uint8_t c = b->rxq.buf[b->rxq.head];
+	uint32_t c = b->rxq.buf[b->rxq.head];
 	bq_drop(&b->rxq, 1);
+	if (b->rx_fed == b->fe_at) {
+		c |= UART_INPUT_FE;   /* simavr sets FE0 when this byte reaches UDR0 */
+		b->fe_at = UINT64_MAX;
+	}
 	b->rx_fed++;
 	b->next_feed = avr->cycle + b->frame_cycles;
 	avr_raise_irq(b->uart_irq + UART_IRQ_INPUT, c);
@@ -1451,6 +1460,15 @@ static int command(board_t *b, char *line)
 		cmd_calls(b);
 	} else if (!strcmp(cmd, "SNAPS")) {
 		cmd_snaps(b);
+	} else if (!strcmp(cmd, "FRAMEERR")) {
+		char *endp = NULL;
+		unsigned long long n = arg ? strtoull(arg, &endp, 10) : 0;
+		if (!arg || !endp || *endp || n < b->rx_fed) {
+			reply(b, "ERR FRAMEERR needs a feed index >= %" PRIu64, b->rx_fed);
+			return 0;
+		}
+		b->fe_at = n;
+		reply(b, "OK rx_fed=%" PRIu64, b->rx_fed);
 	} else if (!strcmp(cmd, "QUIT")) {
 		reply(b, "OK bye");
 		return 1;
@@ -1519,6 +1537,7 @@ int main(int argc, char **argv)
 	b->ptm = b->pts = -1;
 	b->ppid = getppid();
 	b->batch = 1;
+	b->fe_at = UINT64_MAX;
 
 	/* the reply channel is the original stdout; anything else printed to
 	 * stdout (simavr's printf) goes to stderr */

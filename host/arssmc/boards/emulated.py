@@ -815,6 +815,12 @@ class EmulatedBoard:
         self.pairs_dropped = int(_fields(line)["dropped"])
         return [RegionPair(*(int(v) for v in tok.split(":"))) for tok in line.split()[3:]]
 
+    def frame_error_at(self, feed_index: int) -> int:
+        """Give the received byte of ``feed_index`` (0-based count of the bytes fed to USART0
+        since start) a frame error, as a broken stop bit would: the MCU sees FE0 set with it.
+        One such byte is pending at a time. Returns the bytes fed so far."""
+        return int(_fields(self._command(f"FRAMEERR {int(feed_index)}"))["rx_fed"])
+
     def reset(self) -> int:
         """Reset the MCU (the pty stays open); returns the cycle count (not rewound)."""
         return int(_fields(self._command("RESET"))["cycle"])
