@@ -299,6 +299,21 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
     # the ISRs address a ring slot as (hi8(ring), index): each ring starts at a multiple of 256
     assert syms["rt_hal_rx_buf"] % 256 == 0 and syms["rt_hal_tx_buf"] % 256 == 0
     assert report["cpu"]["phases"]["telemetry"]["max"] <= 2_300
+    # GPIOR1/GPIOR2 (I/O 0x2a/0x2b, data 0x4a/0x4b) belong to the UART ISRs, which keep r30/r31
+    # there: no other code of the firmware touches them
+    dis = subprocess.run(["avr-objdump", "-d", emulator_run.build["elf"]], capture_output=True,
+                         text=True, check=True).stdout
+    users, func = set(), None
+    for line in dis.splitlines():
+        if line.endswith(">:"):
+            func = line.split("<", 1)[1][:-2]
+            continue
+        ins = line.split("\t")
+        if len(ins) >= 3 and ins[2].strip() in ("in", "out", "sbi", "cbi", "sbic", "sbis", "lds", "sts"):
+            ops = [o.strip() for o in ins[3].split(";")[0].split(",")]
+            if {"0x2a", "0x2b", "0x004A", "0x004B"} & set(ops):
+                users.add(func)
+    assert users == {"__vector_25", "__vector_26"}, users
 
 
 def test_memory_figures_come_from_the_elf_and_the_painted_stack(report, emulator_run):
