@@ -6,6 +6,7 @@ the generated C++ with the host g++ (``-Wall -Wextra -Werror``) and run it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -514,6 +515,27 @@ class _Pty:
         os.close(self.slave_fd)
 
 
+@contextlib.contextmanager
+def _native_program(spec, tmp_path):
+    """The spec's generated firmware built for the host and started on a pty: yields the pty;
+    the program is stopped and the pty closed afterwards."""
+    generate(spec, tmp_path / "p")
+    proc = _compile_project(tmp_path / "p", tmp_path / "program")
+    assert proc.returncode == 0, proc.stderr
+    pty = _Pty()
+    prog = subprocess.Popen([str(tmp_path / "program"), "--port", pty.path],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        yield pty
+    finally:
+        prog.terminate()
+        try:
+            prog.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover
+            prog.kill()
+        pty.close()
+
+
 @pytest.mark.sil
 @needs_gxx
 def test_native_program_talks_the_protocol(tmp_path, spec):
@@ -523,13 +545,7 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
     from arssmc.sil import SilController
 
     s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0))
-    generate(s, tmp_path / "p")
-    proc = _compile_project(tmp_path / "p", tmp_path / "program")
-    assert proc.returncode == 0, proc.stderr
-    pty = _Pty()
-    prog = subprocess.Popen([str(tmp_path / "program"), "--port", pty.path],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with _native_program(s, tmp_path) as pty:
         rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
         frames = pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
         hello = [f for f in frames if f.name == "HELLO"]
@@ -573,13 +589,6 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         tripped = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["status"] & 0x02]
         assert tripped and list(tripped[0]["duty"]) == [0, 0, 0, 0]
         assert not tripped[0]["status"] & 0x01
-    finally:
-        prog.terminate()
-        try:
-            prog.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            prog.kill()
-        pty.close()
 
 
 @pytest.mark.sil
@@ -593,13 +602,7 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
 
     s = load_spec(ROOT / "profiles" / "mega-adk.toml")
     assert s.controller.feedback == "pose"
-    generate(s, tmp_path / "p")
-    proc = _compile_project(tmp_path / "p", tmp_path / "program")
-    assert proc.returncode == 0, proc.stderr
-    pty = _Pty()
-    prog = subprocess.Popen([str(tmp_path / "program"), "--port", pty.path],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with _native_program(s, tmp_path) as pty:
         rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
         assert pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
         os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
@@ -626,13 +629,6 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
                                                           for f in fs))
         echoed = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["pose_seq"] == seq]
         assert echoed and echoed[0]["rejected"] == 0
-    finally:
-        prog.terminate()
-        try:
-            prog.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            prog.kill()
-        pty.close()
 
 
 # ----------------------------------------------------------------------------- AVR (emulator tier)
