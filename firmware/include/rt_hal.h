@@ -56,7 +56,9 @@
  *     (the first one until the reader reaches it); a byte with a frame error is dropped.
  * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte (256) ring (one
  *     TELEMETRY plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE
- *     interrupt.
+ *     interrupt; rt_hal_serial_tx_reserve() hands out a contiguous free run of the ring to be
+ *     filled in place (an empty ring restarts at its beginning), published by
+ *     rt_hal_serial_tx_commit().
  * ISR cost per byte, ATmega2560 cycles all in (5 interrupt response + 3 vector jmp + the
  * handler to reti inclusive; measured the same on the emulator): RX 45, 46 for a 0x00 (the
  * lost-byte paths longer), UDRE 35, 37 for the last byte of a burst (it turns the interrupt
