@@ -485,3 +485,20 @@ def test_int_reject_conditions_avoid_always_true_comparisons(allowed, base, cond
     f = P.FieldDef(name="v", type=base, base=base, count=1, unit="", doc="", offset=0, index=0,
                    range=None, enum="e", allowed=allowed, flags=None)
     assert PC._int_reject_cond(f) == cond
+
+
+# ---------------------------------------------------------------- the rig's check of HELLO
+
+def test_a_board_on_another_protocol_version_is_refused_by_name():
+    from arssmc.errors import BoardError
+    from arssmc.rig import _check_hello
+    from arssmc.spec import load_spec
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "profiles" / "mega-adk.toml")
+    hello = {"protocol_version": P.PROTOCOL.version, "spec_sha8": spec.sha256[:16],
+             "controller_kind": 1, "rate_hz": 200}
+    _check_hello(hello, spec, "arssmc")  # the board this host expects
+    with pytest.raises(BoardError, match=r"protocol version 2, this host version 3 .*rebuild"):
+        _check_hello(dict(hello, protocol_version=2), spec, "arssmc")
+    with pytest.raises(BoardError, match=r"spec sha256 00"):
+        _check_hello(dict(hello, spec_sha8="00" * 8), spec, "arssmc")

@@ -44,7 +44,7 @@ from . import __version__
 from .boards.base import Board, Readback
 from .errors import BoardError
 from .plant import Plant
-from .protocol import FrameEncoder, LinkReceiver, decode_flags
+from .protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags
 from .scenario import Disturbances
 from .sensor import PoseSensor
 from .sim import RunResult, Status
@@ -239,6 +239,12 @@ def _wait_hello(board: Board, transport, rx: LinkReceiver, spec: Spec, kind: str
 
 
 def _check_hello(hello: dict[str, Any], spec: Spec, kind: str) -> None:
+    """The board's HELLO against what this host will send and expect: a clear error, not a
+    board that refuses every frame."""
+    if hello["protocol_version"] != PROTOCOL.version:
+        raise BoardError(f"the board speaks protocol version {hello['protocol_version']}, this host "
+                         f"version {PROTOCOL.version} (firmware/protocol.toml): regenerate and rebuild "
+                         f"the firmware")
     want = spec.sha256[:16]
     if hello["spec_sha8"] != want:
         raise BoardError(f"the board runs spec sha256 {hello['spec_sha8']}..., expected {want}... "
