@@ -235,10 +235,6 @@ static void on_command(app_state *a, uint8_t op)
     }
 }
 
-static_assert(ARSSMC_POSE_ONLY_OFF_X_M == 0u && ARSSMC_POSE_ONLY_OFF_Y_M == 4u &&
-                  ARSSMC_POSE_ONLY_OFF_PHI_RAD == 8u,
-              "POSE_ONLY's x, y, phi are copied into ctl_meas.pose as one block");
-
 /* A POSE or POSE_ONLY frame, its fields now in a->meas. */
 static void on_pose(app_state *a, const rt_link_frame *f)
 {
@@ -252,9 +248,11 @@ static void on_frame(app_state *a, const rt_link_frame *f)
 {
 #if CTL_FEEDBACK_POSE
     if (f->type == ARSSMC_MSG_POSE_ONLY) {
-        /* x, y, phi straight into meas.pose (float32 both, the same order) */
-        memcpy(a->meas.pose, f->body + ARSSMC_POSE_ONLY_OFF_X_M, sizeof a->meas.pose);
-        memcpy(&a->meas.f_ex_n, f->body + ARSSMC_POSE_ONLY_OFF_F_EX_N, sizeof a->meas.f_ex_n);
+        /* the fields straight into meas, a float at a time (unrolled loads and stores) */
+        memcpy(&a->meas.pose[0], f->body + ARSSMC_POSE_ONLY_OFF_X_M, sizeof(float));
+        memcpy(&a->meas.pose[1], f->body + ARSSMC_POSE_ONLY_OFF_Y_M, sizeof(float));
+        memcpy(&a->meas.pose[2], f->body + ARSSMC_POSE_ONLY_OFF_PHI_RAD, sizeof(float));
+        memcpy(&a->meas.f_ex_n, f->body + ARSSMC_POSE_ONLY_OFF_F_EX_N, sizeof(float));
         on_pose(a, f);
         return;
     }
@@ -340,9 +338,9 @@ static_assert(ARSSMC_TELEMETRY_OFF_DUTY == ARSSMC_TELEMETRY_OFF_U_VOLTS + 16u &&
 static_assert(ARSSMC_TELEMETRY_WIRE_LEN == RT_LINK_WIRE_LEN(ARSSMC_TELEMETRY_BODY_LEN),
               "TELEMETRY: the reserved run holds the whole frame");
 
+/* The period's work inside the step region (app_loop_once marks it). */
 static void control_period(app_state *a)
 {
-    rt_hal_mark_begin(CTL_PHASE_STEP);
     const uint32_t c0 = rt_hal_cycles();
 
     rt_hal_mark_begin(CTL_PHASE_DECODE);
@@ -437,7 +435,6 @@ static void control_period(app_state *a)
     }
 #endif
     rt_hal_mark_end(CTL_PHASE_TELEMETRY);
-    rt_hal_mark_end(CTL_PHASE_STEP);
 }
 
 /* The frames this board takes, the one sent every period first (the link looks types up in
@@ -474,6 +471,9 @@ static uint8_t app_loop_once(app_state *a)
     if ((int32_t)(now - a->next_us) < 0) {
         return busy;
     }
+    /* the step region: all the period's work, the scheduler's bookkeeping around the control
+     * period included (the CPU budget counts it) */
+    rt_hal_mark_begin(CTL_PHASE_STEP);
     uint32_t start = a->next_us;
     const uint32_t late = now - start;
     if (late >= (uint32_t)CTL_PERIOD_US) {
@@ -488,6 +488,7 @@ static uint8_t app_loop_once(app_state *a)
     if (a->overrun_flag) {
         ++a->overruns;
     }
+    rt_hal_mark_end(CTL_PHASE_STEP);
     return 1;
 }
 
