@@ -5,7 +5,9 @@
 1. **Step time.** The generated firmware runs trajectories I and II on the emulated board in
    lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
    exactly through the firmware's GPIOR0 markers (ids from the generated ``src/config.h``:
-   1 = the step; 2 decode, 3 estimator, 4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry):
+   1 = the step, all the work of a period once its start is due, the scheduler's
+   bookkeeping around the control period included ("other" below); 2 decode, 3 estimator,
+   4 reference, 5 law, 6 heun, 7 pwm, 8 telemetry):
    worst case, mean, percentiles, a histogram, per-phase worst/mean. Each figure is given
    gross (the interrupts that landed inside included) and net of interrupts: the region's
    duration minus the ISR runs inside it and simavr's 5-cycle response + RETI charge for
