@@ -164,6 +164,7 @@ def build_protocol_model(protocol: Protocol) -> dict[str, Any]:
     messages = []
     for msg in protocol.messages:
         checks = _checks(msg)
+        fn_prefix = f"arssmc_{msg.name.lower()}"
         messages.append({
             "name": msg.name,
             "doc": _comment(msg.doc),
@@ -172,7 +173,7 @@ def build_protocol_model(protocol: Protocol) -> dict[str, Any]:
             "seq_check": msg.seq_check,
             "macro": f"ARSSMC_MSG_{msg.name}",
             "macro_prefix": f"ARSSMC_{msg.name}",
-            "fn_prefix": f"arssmc_{msg.name.lower()}",
+            "fn_prefix": fn_prefix,
             "struct_name": f"arssmc_{msg.name.lower()}_t",
             "body_len": msg.body_size,
             "payload_len": msg.payload_size,
@@ -181,7 +182,7 @@ def build_protocol_model(protocol: Protocol) -> dict[str, Any]:
             "checks": checks,
             "has_f32_checks": any(c["kind"] == "f32" for c in checks),
             "rx_flags": "RT_MSG_SEQ_CHECK" if msg.seq_check else "0u",
-            "rx_check": f"arssmc_{msg.name.lower()}_check" if checks else "0",
+            "rx_check": f"{fn_prefix}_check" if checks else "0",
         })
     by_name = {m["name"]: m for m in messages}
     rx_tables = []
