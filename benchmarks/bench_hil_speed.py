@@ -2,7 +2,7 @@
 
 Generates and builds profiles/mega-adk.toml (ARSSMC, trajectory I), then runs the whole
 63 s trajectory on the emulated ATmega2560 in lockstep with the Python plant and prints
-the figures. Target (issue 4): >= 2x real time on this 2-core machine.
+the figures. Target: >= 2x real time on this 2-core machine.
 
     .venv/bin/python benchmarks/bench_hil_speed.py [--duration S] [--slices N]
 """

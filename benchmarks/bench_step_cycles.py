@@ -5,10 +5,10 @@ for each controller and trajectory the generated firmware runs the trajectory on
 board in lockstep, closed with the plant, and every control step (GPIOR0 region 1: decode,
 estimator, reference, law, Heun, PWM, telemetry) and each phase is timed exactly. Printed:
 worst and mean cycles of the whole step and of each phase over the steps that ran the law,
-and the core (estimator + reference + law + Heun + PWM write: what issue 5's target covers),
+and the core (estimator + reference + law + Heun + PWM write: what the core target covers),
 both with the interrupts that landed inside (gross) and net of them (the core's own code:
 each region's duration minus the ISR runs inside it and simavr's response + RETI charge for
-each, exact); the net core is judged against the 16,000-cycle target (1.0 ms at 16 MHz).
+each, exact); the net core is judged against ``--target-cycles`` (default 16,000 = 1.0 ms at 16 MHz).
 The interrupt load is not lost: ``arssmc timing``'s CPU budget counts it.
 
     .venv/bin/python benchmarks/bench_step_cycles.py [--spec profiles/mega-adk.toml]
@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET_CYCLES = 16_000  # issue 5: ARSSMC worst case, 1.0 ms at 16 MHz
 F_CPU = 16_000_000
 
 
@@ -92,9 +91,9 @@ def whole_firmware(args) -> int:
         worst[kind] = (max(w[0], int(core_net.max())), max(w[1], int(core.max())), max(w[2], int(step.max())))
     print(f"({len(results)} runs in {wall:.0f} s wall, {args.jobs} processes)")
     for kind, (core_net, core, step) in worst.items():
-        verdict = "meets" if core_net <= TARGET_CYCLES else "misses"
+        verdict = "meets" if core_net <= args.target_cycles else "misses"
         print(f"{kind.upper()} worst case: core net of interrupts {core_net:,} cycles = "
-              f"{core_net / F_CPU * 1e3:.3f} ms, {verdict} the {TARGET_CYCLES:,}-cycle target (issue 5; "
+              f"{core_net / F_CPU * 1e3:.3f} ms, {verdict} the {args.target_cycles:,}-cycle target ("
               f"interrupts excluded here, counted in arssmc timing's CPU budget); core with the interrupts "
               f"inside {core:,}; whole step {step:,} cycles = {step / F_CPU * 1e3:.2f} ms")
     return 0
@@ -137,8 +136,8 @@ def core_replay(args) -> int:
                       + " ".join(f"{int(res.phase_cycles(n).max()):>13,}" for n in names)
                       + f" | {step.mean():>9,.0f}")
     for kind, w in worst.items():
-        print(f"{kind.upper()} worst-case core step: {w:,} cycles ({'meets' if w <= TARGET_CYCLES else 'misses'} "
-              f"the {TARGET_CYCLES:,}-cycle target)")
+        print(f"{kind.upper()} worst-case core step: {w:,} cycles ({'meets' if w <= args.target_cycles else 'misses'} "
+              f"the {args.target_cycles:,}-cycle target)")
     return 0
 
 
@@ -150,6 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--trajectories", default="I,II")
     ap.add_argument("--rate", type=float, default=None, help="control rate override, Hz")
     ap.add_argument("--jobs", type=int, default=2, help="parallel emulator runs (default 2)")
+    ap.add_argument("--target-cycles", type=int, default=16_000,
+                    help="worst-case core cycles net of interrupts to meet (default 16000 = 1 ms)")
     ap.add_argument("--core-replay", action="store_true", help="time the control core alone (sil replay)")
     ap.add_argument("--seconds", type=float, default=5.0, help="--core-replay: replayed window (0: whole)")
     args = ap.parse_args(argv)

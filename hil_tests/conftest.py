@@ -1,4 +1,4 @@
-"""Shared fixtures of the emulator tier: firmware generated and built once per session."""
+"""Shared fixtures of the emulator tier: firmware generated and built once per test run."""
 
 from __future__ import annotations
 

@@ -342,6 +342,6 @@ def test_default_profile_is_feasible(report):
     cpu = next(c for c in v["checks"] if c["name"] == "cpu")
     assert cpu["ok"], cpu
     assert v["verdict"] == "FEASIBLE"
-    # the spec's budget (70 %) holds, and issue 5's target of 50 % worst case: 45.7 % over the
-    # whole trajectories I and II with the lean serial path (60.8 % with Arduino's Serial)
+    # the spec's budget (70 %) holds, with room: at most 50 % worst case over the whole
+    # trajectories I and II
     assert report["cpu"]["budget"]["utilisation"] <= 0.5

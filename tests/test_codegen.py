@@ -642,7 +642,7 @@ def _avr_gcc_missing() -> str | None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
-    the ATmega2560 for every controller, within issue 3's 32 KB flash (trajectory I's Taylor
+    the ATmega2560 for every controller, within 32 KB of flash (trajectory I's Taylor
     table is 10.3 KB of it: 257 rows of 40 bytes, PROGMEM; the whole image stays below 64 KB, so
     the table is within near lpm reach) and 2 KB RAM."""
     why = _avr_gcc_missing()

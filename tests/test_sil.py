@@ -27,7 +27,7 @@ with its tolerance explained:
    stable, so the trajectories stay together: pose within 1e-5 m/rad (1 % of the tracking
    error's peak), IAE/ISE/max error per axis within 1e-3 relative, wheel energy within 1e-4,
    final lambda/mu within 1e-3 of their peak (lambda changes sign). Total variation of u, a sum of sample-to-sample changes, is
-   dominated by float32 rounding noise (volts, notes/paper.md) and the core's own float32
+   dominated by float32 rounding noise (volts, docs/paper.md) and the core's own float32
    reference adds to that noise: its tolerance is 35 %.
 
 The core's sin/cos itself is checked bit for bit against :func:`arssmc.controllers.sincos32`

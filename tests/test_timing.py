@@ -380,7 +380,7 @@ def test_report_aggregation_feasible_and_infeasible():
     assert doc["verdict"]["verdict"] == "FEASIBLE", doc["verdict"]["reasons"]
     text = timing.format_report(doc)
     assert "7. verdict: FEASIBLE" in text and "USART0_RX" in text and "mu < 2 delta / (kd h)" in text
-    assert "core net of interrupts: worst 4,800 cycles, mean 4,800; issue-5 target 16,000: met" in text
+    assert "core net of interrupts: worst 4,800 cycles, mean 4,800; core target 16,000: met" in text
     assert "interrupts included: worst 5,000 cycles, mean 5,000" in text
 
     bad = _synthetic_report(spec, step=60_000, mu_end=150.0, wiggle=2.0)

@@ -12,7 +12,7 @@ path is the firmware's arithmetic, operation for operation) and rounded once to 
 (:func:`arssmc_codegen.literals.c_float`), so the generated control core and the float32
 reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
 
-Reference trajectory on the board (notes/paper.md, float32 hygiene): time is the integer tick
+Reference trajectory on the board (docs/paper.md, float32 hygiene): time is the integer tick
 count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulate`), never a float clock.
 
 - Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
@@ -59,7 +59,7 @@ PROTOCOL_TOML = RUNTIME_DIR / "protocol.toml"
 RUNTIME_HEADER = RUNTIME_DIR / "include" / "arssmc_rt.h"
 
 HOLD_NONE = 255  # "no second direction pin" in the pin tables
-PHASE_IDS = {  # rt_hal_mark_begin/end region ids of the control step (issue 5)
+PHASE_IDS = {  # rt_hal_mark_begin/end region ids of the control step
     "step": 1, "decode": 2, "estimator": 3, "reference": 4, "law": 5, "heun": 6, "pwm": 7,
     "telemetry": 8,
 }

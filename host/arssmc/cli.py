@@ -166,7 +166,10 @@ COMMANDS: list[Command] = [
                  help="write the report (schema arssmc.timing/1) as JSON"),
              arg("--jobs", type=_positive_int, default=None, metavar="N",
                  help="parallel processes (default 2: one per trajectory)"),
-             arg("--sweep", action="store_true", help="also report the highest feasible control rate"))),
+             arg("--sweep", action="store_true", help="also report the highest feasible control rate"),
+             arg("--core-target-cycles", type=_positive_int, default=16_000, metavar="N",
+                 help="worst-case cycles allowed to the control core net of interrupts, reported "
+                      "as met or missed (default 16000 = 1 ms at 16 MHz)"))),
     Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
         SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
                   help="trajectories the gains are tuned over (all = I and II)"),

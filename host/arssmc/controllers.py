@@ -29,7 +29,7 @@ implementation stores it instead of recomputing it (the firmware does the same).
 
 Laws (per axis j; ``h2 = h / 2``)
 ---------------------------------
-**ARSSMC** (paper eq. 33 with the boundary layer of eq. 37, corrected per notes/paper.md).
+**ARSSMC** (paper eq. 33 with the boundary layer of eq. 37, corrected per docs/paper.md).
 States ``z = int e``, ``sigma``, ``lam``, ``mu``.
 ``sigmadot = kp e + ki z + kd edot - kappa sigma`` (eq. 22); ``lamdot = rho sigma sigmadot``
 (eq. 31); ``mudot = gamma |sigmadot|`` (eq. 32). Heun, with ``sd1`` the previous output's

@@ -2,7 +2,7 @@
 
 This module is the *controller's* model (the one ARSSMC inverts); :mod:`arssmc.plant` is an
 independent Newton-Euler implementation of the same physics, and the tests check that the two
-agree. All equations follow ``docs/design.md`` (the paper corrected per ``notes/paper.md``).
+agree. All equations follow ``docs/design.md`` (the paper corrected per ``docs/paper.md``).
 
 Symbols (``robot`` is an :class:`arssmc.spec.Robot`):
 

@@ -32,7 +32,7 @@ WHEELS = ("w1", "w2", "w3", "w4")
 # Transcribed from the paper's Tables 2, 3 (trajectory I, 63 s) and 5, 6 (trajectory II).
 # Energies are in V^2 s (the paper prints "(10^3) Nm"; the values here are multiplied out).
 # The tables give no control energy or TV for PID. ARSMC wheel 4 TV of Table 3 is printed
-# 16.9; every neighbouring entry is 150-170, so 169 is meant (notes/paper.md) and used here.
+# 16.9; every neighbouring entry is 150-170, so 169 is meant (docs/paper.md) and used here.
 PAPER: dict[str, dict[str, dict[str, tuple[float, ...] | None]]] = {
     "I": {
         "arssmc": {"ise": (6.06e-6, 3.64e-6, 2.18e-6), "iae": (9.7e-3, 7.11e-3, 2.11e-3),

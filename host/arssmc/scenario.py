@@ -12,7 +12,7 @@
 Kinds (``spec.experiment.disturbance.kind``):
 
 - ``"paper"``: ``F_ex`` from the spec fields, and the per-component reading of the paper's xi
-  (notes/paper.md), sines in absolute time:
+  (docs/paper.md), sines in absolute time:
 
   ========  ==================================  ==========================  ==========================
   traj.     xi_1 (x)                             xi_2 (y)                    xi_3 (phi)

@@ -225,9 +225,14 @@ def load_spec(path: str | Path) -> Spec:
     return parse_spec(doc, source=str(path), sha256=hashlib.sha256(data).hexdigest())
 
 
-def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "") -> Spec:
-    """Validate a parsed TOML document. ``sha256`` identifies the spec in banners/hello frames."""
-    r = _Reader(doc, "")
+def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "",
+               record: dict[str, "FieldInfo"] | None = None) -> Spec:
+    """Validate a parsed TOML document. ``sha256`` identifies the spec in banners/hello frames.
+
+    ``record``, when given, receives a :class:`FieldInfo` for every field the validation read
+    (keyed by its dotted path): the schema as the code applies it, which ``arssmc.spec_doc``
+    turns into the spec reference."""
+    r = _Reader(doc, "", record)
     _known(r, {"meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board"})
     meta = r.table("meta")
     _known(meta, {"name", "description"})
@@ -297,18 +302,16 @@ def _gains(t: "_Reader", kind: str, base: Gains | None) -> Gains:
     _known(t, set(specs) | ({"overrides"} if base is None else set()))
     values: dict[str, Any] = {}
     for name, f in specs.items():
-        if name not in t.doc:
-            if base is not None:
-                values[name] = getattr(base, name)
-            elif f.default is MISSING:
-                raise SpecError(t.field(name), f"required gain for {kind} is missing")
-            continue
+        if name not in t.doc and base is None and f.default is MISSING:
+            raise SpecError(t.field(name), f"required gain for {kind} is missing")
+        default = getattr(base, name) if base is not None else (
+            _REQUIRED if f.default is MISSING else f.default)
         if name in ("lambda_max", "mu_max"):
-            values[name] = t.vec3(name, minimum=0.0, allow_inf=True)
+            values[name] = t.vec3(name, minimum=0.0, allow_inf=True, default=default)
         elif kind != "pid" and name in ("kp", "kd", "delta"):
-            values[name] = t.vec3(name, positive=True)  # ratios kp/kd and sat(s/delta)
+            values[name] = t.vec3(name, positive=True, default=default)  # ratios kp/kd, sat(s/delta)
         else:
-            values[name] = t.vec3(name, minimum=0.0)
+            values[name] = t.vec3(name, minimum=0.0, default=default)
     return cls(**values)
 
 
@@ -406,6 +409,7 @@ def _board(t: "_Reader") -> Board:
     wheels = []
     for item in t.array_of_tables("wheels"):
         _known(item, {"pwm", "dir"})
+        item._note("dir", "pins", _REQUIRED, "1 pin (DIR) or 2 (IN1, IN2)")
         d = item.doc.get("dir")
         dirs = (d,) if isinstance(d, int) and not isinstance(d, bool) else d
         if (not isinstance(dirs, (list, tuple)) or not 1 <= len(dirs) <= 2
@@ -429,14 +433,33 @@ def _board(t: "_Reader") -> Board:
 _REQUIRED = object()
 
 
-class _Reader:
-    """Typed access to one TOML table, with errors that name the dotted field."""
+@dataclass(frozen=True)
+class FieldInfo:
+    """One spec field as the validation reads it: type, constraint, default."""
 
-    def __init__(self, doc: Any, path: str):
+    path: str  # dotted, e.g. "controller.rate_hz" or "board.wheels[0].pwm"
+    kind: str  # "number", "integer", "string", "boolean", "choice", "vec3"
+    constraint: str  # e.g. "> 0", "one of: freeze, none", "" for none
+    required: bool
+    default: Any  # None when required or when the default is computed
+
+
+class _Reader:
+    """Typed access to one TOML table, with errors that name the dotted field. With a
+    ``record`` dict, every field read is noted there (:class:`FieldInfo`)."""
+
+    def __init__(self, doc: Any, path: str, record: dict[str, FieldInfo] | None = None):
         if not isinstance(doc, dict):
             raise SpecError(path or "spec", f"expected a table, got {type(doc).__name__}")
         self.doc = doc
         self.path = path
+        self.record = record
+
+    def _note(self, key: str, kind: str, default: Any, constraint: str = "") -> None:
+        if self.record is not None:
+            required = default is _REQUIRED
+            self.record[self.field(key)] = FieldInfo(
+                self.field(key), kind, constraint, required, None if required else default)
 
     def field(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -444,15 +467,15 @@ class _Reader:
     def table(self, key: str, optional: bool = False) -> "_Reader":
         if key not in self.doc:
             if optional:
-                return _Reader({}, self.field(key))
+                return _Reader({}, self.field(key), self.record)
             raise SpecError(self.field(key), "required table is missing")
-        return _Reader(self.doc[key], self.field(key))
+        return _Reader(self.doc[key], self.field(key), self.record)
 
     def array_of_tables(self, key: str) -> list["_Reader"]:
         items = self.doc.get(key, [])
         if not isinstance(items, list):
             raise SpecError(self.field(key), f"expected an array of tables, got {type(items).__name__}")
-        return [_Reader(it, f"{self.field(key)}[{i}]") for i, it in enumerate(items)]
+        return [_Reader(it, f"{self.field(key)}[{i}]", self.record) for i, it in enumerate(items)]
 
     def _get(self, key: str, default: Any) -> Any:
         if key in self.doc:
@@ -462,6 +485,7 @@ class _Reader:
         return default
 
     def number(self, key: str, default: Any = _REQUIRED, allow_inf: bool = False) -> float:
+        self._note(key, "number", default, "finite or inf" if allow_inf else "finite")
         if key not in self.doc:
             return self._get(key, default)
         v = self.doc[key]
@@ -473,18 +497,22 @@ class _Reader:
 
     def positive(self, key: str, default: Any = _REQUIRED) -> float:
         v = self.number(key, default)
+        self._note(key, "number", default, "> 0")
         if key in self.doc:
             _check_positive(self.field(key), v)
         return v
 
     def nonnegative(self, key: str, default: Any = _REQUIRED) -> float:
         v = self.number(key, default)
+        self._note(key, "number", default, ">= 0")
         if key in self.doc and v < 0:
             raise SpecError(self.field(key), f"expected a number >= 0, got {v:g}")
         return v
 
     def integer(self, key: str, default: Any = _REQUIRED, minimum: int | None = None,
                 maximum: int | None = None) -> int:
+        bounds = [f">= {minimum}" if minimum is not None else "", f"<= {maximum}" if maximum is not None else ""]
+        self._note(key, "integer", default, ", ".join(b for b in bounds if b))
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise SpecError(self.field(key), f"expected an integer, got {v!r}")
@@ -495,12 +523,14 @@ class _Reader:
         return v
 
     def string(self, key: str, default: Any = _REQUIRED) -> str:
+        self._note(key, "string", default)
         v = self._get(key, default)
         if not isinstance(v, str):
             raise SpecError(self.field(key), f"expected a string, got {v!r}")
         return v
 
     def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
+        self._note(key, "boolean", default)
         v = self._get(key, default)
         if not isinstance(v, bool):
             raise SpecError(self.field(key), f"expected true or false, got {v!r}")
@@ -508,12 +538,19 @@ class _Reader:
 
     def choice(self, key: str, options: tuple[str, ...], default: Any = _REQUIRED) -> str:
         v = self.string(key, default)
+        self._note(key, "choice", default, "one of: " + ", ".join(options))
         if v not in options:
             raise SpecError(self.field(key), f"expected one of {', '.join(options)}, got {v!r}")
         return v
 
     def vec3(self, key: str, positive: bool = False, minimum: float | None = None,
-             allow_inf: bool = False) -> Vec3:
+             allow_inf: bool = False, default: Any = _REQUIRED) -> Vec3:
+        """A number (broadcast to the three axes) or a list of 3; ``default`` (a 3-tuple) when
+        the field is absent."""
+        limits = "> 0" if positive else (f">= {minimum:g}" if minimum is not None else "")
+        self._note(key, "vec3", default, limits + (", inf allowed" if allow_inf else ""))
+        if key not in self.doc and default is not _REQUIRED:
+            return default
         v = self._get(key, _REQUIRED)
         items = [v, v, v] if isinstance(v, (int, float)) and not isinstance(v, bool) else v
         if not isinstance(items, list) or len(items) != 3:

@@ -1,6 +1,6 @@
 """``arssmc timing``: does this controller, at this rate, fit the ATmega2560? A verdict with figures.
 
-``timing_report(spec, kind)`` measures and checks (issue 5):
+``timing_report(spec, kind)`` measures and checks:
 
 1. **Step time.** The generated firmware runs trajectories I and II on the emulated board in
    lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
@@ -11,8 +11,8 @@
    worst case, mean, percentiles, a histogram, per-phase worst/mean. Each figure is given
    gross (the interrupts that landed inside included) and net of interrupts: the region's
    duration minus the ISR runs inside it and simavr's 5-cycle response + RETI charge for
-   each (exact: the harness attributes every ISR run to the regions it ran in). Issue 5's
-   target (estimator + reference + law + Heun + PWM write <= 16,000 cycles) is judged on the
+   each (exact: the harness attributes every ISR run to the regions it ran in). The core
+   target (``--core-target-cycles``, default 16,000 = 1 ms: estimator + reference + law + Heun + PWM write <= 16,000 cycles) is judged on the
    core's own code, net of interrupts; the interrupt load counts in the CPU budget (3.).
 2. **On-board counters.** The firmware's own ``step_cycles`` (``micros()`` based: 64-cycle
    resolution, from just after the step's begin marker to just before the telemetry phase),
@@ -81,8 +81,8 @@ TRAJECTORIES = ("I", "II")
 STEP_REGION = 1
 PHASES = (("decode", 2), ("estimator", 3), ("reference", 4), ("law", 5), ("heun", 6),
           ("pwm", 7), ("telemetry", 8))
-CORE_PHASES = ("estimator", "reference", "law", "heun", "pwm")  # issue 5's 16,000-cycle target
-CORE_TARGET_CYCLES = 16_000
+CORE_PHASES = ("estimator", "reference", "law", "heun", "pwm")  # what the core target covers
+CORE_TARGET_CYCLES = 16_000  # default of --core-target-cycles: 1 ms at 16 MHz
 UART_BITS_REAL = 10  # 8N1 on a real UART: start + 8 data + stop
 UART_BITS_SIMAVR = 11  # simavr's USART counts 11 bit times per 8N1 frame
 MICROS_RESOLUTION_CYCLES = 64  # micros() advances every 4 us = 64 cycles (timer 0, prescaler 64)
@@ -152,7 +152,7 @@ def serial_budget(rate_hz: float, baud: int, diag_every: int = 0,
 def sampled_data_limit(kind: str, gains: Any, axis: int, period_s: float) -> float:
     """Largest mu for which the boundary layer is stable at period h (inf: no condition).
 
-    ARSSMC: ``2 delta / (kd h)`` (notes/paper.md); ARSMC: ``delta (2 / (kd h) - lam)``
+    ARSSMC: ``2 delta / (kd h)`` (docs/paper.md); ARSMC: ``delta (2 / (kd h) - lam)``
     (``s_dot = -kd (lam + mu/delta) s`` held over h); PID has no switching term.
     """
     if kind == "arssmc":
@@ -930,7 +930,8 @@ def sampled_data_section(spec: Spec, kind: str, runs: Mapping[str, ModelRun],
     return out
 
 
-def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
+def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun],
+                core_target_cycles: int = CORE_TARGET_CYCLES) -> dict[str, Any]:
     """Step statistics, phase breakdown, interrupt load and the CPU budget."""
     rate = spec.controller.rate_hz
     h = spec.controller.period_s
@@ -1022,10 +1023,10 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun]) -> dict[str, Any]:
                  "per_trajectory": {t: {**stats(r.step_cycles), "running": stats(r.step_cycles[r.running])}
                                     for t, r in emu.items()}},
         "core": {**stats(core_all), "net": stats(core_net), "phases": list(CORE_PHASES),
-                 "target_cycles": CORE_TARGET_CYCLES,
-                 "meets_target": bool(core_net.size and core_net.max() <= CORE_TARGET_CYCLES),
+                 "target_cycles": core_target_cycles,
+                 "meets_target": bool(core_net.size and core_net.max() <= core_target_cycles),
                  "note": "gross figures include the interrupts that landed in the core's phases; "
-                         "issue 5's target is judged on the net figures (the core's own code), "
+                         "the core target is judged on the net figures (the core's own code), "
                          "the interrupt load counts in the CPU budget"},
         "phases": phases,
         "interrupts": {"vectors": isr_doc, "max_isr_cycles_hw": max_isr,
@@ -1180,8 +1181,12 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
 def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None = None,
                   sweep: bool = False, jobs: int = 2, work_dir: Path | None = None,
                   trajectories: Sequence[str] = TRAJECTORIES, rate_hz: float | None = None,
-                  log=None) -> dict[str, Any]:
-    """Measure everything and return the report document (schema ``arssmc.timing/1``)."""
+                  log=None, core_target_cycles: int = CORE_TARGET_CYCLES) -> dict[str, Any]:
+    """Measure everything and return the report document (schema ``arssmc.timing/1``).
+
+    ``core_target_cycles``: the worst-case cycles allowed to the control core net of
+    interrupts (estimator + reference + law + Heun + PWM write), reported as met or missed;
+    it is a figure of merit, not part of the verdict (the CPU budget is)."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     if rate_hz is not None:
         spec = spec.with_rate(rate_hz)
@@ -1214,7 +1219,7 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
     clean = dict(zip(trajectories, mods[n:2 * n]))
     fast = dict(zip(trajectories, mods[2 * n:]))
 
-    cpu = cpu_section(spec, emu)
+    cpu = cpu_section(spec, emu, core_target_cycles)
     doc: dict[str, Any] = {
         "schema": SCHEMA,
         "spec": {"name": spec.name, "sha256": spec.sha256, "source": spec.source},
@@ -1353,7 +1358,7 @@ def format_report(doc: Mapping[str, Any]) -> str:
         L.append(f"   core (estimator+reference+law+heun+pwm), interrupts included: worst {core['max']:,.0f} "
                  f"cycles, mean {core['mean']:,.0f}")
         L.append(f"   core net of interrupts: worst {core['net']['max']:,.0f} cycles, mean {core['net']['mean']:,.0f}; "
-                 f"issue-5 target {core['target_cycles']:,}: {'met' if core['meets_target'] else 'MISSED'} "
+                 f"core target {core['target_cycles']:,}: {'met' if core['meets_target'] else 'MISSED'} "
                  f"(the interrupt load counts in the CPU budget, 3.)")
     L.append("")
     L.append("2. on-board counters vs the emulator")
@@ -1469,7 +1474,8 @@ def cmd_timing(args) -> int:
     kind = args.controller or spec.controller.kind
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
-                            jobs=args.jobs or 2, rate_hz=args.rate)
+                            jobs=args.jobs or 2, rate_hz=args.rate,
+                            core_target_cycles=args.core_target_cycles)
     except BoardError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -6,7 +6,7 @@ at rest) and ``reference(t) -> (pos3, vel3, acc3)`` (tuples of floats).
 - ``"I"`` (:class:`EightTrajectory`, paper eq. 38): the figure eight
   ``x = 0.3 cos t / (1 + sin^2 t)``, ``y = 0.4 sin t cos t / (1 + sin^2 t)``, ``phi = 0``,
   with exact analytic first and second derivatives; 63 s; initial pose ``(0.3, 0, 0)``.
-- ``"II"`` (:class:`PiecewiseLinear`, eq. 39 in its continuous reading, notes/paper.md): the
+- ``"II"`` (:class:`PiecewiseLinear`, eq. 39 in its continuous reading, docs/paper.md): the
   rectangle through the waypoints t = 0, 20, 40, 60, 80, 100, 120 s ->
   (0,0,0), (2,0,0), (2,0,1.57), (2,1.5,1.57), (0,1.5,1.57), (0,0,1.57), (0,0,0); 120 s;
   initial pose (0, 0, 0).

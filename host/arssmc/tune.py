@@ -26,7 +26,7 @@ Three layers, usable apart:
    w_saturation sat_fraction`` (IAE per axis, the paper's tracking error norm, in m s and
    rad s; control energy in V^2 s; total variation in V; the share of saturated samples). A
    candidate is *infeasible* when a run diverges (the simulator's rules) or breaks the
-   sampled-data condition at the target rate (notes/paper.md): ``mu_j`` must stay below
+   sampled-data condition at the target rate (docs/paper.md): ``mu_j`` must stay below
    ``2 delta_j / (kd_j h) / margin`` on every axis over the whole run. Its violation is the
    mean over the scenarios of ``1 - t_bad / T`` (how early it failed). With a feasible
    incumbent, runs stop as soon as their partial cost reaches the incumbent's (pruning).
@@ -249,7 +249,7 @@ class SearchResult:
     start: Outcome
     iterations: int
     polled: int  # points the search looked at, in poll order up to each winner (path property)
-    evaluations: int  # evaluations run in this session (batches may run past a winner)
+    evaluations: int  # evaluations run by this invocation (batches may run past a winner)
     cached: int  # answered from the cache (the checkpoint, or a point polled before)
     step: float  # final mesh size
     stop: str

@@ -4,7 +4,7 @@
  * spec 'paper' (paper.toml) sha256 b84c880c9fc2d9b46621be1b630cd07ab7d96efa170586f5d990d9df72ee5c24
  * do not edit: change the spec and run `arssmc generate` again
  *
- * ARSSMC (paper eq. 33 with sat(sigmadot/delta), corrected per notes/paper.md), per axis j:
+ * ARSSMC (paper eq. 33 with sat(sigmadot/delta), corrected per docs/paper.md), per axis j:
  *   sigmadot = kp e + ki z + kd edot - kappa sigma,  lamdot = rho sigma sigmadot,
  *   mudot = gamma |sigmadot|,  z = int e;
  *   w = (kp/kd) edot + (ki/kd) e + acc_ref - (kappa/kd) sigmadot + lam sigma + mu sat(sigmadot/delta)
