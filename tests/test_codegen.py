@@ -96,7 +96,7 @@ def test_tick_of_a_corner_follows_the_sim_clock():
 def test_project_layout(paper_files):
     assert sorted(paper_files) == [
         "README.md", "arssmc_project.json", "platformio.ini", "src/config.h",
-        "src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/ctl_fastfp.S",
+        "src/control_core.cpp", "src/control_core.h", "src/control_law.h",
         "src/main.cpp", "src/protocol_messages.h", "src/reference.h"]
 
 
@@ -781,7 +781,7 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
     if why:
         pytest.skip(why)
     generate(spec, tmp_path / "p")
-    asm = tmp_path / "p" / "src" / AVR_FASTFP
+    asm = tmp_path / "p" / AVR_FASTFP
     rng = np.random.default_rng(2024)
     a, b, c = _float_operands(rng, 400_000)
     got = run_float_ops_on_avr(a, b, tmp_path / "fast", [asm], c=c)

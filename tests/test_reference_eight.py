@@ -218,11 +218,12 @@ def test_avr_assembler_is_the_python_model(tmp_path, amplitudes):
         pytest.skip(why)
     fx = eight_fixed(*amplitudes)
     generate(load_spec(PAPER), tmp_path / "p", None, EightTrajectory(*amplitudes))
-    src = tmp_path / "p" / "src"
+    proj = tmp_path / "p"
+    src = proj / "src"
     work = tmp_path / "avr"
     work.mkdir()
     (work / "drv.cpp").write_text(_AVR_EIGHT_DRIVER)
-    drv = sil.build_avr_driver(work, [work / "drv.cpp", src / sil.AVR_FASTFP], "eight", include_dir=src)
+    drv = sil.build_avr_driver(work, [work / "drv.cpp", proj / sil.AVR_FASTFP], "eight", include_dir=src)
     us = _phases(30_000)
     (work / "in.bin").write_bytes(us.astype("<u4").tobytes())
     drv.run(4, 24, work / "in.bin", work / "out.bin", "running on simavr")

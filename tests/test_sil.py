@@ -478,11 +478,12 @@ def test_avr_duty_is_the_float_rounding(pwm_projects, vmax, integer, tmp_path):
     why = sil.avr_tools_missing()
     if why:
         pytest.skip(why)
-    src = pwm_projects[vmax] / "src"
+    proj = pwm_projects[vmax]
+    src = proj / "src"
     work = tmp_path / "avr"
     work.mkdir()
     (work / "drv.cpp").write_text(_AVR_DUTY_DRIVER)
-    drv = sil.build_avr_driver(work, [work / "drv.cpp", src / sil.AVR_FASTFP], "duty", include_dir=src)
+    drv = sil.build_avr_driver(work, [work / "drv.cpp", proj / sil.AVR_FASTFP], "duty", include_dir=src)
     u = _duty_test_values(vmax)
     n = len(u)
     ub = np.concatenate([u, np.zeros((-n) % 64, dtype=np.uint32)])

@@ -31,7 +31,6 @@ _BASE_PAIRS = (
     ("config.h.j2", "src/config.h"),
     ("control_core.h.j2", "src/control_core.h"),
     ("control_core.cpp.j2", "src/control_core.cpp"),
-    ("ctl_fastfp.S.j2", "src/ctl_fastfp.S"),
     ("main.cpp.j2", "src/main.cpp"),
 )
 

@@ -216,7 +216,7 @@ def closed_loop(spec, trajectory, controller, duration_s: float | None = None):
 
 # ============================================================================ the core on simavr
 # The same generated control core, compiled for the ATmega2560 with avr-g++ (the flags of the
-# PlatformIO build, the project's ctl_fastfp.S linked before avr-libc as in the firmware) and run
+# PlatformIO build, the runtime's ctl_fastfp.S linked before avr-libc as in the firmware) and run
 # step by step on simavr: the AVR arithmetic checked against the host build, and the exact
 # cycles of every phase. run_float_ops_on_avr checks the float routines alone against numpy.
 
@@ -225,7 +225,7 @@ AVR_CXXFLAGS = ("-std=gnu++11", "-fno-exceptions", "-fno-threadsafe-statics", "-
                 "-DF_CPU=16000000L")
 AVR_LDFLAGS = ("-Os", "-mmcu=atmega2560", "-Wl,--gc-sections", "-flto", "-fuse-linker-plugin")
 AVR_ASFLAGS = ("-mmcu=atmega2560", "-x", "assembler-with-cpp")
-AVR_FASTFP = "ctl_fastfp.S"
+AVR_FASTFP = "lib/arssmc_rt/src/ctl_fastfp.S"  # in a generated project: the runtime's float routines
 AVR_PHASES = (("step", 1), ("estimator", 3), ("reference", 4), ("law", 5), ("heun", 6), ("pwm", 7))
 
 _AVR_DRIVER = r"""
@@ -428,7 +428,7 @@ class AvrFloatRun:
 def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -> AvrFloatRun:
     """``a + b``, ``a - b``, ``a * b``, ``a * b + c`` and ``(a + b, a - b)`` (float32 arrays of
     equal length; ``c`` zeros if not given) computed on simavr by avr-g++ code (-Os, the
-    firmware's flags), linked with ``extra_sources`` (e.g. a generated ``src/ctl_fastfp.S``)
+    firmware's flags), linked with ``extra_sources`` (e.g. a project's :data:`AVR_FASTFP`)
     before avr-libc's libm; with ``ctl_fastfp.S`` among them, ``a * b + c`` is its
     ``ctl_mul_add`` and the pair its ``ctl_add_sub`` (else two operations)."""
     import numpy as np
@@ -438,7 +438,7 @@ def run_float_ops_on_avr(a, b, work_dir: str | Path, extra_sources=(), c=None) -
     (work / "avr_float_driver.cpp").write_text(_AVR_FLOAT_DRIVER)
     extra_sources = [Path(s) for s in extra_sources]
     # the driver's a * b + c is ctl_mul_add when the fast routines are linked
-    defines = ["-DCTL_HAVE_MUL_ADD"] if any(s.name == AVR_FASTFP for s in extra_sources) else []
+    defines = ["-DCTL_HAVE_MUL_ADD"] if any(s.name == Path(AVR_FASTFP).name for s in extra_sources) else []
     drv = build_avr_driver(work, [work / "avr_float_driver.cpp", *extra_sources], "float", defines=defines)
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
@@ -533,7 +533,7 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     """Run the project's control core on simavr for each ``(pose3, vel3, f_ex_n)`` measurement.
 
     The core is built with avr-g++ as in the PlatformIO build (``-Os -flto``, with the project's
-    ``src/ctl_fastfp.S``), next to a small driver; a harness against libsimavr feeds one
+    :data:`AVR_FASTFP`), next to a small driver; a harness against libsimavr feeds one
     measurement per sample into the AVR's RAM and records the output and the exact cycles of
     each region (mark ids as in main.cpp: 1 step, 3 estimator, 4 reference, 6 heun, 5 law,
     7 pwm/output; ``ctl_diag`` runs after the step, outside the marks, as in the firmware).
@@ -545,7 +545,7 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     work.mkdir(parents=True, exist_ok=True)
     (work / "avr_driver.cpp").write_text(_AVR_DRIVER)
     sources = [project / "src" / "control_core.cpp", work / "avr_driver.cpp"]
-    fastfp = project / "src" / AVR_FASTFP
+    fastfp = project / AVR_FASTFP
     if fastfp.is_file():  # the firmware's float32 +, -, * (before avr-libc's, as in the build)
         sources.append(fastfp)
     drv = build_avr_driver(work, sources, "core", include_dir=project / "src")
