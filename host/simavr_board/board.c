@@ -137,6 +137,7 @@
 #include <inttypes.h>
 #include <math.h>
 #include <poll.h>
+#include <sys/inotify.h>
 #include <sys/ioctl.h>
 #include <signal.h>
 #include <stdarg.h>
@@ -153,6 +154,7 @@
 #include <sim_io.h>
 #include <sim_irq.h>
 #include <sim_cycle_timers.h>
+#include <sim_hex.h>
 #include <avr_uart.h>
 #include <avr_extint.h>
 
@@ -173,6 +175,11 @@
 #define MAX_PROFILE 8
 #define SPL_ADDR 0x5D
 #define SPH_ADDR 0x5E
+/* Arduino Mega ADK fuses and lock bits (boards.txt: megaADK.bootloader.*) */
+#define MEGA_ADK_LFUSE 0xFF
+#define MEGA_ADK_HFUSE 0xD8        /* BOOTSZ = 4096 words, BOOTRST programmed */
+#define MEGA_ADK_EFUSE 0xFD
+#define MEGA_ADK_LOCK 0x0F
 
 /* ------------------------------------------------------------------ */
 /* byte queue (grows, never drops)                                     */
@@ -366,6 +373,15 @@ typedef struct board_t {
 
 	int ptm, pts;               /* pty master, and a slave fd we keep open */
 	char pty_path[128];
+	int reset_on_open;          /* --reset-on-open: an open of the pty resets the MCU */
+	int ino_fd;                 /* inotify watch on the pty slave (IN_OPEN), -1 = none */
+	uint64_t opens;             /* opens of the pty seen (each one reset the MCU) */
+
+	/* --bootloader */
+	int boot;                   /* a boot loader image is in flash */
+	uint32_t boot_pc;           /* reset vector from the fuses (byte address) */
+	uint32_t boot_lo, boot_hi;  /* byte range the image occupies */
+	uint8_t fuse[3];            /* low, high, extended */
 
 	uint32_t baud;
 	uint64_t frame_cycles;
@@ -416,6 +432,7 @@ typedef struct board_t {
 	int stop;
 	int was_sleeping;
 	int in_run;
+	int interrupted;            /* the last REALTIME slice was ended by a command */
 	uint64_t chunk_end;         /* the stop timer's cycle while in_run */
 	uint64_t target;            /* absolute end of the last slice (no drift) */
 	int capped;
@@ -453,11 +470,20 @@ static void logmsg(const char *fmt, ...)
 
 static int g_log_level = LOG_ERROR;
 
+#define LOG_MAX_MESSAGES 200    /* simavr messages passed to stderr; the rest are counted */
+static uint64_t g_log_count;
+
+/* simavr's messages, at most LOG_MAX_MESSAGES of them: a program running through erased
+ * flash (0xFFFF words) would otherwise log every word */
 static void avr_logger(avr_t *avr, const int level, const char *fmt, va_list ap)
 {
 	(void)avr;
-	if (level <= g_log_level)
+	if (level > g_log_level)
+		return;
+	if (++g_log_count <= LOG_MAX_MESSAGES)
 		vfprintf(stderr, fmt, ap);
+	else if (g_log_count == LOG_MAX_MESSAGES + 1)
+		fputs("arssmc-board: further simavr messages suppressed\n", stderr);
 }
 
 /* ------------------------------------------------------------------ */
@@ -932,12 +958,55 @@ static int pty_open(board_t *b)
 	}
 	int fl = fcntl(b->ptm, F_GETFL);
 	fcntl(b->ptm, F_SETFL, fl | O_NONBLOCK);
+	if (b->reset_on_open) {
+		/* watched after our own slave fd is open: only other processes' opens count */
+		b->ino_fd = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+		if (b->ino_fd < 0 || inotify_add_watch(b->ino_fd, b->pty_path, IN_OPEN) < 0)
+			return -1;
+	}
 	return 0;
+}
+
+/*
+ * --reset-on-open: the Mega ADK's USB bridge pulses the MCU's reset when the host opens
+ * the port (DTR). A pty has no modem lines, so the open itself is the trigger: an
+ * inotify IN_OPEN on the slave. Bytes still queued either way belong to the previous
+ * connection and are dropped, as the host's open flushes its own buffers.
+ */
+static void open_reset_check(board_t *b)
+{
+	if (b->ino_fd < 0)
+		return;
+	char buf[4096] __attribute__((aligned(__alignof__(struct inotify_event))));
+	int opened = 0;
+	for (;;) {
+		ssize_t n = read(b->ino_fd, buf, sizeof(buf));
+		if (n <= 0)
+			break;
+		for (ssize_t off = 0; off < n;) {
+			const struct inotify_event *ev = (const struct inotify_event *)(buf + off);
+			if (ev->mask & IN_OPEN)
+				opened++;
+			off += (ssize_t)sizeof(*ev) + ev->len;
+		}
+	}
+	if (!opened)
+		return;
+	b->opens += (uint64_t)opened;
+	uint8_t junk[4096];
+	ssize_t n;
+	while ((n = read(b->ptm, junk, sizeof(junk))) > 0)
+		b->rx_host += (uint64_t)n;   /* taken from the pty, never fed */
+	bq_drop(&b->rxq, b->rxq.len);
+	bq_drop(&b->txq, b->txq.len);
+	avr_reset(b->avr);          /* calls board_io_reset */
+	b->avr->state = cpu_Running;
 }
 
 /* read everything the host wrote; write what we can; returns -1 on fatal */
 static void pty_service(board_t *b)
 {
+	open_reset_check(b);
 	for (;;) {
 		uint8_t *dst = bq_tail_space(&b->rxq, 4096);
 		if (!dst)
@@ -1102,6 +1171,39 @@ static void sleep_hook(avr_t *avr, avr_cycle_count_t how_long)
 	(void)how_long;
 }
 
+/* execute up to the absolute cycle `end` (at most one CHUNK_CYCLES) */
+static void run_chunk(board_t *b, uint64_t end)
+{
+	avr_t *avr = b->avr;
+	b->stop = 0;
+	b->was_sleeping = 0;
+	b->chunk_end = end;
+	b->in_run = 1;
+	avr_cycle_timer_register(avr, end - avr->cycle, stop_timer, b);
+	double tb = now_s();
+	while (!b->stop && avr->cycle < end) {
+		int s = avr_run(avr);
+		if (b->n_prof)
+			prof_step(b);
+		if (s == cpu_Done || s == cpu_Crashed)
+			break;
+	}
+	b->in_run = 0;
+	b->busy_s += now_s() - tb;
+	avr_cycle_timer_cancel(avr, stop_timer, b);
+	if (b->was_sleeping) {
+		avr->state = cpu_Sleeping;
+		b->was_sleeping = 0;
+	}
+}
+
+/* is a control command (or EOF) waiting on stdin? */
+static int stdin_ready(void)
+{
+	struct pollfd p = { .fd = STDIN_FILENO, .events = POLLIN };
+	return poll(&p, 1, 0) > 0 && (p.revents & (POLLIN | POLLHUP | POLLERR));
+}
+
 /*
  * Run until the absolute cycle `target`. With `realtime`, pace to the wall
  * clock and report the worst lag in *lag_max_us.
@@ -1119,7 +1221,7 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 		b->capped = 1;
 	}
 	while (avr->cycle < target && !g_signal) {
-		if (halted(avr)) {
+		if (halted(avr) && !(realtime && b->reset_on_open)) {
 			/* a halted board still lets time pass */
 			avr->cycle = target;
 			break;
@@ -1130,26 +1232,14 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 		pty_service(b);
 		if (parent_gone(b))
 			break;
-		b->stop = 0;
-		b->was_sleeping = 0;
-		b->chunk_end = end;
-		b->in_run = 1;
-		avr_cycle_timer_register(avr, end - avr->cycle, stop_timer, b);
-		double tb = now_s();
-		while (!b->stop && avr->cycle < end) {
-			int s = avr_run(avr);
-			if (b->n_prof)
-				prof_step(b);
-			if (s == cpu_Done || s == cpu_Crashed)
-				break;
+		if (realtime && stdin_ready()) {
+			b->interrupted = 1;   /* a command ends a realtime slice early */
+			break;
 		}
-		b->in_run = 0;
-		b->busy_s += now_s() - tb;
-		avr_cycle_timer_cancel(avr, stop_timer, b);
-		if (b->was_sleeping) {
-			avr->state = cpu_Sleeping;
-			b->was_sleeping = 0;
-		}
+		if (halted(avr))
+			avr->cycle = end;   /* paced time passes until a port open resets the CPU */
+		else
+			run_chunk(b, end);
 		if (realtime) {
 			for (;;) {
 				double ahead = (double)(avr->cycle - c0) / BOARD_F_CPU - (now_s() - t0);
@@ -1159,11 +1249,15 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 					break;
 				}
 				/* wait, but pick up host bytes as they come */
-				struct pollfd p = { .fd = b->ptm, .events = POLLIN };
+				struct pollfd p[3] = {
+					{ .fd = b->ptm, .events = POLLIN },
+					{ .fd = STDIN_FILENO, .events = POLLIN },
+					{ .fd = b->ino_fd, .events = POLLIN },
+				};
 				struct timespec ts = { (time_t)ahead, (long)((ahead - (time_t)ahead) * 1e9) };
-				ppoll(&p, 1, &ts, NULL);
+				ppoll(p, b->ino_fd >= 0 ? 3 : 2, &ts, NULL);
 				pty_service(b);
-				if (g_signal)
+				if (g_signal || (p[1].revents & (POLLIN | POLLHUP)))
 					break;
 			}
 		}
@@ -1383,6 +1477,26 @@ static void board_io_reset(avr_io_t *io)
 		feeder_kick(b);   /* normally the firmware's RXEN write restarts it */
 }
 
+/* FLASH <addr> <len>: the flash bytes as hex (byte addresses, the read-back of a
+ * programmer) */
+static void cmd_flash(board_t *b, const char *a_arg, const char *n_arg)
+{
+	avr_t *avr = b->avr;
+	char *e1 = NULL, *e2 = NULL;
+	unsigned long a = a_arg ? strtoul(a_arg, &e1, 0) : 0;
+	unsigned long n = n_arg ? strtoul(n_arg, &e2, 0) : 0;
+	if (!a_arg || !n_arg || *e1 || *e2 || a > avr->flashend || n > avr->flashend + 1 - a) {
+		reply(b, "ERR FLASH needs <addr> <len> within 0..%u", (unsigned)avr->flashend);
+		return;
+	}
+	FILE *o = b->ctl;
+	fprintf(o, "OK addr=%lu len=%lu data=", a, n);
+	for (unsigned long i = 0; i < n; i++)
+		fprintf(o, "%02x", avr->flash[a + i]);
+	fputc('\n', o);
+	fflush(o);
+}
+
 static void cmd_reset(board_t *b)
 {
 	avr_t *avr = b->avr;
@@ -1411,8 +1525,11 @@ static int command(board_t *b, char *line)
 	char *cmd = strtok(line, " \t\r");
 	char *arg = strtok(NULL, " \t\r");
 	char *opt = strtok(NULL, " \t\r");
+	char *opt_raw = opt;
 	if (!cmd)
 		return 0;
+	if (cmd && !strcmp(cmd, "FLASH"))
+		opt = NULL;   /* FLASH <addr> <len>: the third token is its length */
 	if (opt) {
 		char *endp = NULL;
 		if (strncmp(opt, "rx=", 3) || (strtoull(opt + 3, &endp, 10), !endp || *endp)) {
@@ -1439,11 +1556,19 @@ static int command(board_t *b, char *line)
 			return 0;
 		}
 		double lag = 0, t0 = now_s();
+		b->interrupted = 0;
 		b->target = slice_target(b, (uint64_t)llround(s * BOARD_F_CPU));
 		run_to(b, b->target, 1, &lag);
-		char extra[96];
-		snprintf(extra, sizeof(extra), "wall_s=%.6f lag_max_us=%.0f", now_s() - t0, lag);
+		if (b->interrupted)
+			b->target = b->avr->cycle;   /* the next slice starts from here */
+		char extra[128];
+		snprintf(extra, sizeof(extra), "wall_s=%.6f lag_max_us=%.0f interrupted=%d opens=%" PRIu64,
+			now_s() - t0, lag, b->interrupted, b->opens);
 		reply_slice(b, extra);
+	} else if (!strcmp(cmd, "STOP")) {
+		reply(b, "OK cycle=%" PRIu64 " opens=%" PRIu64, (uint64_t)b->avr->cycle, b->opens);
+	} else if (!strcmp(cmd, "FLASH")) {
+		cmd_flash(b, arg, opt_raw);
 	} else if (!strcmp(cmd, "REGIONS")) {
 		cmd_regions(b);
 	} else if (!strcmp(cmd, "PAIRS")) {
@@ -1519,6 +1644,57 @@ static void fatal_ready(FILE *ctl, const char *fmt, const char *arg)
 	fputc('\n', stderr);
 }
 
+/*
+ * The boot loader image (Intel hex) into flash, and the reset vector the fuses give:
+ * high fuse bit 0 (BOOTRST) programmed (0) -> reset into the boot section, whose size
+ * BOOTSZ1:0 (bits 2:1) selects: 00 = 4096 words at byte 0x3E000, 01 = 2048, 10 = 1024,
+ * 11 = 512 (ATmega2560 datasheet, boot loader parameters). Returns NULL or the error.
+ */
+static const char *boot_load(board_t *b, const char *path)
+{
+	static char why[256];
+	avr_t *avr = b->avr;
+	ihex_chunk_p chunks = NULL;
+	int n = read_ihex_chunks(path, &chunks);
+	if (n <= 0) {
+		snprintf(why, sizeof(why), "cannot read the boot loader hex file %s", path);
+		return why;
+	}
+	b->boot_lo = UINT32_MAX;
+	b->boot_hi = 0;
+	for (int i = 0; i < n; i++) {
+		uint32_t lo = chunks[i].baseaddr, hi = lo + chunks[i].size;
+		if (hi > avr->flashend + 1 || hi < lo) {
+			free_ihex_chunks(chunks);
+			snprintf(why, sizeof(why), "%s: data at 0x%05x..0x%05x is outside the flash",
+				path, lo, hi);
+			return why;
+		}
+		memcpy(avr->flash + lo, chunks[i].data, chunks[i].size);
+		if (lo < b->boot_lo)
+			b->boot_lo = lo;
+		if (hi > b->boot_hi)
+			b->boot_hi = hi;
+	}
+	free_ihex_chunks(chunks);
+	uint8_t h = b->fuse[1];
+	uint32_t words = 4096u >> ((h >> 1) & 3);
+	uint32_t flash_bytes = avr->flashend + 1;
+	b->boot_pc = (h & 1) ? 0 : flash_bytes - 2 * words;
+	if ((h & 1) == 0 && b->boot_lo < b->boot_pc) {
+		snprintf(why, sizeof(why), "%s starts at 0x%05x, below the boot section at 0x%05x "
+			"the fuses give", path, b->boot_lo, b->boot_pc);
+		return why;
+	}
+	memcpy(avr->fuse, b->fuse, 3);
+	avr->lockbits = MEGA_ADK_LOCK;
+	avr->reset_pc = b->boot_pc;
+	avr->pc = b->boot_pc;
+	avr->codeend = avr->flashend;   /* the whole flash is code (the boot section too) */
+	b->boot = 1;
+	return NULL;
+}
+
 static avr_uart_t *find_uart0(avr_t *avr)
 {
 	for (avr_io_t *io = avr->io_port; io; io = io->next)
@@ -1532,9 +1708,9 @@ int main(int argc, char **argv)
 	static board_t board;
 	board_t *b = &board;
 	const char *elf = NULL, *pwm_arg = NULL, *dir_arg = NULL, *prof_arg = NULL, *paint_arg = NULL,
-		*snap_arg = NULL;
+		*snap_arg = NULL, *boot_arg = NULL, *fuse_arg = NULL;
 	b->baud = 115200;
-	b->ptm = b->pts = -1;
+	b->ptm = b->pts = b->ino_fd = -1;
 	b->ppid = getppid();
 	b->batch = 1;
 	b->fe_at = UINT64_MAX;
@@ -1580,6 +1756,14 @@ int main(int argc, char **argv)
 		} else if (!strcmp(a, "--snap") && v) {
 			snap_arg = v;
 			i++;
+		} else if (!strcmp(a, "--bootloader") && v) {
+			boot_arg = v;
+			i++;
+		} else if (!strcmp(a, "--fuses") && v) {
+			fuse_arg = v;
+			i++;
+		} else if (!strcmp(a, "--reset-on-open")) {
+			b->reset_on_open = 1;
 		} else if (!strcmp(a, "--verbose") && v) {
 			g_log_level = atoi(v);
 			i++;
@@ -1594,10 +1778,30 @@ int main(int argc, char **argv)
 			elf = a;
 		}
 	}
-	if (!elf) {
+	if (!elf && !boot_arg) {
 		usage();
-		fatal_ready(b->ctl, "%s", "no firmware given");
+		fatal_ready(b->ctl, "%s", "no firmware given (an ELF file, or --bootloader HEX)");
 		return 2;
+	}
+	if (fuse_arg && !boot_arg) {
+		fatal_ready(b->ctl, "%s", "--fuses needs --bootloader");
+		return 2;
+	}
+	b->fuse[0] = MEGA_ADK_LFUSE;
+	b->fuse[1] = MEGA_ADK_HFUSE;
+	b->fuse[2] = MEGA_ADK_EFUSE;
+	if (fuse_arg) {
+		unsigned l, h, e;
+		char tail;
+		if (sscanf(fuse_arg, "%i,%i,%i%c", (int *)&l, (int *)&h, (int *)&e, &tail) != 3 ||
+				l > 0xFF || h > 0xFF || e > 0xFF) {
+			fatal_ready(b->ctl, "bad --fuses %s (expected LOW,HIGH,EXT, e.g. 0xFF,0xD8,0xFD)",
+				fuse_arg);
+			return 2;
+		}
+		b->fuse[0] = (uint8_t)l;
+		b->fuse[1] = (uint8_t)h;
+		b->fuse[2] = (uint8_t)e;
 	}
 	if (b->batch < 1 || b->batch > 1000000) {
 		fatal_ready(b->ctl, "%s", "--batch out of range 1..1000000");
@@ -1699,12 +1903,14 @@ int main(int argc, char **argv)
 
 	avr_global_logger_set(avr_logger);
 
-	if (elf_read_firmware(elf, &b->fw) != 0) {
-		fatal_ready(b->ctl, "cannot read firmware %s", elf);
-		return 2;
+	if (elf) {
+		if (elf_read_firmware(elf, &b->fw) != 0) {
+			fatal_ready(b->ctl, "cannot read firmware %s", elf);
+			return 2;
+		}
+		if (b->fw.mmcu[0] && strcmp(b->fw.mmcu, BOARD_MCU))
+			logmsg("firmware says mmcu=%s; running it as %s", b->fw.mmcu, BOARD_MCU);
 	}
-	if (b->fw.mmcu[0] && strcmp(b->fw.mmcu, BOARD_MCU))
-		logmsg("firmware says mmcu=%s; running it as %s", b->fw.mmcu, BOARD_MCU);
 	snprintf(b->fw.mmcu, sizeof(b->fw.mmcu), "%s", BOARD_MCU);
 	b->fw.frequency = BOARD_F_CPU;
 
@@ -1716,8 +1922,18 @@ int main(int argc, char **argv)
 	avr_t *avr = b->avr;
 	avr_init(avr);
 	avr->log = (uint8_t)(g_log_level & 0xF);
-	avr_load_firmware(avr, &b->fw);
+	if (elf)
+		avr_load_firmware(avr, &b->fw);
+	else
+		memset(avr->flash, 0xFF, avr->flashend + 1);   /* an erased application section */
 	avr->frequency = BOARD_F_CPU;
+	if (boot_arg) {
+		const char *why = boot_load(b, boot_arg);
+		if (why) {
+			fatal_ready(b->ctl, "%s", why);
+			return 2;
+		}
+	}
 	board_configure(b);
 
 	if (pty_open(b) < 0) {
@@ -1776,7 +1992,11 @@ int main(int argc, char **argv)
 		fputs(" dir=", o);
 		for (int i = 0; i < b->n_dir; i++)
 			fprintf(o, "%s%d", i ? "," : "", b->dir[i].pin);
-		fprintf(o, " max_cycles=%" PRIu64 " batch=%" PRIu64 "\n", b->max_cycles, (uint64_t)b->batch);
+		fprintf(o, " max_cycles=%" PRIu64 " batch=%" PRIu64, b->max_cycles, (uint64_t)b->batch);
+		if (b->boot)
+			fprintf(o, " boot_pc=%" PRIu32 " boot_end=%" PRIu32 " fuses=0x%02X,0x%02X,0x%02X",
+				b->boot_pc, b->boot_hi, b->fuse[0], b->fuse[1], b->fuse[2]);
+		fprintf(o, " reset_on_open=%d\n", b->reset_on_open);
 		fflush(o);
 	}
 
