@@ -6,6 +6,7 @@
  *   arssmc-board [--baud N] [--pwm P,P,..] [--dir P,P,..] [--max-cycles N]
  *                [--pairs N] [--batch N] [--paint ADDR] [--profile PC,..]
  *                [--snap ID] [--verbose N] firmware.elf
+ *   arssmc-board --bootloader HEX [--fuses L,H,E] [--reset-on-open] [...] [firmware.elf]
  *
  *   --baud N        line rate for pacing host bytes (default 115200)
  *   --pwm P,..      Arduino Mega pins 2..13, 44..46 whose duty is reported
@@ -20,7 +21,21 @@
  *                   addresses (at most 8; needs --batch 1)
  *   --snap ID       at every begin of region ID, record the cumulative ISR and
  *                   call counters (for SNAPS; buffer size as --pairs, 4096 if 0)
- *   --verbose N     simavr log level on stderr (default 2 = errors)
+ *   --verbose N     simavr log level on stderr (default 2 = errors; at most 200
+ *                   simavr messages are printed)
+ *   --bootloader HEX  put this boot loader image (Intel hex) into flash and
+ *                   reset into it as the fuses say; the application section is
+ *                   erased (0xFF) unless a firmware ELF is given too. The Mega
+ *                   ADK's: Arduino's stk500v2/stk500boot_v2_mega2560.hex
+ *   --fuses L,H,E   fuse bytes (default the Mega ADK's 0xFF,0xD8,0xFD: BOOTRST
+ *                   programmed, boot section 4096 words at byte 0x3E000)
+ *   --max-lag-us N  REALTIME: when the emulator has fallen more than N us behind
+ *                   the wall clock (a starved host), go on from there instead of
+ *                   running fast to catch up, as a real board's clock never runs
+ *                   fast (0 = always catch up; reply: reanchors=, lost_s=)
+ *   --reset-on-open reset the MCU whenever another process opens the pty, as
+ *                   the Mega's USB bridge does on the DTR pulse of an open
+ *                   (a pty has no modem lines; the open is seen with inotify)
  *
  * The board
  *   - bridges USART0 to a pseudo-terminal of its own (one per process);
@@ -41,7 +56,8 @@
  *
  *   at start      READY pty=<path> pid=<pid> f_cpu=16000000 baud=<b>
  *                       frame_cycles=<n> pwm=<pins> dir=<pins> max_cycles=<n>
- *                       batch=<n>
+ *                       batch=<n> [boot_pc=<a> boot_end=<a> fuses=<l,h,e>]
+ *                       reset_on_open=<0|1>
  *                 then the CPU is HELD until the first RUN/REALTIME.
  *   RUN <cycles> [rx=<total>]
  *                 run <cycles> more; slices are laid end to end on absolute
@@ -61,7 +77,13 @@
  *                 when the reply is written.
  *   REALTIME <s> [rx=<total>]
  *                 run <s> emulated seconds paced to the wall clock; reply as
- *                 RUN plus wall_s=<f> lag_max_us=<n>
+ *                 RUN plus wall_s=<f> lag_max_us=<n> interrupted=<0|1>
+ *                 opens=<n> reanchors=<n> lost_s=<f> (see --max-lag-us; totals
+ *                 since start). The next command line ends the slice early
+ *                 (interrupted=1; send STOP for that)
+ *   STOP          OK cycle=<n> opens=<n> (no-op; ends a running REALTIME)
+ *   FLASH <addr> <len>
+ *                 OK addr=<a> len=<n> data=<hex>: flash bytes (byte addresses)
  *   REGIONS       OK regions=<k> unmatched=<u> [<id>:<count>:<last>:<min>:<max>:
  *                 <sum>:<wcount>:<wmin>:<wmax>:<wsum> ...]  (w* = since the
  *                 previous REGIONS; the window is reset)
@@ -433,6 +455,9 @@ typedef struct board_t {
 	int was_sleeping;
 	int in_run;
 	int interrupted;            /* the last REALTIME slice was ended by a command */
+	uint64_t max_lag_us;        /* --max-lag-us: REALTIME never catches up more than this */
+	uint64_t reanchors;         /* REALTIME pacing re-anchored after falling behind */
+	double lost_s;              /* wall time given up that way */
 	uint64_t chunk_end;         /* the stop timer's cycle while in_run */
 	uint64_t target;            /* absolute end of the last slice (no drift) */
 	int capped;
@@ -1246,6 +1271,12 @@ static void run_to(board_t *b, uint64_t target, int realtime, double *lag_max_us
 				if (ahead <= 0) {
 					if (-ahead * 1e6 > *lag_max_us)
 						*lag_max_us = -ahead * 1e6;
+					if (b->max_lag_us && -ahead * 1e6 > b->max_lag_us) {
+						/* fell behind: go on from here rather than run fast */
+						t0 -= ahead;
+						b->lost_s -= ahead;
+						b->reanchors++;
+					}
 					break;
 				}
 				/* wait, but pick up host bytes as they come */
@@ -1562,8 +1593,9 @@ static int command(board_t *b, char *line)
 		if (b->interrupted)
 			b->target = b->avr->cycle;   /* the next slice starts from here */
 		char extra[128];
-		snprintf(extra, sizeof(extra), "wall_s=%.6f lag_max_us=%.0f interrupted=%d opens=%" PRIu64,
-			now_s() - t0, lag, b->interrupted, b->opens);
+		snprintf(extra, sizeof(extra), "wall_s=%.6f lag_max_us=%.0f interrupted=%d opens=%" PRIu64
+			" reanchors=%" PRIu64 " lost_s=%.6f",
+			now_s() - t0, lag, b->interrupted, b->opens, b->reanchors, b->lost_s);
 		reply_slice(b, extra);
 	} else if (!strcmp(cmd, "STOP")) {
 		reply(b, "OK cycle=%" PRIu64 " opens=%" PRIu64, (uint64_t)b->avr->cycle, b->opens);
@@ -1630,7 +1662,8 @@ static void usage(void)
 	fprintf(stderr,
 		"usage: arssmc-board [--baud N] [--pwm P,..] [--dir P,..] [--max-cycles N]\n"
 		"                    [--pairs N] [--batch N] [--paint ADDR] [--profile PC,..]\n"
-		"                    [--snap ID] [--verbose LEVEL] firmware.elf\n");
+		"                    [--snap ID] [--verbose LEVEL] firmware.elf\n"
+		"       arssmc-board --bootloader HEX [--fuses L,H,E] [--reset-on-open] [...] [firmware.elf]\n");
 }
 
 static void fatal_ready(FILE *ctl, const char *fmt, const char *arg)
@@ -1693,6 +1726,22 @@ static const char *boot_load(board_t *b, const char *path)
 	avr->codeend = avr->flashend;   /* the whole flash is code (the boot section too) */
 	b->boot = 1;
 	return NULL;
+}
+
+/*
+ * avr_register_io() puts a module at the head of the list, and avr_reset() runs the
+ * modules' reset callbacks in list order: ours would run first and the core modules'
+ * resets would then undo board_configure() (the external-interrupt module turns strict
+ * level triggering back on, the busy polling of pitfall 1). At the tail it runs last.
+ */
+static void io_register_last(avr_t *avr, avr_io_t *io)
+{
+	io->avr = avr;
+	io->next = NULL;
+	avr_io_t **tail = &avr->io_port;
+	while (*tail)
+		tail = &(*tail)->next;
+	*tail = io;
 }
 
 static avr_uart_t *find_uart0(avr_t *avr)
@@ -1761,6 +1810,9 @@ int main(int argc, char **argv)
 			i++;
 		} else if (!strcmp(a, "--fuses") && v) {
 			fuse_arg = v;
+			i++;
+		} else if (!strcmp(a, "--max-lag-us") && v) {
+			b->max_lag_us = strtoull(v, NULL, 10);
 			i++;
 		} else if (!strcmp(a, "--reset-on-open")) {
 			b->reset_on_open = 1;
@@ -1979,7 +2031,7 @@ int main(int argc, char **argv)
 	avr_register_io_write(avr, GPIOR0_ADDR, gpior0_write, b);
 	b->io.kind = "arssmc-board";
 	b->io.reset = board_io_reset;
-	avr_register_io(avr, &b->io);
+	io_register_last(avr, &b->io);
 	isr_hooks_install(b);
 	stack_paint(b);   /* the CPU has not run yet: crt0 sets up .data/.bss below */
 

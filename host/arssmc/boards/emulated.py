@@ -109,6 +109,14 @@ F_CPU = 16_000_000
 PWM_PINS = (2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 44, 45, 46)
 """Arduino Mega pins whose PWM duty the harness can recover."""
 
+ARDUINO_AVR_DIR = Path(os.environ.get("ARSSMC_ARDUINO_AVR_DIR") or "/usr/share/arduino/hardware/arduino/avr")
+"""Arduino AVR core tree (Debian package arduino-core-avr; ``$ARSSMC_ARDUINO_AVR_DIR`` overrides)."""
+MEGA_ADK_BOOTLOADER = ARDUINO_AVR_DIR / "bootloaders" / "stk500v2" / "stk500boot_v2_mega2560.hex"
+"""The boot loader ``boards.txt`` names for the Mega ADK (megaADK.bootloader.file)."""
+MEGA_ADK_FUSES = (0xFF, 0xD8, 0xFD)
+"""Low, high, extended fuses of the Mega ADK (boards.txt): BOOTRST programmed, 4096-word boot
+section at byte 0x3E000."""
+
 _REPO = Path(__file__).resolve().parents[3]
 _BOARD_DIR = _REPO / "host" / "simavr_board"
 _HARNESS = _BOARD_DIR / "build" / "arssmc-board"
@@ -152,6 +160,11 @@ class SliceResult:
         Wall-clock duration of a realtime slice.
     lag_max_us : float or None
         Worst lag behind the wall clock during a realtime slice.
+    interrupted : bool
+        The realtime slice was ended early by :meth:`EmulatedBoard.stop`.
+    reanchors, lost_s : int, float
+        Since start: how often realtime pacing gave up catching up (``max_lag_us``) and
+        the wall time given up that way.
     """
 
     cycle: int
@@ -166,6 +179,9 @@ class SliceResult:
     tx_total: int = 0
     wall_s: float | None = None
     lag_max_us: float | None = None
+    interrupted: bool = False
+    reanchors: int = 0
+    lost_s: float = 0.0
 
     @property
     def time_s(self) -> float:
@@ -327,6 +343,29 @@ def elf_symbols(elf_path: str | os.PathLike) -> dict[str, int]:
             end = data.index(b"\0", str_off + name_off)
             out[data[str_off + name_off:end].decode("latin-1")] = value
     return out
+
+
+def elf_flash_image(elf_path: str | os.PathLike) -> bytes:
+    """The bytes an ELF puts into flash from address 0 (its loadable segments below the
+    0x800000 data-space offset, at their load addresses: .text then the .data initialisers;
+    gaps 0xFF as erased flash): what a programmer writes and reads back."""
+    import struct
+
+    data = Path(elf_path).read_bytes()
+    if data[:4] != b"\x7fELF" or data[4] != 1 or data[5] != 1:
+        raise EmulatorError(f"{elf_path}: expected a 32-bit little-endian ELF file")
+    phoff, = struct.unpack_from("<I", data, 0x1C)
+    phentsize, phnum = struct.unpack_from("<HH", data, 0x2A)
+    image = bytearray()
+    for i in range(phnum):
+        p_type, p_offset, _vaddr, p_paddr, p_filesz = struct.unpack_from("<IIIII", data, phoff + i * phentsize)
+        if p_type != 1 or not p_filesz or p_paddr >= 0x800000:  # PT_LOAD into flash
+            continue
+        end = p_paddr + p_filesz
+        if len(image) < end:
+            image.extend(b"\xff" * (end - len(image)))
+        image[p_paddr:end] = data[p_offset:p_offset + p_filesz]
+    return bytes(image)
 
 
 def stack_paint_address(elf_path: str | os.PathLike) -> int:
@@ -513,8 +552,9 @@ class EmulatedBoard:
 
     Parameters
     ----------
-    elf_path : str or os.PathLike
-        Firmware ELF built for the ATmega2560.
+    elf_path : str or os.PathLike or None
+        Firmware ELF built for the ATmega2560 (with ``bootloader``: the application already
+        in flash, or ``None`` for an erased application section).
     pwm_pins : iterable of int
         Arduino Mega pins (2..13, 44..46) whose PWM duty is reported, in this order.
     dir_pins : iterable of int
@@ -547,18 +587,49 @@ class EmulatedBoard:
     snap_region : int or None
         Region id at whose every begin the harness records running totals
         (:meth:`snapshots`).
+    bootloader : str or os.PathLike or None
+        Boot loader image (Intel hex) to put into flash; the MCU resets into it as the
+        ``fuses`` say (:data:`MEGA_ADK_BOOTLOADER` is the Mega ADK's own, stk500v2).
+    fuses : (int, int, int) or None
+        Low, high and extended fuse bytes (default the Mega ADK's ``MEGA_ADK_FUSES``).
+    reset_on_open : bool
+        Reset the MCU whenever another process opens the pty, as the Mega's USB bridge
+        does on the DTR pulse of an open (see ``docs/emulated-board.md``).
+    max_lag_us : int
+        Realtime: once the emulator has fallen this far behind the wall clock (a starved
+        host), it goes on from there instead of running fast to catch up, so the board's
+        clock never runs fast (0: always catch up).
+    nice : int or None
+        Scheduling priority for the harness process (e.g. -10 for headroom on a loaded
+        host; applied only where the system allows it).
     """
 
-    def __init__(self, elf_path: str | os.PathLike, pwm_pins: Iterable[int] = (),
+    def __init__(self, elf_path: str | os.PathLike | None, pwm_pins: Iterable[int] = (),
                  dir_pins: Iterable[int] = (), baud: int = 115200, mode: str = "lockstep",
                  *, max_cycles: int | None = None, record_pairs: int = 0,
                  batch_cycles: int = 1, reply_timeout_s: float = 120.0,
                  harness: str | os.PathLike | None = None,
                  stack_paint_from: int | None = None, profile_pcs: Iterable[int] = (),
-                 snap_region: int | None = None):
+                 snap_region: int | None = None,
+                 bootloader: str | os.PathLike | None = None,
+                 fuses: tuple[int, int, int] | None = None, reset_on_open: bool = False,
+                 max_lag_us: int = 0, nice: int | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
-        self.elf_path = Path(elf_path)
+        if elf_path is None and bootloader is None:
+            raise ValueError("elf_path: expected a firmware ELF (None only with a bootloader)")
+        if fuses is not None and (bootloader is None or len(fuses) != 3
+                                  or any(not 0 <= int(f) <= 0xFF for f in fuses)):
+            raise ValueError(f"fuses: expected three bytes (low, high, extended) with a "
+                             f"bootloader, got {fuses!r}")
+        self.elf_path = None if elf_path is None else Path(elf_path)
+        self.bootloader = None if bootloader is None else Path(bootloader)
+        self.fuses = None if fuses is None else tuple(int(f) for f in fuses)
+        self.reset_on_open = bool(reset_on_open)
+        if int(max_lag_us) < 0:
+            raise ValueError(f"max_lag_us: expected >= 0, got {max_lag_us}")
+        self.max_lag_us = int(max_lag_us)
+        self.nice = nice
         self.pwm_pins = tuple(int(p) for p in pwm_pins)
         self.dir_pins = tuple(int(p) for p in dir_pins)
         for p in self.pwm_pins:
@@ -604,6 +675,7 @@ class EmulatedBoard:
         self.pairs_dropped = 0
         self.pty_path: str | None = None
         self.ready: dict[str, str] = {}
+        self._opens = 0
 
     # -- life cycle ---------------------------------------------------------------
 
@@ -611,8 +683,11 @@ class EmulatedBoard:
         """Spawn the harness, wait for READY and return (the CPU stays held)."""
         if self._proc is not None:
             raise EmulatorError("start: the board is already started")
-        if not self.elf_path.is_file():
+        if self.elf_path is not None and not self.elf_path.is_file():
             raise EmulatorError(f"elf_path: expected a firmware ELF file, got {self.elf_path}")
+        if self.bootloader is not None and not self.bootloader.is_file():
+            raise EmulatorError(f"bootloader: expected an Intel hex file, got {self.bootloader}"
+                                f" (Debian package arduino-core-avr ships the Mega ADK's)")
         exe = self._harness if self._harness is not None else harness_path()
         self._tmpdir = Path(tempfile.mkdtemp(prefix="arssmc-emu-"))
         self._stderr = open(self._tmpdir / "harness.stderr", "w+b")
@@ -631,10 +706,24 @@ class EmulatedBoard:
             cmd += ["--profile", ",".join(map(str, self.profile_pcs))]
         if self.snap_region is not None:
             cmd += ["--snap", str(self.snap_region)]
-        cmd.append(str(self.elf_path))
+        if self.bootloader is not None:
+            cmd += ["--bootloader", str(self.bootloader)]
+        if self.fuses is not None:
+            cmd += ["--fuses", ",".join(f"0x{f:02X}" for f in self.fuses)]
+        if self.reset_on_open:
+            cmd.append("--reset-on-open")
+        if self.max_lag_us:
+            cmd += ["--max-lag-us", str(self.max_lag_us)]
+        if self.elf_path is not None:
+            cmd.append(str(self.elf_path))
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, cwd=self._tmpdir,
                                       start_new_session=True)
+        if self.nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, self._proc.pid, int(self.nice))
+            except OSError:
+                pass  # not permitted here: runs at the default priority
         try:
             line = self._read_line(min(self.reply_timeout_s, 30.0))
             if not line.startswith("READY"):
@@ -789,6 +878,36 @@ class EmulatedBoard:
             raise EmulatorError("wait: no run in progress")
         return self._slice(self._receive(timeout_s))
 
+    def stop(self, timeout_s: float | None = None) -> SliceResult:
+        """End the realtime slice started by :meth:`start_seconds` now and return its result
+        (``interrupted`` in the harness reply; the board keeps its state and cycle count)."""
+        if self._pending is None or not self._pending.startswith("REALTIME"):
+            raise EmulatorError("stop: no realtime run in progress")
+        proc = self._proc
+        assert proc is not None and proc.stdin is not None
+        try:
+            proc.stdin.write(b"STOP\n")
+            proc.stdin.flush()
+        except (BrokenPipeError, OSError) as e:
+            raise EmulatorError(f"STOP: harness gone ({e}){self._stderr_tail()}") from None
+        res = self._slice(self._receive(timeout_s))
+        self._read_line(self.reply_timeout_s)   # STOP's own reply
+        return res
+
+    @property
+    def opens(self) -> int:
+        """Opens of the pty by other processes seen so far (``reset_on_open``: each one reset
+        the MCU); from the last realtime reply."""
+        return self._opens
+
+    def read_flash(self, addr: int, length: int) -> bytes:
+        """``length`` flash bytes from byte address ``addr`` (what a programmer reads back)."""
+        f = _fields(self._command(f"FLASH {int(addr)} {int(length)}"))
+        data = bytes.fromhex(f["data"])
+        if len(data) != int(length):
+            raise EmulatorError(f"FLASH: expected {length} bytes, got {len(data)}")
+        return data
+
     def regions(self) -> dict[int, RegionStats]:
         """Per-region cycle statistics; starts a new window for the ``window_*`` fields.
 
@@ -874,9 +993,14 @@ class EmulatedBoard:
                 rx_pending=int(f["rxq"]), tx_pending=int(f["txq"]),
                 rx_total=int(f["rx_total"]), tx_total=int(f["tx_total"]),
                 wall_s=float(f["wall_s"]) if "wall_s" in f else None,
-                lag_max_us=float(f["lag_max_us"]) if "lag_max_us" in f else None)
+                lag_max_us=float(f["lag_max_us"]) if "lag_max_us" in f else None,
+                interrupted=f.get("interrupted") == "1",
+                reanchors=int(f.get("reanchors", 0)), lost_s=float(f.get("lost_s", 0.0)))
         except (KeyError, ValueError) as e:
             raise EmulatorError(f"unexpected slice reply {line!r}: {e}") from None
+        finally:
+            if "opens" in f:
+                self._opens = int(f["opens"])
 
     def _command(self, text: str) -> str:
         self._send(text)
