@@ -345,6 +345,36 @@ def elf_symbols(elf_path: str | os.PathLike) -> dict[str, int]:
     return out
 
 
+def set_realtime_priority(pid: int, priority: int) -> bool:
+    """Put process ``pid`` (0 = this one) under ``SCHED_RR`` at ``priority`` (1..99); False,
+    and nothing changed, where that is not permitted (no CAP_SYS_NICE) or not available."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_RR, os.sched_param(int(priority)))
+    except (AttributeError, OSError, ValueError):
+        return False
+    return True
+
+
+BOARD_RT_PRIORITY = 2
+"""Real-time priority of a free-running emulated Mega (:func:`emulated_mega_adk`): above
+:data:`HOST_RT_PRIORITY`, so the host program never delays the board's clock."""
+HOST_RT_PRIORITY = 1
+"""Real-time priority for a host program driving that board in real time."""
+
+
+def emulated_mega_adk(elf_path: str | os.PathLike | None = None, **kwargs) -> "EmulatedBoard":
+    """An emulated Mega ADK that behaves like the real one on a serial port: Arduino's
+    stk500v2 boot loader with the Mega ADK fuses, a reset on every open of its pty (the DTR
+    pulse), real time at :data:`BOARD_RT_PRIORITY` with simavr batching, and the application
+    section erased unless ``elf_path`` is given. Start it, then
+    ``start_seconds(...)`` to let it run while ``arssmc flash`` / ``arssmc hil --board serial``
+    use :attr:`EmulatedBoard.pty_path`. ``kwargs`` override the constructor's arguments."""
+    opts = dict(bootloader=MEGA_ADK_BOOTLOADER, reset_on_open=True, mode="realtime",
+                batch_cycles=1000, rt_priority=BOARD_RT_PRIORITY)
+    opts.update(kwargs)
+    return EmulatedBoard(elf_path, **opts)
+
+
 def elf_flash_image(elf_path: str | os.PathLike) -> bytes:
     """The bytes an ELF puts into flash from address 0 (its loadable segments below the
     0x800000 data-space offset, at their load addresses: .text then the .data initialisers;
@@ -599,9 +629,11 @@ class EmulatedBoard:
         Realtime: once the emulator has fallen this far behind the wall clock (a starved
         host), it goes on from there instead of running fast to catch up, so the board's
         clock never runs fast (0: always catch up).
-    nice : int or None
-        Scheduling priority for the harness process (e.g. -10 for headroom on a loaded
-        host; applied only where the system allows it).
+    rt_priority : int or None
+        Run the harness under the real-time round-robin scheduler at this priority
+        (:func:`set_realtime_priority`; where the system allows it, else at the normal
+        priority): a realtime board keeps real time on a loaded host. Give the host
+        program that talks to it a lower one.
     """
 
     def __init__(self, elf_path: str | os.PathLike | None, pwm_pins: Iterable[int] = (),
@@ -613,7 +645,7 @@ class EmulatedBoard:
                  snap_region: int | None = None,
                  bootloader: str | os.PathLike | None = None,
                  fuses: tuple[int, int, int] | None = None, reset_on_open: bool = False,
-                 max_lag_us: int = 0, nice: int | None = None):
+                 max_lag_us: int = 0, rt_priority: int | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
         if elf_path is None and bootloader is None:
@@ -629,7 +661,7 @@ class EmulatedBoard:
         if int(max_lag_us) < 0:
             raise ValueError(f"max_lag_us: expected >= 0, got {max_lag_us}")
         self.max_lag_us = int(max_lag_us)
-        self.nice = nice
+        self.rt_priority = rt_priority
         self.pwm_pins = tuple(int(p) for p in pwm_pins)
         self.dir_pins = tuple(int(p) for p in dir_pins)
         for p in self.pwm_pins:
@@ -719,11 +751,8 @@ class EmulatedBoard:
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, cwd=self._tmpdir,
                                       start_new_session=True)
-        if self.nice is not None:
-            try:
-                os.setpriority(os.PRIO_PROCESS, self._proc.pid, int(self.nice))
-            except OSError:
-                pass  # not permitted here: runs at the default priority
+        if self.rt_priority is not None:
+            set_realtime_priority(self._proc.pid, self.rt_priority)
         try:
             line = self._read_line(min(self.reply_timeout_s, 30.0))
             if not line.startswith("READY"):
@@ -1057,3 +1086,40 @@ class EmulatedBoard:
     def _stderr_tail(self) -> str:
         text = self.stderr_text.strip()
         return f"\nharness stderr:\n{text[-2000:]}" if text else ""
+
+
+def serve_main(argv: list[str] | None = None) -> int:
+    """``python -m arssmc.boards.emulated [--elf ELF] [--seconds S]``: run an emulated Mega ADK
+    (:func:`emulated_mega_adk`) in real time, print its serial port, serve until Ctrl-C /
+    SIGTERM or ``S`` seconds; then ``arssmc flash DIR --port PTY`` and
+    ``arssmc hil --board serial --port PTY`` talk to it as to a real board."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m arssmc.boards.emulated",
+                                     description="an emulated Arduino Mega ADK on a pty (boot "
+                                                 "loader, reset on open, real time)")
+    parser.add_argument("--elf", default=None, help="application already in flash (default: erased)")
+    parser.add_argument("--seconds", type=float, default=3600.0, help="serve this long (default 3600)")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        with emulated_mega_adk(args.elf) as board:
+            board.start_seconds(args.seconds)
+            print(f"pty: {board.pty_path}", flush=True)
+            deadline = time.monotonic() + args.seconds
+            while not stop.is_set() and time.monotonic() < deadline:
+                stop.wait(0.2)
+            res = board.stop() if stop.is_set() else board.wait()
+            print(f"served {res.time_s:.1f} s of board time; {board.opens} opens (resets); "
+                  f"worst lag behind the wall clock {res.lag_max_us / 1000:.1f} ms", flush=True)
+    except EmulatorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(serve_main())

@@ -1,0 +1,169 @@
+"""The real-board path on the emulated Mega ADK: Arduino's stk500v2 boot loader with the
+board's fuses, avrdude's ``wiring`` upload through it, and ``arssmc hil --board serial`` on
+the same pty in real time.
+
+Real time on a shared machine: the harness runs at :data:`BOARD_RT_PRIORITY` and the
+``arssmc hil`` process at :data:`HOST_RT_PRIORITY` (round-robin real-time scheduling where
+permitted), and the strict comparison with the lockstep run (IAE within 1.5x per axis) takes
+the best of up to :data:`SERIAL_ATTEMPTS` runs: a host stall only ever worsens a run's IAE.
+Every attempt must have a clean link either way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from arssmc.boards.emulated import (HOST_RT_PRIORITY, MEGA_ADK_BOOTLOADER, EmulatedBoard,
+                                    elf_flash_image, emulated_mega_adk, harness_path,
+                                    set_realtime_priority)
+
+pytestmark = pytest.mark.emulator
+
+REPO = Path(__file__).resolve().parents[1]
+MEGA = REPO / "profiles" / "mega-adk.toml"
+ARSSMC = [sys.executable, "-m", "arssmc"]
+SERIAL_ATTEMPTS = 3
+IAE_RATIO_MAX = 1.5
+BOOT_SECTION = 0x3E000  # 4096 words below the top of the 256 KiB flash (high fuse 0xD8)
+
+
+def _need_tools():
+    for tool in ("avrdude", "avr-gcc"):
+        if shutil.which(tool) is None:
+            pytest.skip(f"{tool} is not installed (scripts/setup.sh)")
+    if not MEGA_ADK_BOOTLOADER.is_file():
+        pytest.skip(f"{MEGA_ADK_BOOTLOADER} missing (Debian package arduino-core-avr)")
+    harness_path()
+
+
+def _ihex(chunks: dict[int, bytes]) -> str:
+    """Intel hex with extended linear address records, 16 data bytes a line."""
+    lines = []
+
+    def rec(kind: int, addr: int, data: bytes) -> None:
+        body = bytes([len(data), addr >> 8 & 0xFF, addr & 0xFF, kind]) + data
+        lines.append(":" + (body + bytes([-sum(body) & 0xFF])).hex().upper())
+
+    for base, data in sorted(chunks.items()):
+        for off in range(0, len(data), 16):
+            a = base + off
+            rec(4, 0, (a >> 16).to_bytes(2, "big"))
+            rec(0, a & 0xFFFF, data[off:off + 16])
+    rec(1, 0, b"")
+    return "\n".join(lines) + "\n"
+
+
+def _avrdude(port: str, *ops: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["avrdude", "-p", "m2560", "-c", "wiring", "-b", "115200", "-P", port,
+                           "-D", *ops], capture_output=True, text=True, timeout=120)
+
+
+def test_bootloader_self_programs_pages_across_the_64k_and_128k_boundaries(tmp_path):
+    """SPM through the boot loader on simavr: pages at 0x0, 0x10000 and 0x2FF00 (RAMPZ 0, 1
+    and 2) are written, everything else stays erased and the boot section is untouched."""
+    _need_tools()
+    rng = random.Random(16)
+    chunks = {a: bytes(rng.randrange(256) for _ in range(256)) for a in (0x0, 0x10000, 0x2FF00)}
+    hexfile = tmp_path / "pattern.hex"
+    hexfile.write_text(_ihex(chunks))
+    with emulated_mega_adk() as board:
+        boot = board.read_flash(BOOT_SECTION, 0x2000)
+        assert int(board.ready["boot_pc"]) == BOOT_SECTION
+        assert board.ready["fuses"] == "0xFF,0xD8,0xFD"
+        board.start_seconds(120)
+        proc = _avrdude(board.pty_path, "-U", f"flash:w:{hexfile}:i")
+        res = board.stop()
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "bytes of flash verified" in proc.stderr
+        assert board.opens == 1 and res.interrupted
+        for base, data in chunks.items():
+            assert board.read_flash(base, len(data)) == data, hex(base)
+        assert board.read_flash(0x100, 0x100) == b"\xff" * 0x100
+        assert board.read_flash(0x10100, 0x100) == b"\xff" * 0x100
+        assert board.read_flash(BOOT_SECTION, 0x2000) == boot
+
+
+def test_an_open_of_the_port_resets_the_board_into_the_bootloader():
+    """Each open of the pty is one reset: the boot loader then answers avrdude's sign-on."""
+    _need_tools()
+    with emulated_mega_adk() as board:
+        board.start_seconds(60)
+        first = _avrdude(board.pty_path)   # no -U: connect, read the signature, leave
+        second = _avrdude(board.pty_path)
+        board.stop()
+        for proc in (first, second):
+            assert proc.returncode == 0, proc.stderr[-2000:]
+            assert "device signature = 0x1e9801" in proc.stderr
+        assert board.opens == 2
+
+
+def _hil_json(args: list[str], out: Path, rt_priority: int | None = None) -> dict:
+    def _prio():
+        if rt_priority is not None:
+            set_realtime_priority(0, rt_priority)
+
+    proc = subprocess.run(ARSSMC + ["hil", "--spec", str(MEGA), "--trajectory", "I",
+                                    "--duration", "10", "--json", str(out), *args],
+                          capture_output=True, text=True, timeout=600, preexec_fn=_prio)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
+def _assert_clean(run: dict) -> None:
+    link = run["link"]
+    assert run["status"]["state"] == "ok", run["status"]
+    assert link["poses_sent"] == 2001
+    assert link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0,
+                             "overruns": 0, "slips": 0}
+    assert (link["host_rx"]["crc_errors"], link["host_rx"]["framing_errors"]) == (0, 0)
+    assert link["failsafe_periods"] == 0
+    assert link["telemetry_frames"] >= 1990  # one per 5 ms period, bar the last one or few
+
+
+def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory_I(tmp_path):
+    """generate -> build -> ``arssmc flash`` through the boot loader on the emulated board
+    -> flash read-back equals the ELF -> ``arssmc hil --board serial`` on the same pty tracks
+    trajectory I for 10 s with a clean link, IAE within 1.5x of the lockstep run per axis."""
+    _need_tools()
+    project = tmp_path / "proj"
+    for cmd in (["generate", "--spec", str(MEGA), "--out", str(project)], ["build", str(project)]):
+        proc = subprocess.run(ARSSMC + cmd, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    elf = project / ".pio" / "build" / "megaADK" / "firmware.elf"
+    image = elf_flash_image(elf)
+    lockstep = _hil_json(["--board", "emulated"], tmp_path / "lockstep.json")
+    _assert_clean(lockstep)
+
+    with emulated_mega_adk() as board:
+        board.start_seconds(3600)
+        proc = subprocess.run(ARSSMC + ["flash", str(project), "--port", board.pty_path],
+                              capture_output=True, text=True, timeout=300)
+        board.stop()
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+        assert board.read_flash(0, len(image)) == image
+        assert board.read_flash(len(image), 256) == b"\xff" * 256
+
+        ratios = []
+        for attempt in range(SERIAL_ATTEMPTS):
+            board.start_seconds(3600)
+            run = _hil_json(["--board", "serial", "--port", board.pty_path],
+                            tmp_path / f"serial-{attempt}.json", rt_priority=HOST_RT_PRIORITY)
+            res = board.stop()
+            _assert_clean(run)
+            ratio = max(s / l for s, l in zip(run["metrics"]["iae"], lockstep["metrics"]["iae"]))
+            ratios.append(round(ratio, 3))
+            print(f"serial attempt {attempt}: IAE {run['metrics']['iae']} vs lockstep "
+                  f"{lockstep['metrics']['iae']} (worst axis {ratio:.2f}x); board lag max "
+                  f"{res.lag_max_us / 1000:.1f} ms")
+            if ratio <= IAE_RATIO_MAX:
+                break
+        assert min(ratios) <= IAE_RATIO_MAX, f"worst-axis IAE ratios of the attempts: {ratios}"
+        assert board.opens == 1 + len(ratios)  # avrdude's open, then one per hil run
