@@ -33,6 +33,7 @@ PLATFORMIO_INI = """\
 platform = atmelavr
 board = megaADK
 framework = arduino
+build_flags = -fstack-usage -ffat-lto-objects
 build_src_filter = +<*> -<host/>
 
 [env:host]
@@ -251,9 +252,11 @@ def test_offline_build_megaadk_and_host(tmp_path):
     # nothing came from (or was looked up in) the PlatformIO registry
     for marker in ("HTTPClientError", "Installing", "Downloading", "registry.platformio.org"):
         assert marker not in avr.log
-    # stack usage files next to the objects (for the timing report)
+    # stack usage files next to the objects (for the timing report), from the ini's
+    # build_flags: the stand-in adds no such flag of its own
     su = avr.elf_path.parent / "src" / "main.cpp.su"
     assert su.is_file() and "loop" in su.read_text()
+    assert (avr.elf_path.parent / "FrameworkArduino" / "main.cpp.su").is_file()
 
     host = pio.build(project, "host")
     program = project / ".pio" / "build" / "host" / "program"
@@ -267,3 +270,21 @@ def test_offline_build_megaadk_and_host(tmp_path):
     bad.write_text(HOST_MAIN.replace("int main() {", "int main() {\n  int unused;"))
     with pytest.raises(pio.BuildError, match="unused"):
         pio.build(project, "host")
+
+
+def test_tool_flags_come_from_the_generated_ini_not_the_standin(tmp_path):
+    """What ``arssmc timing`` relies on (-fstack-usage with fat LTO objects) is in the
+    generated platformio.ini, which the registry's atmelavr applies too; the stand-in's
+    builder adds none of it, so a stock build sees the same flags."""
+    import configparser
+
+    from arssmc_codegen.generate import generate
+
+    generate(Path(__file__).resolve().parents[1] / "profiles" / "mega-adk.toml", tmp_path / "p")
+    ini = configparser.ConfigParser(interpolation=None)
+    ini.read(tmp_path / "p" / "platformio.ini")
+    flags = ini["env:megaADK"]["build_flags"].split()
+    assert {"-fstack-usage", "-ffat-lto-objects"} <= set(flags)
+    builder = (pio.STANDIN_DIR / "atmelavr" / "builder" / "main.py").read_text()
+    for flag in flags:
+        assert '"%s"' % flag not in builder, flag

@@ -12,10 +12,12 @@ board ``extra_flags``, ``build_flags``, the framework script, ``src/``,
   with avr-size's section table, plus avr-size's Berkeley line);
 * a ``size`` target (``avr-size -A``) and an ``upload`` target running
   ``avrdude -p m2560 -c wiring -b 115200 -P $UPLOAD_PORT -D -U flash:w:...:i``;
-* ``-fstack-usage`` with fat LTO objects, so each object gets its ``.su`` file
-  (``.pio/build/<env>/src/main.cpp.su`` next to ``main.cpp.o``). With thin LTO
-  objects the compile step emits no code and the ``.su`` files would be empty;
-  the figures describe each translation unit before link-time inlining.
+* the compiler and linker flags of PlatformIO's own ``atmelavr`` platform with
+  ``framework-arduino-avr`` (``-Os``, sections, LTO, the C++ dialect), so a project
+  builds the same here and online. Flags a tool relies on (``-fstack-usage
+  -ffat-lto-objects`` for ``arssmc timing``) are not added here: they are in the
+  generated ``platformio.ini`` (``build_flags``), which both platforms apply.
+  Only ``-DDECIMAL_DIG`` is ours: Debian's avr-gcc 5.4 needs it for the core.
 """
 
 import os
@@ -88,8 +90,6 @@ env.Append(
         "-ffunction-sections",
         "-fdata-sections",
         "-flto",
-        "-ffat-lto-objects",
-        "-fstack-usage",
     ],
     CXXFLAGS=[
         "-std=gnu++11",
