@@ -48,14 +48,15 @@ from arssmc.errors import SpecError
 from arssmc.spec import CONTROLLER_KINDS, Spec
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
 
+from arssmc import resources
+
 from . import __version__ as GENERATOR_VERSION
 from .literals import (c_byte_list, c_float, c_float_list, c_hex32, c_string_body, c_uint, c_ulong,
                        comment_safe, f32, f32_bits)
 from .pins import F_CPU_HZ, PinPlan, plan_pins
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-RUNTIME_DIR = REPO_ROOT / "firmware"
-PROTOCOL_TOML = RUNTIME_DIR / "protocol.toml"
+RUNTIME_DIR = resources.runtime_dir()
+PROTOCOL_TOML = resources.protocol_toml()
 RUNTIME_HEADER = RUNTIME_DIR / "include" / "arssmc_rt.h"
 
 HOLD_NONE = 255  # "no second direction pin" in the pin tables

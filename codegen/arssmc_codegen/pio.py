@@ -13,7 +13,8 @@ The generated ``platformio.ini`` is the one online users want and stays untouche
 Without registry access PlatformIO cannot fetch ``atmelavr``, ``native``, their
 toolchain/framework packages, nor its own SCons package ``tool-scons``. This
 module seeds a *project-local* PlatformIO core directory (default
-``<repo>/.pio-core``) with
+``<checkout>/.pio-core``, or ``~/.cache/arssmc/pio-core`` installed from a wheel:
+:func:`arssmc.resources.pio_core_dir`) with
 
 * the stand-in dev-platforms ``atmelavr`` and ``native`` of ``codegen/pio_standin/``
   (system avr-gcc + Debian's Arduino AVR core; host gcc/g++), and
@@ -66,10 +67,11 @@ import sys
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
+from arssmc import resources
+
 _PACKAGE_DIR = Path(__file__).resolve().parent
-REPO_ROOT = _PACKAGE_DIR.parents[1]
-STANDIN_DIR = _PACKAGE_DIR.parent / "pio_standin"
-DEFAULT_CORE_DIR = REPO_ROOT / ".pio-core"
+STANDIN_DIR = resources.standin_dir()
+DEFAULT_CORE_DIR = resources.pio_core_dir()
 STANDIN_PLATFORMS = ("atmelavr", "native")
 DEFAULT_ENV = "megaADK"
 

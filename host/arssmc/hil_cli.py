@@ -22,10 +22,10 @@ import time
 from pathlib import Path
 
 from .errors import BoardError
+from .resources import work_dir
 from .spec import Spec
 
-REPO = Path(__file__).resolve().parents[2]
-WORK_DIR = REPO / "build"
+WORK_DIR = work_dir()
 
 
 def default_mode(board: str) -> str:

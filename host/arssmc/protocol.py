@@ -451,16 +451,14 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
 
 
 def default_protocol_path() -> Path:
-    """``$ARSSMC_PROTOCOL_TOML``, else the repository's ``firmware/protocol.toml``, else a
-    ``protocol.toml`` shipped next to this module."""
+    """``$ARSSMC_PROTOCOL_TOML``, else the package's ``protocol.toml`` (the runtime's,
+    ``firmware/protocol.toml`` in a checkout: :func:`arssmc.resources.protocol_toml`)."""
     env = os.environ.get("ARSSMC_PROTOCOL_TOML")
     if env:
         return Path(env)
-    here = Path(__file__).resolve().parent
-    repo = here.parents[1] / "firmware" / "protocol.toml"
-    if repo.is_file():
-        return repo
-    return here / "protocol.toml"
+    from .resources import protocol_toml
+
+    return protocol_toml()
 
 
 PROTOCOL: Protocol = load_protocol(default_protocol_path())

@@ -70,6 +70,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
+from .resources import work_dir
 from .rig import POSE_MESSAGES
 from .spec import Spec
 
@@ -95,7 +96,7 @@ CROSS_CHECK_SHARE = 0.5  # share of steps whose firmware figure must be within 6
 CROSS_CHECK_SLACK_CYCLES = 16  # the offset is estimated (median), and micros() has a 2-cycle branch
 LINK_BUDGET = 1.0  # a direction must carry its bytes within one period
 SWEEP_RATES_HZ = (50, 80, 100, 125, 160, 200, 250, 400, 500, 625, 800, 1000, 1250, 2000)
-DEFAULT_WORK_DIR = Path(__file__).resolve().parents[2] / "build" / "timing"
+DEFAULT_WORK_DIR = work_dir() / "timing"
 
 
 # ============================================================================ pure figures

@@ -101,6 +101,7 @@ from typing import Iterable, NamedTuple
 
 import serial  # pyserial
 
+from arssmc import resources
 from arssmc.errors import BoardError
 
 F_CPU = 16_000_000
@@ -117,9 +118,9 @@ MEGA_ADK_FUSES = (0xFF, 0xD8, 0xFD)
 """Low, high, extended fuses of the Mega ADK (boards.txt): BOOTRST programmed, 4096-word boot
 section at byte 0x3E000."""
 
-_REPO = Path(__file__).resolve().parents[3]
-_BOARD_DIR = _REPO / "host" / "simavr_board"
-_HARNESS = _BOARD_DIR / "build" / "arssmc-board"
+_BOARD_DIR = resources.harness_source_dir()
+_BUILD_DIR = resources.harness_build_dir()
+_HARNESS = _BUILD_DIR / "arssmc-board"
 _SOURCES = ("board.c", "Makefile")
 _HARNESS_ENV = "ARSSMC_BOARD_HARNESS"
 
@@ -511,7 +512,7 @@ def harness_path(build: bool = True) -> Path:
     if not stale:
         return _HARNESS
     if not build:
-        raise EmulatorError(f"{_HARNESS} is missing or stale: run make -C {_BOARD_DIR}")
+        raise EmulatorError(f"{_HARNESS} is missing or stale: run make -C {_BOARD_DIR} BUILD={_BUILD_DIR}")
     if not _simavr_dev_present():
         raise EmulatorError(
             "libsimavr-dev is missing: expected /usr/include/simavr/sim_avr.h "
@@ -519,14 +520,15 @@ def harness_path(build: bool = True) -> Path:
     make = shutil.which("make")
     if make is None:
         raise EmulatorError("make is missing: expected GNU make to build the simavr harness")
-    (_BOARD_DIR / "build").mkdir(exist_ok=True)
+    _BUILD_DIR.mkdir(parents=True, exist_ok=True)
     # one build at a time, also across processes (parallel test workers)
-    with open(_BOARD_DIR / "build" / ".lock", "w") as lock:
+    with open(_BUILD_DIR / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             if _HARNESS.exists() and _HARNESS.stat().st_mtime >= _newest_source_mtime():
                 return _HARNESS
-            proc = subprocess.run([make, "-C", str(_BOARD_DIR)], capture_output=True, text=True)
+            proc = subprocess.run([make, "-C", str(_BOARD_DIR), f"BUILD={_BUILD_DIR}"],
+                                  capture_output=True, text=True)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     if proc.returncode != 0 or not _HARNESS.exists():
