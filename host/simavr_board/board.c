@@ -1732,7 +1732,8 @@ static const char *boot_load(board_t *b, const char *path)
  * avr_register_io() puts a module at the head of the list, and avr_reset() runs the
  * modules' reset callbacks in list order: ours would run first and the core modules'
  * resets would then undo board_configure() (the external-interrupt module turns strict
- * level triggering back on, the busy polling of pitfall 1). At the tail it runs last.
+ * level triggering back on: a low INTn pin is then polled every cycle). At the tail it
+ * runs last.
  */
 static void io_register_last(avr_t *avr, avr_io_t *io)
 {
