@@ -167,3 +167,73 @@ def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory
                 break
         assert min(ratios) <= IAE_RATIO_MAX, f"worst-axis IAE ratios of the attempts: {ratios}"
         assert board.opens == 1 + len(ratios)  # avrdude's open, then one per hil run
+
+
+def _tcp_bridge(pty_path: str):
+    """A ser2net-like bridge: one TCP client at a time to the board's pty (opened on accept,
+    which resets the board as a real one resets on open). Returns (port, closer)."""
+    import select
+    import socket
+    import threading
+
+    import serial
+
+    srv = socket.create_server(("127.0.0.1", 0))
+    stop = threading.Event()
+
+    def serve():
+        conn, _ = srv.accept()
+        port = serial.Serial(pty_path, 115200, timeout=0)
+        with conn, port:
+            while not stop.is_set():
+                r, _, _ = select.select([conn, port.fileno()], [], [], 0.1)
+                if conn in r:
+                    data = conn.recv(4096)
+                    if not data:
+                        return
+                    port.write(data)
+                if port.fileno() in r:
+                    data = port.read(4096)
+                    if data:
+                        conn.sendall(data)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+
+    def close():
+        stop.set()
+        srv.close()
+        thread.join(5)
+
+    return srv.getsockname()[1], close
+
+
+def test_serial_hil_over_a_socket_url_runs_clean(tmp_path):
+    """``--port socket://...`` (pyserial URL) through a TCP bridge to the emulated board:
+    HELLO after the reset of the bridge's open, 3 s of trajectory I, a clean link."""
+    _need_tools()
+    project = tmp_path / "proj"
+    for cmd in (["generate", "--spec", str(MEGA), "--out", str(project)], ["build", str(project)]):
+        proc = subprocess.run(ARSSMC + cmd, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    with emulated_mega_adk(project / ".pio" / "build" / "megaADK" / "firmware.elf") as board:
+        board.start_seconds(3600)
+        tcp_port, close = _tcp_bridge(board.pty_path)
+        try:
+            proc = subprocess.run(ARSSMC + ["hil", "--spec", str(MEGA), "--trajectory", "I",
+                                            "--duration", "3", "--json", str(tmp_path / "s.json"),
+                                            "--board", "serial", "--port",
+                                            f"socket://127.0.0.1:{tcp_port}"],
+                                  capture_output=True, text=True, timeout=300,
+                                  preexec_fn=lambda: set_realtime_priority(0, HOST_RT_PRIORITY))
+        finally:
+            close()
+        board.stop()
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+        run = json.loads((tmp_path / "s.json").read_text())
+        assert run["status"]["state"] == "ok" and run["link"]["poses_sent"] == 601
+        assert run["link"]["board"]["crc_errors"] == run["link"]["board"]["framing_errors"] == 0
+        assert run["link"]["host_rx"]["crc_errors"] == run["link"]["host_rx"]["framing_errors"] == 0
+        assert run["link"]["failsafe_periods"] == 0
+        assert max(run["metrics"]["max_abs_error"]) < 0.05  # m / rad: tracking, not stopped
+        assert board.opens == 1

@@ -34,6 +34,20 @@ BITS_PER_BYTE = 10  # 8N1 on the wire
 ALIGN_AT_PERIODS = (1, 20)  # control periods at which the deadlines are placed
 
 
+def aligned_deadline(period_starts: list[float], pose_bytes: int, baud: int, period_s: float,
+                     planned: float) -> float:
+    """The deadline in ``[planned, planned + period_s)`` at which a pose of ``pose_bytes``
+    sent then completes in the middle of the board's period.
+
+    ``period_starts``: estimates of the board's period starts (any periods, wall-clock
+    seconds); latency only delays an estimate, so the earliest one (all folded onto the
+    latest) is taken."""
+    ref = period_starts[-1]
+    start = min(s + round((ref - s) / period_s) * period_s for s in period_starts)
+    target = start + period_s / 2 - pose_bytes * BITS_PER_BYTE / baud
+    return target + math.ceil((planned - target) / period_s) * period_s
+
+
 class _ClockedTransport(Transport):
     """The port as the rig sees it, plus the arrival time of every TELEMETRY frame."""
 
@@ -117,21 +131,11 @@ class SerialBoard(Board):
         self._next += seconds
         if self.align_phase and self._periods in ALIGN_AT_PERIODS:
             link.pull()
-            self._next = self._aligned_deadline(link, seconds)
+            planned = self._next
+            self._next = aligned_deadline(link.period_starts, link.last_write_bytes, self.baud,
+                                          seconds, planned)
+            self.phase_shift_s = self._next - planned
         return self._sleep_until(self._next)
-
-    def _aligned_deadline(self, link: _ClockedTransport, period_s: float) -> float:
-        """The deadline, at most one period after the planned one (the board never misses
-        more than one pose), at which a pose sent then completes mid-period."""
-        ref = link.period_starts[-1]
-        # latency only delays an arrival: the earliest estimate (folded onto ref) is the best
-        start = min(ref - round((ref - s) / period_s) * period_s for s in link.period_starts)
-        pose_wire_s = link.last_write_bytes * BITS_PER_BYTE / self.baud
-        target = start + period_s / 2 - pose_wire_s
-        planned = self._next
-        deadline = target + math.ceil((planned - target) / period_s) * period_s
-        self.phase_shift_s = deadline - planned
-        return deadline
 
     def _sleep_until(self, deadline: float) -> None:
         wait = deadline - time.monotonic()
