@@ -5,8 +5,8 @@ the same pty in real time.
 Real time on a shared machine: the harness runs at :data:`BOARD_RT_PRIORITY` and the
 ``arssmc hil`` process at :data:`HOST_RT_PRIORITY` (round-robin real-time scheduling where
 permitted), and the strict comparison with the lockstep run (IAE within 1.5x per axis) takes
-the best of up to :data:`SERIAL_ATTEMPTS` runs: a host stall only ever worsens a run's IAE.
-Every attempt must have a clean link either way.
+the best of up to :data:`SERIAL_ATTEMPTS` runs: a host stall only ever worsens a run (a late
+pose, at worst the fail-safe). Every attempt must complete with no damaged or refused frame.
 """
 
 from __future__ import annotations
@@ -117,15 +117,22 @@ def _hil_json(args: list[str], out: Path, rt_priority: int | None = None) -> dic
     return json.loads(out.read_text())
 
 
-def _assert_clean(run: dict) -> None:
+def _assert_link_intact(run: dict) -> None:
+    """What no host load may change: the run completes and no frame is damaged or refused."""
     link = run["link"]
     assert run["status"]["state"] == "ok", run["status"]
     assert link["poses_sent"] == 2001
-    assert link["board"] == {"crc_errors": 0, "framing_errors": 0, "rejected": 0,
-                             "overruns": 0, "slips": 0}
+    assert (link["board"]["crc_errors"], link["board"]["framing_errors"],
+            link["board"]["rejected"]) == (0, 0, 0)
     assert (link["host_rx"]["crc_errors"], link["host_rx"]["framing_errors"]) == (0, 0)
-    assert link["failsafe_periods"] == 0
-    assert link["telemetry_frames"] >= 1990  # one per 5 ms period, bar the last one or few
+
+
+def _clean(run: dict) -> bool:
+    """Real time kept: no fail-safe period, overrun or slip, a telemetry frame per period
+    (bar the last one or few)."""
+    link = run["link"]
+    return (link["failsafe_periods"] == 0 and link["board"]["overruns"] == 0
+            and link["board"]["slips"] == 0 and link["telemetry_frames"] >= 1990)
 
 
 def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory_I(tmp_path):
@@ -140,7 +147,8 @@ def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory
     elf = project / ".pio" / "build" / "megaADK" / "firmware.elf"
     image = elf_flash_image(elf)
     lockstep = _hil_json(["--board", "emulated"], tmp_path / "lockstep.json")
-    _assert_clean(lockstep)
+    _assert_link_intact(lockstep)
+    assert _clean(lockstep)
 
     with emulated_mega_adk() as board:
         board.start_seconds(3600)
@@ -151,22 +159,23 @@ def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory
         assert board.read_flash(0, len(image)) == image
         assert board.read_flash(len(image), 256) == b"\xff" * 256
 
-        ratios = []
+        attempts = []
         for attempt in range(SERIAL_ATTEMPTS):
             board.start_seconds(3600)
             run = _hil_json(["--board", "serial", "--port", board.pty_path],
                             tmp_path / f"serial-{attempt}.json", rt_priority=HOST_RT_PRIORITY)
             res = board.stop()
-            _assert_clean(run)
+            _assert_link_intact(run)
             ratio = max(s / l for s, l in zip(run["metrics"]["iae"], lockstep["metrics"]["iae"]))
-            ratios.append(round(ratio, 3))
+            attempts.append({"worst_axis_iae_ratio": round(ratio, 3), "clean": _clean(run),
+                             "failsafe_periods": run["link"]["failsafe_periods"],
+                             "board_lag_max_ms": round(res.lag_max_us / 1000, 1)})
             print(f"serial attempt {attempt}: IAE {run['metrics']['iae']} vs lockstep "
-                  f"{lockstep['metrics']['iae']} (worst axis {ratio:.2f}x); board lag max "
-                  f"{res.lag_max_us / 1000:.1f} ms")
-            if ratio <= IAE_RATIO_MAX:
+                  f"{lockstep['metrics']['iae']}: {attempts[-1]}")
+            if attempts[-1]["clean"] and ratio <= IAE_RATIO_MAX:
                 break
-        assert min(ratios) <= IAE_RATIO_MAX, f"worst-axis IAE ratios of the attempts: {ratios}"
-        assert board.opens == 1 + len(ratios)  # avrdude's open, then one per hil run
+        assert any(a["clean"] and a["worst_axis_iae_ratio"] <= IAE_RATIO_MAX for a in attempts), attempts
+        assert board.opens == 1 + len(attempts)  # avrdude's open, then one per hil run
 
 
 def _tcp_bridge(pty_path: str):

@@ -10,7 +10,7 @@ latency decides whether it counts for this period or the next (stale periods and
 in one). Once, at the first control period, the host therefore places its deadlines so that
 each pose frame completes in the middle of the board's period: the board's period start is
 estimated from TELEMETRY frames (arrival time minus the frame's time on the wire minus the
-``step_cycles`` it reports; the earliest of all frames so far, as latency only delays), the
+``step_cycles`` it reports; the median over the latest :data:`PHASE_SAMPLES` frames), the
 pose's time on the wire from the pose frame the host just wrote. This is done at the control
 periods :data:`ALIGN_AT_PERIODS` (the first, then with more frames), each time moving the
 deadline later by less than one period; otherwise the deadlines are plain wall-clock periods
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import select
+import statistics
 import time
 
 import serial
@@ -32,6 +33,7 @@ from .base import Board, SerialTransport, Transport
 F_CPU_HZ = 16_000_000
 BITS_PER_BYTE = 10  # 8N1 on the wire
 ALIGN_AT_PERIODS = (1, 20)  # control periods at which the deadlines are placed
+PHASE_SAMPLES = 9  # latest TELEMETRY frames whose median period start places them
 
 
 def aligned_deadline(period_starts: list[float], pose_bytes: int, baud: int, period_s: float,
@@ -39,11 +41,13 @@ def aligned_deadline(period_starts: list[float], pose_bytes: int, baud: int, per
     """The deadline in ``[planned, planned + period_s)`` at which a pose of ``pose_bytes``
     sent then completes in the middle of the board's period.
 
-    ``period_starts``: estimates of the board's period starts (any periods, wall-clock
-    seconds); latency only delays an estimate, so the earliest one (all folded onto the
-    latest) is taken."""
-    ref = period_starts[-1]
-    start = min(s + round((ref - s) / period_s) * period_s for s in period_starts)
+    ``period_starts``: estimates of the board's period starts (wall-clock seconds, one per
+    TELEMETRY frame); the median of the last :data:`PHASE_SAMPLES`, folded onto the latest,
+    is taken: robust to a frame read late and to frames that came early while an emulated
+    board caught up after a stall."""
+    recent = period_starts[-PHASE_SAMPLES:]
+    ref = recent[-1]
+    start = statistics.median(s + round((ref - s) / period_s) * period_s for s in recent)
     target = start + period_s / 2 - pose_bytes * BITS_PER_BYTE / baud
     return target + math.ceil((planned - target) / period_s) * period_s
 
