@@ -17,7 +17,8 @@ TMP="$(mktemp -d -t arssmc-wheel-XXXXXX)"
 cleanup() { if ((KEEP)); then echo "wheel_smoke: kept $TMP"; else rm -rf "$TMP"; fi; }
 trap cleanup EXIT
 say() { printf 'wheel_smoke: %s\n' "$*"; }
-PY="${PYTHON:-python3}"
+PY="${PYTHON:-$REPO_ROOT/.venv/bin/python}"   # scripts/setup.sh's venv: has pip
+[[ -x "$PY" ]] || PY=python3
 
 say "building the wheel"
 "$PY" -m pip wheel --disable-pip-version-check -q --no-deps -w "$TMP/dist" "$REPO_ROOT"
