@@ -19,6 +19,11 @@ Two ways to run:
 The CPU is held after start until the first slice, so nothing the firmware prints at boot
 is lost before the host opens the pty (the Mega's DTR auto-reset does the same).
 
+As a serial device (:func:`emulated_mega_adk`, ``python -m arssmc.boards.emulated``): the
+Mega ADK's own stk500v2 boot loader with its fuses, a reset on every open of the pty, real
+time at a real-time priority; ``arssmc flash`` uploads through the boot loader and
+``arssmc hil --board serial`` runs on the same pty (``docs/emulated-board.md``).
+
 Example::
 
     with EmulatedBoard("fw.elf", pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23)) as board:
@@ -34,7 +39,10 @@ Control channel of the harness (one reply line per command; ``board.c`` has the 
                       -> OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..> pwm_changed=<c,..>
                             dir_changed=<c,..> rxq=<n> txq=<n> rx_total=<n> tx_total=<n>
     REALTIME <s> [rx=<total>]
-                      -> as RUN, plus wall_s=<f> lag_max_us=<n>
+                      -> as RUN, plus wall_s=<f> lag_max_us=<n> interrupted=<0|1> opens=<n>
+                            reanchors=<n> lost_s=<f>   (the next command ends it early)
+    STOP              -> OK cycle=<n> opens=<n>
+    FLASH <addr> <len> -> OK addr=<a> len=<n> data=<hex>
     REGIONS           -> OK regions=<k> unmatched=<u> <id>:<count>:<last>:<min>:<max>:<sum>:
                             <wcount>:<wmin>:<wmax>:<wsum> ...
     PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end>:<isr_cycles>:<isr_count> ...
