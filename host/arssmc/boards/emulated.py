@@ -19,6 +19,11 @@ Two ways to run:
 The CPU is held after start until the first slice, so nothing the firmware prints at boot
 is lost before the host opens the pty (the Mega's DTR auto-reset does the same).
 
+As a serial device (:func:`emulated_mega_adk`, ``python -m arssmc.boards.emulated``): the
+Mega ADK's own stk500v2 boot loader with its fuses, a reset on every open of the pty, real
+time at a real-time priority; ``arssmc flash`` uploads through the boot loader and
+``arssmc hil --board serial`` runs on the same pty (``docs/emulated-board.md``).
+
 Example::
 
     with EmulatedBoard("fw.elf", pwm_pins=(2, 3, 5, 6), dir_pins=(22, 23)) as board:
@@ -34,7 +39,10 @@ Control channel of the harness (one reply line per command; ``board.c`` has the 
                       -> OK cycle=<n> state=<s> pwm=<d,..> dir=<0101..> pwm_changed=<c,..>
                             dir_changed=<c,..> rxq=<n> txq=<n> rx_total=<n> tx_total=<n>
     REALTIME <s> [rx=<total>]
-                      -> as RUN, plus wall_s=<f> lag_max_us=<n>
+                      -> as RUN, plus wall_s=<f> lag_max_us=<n> interrupted=<0|1> opens=<n>
+                            reanchors=<n> lost_s=<f>   (the next command ends it early)
+    STOP              -> OK cycle=<n> opens=<n>
+    FLASH <addr> <len> -> OK addr=<a> len=<n> data=<hex>
     REGIONS           -> OK regions=<k> unmatched=<u> <id>:<count>:<last>:<min>:<max>:<sum>:
                             <wcount>:<wmin>:<wmax>:<wsum> ...
     PAIRS             -> OK pairs=<k> dropped=<d> <id>:<begin>:<end>:<isr_cycles>:<isr_count> ...
@@ -101,6 +109,7 @@ from typing import Iterable, NamedTuple
 
 import serial  # pyserial
 
+from arssmc import resources
 from arssmc.errors import BoardError
 
 F_CPU = 16_000_000
@@ -109,9 +118,17 @@ F_CPU = 16_000_000
 PWM_PINS = (2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 44, 45, 46)
 """Arduino Mega pins whose PWM duty the harness can recover."""
 
-_REPO = Path(__file__).resolve().parents[3]
-_BOARD_DIR = _REPO / "host" / "simavr_board"
-_HARNESS = _BOARD_DIR / "build" / "arssmc-board"
+ARDUINO_AVR_DIR = Path(os.environ.get("ARSSMC_ARDUINO_AVR_DIR") or "/usr/share/arduino/hardware/arduino/avr")
+"""Arduino AVR core tree (Debian package arduino-core-avr; ``$ARSSMC_ARDUINO_AVR_DIR`` overrides)."""
+MEGA_ADK_BOOTLOADER = ARDUINO_AVR_DIR / "bootloaders" / "stk500v2" / "stk500boot_v2_mega2560.hex"
+"""The boot loader ``boards.txt`` names for the Mega ADK (megaADK.bootloader.file)."""
+MEGA_ADK_FUSES = (0xFF, 0xD8, 0xFD)
+"""Low, high, extended fuses of the Mega ADK (boards.txt): BOOTRST programmed, 4096-word boot
+section at byte 0x3E000."""
+
+_BOARD_DIR = resources.harness_source_dir()
+_BUILD_DIR = resources.harness_build_dir()
+_HARNESS = _BUILD_DIR / "arssmc-board"
 _SOURCES = ("board.c", "Makefile")
 _HARNESS_ENV = "ARSSMC_BOARD_HARNESS"
 
@@ -152,6 +169,11 @@ class SliceResult:
         Wall-clock duration of a realtime slice.
     lag_max_us : float or None
         Worst lag behind the wall clock during a realtime slice.
+    interrupted : bool
+        The realtime slice was ended early by :meth:`EmulatedBoard.stop`.
+    reanchors, lost_s : int, float
+        Since start: how often realtime pacing gave up catching up (``max_lag_us``) and
+        the wall time given up that way.
     """
 
     cycle: int
@@ -166,6 +188,9 @@ class SliceResult:
     tx_total: int = 0
     wall_s: float | None = None
     lag_max_us: float | None = None
+    interrupted: bool = False
+    reanchors: int = 0
+    lost_s: float = 0.0
 
     @property
     def time_s(self) -> float:
@@ -329,6 +354,59 @@ def elf_symbols(elf_path: str | os.PathLike) -> dict[str, int]:
     return out
 
 
+def set_realtime_priority(pid: int, priority: int) -> bool:
+    """Put process ``pid`` (0 = this one) under ``SCHED_RR`` at ``priority`` (1..99); False,
+    and nothing changed, where that is not permitted (no CAP_SYS_NICE) or not available."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_RR, os.sched_param(int(priority)))
+    except (AttributeError, OSError, ValueError):
+        return False
+    return True
+
+
+BOARD_RT_PRIORITY = 2
+"""Real-time priority of a free-running emulated Mega (:func:`emulated_mega_adk`): above
+:data:`HOST_RT_PRIORITY`, so the host program never delays the board's clock."""
+HOST_RT_PRIORITY = 1
+"""Real-time priority for a host program driving that board in real time."""
+
+
+def emulated_mega_adk(elf_path: str | os.PathLike | None = None, **kwargs) -> "EmulatedBoard":
+    """An emulated Mega ADK that behaves like the real one on a serial port: Arduino's
+    stk500v2 boot loader with the Mega ADK fuses, a reset on every open of its pty (the DTR
+    pulse), real time at :data:`BOARD_RT_PRIORITY` with simavr batching, and the application
+    section erased unless ``elf_path`` is given. Start it, then
+    ``start_seconds(...)`` to let it run while ``arssmc flash`` / ``arssmc hil --board serial``
+    use :attr:`EmulatedBoard.pty_path`. ``kwargs`` override the constructor's arguments."""
+    opts = dict(bootloader=MEGA_ADK_BOOTLOADER, reset_on_open=True, mode="realtime",
+                batch_cycles=1000, rt_priority=BOARD_RT_PRIORITY)
+    opts.update(kwargs)
+    return EmulatedBoard(elf_path, **opts)
+
+
+def elf_flash_image(elf_path: str | os.PathLike) -> bytes:
+    """The bytes an ELF puts into flash from address 0 (its loadable segments below the
+    0x800000 data-space offset, at their load addresses: .text then the .data initialisers;
+    gaps 0xFF as erased flash): what a programmer writes and reads back."""
+    import struct
+
+    data = Path(elf_path).read_bytes()
+    if data[:4] != b"\x7fELF" or data[4] != 1 or data[5] != 1:
+        raise EmulatorError(f"{elf_path}: expected a 32-bit little-endian ELF file")
+    phoff, = struct.unpack_from("<I", data, 0x1C)
+    phentsize, phnum = struct.unpack_from("<HH", data, 0x2A)
+    image = bytearray()
+    for i in range(phnum):
+        p_type, p_offset, _vaddr, p_paddr, p_filesz = struct.unpack_from("<IIIII", data, phoff + i * phentsize)
+        if p_type != 1 or not p_filesz or p_paddr >= 0x800000:  # PT_LOAD into flash
+            continue
+        end = p_paddr + p_filesz
+        if len(image) < end:
+            image.extend(b"\xff" * (end - len(image)))
+        image[p_paddr:end] = data[p_offset:p_offset + p_filesz]
+    return bytes(image)
+
+
 def stack_paint_address(elf_path: str | os.PathLike) -> int:
     """Data address where a firmware's free RAM begins (end of .data/.bss/.noinit, the heap start)."""
     syms = elf_symbols(elf_path)
@@ -442,7 +520,7 @@ def harness_path(build: bool = True) -> Path:
     if not stale:
         return _HARNESS
     if not build:
-        raise EmulatorError(f"{_HARNESS} is missing or stale: run make -C {_BOARD_DIR}")
+        raise EmulatorError(f"{_HARNESS} is missing or stale: run make -C {_BOARD_DIR} BUILD={_BUILD_DIR}")
     if not _simavr_dev_present():
         raise EmulatorError(
             "libsimavr-dev is missing: expected /usr/include/simavr/sim_avr.h "
@@ -450,14 +528,15 @@ def harness_path(build: bool = True) -> Path:
     make = shutil.which("make")
     if make is None:
         raise EmulatorError("make is missing: expected GNU make to build the simavr harness")
-    (_BOARD_DIR / "build").mkdir(exist_ok=True)
+    _BUILD_DIR.mkdir(parents=True, exist_ok=True)
     # one build at a time, also across processes (parallel test workers)
-    with open(_BOARD_DIR / "build" / ".lock", "w") as lock:
+    with open(_BUILD_DIR / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             if _HARNESS.exists() and _HARNESS.stat().st_mtime >= _newest_source_mtime():
                 return _HARNESS
-            proc = subprocess.run([make, "-C", str(_BOARD_DIR)], capture_output=True, text=True)
+            proc = subprocess.run([make, "-C", str(_BOARD_DIR), f"BUILD={_BUILD_DIR}"],
+                                  capture_output=True, text=True)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     if proc.returncode != 0 or not _HARNESS.exists():
@@ -513,8 +592,9 @@ class EmulatedBoard:
 
     Parameters
     ----------
-    elf_path : str or os.PathLike
-        Firmware ELF built for the ATmega2560.
+    elf_path : str or os.PathLike or None
+        Firmware ELF built for the ATmega2560 (with ``bootloader``: the application already
+        in flash, or ``None`` for an erased application section).
     pwm_pins : iterable of int
         Arduino Mega pins (2..13, 44..46) whose PWM duty is reported, in this order.
     dir_pins : iterable of int
@@ -547,18 +627,51 @@ class EmulatedBoard:
     snap_region : int or None
         Region id at whose every begin the harness records running totals
         (:meth:`snapshots`).
+    bootloader : str or os.PathLike or None
+        Boot loader image (Intel hex) to put into flash; the MCU resets into it as the
+        ``fuses`` say (:data:`MEGA_ADK_BOOTLOADER` is the Mega ADK's own, stk500v2).
+    fuses : (int, int, int) or None
+        Low, high and extended fuse bytes (default the Mega ADK's ``MEGA_ADK_FUSES``).
+    reset_on_open : bool
+        Reset the MCU whenever another process opens the pty, as the Mega's USB bridge
+        does on the DTR pulse of an open (see ``docs/emulated-board.md``).
+    max_lag_us : int
+        Realtime: once the emulator has fallen this far behind the wall clock (a starved
+        host), it goes on from there instead of running fast to catch up, so the board's
+        clock never runs fast (0: always catch up).
+    rt_priority : int or None
+        Run the harness under the real-time round-robin scheduler at this priority
+        (:func:`set_realtime_priority`; where the system allows it, else at the normal
+        priority): a realtime board keeps real time on a loaded host. Give the host
+        program that talks to it a lower one.
     """
 
-    def __init__(self, elf_path: str | os.PathLike, pwm_pins: Iterable[int] = (),
+    def __init__(self, elf_path: str | os.PathLike | None, pwm_pins: Iterable[int] = (),
                  dir_pins: Iterable[int] = (), baud: int = 115200, mode: str = "lockstep",
                  *, max_cycles: int | None = None, record_pairs: int = 0,
                  batch_cycles: int = 1, reply_timeout_s: float = 120.0,
                  harness: str | os.PathLike | None = None,
                  stack_paint_from: int | None = None, profile_pcs: Iterable[int] = (),
-                 snap_region: int | None = None):
+                 snap_region: int | None = None,
+                 bootloader: str | os.PathLike | None = None,
+                 fuses: tuple[int, int, int] | None = None, reset_on_open: bool = False,
+                 max_lag_us: int = 0, rt_priority: int | None = None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {mode!r}")
-        self.elf_path = Path(elf_path)
+        if elf_path is None and bootloader is None:
+            raise ValueError("elf_path: expected a firmware ELF (None only with a bootloader)")
+        if fuses is not None and (bootloader is None or len(fuses) != 3
+                                  or any(not 0 <= int(f) <= 0xFF for f in fuses)):
+            raise ValueError(f"fuses: expected three bytes (low, high, extended) with a "
+                             f"bootloader, got {fuses!r}")
+        self.elf_path = None if elf_path is None else Path(elf_path)
+        self.bootloader = None if bootloader is None else Path(bootloader)
+        self.fuses = None if fuses is None else tuple(int(f) for f in fuses)
+        self.reset_on_open = bool(reset_on_open)
+        if int(max_lag_us) < 0:
+            raise ValueError(f"max_lag_us: expected >= 0, got {max_lag_us}")
+        self.max_lag_us = int(max_lag_us)
+        self.rt_priority = rt_priority
         self.pwm_pins = tuple(int(p) for p in pwm_pins)
         self.dir_pins = tuple(int(p) for p in dir_pins)
         for p in self.pwm_pins:
@@ -604,6 +717,7 @@ class EmulatedBoard:
         self.pairs_dropped = 0
         self.pty_path: str | None = None
         self.ready: dict[str, str] = {}
+        self._opens = 0
 
     # -- life cycle ---------------------------------------------------------------
 
@@ -611,8 +725,11 @@ class EmulatedBoard:
         """Spawn the harness, wait for READY and return (the CPU stays held)."""
         if self._proc is not None:
             raise EmulatorError("start: the board is already started")
-        if not self.elf_path.is_file():
+        if self.elf_path is not None and not self.elf_path.is_file():
             raise EmulatorError(f"elf_path: expected a firmware ELF file, got {self.elf_path}")
+        if self.bootloader is not None and not self.bootloader.is_file():
+            raise EmulatorError(f"bootloader: expected an Intel hex file, got {self.bootloader}"
+                                f" (Debian package arduino-core-avr ships the Mega ADK's)")
         exe = self._harness if self._harness is not None else harness_path()
         self._tmpdir = Path(tempfile.mkdtemp(prefix="arssmc-emu-"))
         self._stderr = open(self._tmpdir / "harness.stderr", "w+b")
@@ -631,10 +748,21 @@ class EmulatedBoard:
             cmd += ["--profile", ",".join(map(str, self.profile_pcs))]
         if self.snap_region is not None:
             cmd += ["--snap", str(self.snap_region)]
-        cmd.append(str(self.elf_path))
+        if self.bootloader is not None:
+            cmd += ["--bootloader", str(self.bootloader)]
+        if self.fuses is not None:
+            cmd += ["--fuses", ",".join(f"0x{f:02X}" for f in self.fuses)]
+        if self.reset_on_open:
+            cmd.append("--reset-on-open")
+        if self.max_lag_us:
+            cmd += ["--max-lag-us", str(self.max_lag_us)]
+        if self.elf_path is not None:
+            cmd.append(str(self.elf_path))
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, cwd=self._tmpdir,
                                       start_new_session=True)
+        if self.rt_priority is not None:
+            set_realtime_priority(self._proc.pid, self.rt_priority)
         try:
             line = self._read_line(min(self.reply_timeout_s, 30.0))
             if not line.startswith("READY"):
@@ -789,6 +917,36 @@ class EmulatedBoard:
             raise EmulatorError("wait: no run in progress")
         return self._slice(self._receive(timeout_s))
 
+    def stop(self, timeout_s: float | None = None) -> SliceResult:
+        """End the realtime slice started by :meth:`start_seconds` now and return its result
+        (``interrupted`` in the harness reply; the board keeps its state and cycle count)."""
+        if self._pending is None or not self._pending.startswith("REALTIME"):
+            raise EmulatorError("stop: no realtime run in progress")
+        proc = self._proc
+        assert proc is not None and proc.stdin is not None
+        try:
+            proc.stdin.write(b"STOP\n")
+            proc.stdin.flush()
+        except (BrokenPipeError, OSError) as e:
+            raise EmulatorError(f"STOP: harness gone ({e}){self._stderr_tail()}") from None
+        res = self._slice(self._receive(timeout_s))
+        self._read_line(self.reply_timeout_s)   # STOP's own reply
+        return res
+
+    @property
+    def opens(self) -> int:
+        """Opens of the pty by other processes seen so far (``reset_on_open``: each one reset
+        the MCU); from the last realtime reply."""
+        return self._opens
+
+    def read_flash(self, addr: int, length: int) -> bytes:
+        """``length`` flash bytes from byte address ``addr`` (what a programmer reads back)."""
+        f = _fields(self._command(f"FLASH {int(addr)} {int(length)}"))
+        data = bytes.fromhex(f["data"])
+        if len(data) != int(length):
+            raise EmulatorError(f"FLASH: expected {length} bytes, got {len(data)}")
+        return data
+
     def regions(self) -> dict[int, RegionStats]:
         """Per-region cycle statistics; starts a new window for the ``window_*`` fields.
 
@@ -874,9 +1032,14 @@ class EmulatedBoard:
                 rx_pending=int(f["rxq"]), tx_pending=int(f["txq"]),
                 rx_total=int(f["rx_total"]), tx_total=int(f["tx_total"]),
                 wall_s=float(f["wall_s"]) if "wall_s" in f else None,
-                lag_max_us=float(f["lag_max_us"]) if "lag_max_us" in f else None)
+                lag_max_us=float(f["lag_max_us"]) if "lag_max_us" in f else None,
+                interrupted=f.get("interrupted") == "1",
+                reanchors=int(f.get("reanchors", 0)), lost_s=float(f.get("lost_s", 0.0)))
         except (KeyError, ValueError) as e:
             raise EmulatorError(f"unexpected slice reply {line!r}: {e}") from None
+        finally:
+            if "opens" in f:
+                self._opens = int(f["opens"])
 
     def _command(self, text: str) -> str:
         self._send(text)
@@ -933,3 +1096,40 @@ class EmulatedBoard:
     def _stderr_tail(self) -> str:
         text = self.stderr_text.strip()
         return f"\nharness stderr:\n{text[-2000:]}" if text else ""
+
+
+def serve_main(argv: list[str] | None = None) -> int:
+    """``python -m arssmc.boards.emulated [--elf ELF] [--seconds S]``: run an emulated Mega ADK
+    (:func:`emulated_mega_adk`) in real time, print its serial port, serve until Ctrl-C /
+    SIGTERM or ``S`` seconds; then ``arssmc flash DIR --port PTY`` and
+    ``arssmc hil --board serial --port PTY`` talk to it as to a real board."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m arssmc.boards.emulated",
+                                     description="an emulated Arduino Mega ADK on a pty (boot "
+                                                 "loader, reset on open, real time)")
+    parser.add_argument("--elf", default=None, help="application already in flash (default: erased)")
+    parser.add_argument("--seconds", type=float, default=3600.0, help="serve this long (default 3600)")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        with emulated_mega_adk(args.elf) as board:
+            board.start_seconds(args.seconds)
+            print(f"pty: {board.pty_path}", flush=True)
+            deadline = time.monotonic() + args.seconds
+            while not stop.is_set() and time.monotonic() < deadline:
+                stop.wait(0.2)
+            res = board.stop() if stop.is_set() else board.wait()
+            print(f"served {res.time_s:.1f} s of board time; {board.opens} opens (resets); "
+                  f"worst lag behind the wall clock {res.lag_max_us / 1000:.1f} ms", flush=True)
+    except EmulatorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(serve_main())
