@@ -96,6 +96,21 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
 
         files = write_figures({kind: (res.run, metrics)}, plot_dir, res.run.trajectory)
         print(f"wrote {len(files)} figures to {plot_dir}")
+    return end_status(res)
+
+
+def end_status(res) -> int:
+    """Exit status of a finished rig run, after its log, run JSON and figures are written:
+    0 for ok, diverged and reset (reported results), 1 when the board died, 130 on Ctrl-C;
+    a failure of the rig itself is raised again (the CLI reports it)."""
+    state = res.run.status.state
+    if state == "board_died":
+        from .report import status_text
+
+        print(f"arssmc: error: {status_text(res.run)}", file=sys.stderr)
+        return 1
+    if state in ("interrupted", "rig_failed") and res.error is not None:
+        raise res.error
     return 0
 
 

@@ -17,6 +17,9 @@ stands for the interval ``[t_k, t_k + h)``, which is exactly what the zero-order
 - total variation per wheel ``sum_k |u_{k+1} - u_k|`` of the applied voltage, in V (the
   paper's "total variance");
 - ``max_abs_u_v`` per wheel, of the applied voltage;
+- ``lambda_final``, ``mu_final``, ``mu_max``: the last and the largest *measured* value per
+  axis; NaN samples (a board run's periods without a DIAG frame) are not measured, and a run
+  with none gives NaN (``null`` in the run document);
 - ``saturated_fraction``: share of the samples in which any wheel's commanded voltage
   exceeds the supply voltage (``|u_cmd_i| > supply_voltage_v``).
 
@@ -122,9 +125,9 @@ def compute_metrics(run: Any, supply_voltage_v: float | None = None) -> Metrics:
         tv_v=_tup(np.sum(np.abs(np.diff(u, axis=0)), axis=0)),
         max_abs_u_v=_tup(_max0(np.abs(u))),
         saturated_fraction=sat,
-        lambda_final=_tup(lam[-1] if n else np.full(3, np.nan)),
-        mu_final=_tup(mu[-1] if n else np.full(3, np.nan)),
-        mu_max=_tup(_max0(mu)),
+        lambda_final=_tup(_last_measured(lam)),
+        mu_final=_tup(_last_measured(mu)),
+        mu_max=_tup(_max_measured(mu)),
         samples=ni,
         covered_s=ni * h,
     )
@@ -156,6 +159,26 @@ def _arr(a: Any, cols: int) -> np.ndarray:
 
 def _max0(x: np.ndarray) -> np.ndarray:
     return np.max(x, axis=0) if len(x) else np.full(x.shape[1], np.nan)
+
+
+def _last_measured(x: np.ndarray) -> np.ndarray:
+    """Per column, the last finite value (NaN where a board sent none: not measured)."""
+    out = np.full(x.shape[1], np.nan)
+    for j in range(x.shape[1]):
+        ok = np.flatnonzero(np.isfinite(x[:, j]))
+        if ok.size:
+            out[j] = x[ok[-1], j]
+    return out
+
+
+def _max_measured(x: np.ndarray) -> np.ndarray:
+    """Per column, the largest finite value (NaN when there is none)."""
+    out = np.full(x.shape[1], np.nan)
+    for j in range(x.shape[1]):
+        col = x[:, j][np.isfinite(x[:, j])]
+        if col.size:
+            out[j] = col.max()
+    return out
 
 
 def _tup(x: np.ndarray) -> tuple[float, ...]:

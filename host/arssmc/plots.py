@@ -10,7 +10,8 @@ trajectory name, or the stem of a trajectory file):
 - ``voltages_K_T.png``    the four wheel voltages of controller K (Figs. 13, 27)
 - ``wheel12_T.png``       wheel 1 and 2 voltages of all controllers (Figs. 14, 16), if > 1
 - ``sigma_arssmc_T.png``, ``lambda_arssmc_T.png``, ``mu_arssmc_T.png``  ARSSMC's sliding
-  variable and adaptive gains (Figs. 18-20, 28-30), when ARSSMC is among the results
+  variable and adaptive gains (Figs. 18-20, 28-30), when ARSSMC is among the results; of a
+  board run only the periods its DIAG frames measured (the figure says when none was)
 
 Matplotlib's Agg canvas is used directly (no pyplot, no display, no global state). A run is
 drawn up to the samples its metrics cover (a diverged run ends in a cross). Lines are thinned
@@ -151,14 +152,25 @@ def _wheel12(res: dict, tag: str) -> Figure:
 
 
 def _states(run: Any, attr: str, sym: str, tag: str) -> Figure:
+    """One adaptive state per axis; only its measured (finite) samples are drawn, and a run
+    that measured none says so instead of drawing a line (a board that sent no DIAG)."""
     fig, ax = _figure(7.5, 4.2)
     n = covered_samples(run)
     t = np.asarray(run.t, dtype=float)[:n]
     x = np.asarray(getattr(run, attr), dtype=float)[:n]
-    for j, name in enumerate(AXIS_NAMES):
-        ax.plot(*_thin(t, x[:, j]), linewidth=0.9, label=f"{sym}_{j + 1} ({name})")
     hat = "" if sym == "sigma" else "-hat"
-    ax.set(xlabel="t (s)", ylabel=f"{sym}{hat}", title=f"ARSSMC {sym}{hat}, trajectory {tag}")
+    measured = np.isfinite(x).all(axis=1)
+    title = f"ARSSMC {sym}{hat}, trajectory {tag}"
+    if not measured.any():
+        ax.text(0.5, 0.5, f"{sym}{hat} not measured: the {run.board} board sent no DIAG frame",
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set(xlabel="t (s)", ylabel=f"{sym}{hat}", title=title)
+        return fig
+    if not measured.all():
+        title += f" ({int(measured.sum())} of {n} periods measured, board DIAG)"
+    for j, name in enumerate(AXIS_NAMES):
+        ax.plot(*_thin(t[measured], x[measured, j]), linewidth=0.9, label=f"{sym}_{j + 1} ({name})")
+    ax.set(xlabel="t (s)", ylabel=f"{sym}{hat}", title=title)
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, alpha=0.3)
     return fig

@@ -91,6 +91,8 @@ class HilResult:
     timing: dict[str, Any]
     log_path: Path | None
     readbacks: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)  # (t, volts) per slice
+    diag: list[tuple[int, tuple, tuple, tuple]] = field(default_factory=list)  # (tick, sigma, lam, mu)
+    error: BaseException | None = None  # what ended the run early (board_died, interrupted, rig_failed)
 
 
 def volts_from_readback(rb: Readback, supply_v: float) -> tuple[float, float, float, float]:
@@ -126,23 +128,27 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
     e_max = spec.experiment.divergence_error_m
 
     log = _Log(log_path)
-    rec: dict[str, list] = {k: [] for k in ("t", "pose", "vel", "ref", "u_cmd", "u", "sigma", "lam", "mu")}
+    rec: dict[str, list] = {k: [] for k in ("t", "pose", "vel", "ref", "u_cmd", "u")}
     link: dict[str, Any] = {"register_mismatches": 0, "telemetry_frames": 0, "diag_frames": 0,
-                            "failsafe_periods": 0, "stale_periods": 0, "overruns": 0,
-                            "poses_sent": 0, "bit_flips_sent": 0, "garbage_bytes_sent": 0}
+                            "nonfinite_telemetry": 0, "failsafe_periods": 0, "stale_periods": 0,
+                            "overruns": 0, "poses_sent": 0, "bit_flips_sent": 0,
+                            "garbage_bytes_sent": 0}
+    diags: list[tuple[int, tuple, tuple, tuple]] = []  # (board tick, sigma, lam, mu) per DIAG
     step_cycles: list[int] = []
     readbacks: list[tuple[float, tuple[float, ...]]] = []
     recent_duties: deque = deque(maxlen=4 * slices)
     status = Status("ok")
-    transport = board.open()
+    hello: dict[str, Any] = {}
+    tel: dict[str, Any] | None = None
+    error: BaseException | None = None
+    transport = None
     try:
+        transport = board.open()
         hello = _wait_hello(board, transport, rx, spec, kind)
         log.write({"schema": LOG_SCHEMA, "arssmc": __version__, "spec": spec.name,
                    "sha256": spec.sha256, "board": board.kind, "controller": kind,
                    "trajectory": traj.name, "rate_hz": ctl.rate_hz, "hello": hello})
         transport.write(enc.encode("COMMAND", {"op": 1}))
-        tel: dict[str, Any] | None = None
-        diag: dict[str, Any] | None = None
         garbage = sorted(faults.garbage_at_s)
         stop_at = faults.stop_sending_at_s
         reset_at = faults.reset_at_s
@@ -150,7 +156,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             t = k * h
             st = plant.state
             if not all(math.isfinite(v) for v in st):
-                status = Status("diverged", t, f"non-finite plant state at t = {t:.6g} s")
+                status = Status("diverged", t, f"non-finite plant state at t = {_fmt_s(t)} s")
                 break
             pose, vel = sensor.measure(t, st)
             ref = traj.reference(t)
@@ -171,10 +177,13 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                 reset_at = None
             u_applied = _advance_period(board, plant, t, h, slices, inner, v_supply, tel,
                                         recent_duties, readbacks)
-            frames = rx.feed(transport.read_available())
             reset_seen = False
-            for f in frames:
+            for f in rx.feed(transport.read_available()):
                 if f.name == "TELEMETRY":
+                    if not all(math.isfinite(v) for v in f.fields["u_volts"]):
+                        link["nonfinite_telemetry"] += 1  # refused: drives nothing, counts nothing
+                        tel = None
+                        continue
                     tel = f.fields
                     link["telemetry_frames"] += 1
                     step_cycles.append(int(tel["step_cycles"]))
@@ -185,40 +194,81 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                     if board.lockstep and tuple(tel["duty"]) not in recent_duties:
                         link["register_mismatches"] += 1
                 elif f.name == "DIAG":
-                    diag = f.fields
+                    d = f.fields
+                    diags.append((int(d["tick"]), tuple(d["sigma"]), tuple(d["lam"]), tuple(d["mu"])))
                     link["diag_frames"] += 1
                 elif f.name == "HELLO":
                     reset_seen = True
             e = [ref[0][j] - st[j] for j in range(3)]
             u_cmd = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
-            _append(rec, t, st, ref[0], u_cmd, u_applied, diag)
+            _append(rec, t, st, ref[0], u_cmd, u_applied)
             log.write({"k": k, "t": round(t, 9), "pose": st[:3], "ref": ref[0], "meas": pose,
                        "u": u_applied, "tel": _tel_summary(tel)})
             if progress:
                 progress(k, n_steps)
             if reset_seen:
-                status = Status("reset", t, f"the board sent HELLO at t = {t:.6g} s: the MCU reset")
+                status = Status("reset", t, f"the board sent HELLO at t = {_fmt_s(t)} s: the MCU reset")
                 break
             worst = max(range(3), key=lambda j: abs(e[j]))
             if abs(e[worst]) > e_max:
-                status = Status("diverged", t, f"|e_{('x', 'y', 'phi')[worst]}| = {abs(e[worst]):.3g} "
-                                f"beyond experiment.divergence_error_m = {e_max:g} at t = {t:.6g} s")
+                status = Status("diverged", t, f"|e_{('x', 'y', 'phi')[worst]}| = {abs(e[worst]):.3g} m "
+                                f"beyond experiment.divergence_error_m = {e_max:g} at t = {_fmt_s(t)} s")
                 break
         transport.write(enc.encode("COMMAND", {"op": 2}))
         board.advance(h)
         for f in rx.feed(transport.read_available()):
-            if f.name == "TELEMETRY":
+            if f.name == "TELEMETRY" and all(math.isfinite(v) for v in f.fields["u_volts"]):
                 tel = f.fields
-        timing = _timing(board, step_cycles)
+    except BoardError as exc:
+        status = Status("board_died", _last_t(rec), f"{exc}")
+        error = exc
+    except KeyboardInterrupt as exc:
+        status = Status("interrupted", _last_t(rec), "interrupted by the user (Ctrl-C)")
+        error = exc
+    except Exception as exc:  # noqa: BLE001 - the log and the run document still say how it ended
+        status = Status("rig_failed", _last_t(rec), f"{type(exc).__name__}: {exc}")
+        error = exc
     finally:
-        board.close()
-        log.close_with({"end": status.state, "time_s": status.time_s, "reason": status.reason})
+        try:
+            board.close()
+        finally:
+            log.close_with({"end": status.state, "time_s": status.time_s, "reason": status.reason})
+    timing = _timing(board, step_cycles)
     link.update(_board_counters(tel))
     link["host_rx"] = dict(rx.counters.__dict__)
     link["host_rx_lost"] = rx.lost
+    _diag_series(rec, diags, len(rec["t"]))
     run = _result(spec, board.kind, kind, traj, n_steps * h, rec, status)
     return HilResult(run=run, hello=hello, link=link, timing=timing,
-                     log_path=Path(log_path) if log_path else None, readbacks=readbacks)
+                     log_path=Path(log_path) if log_path else None, readbacks=readbacks,
+                     diag=diags, error=error)
+
+
+END_STATES = ("ok", "diverged", "reset", "board_died", "interrupted", "rig_failed")
+"""How a rig run ends (the log's last line ``{"end": ...}`` and the run document's
+``status.state``): ``ok`` (the whole duration ran), ``diverged`` (tracking error beyond
+``experiment.divergence_error_m``, or a non-finite plant state), ``reset`` (the board sent
+HELLO: the MCU restarted), ``board_died`` (the board's program or link failed: the reason says
+how), ``interrupted`` (Ctrl-C), ``rig_failed`` (an error of the host side; the reason names it)."""
+
+
+def _fmt_s(t: float) -> str:
+    """A time in seconds as every status message prints it (3 decimals: one period at 1 kHz)."""
+    return f"{t:.3f}"
+
+
+def _last_t(rec: dict[str, list]) -> float | None:
+    return rec["t"][-1] if rec["t"] else None
+
+
+def _diag_series(rec: dict[str, list], diags: list, n: int) -> None:
+    """sigma, lam, mu per period from the DIAG frames, placed at their board tick; NaN (null
+    in the run document) at every period the board sent none for."""
+    for key in ("sigma", "lam", "mu"):
+        rec[key] = [(math.nan,) * 3] * n
+    for tick, sig, lam, mu in diags:
+        if 0 <= tick < n:
+            rec["sigma"][tick], rec["lam"][tick], rec["mu"][tick] = sig, lam, mu
 
 
 # ---------------------------------------------------------------------------- pieces
@@ -282,17 +332,13 @@ def _flip_bit(frame: bytes, rng: random.Random) -> bytes:
     return bytes(data)
 
 
-def _append(rec, t, st, ref, u_cmd, u, diag) -> None:
+def _append(rec, t, st, ref, u_cmd, u) -> None:
     rec["t"].append(t)
     rec["pose"].append(st[:3])
     rec["vel"].append(st[3:])
     rec["ref"].append(ref)
     rec["u_cmd"].append(u_cmd)
     rec["u"].append(u)
-    zero = (0.0, 0.0, 0.0)
-    rec["sigma"].append(tuple(diag["sigma"]) if diag else zero)
-    rec["lam"].append(tuple(diag["lam"]) if diag else zero)
-    rec["mu"].append(tuple(diag["mu"]) if diag else zero)
 
 
 def _tel_summary(tel: dict[str, Any] | None) -> dict[str, Any] | None:
