@@ -9,9 +9,9 @@ from the board's DIAG frames, saturation from the board's pre-clip command.
 - On the emulated board the DIAG series of a closed-loop run agree with the float32 model's
   closed loop within the tolerances stated at the test.
 - The demo's run JSON carries measured, non-zero lambda and mu when the model's are non-zero.
-- On a path that saturates (trajectory I on a 4.6 V supply: 9.0 % of the model's samples
-  command more than the supply) the board's saturation share is within 2 percentage points
-  of the model's.
+- On a path that saturates (trajectory I on a 4.6 V supply, 10 s: 9.0 % of the model's
+  samples command more than the supply, 9.2 % of the emulated board's) the board's
+  saturation share is within 2 percentage points of the model's.
 """
 
 from __future__ import annotations
@@ -140,13 +140,14 @@ def test_native_board_diag_equals_the_python_float32_model_bit_for_bit(mega_spec
     assert max(abs(v) for d in res.diag for v in d[3]) > 0.1  # mu adapts: not a test of zeros
 
 
-# Emulated board against the float32 model, closed loop, 10 s of trajectory I: measured
-# lambda_x final 0.0330 (model 0.0392 at 12 V over 20 s); the tolerances below hold the
-# largest per-tick difference of mu to 25 % of the model's largest mu per axis and the
-# final lambda to 40 % of the model's (the board's outputs act 1-2 periods later than the
-# model's, so the adaptive states, integrals of the error, differ by that much).
-MU_TOL = 0.25
-LAMBDA_FINAL_TOL = 0.40
+# Emulated board against the float32 model, closed loop, 10 s of trajectory I (100 DIAG
+# frames), measured: the largest per-tick difference of mu is 6.6 % of the model's largest mu
+# on that axis; final lambda x 0.0184 vs 0.0228 (-20 %), y 0.00569 vs 0.00506 (+13 %); final
+# mu (2.73, 1.91, 0.533) vs (2.93, 1.96, 0.528). The board's outputs act 1-2 periods later than
+# the model's, and the adaptive states integrate the error that makes. Tolerances: about 2x
+# the measured deviation.
+MU_TOL = 0.15
+LAMBDA_FINAL_TOL = 0.30
 
 
 def test_emulated_board_diag_agrees_with_the_float32_model(mega_spec, firmware, tmp_path):

@@ -30,7 +30,7 @@ def test_spec_error_exits_2_and_names_the_field(tmp_path, capsys):
         rc = cli.main([command, "--spec", str(spec), "--trajectory", "I", "--duration", "1"])
         err = capsys.readouterr().err
         assert rc == 2
-        assert err.startswith("error: robot.mass_kg: expected a number > 0")
+        assert err.startswith("arssmc: error: robot.mass_kg: expected a number > 0")
         assert "Traceback" not in err
 
 
@@ -44,7 +44,7 @@ def test_unknown_trajectory_exits_2(capsys):
     rc = cli.main(["simulate", "--spec", str(PAPER), "--trajectory", "III"])
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.startswith("error: trajectory:") and "'III'" in err and "'I', 'II'" in err
+    assert err.startswith("arssmc: error: trajectory:") and "'III'" in err and "'I', 'II'" in err
 
 
 def test_usage_errors_exit_2(capsys):

@@ -679,7 +679,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "flash":
             print(flash(args.project_dir, args.port, args.env, core_dir=args.core_dir), end="")
     except PioError as exc:
-        print("error: %s" % exc, file=sys.stderr)
+        print("arssmc: error: %s" % exc, file=sys.stderr)
         return 1
     return 0
 

@@ -1,9 +1,9 @@
 """Command-line front end: ``arssmc <command> ...`` (console script -> :func:`main`).
 
 Exit codes: 0 when the command completed (a diverged run is a reported result, not a
-failure), 2 on an invalid spec, trajectory or command line (``error: <message>`` on stderr,
-no traceback), 1 on any other failure (``--traceback`` shows it); ``timing`` exits 3 when its
-verdict is INFEASIBLE.
+failure), 2 on unusable input: an invalid spec, trajectory, port, output path or command
+line (``arssmc: error: <message>`` on stderr, no traceback), 1 on any other failure
+(``--traceback`` shows it); ``timing`` exits 3 when its verdict is INFEASIBLE.
 
 Adding a command = one function ``cmd_name(args) -> int`` plus one line in :data:`COMMANDS`
 naming it, its help and its arguments (shared argument declarations below, or new ``arg()``
@@ -24,9 +24,7 @@ from typing import Any, Callable
 
 from . import __version__
 from .errors import SpecError
-from .spec import CONTROLLER_KINDS, Spec, load_spec
-
-PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+from .spec import CONTROLLER_KINDS, PROFILE_DIR, Spec, load_spec, resolve_spec_path  # noqa: F401
 
 
 # ---------------------------------------------------------------------------- registry
@@ -214,8 +212,25 @@ COMMANDS: list[Command] = [
 
 
 # ---------------------------------------------------------------------------- parser, main
+ERROR_PREFIX = "arssmc: error: "
+
+
+def error(message: str) -> int:
+    """Print ``arssmc: error: <message>`` on stderr; returns 2 (unusable input)."""
+    print(f"{ERROR_PREFIX}{message}", file=sys.stderr)
+    return 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one error prefix (usage errors exit 2, as every bad input)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{ERROR_PREFIX}{message}\n")
+
+
 def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="arssmc", description="ARSSMC Mecanum-robot controller: spec -> model runs, firmware, HIL proof")
     parser.add_argument("--version", action="version", version=f"arssmc {__version__}")
     parser.add_argument("--traceback", action="store_true", help="show the traceback of unexpected errors")
@@ -232,6 +247,9 @@ def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentPars
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done, 2 unusable input (``arssmc: error: ...``), 1 any
+    other failure, 3 an INFEASIBLE timing verdict, 130 interrupted. A reader that closes the
+    pipe early (``arssmc simulate ... | head``) ends the output quietly."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -242,18 +260,34 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(run(args))
+        rc = int(run(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
+    except BrokenPipeError:
+        _silence_stdout()
+        return 0
     except SpecError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return error(str(exc))
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        print(f"{ERROR_PREFIX}interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if args.traceback:
             raise
-        print(f"error: {type(exc).__name__}: {exc} (rerun with --traceback for details)", file=sys.stderr)
+        print(f"{ERROR_PREFIX}{type(exc).__name__}: {exc} (rerun with --traceback for details)",
+              file=sys.stderr)
         return 1
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the reader has gone, and Python's final flush must not fail."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a file descriptor (tests)
+        pass
+    finally:
+        os.close(devnull)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -274,14 +308,6 @@ class _WorkerSpecError(Exception):
 
     def __init__(self, field: str, text: str):
         super().__init__(field, text)
-
-
-def resolve_spec_path(text: str) -> Path:
-    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
-    path = Path(text)
-    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{text}.toml").is_file():
-        return PROFILE_DIR / f"{text}.toml"
-    return path
 
 
 def _load_inputs(args: argparse.Namespace) -> tuple[Spec, str, Any]:

@@ -180,7 +180,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
                                args.json, args.plot, args.log, args.duration)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1
 
 
@@ -203,5 +203,5 @@ def cmd_demo(args: argparse.Namespace) -> int:
                                out / "hil-I.json", out / "figures", out / "hil-I.jsonl",
                                args.duration)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1

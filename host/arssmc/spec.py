@@ -211,13 +211,30 @@ class Spec:
 
 
 # ---------------------------------------------------------------------------- loading
+PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+def profile_names() -> list[str]:
+    """The shipped profiles, by the names every command's ``--spec`` takes."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
+
+
+def resolve_spec_path(text: str | Path) -> Path:
+    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
+    path = Path(text)
+    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{path}.toml").is_file():
+        return PROFILE_DIR / f"{path}.toml"
+    return path
+
+
 def load_spec(path: str | Path) -> Spec:
-    """Read, validate and freeze the spec at ``path``."""
-    path = Path(path)
+    """Read, validate and freeze the spec at ``path`` (a file, or a shipped profile's name)."""
+    path = resolve_spec_path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise SpecError("spec", f"cannot read {path}: {exc.strerror}") from exc
+        raise SpecError("spec", f"cannot read {path}: {exc.strerror} (nor is it a shipped profile: "
+                                f"{', '.join(profile_names())})") from exc
     try:
         doc = tomllib.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

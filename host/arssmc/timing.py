@@ -1471,7 +1471,7 @@ def cmd_timing(args) -> int:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
                             jobs=args.jobs or 2, rate_hz=args.rate)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1
     print(format_report(doc))
     if args.json:
