@@ -68,7 +68,8 @@ def test_trajectory_ii_tracks_on_the_emulated_board_without_failsafe(mega_spec, 
 def test_register_duties_match_telemetry_duties_and_voltages(run_i, mega_spec):
     """Every TELEMETRY frame's duties were seen in the PWM registers (the rig counts frames
     whose duties the registers never held in the last periods), and each duty is
-    round(|u| 255 / V) of the frame's own voltage, with the direction bit its sign."""
+    round(|u| 255 / V) of the frame's own voltage clipped to the supply (TELEMETRY carries the
+    command before the clip), with the direction bit its sign."""
     assert run_i.link["register_mismatches"] == 0
     assert run_i.link["telemetry_frames"] > 12000
     v = mega_spec.supply.voltage_v
@@ -78,7 +79,7 @@ def test_register_duties_match_telemetry_duties_and_voltages(run_i, mega_spec):
         if not tel:
             continue
         for i, (u, duty) in enumerate(zip(tel["u"], tel["duty"])):
-            assert abs(abs(u) * 255 / v - duty) <= 0.5 + 1e-3, (tel, i)
+            assert abs(min(abs(u), v) * 255 / v - duty) <= 0.5 + 1e-3, (tel, i)
             if duty:
                 assert ((tel["dir"] >> i) & 1) == (1 if u < 0 else 0), (tel, i)
         checked += 1

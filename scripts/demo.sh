@@ -5,4 +5,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 export PLATFORMIO_DISABLE_UPGRADE_CHECK=true PLATFORMIO_SETTING_ENABLE_TELEMETRY=No MPLBACKEND=Agg
-exec .venv/bin/arssmc demo "$@"
+# outputs in build/demo (a later --out in "$@" wins); a repeated run adds hil-I-2.jsonl, ...
+exec .venv/bin/arssmc demo --out build/demo "$@"

@@ -578,7 +578,7 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         assert first["tick"] == 0
         sil = SilController(tmp_path / "p", build_dir=tmp_path / "sil")
         out = sil.step(((0.29, 0.01, 0.02), (0.0, 0.1, 0.0), 0.0))
-        expect = [max(-12.0, min(12.0, float(u))) for u in out.u_v]
+        expect = [float(u) for u in out.u_v]  # TELEMETRY carries the command before the clip
         assert first["u_volts"] == pytest.approx(expect, abs=1e-4)
         assert list(first["duty"]) == list(sil.last.duty)
         assert first["dir_bits"] == sil.last.dir_bits
@@ -618,7 +618,7 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
         assert first["tick"] == 0 and first["rejected"] == 0 and first["crc_errors"] == 0
         sil = SilController(tmp_path / "p", build_dir=tmp_path / "sil")
         out = sil.step(((0.29, 0.01, 0.02), (0.0, 0.0, 0.0), 0.0))
-        expect = [max(-12.0, min(12.0, float(u))) for u in out.u_v]
+        expect = [float(u) for u in out.u_v]  # TELEMETRY carries the command before the clip
         assert first["u_volts"] == pytest.approx(expect, abs=1e-4)
         assert list(first["duty"]) == list(sil.last.duty)
         # a full POSE is taken too (its velocity unused): its seq is echoed, nothing refused (the

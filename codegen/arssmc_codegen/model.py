@@ -45,7 +45,7 @@ from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_
                                 SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S,
                                 SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
-from arssmc.spec import CONTROLLER_KINDS, Spec
+from arssmc.spec import CONTROLLER_KINDS, Spec, check_control_rate
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
 
 from . import __version__ as GENERATOR_VERSION
@@ -877,18 +877,10 @@ def build_model(spec: Spec, controller_kind: str | None = None,
     gains = spec.controller.gains_for(kind, traj.name)
     ctl = spec.controller
     rate = ctl.rate_hz
-    if abs(rate - round(rate)) > 1e-9 or not 1 <= round(rate) <= 65535:
-        raise SpecError("controller.rate_hz", f"expected a whole number of Hz in 1..65535 for the "
-                                              f"firmware, got {rate:g}")
+    check_control_rate("controller.rate_hz", rate)
     period_s = ctl.period_s
-    period_us = 1e6 / rate
-    if abs(period_us - round(period_us)) > 1e-6:
-        raise SpecError("controller.rate_hz", f"expected a rate whose period is a whole number of "
-                                              f"microseconds, got {rate:g} Hz ({period_us:g} us)")
-    period_us_i = int(round(period_us))
+    period_us_i = int(round(1e6 / rate))
     period_cycles = F_CPU_HZ // int(round(rate))
-    if F_CPU_HZ % int(round(rate)):
-        raise SpecError("controller.rate_hz", f"expected a divisor of F_CPU={F_CPU_HZ} Hz, got {rate:g}")
     vmax = spec.supply.voltage_v
     plan: PinPlan = plan_pins(spec.board)
     rt_version = runtime_version()

@@ -81,8 +81,12 @@ MODE = arg("--mode", choices=("lockstep", "realtime"), default=None,
            help="lockstep (emulated and native boards: board time advances only as the rig asks, "
                 "deterministic) or realtime (default: lockstep for the emulated and native boards, "
                 "realtime for a serial board)")
-LOG = arg("--log", type=Path, default=None, metavar="FILE", help="per-period log (JSON lines)")
-OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default build/demo)")
+LOG = arg("--log", type=Path, default=None, metavar="FILE",
+          help="per-period log (JSON lines; refused if the file exists)")
+OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default ./arssmc-demo)")
+HIL_OUT = arg("--out", type=Path, default=None, metavar="DIR",
+              help="folder of the log, run JSON and figures (default: the log alone, in the working "
+                   "directory); a name already taken gets -2, -3, ...")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -152,7 +156,7 @@ COMMANDS: list[Command] = [
     Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
             (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
-            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG)),
+            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG, HIL_OUT)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "

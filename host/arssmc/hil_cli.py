@@ -1,17 +1,21 @@
 """``arssmc hil`` and ``arssmc demo``: the generated firmware on a board, closed with the plant.
 
 ``hil`` generates the project for (spec, controller, trajectory) into a work folder keyed by
-the spec hash (``build/projects/<name>-<sha8>-<kind>-<trajectory>``; regeneration is
-byte-identical and the PlatformIO build incremental), builds the env the board needs, runs
-the rig, prints the metrics table, the link counters and a one-line timing summary, and
-writes the per-period log (JSON lines), the run JSON and figures if asked.
+the spec hash (``build/projects/<name>-<sha8>-<kind>-<trajectory>`` of the installation;
+regeneration is byte-identical and the PlatformIO build incremental), builds the env the
+board needs, runs the rig, prints the metrics table, the link counters and a timing summary,
+and writes the per-period log (JSON lines) into the working directory or ``--out DIR``
+(``hil-<spec>-<kind>-<board>-<trajectory>.jsonl``, ``-2``, ``-3``... when that name is
+taken: no run's log replaces another's), and the run JSON and figures if asked (``--out``
+puts them beside the log).
 
 ``--mode``: ``lockstep`` (the default for the emulated and the native board: board time
 advances only as the rig asks, so a run is deterministic and immune to host load) or
 ``realtime`` (the board keeps its own clock; the only mode of a serial board).
 
 ``demo`` is the README's main job: set up what is missing (PlatformIO core, simavr harness),
-then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep.
+then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep; outputs
+into ``--out`` (default ``./arssmc-demo``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import BoardError
+from .errors import BoardError, SpecError
 from .spec import Spec
 
 REPO = Path(__file__).resolve().parents[2]
@@ -59,19 +63,61 @@ def prepare_firmware(spec: Spec, kind: str, trajectory: str, board: str,
     return project
 
 
+def free_path(path: Path) -> Path:
+    """``path`` if nothing is there yet, else the first free ``stem-2.suffix``, ``stem-3...``:
+    a default output name never replaces an earlier run's file."""
+    if not path.exists():
+        return path
+    n = 2
+    while (candidate := path.with_name(f"{path.stem}-{n}{path.suffix}")).exists():
+        n += 1
+    return candidate
+
+
+def check_port(board_kind: str, port: str | None) -> None:
+    """A serial board needs a port that exists (a device path) or a pyserial URL (``x://``);
+    raises SpecError (exit 2) otherwise, before anything is built or opened."""
+    if board_kind != "serial":
+        return
+    if not port:
+        raise SpecError("--port", "a serial board needs --port: a device such as /dev/ttyACM0 "
+                                  "or a pyserial URL such as socket://host:port")
+    if "://" not in port and not Path(port).exists():
+        raise SpecError("--port", f"{port} does not exist: expected a serial device such as "
+                                  f"/dev/ttyACM0 or a pyserial URL")
+
+
+def run_name(spec: Spec, kind: str, board_kind: str, trajectory: str) -> str:
+    return f"hil-{spec.name}-{kind}-{board_kind}-{Path(trajectory).stem}"
+
+
 def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, port: str | None,
                     mode: str, json_path: Path | None, plot_dir: Path | None,
                     log_path: Path | None, duration_s: float | None = None,
-                    project: Path | None = None) -> int:
+                    project: Path | None = None, out_dir: Path | None = None) -> int:
+    """Build, run and report one rig run. Outputs: the log ``log_path``, else
+    ``out_dir`` (default: the working directory) / ``hil-<spec>-<kind>-<board>-<traj>.jsonl``
+    under the first free name; the run JSON and figures where asked, or into ``out_dir``
+    when it is given. An explicit ``log_path`` that exists is refused (exit 2)."""
     from .boards import open_board
     from .metrics import compute_metrics
     from .report import paper_table, run_to_json, write_json
     from .rig import run_hil
 
+    check_port(board_kind, port)
+    if mode != "realtime" and board_kind == "serial":
+        raise SpecError("--mode", "a serial board runs only in realtime (it keeps its own clock)")
+    if log_path is not None and log_path.exists():
+        raise SpecError("--log", f"{log_path} exists (an earlier run's log): name another file or "
+                                 f"remove it")
     spec = spec.with_controller(kind)
+    name = run_name(spec, kind, board_kind, trajectory)
+    if out_dir is not None:
+        json_path = json_path or free_path(out_dir / f"{name}.json")
+        plot_dir = plot_dir or out_dir / "figures"
+    log_path = log_path or free_path((out_dir or Path.cwd()) / f"{name}.jsonl")
     project = prepare_firmware(spec, kind, trajectory, board_kind, project) if board_kind != "serial" else None
     board = open_board(board_kind, spec, project, port, mode)
-    log_path = log_path or (WORK_DIR / "runs" / f"hil-{spec.name}-{kind}-{board_kind}-{Path(trajectory).stem}.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     bar = _progress_bar(f"{board_kind} {mode}")
     t0 = time.monotonic()
@@ -170,37 +216,39 @@ def _progress_bar(desc: str):
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from .cli import _load_trajectory, resolve_spec_path
+    from .cli import _load_trajectory
     from .spec import load_spec
 
-    spec = load_spec(resolve_spec_path(args.spec))
+    spec = load_spec(args.spec)
     _load_trajectory(args.trajectory)
     kind = args.controller or spec.controller.kind
     try:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
-                               args.json, args.plot, args.log, args.duration)
+                               args.json, args.plot, args.log, args.duration, out_dir=args.out)
     except BoardError as exc:
         print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1
+
+
+DEMO_OUT = Path("arssmc-demo")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from arssmc_codegen import pio
 
     from .boards.emulated import harness_path
-    from .cli import PROFILE_DIR
     from .spec import load_spec
 
     pio.seed_core()
     harness_path(build=True)
-    spec = load_spec(PROFILE_DIR / "mega-adk.toml")
-    out = args.out or (WORK_DIR / "demo")
+    spec = load_spec("mega-adk")
+    out = args.out or DEMO_OUT
     out.mkdir(parents=True, exist_ok=True)
     print(f"demo: {spec.name} ({spec.description}); trajectory I on the emulated ATmega2560, lockstep",
           file=sys.stderr)
     try:
         return run_hil_command(spec, "I", spec.controller.kind, "emulated", None, "lockstep",
-                               out / "hil-I.json", out / "figures", out / "hil-I.jsonl",
+                               out / "hil-I.json", out / "figures", free_path(out / "hil-I.jsonl"),
                                args.duration)
     except BoardError as exc:
         print(f"arssmc: error: {exc}", file=sys.stderr)

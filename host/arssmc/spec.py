@@ -199,6 +199,7 @@ class Spec:
     def with_rate(self, rate_hz: float) -> "Spec":
         """A copy at another control rate; the plant rate becomes the nearest whole multiple."""
         _check_positive("controller.rate_hz", rate_hz)
+        check_control_rate("controller.rate_hz", rate_hz)
         sub = max(1, round(self.controller.plant_rate_hz / rate_hz))
         ctl = replace(self.controller, rate_hz=float(rate_hz), plant_rate_hz=float(rate_hz * sub))
         return replace(self, controller=ctl)
@@ -334,6 +335,7 @@ def _controller(t: "_Reader") -> Controller:
                "failsafe_periods", "cpu_budget_fraction", *CONTROLLER_KINDS})
     kind = t.choice("kind", CONTROLLER_KINDS)
     rate = t.positive("rate_hz")
+    check_control_rate(t.field("rate_hz"), rate)
     plant_rate = t.positive("plant_rate_hz", rate * 4)
     ratio = plant_rate / rate
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -548,6 +550,22 @@ class _Reader:
                 raise SpecError(name, f"expected a number >= {minimum:g}, got {x:g}")
             out.append(float(x))
         return (out[0], out[1], out[2])
+
+
+MAX_RATE_HZ = 65535  # the HELLO frame's u16
+
+
+def check_control_rate(name: str, rate_hz: float) -> None:
+    """The control rates every command accepts: those the firmware can run, a whole number
+    of Hz in 1..65535 whose period is a whole number of microseconds (so it also divides the
+    16 MHz clock). The model, the rig and the generator refuse the same rates."""
+    if abs(rate_hz - round(rate_hz)) > 1e-9 or not 1 <= round(rate_hz) <= MAX_RATE_HZ:
+        raise SpecError(name, f"expected a whole number of Hz in 1..{MAX_RATE_HZ} (the firmware's "
+                              f"range), got {rate_hz:g}")
+    period_us = 1e6 / round(rate_hz)
+    if abs(period_us - round(period_us)) > 1e-6:
+        raise SpecError(name, f"expected a rate whose period is a whole number of microseconds "
+                              f"(a divisor of 1000000), got {rate_hz:g} Hz ({period_us:g} us)")
 
 
 def _check_positive(name: str, v: float) -> None:
