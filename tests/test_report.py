@@ -95,7 +95,7 @@ def test_compare_json():
 def test_status_text():
     assert status_text(fake_run()) == "ok"
     assert status_text(fake_run(state="diverged", time_s=12.3449, reason="|u| > 1e4 V")) == \
-        "diverged at 12.34 s: |u| > 1e4 V"
+        "diverged at 12.3449 s: |u| > 1e4 V"
 
 
 def test_paper_table_layout():
@@ -104,9 +104,10 @@ def test_paper_table_layout():
     assert "paper Table 2" in text and "paper Table 3" in text
     rows = [ln for ln in lines if ln.split() and ln.split()[0] in ("ARSSMC", "ARSMC", "PID")]
     assert [r.split()[0] for r in rows] == ["ARSSMC", "ARSMC", "PID"] * 2  # tracking, then control
-    assert "diverged at 8.50 s: |e| > 2 m" in text
+    assert "diverged at 8.5 s" in text  # the tables' status column
+    assert "PID: diverged at 8.5 s: |e| > 2 m" in text  # the reason, once, below the tables
     assert sum(1 for ln in lines if ln.split()[:1] in (["y"], ["phi"])) == 6
-    for col in ("ISE", "IAE", "ITAE", "E w1", "TV w4", "status"):
+    for col in ("ISE", "IAE", "ITAE", "E (1e3 V^2 s)", "TV (V)", "w4", "status"):
         assert col in text
     assert "Table 5" in paper_table(results_set(), "II")
     assert "Table" not in paper_table(results_set(), "my_path")

@@ -333,22 +333,31 @@ def _load_trajectory(traj_arg: str) -> Any:
     return load_trajectory(traj_arg)
 
 
-def _run_job(job: _Job) -> tuple[Any, Any]:
+def _run_job(job: _Job, bar: bool | None = None) -> tuple[Any, Any]:
+    """One model run, with progress on stderr (a bar on a terminal when ``bar`` is not False;
+    lines after a few seconds elsewhere)."""
     spec = load_spec(job.spec_path)
     traj = _load_trajectory(job.trajectory)
     import numpy as np
 
     from .metrics import compute_metrics
+    from .progress import Progress
     from .sim import simulate
 
-    run = simulate(spec, traj, kind=job.kind, rate_hz=job.rate_hz,
-                   dtype=np.float32 if job.float32 else np.float64, duration_s=job.duration_s)
+    total_s = job.duration_s or spec.experiment.duration_s or traj.duration_s
+    progress = Progress(f"simulate {job.kind}", total_s, bar=bar)
+    try:
+        run = simulate(spec, traj, kind=job.kind, rate_hz=job.rate_hz,
+                       dtype=np.float32 if job.float32 else np.float64, duration_s=job.duration_s,
+                       progress=progress.update)
+    finally:
+        progress.close()
     return run, compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
 
 
 def _run_job_in_worker(job: _Job) -> tuple[Any, Any]:
     try:
-        return _run_job(job)
+        return _run_job(job, bar=False)  # lines, not bars: several workers share the terminal
     except SpecError as exc:
         raise _WorkerSpecError(exc.field, str(exc)) from None
 

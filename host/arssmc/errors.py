@@ -19,3 +19,7 @@ class ProtocolError(ValueError):
 
 class BoardError(RuntimeError):
     """A board (emulated, native or serial) failed or behaved unexpectedly."""
+
+
+class BoardMismatch(BoardError):
+    """The board answered, but runs another protocol, spec, controller or rate than the host's."""

@@ -119,19 +119,23 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     project = prepare_firmware(spec, kind, trajectory, board_kind, project) if board_kind != "serial" else None
     board = open_board(board_kind, spec, project, port, mode)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    bar = _progress_bar(f"{board_kind} {mode}")
+    from .progress import Progress
+    from .trajectory import load_trajectory
+
+    h = spec.controller.period_s
+    total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
+    bar = Progress(f"hil {board_kind} {mode}", total_s)
     t0 = time.monotonic()
     try:
         res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
-                      progress=bar.update if bar else None)
+                      progress=lambda k, n: bar.update(k * h))
     finally:
-        if bar:
-            bar.close()
+        bar.close()
     wall = time.monotonic() - t0
     metrics = compute_metrics(res.run, supply_voltage_v=spec.supply.voltage_v)
     print(paper_table({kind: (res.run, metrics)}, res.run.trajectory))
-    print(link_summary(res.link))
-    print(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall))
+    print(wrap_line(link_summary(res.link)))
+    print(wrap_line(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall)))
     print(f"log: {log_path}")
     if json_path:
         write_json(json_path, run_to_json(res.run, metrics, {"link": res.link, "timing": res.timing,
@@ -147,9 +151,13 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
 
 def end_status(res) -> int:
     """Exit status of a finished rig run, after its log, run JSON and figures are written:
-    0 for ok, diverged and reset (reported results), 1 when the board died, 130 on Ctrl-C;
-    a failure of the rig itself is raised again (the CLI reports it)."""
+    0 for ok, diverged and reset (reported results), 1 when the board died, 2 when it runs
+    another firmware than this spec's, 130 on Ctrl-C; a failure of the rig itself is raised
+    again (the CLI reports it)."""
     state = res.run.status.state
+    if state == "wrong_board":
+        print(f"arssmc: error: {res.run.status.reason}", file=sys.stderr)
+        return 2
     if state == "board_died":
         from .report import status_text
 
@@ -158,6 +166,13 @@ def end_status(res) -> int:
     if state in ("interrupted", "rig_failed") and res.error is not None:
         raise res.error
     return 0
+
+
+def wrap_line(text: str) -> str:
+    """``text`` wrapped to the tables' width, continuation lines indented."""
+    from .report import wrap_text
+
+    return wrap_text(text, "", "  ")
 
 
 def link_summary(link: dict) -> str:
@@ -192,27 +207,6 @@ def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> s
         return (f"timing: firmware-measured step worst {fw['max']:,} cycles "
                 f"({100 * fw['max'] / period_cycles:.1f} % of the period); {speed}")
     return f"timing: no step figures received; {speed}"
-
-
-def _progress_bar(desc: str):
-    if not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
-
-    class _Bar:
-        def __init__(self):
-            self._bar = None
-
-        def update(self, k: int, n: int) -> None:
-            if self._bar is None:
-                self._bar = tqdm(total=n + 1, desc=desc, unit="period", file=sys.stderr)
-            self._bar.update(1)
-
-        def close(self) -> None:
-            if self._bar is not None:
-                self._bar.close()
-
-    return _Bar()
 
 
 def cmd_hil(args: argparse.Namespace) -> int:

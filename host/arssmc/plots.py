@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 
 from .metrics import covered_samples, error_norm
 from .report import KIND_ORDER, LABELS
+from .sim import format_time_s
 
 MAX_POINTS = 5000
 DPI = 110
@@ -212,7 +213,7 @@ def _label(run: Any, kind: str) -> str:
     label = LABELS.get(kind, kind)
     if run.status.state != "ok":
         t = run.status.time_s
-        label += f" ({run.status.state}" + (f" at {t:.1f} s)" if t is not None else ")")
+        label += f" ({run.status.state}" + (f" at {format_time_s(t)} s)" if t is not None else ")")
     return label
 
 

@@ -166,7 +166,9 @@ def status_text(run: Any) -> str:
     text = s.state
     time_s = getattr(s, "time_s", None)
     if time_s is not None:
-        text += f" at {time_s:.2f} s"
+        from .sim import format_time_s
+
+        text += f" at {format_time_s(time_s)} s"
     reason = getattr(s, "reason", None)
     return f"{text}: {reason}" if reason else text
 
@@ -180,25 +182,68 @@ def paper_table(results: Mapping[str, tuple[Any, Metrics]], trajectory: Any, mar
     where = f"trajectory {name}" + (
         f", {first_run.duration_s:g} s at {first_run.rate_hz:g} Hz" if first_run is not None else "")
     t1 = f"Tracking performance ({where})" + (f" - layout of paper Table {nums[0]}" if nums else "")
-    t2 = f"Controller performance ({where})" + (f" - layout of paper Table {nums[1]}" if nums else "")
+    t2 = f"Controller performance ({where})" + (
+        (f" - layout of paper Table {nums[1]}" if markdown else f" - paper Table {nums[1]}'s quantities")
+        if nums else "")
 
+    status = status_text if markdown else status_brief
     head1 = ["controller", "axis", "ISE", "IAE", "ITAE", "max |e|", "status"]
     rows1 = []
     for kind, (run, m) in res.items():
         for i, ax in enumerate(AXES):
             rows1.append([LABELS.get(kind, kind) if i == 0 else "", ax, _num(m.ise[i]), _num(m.iae[i]),
-                          _num(m.itae[i]), _num(m.max_abs_error[i]), status_text(run) if i == 0 else ""])
-    head2 = (["controller"] + [f"energy {w} (1e3 V^2 s)" if markdown else f"E {w}" for w in WHEELS]
-             + [f"TV {w} (V)" if markdown else f"TV {w}" for w in WHEELS] + ["max |u| (V)", "sat", "status"])
+                          _num(m.itae[i]), _num(m.max_abs_error[i]), status(run) if i == 0 else ""])
+    if markdown:
+        head2 = (["controller"] + [f"energy {w} (1e3 V^2 s)" for w in WHEELS]
+                 + [f"TV {w} (V)" for w in WHEELS] + ["max |u| (V)", "sat", "status"])
+        rows2 = [[LABELS.get(kind, kind)] + [_num(v / 1e3) for v in m.energy_v2s] + [_num(v) for v in m.tv_v]
+                 + [_num(max(m.max_abs_u_v)), _pct(m.saturated_fraction), status_text(run)]
+                 for kind, (run, m) in res.items()]
+        return (f"**{t1}**\n\n{_md(head1, rows1)}\n**{t2}**\n\n{_md(head2, rows2)}")
+    # text: one row per wheel, so that the table stays within TEXT_WIDTH columns
+    head2 = ["controller", "wheel", "E (1e3 V^2 s)", "TV (V)", "max |u| (V)", "sat", "status"]
     rows2 = []
     for kind, (run, m) in res.items():
-        rows2.append([LABELS.get(kind, kind)] + [_num(v / 1e3) for v in m.energy_v2s]
-                     + [_num(v) for v in m.tv_v] + [_num(max(m.max_abs_u_v))]
-                     + [_pct(m.saturated_fraction), status_text(run)])
-    if markdown:
-        return (f"**{t1}**\n\n{_md(head1, rows1)}\n**{t2}**\n\n{_md(head2, rows2)}")
-    units = "E = control energy sum u^2 h (10^3 V^2 s), TV = total variation sum |du| (V), sat = share of samples with |u_cmd| > supply"
-    return f"{t1}\n{_text(head1, rows1)}\n{t2}\n{_text(head2, rows2)}  {units}\n"
+        for i, w in enumerate(WHEELS):
+            first = i == 0
+            rows2.append([LABELS.get(kind, kind) if first else "", w, _num(m.energy_v2s[i] / 1e3),
+                          _num(m.tv_v[i]), _num(m.max_abs_u_v[i]),
+                          _pct(m.saturated_fraction) if first else "", status_brief(run) if first else ""])
+    units = ("E = control energy sum u^2 h (10^3 V^2 s), TV = total variation sum |du| (V), "
+             "sat = share of samples with |u_cmd| > supply")
+    return (f"{wrap_text(t1)}\n{_text(head1, rows1)}\n{wrap_text(t2)}\n{_text(head2, rows2)}"
+            f"{wrap_text(units, '  ')}\n{_reasons(res)}")
+
+
+TEXT_WIDTH = 100  # columns of every text table and note
+
+
+def status_brief(run: Any) -> str:
+    """:func:`status_text` without the reason (``diverged at 10.005 s``): the tables' form."""
+    s = run.status
+    if s.state == "ok":
+        return "ok"
+    time_s = getattr(s, "time_s", None)
+    if time_s is None:
+        return s.state
+    from .sim import format_time_s
+
+    return f"{s.state} at {format_time_s(time_s)} s"
+
+
+def _reasons(res: Mapping[str, tuple[Any, Metrics]]) -> str:
+    """One wrapped note per run that did not end ok: its full status text."""
+    lines = [wrap_text(f"{LABELS.get(kind, kind)}: {status_text(run)}", "", "    ")
+             for kind, (run, _m) in res.items() if run.status.state != "ok"]
+    return "".join(f"{line}\n" for line in lines)
+
+
+def wrap_text(text: str, indent: str = "", more: str | None = None) -> str:
+    import textwrap
+
+    return textwrap.fill(text, TEXT_WIDTH, initial_indent=indent,
+                         subsequent_indent=indent if more is None else more,
+                         break_long_words=False, break_on_hyphens=False)
 
 
 def paper_markdown(results: Mapping[str, tuple[Any, Metrics]], trajectory: Any) -> str:

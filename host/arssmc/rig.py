@@ -42,12 +42,12 @@ import numpy as np
 
 from . import __version__
 from .boards.base import Board, Readback
-from .errors import BoardError
+from .errors import BoardError, BoardMismatch
 from .plant import Plant
 from .protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags
 from .scenario import Disturbances
 from .sensor import PoseSensor
-from .sim import RunResult, Status
+from .sim import RunResult, Status, format_time_s
 from .spec import Spec
 from .trajectory import Trajectory, load_trajectory
 
@@ -156,7 +156,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             t = k * h
             st = plant.state
             if not all(math.isfinite(v) for v in st):
-                status = Status("diverged", t, f"non-finite plant state at t = {_fmt_s(t)} s")
+                status = Status("diverged", t, f"non-finite plant state at t = {format_time_s(t)} s")
                 break
             pose, vel = sensor.measure(t, st)
             ref = traj.reference(t)
@@ -207,18 +207,21 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             if progress:
                 progress(k, n_steps)
             if reset_seen:
-                status = Status("reset", t, f"the board sent HELLO at t = {_fmt_s(t)} s: the MCU reset")
+                status = Status("reset", t, f"the board sent HELLO at t = {format_time_s(t)} s: the MCU reset")
                 break
             worst = max(range(3), key=lambda j: abs(e[j]))
             if abs(e[worst]) > e_max:
                 status = Status("diverged", t, f"|e_{('x', 'y', 'phi')[worst]}| = {abs(e[worst]):.3g} m "
-                                f"beyond experiment.divergence_error_m = {e_max:g} at t = {_fmt_s(t)} s")
+                                f"beyond experiment.divergence_error_m = {e_max:g} at t = {format_time_s(t)} s")
                 break
         transport.write(enc.encode("COMMAND", {"op": 2}))
         board.advance(h)
         for f in rx.feed(transport.read_available()):
             if f.name == "TELEMETRY" and all(math.isfinite(v) for v in f.fields["u_volts"]):
                 tel = f.fields
+    except BoardMismatch as exc:
+        status = Status("wrong_board", None, f"{exc}")
+        error = exc
     except BoardError as exc:
         status = Status("board_died", _last_t(rec), f"{exc}")
         error = exc
@@ -244,17 +247,13 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                      diag=diags, error=error)
 
 
-END_STATES = ("ok", "diverged", "reset", "board_died", "interrupted", "rig_failed")
+END_STATES = ("ok", "diverged", "reset", "board_died", "wrong_board", "interrupted", "rig_failed")
 """How a rig run ends (the log's last line ``{"end": ...}`` and the run document's
 ``status.state``): ``ok`` (the whole duration ran), ``diverged`` (tracking error beyond
 ``experiment.divergence_error_m``, or a non-finite plant state), ``reset`` (the board sent
 HELLO: the MCU restarted), ``board_died`` (the board's program or link failed: the reason says
-how), ``interrupted`` (Ctrl-C), ``rig_failed`` (an error of the host side; the reason names it)."""
-
-
-def _fmt_s(t: float) -> str:
-    """A time in seconds as every status message prints it (3 decimals: one period at 1 kHz)."""
-    return f"{t:.3f}"
+how), ``wrong_board`` (its HELLO names another protocol version, spec, controller or rate:
+regenerate and rebuild), ``interrupted`` (Ctrl-C), ``rig_failed`` (an error of the host side; the reason names it)."""
 
 
 def _last_t(rec: dict[str, list]) -> float | None:
@@ -292,18 +291,18 @@ def _check_hello(hello: dict[str, Any], spec: Spec, kind: str) -> None:
     """The board's HELLO against what this host will send and expect: a clear error, not a
     board that refuses every frame."""
     if hello["protocol_version"] != PROTOCOL.version:
-        raise BoardError(f"the board speaks protocol version {hello['protocol_version']}, this host "
+        raise BoardMismatch(f"the board speaks protocol version {hello['protocol_version']}, this host "
                          f"version {PROTOCOL.version} (firmware/protocol.toml): regenerate and rebuild "
                          f"the firmware")
     want = spec.sha256[:16]
     if hello["spec_sha8"] != want:
-        raise BoardError(f"the board runs spec sha256 {hello['spec_sha8']}..., expected {want}... "
+        raise BoardMismatch(f"the board runs spec sha256 {hello['spec_sha8']}..., expected {want}... "
                          f"({spec.name}): regenerate and rebuild the firmware")
     if hello["controller_kind"] != KIND_IDS[kind]:
-        raise BoardError(f"the board runs controller kind {hello['controller_kind']}, expected "
+        raise BoardMismatch(f"the board runs controller kind {hello['controller_kind']}, expected "
                          f"{KIND_IDS[kind]} ({kind})")
     if hello["rate_hz"] != round(spec.controller.rate_hz):
-        raise BoardError(f"the board runs at {hello['rate_hz']} Hz, the spec says "
+        raise BoardMismatch(f"the board runs at {hello['rate_hz']} Hz, the spec says "
                          f"{spec.controller.rate_hz:g} Hz")
 
 

@@ -100,9 +100,15 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
 
+def format_time_s(t: float) -> str:
+    """A run time in seconds as every status text prints it, the table's and the reason's
+    alike: up to 6 significant digits (a sample time k/rate is shown exactly, 10.005 not 10.01)."""
+    return _fmt(float(t))
+
+
 def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str | None = None,
              rate_hz: float | None = None, dtype=np.float64,
-             duration_s: float | None = None, controller=None) -> RunResult:
+             duration_s: float | None = None, controller=None, progress=None) -> RunResult:
     """Run the closed loop of ``spec`` on ``trajectory``; see the module docstring.
 
     ``controller``: an object with the reference controllers' ``reset()``/``step(meas, ref)``
@@ -113,6 +119,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     the control rate (the plant rate becomes the nearest whole multiple, :meth:`Spec.with_rate`),
     ``duration_s`` the duration (default ``spec.experiment.duration_s`` or the trajectory's).
     ``dtype`` is the controller/estimator arithmetic (float64 or float32); the plant is float64.
+    ``progress``: called with the simulated seconds done, every ``PROGRESS_EVERY`` samples.
     """
     traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
     if rate_hz is not None:
@@ -144,7 +151,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     old = np.seterr(all="ignore") if float32 else None
     try:
         status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
-                       n_steps, e_max, u_max, rec)
+                       n_steps, e_max, u_max, rec, progress)
     finally:
         if old is not None:
             np.seterr(**old)
@@ -165,7 +172,11 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         dtype="float32" if float32 else "float64")
 
 
-def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec) -> Status:
+PROGRESS_EVERY = 1000  # samples between two progress calls
+
+
+def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec,
+          progress=None) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
     record = rec.extend
     measure = sensor.measure
@@ -179,6 +190,8 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
     h = 1.0 / rate
     for k in range(n_steps + 1):
         t = k / rate
+        if progress is not None and k % PROGRESS_EVERY == 0:
+            progress(t)
         st = plant.state
         x, y, phi, xd, yd, phid = st
         s = x + y + phi + xd + yd + phid

@@ -768,9 +768,18 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
     build = build_firmware(spec, kind, trajectory, project)
     step_id, ids = phase_ids(project)
     board = _measuring_board_class()(Path(build["elf"]), spec, step_id)
+    from .progress import Progress
+    from .trajectory import load_trajectory
+
+    h = spec.controller.period_s
+    total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
+    bar = Progress(f"timing: trajectory {trajectory}", total_s, bar=False)
     t0 = time.monotonic()
-    res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s)
+    res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s,
+                  progress=lambda k, n: bar.update(k * h))
     wall = time.monotonic() - t0
+    if res.error is not None:  # the board died or the rig failed: no measurement to report
+        raise res.error
 
     rc, rb, rn = board.region_cycles(), board.region_begin_cycles(), board.region_net_cycles()
     b1 = np.asarray(rb.get(step_id, []), dtype=np.int64)
