@@ -2,8 +2,8 @@
 
 ``Progress(label, total_s)`` then ``update(done_s)`` as the run advances (simulated or board
 seconds) and ``close()``. On a terminal it draws a bar (tqdm); elsewhere (a pipe, a CI log) it
-prints nothing for a run that ends within ``after_s`` of wall time, then one line every
-``every_s``::
+prints nothing for a run that ends within ``after_s`` (default :data:`AFTER_S`) of wall time,
+then one line every ``every_s`` (:data:`EVERY_S`)::
 
     simulate arssmc: 41 % (26 of 63 s simulated, 12 s elapsed)
 """
@@ -15,16 +15,20 @@ import time
 from typing import TextIO
 
 
+AFTER_S = 3.0  # a run shorter than this prints no progress line
+EVERY_S = 10.0  # then one line this often
+
+
 class Progress:
-    def __init__(self, label: str, total_s: float, after_s: float = 3.0, every_s: float = 10.0,
-                 stream: TextIO | None = None, bar: bool | None = None):
+    def __init__(self, label: str, total_s: float, after_s: float | None = None,
+                 every_s: float | None = None, stream: TextIO | None = None, bar: bool | None = None):
         self.label = label
         self.total_s = float(total_s)
-        self.after_s = after_s
-        self.every_s = every_s
+        self.after_s = AFTER_S if after_s is None else after_s
+        self.every_s = EVERY_S if every_s is None else every_s
         self.stream = stream or sys.stderr
         self._t0 = time.monotonic()
-        self._next = self._t0 + after_s
+        self._next = self._t0 + self.after_s
         self._done_s = 0.0
         use_bar = self.stream.isatty() if bar is None else bar
         self._bar = None
