@@ -200,3 +200,37 @@ def test_tables_stay_within_100_columns(capsys, scripted_hil, tmp_path, monkeypa
         out = capsys.readouterr().out
         wide = [ln for ln in out.splitlines() if len(ln) > 100]
         assert not wide, (argv, wide)
+
+
+# ---------------------------------------------------------------------------- disturbances
+def _line_path(tmp_path: Path) -> Path:
+    path = tmp_path / "line.toml"
+    path.write_text('[trajectory]\nname = "line"\nwaypoints = [[0, 0, 0, 0], [10, 0.5, 0, 0]]\n')
+    return path
+
+
+def test_paper_disturbance_on_a_user_trajectory_runs_without_one_and_says_so(tmp_path, capsys):
+    rc = cli.main(["simulate", "--spec", "mega-adk", "--trajectory", str(_line_path(tmp_path)),
+                   "--duration", "1"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "note: experiment.disturbance.kind = 'paper' applies to trajectories I and II only" in out
+    assert "'line'" in out
+
+
+def test_disturbance_none_switch_changes_the_run(tmp_path, capsys):
+    docs = {}
+    for choice in ("spec", "none"):
+        path = tmp_path / f"{choice}.json"
+        assert cli.main(["simulate", "--spec", "paper", "--trajectory", "I", "--duration", "10",
+                         "--disturbance", choice, "--json", str(path)]) == 0
+        docs[choice] = json.loads(path.read_text())["metrics"]["iae"]
+    capsys.readouterr()
+    assert docs["spec"] != docs["none"]  # F_ex acts on 7 < t <= 10 s
+
+
+@pytest.mark.parametrize("command", ["simulate", "compare", "hil", "timing", "tune"])
+def test_every_run_command_takes_disturbance_none(command):
+    argv = [command, "--spec", "paper", "--disturbance", "none"]
+    argv += {"timing": [], "tune": ["--trajectory", "I", "--out", "x.toml"]}.get(command, ["--trajectory", "I"])
+    assert cli.build_parser().parse_args(argv).disturbance == "none"

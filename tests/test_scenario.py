@@ -65,6 +65,33 @@ def test_custom_terms():
     assert d.xi(6.0)[2] == pytest.approx(math.sin(6.0)) and d.xi(6.0 + EPS)[2] == 0.0
 
 
-def test_paper_kind_needs_a_paper_trajectory(disturbance):
-    with pytest.raises(SpecError, match=r"^experiment.disturbance.kind: .*I and II"):
-        Disturbances(disturbance, "square")
+def test_paper_kind_on_another_trajectory_injects_nothing_and_says_so(disturbance):
+    d = Disturbances(disturbance, "square")
+    for t in (0.0, 8.0, 21.0, 45.0, 61.0, 100.0):
+        assert d.f_ex(t) == 0.0 and d.xi(t) == (0.0, 0.0, 0.0)
+    assert "I and II only" in d.note and "'square'" in d.note
+    assert Disturbances(disturbance, "I").note == ""
+
+
+def test_custom_injects_exactly_what_it_declares(tmp_path):
+    text = PAPER.read_text()
+    start = text.index("[experiment.disturbance]")
+    end = text.index("\n[", start + 1)
+    custom = ('[experiment.disturbance]\nkind = "custom"\n'
+              '[[experiment.disturbance.xi]]\naxis = 1\nshape = "step"\namplitude = 0.2\n'
+              'start_s = 1.0\nend_s = 2.0\n')
+    path = tmp_path / "custom.toml"
+    path.write_text(text[:start] + custom + text[end:])
+    d = Disturbances(load_spec(path).experiment.disturbance, "my-path")
+    assert all(d.f_ex(t) == 0.0 for t in (7.5, 8.0, 9.9))  # no F_ex it did not declare
+    assert d.xi(1.5) == (0.0, 0.2, 0.0) and d.xi(2.5) == (0.0, 0.0, 0.0)
+
+
+def test_disturbance_none_switch(disturbance):
+    spec = load_spec(PAPER)
+    off = spec.with_disturbance("none")
+    assert off.sha256 == spec.sha256 and spec.with_disturbance("spec") is spec
+    d = Disturbances(off.experiment.disturbance, "I")
+    assert d.f_ex(8.0) == 0.0 and d.xi(23.0) == (0.0, 0.0, 0.0)
+    with pytest.raises(SpecError, match=r"^--disturbance: expected none or spec"):
+        spec.with_disturbance("some")

@@ -87,6 +87,9 @@ OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (
 HIL_OUT = arg("--out", type=Path, default=None, metavar="DIR",
               help="folder of the log, run JSON and figures (default: the log alone, in the working "
                    "directory); a name already taken gets -2, -3, ...")
+DISTURBANCE = arg("--disturbance", choices=("spec", "none"), default="spec",
+                  help="the spec's disturbance (default; 'paper' acts on trajectories I and II only) "
+                       "or none")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -97,7 +100,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     kind = args.controller or spec.controller.kind
     _check_job(spec, kind, args.rate)
-    job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
+    _disturbance_note(spec, args.disturbance, traj)
+    job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
+               args.disturbance)
     run, metrics = _run_job(job)
     results = {kind: (run, metrics)}
     _print_results(results, traj, comparison=False)
@@ -110,8 +115,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     for kind in CONTROLLER_KINDS:
         _check_job(spec, kind, args.rate)
-    jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
-            for kind in CONTROLLER_KINDS]
+    _disturbance_note(spec, args.disturbance, traj)
+    jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
+                 args.disturbance) for kind in CONTROLLER_KINDS]
     n_proc = args.jobs or min(3, os.cpu_count() or 1)
     results = dict(zip(CONTROLLER_KINDS, _run_jobs(jobs, n_proc)))
     _print_results(results, traj, comparison=True)
@@ -152,16 +158,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 COMMANDS: list[Command] = [
     Command("simulate", "run one controller on the model", cmd_simulate,
-            (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, JSON, PLOT)),
+            (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT)),
     Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
-            (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
+            (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
-            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG, HIL_OUT)),
+            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, DISTURBANCE, JSON, PLOT, LOG,
+             HIL_OUT)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
             "sampled-data stability, verdict (exit 3 when INFEASIBLE)", cmd_timing,
-            (SPEC, CONTROLLER, RATE,
+            (SPEC, CONTROLLER, RATE, DISTURBANCE,
              arg("--duration", type=_positive_float, default=None, metavar="S",
                  help="seconds of each trajectory (default: the spec's, else the whole trajectory)"),
              arg("--json", type=Path, default=None, metavar="FILE",
@@ -305,6 +312,7 @@ class _Job:
     rate_hz: float | None
     float32: bool
     duration_s: float | None
+    disturbance: str = "spec"  # "spec" or "none" (--disturbance)
 
 
 class _WorkerSpecError(Exception):
@@ -318,6 +326,16 @@ def _load_inputs(args: argparse.Namespace) -> tuple[Spec, str, Any]:
     """The spec, the ``--trajectory`` argument and the trajectory it names (SpecError if bad)."""
     spec = load_spec(resolve_spec_path(args.spec))
     return spec, args.trajectory, _load_trajectory(args.trajectory)
+
+
+def _disturbance_note(spec: Spec, choice: str, traj: Any) -> None:
+    """Print why the spec's disturbance does not apply to this trajectory, if it does not."""
+    from .report import wrap_text
+    from .scenario import Disturbances
+
+    note = Disturbances(spec.with_disturbance(choice).experiment.disturbance, traj.name).note
+    if note:
+        print(wrap_text(f"note: {note}", "", "  "))
 
 
 def _check_job(spec: Spec, kind: str, rate_hz: float | None) -> None:
@@ -336,7 +354,7 @@ def _load_trajectory(traj_arg: str) -> Any:
 def _run_job(job: _Job, bar: bool | None = None) -> tuple[Any, Any]:
     """One model run, with progress on stderr (a bar on a terminal when ``bar`` is not False;
     lines after a few seconds elsewhere)."""
-    spec = load_spec(job.spec_path)
+    spec = load_spec(job.spec_path).with_disturbance(job.disturbance)
     traj = _load_trajectory(job.trajectory)
     import numpy as np
 

@@ -213,9 +213,12 @@ def cmd_hil(args: argparse.Namespace) -> int:
     from .cli import _load_trajectory
     from .spec import load_spec
 
-    spec = load_spec(args.spec)
-    _load_trajectory(args.trajectory)
+    spec = load_spec(args.spec).with_disturbance(args.disturbance)
+    traj = _load_trajectory(args.trajectory)
     kind = args.controller or spec.controller.kind
+    from .cli import _disturbance_note
+
+    _disturbance_note(spec, "spec", traj)
     try:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
                                args.json, args.plot, args.log, args.duration, out_dir=args.out)

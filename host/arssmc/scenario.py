@@ -22,10 +22,10 @@ Kinds (``spec.experiment.disturbance.kind``):
   ========  ==================================  ==========================  ==========================
 
   The pulse window is open at its start and closed at its end, the sine windows are closed at
-  their start (as printed). Any other trajectory name raises :class:`SpecError` (the paper's
-  windows belong to I and II; use ``"none"`` or ``"custom"``).
+  their start (as printed). On any other trajectory the paper's windows do not apply: no
+  ``F_ex`` and no xi, and :attr:`Disturbances.note` says so (the commands print it).
 - ``"none"``: ``F_ex = 0`` and ``xi = 0``.
-- ``"custom"``: ``F_ex`` from the spec fields, xi the sum of the ``[[experiment.disturbance.xi]]``
+- ``"custom"``: exactly what it declares: ``F_ex`` only if ``f_ex_n`` is given, xi the sum of the ``[[experiment.disturbance.xi]]``
   terms: ``amplitude`` (``"step"``) or ``amplitude sin(omega_radps t)`` (``"sine"``, absolute
   time) on the axis ``axis`` for ``start_s < t <= end_s``.
 
@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import SpecError
 from .spec import Disturbance
 
 INF = math.inf
@@ -90,7 +89,11 @@ class Disturbances:
         self.kind = d.kind
         self.psi_rad = float(d.f_ex_angle_rad)
         self.lever_m = float(d.f_ex_lever_m)
-        if d.kind == "none":
+        self.note = ""  # why the spec's disturbance does not apply here, if it does not
+        if d.kind == "paper" and trajectory_name not in PAPER_TERMS:
+            self.note = (f"experiment.disturbance.kind = 'paper' applies to trajectories I and II only: "
+                         f"no disturbance on trajectory {trajectory_name!r} (use 'custom' to inject one)")
+        if d.kind == "none" or self.note:
             self.f_ex_n, self.f_ex_start_s, self.f_ex_end_s = 0.0, 0.0, 0.0
             self.terms: tuple[Term, ...] = ()
             return
@@ -98,11 +101,6 @@ class Disturbances:
         self.f_ex_start_s = float(d.f_ex_start_s)
         self.f_ex_end_s = float(d.f_ex_end_s)
         if d.kind == "paper":
-            if trajectory_name not in PAPER_TERMS:
-                raise SpecError(
-                    "experiment.disturbance.kind",
-                    f"'paper' windows exist for trajectories I and II only, got trajectory "
-                    f"{trajectory_name!r}; use 'none' or 'custom'")
             self.terms = PAPER_TERMS[trajectory_name]
         else:
             self.terms = tuple(Term(x.axis, x.shape, x.amplitude, x.omega_radps, x.start_s, x.end_s)

@@ -204,6 +204,16 @@ class Spec:
         ctl = replace(self.controller, rate_hz=float(rate_hz), plant_rate_hz=float(rate_hz * sub))
         return replace(self, controller=ctl)
 
+    def with_disturbance(self, choice: str) -> "Spec":
+        """``"spec"``: this spec; ``"none"``: a copy without F_ex and xi (the force's angle and
+        lever stay: they are constants of the firmware's model, whose sha256 this copy keeps)."""
+        if choice == "spec":
+            return self
+        if choice != "none":
+            raise SpecError("--disturbance", f"expected none or spec, got {choice!r}")
+        d = replace(self.experiment.disturbance, kind="none")
+        return replace(self, experiment=replace(self.experiment, disturbance=d))
+
     def with_controller(self, kind: str) -> "Spec":
         if kind not in CONTROLLER_KINDS:
             raise SpecError("controller.kind", f"expected one of {CONTROLLER_KINDS}, got {kind!r}")
@@ -410,7 +420,7 @@ def _experiment(t: "_Reader") -> Experiment:
     if f_end < f_start:
         raise SpecError(d.field("f_ex_end_s"), f"expected >= f_ex_start_s={f_start:g}, got {f_end:g}")
     dist = Disturbance(
-        kind=kind, f_ex_n=d.number("f_ex_n", 1.5), f_ex_start_s=f_start, f_ex_end_s=f_end,
+        kind=kind, f_ex_n=d.number("f_ex_n", 0.0 if kind == "custom" else 1.5), f_ex_start_s=f_start, f_ex_end_s=f_end,
         f_ex_angle_rad=d.number("f_ex_angle_rad", 0.0), f_ex_lever_m=d.number("f_ex_lever_m", 0.0),
         xi=tuple(xi_terms))
     return Experiment(

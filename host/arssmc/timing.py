@@ -859,16 +859,29 @@ class ModelRun:
     u: np.ndarray
 
 
-def model_run(spec_path: str, kind: str, trajectory: str, rate_hz: float,
+def spec_ref(spec: Spec) -> tuple[str, str]:
+    """What a worker process needs to load ``spec`` again: its file and the --disturbance
+    choice (``"none"`` when this spec runs without one)."""
+    return (str(Path(spec.source).resolve()),
+            "none" if spec.experiment.disturbance.kind == "none" else "spec")
+
+
+def _load_ref(ref: str | tuple[str, str]) -> Spec:
+    from .spec import load_spec
+
+    path, choice = (ref, "spec") if isinstance(ref, str) else ref
+    return load_spec(path).with_disturbance(choice)
+
+
+def model_run(spec_path: str | tuple[str, str], kind: str, trajectory: str, rate_hz: float,
               duration_s: float | None, noise_free: bool = False) -> ModelRun:
     """One float32 model run (the firmware's arithmetic) at ``rate_hz``; ``noise_free``
     turns the sensor's noise and quantisation off."""
     from dataclasses import replace
 
     from .sim import simulate
-    from .spec import load_spec
 
-    spec = load_spec(spec_path)
+    spec = _load_ref(spec_path)
     if noise_free:
         spec = replace(spec, sensor=replace(spec.sensor, position_noise_m=0.0, angle_noise_rad=0.0,
                                             position_quantum_m=0.0, angle_quantum_rad=0.0))
@@ -892,9 +905,7 @@ def _model_task(args: tuple) -> ModelRun:
 
 def _emulator_task(args: tuple) -> EmulatorRun:
     spec_path, rate, kind, traj, duration, work_dir = args
-    from .spec import load_spec
-
-    spec = load_spec(spec_path)
+    spec = _load_ref(spec_path)
     if rate is not None:
         spec = spec.with_rate(rate)
     return measure_emulated(spec, kind, traj, duration, work_dir)
@@ -1203,7 +1214,7 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
         build_firmware(spec, kind, traj, project_dir(spec, kind, traj, work_dir))
     log(f"timing: firmware built for {', '.join(trajectories)} ({time.monotonic() - t0:.1f} s); "
         f"running on the emulated ATmega2560 in lockstep...")
-    spec_path = str(Path(spec.source).resolve())
+    spec_path = spec_ref(spec)
     fast_rate = CHATTER_RATE_FACTOR * rate
     emu_tasks = [(spec_path, rate if rate_hz is not None else None, kind, t, duration_s, work_dir)
                  for t in trajectories]
@@ -1261,8 +1272,6 @@ def _plain_link(link: Mapping[str, Any]) -> dict[str, Any]:
 def sweep_section(spec: Spec, kind: str, doc: Mapping[str, Any], duration_s: float | None,
                   jobs: int = 2, rates: Iterable[float] = SWEEP_RATES_HZ) -> dict[str, Any]:
     """Highest feasible rate: CPU and link from the measured cycles, sampled-data from model runs."""
-    from .spec import load_spec
-
     budget = doc["cpu"]["budget"]
     per_period = budget["per_period_cycles_excl_timer0"]
     f_cpu = cpu_limited_rate(per_period, budget["timer0_fraction"], budget["budget"])
@@ -1271,11 +1280,11 @@ def sweep_section(spec: Spec, kind: str, doc: Mapping[str, Any], duration_s: flo
     f_link_sim = ser["max_rate_hz_simavr"] * LINK_BUDGET
     rates = sorted({float(r) for r in rates} | {float(spec.controller.rate_hz)})
     rates = [r for r in rates if _valid_rate(r)]
-    spec_path = str(Path(spec.source).resolve())
+    spec_path = spec_ref(spec)
     tasks = [(spec_path, kind, t, r, duration_s) for r in rates for t in doc["trajectories"]]
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(pool.map(_model_task, tasks))
-    spec = load_spec(spec_path).with_controller(kind)
+    spec = _load_ref(spec_path).with_controller(kind)
     rows = []
     k = 0
     for r in rates:
@@ -1469,12 +1478,11 @@ def format_report(doc: Mapping[str, Any]) -> str:
 # ============================================================================ command
 def cmd_timing(args) -> int:
     """``arssmc timing``: 0 when FEASIBLE, 3 when INFEASIBLE (1 on errors, 2 on a bad spec)."""
-    from .cli import resolve_spec_path
     from .errors import BoardError
     from .report import write_json
     from .spec import load_spec
 
-    spec = load_spec(resolve_spec_path(args.spec))
+    spec = load_spec(args.spec).with_disturbance(getattr(args, "disturbance", "spec"))
     kind = args.controller or spec.controller.kind
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
