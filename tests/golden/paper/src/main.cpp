@@ -400,7 +400,7 @@ static void control_period(app_state *a)
     uint8_t *const tb = frame != 0 ? frame + RT_LINK_BODY_OFFSET : rt_link_tx_body(&a->link);
     if (running) {
         const ctl_out *out = &a->out;
-        TEL_PUT(tb, U_VOLTS, u_volts, out->u_applied_v);
+        TEL_PUT(tb, U_VOLTS, u_volts, out->u_v); /* before the clip: the host counts saturation */
         TEL_PUT(tb, DUTY, duty, out->duty);
         TEL_PUT(tb, DIR_BITS, dir_bits, out->dir_bits);
     } else {
