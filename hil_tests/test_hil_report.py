@@ -74,6 +74,29 @@ def test_killed_native_board_ends_log_and_run_json_with_board_died(mega_spec, fi
     assert run_doc["status"]["time_s"] == pytest.approx(steps[-1]["t"])
 
 
+def test_killed_emulator_ends_log_and_run_json_with_board_died(mega_spec, firmware, tmp_path,
+                                                              monkeypatch):
+    """The same for the emulated board: the simavr harness killed after 0.5 s of board time."""
+    from arssmc.boards.emulated_rig import EmulatedRigBoard
+
+    advance = EmulatedRigBoard.advance
+
+    def advance_then_kill(self, seconds):
+        proc = self.emu._proc
+        if self._time_s > 0.5 and proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+        return advance(self, seconds)
+
+    monkeypatch.setattr(EmulatedRigBoard, "advance", advance_then_kill)
+    log, doc = tmp_path / "emu.jsonl", tmp_path / "emu.json"
+    rc = run_hil_command(mega_spec, "I", "arssmc", "emulated", None, "lockstep", doc, None, log,
+                         duration_s=2.0, project=firmware["I"])
+    assert rc == 1
+    assert _lines(log)[-1]["end"] == "board_died"
+    assert json.loads(doc.read_text())["status"]["state"] == "board_died"
+
+
 def test_a_board_that_never_starts_still_ends_its_log(mega_spec, tmp_path):
     """No program at all: the log still closes with ``board_died`` and the reason."""
     res = run_hil(mega_spec, "I", _DeadBoard(), log_path=tmp_path / "dead.jsonl", duration_s=1.0)

@@ -15,7 +15,6 @@ import pytest
 from arssmc import cli, tune, tune_eval
 from arssmc.metrics import compute_metrics
 from arssmc.sim import simulate
-from arssmc.errors import SpecError
 from arssmc.spec import load_spec, parse_spec
 from arssmc.trajectory import load_trajectory
 from arssmc.tune import Checkpoint, Outcome, Param, TuneError, pattern_search
@@ -385,8 +384,7 @@ def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
 def test_user_trajectory_file_without_disturbance(tmp_path):
     path = tmp_path / "square.toml"
     path.write_text('[trajectory]\nname = "sq"\nwaypoints = [[0, 0, 0, 0], [4, 0.2, 0, 0]]\n')
-    with pytest.raises(SpecError, match="'paper' windows"):
-        tune.build_problem(load_spec(MEGA), [str(path)], 200.0)
+    tune.build_problem(load_spec(MEGA), [str(path)], 200.0)  # 'paper' injects nothing on "sq"
     p = tune.build_problem(load_spec(MEGA), [str(path)], 200.0, disturbances=["none"], fields=["kp"])
     assert p.name(str(path)) == "sq" and p.scenarios[0].duration_s == 4.0
     o = tune.Objective(p).evaluate(p.x0())

@@ -13,12 +13,16 @@
    integrates over that slice (RK4, ``plant_substeps / slices`` steps each). A real-time
    board is waited for on the wall clock and the plant integrates the voltages of the
    newest TELEMETRY frame;
-4. reads the board's frames: TELEMETRY (voltages, duties, status, step cycles, link
-   counters, overruns and slips: ``link.board`` holds the last frame's counters,
-   ``link.overruns`` the frames flagged OVERRUN), DIAG (sigma, lambda, mu), HELLO (the MCU
-   has reset: the run stops with status "reset");
+4. reads the board's frames: TELEMETRY (the commanded voltages before the clip, duties,
+   status, step cycles, link counters, overruns and slips: ``link.board`` holds the last
+   frame's counters, ``link.overruns`` the frames flagged OVERRUN; a frame with a non-finite
+   voltage is refused and counted in ``link.nonfinite_telemetry``), DIAG (sigma, lambda, mu
+   at a board tick: the run's adaptive series hold them at that tick and NaN at every other),
+   HELLO (the MCU has reset: the run stops with status "reset");
 5. writes one JSON line per period to ``log_path`` and flushes it, so a crash keeps every
-   period already measured.
+   period already measured, and always a last line ``{"end": state, ...}`` with the state
+   the run document gets too (:data:`END_STATES`): a board that dies, a Ctrl-C or a rig error
+   ends the run (``HilResult.error`` holds the exception) instead of losing it.
 
 On the emulated board each TELEMETRY frame's duties are cross-checked against the register
 values seen in the last periods (``link.register_mismatches`` counts frames whose duties the

@@ -634,12 +634,6 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           names=tuple(trajectories_obj[t].name for t in trajs),
                           reference=reference, controller_refs=refs,
                           output_delays=delays, pwm=bool(pwm))
-    # the disturbance windows must exist for every trajectory (SpecError before any process)
-    from .scenario import Disturbances
-
-    if "spec" in disturbances:
-        for tr in trajectories_obj.values():
-            Disturbances(spec.experiment.disturbance, tr.name)
     return problem
 
 
