@@ -16,7 +16,7 @@ from typing import TextIO
 
 
 AFTER_S = 3.0  # a run shorter than this prints no progress line
-EVERY_S = 10.0  # then one line this often
+EVERY_S = 15.0  # then one line this often
 
 
 class Progress:

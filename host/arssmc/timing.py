@@ -1122,6 +1122,14 @@ def chatter_section(spec: Spec, slow: Mapping[str, ModelRun], fast: Mapping[str,
     return out
 
 
+def frames_in_flight(frames: Mapping[str, int]) -> int:
+    """TELEMETRY frames a run may end with still on the board's UART, its steps already
+    counted: the last step's own, plus, with DIAG frames on, the ones queued behind a DIAG
+    (a DIAG delays the TELEMETRY after it by its length; ``frames`` as in serial_budget)."""
+    diag = frames.get("DIAG", 0) if frames.get("diag_every") else 0
+    return 1 + math.ceil(diag / frames["TELEMETRY"])
+
+
 def build_checks(doc: Mapping[str, Any]) -> list[Check]:
     """Every margin of the report as a :class:`Check` (the verdict's lines)."""
     checks: list[Check] = []
@@ -1152,9 +1160,10 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
             f">= {100 * CROSS_CHECK_SHARE:.0f} %", "-",
             f"firmware step time disagrees with the emulator on trajectory {t} "
             f"({xc.get('reason') or 'see firmware.cross_check'})"))
-        if fw["unmatched_steps"] > 1 or fw["pairs_dropped"]:
+        in_flight = frames_in_flight(doc["serial"]["frames"]["board_to_host"])
+        if fw["unmatched_steps"] > in_flight or fw["pairs_dropped"]:
             checks.append(Check(f"measurement {t}", False, f"{fw['unmatched_steps']} steps without telemetry, "
-                                f"{fw['pairs_dropped']} region pairs dropped", "0", "-",
+                                f"{fw['pairs_dropped']} region pairs dropped", f"<= {in_flight}, 0", "-",
                                 f"incomplete measurement on trajectory {t}"))
     for direction in ("host_to_board", "board_to_host"):
         d = doc["serial"][direction]["real"]
