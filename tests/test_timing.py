@@ -442,3 +442,11 @@ def test_timing_command_is_registered():
                               "--json", "out.json", "--controller", "pid", "--rate", "100"])
     assert args.run is cli.cmd_timing and args.sweep and args.duration == 3.0 and args.rate == 100.0
     assert cli.main(["timing", "--spec", str(MEGA), "--duration", "-1"]) == 2
+
+
+def test_frames_in_flight_counts_the_telemetry_queued_behind_a_diag():
+    from arssmc.timing import frames_in_flight
+
+    assert frames_in_flight({"TELEMETRY": 49}) == 1  # the last step's own frame
+    assert frames_in_flight({"TELEMETRY": 49, "DIAG": 47, "diag_every": 20}) == 2
+    assert frames_in_flight({"TELEMETRY": 49, "DIAG": 60, "diag_every": 5}) == 3
