@@ -1,9 +1,9 @@
 """Command-line front end: ``arssmc <command> ...`` (console script -> :func:`main`).
 
 Exit codes: 0 when the command completed (a diverged run is a reported result, not a
-failure), 2 on an invalid spec, trajectory or command line (``error: <message>`` on stderr,
-no traceback), 1 on any other failure (``--traceback`` shows it); ``timing`` exits 3 when its
-verdict is INFEASIBLE.
+failure), 2 on unusable input: an invalid spec, trajectory, port, output path or command
+line (``arssmc: error: <message>`` on stderr, no traceback), 1 on any other failure
+(``--traceback`` shows it); ``timing`` exits 3 when its verdict is INFEASIBLE.
 
 Adding a command = one function ``cmd_name(args) -> int`` plus one line in :data:`COMMANDS`
 naming it, its help and its arguments (shared argument declarations below, or new ``arg()``
@@ -24,9 +24,7 @@ from typing import Any, Callable
 
 from . import __version__
 from .errors import SpecError
-from .spec import CONTROLLER_KINDS, Spec, load_spec
-
-PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+from .spec import CONTROLLER_KINDS, PROFILE_DIR, Spec, load_spec, resolve_spec_path  # noqa: F401
 
 
 # ---------------------------------------------------------------------------- registry
@@ -83,8 +81,15 @@ MODE = arg("--mode", choices=("lockstep", "realtime"), default=None,
            help="lockstep (emulated and native boards: board time advances only as the rig asks, "
                 "deterministic) or realtime (default: lockstep for the emulated and native boards, "
                 "realtime for a serial board)")
-LOG = arg("--log", type=Path, default=None, metavar="FILE", help="per-period log (JSON lines)")
-OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default build/demo)")
+LOG = arg("--log", type=Path, default=None, metavar="FILE",
+          help="per-period log (JSON lines; refused if the file exists)")
+OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default ./arssmc-demo)")
+HIL_OUT = arg("--out", type=Path, default=None, metavar="DIR",
+              help="folder of the log, run JSON and figures (default: the log alone, in the working "
+                   "directory); a name already taken gets -2, -3, ...")
+DISTURBANCE = arg("--disturbance", choices=("spec", "none"), default="spec",
+                  help="the spec's disturbance (default; 'paper' acts on trajectories I and II only) "
+                       "or none")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -95,7 +100,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     kind = args.controller or spec.controller.kind
     _check_job(spec, kind, args.rate)
-    job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
+    _disturbance_note(spec, args.disturbance, traj)
+    job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
+               args.disturbance)
     run, metrics = _run_job(job)
     results = {kind: (run, metrics)}
     _print_results(results, traj, comparison=False)
@@ -108,8 +115,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     for kind in CONTROLLER_KINDS:
         _check_job(spec, kind, args.rate)
-    jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration)
-            for kind in CONTROLLER_KINDS]
+    _disturbance_note(spec, args.disturbance, traj)
+    jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
+                 args.disturbance) for kind in CONTROLLER_KINDS]
     n_proc = args.jobs or min(3, os.cpu_count() or 1)
     results = dict(zip(CONTROLLER_KINDS, _run_jobs(jobs, n_proc)))
     _print_results(results, traj, comparison=True)
@@ -150,16 +158,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 COMMANDS: list[Command] = [
     Command("simulate", "run one controller on the model", cmd_simulate,
-            (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, JSON, PLOT)),
+            (SPEC, TRAJECTORY, CONTROLLER, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT)),
     Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
-            (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
+            (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
-            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG)),
+            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, DISTURBANCE, JSON, PLOT, LOG,
+             HIL_OUT)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
             "sampled-data stability, verdict (exit 3 when INFEASIBLE)", cmd_timing,
-            (SPEC, CONTROLLER, RATE,
+            (SPEC, CONTROLLER, RATE, DISTURBANCE,
              arg("--duration", type=_positive_float, default=None, metavar="S",
                  help="seconds of each trajectory (default: the spec's, else the whole trajectory)"),
              arg("--json", type=Path, default=None, metavar="FILE",
@@ -217,8 +226,25 @@ COMMANDS: list[Command] = [
 
 
 # ---------------------------------------------------------------------------- parser, main
+ERROR_PREFIX = "arssmc: error: "
+
+
+def error(message: str) -> int:
+    """Print ``arssmc: error: <message>`` on stderr; returns 2 (unusable input)."""
+    print(f"{ERROR_PREFIX}{message}", file=sys.stderr)
+    return 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one error prefix (usage errors exit 2, as every bad input)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{ERROR_PREFIX}{message}\n")
+
+
 def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="arssmc", description="ARSSMC Mecanum-robot controller: spec -> model runs, firmware, HIL proof")
     parser.add_argument("--version", action="version", version=f"arssmc {__version__}")
     parser.add_argument("--traceback", action="store_true", help="show the traceback of unexpected errors")
@@ -235,6 +261,9 @@ def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentPars
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done, 2 unusable input (``arssmc: error: ...``), 1 any
+    other failure, 3 an INFEASIBLE timing verdict, 130 interrupted. A reader that closes the
+    pipe early (``arssmc simulate ... | head``) ends the output quietly."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -245,18 +274,34 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(run(args))
+        rc = int(run(args))
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
+    except BrokenPipeError:
+        _silence_stdout()
+        return 0
     except SpecError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return error(str(exc))
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        print(f"{ERROR_PREFIX}interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if args.traceback:
             raise
-        print(f"error: {type(exc).__name__}: {exc} (rerun with --traceback for details)", file=sys.stderr)
+        print(f"{ERROR_PREFIX}{type(exc).__name__}: {exc} (rerun with --traceback for details)",
+              file=sys.stderr)
         return 1
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the reader has gone, and Python's final flush must not fail."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a file descriptor (tests)
+        pass
+    finally:
+        os.close(devnull)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -270,6 +315,7 @@ class _Job:
     rate_hz: float | None
     float32: bool
     duration_s: float | None
+    disturbance: str = "spec"  # "spec" or "none" (--disturbance)
 
 
 class _WorkerSpecError(Exception):
@@ -279,18 +325,20 @@ class _WorkerSpecError(Exception):
         super().__init__(field, text)
 
 
-def resolve_spec_path(text: str) -> Path:
-    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
-    path = Path(text)
-    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{text}.toml").is_file():
-        return PROFILE_DIR / f"{text}.toml"
-    return path
-
-
 def _load_inputs(args: argparse.Namespace) -> tuple[Spec, str, Any]:
     """The spec, the ``--trajectory`` argument and the trajectory it names (SpecError if bad)."""
     spec = load_spec(resolve_spec_path(args.spec))
     return spec, args.trajectory, _load_trajectory(args.trajectory)
+
+
+def _disturbance_note(spec: Spec, choice: str, traj: Any) -> None:
+    """Print why the spec's disturbance does not apply to this trajectory, if it does not."""
+    from .report import wrap_text
+    from .scenario import Disturbances
+
+    note = Disturbances(spec.with_disturbance(choice).experiment.disturbance, traj.name).note
+    if note:
+        print(wrap_text(f"note: {note}", "", "  "))
 
 
 def _check_job(spec: Spec, kind: str, rate_hz: float | None) -> None:
@@ -306,22 +354,31 @@ def _load_trajectory(traj_arg: str) -> Any:
     return load_trajectory(traj_arg)
 
 
-def _run_job(job: _Job) -> tuple[Any, Any]:
-    spec = load_spec(job.spec_path)
+def _run_job(job: _Job, bar: bool | None = None) -> tuple[Any, Any]:
+    """One model run, with progress on stderr (a bar on a terminal when ``bar`` is not False;
+    lines after a few seconds elsewhere)."""
+    spec = load_spec(job.spec_path).with_disturbance(job.disturbance)
     traj = _load_trajectory(job.trajectory)
     import numpy as np
 
     from .metrics import compute_metrics
+    from .progress import Progress
     from .sim import simulate
 
-    run = simulate(spec, traj, kind=job.kind, rate_hz=job.rate_hz,
-                   dtype=np.float32 if job.float32 else np.float64, duration_s=job.duration_s)
+    total_s = job.duration_s or spec.experiment.duration_s or traj.duration_s
+    progress = Progress(f"simulate {job.kind}", total_s, bar=bar)
+    try:
+        run = simulate(spec, traj, kind=job.kind, rate_hz=job.rate_hz,
+                       dtype=np.float32 if job.float32 else np.float64, duration_s=job.duration_s,
+                       progress=progress.update)
+    finally:
+        progress.close()
     return run, compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
 
 
 def _run_job_in_worker(job: _Job) -> tuple[Any, Any]:
     try:
-        return _run_job(job)
+        return _run_job(job, bar=False)  # lines, not bars: several workers share the terminal
     except SpecError as exc:
         raise _WorkerSpecError(exc.field, str(exc)) from None
 

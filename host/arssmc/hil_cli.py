@@ -1,17 +1,21 @@
 """``arssmc hil`` and ``arssmc demo``: the generated firmware on a board, closed with the plant.
 
 ``hil`` generates the project for (spec, controller, trajectory) into a work folder keyed by
-the spec hash (``build/projects/<name>-<sha8>-<kind>-<trajectory>``; regeneration is
-byte-identical and the PlatformIO build incremental), builds the env the board needs, runs
-the rig, prints the metrics table, the link counters and a one-line timing summary, and
-writes the per-period log (JSON lines), the run JSON and figures if asked.
+the spec hash (``build/projects/<name>-<sha8>-<kind>-<trajectory>`` of the installation;
+regeneration is byte-identical and the PlatformIO build incremental), builds the env the
+board needs, runs the rig, prints the metrics table, the link counters and a timing summary,
+and writes the per-period log (JSON lines) into the working directory or ``--out DIR``
+(``hil-<spec>-<kind>-<board>-<trajectory>.jsonl``, ``-2``, ``-3``... when that name is
+taken: no run's log replaces another's), and the run JSON and figures if asked (``--out``
+puts them beside the log).
 
 ``--mode``: ``lockstep`` (the default for the emulated and the native board: board time
 advances only as the rig asks, so a run is deterministic and immune to host load) or
 ``realtime`` (the board keeps its own clock; the only mode of a serial board).
 
 ``demo`` is the README's main job: set up what is missing (PlatformIO core, simavr harness),
-then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep.
+then ``hil`` with the default MCU profile on trajectory I, emulated board, lockstep; outputs
+into ``--out`` (default ``./arssmc-demo``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import BoardError
+from .errors import BoardError, SpecError
 from .resources import work_dir
 from .spec import Spec
 
@@ -59,33 +63,79 @@ def prepare_firmware(spec: Spec, kind: str, trajectory: str, board: str,
     return project
 
 
+def free_path(path: Path) -> Path:
+    """``path`` if nothing is there yet, else the first free ``stem-2.suffix``, ``stem-3...``:
+    a default output name never replaces an earlier run's file."""
+    if not path.exists():
+        return path
+    n = 2
+    while (candidate := path.with_name(f"{path.stem}-{n}{path.suffix}")).exists():
+        n += 1
+    return candidate
+
+
+def check_port(board_kind: str, port: str | None) -> None:
+    """A serial board needs a port that exists (a device path) or a pyserial URL (``x://``);
+    raises SpecError (exit 2) otherwise, before anything is built or opened."""
+    if board_kind != "serial":
+        return
+    if not port:
+        raise SpecError("--port", "a serial board needs --port: a device such as /dev/ttyACM0 "
+                                  "or a pyserial URL such as socket://host:port")
+    if "://" not in port and not Path(port).exists():
+        raise SpecError("--port", f"{port} does not exist: expected a serial device such as "
+                                  f"/dev/ttyACM0 or a pyserial URL")
+
+
+def run_name(spec: Spec, kind: str, board_kind: str, trajectory: str) -> str:
+    return f"hil-{spec.name}-{kind}-{board_kind}-{Path(trajectory).stem}"
+
+
 def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, port: str | None,
                     mode: str, json_path: Path | None, plot_dir: Path | None,
                     log_path: Path | None, duration_s: float | None = None,
-                    project: Path | None = None) -> int:
+                    project: Path | None = None, out_dir: Path | None = None) -> int:
+    """Build, run and report one rig run. Outputs: the log ``log_path``, else
+    ``out_dir`` (default: the working directory) / ``hil-<spec>-<kind>-<board>-<traj>.jsonl``
+    under the first free name; the run JSON and figures where asked, or into ``out_dir``
+    when it is given. An explicit ``log_path`` that exists is refused (exit 2)."""
     from .boards import open_board
     from .metrics import compute_metrics
     from .report import paper_table, run_to_json, write_json
     from .rig import run_hil
 
+    check_port(board_kind, port)
+    if mode != "realtime" and board_kind == "serial":
+        raise SpecError("--mode", "a serial board runs only in realtime (it keeps its own clock)")
+    if log_path is not None and log_path.exists():
+        raise SpecError("--log", f"{log_path} exists (an earlier run's log): name another file or "
+                                 f"remove it")
     spec = spec.with_controller(kind)
+    name = run_name(spec, kind, board_kind, trajectory)
+    if out_dir is not None:
+        json_path = json_path or free_path(out_dir / f"{name}.json")
+        plot_dir = plot_dir or out_dir / "figures"
+    log_path = log_path or free_path((out_dir or Path.cwd()) / f"{name}.jsonl")
     project = prepare_firmware(spec, kind, trajectory, board_kind, project) if board_kind != "serial" else None
     board = open_board(board_kind, spec, project, port, mode)
-    log_path = log_path or (WORK_DIR / "runs" / f"hil-{spec.name}-{kind}-{board_kind}-{Path(trajectory).stem}.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    bar = _progress_bar(f"{board_kind} {mode}")
+    from .progress import Progress
+    from .trajectory import load_trajectory
+
+    h = spec.controller.period_s
+    total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
+    bar = Progress(f"hil {board_kind} {mode}", total_s)
     t0 = time.monotonic()
     try:
         res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
-                      progress=bar.update if bar else None)
+                      progress=lambda k, n: bar.update(k * h))
     finally:
-        if bar:
-            bar.close()
+        bar.close()
     wall = time.monotonic() - t0
     metrics = compute_metrics(res.run, supply_voltage_v=spec.supply.voltage_v)
     print(paper_table({kind: (res.run, metrics)}, res.run.trajectory))
-    print(link_summary(res.link))
-    print(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall))
+    print(wrap_line(link_summary(res.link)))
+    print(wrap_line(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall)))
     print(f"log: {log_path}")
     if json_path:
         write_json(json_path, run_to_json(res.run, metrics, {"link": res.link, "timing": res.timing,
@@ -96,7 +146,33 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
 
         files = write_figures({kind: (res.run, metrics)}, plot_dir, res.run.trajectory)
         print(f"wrote {len(files)} figures to {plot_dir}")
+    return end_status(res)
+
+
+def end_status(res) -> int:
+    """Exit status of a finished rig run, after its log, run JSON and figures are written:
+    0 for ok, diverged and reset (reported results), 1 when the board died, 2 when it runs
+    another firmware than this spec's, 130 on Ctrl-C; a failure of the rig itself is raised
+    again (the CLI reports it)."""
+    state = res.run.status.state
+    if state == "wrong_board":
+        print(f"arssmc: error: {res.run.status.reason}", file=sys.stderr)
+        return 2
+    if state == "board_died":
+        from .report import status_text
+
+        print(f"arssmc: error: {status_text(res.run)}", file=sys.stderr)
+        return 1
+    if state in ("interrupted", "rig_failed") and res.error is not None:
+        raise res.error
     return 0
+
+
+def wrap_line(text: str) -> str:
+    """``text`` wrapped to the tables' width, continuation lines indented."""
+    from .report import wrap_text
+
+    return wrap_text(text, "", "  ")
 
 
 def link_summary(link: dict) -> str:
@@ -133,60 +209,44 @@ def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> s
     return f"timing: no step figures received; {speed}"
 
 
-def _progress_bar(desc: str):
-    if not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
-
-    class _Bar:
-        def __init__(self):
-            self._bar = None
-
-        def update(self, k: int, n: int) -> None:
-            if self._bar is None:
-                self._bar = tqdm(total=n + 1, desc=desc, unit="period", file=sys.stderr)
-            self._bar.update(1)
-
-        def close(self) -> None:
-            if self._bar is not None:
-                self._bar.close()
-
-    return _Bar()
-
-
 def cmd_hil(args: argparse.Namespace) -> int:
-    from .cli import _load_trajectory, resolve_spec_path
+    from .cli import _load_trajectory
     from .spec import load_spec
 
-    spec = load_spec(resolve_spec_path(args.spec))
-    _load_trajectory(args.trajectory)
+    spec = load_spec(args.spec).with_disturbance(args.disturbance)
+    traj = _load_trajectory(args.trajectory)
     kind = args.controller or spec.controller.kind
+    from .cli import _disturbance_note
+
+    _disturbance_note(spec, "spec", traj)
     try:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
-                               args.json, args.plot, args.log, args.duration)
+                               args.json, args.plot, args.log, args.duration, out_dir=args.out)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1
+
+
+DEMO_OUT = Path("arssmc-demo")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from arssmc_codegen import pio
 
     from .boards.emulated import harness_path
-    from .cli import PROFILE_DIR
     from .spec import load_spec
 
     pio.seed_core()
     harness_path(build=True)
-    spec = load_spec(PROFILE_DIR / "mega-adk.toml")
-    out = args.out or (WORK_DIR / "demo")
+    spec = load_spec("mega-adk")
+    out = args.out or DEMO_OUT
     out.mkdir(parents=True, exist_ok=True)
     print(f"demo: {spec.name} ({spec.description}); trajectory I on the emulated ATmega2560, lockstep",
           file=sys.stderr)
     try:
         return run_hil_command(spec, "I", spec.controller.kind, "emulated", None, "lockstep",
-                               out / "hil-I.json", out / "figures", out / "hil-I.jsonl",
+                               out / "hil-I.json", out / "figures", free_path(out / "hil-I.jsonl"),
                                args.duration)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1

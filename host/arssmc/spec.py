@@ -199,9 +199,20 @@ class Spec:
     def with_rate(self, rate_hz: float) -> "Spec":
         """A copy at another control rate; the plant rate becomes the nearest whole multiple."""
         _check_positive("controller.rate_hz", rate_hz)
+        check_control_rate("controller.rate_hz", rate_hz)
         sub = max(1, round(self.controller.plant_rate_hz / rate_hz))
         ctl = replace(self.controller, rate_hz=float(rate_hz), plant_rate_hz=float(rate_hz * sub))
         return replace(self, controller=ctl)
+
+    def with_disturbance(self, choice: str) -> "Spec":
+        """``"spec"``: this spec; ``"none"``: a copy without F_ex and xi (the force's angle and
+        lever stay: they are constants of the firmware's model, whose sha256 this copy keeps)."""
+        if choice == "spec":
+            return self
+        if choice != "none":
+            raise SpecError("--disturbance", f"expected none or spec, got {choice!r}")
+        d = replace(self.experiment.disturbance, kind="none")
+        return replace(self, experiment=replace(self.experiment, disturbance=d))
 
     def with_controller(self, kind: str) -> "Spec":
         if kind not in CONTROLLER_KINDS:
@@ -211,13 +222,30 @@ class Spec:
 
 
 # ---------------------------------------------------------------------------- loading
+PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+def profile_names() -> list[str]:
+    """The shipped profiles, by the names every command's ``--spec`` takes."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
+
+
+def resolve_spec_path(text: str | Path) -> Path:
+    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
+    path = Path(text)
+    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{path}.toml").is_file():
+        return PROFILE_DIR / f"{path}.toml"
+    return path
+
+
 def load_spec(path: str | Path) -> Spec:
-    """Read, validate and freeze the spec at ``path``."""
-    path = Path(path)
+    """Read, validate and freeze the spec at ``path`` (a file, or a shipped profile's name)."""
+    path = resolve_spec_path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise SpecError("spec", f"cannot read {path}: {exc.strerror}") from exc
+        raise SpecError("spec", f"cannot read {path}: {exc.strerror} (nor is it a shipped profile: "
+                                f"{', '.join(profile_names())})") from exc
     try:
         doc = tomllib.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -320,6 +348,7 @@ def _controller(t: "_Reader") -> Controller:
                "failsafe_periods", "cpu_budget_fraction", *CONTROLLER_KINDS})
     kind = t.choice("kind", CONTROLLER_KINDS)
     rate = t.positive("rate_hz")
+    check_control_rate(t.field("rate_hz"), rate)
     plant_rate = t.positive("plant_rate_hz", rate * 4)
     ratio = plant_rate / rate
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -394,7 +423,7 @@ def _experiment(t: "_Reader") -> Experiment:
     if f_end < f_start:
         raise SpecError(d.field("f_ex_end_s"), f"expected >= f_ex_start_s={f_start:g}, got {f_end:g}")
     dist = Disturbance(
-        kind=kind, f_ex_n=d.number("f_ex_n", 1.5), f_ex_start_s=f_start, f_ex_end_s=f_end,
+        kind=kind, f_ex_n=d.number("f_ex_n", 0.0 if kind == "custom" else 1.5), f_ex_start_s=f_start, f_ex_end_s=f_end,
         f_ex_angle_rad=d.number("f_ex_angle_rad", 0.0), f_ex_lever_m=d.number("f_ex_lever_m", 0.0),
         xi=tuple(xi_terms))
     return Experiment(
@@ -568,6 +597,22 @@ class _Reader:
                 raise SpecError(name, f"expected a number >= {minimum:g}, got {x:g}")
             out.append(float(x))
         return (out[0], out[1], out[2])
+
+
+MAX_RATE_HZ = 65535  # the HELLO frame's u16
+
+
+def check_control_rate(name: str, rate_hz: float) -> None:
+    """The control rates every command accepts: those the firmware can run, a whole number
+    of Hz in 1..65535 whose period is a whole number of microseconds (so it also divides the
+    16 MHz clock). The model, the rig and the generator refuse the same rates."""
+    if abs(rate_hz - round(rate_hz)) > 1e-9 or not 1 <= round(rate_hz) <= MAX_RATE_HZ:
+        raise SpecError(name, f"expected a whole number of Hz in 1..{MAX_RATE_HZ} (the firmware's "
+                              f"range), got {rate_hz:g}")
+    period_us = 1e6 / round(rate_hz)
+    if abs(period_us - round(period_us)) > 1e-6:
+        raise SpecError(name, f"expected a rate whose period is a whole number of microseconds "
+                              f"(a divisor of 1000000), got {rate_hz:g} Hz ({period_us:g} us)")
 
 
 def _check_positive(name: str, v: float) -> None:

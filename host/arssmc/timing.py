@@ -769,9 +769,18 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
     build = build_firmware(spec, kind, trajectory, project)
     step_id, ids = phase_ids(project)
     board = _measuring_board_class()(Path(build["elf"]), spec, step_id)
+    from .progress import Progress
+    from .trajectory import load_trajectory
+
+    h = spec.controller.period_s
+    total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
+    bar = Progress(f"timing: trajectory {trajectory}", total_s, bar=False)
     t0 = time.monotonic()
-    res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s)
+    res = run_hil(spec, trajectory, board, kind, log_path=None, duration_s=duration_s,
+                  progress=lambda k, n: bar.update(k * h))
     wall = time.monotonic() - t0
+    if res.error is not None:  # the board died or the rig failed: no measurement to report
+        raise res.error
 
     rc, rb, rn = board.region_cycles(), board.region_begin_cycles(), board.region_net_cycles()
     b1 = np.asarray(rb.get(step_id, []), dtype=np.int64)
@@ -851,16 +860,29 @@ class ModelRun:
     u: np.ndarray
 
 
-def model_run(spec_path: str, kind: str, trajectory: str, rate_hz: float,
+def spec_ref(spec: Spec) -> tuple[str, str]:
+    """What a worker process needs to load ``spec`` again: its file and the --disturbance
+    choice (``"none"`` when this spec runs without one)."""
+    return (str(Path(spec.source).resolve()),
+            "none" if spec.experiment.disturbance.kind == "none" else "spec")
+
+
+def _load_ref(ref: str | tuple[str, str]) -> Spec:
+    from .spec import load_spec
+
+    path, choice = (ref, "spec") if isinstance(ref, str) else ref
+    return load_spec(path).with_disturbance(choice)
+
+
+def model_run(spec_path: str | tuple[str, str], kind: str, trajectory: str, rate_hz: float,
               duration_s: float | None, noise_free: bool = False) -> ModelRun:
     """One float32 model run (the firmware's arithmetic) at ``rate_hz``; ``noise_free``
     turns the sensor's noise and quantisation off."""
     from dataclasses import replace
 
     from .sim import simulate
-    from .spec import load_spec
 
-    spec = load_spec(spec_path)
+    spec = _load_ref(spec_path)
     if noise_free:
         spec = replace(spec, sensor=replace(spec.sensor, position_noise_m=0.0, angle_noise_rad=0.0,
                                             position_quantum_m=0.0, angle_quantum_rad=0.0))
@@ -884,9 +906,7 @@ def _model_task(args: tuple) -> ModelRun:
 
 def _emulator_task(args: tuple) -> EmulatorRun:
     spec_path, rate, kind, traj, duration, work_dir = args
-    from .spec import load_spec
-
-    spec = load_spec(spec_path)
+    spec = _load_ref(spec_path)
     if rate is not None:
         spec = spec.with_rate(rate)
     return measure_emulated(spec, kind, traj, duration, work_dir)
@@ -1104,6 +1124,14 @@ def chatter_section(spec: Spec, slow: Mapping[str, ModelRun], fast: Mapping[str,
     return out
 
 
+def frames_in_flight(frames: Mapping[str, int]) -> int:
+    """TELEMETRY frames a run may end with still on the board's UART, its steps already
+    counted: the last step's own, plus, with DIAG frames on, the ones queued behind a DIAG
+    (a DIAG delays the TELEMETRY after it by its length; ``frames`` as in serial_budget)."""
+    diag = frames.get("DIAG", 0) if frames.get("diag_every") else 0
+    return 1 + math.ceil(diag / frames["TELEMETRY"])
+
+
 def build_checks(doc: Mapping[str, Any]) -> list[Check]:
     """Every margin of the report as a :class:`Check` (the verdict's lines)."""
     checks: list[Check] = []
@@ -1134,9 +1162,10 @@ def build_checks(doc: Mapping[str, Any]) -> list[Check]:
             f">= {100 * CROSS_CHECK_SHARE:.0f} %", "-",
             f"firmware step time disagrees with the emulator on trajectory {t} "
             f"({xc.get('reason') or 'see firmware.cross_check'})"))
-        if fw["unmatched_steps"] > 1 or fw["pairs_dropped"]:
+        in_flight = frames_in_flight(doc["serial"]["frames"]["board_to_host"])
+        if fw["unmatched_steps"] > in_flight or fw["pairs_dropped"]:
             checks.append(Check(f"measurement {t}", False, f"{fw['unmatched_steps']} steps without telemetry, "
-                                f"{fw['pairs_dropped']} region pairs dropped", "0", "-",
+                                f"{fw['pairs_dropped']} region pairs dropped", f"<= {in_flight}, 0", "-",
                                 f"incomplete measurement on trajectory {t}"))
     for direction in ("host_to_board", "board_to_host"):
         d = doc["serial"][direction]["real"]
@@ -1200,7 +1229,7 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
         build_firmware(spec, kind, traj, project_dir(spec, kind, traj, work_dir))
     log(f"timing: firmware built for {', '.join(trajectories)} ({time.monotonic() - t0:.1f} s); "
         f"running on the emulated ATmega2560 in lockstep...")
-    spec_path = str(Path(spec.source).resolve())
+    spec_path = spec_ref(spec)
     fast_rate = CHATTER_RATE_FACTOR * rate
     emu_tasks = [(spec_path, rate if rate_hz is not None else None, kind, t, duration_s, work_dir)
                  for t in trajectories]
@@ -1258,8 +1287,6 @@ def _plain_link(link: Mapping[str, Any]) -> dict[str, Any]:
 def sweep_section(spec: Spec, kind: str, doc: Mapping[str, Any], duration_s: float | None,
                   jobs: int = 2, rates: Iterable[float] = SWEEP_RATES_HZ) -> dict[str, Any]:
     """Highest feasible rate: CPU and link from the measured cycles, sampled-data from model runs."""
-    from .spec import load_spec
-
     budget = doc["cpu"]["budget"]
     per_period = budget["per_period_cycles_excl_timer0"]
     f_cpu = cpu_limited_rate(per_period, budget["timer0_fraction"], budget["budget"])
@@ -1268,11 +1295,11 @@ def sweep_section(spec: Spec, kind: str, doc: Mapping[str, Any], duration_s: flo
     f_link_sim = ser["max_rate_hz_simavr"] * LINK_BUDGET
     rates = sorted({float(r) for r in rates} | {float(spec.controller.rate_hz)})
     rates = [r for r in rates if _valid_rate(r)]
-    spec_path = str(Path(spec.source).resolve())
+    spec_path = spec_ref(spec)
     tasks = [(spec_path, kind, t, r, duration_s) for r in rates for t in doc["trajectories"]]
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(pool.map(_model_task, tasks))
-    spec = load_spec(spec_path).with_controller(kind)
+    spec = _load_ref(spec_path).with_controller(kind)
     rows = []
     k = 0
     for r in rates:
@@ -1466,19 +1493,18 @@ def format_report(doc: Mapping[str, Any]) -> str:
 # ============================================================================ command
 def cmd_timing(args) -> int:
     """``arssmc timing``: 0 when FEASIBLE, 3 when INFEASIBLE (1 on errors, 2 on a bad spec)."""
-    from .cli import resolve_spec_path
     from .errors import BoardError
     from .report import write_json
     from .spec import load_spec
 
-    spec = load_spec(resolve_spec_path(args.spec))
+    spec = load_spec(args.spec).with_disturbance(getattr(args, "disturbance", "spec"))
     kind = args.controller or spec.controller.kind
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
                             jobs=args.jobs or 2, rate_hz=args.rate,
                             core_target_cycles=args.core_target_cycles)
     except BoardError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1
     print(format_report(doc))
     if args.json:
