@@ -3,7 +3,7 @@
 # with sudo for the apt step):
 #   1. Debian packages (AVR toolchain, Arduino core, simavr, avrdude, host compiler),
 #      installed only when one is missing;
-#   2. .venv (python3 -m venv) and `pip install -e '.[dev]'`, redone only when
+#   2. .venv (python3 -m venv) and `pip install -e '.[dev,robustness]'`, redone only when
 #      pyproject.toml changed;
 #   3. the project-local PlatformIO core .pio-core (offline stand-in platforms and
 #      tool-scons): python -m arssmc_codegen.pio seed;
@@ -61,8 +61,8 @@ STAMP="$VENV/.arssmc-install-stamp"
 want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
 have="$(cat "$STAMP" 2>/dev/null || true)"
 if [[ "$want" != "$have" ]]; then
-    say "pip install -e '.[dev]'"
-    "$PY" -m pip install --disable-pip-version-check -q -e '.[dev]'
+    say "pip install -e '.[dev,robustness]'"
+    "$PY" -m pip install --disable-pip-version-check -q -e '.[dev,robustness]'
     printf '%s\n' "$want" >"$STAMP"
 else
     say ".venv up to date"

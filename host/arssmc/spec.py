@@ -195,6 +195,7 @@ class Spec:
     experiment: Experiment
     board: Board
     raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+    robustness: "Robustness | None" = None  # the [robustness] table (None: the defaults)
 
     def with_rate(self, rate_hz: float) -> "Spec":
         """A copy at another control rate; the plant rate becomes the nearest whole multiple."""
@@ -228,7 +229,8 @@ def load_spec(path: str | Path) -> Spec:
 def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "") -> Spec:
     """Validate a parsed TOML document. ``sha256`` identifies the spec in banners/hello frames."""
     r = _Reader(doc, "")
-    _known(r, {"meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board"})
+    _known(r, {"meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board",
+               "robustness"})
     meta = r.table("meta")
     _known(meta, {"name", "description"})
     spec = Spec(
@@ -244,6 +246,8 @@ def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "") ->
         board=_board(r.table("board", optional=True)),
         raw=doc,
     )
+    if "robustness" in doc:
+        spec = replace(spec, robustness=parse_robustness(r.table("robustness"), spec))
     return spec
 
 
@@ -423,6 +427,177 @@ def _board(t: "_Reader") -> Board:
         wheels=tuple(wheels),
         telemetry_diag_every=t.integer("telemetry_diag_every", 0, minimum=0),
     )
+
+
+# ---------------------------------------------------------------------------- robustness
+@dataclass(frozen=True)
+class Distribution:
+    """How one quantity of a robustness study is drawn.
+
+    ``shape``: ``"uniform"`` (a factor on the nominal value, uniform on ``1 +- spread``),
+    ``"normal"`` (a factor ``1 + spread N(0, 1)``, redrawn beyond ``+-3 spread``), ``"range"``
+    (the value itself, uniform on ``[low, high]``), ``"choice"`` (one of ``values``, equally
+    likely). ``relative`` says whether the nominal value multiplies the draw.
+    """
+
+    shape: str
+    spread: float = 0.0
+    low: float = 0.0
+    high: float = 0.0
+    values: tuple[float, ...] = ()
+
+    @property
+    def relative(self) -> bool:
+        return self.shape in ("uniform", "normal")
+
+    def support(self, nominal: float) -> tuple[float, float]:
+        """The smallest and largest value a draw can take, for the nominal value ``nominal``."""
+        if self.shape == "uniform":
+            ends = (nominal * (1.0 - self.spread), nominal * (1.0 + self.spread))
+        elif self.shape == "normal":
+            ends = (nominal * (1.0 - 3.0 * self.spread), nominal * (1.0 + 3.0 * self.spread))
+        elif self.shape == "range":
+            ends = (self.low, self.high)
+        else:
+            ends = (min(self.values), max(self.values))
+        return (min(ends), max(ends))
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """The ``[robustness]`` table: what a robustness study varies (``arssmc robustness``).
+
+    Robot and supply quantities (the plant's; the controller keeps the spec's values):
+    ``mass_kg``, ``inertia_kgm2``, ``friction`` (each of x, y, z drawn apart),
+    ``alpha_n_per_v``, ``beta_kg_per_s`` (motor constants), ``wheel_radius_m``,
+    ``supply_voltage_v``. Conditions: ``sensor_noise`` (a factor on the spec's noise
+    deviations; every sample has its own noise stream), ``latency_periods`` (whole control
+    periods), ``output_delay_periods`` (periods until new voltages act), ``disturbances`` (the
+    scenarios a sample draws from: ``"spec"``, the spec's, or ``"none"``), ``f_ex_n`` (a factor
+    on the external force). ``failure_error_m``: a run fails when a tracking error exceeds it
+    (m, and rad for phi) or it diverges.
+    """
+
+    mass_kg: Distribution = Distribution("uniform", 0.2)
+    inertia_kgm2: Distribution = Distribution("uniform", 0.2)
+    friction: Distribution = Distribution("uniform", 0.2)
+    alpha_n_per_v: Distribution = Distribution("uniform", 0.2)
+    beta_kg_per_s: Distribution = Distribution("uniform", 0.2)
+    wheel_radius_m: Distribution = Distribution("uniform", 0.2)
+    supply_voltage_v: Distribution = Distribution("uniform", 0.0)
+    sensor_noise: Distribution = Distribution("uniform", 0.0)
+    latency_periods: Distribution = Distribution("choice", values=(0.0,))
+    output_delay_periods: Distribution = Distribution("choice", values=(0.0,))
+    disturbances: tuple[str, ...] = ("spec",)
+    f_ex_n: Distribution = Distribution("uniform", 0.0)
+    failure_error_m: float = 0.1
+
+
+# the robot parameters a bare ``--spread S`` sets
+ROBUSTNESS_PARAMETERS = ("mass_kg", "inertia_kgm2", "friction", "alpha_n_per_v", "beta_kg_per_s",
+                         "wheel_radius_m")
+# relative quantities: field -> (physical lower bound, bound excluded, unit)
+_ROBUSTNESS_FIELDS = {
+    "mass_kg": (0.0, True, "kg"), "inertia_kgm2": (0.0, True, "kg m^2"), "friction": (0.0, False, "N s/m"),
+    "alpha_n_per_v": (0.0, True, "N/V"), "beta_kg_per_s": (0.0, True, "kg/s"),
+    "wheel_radius_m": (0.0, True, "m"), "supply_voltage_v": (0.0, True, "V"),
+    "sensor_noise": (0.0, False, "x the spec's noise"), "f_ex_n": (-math.inf, False, "x the spec's F_ex"),
+}
+DISTURBANCE_SCENARIOS = ("spec", "none")
+
+
+def robustness_nominals(spec: "Spec") -> dict[str, tuple[float, ...]]:
+    """The nominal values each relative distribution of :class:`Robustness` multiplies."""
+    r = spec.robot
+    return {"mass_kg": (r.mass_kg,), "inertia_kgm2": (r.inertia_kgm2,),
+            "friction": (r.friction_x, r.friction_y, r.friction_z), "alpha_n_per_v": (r.alpha_n_per_v,),
+            "beta_kg_per_s": (r.beta_kg_per_s,), "wheel_radius_m": (r.wheel_radius_m,),
+            "supply_voltage_v": (spec.supply.voltage_v,), "sensor_noise": (1.0,), "f_ex_n": (1.0,)}
+
+
+def parse_robustness(t: "_Reader", spec: "Spec", base: Robustness | None = None) -> Robustness:
+    """Validate a ``[robustness]`` table (or the ``--spread`` items, with ``base``) for ``spec``.
+
+    Every quantity is a number (a relative spread: uniform on ``1 +- s``), a table
+    ``{spread = s, shape = "uniform" | "normal"}`` or ``{min = a, max = b}`` (absolute), or a
+    list of values (a choice). A distribution that can give a non-physical value (a mass of 0
+    or less, a negative friction, ...) is refused with the field named.
+    """
+    _known(t, set(_ROBUSTNESS_FIELDS) | {"latency_periods", "output_delay_periods", "disturbances",
+                                         "failure_error_m"})
+    base = base or Robustness(latency_periods=Distribution(
+        "choice", values=(float(spec.sensor.latency_periods),)))
+    nominals = robustness_nominals(spec)
+    values: dict[str, Any] = {}
+    for name, (lower, strict, unit) in _ROBUSTNESS_FIELDS.items():
+        if name not in t.doc:
+            continue
+        d = _distribution(t, name)
+        for nom in nominals[name]:
+            lo, _ = d.support(nom if d.relative else 1.0)
+            if lo < lower or (strict and lo <= lower):
+                what = (f"{nom:g} x (1 - {3 * d.spread if d.shape == 'normal' else d.spread:g})"
+                        if d.relative else "its lowest value")
+                raise SpecError(t.field(name), f"the distribution reaches {name} = {lo:g} {unit} "
+                                               f"({what}); expected a value {'>' if strict else '>='} "
+                                               f"{lower:g}".replace(" ;", ";"))
+        values[name] = d
+    if "latency_periods" in t.doc:
+        d = _distribution(t, "latency_periods", absolute=True)
+        lo, hi = d.support(1.0)
+        if lo < 0 or hi > 100 or (d.shape == "choice" and any(v != int(v) for v in d.values)):
+            raise SpecError(t.field("latency_periods"), f"expected whole periods 0 .. 100, got "
+                                                         f"{t.doc['latency_periods']!r}")
+        values["latency_periods"] = d
+    if "output_delay_periods" in t.doc:
+        d = _distribution(t, "output_delay_periods", absolute=True)
+        lo, hi = d.support(1.0)
+        if lo < 0 or hi > 10:
+            raise SpecError(t.field("output_delay_periods"), f"expected periods in 0 .. 10, got "
+                                                              f"{t.doc['output_delay_periods']!r}")
+        values["output_delay_periods"] = d
+    if "disturbances" in t.doc:
+        v = t.doc["disturbances"]
+        items = [v] if isinstance(v, str) else v
+        if (not isinstance(items, list) or not items
+                or not all(isinstance(x, str) and x in DISTURBANCE_SCENARIOS for x in items)):
+            raise SpecError(t.field("disturbances"), f"expected a list of {', '.join(DISTURBANCE_SCENARIOS)}, "
+                                                      f"got {v!r}")
+        values["disturbances"] = tuple(dict.fromkeys(items))
+    if "failure_error_m" in t.doc:
+        values["failure_error_m"] = t.positive("failure_error_m")
+    return replace(base, **values)
+
+
+def _distribution(t: "_Reader", name: str, absolute: bool = False) -> Distribution:
+    """One quantity of a robustness table (see :func:`parse_robustness`); ``absolute``: a bare
+    number is the value itself, not a spread."""
+    v = t.doc[name]
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        x = t.number(name)
+        if absolute:
+            return Distribution("choice", values=(x,))
+        if x < 0:
+            raise SpecError(t.field(name), f"expected a relative spread >= 0, got {x:g}")
+        return Distribution("uniform", x)
+    if isinstance(v, list):
+        if not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                            for x in v):
+            raise SpecError(t.field(name), f"expected a non-empty list of finite numbers, got {v!r}")
+        return Distribution("choice", values=tuple(float(x) for x in v))
+    if isinstance(v, dict):
+        d = t.table(name)
+        if "spread" in d.doc and not absolute:
+            _known(d, {"spread", "shape"})
+            s = d.nonnegative("spread")
+            return Distribution(d.choice("shape", ("uniform", "normal"), "uniform"), s)
+        _known(d, {"min", "max"})
+        lo, hi = d.number("min"), d.number("max")
+        if hi < lo:
+            raise SpecError(d.field("max"), f"expected >= min = {lo:g}, got {hi:g}")
+        return Distribution("range", low=lo, high=hi)
+    raise SpecError(t.field(name), "expected a spread, a {spread = S} or {min = A, max = B} table, "
+                                   f"or a list of values, got {v!r}")
 
 
 # ---------------------------------------------------------------------------- reader

@@ -598,15 +598,9 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     if monte_carlo:
         if not 0 <= mc_spread < 1:
             raise TuneError("--mc-spread", f"expected a fraction in [0, 1), got {mc_spread:g}")
-        rng = np.random.default_rng(mc_seed)
-        r = spec.robot
-        for _ in range(monte_carlo):
-            f = 1.0 + mc_spread * rng.uniform(-1.0, 1.0, size=7)
-            robots.append(dataclasses.replace(
-                r, mass_kg=r.mass_kg * f[0], inertia_kgm2=r.inertia_kgm2 * f[1],
-                friction_x=r.friction_x * f[2], friction_y=r.friction_y * f[3],
-                friction_z=r.friction_z * f[4], alpha_n_per_v=r.alpha_n_per_v * f[5],
-                beta_kg_per_s=r.beta_kg_per_s * f[6]))
+        from .robust_sample import perturbed_robots
+
+        robots += perturbed_robots(spec.robot, monte_carlo, mc_spread, mc_seed)
     for d in disturbances:
         if d not in ("spec", "none"):
             raise TuneError("--disturbance", f"expected spec, none or both, got {d!r}")
