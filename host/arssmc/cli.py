@@ -124,6 +124,13 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return run_cli(args)
 
 
+def cmd_robustness(args: argparse.Namespace) -> int:
+    """Monte-Carlo robustness study on Dask (arssmc.robust_cli); writes its report into --out."""
+    from .robust_cli import run_cli
+
+    return run_cli(args)
+
+
 def cmd_hil(args: argparse.Namespace) -> int:
     """The generated firmware on a board, closed over serial with the plant."""
     from .hil_cli import cmd_hil as run
@@ -210,6 +217,34 @@ COMMANDS: list[Command] = [
         arg("--no-progress", action="store_true", help="no progress bar"),
         arg("--out", type=Path, required=True, metavar="TUNED.toml",
             help="where to write the tuned spec"))),
+    Command("robustness", "Monte-Carlo study of the controllers over sampled robots and conditions "
+            "(Dask), with tables, Parquet results and figures", cmd_robustness, (
+        SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
+                  help="trajectories every sample runs"),
+        arg("--controllers", default="arssmc,arsmc,pid", metavar="K[,K...]",
+            help="controllers every sample runs (default arssmc,arsmc,pid)"),
+        arg("--samples", type=_positive_int, required=True, metavar="N", help="number of samples"),
+        arg("--seed", type=int, default=1, metavar="K",
+            help="study seed; sample i draws from SeedSequence(K, spawn_key=(i,)) (default 1)"),
+        arg("--spread", default=None, metavar="S|FIELD=VALUE,...",
+            help="change the spec's [robustness] distributions: S = every robot parameter uniform "
+                 "on 1 +- S; FIELD=S, FIELD=LOW:HIGH or FIELD=A|B (e.g. output_delay_periods=1.5:2, "
+                 "disturbances=spec|none)"),
+        DURATION,
+        arg("--scheduler", default=None, metavar="ADDRESS",
+            help="a running Dask scheduler (tcp://HOST:8786); default: a local cluster"),
+        arg("--workers", type=int, default=None, metavar="N",
+            help="local cluster size (default: one process per core; 0 = in this process)"),
+        arg("--chunk", type=_positive_int, default=50, metavar="N",
+            help="samples per task and per result file (default 50)"),
+        arg("--worst", type=int, default=1, metavar="K",
+            help="worst samples per controller replayed on the model for worst_paths.png (default 1)"),
+        arg("--replay", type=int, default=0, metavar="K",
+            help="worst samples per controller replayed on the emulated board beside the model "
+                 "(default 0)"),
+        arg("--no-progress", action="store_true", help="no progress bar"),
+        arg("--out", type=Path, required=True, metavar="DIR",
+            help="output directory (an interrupted study resumes from it)"))),
 ]
 
 

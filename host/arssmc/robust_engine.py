@@ -186,7 +186,8 @@ def run_study(study: Study, store, *, scheduler: str | None = None, workers: int
     """Evaluate the chunks of ``study`` that ``store`` (:class:`arssmc.robust_store.Store`) does
     not hold yet and write each one as it finishes. ``scheduler``: a Dask scheduler address
     (``tcp://HOST:8786``); else ``workers`` worker processes on a LocalCluster (default: one
-    per core), or 0 to run in this process. Returns counts (``done``, ``resumed``, ``ran``)."""
+    per core), or 0 to run in this process. Returns counts: ``chunks``, ``resumed`` (already in
+    the store), ``ran`` (chunks) and ``samples_ran``."""
     todo = [ch for ch in study.chunks() if not store.has(ch)]
     resumed = len(study.chunks()) - len(todo)
     bar = None
@@ -212,7 +213,8 @@ def run_study(study: Study, store, *, scheduler: str | None = None, workers: int
     finally:
         if bar is not None:
             bar.close()
-    return {"chunks": len(study.chunks()), "resumed": resumed, "ran": len(todo)}
+    return {"chunks": len(study.chunks()), "resumed": resumed, "ran": len(todo),
+            "samples_ran": sum(b - a for a, b in todo)}
 
 
 def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int | None) -> None:
