@@ -58,9 +58,11 @@ def replay_model(study: Study, c: Conditions, trajectory: str, kind: str):
                     controller=controller)
 
 
-def replay_board(study: Study, c: Conditions, trajectory: str, kind: str, work_dir: Path):
+def replay_board(study: Study, c: Conditions, trajectory: str, kind: str, work_dir: Path,
+                 project: Path | None = None):
     """Sample ``c`` on the emulated ATmega2560 in lockstep, the firmware of the nominal spec
-    (generated and built once per controller and trajectory into ``work_dir``) -> RunResult."""
+    (``project``, a built project of it; default: generated and built once per controller and
+    trajectory into ``work_dir``) -> RunResult."""
     from .boards import open_board
     from .hil_cli import prepare_firmware
     from .rig import run_hil
@@ -68,9 +70,10 @@ def replay_board(study: Study, c: Conditions, trajectory: str, kind: str, work_d
 
     spec = study.spec.with_controller(kind)
     traj = load_trajectory(trajectory)
-    project = Path(work_dir) / f"{spec.name}-{kind}-{Path(trajectory).stem}"
-    if not (project / ".pio").exists():
-        prepare_firmware(spec, kind, trajectory, "emulated", project)
+    if project is None:
+        project = Path(work_dir) / f"{spec.name}-{kind}-{Path(trajectory).stem}"
+        if not (project / ".pio").exists():
+            prepare_firmware(spec, kind, trajectory, "emulated", project)
     board = open_board("emulated", spec, project, None, "lockstep")
     ps = dataclasses.replace(plant_spec(study, c), controller=spec.controller)
     log = Path(work_dir) / f"sample{c.index}-{kind}-{Path(trajectory).stem}.jsonl"
