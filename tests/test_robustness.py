@@ -169,16 +169,20 @@ def test_interrupted_study_resumes_to_the_result_of_an_uninterrupted_one(spec, t
 
 
 def test_two_dask_workers_give_the_in_process_result(spec, tmp_path):
-    """A LocalCluster of 2 worker processes, chunks finishing in any order, against this
-    process alone: the same rows, bit for bit."""
-    pytest.importorskip("dask.distributed")
-    study = _study(spec, samples=4, chunk=1, duration=2.0)
+    """A cluster of 2 worker processes, reached by its scheduler's address as with
+    ``--scheduler tcp://HOST:8786``, chunks finishing in any order, against this process
+    alone: the same rows, bit for bit."""
+    distributed = pytest.importorskip("dask.distributed")
+    study = _study(spec, samples=4, chunk=1, duration=1.5)
     alone = Store(tmp_path / "alone", study)
     run_study(study, alone, workers=0, progress=False)
-    cluster = Store(tmp_path / "cluster", study)
-    counts = run_study(study, cluster, workers=2, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster:
+        assert len(cluster.workers) == 2
+        on_cluster = Store(tmp_path / "cluster", study)
+        counts = run_study(study, on_cluster, scheduler=cluster.scheduler_address, progress=False)
     assert counts["ran"] == 4
-    assert _rows(cluster.table()) == _rows(alone.table())
+    assert _rows(on_cluster.table()) == _rows(alone.table())
     assert {r["status"] for r in alone.table().to_pylist()} == {"ok"}
 
 
