@@ -103,8 +103,13 @@ def run_cli(args) -> int:
           f"{len(study.controllers)} controller(s) of {study.spec.name}, seed {study.seed}, on {where}",
           file=sys.stderr)
     t0 = time.monotonic()
-    counts = run_study(study, store, scheduler=args.scheduler, workers=args.workers,
-                       progress=not args.no_progress)
+    try:
+        counts = run_study(study, store, scheduler=args.scheduler, workers=args.workers,
+                           progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished chunks are in {out / 'chunks'}; rerun the same command "
+              "to resume", file=sys.stderr)
+        raise
     wall = time.monotonic() - t0
     table = store.table()
     import pyarrow.parquet as pq
