@@ -173,8 +173,8 @@ def _worst_paths(study, table, k: int, path: Path) -> Path:
             for row in worst_samples(table, t, kind, k):
                 c = draw(study.spec, study.robustness, study.seed, row["sample"])
                 run = replay_model(study, c, t, kind)
-                state = row["status"] if row["status"] != "ok" else (
-                    f"IAE {row['iae_x'] + row['iae_y'] + row['iae_phi']:.3g}")
+                state = (f"{row['status']} at {row['t_fail_s']:.3g} s" if row["status"] != "ok" else
+                         f"IAE {row['iae_x'] + row['iae_y'] + row['iae_phi']:.3g}")
                 replays.append({"title": f"{kind} on {t}, sample {row['sample']}: {state}", "run": run})
     return plot_paths(replays, path)
 
