@@ -175,7 +175,10 @@ def _worst_paths(study, table, k: int, path: Path) -> Path:
                 run = replay_model(study, c, t, kind)
                 state = (f"{row['status']} at {row['t_fail_s']:.3g} s" if row["status"] != "ok" else
                          f"IAE {row['iae_x'] + row['iae_y'] + row['iae_phi']:.3g}")
-                replays.append({"title": f"{kind} on {t}, sample {row['sample']}: {state}", "run": run})
+                note = (f"\nmodel replay without its {c.output_delay_periods:.3g}-period output delay"
+                        if c.output_delay_periods else "")
+                replays.append({"title": f"{kind} on {t}, sample {row['sample']}: {state}{note}",
+                                "run": run})
     return plot_paths(replays, path)
 
 
