@@ -6,7 +6,8 @@ trajectory I (the whole 63 s), ARSSMC, ARSMC and PID per sample, the default dis
 --workers N, 0 = in this process). The first chunk wave includes the workers' start and the
 compiled kernels' load; the rate is also given without it (after the first chunk finished).
 Prints the measured rate, the projected time of a 10,000-sample study (target <= 10 min),
-and the machine's load average (wall-clock figures depend on what else runs).
+and the machine's load average (wall-clock figures depend on what else runs); in process
+(--workers 0) also the CPU time per sample, which does not.
 
     .venv/bin/python benchmarks/bench_robustness.py [--samples N] [--workers N] [--chunk N]
 """
@@ -42,12 +43,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-robustness-") as tmp:
         store = Store(tmp, study)
         t0 = time.monotonic()
+        cpu0 = time.process_time()
 
         def chunk_done(_start):
             first.append(time.monotonic())
 
         run_study(study, store, workers=args.workers, progress=False, on_chunk=chunk_done)
         wall = time.monotonic() - t0
+        cpu = time.process_time() - cpu0
         rows = store.table().num_rows
     n = args.samples
     rate = n / wall
@@ -57,10 +60,14 @@ def main() -> None:
           f"{study.duration_of(load_trajectory(args.trajectory)):g} s each)")
     print(f"workers: {workers} ({'in process' if workers == 0 else 'local Dask cluster'}), "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end")
-    print(f"wall: {wall:.1f} s including the cluster's start -> {rate:.2f} samples/s")
+    print(f"wall: {wall:.1f} s including the start-up -> {rate:.2f} samples/s")
     print(f"after the first chunk: {steady:.2f} samples/s")
     print(f"10,000 samples: projected {10000 / rate / 60:.1f} min (with start-up), "
           f"{10000 / steady / 60:.1f} min at the steady rate (target <= 10 min)")
+    if workers == 0:  # CPU time does not depend on the machine's load as wall time does
+        cores = os.cpu_count() or 1
+        print(f"CPU: {cpu / n * 1000:.1f} ms per sample in this process -> 10,000 samples = "
+              f"{cpu / n * 10000 / 60:.1f} CPU-min, {cpu / n * 10000 / 60 / cores:.1f} min on {cores} free cores")
 
 
 if __name__ == "__main__":
