@@ -495,6 +495,14 @@ class Distribution:
             ends = (min(self.values), max(self.values))
         return (min(ends), max(ends))
 
+    def describe(self) -> str:
+        """In words, for the spec reference: ``uniform 1 +- 0.2``, ``one of 0, 1``, ..."""
+        if self.shape in ("uniform", "normal"):
+            return f"{self.shape} 1 ± {self.spread:g}" if self.spread else "nominal"
+        if self.shape == "range":
+            return f"uniform on [{self.low:g}, {self.high:g}]"
+        return "one of " + ", ".join(f"{v:g}" for v in self.values)
+
 
 @dataclass(frozen=True)
 class Robustness:
@@ -599,6 +607,11 @@ def parse_robustness(t: "_Reader", spec: "Spec", base: Robustness | None = None)
         values["disturbances"] = tuple(dict.fromkeys(items))
     if "failure_error_m" in t.doc:
         values["failure_error_m"] = t.positive("failure_error_m")
+    for f in fields(Robustness):  # for the spec reference: every field and its default
+        default = getattr(base, f.name)
+        kind = {"disturbances": "list", "failure_error_m": "number"}.get(f.name, "distribution")
+        t._note(f.name, kind, default.describe() if isinstance(default, Distribution) else default,
+                "> 0" if f.name == "failure_error_m" else "")
     return replace(base, **values)
 
 

@@ -96,6 +96,21 @@ DESCRIPTIONS: dict[str, str] = {
     "board.telemetry_diag_every": "Send a DIAG frame every N periods (0: never).",
     "board.wheels[].pwm": "PWM pin of the wheel's driver (four entries, wheels 1 to 4).",
     "board.wheels[].dir": "Direction pin(s) of the wheel's driver.",
+    "robustness.mass_kg": "Plant mass in a robustness study (the controller keeps the nominal "
+                          "robot). A distribution: a spread s (uniform 1 ± s), `{spread = s, shape = "
+                          "\"normal\"}`, `{min = a, max = b}` (absolute) or a list of values.",
+    "robustness.inertia_kgm2": "Plant inertia (a distribution, as above).",
+    "robustness.friction": "Plant friction β_x, β_y, β_z, each drawn apart.",
+    "robustness.alpha_n_per_v": "Plant motor force per volt α.",
+    "robustness.beta_kg_per_s": "Plant back-EMF coefficient β.",
+    "robustness.wheel_radius_m": "Plant wheel radius.",
+    "robustness.supply_voltage_v": "Supply voltage.",
+    "robustness.sensor_noise": "Factor on the spec's sensor noise deviations.",
+    "robustness.latency_periods": "Sensor latency in whole periods (default: the spec's).",
+    "robustness.output_delay_periods": "Periods until new voltages act.",
+    "robustness.disturbances": "Scenarios a sample draws from: `spec`, `none`.",
+    "robustness.f_ex_n": "Factor on the external force.",
+    "robustness.failure_error_m": "A run fails when a tracking error exceeds this (m; rad for φ).",
 }
 
 # Defaults that depend on other fields, said in words.
@@ -107,7 +122,8 @@ DEFAULT_TEXT: dict[str, str] = {
         "gear_ratio", "armature_ohm")},
 }
 
-_SECTIONS = ("meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board")
+_SECTIONS = ("meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board",
+             "robustness")
 
 
 def generic_path(path: str) -> str:
@@ -129,6 +145,7 @@ def _example_documents() -> list[dict[str, Any]]:
         if entry.name.endswith(".toml"):
             docs.append(tomllib.loads(entry.read_text()))
     full = copy.deepcopy(docs[0])
+    full["robustness"] = {"mass_kg": 0.2}
     full.setdefault("experiment", {}).setdefault("disturbance", {})
     full["experiment"]["disturbance"]["xi"] = [{"axis": 0, "shape": "sine", "amplitude": 0.5,
                                                 "omega_radps": 2.0, "start_s": 1.0, "end_s": 2.0}]
@@ -164,8 +181,10 @@ def _default_text(path: str, infos: list[FieldInfo]) -> str:
         d = d[0]
     if isinstance(d, bool):
         return "true" if d else "false"
+    if isinstance(d, tuple) and all(isinstance(x, str) for x in d):
+        return "`" + repr(list(d)).replace("'", '"') + "`"
     if isinstance(d, str):
-        return f'`"{d}"`'
+        return d if " " in d or d == "nominal" else f'`"{d}"`'
     return f"`{d:g}`" if isinstance(d, float) else f"`{d}`"
 
 
