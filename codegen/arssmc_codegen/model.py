@@ -376,6 +376,12 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("KD", kd, "kd: sigmadot from the state (diagnostics)"),
             ("INV_C_KD_H", [1.0 / (s * h) for s in ckd], "1 / (c kd h): lambda from the state (diagnostics)"),
             ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
+            ("C_KD_LAMBDA_MIN_H", [s * v * h for s, v in zip(ckd, g.lambda_min)],
+             "projection floor of c kd lambda h (>= +0)"),
+            ("SIGMA_MAX_OVER_H_KD", [v / (h * d) for v, d in zip(g.sigma_max, kd)],
+             "projection bound of |sigma / (h kd)| (CTL_INF: none)"),
+            ("ERROR_MAX", g.error_max, "clip of the error the surface sees (CTL_INF: none)"),
+            ("H_LEAKAGE", [h * v for v in g.leakage], "h times the leakage rate of lambda and mu"),
         ]
     elif kind == "arsmc":
         out = [
@@ -395,12 +401,19 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
             ("KD", kd, "kd: s from the state (diagnostics)"),
             ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
+            ("ERROR_MAX", g.error_max, "clip of the error the surface sees (CTL_INF: none)"),
+            ("KI_INTEGRAL_MAX_OVER_KD", [i * v / d if i > 0 else math.inf for i, v, d in zip(g.ki, g.integral_max, kd)],
+             "projection bound of |ki z / kd| (CTL_INF: none)"),
+            ("H_LEAKAGE", [h * v for v in g.leakage], "h times the leakage rate of mu"),
         ]
     else:
         out = [
             ("KP_SCALED", [p * s for p, s in zip(g.kp, c)], "kp times the g+ scale (ku, ku, kr)"),
             ("KD_SCALED", [d * s for d, s in zip(g.kd, c)], "kd times the g+ scale"),
             ("KIH2_SCALED", [h2 * i * s for i, s in zip(g.ki, c)], "ki h/2 times the g+ scale"),
+            ("INTEGRAL_ERROR_MAX", g.integral_error_max, "clip of the error z integrates (CTL_INF: none)"),
+            ("KI_INTEGRAL_MAX_SCALED", [i * v * s if i > 0 else math.inf for i, v, s in zip(g.ki, g.integral_max, c)],
+             "projection bound of |c ki z| (CTL_INF: none)"),
         ]
     return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
 
@@ -421,6 +434,12 @@ def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
         if kind != "pid":
             defs.append(_bits(f"CTL_DELTA_BITS_{suffix}", g.delta[i] / g.kd[i],
                               "bit pattern of delta / kd (|x| <= delta / kd by an integer compare)"))
+        bounds = {n: vs[i] for n, vs, _ in vecs}
+        for name in ("ERROR_MAX", "INTEGRAL_ERROR_MAX", "SIGMA_MAX_OVER_H_KD", "KI_INTEGRAL_MAX_OVER_KD",
+                     "KI_INTEGRAL_MAX_SCALED"):
+            if name in bounds:
+                defs.append(_bits(f"CTL_{name}_BITS_{suffix}", bounds[name],
+                                  f"bit pattern of CTL_{name}_{suffix} (a magnitude bound by an integer compare)"))
         sections.append((f"gains ({kind}, trajectory {comment_safe(traj_name)}), axis {axis}",
                          tuple(defs)))
     caps = []
@@ -430,6 +449,18 @@ def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
     if kind != "pid":
         caps.append(_flag("CTL_LAW_MU_CAPPED", any(math.isfinite(v) for v in g.mu_max),
                           "some axis has a finite mu_max"))
+        caps.append(_flag("CTL_LAW_ERROR_CLIPPED", any(math.isfinite(v) for v in g.error_max),
+                          "some axis has a finite error_max"))
+        caps.append(_flag("CTL_LAW_LEAKS", any(v > 0 for v in g.leakage), "some axis has a leakage > 0"))
+    if kind == "arssmc":
+        caps.append(_flag("CTL_LAW_SIGMA_BOUNDED", any(math.isfinite(v) for v in g.sigma_max),
+                          "some axis has a finite sigma_max"))
+    else:
+        caps.append(_flag("CTL_LAW_INTEGRAL_BOUNDED", any(math.isfinite(v) for v in g.integral_max),
+                          "some axis has a finite integral_max"))
+    if kind == "pid":
+        caps.append(_flag("CTL_LAW_ERROR_CLIPPED", any(math.isfinite(v) for v in g.integral_error_max),
+                          "some axis has a finite integral_error_max"))
     if caps:
         sections.append((f"caps ({kind})", tuple(caps)))
     return tuple(sections)

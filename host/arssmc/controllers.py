@@ -196,6 +196,9 @@ import numpy as np
 from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
 
 
+INF_F = math.inf
+
+
 class ControlOutput(NamedTuple):
     u_v: tuple  # 4 commanded wheel voltages (before any clip)
     sigma: tuple  # 3
@@ -325,6 +328,27 @@ def mu_term32(mus, sd, delta):
     if np.abs(sd) <= delta:
         return mus * sd
     return np.copysign(mus * delta, sd)
+
+
+def _bits32(x) -> int:
+    return int(np.float32(x).view(np.uint32))
+
+
+def clip_mag32(x, t):
+    """``x`` with its magnitude bounded by ``t >= 0`` (float32 path: the bit patterns' magnitudes
+    compared as integers, so a NaN becomes ``+-t``); ``copysign(t, x)`` beyond it."""
+    if (_bits32(x) & 0x7FFFFFFF) > _bits32(t):
+        return np.copysign(t, x)
+    return x
+
+
+def floor32(x, t):
+    """``max(x, t)`` for ``t >= +0`` (float32 path: bit patterns compared as int32, so -0 and
+    every negative ``x`` become ``t``)."""
+    b = _bits32(x)
+    if (b - (1 << 32) if b & 0x80000000 else b) < _bits32(t):
+        return t
+    return x
 
 
 def is_pos_zero(x) -> bool:
@@ -513,9 +537,18 @@ class Arssmc(_Controller):
         self._mu0 = self._vec("mu0", g.mu0)
         self._lmax = self._vec("lambda_max", g.lambda_max)
         self._mmax = self._vec("mu_max", g.mu_max)
+        self._lmin = self._vec("lambda_min", g.lambda_min)
+        self._smax = self._vec("sigma_max", g.sigma_max)
+        self._emax = self._vec("error_max", g.error_max)
+        self._hleak = self._vec("h_leakage", [self.period_s * v for v in g.leakage])
+        # sigma's projection keeps ki z - kappa sigma: z moves by (kappa / ki) of sigma's change
+        self._kapi = self._vec("kappa_over_ki", [k / i if i > 0 else 0.0 for k, i in zip(g.kappa, g.ki)])
+        self._leaks = any(v > 0 for v in g.leakage)
 
         self._ax = tuple(zip(self._kp, self._ki, self._kd, self._kap, self._kpd, self._kid,
-                             self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax))
+                             self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax,
+                             self._lmin, self._smax, self._emax, self._hleak, self._kapi,
+                             self._lam0, self._mu0))
         # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
         # sliding quantities are kept divided by kd, the adaptive states times c kd
         c = self._gscale
@@ -541,10 +574,15 @@ class Arssmc(_Controller):
         self._kd32 = self._vec("kd", kd)
         self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
+        self._lminc = self._vec("c_kd_lambda_min_h", [s * v * h for s, v in zip(ckd, g.lambda_min)])
+        self._smaxs = self._vec("sigma_max_over_h_kd", [v / (h * d) for v, d in zip(g.sigma_max, kd)])
         self._half = self._cast(0.5)
         self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kpdcf, self._kwdc,
                                self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
-                               self._kdh, self._kd32, self._ich, self._dlc))
+                               self._kdh, self._kd32, self._ich, self._dlc, self._lminc, self._smaxs,
+                               self._emax, self._hleak, self._lam0c, self._mu0c))
+        self._bounded32 = (any(math.isfinite(v) for v in g.sigma_max),
+                           any(math.isfinite(v) for v in g.error_max))
 
     def reset(self) -> None:
         zero = self._zero
@@ -566,11 +604,15 @@ class Arssmc(_Controller):
         w = [None, None, None]
         outs = []
         half = self._half
-        for j, (kpd, kih2d, kaph2, ckpd, ckpdf, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc) \
-                in enumerate(self._ax32):
+        sig_bounded, e_clipped = self._bounded32
+        leaks = self._leaks
+        for j, (kpd, kih2d, kaph2, ckpd, ckpdf, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc,
+                lmins, smaxs, emax, hleak, lam0s, mu0s) in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
             ed = sub_ref32(rvel[j], vel[j])
+            if e_clipped:
+                e = clip_mag32(e, emax)
             P = kpd * e + ed
             ke = kih2d * e
             if first:
@@ -580,13 +622,20 @@ class Arssmc(_Controller):
                 T = s1 + sd2
                 y = (B + ke) - kaph2 * sd2
                 if adapt:
-                    lams = lams + kl * (sigs * T + s1 * sd2)
-                    mus = mus + kms * (abs(s1) + abs(sd2))
+                    lam_new = lams + kl * (sigs * T + s1 * sd2)
+                    mu_new = mus + kms * (abs(s1) + abs(sd2))
+                    if leaks:
+                        lam_new = lam_new - hleak * (lams - lam0s)
+                        mu_new = mu_new - hleak * (mus - mu0s)
+                    lams, mus = lam_new, mu_new
                     if lams > lmaxs:
                         lams = lmaxs
+                    lams = floor32(lams, lmins)
                     if mus > mmaxs:
                         mus = mmaxs
                 sigs = sigs + T * half
+                if sig_bounded:
+                    sigs = clip_mag32(sigs, smaxs)
             sd = P + y
             dn = ke - kaph2 * sd
             B = y + dn
@@ -607,6 +656,12 @@ class Arssmc(_Controller):
         return ControlOutput(u, (a[0], b[0], c[0]), (a[1], b[1], c[1]), (a[2], b[2], c[2]),
                              (a[3], b[3], c[3]))
 
+    def integral_states(self) -> tuple:
+        """The integral of the surface, sigma, per axis (the law's integral state)."""
+        if self.float32:
+            return tuple(float(st[0] * k) for st, k in zip(self._st, self._kdh))
+        return tuple(float(st[1]) for st in self._st)
+
     def step(self, meas, ref) -> ControlOutput:
         if self.float32:
             return self._step32(meas, ref)
@@ -616,23 +671,31 @@ class Arssmc(_Controller):
         first = self._first
         adapt = not (self._freeze and self._sat)
         w = [None, None, None]
-        for j, (kp, ki, kd, kap, kpd, kid, kapd, kl, km, idl, lmax, mmax) in enumerate(self._ax):
+        leaks = self._leaks
+        for j, (kp, ki, kd, kap, kpd, kid, kapd, kl, km, idl, lmax, mmax, lmin, smax, emax, hleak, kapi,
+                lam0, mu0) in enumerate(self._ax):
             z, sig, lam, mu, e1, s1 = st[j]
             e = pos[j] - pose[j]
             ed = rvel[j] - vel[j]
+            e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
             if not first:
                 z_p = z + h * e1
                 sig_p = sig + h * s1
                 sd2 = kp * e + ki * z_p + kd * ed - kap * sig_p
                 z = z + h2 * (e1 + e)
                 if adapt:
-                    lam = lam + kl * (sig * s1 + sig_p * sd2)
-                    mu = mu + km * (abs(s1) + abs(sd2))
-                    if lam > lmax:
-                        lam = lmax
-                    if mu > mmax:
-                        mu = mmax
+                    lam_new = lam + kl * (sig * s1 + sig_p * sd2)
+                    mu_new = mu + km * (abs(s1) + abs(sd2))
+                    if leaks:
+                        lam_new = lam_new - hleak * (lam - lam0)
+                        mu_new = mu_new - hleak * (mu - mu0)
+                    lam = max(min(lam_new, lmax), lmin)
+                    mu = min(mu_new, mmax)
                 sig = sig + h2 * (s1 + sd2)
+                if sig > smax or sig < -smax:  # projection; ki z - kappa sigma is kept
+                    bound = smax if sig > 0 else -smax
+                    z = z + kapi * (bound - sig)
+                    sig = bound
             sd = kp * e + ki * z + kd * ed - kap * sig
             r = sd * idl
             sat = -one if r < -one else (one if r > one else r)
@@ -659,6 +722,12 @@ class Arsmc(_Controller):
         self._idl = self._vec("inv_delta", [1.0 / d for d in g.delta])
         self._mu0 = self._vec("mu0", g.mu0)
         self._mmax = self._vec("mu_max", g.mu_max)
+        self._zmax = self._vec("integral_max", g.integral_max)
+        self._emax = self._vec("error_max", g.error_max)
+        self._hleak = self._vec("h_leakage", [self.period_s * v for v in g.leakage])
+        self._leaks = any(v > 0 for v in g.leakage)
+        self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
+                           any(math.isfinite(v) for v in g.error_max))
         # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
         # surface is kept divided by kd, mu times c kd
         c = self._gscale
@@ -678,6 +747,8 @@ class Arsmc(_Controller):
         self._cs = self._vec("c_scale", c)
         self._kd32 = self._vec("kd", kd)
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
+        self._zmaxc = self._vec("ki_integral_max_over_kd", [i * v / d if i > 0 else INF_F
+                                                            for i, v, d in zip(g.ki, g.integral_max, kd)])
 
     def reset(self) -> None:
         zero = self._zero
@@ -697,18 +768,25 @@ class Arsmc(_Controller):
         so = [None, None, None]
         mo = [None, None, None]
         w = [None, None, None]
+        z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
             ed = sub_ref32(rvel[j], vel[j])
+            if e_clipped:
+                e = clip_mag32(e, self._emax[j])
             P = self._kpd[j] * e + ed
             ke = self._kih2d[j] * e
             if first:
                 Z = self._zero
             else:
                 Z = Es[j] + ke
+                if z_bounded:
+                    Z = clip_mag32(Z, self._zmaxc[j])
                 s2 = P + Zps[j]
                 if adapt:
                     m = mus[j] + self._kmsc[j] * (abs(s1v[j]) + abs(s2))
+                    if self._leaks:
+                        m = m - self._hleak[j] * (mus[j] - self._mu0c[j])
                     mus[j] = m if not m > self._mmaxc[j] else self._mmaxc[j]
             s = P + Z
             E = Z + ke
@@ -728,6 +806,12 @@ class Arsmc(_Controller):
         zero = self._zero
         return ControlOutput(u, tuple(so), self._lamf, tuple(mo), (zero, zero, zero))
 
+    def integral_states(self) -> tuple:
+        """The integral of the error, z, per axis."""
+        if self.float32:  # Z = ki z / kd
+            return tuple(float(Z) * d / i if i else 0.0 for Z, d, i in zip(self._z, self.gains.kd, self.gains.ki))
+        return tuple(float(v) for v in self._z)
+
     def step(self, meas, ref) -> ControlOutput:
         if self.float32:
             return self._step32(meas, ref)
@@ -742,14 +826,19 @@ class Arsmc(_Controller):
         for j in range(3):
             e = pos[j] - pose[j]
             ed = rvel[j] - vel[j]
+            emax, zmax = self._emax[j], self._zmax[j]
+            e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
             if not first:
                 a1 = e1[j]
                 zj = z[j]
                 z_p = zj + h * a1
                 s2 = kp[j] * e + ki[j] * z_p + kd[j] * ed
-                z[j] = zj + h2 * (a1 + e)
+                zn = zj + h2 * (a1 + e)
+                z[j] = -zmax if zn < -zmax else (zmax if zn > zmax else zn)
                 if adapt:
                     mj = mu[j] + self._km[j] * (abs(s1v[j]) + abs(s2))
+                    if self._leaks:
+                        mj = mj - self._hleak[j] * (mu[j] - self._mu0[j])
                     mu[j] = mj if mj < self._mmax[j] else self._mmax[j]
             sv = kp[j] * e + ki[j] * z[j] + kd[j] * ed
             r = sv * self._idl[j]
@@ -782,6 +871,12 @@ class Pid(_Controller):
         self._kpu = self._scaled("kp_scaled", g.kp, scale)
         self._kdu = self._scaled("kd_scaled", g.kd, scale)
         self._kih2u = self._scaled("kih2_scaled", [h2 * i for i in g.ki], scale)
+        self._zmax = self._vec("integral_max", g.integral_max)
+        self._emax = self._vec("integral_error_max", g.integral_error_max)
+        self._zmaxu = self._scaled("ki_integral_max_scaled", [i * v if i > 0 else INF_F
+                                                              for i, v in zip(g.ki, g.integral_max)], scale)
+        self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
+                           any(math.isfinite(v) for v in g.integral_error_max))
 
     def reset(self) -> None:
         zero = self._zero
@@ -795,12 +890,15 @@ class Pid(_Controller):
         first = self._first
         Es = self._e1
         w = [None, None, None]
+        z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
             ed = sub_ref32(rvel[j], vel[j])
             P = self._kpu[j] * e + self._kdu[j] * ed
-            ke = self._kih2u[j] * e
+            ke = self._kih2u[j] * (clip_mag32(e, self._emax[j]) if e_clipped else e)
             Z = self._zero if first else Es[j] + ke
+            if z_bounded and not first:
+                Z = clip_mag32(Z, self._zmaxu[j])
             w[j] = P + Z
             Es[j] = Z + ke
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False)
@@ -809,6 +907,13 @@ class Pid(_Controller):
         zero = self._zero
         z3 = (zero, zero, zero)
         return ControlOutput(u, z3, z3, z3, z3)
+
+    def integral_states(self) -> tuple:
+        """The integral of the error, z, per axis."""
+        if self.float32:  # E = c ki z + (c ki h/2) e1
+            return tuple(float(E) / (2.0 * k / self.period_s) if k else 0.0
+                         for E, k in zip(self._e1, self._kih2u))
+        return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
         if self.float32:
@@ -822,10 +927,13 @@ class Pid(_Controller):
         for j in range(3):
             e = pos[j] - pose[j]
             ed = rvel[j] - vel[j]
+            emax, zmax = self._emax[j], self._zmax[j]
+            ec = -emax if e < -emax else (emax if e > emax else e)  # the error z integrates
             if not first:
-                z[j] = z[j] + h2 * (e1[j] + e)
+                zn = z[j] + h2 * (e1[j] + ec)
+                z[j] = -zmax if zn < -zmax else (zmax if zn > zmax else zn)
             w[j] = kp[j] * e + ki[j] * z[j] + kd[j] * ed
-            e1[j] = e
+            e1[j] = ec
         u = self._allocate(pose[2], vel, fex, w[0], w[1], w[2], False)
         self._first = False
         self._sat = self._saturated(u)

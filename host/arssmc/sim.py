@@ -102,7 +102,8 @@ def _fmt(v: float) -> str:
 
 def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str | None = None,
              rate_hz: float | None = None, dtype=np.float64,
-             duration_s: float | None = None, controller=None) -> RunResult:
+             duration_s: float | None = None, controller=None,
+             pose_glitch: tuple[float, tuple[float, float, float]] | None = None) -> RunResult:
     """Run the closed loop of ``spec`` on ``trajectory``; see the module docstring.
 
     ``controller``: an object with the reference controllers' ``reset()``/``step(meas, ref)``
@@ -113,6 +114,8 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     the control rate (the plant rate becomes the nearest whole multiple, :meth:`Spec.with_rate`),
     ``duration_s`` the duration (default ``spec.experiment.duration_s`` or the trajectory's).
     ``dtype`` is the controller/estimator arithmetic (float64 or float32); the plant is float64.
+    ``pose_glitch = (t_s, (dx_m, dy_m, dphi_rad))`` adds the offset to the measured pose of the
+    one sample ``k = round(t_s rate)`` (a corrupted sensor reading; the plant is untouched).
     """
     traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
     if rate_hz is not None:
@@ -134,6 +137,9 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype, dist.psi_rad, dist.lever_m)
     float32 = bool(getattr(ctl, "float32", False))
     sensor = PoseSensor(spec.sensor, ctl_spec.feedback)
+    if pose_glitch is not None:
+        sensor = _GlitchedSensor(sensor, round(pose_glitch[0] * ctl_spec.rate_hz) / ctl_spec.rate_hz,
+                                 pose_glitch[1])
     estimator = (VelocityEstimator(ctl_spec.estimator_cutoff_hz, h, dtype)
                  if ctl_spec.feedback == "pose" else None)
     e_max = float(spec.experiment.divergence_error_m)
@@ -163,6 +169,19 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
         mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
         dtype="float32" if float32 else "float64")
+
+
+class _GlitchedSensor:
+    """A sensor whose reading at exactly ``t_s`` is offset by ``offset`` (pose only)."""
+
+    def __init__(self, sensor, t_s: float, offset):
+        self._sensor, self._t, self._off = sensor, t_s, tuple(float(v) for v in offset)
+
+    def measure(self, t: float, true_state):
+        pose, vel = self._sensor.measure(t, true_state)
+        if t == self._t:
+            pose = tuple(p + d for p, d in zip(pose, self._off))
+        return pose, vel
 
 
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec) -> Status:

@@ -72,6 +72,11 @@ class ArssmcGains:
     mu0: Vec3 = (0.0, 0.0, 0.0)
     lambda_max: Vec3 = (INF, INF, INF)
     mu_max: Vec3 = (INF, INF, INF)
+    # bounds (controllers module docstring, "Bounded adaptation and anti-windup")
+    lambda_min: Vec3 = (0.0, 0.0, 0.0)  # projection floor of lambda hat (>= 0)
+    sigma_max: Vec3 = (INF, INF, INF)  # projection bound of |sigma|, the integral of the surface
+    error_max: Vec3 = (INF, INF, INF)  # clip of the error the surface sees (e and its integral)
+    leakage: Vec3 = (0.0, 0.0, 0.0)  # sigma-modification rate of lambda hat and mu hat, 1/s
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,9 @@ class ArsmcGains:
     delta: Vec3
     mu0: Vec3 = (0.0, 0.0, 0.0)
     mu_max: Vec3 = (INF, INF, INF)
+    integral_max: Vec3 = (INF, INF, INF)  # projection bound of |z|, the integral of the error
+    error_max: Vec3 = (INF, INF, INF)  # clip of the error the surface sees (e and its integral)
+    leakage: Vec3 = (0.0, 0.0, 0.0)  # sigma-modification rate of mu hat, 1/s
 
 
 @dataclass(frozen=True)
@@ -91,6 +99,8 @@ class PidGains:
     kp: Vec3
     ki: Vec3
     kd: Vec3
+    integral_max: Vec3 = (INF, INF, INF)  # projection bound of |z|, the integral of the error
+    integral_error_max: Vec3 = (INF, INF, INF)  # clip of the error z integrates
 
 
 GAIN_TYPES = {"arssmc": ArssmcGains, "arsmc": ArsmcGains, "pid": PidGains}
@@ -305,11 +315,20 @@ def _gains(t: "_Reader", kind: str, base: Gains | None) -> Gains:
             continue
         if name in ("lambda_max", "mu_max"):
             values[name] = t.vec3(name, minimum=0.0, allow_inf=True)
+        elif name in ("sigma_max", "integral_max", "integral_error_max", "error_max"):
+            values[name] = t.vec3(name, positive=True, allow_inf=True)
         elif kind != "pid" and name in ("kp", "kd", "delta"):
             values[name] = t.vec3(name, positive=True)  # ratios kp/kd and sat(s/delta)
         else:
             values[name] = t.vec3(name, minimum=0.0)
-    return cls(**values)
+    g = cls(**values)
+    if kind == "arssmc":
+        for j in range(3):
+            if not g.lambda_min[j] <= g.lambda0[j] <= g.lambda_max[j]:
+                raise SpecError(f"{t.field('lambda_min')}[{j}]",
+                                f"expected lambda_min <= lambda0 <= lambda_max, got {g.lambda_min[j]:g}, "
+                                f"{g.lambda0[j]:g}, {g.lambda_max[j]:g}")
+    return g
 
 
 def _controller(t: "_Reader") -> Controller:
