@@ -287,20 +287,29 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
                    "c_kd_lambda_max_h": "C_KD_LAMBDA_MAX_H", "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA",
                    "c_kd_lambda0_h": "C_KD_LAMBDA0_H", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
                    "c_scale": "C_SCALE", "kd_h": "KD_H", "kd": "KD", "inv_c_kd_h": "INV_C_KD_H",
-                   "delta_over_c_kd": "DELTA_OVER_C_KD"},
+                   "delta_over_c_kd": "DELTA_OVER_C_KD", "c_kd_lambda_min_h": "C_KD_LAMBDA_MIN_H",
+                   "sigma_max_over_h_kd": "SIGMA_MAX_OVER_H_KD", "error_max": "ERROR_MAX", "h_leakage": "H_LEAKAGE"},
         "arsmc": {"kp_over_kd": "KP_OVER_KD", "kih2_over_kd": "KIH2_OVER_KD", "c_kp_over_kd": "C_KP_OVER_KD",
                   "c_kp_over_kd_drag": "C_KP_OVER_KD_DRAG",
                   "c_ki_over_kd": "C_KI_OVER_KD", "c_kd_lam": "C_KD_LAM", "lam": "LAM",
                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                   "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
-                  "c_scale": "C_SCALE", "kd": "KD", "delta_over_c_kd": "DELTA_OVER_C_KD"},
-        "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED"},
+                  "c_scale": "C_SCALE", "kd": "KD", "delta_over_c_kd": "DELTA_OVER_C_KD", "error_max": "ERROR_MAX",
+                  "ki_integral_max_over_kd": "KI_INTEGRAL_MAX_OVER_KD", "h_leakage": "H_LEAKAGE"},
+        "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED",
+                "integral_error_max": "INTEGRAL_ERROR_MAX", "ki_integral_max_scaled": "KI_INTEGRAL_MAX_SCALED"},
     }[kind]
+    bounds = {"arssmc": ("SIGMA_MAX_OVER_H_KD", "ERROR_MAX"), "arsmc": ("ERROR_MAX", "KI_INTEGRAL_MAX_OVER_KD"),
+              "pid": ("INTEGRAL_ERROR_MAX", "KI_INTEGRAL_MAX_SCALED")}[kind]
     for rname, cname in names.items():
         for i, ax in enumerate(AXES):
             assert d[f"CTL_{cname}_{ax}"] == f32(ref[rname][i]), (cname, ax)
     per_axis = {k[:-len("_PHI")] for k in d if k.endswith("_PHI")}  # every per-axis constant
-    assert per_axis == {f"CTL_{c}" for c in names.values()} | ({"CTL_DELTA_BITS"} if kind != "pid" else set())
+    assert per_axis == ({f"CTL_{c}" for c in names.values()} | ({"CTL_DELTA_BITS"} if kind != "pid" else set())
+                        | {f"CTL_{c}_BITS" for c in bounds})
+    for c in bounds:  # the bit patterns of the magnitude bounds
+        for ax in AXES:
+            assert d[f"CTL_{c}_BITS_{ax}"] == int(np.array(np.float32(d[f"CTL_{c}_{ax}"])).view(np.uint32))
     if kind != "pid":
         for i, ax in enumerate(AXES):
             bits = int(np.array(np.float32(ref["delta_over_kd"][i])).view(np.uint32))

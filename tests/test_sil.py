@@ -555,3 +555,46 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
             assert all(np.isnan(np.array(g, dtype=np.uint32).view(np.float32)) for g in got), x
             continue
         assert got == want, (float(x), [hex(g) for g in got], [hex(w) for w in want])
+
+
+BOUNDS = {  # tight enough that every bound is reached on a 2 s run of trajectory I with a glitch
+    "arssmc": dict(error_max=(0.002, 0.002, 0.002), sigma_max=(0.05, 0.05, 0.02), lambda_max=(0.02, 0.0005, 0.02),
+                   lambda_min=(0.001, 0.0, 0.0), lambda0=(0.001, 0.0, 0.0), leakage=(0.5, 2.0, 0.5)),
+    "arsmc": dict(error_max=(0.002, 0.002, 0.002), integral_max=(0.0005, 0.0005, 0.0005), leakage=(0.5, 2.0, 0.5)),
+    "pid": dict(integral_error_max=(0.002, 0.002, 0.002), integral_max=(0.001, 0.001, 0.001)),
+}
+
+
+@pytest.mark.parametrize("kind", ("arssmc", "arsmc", "pid"))
+def test_bounds_and_leakage_bit_exact_through_a_pose_glitch(kind, tmp_path):
+    """The default profile (velocity measured) with every bound tight and the leakage on, replayed through a 5 m
+    pose glitch: the core's outputs equal the float32 reference's bit for bit, and the bounds
+    were active (clipped errors, projected states)."""
+    from dataclasses import replace
+
+    base = load_spec(ROOT / "profiles" / "mega-adk.toml")
+    g = replace(base.controller.gains[kind], **BOUNDS[kind])
+    s = replace(base, controller=replace(base.controller, kind=kind, feedback="pose_velocity", gains={**base.controller.gains, kind: g}))
+    generate(s, tmp_path / "p", kind, "I")
+    run = simulate(s, "I", kind, dtype=np.float32, duration_s=2.0, pose_glitch=(0.5, (5.0, 0.0, 0.0)))
+    sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
+    dist = Disturbances(s.experiment.disturbance, "I")
+    py = make_controller(kind, g, s.robot, s.supply, s.controller.anti_windup, s.controller.period_s,
+                         np.float32, dist.psi_rad, dist.lever_m)
+    z_at_bound = sig_at_bound = lam_at_floor = lam_at_cap = 0
+    for k, meas in _measurements(s, run):
+        o = sil.step(meas)
+        ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
+        p = py.step(meas, ref)
+        assert {n: tuple(map(float, getattr(o, n))) for n in p._fields} == {n: tuple(map(float, getattr(p, n))) for n in p._fields}, k
+        z = py.integral_states()
+        if kind == "arssmc":
+            sig_at_bound += any(abs(v) == pytest.approx(m, rel=1e-6) for v, m in zip(o.sigma, g.sigma_max))
+            lam_at_floor += float(o.lam[0]) == pytest.approx(0.001, rel=1e-6)
+            lam_at_cap += float(o.lam[1]) == pytest.approx(0.0005, rel=1e-6)
+        else:
+            z_at_bound += any(abs(v) == pytest.approx(m, rel=1e-5) for v, m in zip(z, g.integral_max))
+    if kind == "arssmc":
+        assert sig_at_bound > 10 and lam_at_floor > 0 and lam_at_cap > 10
+    else:
+        assert z_at_bound > 10

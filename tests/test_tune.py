@@ -232,6 +232,26 @@ def test_compiled_loop_matches_the_reference_model_on_trajectory_ii(friction_y):
     assert tuple(r[14:17]) == m.mu_max
 
 
+def test_compiled_loop_matches_the_reference_model_with_every_bound_active():
+    """Tight bounds and the leakage on (clipped errors, sigma and lambda at their bounds): the
+    compiled law is still the reference's float32 path to the last bit."""
+    spec = load_spec(MEGA).with_rate(200.0)
+    g = dataclasses.replace(spec.controller.gains["arssmc"], error_max=(0.002,) * 3, sigma_max=(0.05, 0.05, 0.02),
+                            lambda_max=(0.02, 0.0005, 0.02), lambda_min=(0.001, 0.0, 0.0),
+                            lambda0=(0.001, 0.0, 0.0), leakage=(0.5, 2.0, 0.5))
+    spec = dataclasses.replace(spec, controller=dataclasses.replace(spec.controller, gains={**spec.controller.gains,
+                                                                                          "arssmc": g}))
+    prep = tune_eval.prepare(spec, load_trajectory("I"), 12.0)
+    r = tune_eval.run(prep, g)
+    run = simulate(spec, "I", dtype=np.float32, duration_s=12.0)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok" and r[0] == tune_eval.OK
+    assert np.max(np.abs(run.sigma[:, 1])) == pytest.approx(0.05, rel=1e-6)  # the bound was reached
+    assert np.max(run.lam[:, 1]) == pytest.approx(0.0005, rel=1e-6)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12, abs=1e-18)
+    assert tuple(r[14:17]) == m.mu_max
+
+
 def test_compiled_loop_flags_the_sampled_data_condition_and_prunes():
     spec, prep = _short(PAPER, 200.0, 5.0)
     g = spec.controller.gains_for("arssmc", "I")

@@ -42,8 +42,16 @@ def usage_line(flash_bytes: int, ram_bytes: int, flash_max: int | None = FLASH_L
 def cmd_generate(args: argparse.Namespace) -> int:
     from .generate import generate
 
+    from arssmc.spec import load_spec
+    from arssmc.trajcheck import warn_infeasible
+
+    from .model import resolve_trajectory
+
     try:
-        res = generate(args.spec, args.out, args.controller, args.trajectory)
+        spec = load_spec(args.spec)
+        if warn_infeasible(spec, [resolve_trajectory(spec, args.trajectory)], args.strict):
+            return 2
+        res = generate(spec, args.out, args.controller, args.trajectory)
     except SpecError as exc:
         return _err(str(exc))
     m = res.model
@@ -106,6 +114,8 @@ def add_commands(subparsers) -> None:
                    help="controller kind (default: the spec's controller.kind)")
     p.add_argument("--trajectory", default=None,
                    help="I, II or a trajectory TOML file (default: the spec's experiment.trajectory)")
+    p.add_argument("--strict", action="store_true",
+                   help="an infeasible reference (arssmc trajectory check) is an error (exit 2), not a warning")
     p.set_defaults(func=cmd_generate)
 
     p = subparsers.add_parser("build", help="build a generated project with PlatformIO",

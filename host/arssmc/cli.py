@@ -85,6 +85,8 @@ MODE = arg("--mode", choices=("lockstep", "realtime"), default=None,
                 "realtime for a serial board)")
 LOG = arg("--log", type=Path, default=None, metavar="FILE", help="per-period log (JSON lines)")
 OUT = arg("--out", type=Path, default=None, metavar="DIR", help="output folder (default build/demo)")
+STRICT = arg("--strict", action="store_true",
+             help="an infeasible reference (arssmc trajectory check) is an error (exit 2), not a warning")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -141,6 +143,13 @@ def cmd_timing(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def cmd_trajectory(args: argparse.Namespace) -> int:
+    """Reference feasibility by inverse dynamics (arssmc.trajcheck)."""
+    from .trajcheck import cmd_trajectory as run
+
+    return run(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """The README's main job: default MCU profile, trajectory I, emulated board, lockstep."""
     from .hil_cli import cmd_demo as run
@@ -154,7 +163,12 @@ COMMANDS: list[Command] = [
     Command("compare", "run ARSSMC, ARSMC and PID on the model and tabulate them", cmd_compare,
             (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
-            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG)),
+            (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, JSON, PLOT, LOG, STRICT)),
+    Command("trajectory", "check a reference against the robot's supply by inverse dynamics: the wheel "
+            "voltages and speeds it needs, and where it fails", cmd_trajectory,
+            (arg("action", choices=("check",), help="check: the feasibility report"), SPEC, TRAJECTORY,
+             arg("--duration", type=_positive_float, default=None, metavar="S",
+                 help="seconds checked (default: the spec's, else the trajectory's)"), STRICT)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
@@ -166,7 +180,8 @@ COMMANDS: list[Command] = [
                  help="write the report (schema arssmc.timing/1) as JSON"),
              arg("--jobs", type=_positive_int, default=None, metavar="N",
                  help="parallel processes (default 2: one per trajectory)"),
-             arg("--sweep", action="store_true", help="also report the highest feasible control rate"))),
+             arg("--sweep", action="store_true", help="also report the highest feasible control rate"),
+             STRICT)),
     Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
         SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
                   help="trajectories the gains are tuned over (all = I and II)"),

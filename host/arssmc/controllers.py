@@ -70,6 +70,49 @@ Anti-windup ``"freeze"``: when any ``|u_i|`` of the *previous* output exceeded
 step (both Heun stages have zero derivative). ``"none"``: always adapt. Caps ``lambda_max`` /
 ``mu_max`` (upper bounds, applied after the Heun step) hold in both modes.
 
+Bounded adaptation and anti-windup
+----------------------------------
+Spec fields of each gain table (defaults in brackets; all per axis). With the defaults the laws
+are the ones above, except the floor of lambda hat (below), which the paper's law satisfies in
+continuous time anyway.
+
+- ``error_max`` (ARSSMC, ARSMC) [inf]: the surface sees ``e`` clipped to ``+-error_max`` (its
+  proportional part, its integral and the ``ki e`` feed-forward alike): for a large error the
+  surface then asks for a bounded approach speed, ``(kp / kd) error_max``, instead of an
+  acceleration that grows with the error, and one corrupted pose moves the integral by at most
+  ``h error_max``. PID: ``integral_error_max`` clips only the error its integral integrates
+  (its proportional term stays linear). Conditional integration with a bounded integrand,
+  Astrom & Hagglund, *Advanced PID Control* (ISA 2006), chapter 3 (integrator windup).
+- ``sigma_max`` (ARSSMC) [inf]: projection of sigma, the integral of the surface, onto
+  ``[-sigma_max, sigma_max]``; the combination ``ki z - kappa sigma`` (what the float32 path
+  keeps) is kept, so z moves by ``kappa / ki`` of sigma's change (back-calculation of the
+  integrator to the bounded state; Astrom & Hagglund, ibid.). Needs ``ki > 0`` for the float64 path
+  to follow the float32 one.
+- ``integral_max`` (ARSMC, PID) [inf]: projection of z onto ``[-integral_max, integral_max]``
+  (integrator clamping, ibid.).
+- ``lambda_min`` (ARSSMC) [0], with ``lambda_min <= lambda0 <= lambda_max``: projection of
+  lambda hat onto ``[lambda_min, lambda_max]`` after the cap. In continuous time
+  ``lamdot = rho sigma sigmadot = (rho/2) d(sigma^2)/dt``, so ``lam = lambda0 + rho sigma^2 / 2 >=
+  lambda0``; the Heun step loses ``(rho h^2 / 8) (sd1 - sd2)^2`` a sample, so in discrete time lambda
+  hat drifts down with chattering and goes negative after a large error jump (a destabilising
+  negative gain). Parameter projection onto a convex set (Ioannou & Sun, *Robust Adaptive
+  Control*, Prentice Hall 1996, ch. 8, robust adaptive laws) keeps it in the set.
+- ``lambda_max`` / ``mu_max`` [inf]: the upper ends of the projections (caps, as above).
+- ``leakage`` (ARSSMC: lambda and mu; ARSMC: mu) [0], ``l`` in 1/s: sigma-modification (fixed leakage; Ioannou &
+  Sun, ibid., ch. 8): ``lamdot = rho sigma sigmadot - l (lam - lambda0)``, ``mudot =
+  gamma |sigmadot| - l (mu - mu0)``, so the estimates return towards their initial values once
+  the excitation ends. Discretised by one explicit Euler step from the sample's starting value,
+  added to the Heun step: ``lam += ... - (h l) (lam_prev - lambda0)`` (same for mu), before the
+  projection. Not while adaptation is frozen.
+
+The float32 path applies them as the firmware does: ``e`` clipped right after it is formed
+(:func:`clip_mag32`, an integer compare of the bit patterns' magnitudes, so a NaN becomes
+``+-bound``), the leakage as ``lams_new - (h l) (lams - lams0)`` (scaled states, the same rate),
+lambda hat floored by :func:`floor32` after the cap (``-0`` becomes the floor), sigs projected
+onto ``+-sigma_max / (h kd)`` after its Heun step, ARSMC's Z onto ``+-ki integral_max / kd`` and
+PID's Z onto ``+-c ki integral_max`` after their steps. A clip or a projection is made on every
+axis once one axis has a finite bound (an infinite bound clips only a NaN).
+
 Model terms ``g+(phi)(w - f)`` (f with the measured velocity and F_ex), computed without
 forming f in the world frame::
 
@@ -901,6 +944,7 @@ class Pid(_Controller):
                 Z = clip_mag32(Z, self._zmaxu[j])
             w[j] = P + Z
             Es[j] = Z + ke
+            self._z[j] = Z
         u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False)
         self._first = False
         self._sat = self._saturated(u)
@@ -910,9 +954,9 @@ class Pid(_Controller):
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
-        if self.float32:  # E = c ki z + (c ki h/2) e1
-            return tuple(float(E) / (2.0 * k / self.period_s) if k else 0.0
-                         for E, k in zip(self._e1, self._kih2u))
+        if self.float32:  # Z = c ki z
+            return tuple(float(Z) / (2.0 * float(k) / self.period_s) if k else 0.0
+                         for Z, k in zip(self._z, self._kih2u))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:

@@ -158,9 +158,13 @@ def cmd_hil(args: argparse.Namespace) -> int:
     from .cli import _load_trajectory, resolve_spec_path
     from .spec import load_spec
 
+    from .trajcheck import warn_infeasible
+
     spec = load_spec(resolve_spec_path(args.spec))
     _load_trajectory(args.trajectory)
     kind = args.controller or spec.controller.kind
+    if warn_infeasible(spec, [args.trajectory], getattr(args, "strict", False)):
+        return 2
     try:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
                                args.json, args.plot, args.log, args.duration)

@@ -1465,8 +1465,12 @@ def cmd_timing(args) -> int:
     from .report import write_json
     from .spec import load_spec
 
+    from .trajcheck import warn_infeasible
+
     spec = load_spec(resolve_spec_path(args.spec))
     kind = args.controller or spec.controller.kind
+    if warn_infeasible(spec, ["I", "II"], getattr(args, "strict", False)):
+        return 2
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
                             jobs=args.jobs or 2, rate_hz=args.rate)

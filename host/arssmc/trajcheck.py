@@ -1,7 +1,8 @@
 """Reference feasibility: the spec's robot run backwards along a reference (inverse dynamics).
 
 For the nominal model ``qdd = f(q, qd) + g(phi) u`` (:mod:`arssmc.kinematics`; the measured
-``F_ex`` of the spec's disturbance included, the unknown ``xi`` not), the wheel voltages that make
+``F_ex`` of the spec's disturbance included -- none for a trajectory the paper's windows do not
+cover -- the unknown ``xi`` not), the wheel voltages that make
 the robot follow the reference exactly are ``u = g+(phi_r) (qdd_r - f(q_r, qd_r))`` and its
 wheel speeds ``thetadot = W v_r / R`` (``v_r`` the reference's body velocity). At each control
 sample ``t_k = k h`` of the spec's rate:
@@ -16,7 +17,8 @@ sample ``t_k = k h`` of the spec's rate:
   ``alpha V / (beta R)``.
 
 :func:`check` returns a :class:`Feasibility`; :func:`top_speeds` the steady top speeds along
-x, y and phi.
+x, y and phi; :func:`warn_infeasible` is what ``generate``, ``hil`` and ``timing`` run first
+(a warning on stderr; with ``--strict`` an infeasible reference is an error, exit 2).
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ import numpy as np
 
 from .kinematics import f_vector, g_pinv_apply, wheel_rim_speeds, body_from_world
 from .scenario import Disturbances
+from .errors import SpecError
 from .spec import Spec
-from .trajectory import Trajectory
+from .trajectory import Trajectory, load_trajectory
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,10 @@ def check(spec: Spec, traj: Trajectory, duration_s: float | None = None) -> Feas
     h = spec.controller.period_s
     duration = float(duration_s if duration_s is not None else (spec.experiment.duration_s or traj.duration_s))
     n = int(round(duration / h))
-    dist = Disturbances(spec.experiment.disturbance, traj.name)
+    try:
+        dist = Disturbances(spec.experiment.disturbance, traj.name)
+    except SpecError:  # the paper's windows belong to trajectories I and II: no measured F_ex
+        dist = Disturbances.none()
     piecewise = traj.segments() is not None
     t = np.arange(n + 1) * h
     u = np.empty((n + 1, 4))
@@ -139,3 +145,36 @@ def top_speeds(spec: Spec) -> tuple[float, float, float]:
                        max(abs(v) for v in w) / free_speed_rad_s(spec))
         out.append(1.0 / per_unit if per_unit > 0 else math.inf)
     return tuple(out)
+
+
+def warn_infeasible(spec: Spec, trajectories, strict: bool, stream=None) -> int:
+    """Check each trajectory (a :class:`Trajectory` or a name/path); print a warning to
+    ``stream`` (stderr) for each infeasible one; 2 if one is and ``strict``, else 0."""
+    import sys
+
+    stream = stream if stream is not None else sys.stderr
+    bad = False
+    for t in trajectories:
+        traj = load_trajectory(t) if not isinstance(t, Trajectory) else t
+        f = check(spec, traj)
+        fail = f.failure
+        if fail is not None:
+            bad = True
+            word = "error" if strict else "warning"
+            print(f"{word}: trajectory {traj.name} is infeasible for spec {spec.name!r} on its "
+                  f"{spec.supply.voltage_v:g} V supply: first at t = {fail[0]:.4g} s, wheel {fail[1]} "
+                  f"{fail[2]} (arssmc trajectory check --spec ... --trajectory {traj.name})", file=stream)
+    return 2 if bad and strict else 0
+
+
+def cmd_trajectory(args) -> int:
+    """``arssmc trajectory check``: the report; 0, or 2 with ``--strict`` when infeasible."""
+    from .cli import resolve_spec_path
+    from .spec import load_spec
+
+    spec = load_spec(resolve_spec_path(args.spec))
+    traj = load_trajectory(args.trajectory)
+    f = check(spec, traj, args.duration)
+    print(f"spec {spec.name!r}, {spec.controller.rate_hz:g} Hz samples")
+    print(f.report())
+    return 2 if args.strict and not f.feasible else 0

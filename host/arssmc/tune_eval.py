@@ -64,14 +64,15 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (18, 3)): the constants of the float32
+# rows of the folded ARSSMC gain table (float32, shape (22, 3)): the constants of the float32
 # path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
 # (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd; kf = the axis's
 # drag constant kfx_u, kfy_u, kfz_r)
 GAIN_ROWS = ("kp_over_kd", "kih2_over_kd", "kaph2", "c_kp_over_kd", "c_over_h2", "c_h2_rho_h2_kd3",
              "c_h2_gamma_over_delta_kd2", "delta_over_kd", "c_kd_lambda_max_h",
              "c_kd_mu_max_over_delta", "c_kd_lambda0_h", "c_kd_mu0_over_delta", "c_scale", "kd_h",
-             "kd", "inv_c_kd_h", "delta_over_c_kd", "c_kp_over_kd_drag")
+             "kd", "inv_c_kd_h", "delta_over_c_kd", "c_kp_over_kd_drag", "c_kd_lambda_min_h",
+             "sigma_max_over_h_kd", "error_max", "h_leakage")
 # entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
 # row's g+ scale, as controllers._Controller)
 CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
@@ -79,7 +80,7 @@ CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr"
 
 
 def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0), drag=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """The (18, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
+    """The (22, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
     ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot and ``drag`` its drag constants
     ``(kfx_u, kfy_u, kfz_r)`` (float64, :attr:`Prepared.gscale`, :attr:`Prepared.drag`)."""
     h = period_s
@@ -104,7 +105,11 @@ def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0), drag=(0.
             list(kd),
             [1.0 / (s * h) for s in ckd],
             [dl / s for s, dl in zip(ckd, g.delta)],
-            [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, drag)]]
+            [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, drag)],
+            [s * v * h for s, v in zip(ckd, g.lambda_min)],
+            [v / (h * d) for v, d in zip(g.sigma_max, kd)],
+            list(g.error_max),
+            [h * v for v in g.leakage]]
     return np.array(rows, dtype=np.float64).astype(np.float32)
 
 
@@ -298,9 +303,15 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     sd1 = np.zeros(3, dtype=np.float32)
     mu = np.zeros(3, dtype=np.float32)  # output mu = mus delta
     w = np.zeros(3, dtype=np.float32)
+    sig_bounded = False  # as controllers.Arssmc: a bound applies on every axis once one is finite
+    e_clipped = False
+    leaks = False
     for j in range(3):
         lam[j] = cg[10, j]
         mus[j] = cg[11, j]
+        sig_bounded = sig_bounded or cg[19, j] < np.inf
+        e_clipped = e_clipped or cg[20, j] < np.inf
+        leaks = leaks or cg[21, j] > zero
     iso = kfx == kfy  # isotropic drag: the allocation's shorter form
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
@@ -387,6 +398,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
+            if e_clipped:
+                e = _clip_mag32(e, cg[20, j])
             kaph2 = cg[2, j]
             P = cg[0, j] * e + ed
             ke = cg[1, j] * e
@@ -401,13 +414,23 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 T = s1 + sd2
                 yv = (sB[j] + ke) - kaph2 * sd2
                 if adapt:
-                    lm = lm + cg[5, j] * (sg * T + s1 * sd2)
-                    ms = ms + cg[6, j] * (abs(s1) + abs(sd2))
+                    lm_new = lm + cg[5, j] * (sg * T + s1 * sd2)
+                    ms_new = ms + cg[6, j] * (abs(s1) + abs(sd2))
+                    if leaks:
+                        lm_new = lm_new - cg[21, j] * (lm - cg[10, j])
+                        ms_new = ms_new - cg[21, j] * (ms - cg[11, j])
+                    lm = lm_new
+                    ms = ms_new
                     if lm > cg[8, j]:
                         lm = cg[8, j]
+                    lmin = cg[18, j]
+                    if lm < lmin or math.copysign(1.0, lm) < 0.0:  # controllers.floor32
+                        lm = lmin
                     if ms > cg[9, j]:
                         ms = cg[9, j]
                 sg = sg + T * half32
+                if sig_bounded:
+                    sg = _clip_mag32(sg, cg[19, j])
             sd = P + yv
             dn = ke - kaph2 * sd
             bb = yv + dn
@@ -578,6 +601,14 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
 
 
 import numba  # noqa: E402  (a dependency of the tuner's fast path)
+
+
+@numba.njit(cache=True)
+def _clip_mag32(x, t):
+    """controllers.clip_mag32 without bit views: the same for every x (a NaN becomes +-t)."""
+    if not abs(x) <= t:
+        return np.float32(math.copysign(t, x))
+    return x
 
 
 @numba.njit(cache=True)

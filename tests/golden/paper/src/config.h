@@ -111,7 +111,13 @@
 #define CTL_KD_X 23.4f /* kd: sigmadot from the state (diagnostics) */
 #define CTL_INV_C_KD_H_X 2.4786325f /* 1 / (c kd h): lambda from the state (diagnostics) */
 #define CTL_DELTA_OVER_C_KD_X 0.00012393162f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_C_KD_LAMBDA_MIN_H_X 0.0f /* projection floor of c kd lambda h (>= +0) */
+#define CTL_SIGMA_MAX_OVER_H_KD_X CTL_INF /* projection bound of |sigma / (h kd)| (CTL_INF: none) */
+#define CTL_ERROR_MAX_X CTL_INF /* clip of the error the surface sees (CTL_INF: none) */
+#define CTL_H_LEAKAGE_X 0.0f /* h times the leakage rate of lambda and mu */
 #define CTL_DELTA_BITS_X 0x3b8c08c1ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
+#define CTL_ERROR_MAX_BITS_X 0x7f800000ul /* bit pattern of CTL_ERROR_MAX_X (a magnitude bound by an integer compare) */
+#define CTL_SIGMA_MAX_OVER_H_KD_BITS_X 0x7f800000ul /* bit pattern of CTL_SIGMA_MAX_OVER_H_KD_X (a magnitude bound by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis y */
 #define CTL_KP_OVER_KD_Y 7.2419353f /* kp / kd: P / kd = KP_OVER_KD e + edot */
@@ -132,7 +138,13 @@
 #define CTL_KD_Y 18.6f /* kd: sigmadot from the state (diagnostics) */
 #define CTL_INV_C_KD_H_Y 3.1182795f /* 1 / (c kd h): lambda from the state (diagnostics) */
 #define CTL_DELTA_OVER_C_KD_Y 0.00015591398f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_C_KD_LAMBDA_MIN_H_Y 0.0f /* projection floor of c kd lambda h (>= +0) */
+#define CTL_SIGMA_MAX_OVER_H_KD_Y CTL_INF /* projection bound of |sigma / (h kd)| (CTL_INF: none) */
+#define CTL_ERROR_MAX_Y CTL_INF /* clip of the error the surface sees (CTL_INF: none) */
+#define CTL_H_LEAKAGE_Y 0.0f /* h times the leakage rate of lambda and mu */
 #define CTL_DELTA_BITS_Y 0x3bb02c0bul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
+#define CTL_ERROR_MAX_BITS_Y 0x7f800000ul /* bit pattern of CTL_ERROR_MAX_Y (a magnitude bound by an integer compare) */
+#define CTL_SIGMA_MAX_OVER_H_KD_BITS_Y 0x7f800000ul /* bit pattern of CTL_SIGMA_MAX_OVER_H_KD_Y (a magnitude bound by an integer compare) */
 
 /* ---- gains (arssmc, trajectory I), axis phi */
 #define CTL_KP_OVER_KD_PHI 8.308605f /* kp / kd: P / kd = KP_OVER_KD e + edot */
@@ -153,11 +165,20 @@
 #define CTL_KD_PHI 6.74f /* kd: sigmadot from the state (diagnostics) */
 #define CTL_INV_C_KD_H_PHI 158.44756f /* 1 / (c kd h): lambda from the state (diagnostics) */
 #define CTL_DELTA_OVER_C_KD_PHI 0.007922377f /* delta / (c kd): mu from the state (diagnostics) */
+#define CTL_C_KD_LAMBDA_MIN_H_PHI 0.0f /* projection floor of c kd lambda h (>= +0) */
+#define CTL_SIGMA_MAX_OVER_H_KD_PHI CTL_INF /* projection bound of |sigma / (h kd)| (CTL_INF: none) */
+#define CTL_ERROR_MAX_PHI CTL_INF /* clip of the error the surface sees (CTL_INF: none) */
+#define CTL_H_LEAKAGE_PHI 0.0f /* h times the leakage rate of lambda and mu */
 #define CTL_DELTA_BITS_PHI 0x3c731608ul /* bit pattern of delta / kd (|x| <= delta / kd by an integer compare) */
+#define CTL_ERROR_MAX_BITS_PHI 0x7f800000ul /* bit pattern of CTL_ERROR_MAX_PHI (a magnitude bound by an integer compare) */
+#define CTL_SIGMA_MAX_OVER_H_KD_BITS_PHI 0x7f800000ul /* bit pattern of CTL_SIGMA_MAX_OVER_H_KD_PHI (a magnitude bound by an integer compare) */
 
 /* ---- caps (arssmc) */
 #define CTL_LAW_LAMBDA_CAPPED 0 /* some axis has a finite lambda_max */
 #define CTL_LAW_MU_CAPPED 0 /* some axis has a finite mu_max */
+#define CTL_LAW_ERROR_CLIPPED 0 /* some axis has a finite error_max */
+#define CTL_LAW_LEAKS 0 /* some axis has a leakage > 0 */
+#define CTL_LAW_SIGMA_BOUNDED 0 /* some axis has a finite sigma_max */
 
 /* ---- reference trajectory I (eight) */
 #define CTL_REF_STEP_HI 341782ul /* phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word */

@@ -96,6 +96,17 @@ static inline uint8_t ctl_mag_le(float x, uint32_t t_bits)
     return (ctl_bits(x) & CTL_MAG_MASK) <= t_bits;
 }
 
+/* x with its magnitude bounded by t >= 0 (t_bits its bit pattern): copysign(t, x) beyond it,
+ * so a NaN becomes +-t (controllers.clip_mag32) */
+static inline float ctl_clip_mag(float x, float t, uint32_t t_bits)
+{
+    const uint32_t u = ctl_bits(x);
+    if ((u & CTL_MAG_MASK) > t_bits) {
+        return (u & CTL_SIGN_BIT) ? -t : t;
+    }
+    return x;
+}
+
 /* fl(fl(a b) + c): the multiply, then the add, each rounded (not a fused multiply-add, so bit
  * for bit `a * b + c` and the float32 path's a * b + c). On the AVR it is ctl_fastfp.S's
  * ctl_mul_add, which saves a call, a return and an unpacking; a - b c is ctl_mul_add(-b, c, a)

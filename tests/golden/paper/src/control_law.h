@@ -27,6 +27,11 @@
  *   too when the drag is isotropic) is added (ctl_add_drag) unless the axis's
  *   reference stands still (acceleration and velocity +0): then it is folded into
  *   kv = c kp/kd - kf_j (ctl_drag_folded); else kv = c kp/kd.
+ * Bounds (controllers module docstring, "Bounded adaptation and anti-windup"): e clipped to
+ * +-error_max before it enters the surface (CTL_LAW_ERROR_CLIPPED); the leakage terms
+ * -(h l) (lams - lams0), -(h l) (mus - mus0) (CTL_LAW_LEAKS); lams projected onto
+ * [lams_min, lams_max], mus capped, sigs projected onto +-sigma_max / (h kd)
+ * (CTL_LAW_SIGMA_BOUNDED), all by integer compares of the bit patterns.
  * Fields of ctl_axis_law: ed, sd (sigmadot / kd), dn, a (A), b (B), sig, lam, mu (as above).
  * Included once, by control_core.cpp.
  */
@@ -41,12 +46,14 @@ typedef struct {
         c_h2_gamma_over_delta_kd2, delta_over_kd, c_kd_lambda_max_h, c_kd_mu_max_over_delta,
         c_kd_lambda0_h, c_kd_mu0_over_delta, c_scale;
     uint32_t delta_bits;
-} law_gains; /* one axis; every field within 63 bytes of the row pointer */
+    float c_kd_lambda_min_h, sigma_max_over_h_kd, error_max, h_leakage;
+    uint32_t sigma_max_bits, error_max_bits;
+} law_gains; /* one axis (the per-axis bodies read it with a constant index: immediates) */
 
 static const law_gains kGains[3] = {
-    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_KP_OVER_KD_DRAG_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X },
-    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_KP_OVER_KD_DRAG_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y },
-    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_KP_OVER_KD_DRAG_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI },
+    { CTL_KP_OVER_KD_X, CTL_KIH2_OVER_KD_X, CTL_KAPH2_X, CTL_C_KP_OVER_KD_X, CTL_C_KP_OVER_KD_DRAG_X, CTL_C_OVER_H2_X, CTL_C_H2_RHO_H2_KD3_X, CTL_C_H2_GAMMA_OVER_DELTA_KD2_X, CTL_DELTA_OVER_KD_X, CTL_C_KD_LAMBDA_MAX_H_X, CTL_C_KD_MU_MAX_OVER_DELTA_X, CTL_C_KD_LAMBDA0_H_X, CTL_C_KD_MU0_OVER_DELTA_X, CTL_C_SCALE_X, CTL_DELTA_BITS_X, CTL_C_KD_LAMBDA_MIN_H_X, CTL_SIGMA_MAX_OVER_H_KD_X, CTL_ERROR_MAX_X, CTL_H_LEAKAGE_X, CTL_SIGMA_MAX_OVER_H_KD_BITS_X, CTL_ERROR_MAX_BITS_X },
+    { CTL_KP_OVER_KD_Y, CTL_KIH2_OVER_KD_Y, CTL_KAPH2_Y, CTL_C_KP_OVER_KD_Y, CTL_C_KP_OVER_KD_DRAG_Y, CTL_C_OVER_H2_Y, CTL_C_H2_RHO_H2_KD3_Y, CTL_C_H2_GAMMA_OVER_DELTA_KD2_Y, CTL_DELTA_OVER_KD_Y, CTL_C_KD_LAMBDA_MAX_H_Y, CTL_C_KD_MU_MAX_OVER_DELTA_Y, CTL_C_KD_LAMBDA0_H_Y, CTL_C_KD_MU0_OVER_DELTA_Y, CTL_C_SCALE_Y, CTL_DELTA_BITS_Y, CTL_C_KD_LAMBDA_MIN_H_Y, CTL_SIGMA_MAX_OVER_H_KD_Y, CTL_ERROR_MAX_Y, CTL_H_LEAKAGE_Y, CTL_SIGMA_MAX_OVER_H_KD_BITS_Y, CTL_ERROR_MAX_BITS_Y },
+    { CTL_KP_OVER_KD_PHI, CTL_KIH2_OVER_KD_PHI, CTL_KAPH2_PHI, CTL_C_KP_OVER_KD_PHI, CTL_C_KP_OVER_KD_DRAG_PHI, CTL_C_OVER_H2_PHI, CTL_C_H2_RHO_H2_KD3_PHI, CTL_C_H2_GAMMA_OVER_DELTA_KD2_PHI, CTL_DELTA_OVER_KD_PHI, CTL_C_KD_LAMBDA_MAX_H_PHI, CTL_C_KD_MU_MAX_OVER_DELTA_PHI, CTL_C_KD_LAMBDA0_H_PHI, CTL_C_KD_MU0_OVER_DELTA_PHI, CTL_C_SCALE_PHI, CTL_DELTA_BITS_PHI, CTL_C_KD_LAMBDA_MIN_H_PHI, CTL_SIGMA_MAX_OVER_H_KD_PHI, CTL_ERROR_MAX_PHI, CTL_H_LEAKAGE_PHI, CTL_SIGMA_MAX_OVER_H_KD_BITS_PHI, CTL_ERROR_MAX_BITS_PHI },
 };
 static const float kDiag[3][4] = { /* kd h, kd, 1 / (c kd h), delta / (c kd) */
     { CTL_KD_H_X, CTL_KD_X, CTL_INV_C_KD_H_X, CTL_DELTA_OVER_C_KD_X },
@@ -67,7 +74,11 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     const ctl_axis_in *in = &st->in[j];
     ctl_axis_law *a = &st->lx[j];
     const law_gains *g = &kGains[j];
+#if CTL_LAW_ERROR_CLIPPED
+    const float e = ctl_clip_mag(ctl_error(in->ref_pos, in->pose, j), g->error_max, g->error_max_bits);
+#else
     const float e = ctl_error(in->ref_pos, in->pose, j);
+#endif
     const float ed = ctl_error(in->ref_vel, in->vel, j);
     a->ed = ed;
     const float p = ctl_mul_add(g->kp_over_kd, e, ed);
@@ -93,11 +104,19 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
             /* lam read after q's call (a reload), not before it and kept across it */
             const float q = ctl_mul_add(a->sig, tt, a->sd * sd2);
             float l = ctl_mul_add(g->c_h2_rho_h2_kd3, q, a->lam);
+#if CTL_LAW_LEAKS
+            l = ctl_mul_add(-g->h_leakage, a->lam - g->c_kd_lambda0_h, l);
+#endif
 #if CTL_LAW_LAMBDA_CAPPED
             if (ctl_gt_nonneg(l, g->c_kd_lambda_max_h)) {
                 l = g->c_kd_lambda_max_h;
             }
 #endif
+            /* projection onto lambda >= lambda_min >= +0: -0 and every negative value are
+             * below it as int32 bit patterns */
+            if ((int32_t)ctl_bits(l) < (int32_t)ctl_bits(g->c_kd_lambda_min_h)) {
+                l = g->c_kd_lambda_min_h;
+            }
             a->lam = l;
             /* |s1| + |sd2| is |tt| when s1 and sd2 have the same sign (round to nearest is
              * symmetric): the add is made only when the signs differ; the same bits either way */
@@ -105,6 +124,9 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
             const float sum_abs = ((ctl_bits(s1) ^ ctl_bits(sd2)) & CTL_SIGN_BIT) ? ctl_abs(s1) + ctl_abs(sd2)
                                                                                  : ctl_abs(tt);
             float m = ctl_mul_add(g->c_h2_gamma_over_delta_kd2, sum_abs, a->mu);
+#if CTL_LAW_LEAKS
+            m = ctl_mul_add(-g->h_leakage, a->mu - g->c_kd_mu0_over_delta, m);
+#endif
 #if CTL_LAW_MU_CAPPED
             if (ctl_gt_nonneg(m, g->c_kd_mu_max_over_delta)) {
                 m = g->c_kd_mu_max_over_delta;
@@ -112,7 +134,11 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
 #endif
             a->mu = m;
         }
+#if CTL_LAW_SIGMA_BOUNDED
+        a->sig = ctl_clip_mag(a->sig + ctl_half(tt), g->sigma_max_over_h_kd, g->sigma_max_bits);
+#else
         a->sig = a->sig + ctl_half(tt);
+#endif
     }
     a->sd = sd;
 }
