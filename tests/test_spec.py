@@ -46,6 +46,15 @@ def test_same_file_same_hash_and_spec():
         (lambda d: d["board"]["wheels"][1].update(dir="x"), "board.wheels[1].dir", "pin number"),
         (lambda d: d["motor"].update(gear_ratio=30.0), "motor", "not both"),
         (lambda d: d["controller"].update(estimator_cutoff_hz=1500.0), "controller.estimator_cutoff_hz", "rate_hz/2"),
+        (lambda d: d["controller"]["arssmc"].update(sigma_max=0.0), "controller.arssmc.sigma_max[0]", "> 0"),
+        (lambda d: d["controller"]["arssmc"].update(error_max=[1.0, -1.0, 1.0]), "controller.arssmc.error_max[1]",
+         "> 0"),
+        (lambda d: d["controller"]["arssmc"].update(leakage=float("inf")), "controller.arssmc.leakage[0]", "finite"),
+        (lambda d: d["controller"]["arssmc"].update(lambda_min=-0.5), "controller.arssmc.lambda_min[0]", ">= 0"),
+        (lambda d: d["controller"]["arssmc"].update(lambda_min=[0.0, 0.0, 0.2]), "controller.arssmc.lambda_min[2]",
+         "lambda_min <= lambda0 <= lambda_max"),
+        (lambda d: d["controller"]["arsmc"].update(integral_max=0.0), "controller.arsmc.integral_max[0]", "> 0"),
+        (lambda d: d["controller"]["pid"].update(sigma_max=1.0), "controller.pid.sigma_max", "unknown field"),
     ],
 )
 def test_invalid_field_raises_spec_error_naming_it(mutate, field, expected):
@@ -79,3 +88,14 @@ def test_unreadable_and_invalid_toml_name_the_file(tmp_path):
     bad.write_text("[robot\n")
     with pytest.raises(SpecError, match="not valid TOML"):
         load_spec(bad)
+
+
+def test_bounds_default_to_the_paper_law_and_parse_when_given():
+    spec = load_spec(PAPER)
+    g = spec.controller.gains_for("arssmc", "I")
+    assert g.lambda_min == (0.0, 0.0, 0.0) and g.leakage == (0.0, 0.0, 0.0)
+    assert all(v == float("inf") for v in g.sigma_max + g.error_max)
+    doc = paper_doc()
+    doc["controller"]["arssmc"].update(sigma_max=[1.0, 2.0, 3.0], error_max=0.1, leakage=0.5, lambda_max=10.0)
+    g = parse_spec(doc).controller.gains_for("arssmc", "I")
+    assert g.sigma_max == (1.0, 2.0, 3.0) and g.error_max == (0.1,) * 3 and g.leakage == (0.5,) * 3
