@@ -220,6 +220,9 @@ COMMANDS: list[Command] = [
                  "scenario each; default 0)"),
         arg("--pwm", action="store_true",
             help="board-like: 8-bit PWM of the supply (and its clip) on the applied voltages"),
+        arg("--stress", default=None, metavar="all|CASE[,...]",
+            help="ARSSMC: a point is infeasible if it diverges on these stress cases (arssmc.stress: "
+                 "steps, a path at twice the top speed, 5 m and 100 m pose glitches)"),
         arg("--confirm", choices=("model", "sil", "none"), default="model",
             help="rerun the written spec on the reference model (default) or the SIL core"),
         arg("--no-progress", action="store_true", help="no progress bar"),

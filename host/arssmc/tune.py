@@ -434,6 +434,7 @@ class TuneProblem:
     controller_refs: tuple = ()  # "firmware": one (samples, 9) array per trajectory
     output_delays: tuple[float, ...] = (0.0,)  # board-like actuation (tune_eval.prepare)
     pwm: bool = False  # and 8-bit PWM of the supply
+    stress: tuple[str, ...] = ()  # arssmc.stress cases a feasible point must not diverge on
 
     def controller_reference(self, trajectory: str) -> np.ndarray | None:
         """The recorded firmware reference of a tuned trajectory (None for ``"model"``)."""
@@ -484,6 +485,7 @@ class TuneProblem:
             "reference": self.reference, "output_delays": list(self.output_delays), "pwm": self.pwm,
             "controller_refs_sha256": [hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
                                        for a in self.controller_refs],
+            **({"stress": list(self.stress)} if self.stress else {}),
         }
 
     def fingerprint(self) -> str:
@@ -504,7 +506,8 @@ class TuneProblem:
 
     def feasibility_text(self) -> str:
         return ("infeasible if a run diverges or max mu_j > 2 delta_j / (kd_j h) / "
-                f"{self.margin:g} on some axis (sampled-data condition, margin {self.margin:g})")
+                f"{self.margin:g} on some axis (sampled-data condition, margin {self.margin:g})"
+                + (f", or diverges on a stress case ({', '.join(self.stress)})" if self.stress else ""))
 
 
 def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None = None, *,
@@ -515,7 +518,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   mc_spread: float = 0.1, mc_seed: int = 1, duration_s: float | None = None,
                   plant_rate_hz: float | None = None, backend: str = "numba",
                   digits: int = 6, reference: str = "model",
-                  output_delay: float | Sequence[float] = 0.0, pwm: bool = False) -> TuneProblem:
+                  output_delay: float | Sequence[float] = 0.0, pwm: bool = False,
+                  stress: Sequence[str] = ()) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
     ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
@@ -620,6 +624,16 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                     scen.append(Scenario(t, d, i, rb, dur, dl))
     if reference not in ("model", "firmware"):
         raise TuneError("--reference", f"expected model or firmware, got {reference!r}")
+    from .stress import CASES
+
+    stress = tuple(CASES) if tuple(stress) == ("all",) else tuple(stress)
+    for c in stress:
+        if c not in CASES:
+            raise TuneError("--stress", f"expected all or some of {', '.join(CASES)}, got {c!r}")
+    if stress and backend != "numba":
+        raise TuneError("--stress", f"stress cases need the numba backend, got {backend!r}")
+    if stress and kind != "arssmc":
+        raise TuneError("--stress", f"stress cases gate ARSSMC tuning only, got controller {kind!r}")
     refs: tuple = ()
     if reference == "firmware":
         h = spec.controller.period_s
@@ -633,7 +647,7 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           mc_seed=int(mc_seed) if monte_carlo else 0,
                           names=tuple(trajectories_obj[t].name for t in trajs),
                           reference=reference, controller_refs=refs,
-                          output_delays=delays, pwm=bool(pwm))
+                          output_delays=delays, pwm=bool(pwm), stress=stress)
     # the disturbance windows must exist for every trajectory (SpecError before any process)
     from .scenario import Disturbances
 
@@ -675,6 +689,30 @@ class Objective:
                     dist = Disturbances(d, s.trajectory)
                     prep = dataclasses.replace(prep, p=plant_params(s.robot, dist.psi_rad, dist.lever_m))
                 self._prep[i] = prep
+            self._stress = [self._stress_prep(c) for c in problem.stress]
+
+    def _stress_prep(self, name: str):
+        """The tune_eval scenario of a stress case, the first output delay of the problem. A step
+        or the over-speed path diverges when a commanded voltage exceeds the spec's
+        ``divergence_voltage_v`` (its error is large by design); a glitch (added to the pose
+        noise of its sample; its one commanded voltage is large by design) when an error
+        exceeds the spec's ``divergence_error_m``."""
+        from . import stress
+
+        p = self.problem
+        case = stress.make_case(p.spec, name)
+        ex = p.spec.experiment
+        ex = (dataclasses.replace(ex, divergence_voltage_v=1.0e30) if case.glitch is not None
+              else dataclasses.replace(ex, divergence_error_m=1000.0))
+        spec = dataclasses.replace(p.spec, experiment=ex)
+        prep = self._te.prepare(spec, case.trajectory, case.duration_s, None,
+                                "none" if case.glitch is None else None, None, p.output_delays[0], p.pwm)
+        if case.glitch is not None:
+            t_g, off = case.glitch
+            noise = prep.noise.copy()
+            noise[int(round(t_g / p.period_s))] += np.asarray(off)
+            prep = dataclasses.replace(prep, noise=noise)
+        return case, prep
 
     # -- one scenario -> RESULT_FIELDS vector
     def run_scenario(self, i: int, x: Sequence[float], bound: float = math.inf) -> np.ndarray:
@@ -711,10 +749,26 @@ class Objective:
             acc += float(r[17])
             if acc >= budget:
                 return Outcome(True, bound, pruned=True, note=f"pruned after {s.label}")
+        if not notes and p.stress:
+            notes = self._stress_notes(x)
+            viol = float(len(notes))
         if notes:
             more = " ..." if len(notes) > 2 else ""
             return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + more)
         return Outcome(True, acc / n)
+
+    def _stress_notes(self, x: Sequence[float]) -> list[str]:
+        """The stress cases ``x`` diverges on (or violates the sampled-data condition on)."""
+        from .tune_eval import CONDITION, DIVERGED, STATUS_NAMES
+
+        p = self.problem
+        gains = p.gains(x, p.trajectories[0])
+        notes = []
+        for name, (_, prep) in zip(p.stress, self._stress):
+            r = self._te.run(prep, gains, p.limits(gains), p.weights.vector(), math.inf)
+            if int(r[0]) in (DIVERGED, CONDITION):
+                notes.append(f"stress {name}: {STATUS_NAMES[int(r[0])]} at t = {r[1]:.4g} s")
+        return notes
 
     def details(self, x: Sequence[float]) -> list[dict]:
         """Full runs of ``x``: per scenario its label, status and metrics."""
@@ -1145,7 +1199,8 @@ def run_cli(args) -> int:
         weights=parse_weights(args.weights), margin=args.margin, disturbances=dist,
         monte_carlo=args.monte_carlo, mc_spread=args.mc_spread, mc_seed=args.seed,
         duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend,
-        reference=args.reference, output_delay=_delays(args.output_delay), pwm=args.pwm)
+        reference=args.reference, output_delay=_delays(args.output_delay), pwm=args.pwm,
+        stress=_split(args.stress))
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
     jobs = args.jobs or min(3, os.cpu_count() or 1)  # as the other commands (--jobs help)
