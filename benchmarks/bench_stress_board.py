@@ -4,8 +4,9 @@ For each controller and case: the case's reference written as a trajectory file 
 over-speed path) or trajectory I (glitches), the firmware generated and built for it, run in
 lockstep on the emulated ATmega2560 with the divergence limits opened; a glitch is injected
 host-side into the one pose reading sent at t = 5 s (the plant is untouched). Prints the
-figures of arssmc.stress.summarize per run; the largest integral state is the board's sigma
-for ARSSMC (ARSMC and PID send no integral: n/a). Nothing is asserted.
+figures of arssmc.stress.summarize per run; lambda, mu and sigma come from the board's DIAG
+frames, one every 10 periods (so their maxima are sampled); the largest integral state is the
+board's sigma for ARSSMC (ARSMC and PID send no integral: n/a). Nothing is asserted.
 
     .venv/bin/python benchmarks/bench_stress_board.py [--controllers arssmc,arsmc,pid] [--cases ...]
 """
@@ -32,6 +33,9 @@ from arssmc.sim import _GlitchedSensor  # noqa: E402
 from arssmc.spec import load_spec  # noqa: E402
 
 
+DIAG_EVERY = 10  # a DIAG frame (sigma, lambda, mu) every 10 periods: the estimates are sampled
+
+
 def _trajectory_file(case, folder: Path) -> str:
     if case.glitch is not None:
         return "I"
@@ -45,6 +49,7 @@ def _trajectory_file(case, folder: Path) -> str:
 def run_case(spec, kind: str, name: str, folder: Path) -> dict:
     case = stress.make_case(spec, name)
     s = stress.wide_limits(spec).with_controller(kind)
+    s = replace(s, board=replace(s.board, telemetry_diag_every=DIAG_EVERY))
     if case.glitch is None:
         s = replace(s, experiment=replace(s.experiment, disturbance=replace(s.experiment.disturbance, kind="none")))
     traj = _trajectory_file(case, folder)
