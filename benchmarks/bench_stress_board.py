@@ -5,7 +5,7 @@ over-speed path) or trajectory I (glitches), the firmware generated and built fo
 lockstep on the emulated ATmega2560 with the divergence limits opened; a glitch is injected
 host-side into the one pose reading sent at t = 5 s (the plant is untouched). Prints the
 figures of arssmc.stress.summarize per run; lambda, mu and sigma come from the board's DIAG
-frames, one every 10 periods (so their maxima are sampled); the largest integral state is the
+frames, one every 50 periods (so their maxima are sampled); the largest integral state is the
 board's sigma for ARSSMC (ARSMC and PID send no integral: n/a). Nothing is asserted.
 
     .venv/bin/python benchmarks/bench_stress_board.py [--controllers arssmc,arsmc,pid] [--cases ...]
@@ -33,7 +33,7 @@ from arssmc.sim import _GlitchedSensor  # noqa: E402
 from arssmc.spec import load_spec  # noqa: E402
 
 
-DIAG_EVERY = 10  # a DIAG frame (sigma, lambda, mu) every 10 periods: the estimates are sampled
+DIAG_EVERY = 50  # a DIAG frame (sigma, lambda, mu) every 50 periods (the link has room for it)
 
 
 def _trajectory_file(case, folder: Path) -> str:
@@ -64,8 +64,7 @@ def run_case(spec, kind: str, name: str, folder: Path) -> dict:
         rig.PoseSensor = PoseSensor
     run = res.run
     zmax = float(np.max(np.abs(run.sigma))) if kind == "arssmc" and len(run.t) else math.nan
-    band = stress.nominal_band(spec, kind, case)  # the model's clean run sets the glitch band
-    m = stress.summarize(run, replace(case, trajectory=case.trajectory), zmax, band)
+    m = stress.summarize(run, case, zmax, stress.own_band(run, case))
     m["overruns"] = res.link.get("overruns")
     return m
 

@@ -17,8 +17,9 @@ measured is the law's own behaviour, not the run's stop rule:
 commanded voltage beyond 1e4 V), ``peak_error`` (largest |e| of the case's axis after the event,
 m or rad; trajectory I's own error included for a glitch), ``t_back_s`` (time from the moment the reference is feasible again -- the end of the
 step's period, of the path, the glitch sample -- until the errors enter the nominal band
-``|e_x|, |e_y| <= band_m`` and ``|e_phi| <= band_rad`` -- for a glitch, widened to 1.25 times the
-largest error of the run without it (:func:`nominal_band`) -- for the rest of the run; ``inf``
+``|e_x|, |e_y| <= band_m`` and ``|e_phi| <= band_rad`` -- for a glitch, widened to 1.5 times the
+largest error of the same run between 1 s and the glitch (:func:`own_band`) -- for the rest of
+the run; ``inf``
 if they are out of it at the end), ``lam_abs_max`` (max |lambda hat|), ``mu_max`` (max mu hat),
 ``integral_max`` (the largest integral state: for ARSSMC the integral of the surface, sigma;
 for ARSMC and PID the integral of the error, z), ``slope`` fits are in :func:`drift_slope`.
@@ -125,24 +126,21 @@ def run_case(spec: Spec, kind: str, case: Case, dtype=np.float64):
 
 def measure(spec: Spec, kind: str, name: str, dtype=np.float64, band_m: float = 0.01,
             band_rad: float = 0.02) -> dict:
-    """The figures of one case (module docstring). For a glitch the nominal band is widened,
-    per axis, to 1.25 times the largest error of the same run without the glitch after its time."""
+    """The figures of one case (module docstring); the nominal band of a glitch: :func:`own_band`."""
     case = make_case(spec, name)
     res, zmax = run_case(spec, kind, case, dtype)
-    band = nominal_band(spec, kind, case, dtype, band_m, band_rad)
-    return summarize(res, case, zmax, band)
+    return summarize(res, case, zmax, own_band(res, case, band_m, band_rad))
 
 
-def nominal_band(spec: Spec, kind: str, case: Case, dtype=np.float64, band_m: float = 0.01,
-                 band_rad: float = 0.02) -> tuple[float, float, float]:
-    """``(band_x, band_y, band_phi)`` of ``case`` (see :func:`measure`)."""
+def own_band(res, case: Case, band_m: float = 0.01, band_rad: float = 0.02) -> tuple[float, float, float]:
+    """``(band_x, band_y, band_phi)`` of a run of ``case`` (see :func:`measure`): for a glitch,
+    per axis at least 1.5 times the largest error of the same run on ``[1 s, t_glitch)``."""
     base = np.array([band_m, band_m, band_rad])
     if case.glitch is None:
         return tuple(float(v) for v in base)
-    clean, _ = run_case(spec, kind, replace(case, glitch=None), dtype)
-    after = clean.t >= case.t_feasible_s - 1e-12
-    e = np.max(np.abs(clean.ref - clean.pose)[after], axis=0)
-    return tuple(float(v) for v in np.maximum(base, 1.25 * e))
+    before = (res.t >= 1.0) & (res.t < case.glitch[0] - 1e-12)
+    e = np.max(np.abs(res.ref - res.pose)[before], axis=0)
+    return tuple(float(v) for v in np.maximum(base, 1.5 * e))
 
 
 def summarize(res, case: Case, integral_max: float, band=(0.01, 0.01, 0.02)) -> dict:
