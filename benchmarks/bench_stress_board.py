@@ -3,7 +3,8 @@
 For each controller and case: the case's reference written as a trajectory file (steps, the
 over-speed path) or trajectory I (glitches), the firmware generated and built for it, run in
 lockstep on the emulated ATmega2560 with the divergence limits opened; a glitch is injected
-host-side into the one pose reading sent at t = 5 s (the plant is untouched). Prints the
+host-side into the one pose reading sent at t = 5 s (the plant is untouched; the link carries
+x within +-100 m, so the 100 m glitch reaches the board as x = 99.9 m, a 99.6 m jump). Prints the
 figures of arssmc.stress.summarize per run; lambda, mu and sigma come from the board's DIAG
 frames, one every 50 periods (so their maxima are sampled); the largest integral state is the
 board's sigma for ARSSMC (ARSMC and PID send no integral: n/a). Nothing is asserted.
@@ -46,6 +47,21 @@ def _trajectory_file(case, folder: Path) -> str:
     return str(path)
 
 
+POSE_LIMIT_M = 99.9  # POSE_ONLY carries x and y within +-100 m: a 100 m glitch is sent as 99.9 m
+
+
+class _Limited:
+    """A sensor whose x and y are clamped to what the link can carry (+-POSE_LIMIT_M)."""
+
+    def __init__(self, sensor):
+        self._s = sensor
+
+    def measure(self, t, st):
+        pose, vel = self._s.measure(t, st)
+        c = lambda v: max(-POSE_LIMIT_M, min(POSE_LIMIT_M, v))  # noqa: E731
+        return (c(pose[0]), c(pose[1]), pose[2]), vel
+
+
 def run_case(spec, kind: str, name: str, folder: Path) -> dict:
     case = stress.make_case(spec, name)
     s = stress.wide_limits(spec).with_controller(kind)
@@ -57,7 +73,7 @@ def run_case(spec, kind: str, name: str, folder: Path) -> dict:
     board = open_board("emulated", s, project, None, "lockstep")
     if case.glitch is not None:
         t_g, off = case.glitch
-        rig.PoseSensor = lambda sensor, feedback: _GlitchedSensor(PoseSensor(sensor, feedback), t_g, off)
+        rig.PoseSensor = lambda sensor, feedback: _Limited(_GlitchedSensor(PoseSensor(sensor, feedback), t_g, off))
     try:
         res = rig.run_hil(s, traj, board, kind, folder / f"{kind}-{name}.jsonl", duration_s=case.duration_s)
     finally:
