@@ -162,7 +162,8 @@ def summarize(res, case: Case, integral_max: float, band=(0.01, 0.01, 0.02)) -> 
     finite = bool(np.all(np.isfinite(res.lam)) and np.all(np.isfinite(res.mu)))
     return {
         "case": case.name, "controller": res.controller,
-        "diverged": res.status.state != "ok" or not finite or not math.isfinite(integral_max),
+        # integral_max nan: not known (a board that sends no integral state)
+        "diverged": res.status.state != "ok" or not finite or math.isinf(integral_max),
         "reason": res.status.reason if res.status.state != "ok" else "",
         "peak_error": peak, "t_back_s": t_back,
         "lam_abs_max": float(np.max(np.abs(res.lam))) if len(t) else math.nan,
