@@ -231,6 +231,26 @@ def test_compiled_loop_matches_the_reference_model_on_trajectory_ii(friction_y):
     assert tuple(r[14:17]) == m.mu_max
 
 
+def test_compiled_loop_matches_the_reference_model_with_every_bound_active():
+    """Tight bounds and the leakage on (clipped errors, sigma and lambda at their bounds): the
+    compiled law is still the reference's float32 path to the last bit."""
+    spec = load_spec(MEGA).with_rate(200.0)
+    g = dataclasses.replace(spec.controller.gains["arssmc"], error_max=(0.002,) * 3, sigma_max=(0.05, 0.05, 0.02),
+                            lambda_max=(0.02, 0.0005, 0.02), lambda_min=(0.001, 0.0, 0.0),
+                            lambda0=(0.001, 0.0, 0.0), leakage=(0.5, 2.0, 0.5))
+    spec = dataclasses.replace(spec, controller=dataclasses.replace(spec.controller, gains={**spec.controller.gains,
+                                                                                          "arssmc": g}))
+    prep = tune_eval.prepare(spec, load_trajectory("I"), 12.0)
+    r = tune_eval.run(prep, g)
+    run = simulate(spec, "I", dtype=np.float32, duration_s=12.0)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok" and r[0] == tune_eval.OK
+    assert np.max(np.abs(run.sigma[:, 1])) == pytest.approx(0.05, rel=1e-6)  # the bound was reached
+    assert np.max(run.lam[:, 1]) == pytest.approx(0.0005, rel=1e-6)
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12, abs=1e-18)
+    assert tuple(r[14:17]) == m.mu_max
+
+
 def test_compiled_loop_flags_the_sampled_data_condition_and_prunes():
     spec, prep = _short(PAPER, 200.0, 5.0)
     g = spec.controller.gains_for("arssmc", "I")
@@ -517,3 +537,26 @@ def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
     # off the ties: the nearest duty
     assert tune_eval._pwm_volts(np.float32(3.0 / 21.25 + 1e-4), vsup, scale) == vsup * 3 / 255.0
     assert tune_eval._pwm_volts(vsup, vsup, scale) == vsup
+
+
+def test_stress_cases_make_a_diverging_candidate_infeasible():
+    """With --stress, a point that diverges on the 180 degree heading step is infeasible, whatever
+    its tracking cost; the default profile's bounded gains pass the same case."""
+    from arssmc.tune import Objective, build_problem
+
+    spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped, tuned gains
+    problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    obj = Objective(problem)
+    assert obj.evaluate(problem.x0()).feasible
+    unbounded = dataclasses.replace(spec.controller.gains["arssmc"], error_max=(math.inf,) * 3,
+                                    sigma_max=(math.inf,) * 3, lambda_max=(math.inf,) * 3)
+    spec2 = dataclasses.replace(spec, controller=dataclasses.replace(
+        spec.controller, gains={**spec.controller.gains, "arssmc": unbounded}))
+    p2 = build_problem(spec2, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    out = Objective(p2).evaluate(p2.x0())
+    assert not out.feasible and "stress step_phi_180deg" in out.note
+    assert "stress" in p2.describe() and "stress" not in build_problem(spec, ("I",), fields=("kp",),
+                                                                        duration_s=2.0).describe()
+    with pytest.raises(Exception) as err:
+        build_problem(spec, ("I",), fields=("kp",), stress=("nope",))
+    assert "--stress" in str(err.value)

@@ -90,6 +90,8 @@ HIL_OUT = arg("--out", type=Path, default=None, metavar="DIR",
 DISTURBANCE = arg("--disturbance", choices=("spec", "none"), default="spec",
                   help="the spec's disturbance (default; 'paper' acts on trajectories I and II only) "
                        "or none")
+STRICT = arg("--strict", action="store_true",
+             help="an infeasible reference (arssmc trajectory check) is an error (exit 2), not a warning")
 JOBS = arg("--jobs", type=_positive_int, default=None, metavar="N",
            help="parallel processes (default: min(3, CPU count))")
 
@@ -156,6 +158,13 @@ def cmd_timing(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def cmd_trajectory(args: argparse.Namespace) -> int:
+    """Reference feasibility by inverse dynamics (arssmc.trajcheck)."""
+    from .trajcheck import cmd_trajectory as run
+
+    return run(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """The README's main job: default MCU profile, trajectory I, emulated board, lockstep."""
     from .hil_cli import cmd_demo as run
@@ -170,7 +179,12 @@ COMMANDS: list[Command] = [
             (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
             (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, DISTURBANCE, JSON, PLOT, LOG,
-             HIL_OUT)),
+             HIL_OUT, STRICT)),
+    Command("trajectory", "check a reference against the robot's supply by inverse dynamics: the wheel "
+            "voltages and speeds it needs, and where it fails", cmd_trajectory,
+            (arg("action", choices=("check",), help="check: the feasibility report"), SPEC, TRAJECTORY,
+             arg("--duration", type=_positive_float, default=None, metavar="S",
+                 help="seconds checked (default: the spec's, else the trajectory's)"), STRICT)),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
@@ -185,7 +199,8 @@ COMMANDS: list[Command] = [
              arg("--sweep", action="store_true", help="also report the highest feasible control rate"),
              arg("--core-target-cycles", type=_positive_int, default=16_000, metavar="N",
                  help="worst-case cycles allowed to the control core net of interrupts, reported "
-                      "as met or missed (default 16000 = 1 ms at 16 MHz)"))),
+                      "as met or missed (default 16000 = 1 ms at 16 MHz)"),
+             STRICT)),
     Command("tune", "tune the gains by pattern search at the target rate, write a tuned spec", cmd_tune, (
         SPEC, arg("--trajectory", required=True, metavar="I|II|all|FILE[,...]",
                   help="trajectories the gains are tuned over (all = I and II)"),
@@ -224,6 +239,9 @@ COMMANDS: list[Command] = [
                  "scenario each; default 0)"),
         arg("--pwm", action="store_true",
             help="board-like: 8-bit PWM of the supply (and its clip) on the applied voltages"),
+        arg("--stress", default=None, metavar="all|CASE[,...]",
+            help="ARSSMC: a point is infeasible if it diverges on these stress cases (arssmc.stress: "
+                 "steps, a path at twice the top speed, 5 m and 100 m pose glitches)"),
         arg("--confirm", choices=("model", "sil", "none"), default="model",
             help="rerun the written spec on the reference model (default) or the SIL core"),
         arg("--no-progress", action="store_true", help="no progress bar"),
