@@ -65,6 +65,17 @@ DESCRIPTIONS: dict[str, str] = {
     "controller.arssmc.lambda_max": "Cap on λ̂ (inf: none).",
     "controller.<kind>.mu_max": "Cap on μ̂ (inf: none).",
     "controller.arsmc.lam": "Fixed linear switching gain.",
+    "controller.arssmc.lambda_min": "Projection floor of λ̂ (the Heun step alone lets it drift "
+                                    "below λ0).",
+    "controller.arssmc.sigma_max": "Projection bound of |σ|, the integral of the surface "
+                                   "(back-calculation keeps k_i z − κσ); inf: none.",
+    "controller.<kind>.error_max": "Clip of the error the surface sees, so a large error asks "
+                                   "for a bounded approach (ARSSMC, ARSMC); inf: none.",
+    "controller.<kind>.integral_max": "Projection bound of |z|, the integral of the error "
+                                      "(ARSMC, PID); inf: none.",
+    "controller.pid.integral_error_max": "Clip of the error the PID's integral integrates; inf: none.",
+    "controller.<kind>.leakage": "σ-modification rate of the adaptive estimates, 1/s (0: the "
+                                 "paper's law).",
     "controller.<kind>.overrides.<trajectory>.*": "Any gain of the table above, for one trajectory "
                                                   "(e.g. `[controller.arssmc.overrides.II]`).",
     "sensor.position_noise_m": "Standard deviation of the measured x and y.",
