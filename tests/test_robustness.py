@@ -69,6 +69,70 @@ def test_compiled_baselines_match_the_reference_model_bit_for_bit(spec, kind, tr
     assert r[18] == m.samples
 
 
+_ERR_BOUND = (2e-3, 2e-3, 3e-5)  # m, m, rad: about half the largest error of trajectory I
+_INT_BOUND = (5e-4, 5e-4, 1e-5)  # m s, m s, rad s: a fraction of the largest integral of the error
+_UNBOUNDED = {"arsmc": dict(error_max=(math.inf,) * 3, integral_max=(math.inf,) * 3, leakage=(0.0,) * 3),
+              "pid": dict(integral_error_max=(math.inf,) * 3, integral_max=(math.inf,) * 3)}
+
+
+def _with_gains(spec, kind, **fields):
+    """``spec`` whose ``kind`` gains on every trajectory are trajectory I's with ``fields`` replaced."""
+    g = dataclasses.replace(spec.controller.gains_for(kind, "I"), **fields)
+    c = spec.controller
+    overrides = {k: v for k, v in c.overrides.items() if k != kind}
+    return dataclasses.replace(spec, controller=dataclasses.replace(
+        c, gains={**c.gains, kind: g}, overrides=overrides)), g
+
+
+def _compiled_and_reference(spec, kind, fields, duration=6.0):
+    s, g = _with_gains(spec, kind, **fields)
+    prep = tune_eval.prepare(dataclasses.replace(s, controller=dataclasses.replace(
+        s.controller, kind="arssmc")), load_trajectory("I"), duration)
+    r = baseline_eval.run(prep, kind, baseline_eval.fold_gains(s, kind, g))
+    run = simulate(s, "I", kind=kind, dtype=np.float32, duration_s=duration)
+    return r, run
+
+
+@pytest.fixture(scope="module")
+def unbounded_runs(spec):
+    return {kind: _compiled_and_reference(spec, kind, fields) for kind, fields in _UNBOUNDED.items()}
+
+
+@pytest.mark.parametrize("kind, bounds", [
+    ("arsmc", "error_max"), ("arsmc", "integral_max"), ("arsmc", "leakage"),
+    ("arsmc", "error_max+integral_max+leakage"),
+    ("pid", "integral_error_max"), ("pid", "integral_max"), ("pid", "integral_error_max+integral_max"),
+])
+def test_compiled_baselines_follow_the_reference_model_bit_for_bit_when_their_bounds_are_reached(
+        spec, unbounded_runs, kind, bounds):
+    """The error clip, the projection of the integral and the leakage of mu (each alone and all
+    at once) on trajectory I with bounds the unbounded run exceeds on every axis: mu bit for bit
+    and the IAE up to the metrics' summation order, and the run differs from the unbounded one."""
+    values = {"error_max": _ERR_BOUND, "integral_error_max": _ERR_BOUND, "integral_max": _INT_BOUND,
+              "leakage": (5.0, 5.0, 5.0)}
+    bounds = bounds.split("+")
+    fields = dict(_UNBOUNDED[kind], **{b: values[b] for b in bounds})
+    r, run = _compiled_and_reference(spec, kind, fields)
+    m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
+    assert run.status.state == "ok" and r[0] == tune_eval.OK
+    assert r[2:5] == pytest.approx(m.iae, rel=1e-12, abs=1e-18)
+    assert r[5:9] == pytest.approx(m.energy_v2s, rel=1e-12)
+    assert r[13] == m.saturated_fraction
+    assert tuple(r[14:17]) == m.mu_max
+    assert r[18] == m.samples
+    # each bound is reached on every axis (the unbounded run goes beyond it) and changes the run
+    r_free, run_free = unbounded_runs[kind]
+    err = np.abs(run_free.error)
+    if "error_max" in bounds or "integral_error_max" in bounds:
+        assert np.all(err.max(axis=0) > 1.5 * np.array(_ERR_BOUND))
+    if "integral_max" in bounds:
+        assert np.all(np.abs(np.cumsum(run_free.error, axis=0) / run_free.rate_hz).max(axis=0)
+                      > 1.5 * np.array(_INT_BOUND))
+    if "leakage" in bounds:
+        assert np.all(r[14:17] < 0.5 * r_free[14:17])
+    assert np.all(np.abs(r[2:4] - r_free[2:4]) > 1e-3 * r_free[2:4])
+
+
 # ---------------------------------------------------------------------------- sampling
 def test_a_sample_depends_only_on_the_seed_and_its_index(spec):
     rob = _robustness(spec, mass_kg=0.2, latency_periods=[0, 1, 2], disturbances=["spec", "none"])

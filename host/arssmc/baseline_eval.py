@@ -10,8 +10,11 @@ of :data:`arssmc.tune_eval.RESULT_FIELDS` (``mu_peak``: ARSMC's mu, 0 for PID).
 The laws are the float32 paths of :class:`arssmc.controllers.Arsmc` and
 :class:`arssmc.controllers.Pid` operation for operation; their folded constants are read
 from a float32 reference controller built for the same robot (:func:`fold_gains`), so the
-constants are the reference's by construction (``tests/test_robustness.py`` checks the runs
-against the reference model bit for bit).
+constants are the reference's by construction, and so are the bounds of the laws (ARSMC's
+``error_max``, ``integral_max`` and ``leakage`` of mu; PID's ``integral_error_max`` and
+``integral_max``, the clips of ``controllers.clip_mag32``) and whether they apply
+(``tests/test_robustness.py`` checks the runs against the reference model bit for bit, with
+and without bounds reached).
 """
 
 from __future__ import annotations
@@ -22,28 +25,36 @@ import numpy as np
 
 from .controllers import make_controller
 from .spec import Spec
-from .tune_eval import _KERNEL, _SINCOS, N_RESULT, Prepared, _pwm_volts, _sincos32
+from .tune_eval import _KERNEL, _SINCOS, N_RESULT, Prepared, _clip_mag32, _pwm_volts, _sincos32
 
 LAW_CODES = {"arsmc": 1, "pid": 2}
-# rows of the folded table (float32, (14, 3)): the Arsmc float32 path's constants; PID uses the
-# first three rows for its own (kp ku, kd ku, h/2 ki ku) and leaves the rest 0
+# rows of the folded table (float32, (18, 3)): the Arsmc float32 path's constants, its bounds
+# (ROW_EMAX: the error's clip, ROW_ZMAX: Z's projection, ROW_HLEAK: h leakage) and ROW_FLAGS =
+# (Z bounded, error clipped, leaks) as 1/0 (the reference's ``_bounded32`` and ``_leaks``: an
+# infinite bound still clips a NaN once any axis has a finite one); PID uses rows 0-2 for its
+# gains (kp ku, kd ku, h/2 ki ku), ROW_EMAX for the clip of the error its integral integrates,
+# ROW_ZMAX for its Z's bound, ROW_FLAGS, and leaves the rest 0
 ARSMC_ROWS = ("_kpd", "_kih2d", "_kpdc", "_kpdcf", "_kidc", "_lamc", "_kmsc", "_dl", "_mu0c", "_mmaxc",
-              "_cs", "_kd32", "_dlc", "_lamf")
+              "_cs", "_kd32", "_dlc", "_lamf", "_emax", "_zmaxc", "_hleak")
 PID_ROWS = ("_kpu", "_kdu", "_kih2u")
+ROW_EMAX, ROW_ZMAX, ROW_HLEAK, ROW_FLAGS = 14, 15, 16, 17
+PID_BOUND_ROWS = {ROW_EMAX: "_emax", ROW_ZMAX: "_zmaxu"}
 
 
 def fold_gains(spec: Spec, kind: str, gains, psi_rad: float = 0.0, lever_m: float = 0.0) -> np.ndarray:
-    """The (14, 3) float32 constant table of ``kind`` with ``gains`` for ``spec.robot`` (the
+    """The (18, 3) float32 constant table of ``kind`` with ``gains`` for ``spec.robot`` (the
     controller's robot), taken from a float32 :func:`arssmc.controllers.make_controller`."""
     if kind not in LAW_CODES:
         raise ValueError(f"kind: expected arsmc or pid, got {kind!r}")
     c = spec.controller
     ctl = make_controller(kind, gains, spec.robot, spec.supply, c.anti_windup, c.period_s, np.float32,
                           psi_rad, lever_m)
-    rows = ARSMC_ROWS if kind == "arsmc" else PID_ROWS
-    table = np.zeros((len(ARSMC_ROWS), 3), dtype=np.float32)
-    for i, name in enumerate(rows):
+    rows = dict(enumerate(ARSMC_ROWS)) if kind == "arsmc" else {**dict(enumerate(PID_ROWS)), **PID_BOUND_ROWS}
+    table = np.zeros((ROW_FLAGS + 1, 3), dtype=np.float32)
+    for i, name in rows.items():
         table[i] = np.array(getattr(ctl, name), dtype=np.float32)
+    z_bounded, e_clipped = ctl._bounded32
+    table[ROW_FLAGS] = (z_bounded, e_clipped, getattr(ctl, "_leaks", False))
     return table
 
 
@@ -99,6 +110,9 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
     if not pid:
         for j in range(3):
             mus[j] = cg[8, j]
+    z_bounded = cg[17, 0] != zero
+    e_clipped = cg[17, 1] != zero
+    leaks = cg[17, 2] != zero
     iso = kfx == kfy
     est_p = np.zeros(3, dtype=np.float32)
     est_v = np.zeros(3, dtype=np.float32)
@@ -177,21 +191,29 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
             if pid:  # controllers.Pid._step32
                 P = cg[0, j] * e + cg[1, j] * ed
-                ke = cg[2, j] * e
+                ke = cg[2, j] * (_clip_mag32(e, cg[14, j]) if e_clipped else e)
                 Z = zero if first else Es[j] + ke
+                if z_bounded and not first:
+                    Z = _clip_mag32(Z, cg[15, j])
                 w[j] = P + Z
                 Es[j] = Z + ke
                 continue
             # controllers.Arsmc._step32
+            if e_clipped:
+                e = _clip_mag32(e, cg[14, j])
             P = cg[0, j] * e + ed
             ke = cg[1, j] * e
             if first:
                 Z = zero
             else:
                 Z = Es[j] + ke
+                if z_bounded:
+                    Z = _clip_mag32(Z, cg[15, j])
                 s2 = P + Zps[j]
                 if adapt:
                     m = mus[j] + cg[6, j] * (abs(s1v[j]) + abs(s2))
+                    if leaks:
+                        m = m - cg[16, j] * (mus[j] - cg[8, j])
                     mus[j] = m if not m > cg[9, j] else cg[9, j]
             sv = P + Z
             E = Z + ke
