@@ -17,7 +17,7 @@ from pathlib import Path
 from arssmc.boards import open_board
 from arssmc.hil_cli import prepare_firmware
 from arssmc.rig import run_hil
-from arssmc.spec import load_spec
+from arssmc.core.spec import load_spec
 
 REPO = Path(__file__).resolve().parents[1]
 

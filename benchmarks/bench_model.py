@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/bench_model.py [--spec profiles/paper.toml] [--rate 2000] [--jobs 2]
 [--dtype float64|float32]``. Prints, per run, the wall seconds, the wall seconds per simulated
 second, the CPU seconds (``time.process_time``, robust to other load on the machine), the status
-and the IAE per axis (:func:`arssmc.metrics.compute_metrics`); then the total wall time of the
+and the IAE per axis (:func:`arssmc.core.metrics.compute_metrics`); then the total wall time of the
 batch (the six runs spread over ``--jobs`` processes) and the load average. A benchmark prints figures; it asserts nothing.
 """
 
@@ -24,10 +24,10 @@ RUNS = [(k, tr) for tr in ("II", "I") for k in ("arssmc", "arsmc", "pid")]  # lo
 
 def _one(args):
     spec_path, kind, traj, rate, dtype = args
-    from arssmc.sim import simulate
-    from arssmc.spec import load_spec
+    from arssmc.core.sim import simulate
+    from arssmc.core.spec import load_spec
 
-    from arssmc.metrics import compute_metrics
+    from arssmc.core.metrics import compute_metrics
 
     spec = load_spec(spec_path)
     t0, c0 = time.perf_counter(), time.process_time()

@@ -22,8 +22,8 @@ from pathlib import Path
 
 from arssmc.robust_engine import Study, run_study
 from arssmc.robust_store import Store
-from arssmc.spec import _Reader, load_spec, parse_robustness
-from arssmc.trajectory import load_trajectory
+from arssmc.core.spec import _Reader, load_spec, parse_robustness
+from arssmc.core.trajectory import load_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 

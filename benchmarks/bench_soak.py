@@ -20,7 +20,7 @@ sys.path.insert(0, str(REPO / "host"))
 import numpy as np  # noqa: E402
 
 from arssmc.soak import soak  # noqa: E402
-from arssmc.spec import load_spec  # noqa: E402
+from arssmc.core.spec import load_spec  # noqa: E402
 
 
 def main() -> int:

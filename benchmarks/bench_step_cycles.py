@@ -37,7 +37,7 @@ F_CPU = 16_000_000
 
 def _measure(task):
     spec_path, rate, kind, traj, duration, work = task
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
     from arssmc.timing import measure_emulated
 
     spec = load_spec(spec_path)
@@ -47,7 +47,7 @@ def _measure(task):
 
 
 def whole_firmware(args) -> int:
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
     from arssmc.timing import CORE_PHASES, PHASES, build_firmware, project_dir
 
     spec = load_spec(args.spec)
@@ -100,10 +100,10 @@ def whole_firmware(args) -> int:
 
 
 def core_replay(args) -> int:
-    from arssmc.scenario import Disturbances
+    from arssmc.core.scenario import Disturbances
     from arssmc.sil import AVR_PHASES, avr_tools_missing, run_core_on_avr
-    from arssmc.sim import simulate
-    from arssmc.spec import load_spec
+    from arssmc.core.sim import simulate
+    from arssmc.core.spec import load_spec
     from arssmc_codegen.generate import generate
 
     why = avr_tools_missing()

@@ -29,9 +29,9 @@ import numpy as np  # noqa: E402
 from arssmc import rig, stress  # noqa: E402
 from arssmc.boards import open_board  # noqa: E402
 from arssmc.hil_cli import prepare_firmware  # noqa: E402
-from arssmc.sensor import PoseSensor  # noqa: E402
-from arssmc.sim import _GlitchedSensor  # noqa: E402
-from arssmc.spec import load_spec  # noqa: E402
+from arssmc.core.sensor import PoseSensor  # noqa: E402
+from arssmc.core.sim import _GlitchedSensor  # noqa: E402
+from arssmc.core.spec import load_spec  # noqa: E402
 
 
 DIAG_EVERY = 50  # a DIAG frame (sigma, lambda, mu) every 50 periods (the link has room for it)

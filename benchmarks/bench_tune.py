@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from arssmc import tune
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     spec = load_spec(a.spec)
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
 
 def _bench_sil(problem, x0) -> None:
     from arssmc.sil import SilBuildError, SilController, closed_loop
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
     from arssmc.tune import tuned_spec_text
 
     try:

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Differential fuzzing of the board's frame parser: C++ rt_link against arssmc.protocol.
+"""Differential fuzzing of the board's frame parser: C++ rt_link against arssmc.core.protocol.
 
 Builds firmware/tests/link_driver.cpp with the runtime and a freshly generated
 protocol_messages.h, feeds it a stream of valid and damaged frames (bit flips,
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from arssmc import protocol as P
+from arssmc.core import protocol as P
 from arssmc_codegen.protocol_codegen import write_protocol_header
 
 REPO = Path(__file__).resolve().parents[1]

@@ -26,7 +26,7 @@ def _toolchain_missing() -> str | None:
 
 @pytest.fixture(scope="session")
 def mega_spec():
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     return load_spec(MEGA)
 

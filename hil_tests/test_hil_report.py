@@ -26,14 +26,14 @@ import pytest
 
 from arssmc.boards import open_board
 from arssmc.boards.native import NativeBoard
-from arssmc.controllers import make_controller
-from arssmc.estimator import VelocityEstimator
+from arssmc.core.controllers import make_controller
+from arssmc.core.estimator import VelocityEstimator
 from arssmc.hil_cli import prepare_firmware, run_hil_command
-from arssmc.metrics import compute_metrics
+from arssmc.core.metrics import compute_metrics
 from arssmc.report import run_to_json
 from arssmc.rig import run_hil
-from arssmc.scenario import Disturbances
-from arssmc.sim import simulate
+from arssmc.core.scenario import Disturbances
+from arssmc.core.sim import simulate
 
 from conftest import MEGA
 
@@ -113,7 +113,7 @@ class _DeadBoard:
     lockstep = False
 
     def open(self):
-        from arssmc.errors import BoardError
+        from arssmc.core.errors import BoardError
 
         raise BoardError("serial board: the port is gone")
 
@@ -197,7 +197,7 @@ def test_demo_run_json_carries_measured_nonzero_adaptive_values(tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--duration", "5", "--out", str(out)]) == 0
     doc = json.loads(next(out.glob("*.json")).read_text())
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     model = compute_metrics(simulate(load_spec(MEGA), "I", dtype=np.float32, duration_s=5.0), 12.0)
     assert any(abs(v) > 0 for v in model.mu_final) and any(abs(v) > 0 for v in model.lambda_final)

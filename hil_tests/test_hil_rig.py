@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 from arssmc.boards import open_board
-from arssmc.metrics import compute_metrics
-from arssmc.protocol import FrameEncoder, LinkReceiver, decode_flags
+from arssmc.core.metrics import compute_metrics
+from arssmc.core.protocol import FrameEncoder, LinkReceiver, decode_flags
 from arssmc.rig import Faults, run_hil
-from arssmc.sim import simulate
-from arssmc.trajectory import load_trajectory
+from arssmc.core.sim import simulate
+from arssmc.core.trajectory import load_trajectory
 
 pytestmark = pytest.mark.emulator
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from arssmc.metrics import compute_metrics
+from arssmc.core.metrics import compute_metrics
 from arssmc.robust_engine import Study, run_one
 from arssmc.robust_replay import replay_board, replay_model
 from arssmc.robust_sample import draw
-from arssmc.spec import _Reader, parse_robustness
+from arssmc.core.spec import _Reader, parse_robustness
 
 pytestmark = pytest.mark.emulator
 

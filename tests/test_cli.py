@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from arssmc import cli
-from arssmc.errors import SpecError
+from arssmc.core.errors import SpecError
 
 PAPER = Path(__file__).resolve().parents[1] / "profiles" / "paper.toml"
 

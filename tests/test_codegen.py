@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arssmc.controllers import make_controller
-from arssmc.errors import SpecError
-from arssmc.estimator import VelocityEstimator
-from arssmc.scenario import Disturbances
-from arssmc.spec import load_spec
-from arssmc.trajectory import load_trajectory
+from arssmc.core.controllers import make_controller
+from arssmc.core.errors import SpecError
+from arssmc.core.estimator import VelocityEstimator
+from arssmc.core.scenario import Disturbances
+from arssmc.core.spec import load_spec
+from arssmc.core.trajectory import load_trajectory
 from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
@@ -335,8 +335,8 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert d["CTL_KF_ISOTROPIC"] == (f32(ref["kfx_u"]) == f32(ref["kfy_u"]))
     assert d["CTL_KCX_NONZERO"] == (f32(ref["kcx_u"]) != 0) and d["CTL_KSY_NONZERO"] == (f32(ref["ksy_u"]) != 0)
     assert d["CTL_KPSI_NONZERO"] == (f32(ref["kpsi_r"]) != 0)
-    # the firmware's sin/cos: coefficients and reduction tables from arssmc.controllers
-    from arssmc import controllers as C
+    # the firmware's sin/cos: coefficients and reduction tables from arssmc.core.controllers
+    from arssmc.core import controllers as C
     assert [d[f"CTL_SC_S{i}"] for i in (1, 2, 3)] == [f32(v) for v in C.SINCOS_S]
     assert [d["CTL_SC_T1"], d["CTL_SC_T2"]] == [f32(v) for v in C.SINCOS_SHORT_S]
     assert [d["CTL_SC_D1"], d["CTL_SC_D2"]] == [f32(v) for v in C.SINCOS_SHORT_C]
@@ -565,7 +565,7 @@ def _native_program(spec, tmp_path):
 def test_native_program_talks_the_protocol(tmp_path, spec):
     """The host build of the whole firmware on a pty: HELLO at boot; after RESET_STATE + START
     and POSE frames, TELEMETRY with RUNNING and the voltages of the control core."""
-    from arssmc.protocol import FrameEncoder, LinkReceiver
+    from arssmc.core.protocol import FrameEncoder, LinkReceiver
     from arssmc.sil import SilController
 
     s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0))
@@ -621,7 +621,7 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
     """A board that estimates the velocity (feedback = "pose", the mega-adk profile) runs on
     POSE_ONLY frames, its first voltages those of the control core given that pose (the
     estimator starts from zero velocity: no velocity is needed), and still takes a full POSE."""
-    from arssmc.protocol import FrameEncoder, LinkReceiver
+    from arssmc.core.protocol import FrameEncoder, LinkReceiver
     from arssmc.sil import SilController
 
     s = load_spec(ROOT / "profiles" / "mega-adk.toml")
@@ -698,7 +698,7 @@ def test_avr_build_of_the_core_agrees_with_the_host_build(tmp_path, spec, kind, 
     why = avr_tools_missing()
     if why:
         pytest.skip(why)
-    from arssmc.sim import simulate
+    from arssmc.core.sim import simulate
 
     run = simulate(spec, traj, kind, dtype=np.float32, duration_s=0.5)
     meas = [(tuple(run.pose[k]), tuple(run.vel[k]), 1.5 if k >= 500 else 0.0) for k in range(len(run.t))]

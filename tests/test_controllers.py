@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import arssmc
-from arssmc import kinematics as K
-from arssmc.controllers import make_controller
-from arssmc.estimator import VelocityEstimator
-from arssmc.spec import ArsmcGains, ArssmcGains, PidGains, load_spec
+from arssmc.core import kinematics as K
+from arssmc.core.controllers import make_controller
+from arssmc.core.estimator import VelocityEstimator
+from arssmc.core.spec import ArsmcGains, ArssmcGains, PidGains, load_spec
 
 PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
 H = 5e-4
@@ -215,7 +215,7 @@ def test_velocity_estimator(dtype, tol):
 def test_float32_zero_reference_rules():
     """sub_ref32 and is_pos_zero (the float32 path's zero-reference rules, mirrored by the
     firmware core): a +0 reference gives -x (so -0 for x = +0), any other reference r - x."""
-    from arssmc.controllers import is_pos_zero, sub_ref32
+    from arssmc.core.controllers import is_pos_zero, sub_ref32
 
     f = np.float32
     assert is_pos_zero(f(0.0)) and not is_pos_zero(f(-0.0)) and not is_pos_zero(f(1e-45))
@@ -240,7 +240,7 @@ def _ulps(got, exact: float) -> float:
 def test_sincos32_accuracy_per_path(lo, hi, sin_ulps, cos_ulps):
     """sincos32 against float64 sin/cos over each path's interval (both signs; for the tiny pair
     also every binade down to 2^-40 and the bound itself): within the ulps the module derives."""
-    from arssmc.controllers import sincos32
+    from arssmc.core.controllers import sincos32
 
     rng = np.random.default_rng(5)
     f = np.float32

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.spec import load_spec
+from arssmc.core.spec import load_spec
 from arssmc_codegen.generate import generated_files, runtime_digest
 from arssmc_codegen.model import build_model
 

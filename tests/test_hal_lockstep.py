@@ -177,7 +177,7 @@ def test_lockstep_rejects_a_grant_that_goes_back_in_time(driver):
 
 def test_native_board_names_the_expected_mode_and_lockstep_inputs(tmp_path):
     from arssmc.boards.native import NativeBoard
-    from arssmc.errors import BoardError
+    from arssmc.core.errors import BoardError
 
     program = tmp_path / "program"
     program.write_bytes(b"")

@@ -1,4 +1,4 @@
-"""Model equations of arssmc.kinematics (eq. 5 corrected, B W, g g^T, closed-form g+)."""
+"""Model equations of arssmc.core.kinematics (eq. 5 corrected, B W, g g^T, closed-form g+)."""
 
 import math
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import arssmc
-from arssmc import kinematics as K
-from arssmc.spec import load_spec
+from arssmc.core import kinematics as K
+from arssmc.core.spec import load_spec
 
 PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
 

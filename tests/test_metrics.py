@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from arssmc.metrics import compute_metrics, covered_samples, error_norm, tracking_error
+from arssmc.core.metrics import compute_metrics, covered_samples, error_norm, tracking_error
 
 
 def fake_run(n=1000, rate_hz=100.0, err=(0.0, 0.0, 0.0), u=None, u_cmd=None, state="ok",

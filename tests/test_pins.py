@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.errors import SpecError
-from arssmc.spec import Board, WheelPins, load_spec
+from arssmc.core.errors import SpecError
+from arssmc.core.spec import Board, WheelPins, load_spec
 from arssmc_codegen.pins import (PWM_PINS, TIMER0_FREQUENCY_HZ, plan_pins, timer_frequencies)
 
 

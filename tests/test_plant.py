@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import arssmc
-from arssmc import kinematics as K
-from arssmc import plant as P
-from arssmc.scenario import Disturbances
-from arssmc.spec import Disturbance, XiTerm, load_spec
+from arssmc.core import kinematics as K
+from arssmc.core import plant as P
+from arssmc.core.scenario import Disturbances
+from arssmc.core.spec import Disturbance, XiTerm, load_spec
 
 PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
 

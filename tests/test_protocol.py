@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from cobs import cobs
 
-from arssmc import protocol as P
+from arssmc.core import protocol as P
 from arssmc_codegen import __version__ as CODEGEN_VERSION
 from arssmc_codegen import protocol_codegen as PC
 
@@ -490,9 +490,9 @@ def test_int_reject_conditions_avoid_always_true_comparisons(allowed, base, cond
 # ---------------------------------------------------------------- the rig's check of HELLO
 
 def test_a_board_on_another_protocol_version_is_refused_by_name():
-    from arssmc.errors import BoardError
+    from arssmc.core.errors import BoardError
     from arssmc.rig import _check_hello
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     spec = load_spec(Path(__file__).resolve().parents[1] / "profiles" / "mega-adk.toml")
     hello = {"protocol_version": P.PROTOCOL.version, "spec_sha8": spec.sha256[:16],

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arssmc.spec import load_spec
-from arssmc.trajectory import EightTrajectory, load_trajectory
+from arssmc.core.spec import load_spec
+from arssmc.core.trajectory import EightTrajectory, load_trajectory
 from arssmc_codegen.generate import generate
 from arssmc_codegen.model import (EIGHT_NODES_PER_QUARTER, EIGHT_R_MAX, _eight_b_powers, _eight_coord,
                                   _eight_limits_ok, _eight_offset, eight_eval_fixed, eight_fixed)

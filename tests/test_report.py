@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from arssmc.metrics import compute_metrics
+from arssmc.core.metrics import compute_metrics
 from arssmc.report import (PAPER, compare_to_json, dumps_json, paper_comparison, paper_markdown,
                            paper_table, run_to_json, status_text, write_json)
 
@@ -77,7 +77,7 @@ def test_json_bytes_are_stable(tmp_path):
     b = write_json(tmp_path / "b.json", run_to_json(fake_run(), compute_metrics(fake_run(), 12.0))).read_bytes()
     assert a == b and a.endswith(b"\n")
     # and across processes (no hash salting, no timestamps)
-    code = ("import sys; sys.path.insert(0, %r); import test_report as t; from arssmc.metrics import "
+    code = ("import sys; sys.path.insert(0, %r); import test_report as t; from arssmc.core.metrics import "
             "compute_metrics; r = t.fake_run(); sys.stdout.write(t.dumps_json(t.run_to_json(r, "
             "compute_metrics(r, 12.0))))") % str(__import__("pathlib").Path(__file__).parent)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, check=True).stdout

@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 from arssmc.boards.base import Board, Transport
-from arssmc.errors import BoardError
-from arssmc.metrics import compute_metrics
-from arssmc.protocol import PROTOCOL, FrameEncoder
+from arssmc.core.errors import BoardError
+from arssmc.core.metrics import compute_metrics
+from arssmc.core.protocol import PROTOCOL, FrameEncoder
 from arssmc.report import run_to_json
 from arssmc.rig import KIND_IDS, run_hil
-from arssmc.spec import load_spec
+from arssmc.core.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,15 +13,15 @@ import pytest
 
 from arssmc import baseline_eval, robust_engine, tune_eval
 from arssmc.cli import main
-from arssmc.errors import SpecError
-from arssmc.metrics import compute_metrics
+from arssmc.core.errors import SpecError
+from arssmc.core.metrics import compute_metrics
 from arssmc.robust_engine import Study, evaluate_chunk, run_study
 from arssmc.robust_replay import replay_model
 from arssmc.robust_sample import draw
 from arssmc.robust_store import Store
-from arssmc.sim import simulate
-from arssmc.spec import _Reader, load_spec, parse_robustness, parse_spec
-from arssmc.trajectory import load_trajectory
+from arssmc.core.sim import simulate
+from arssmc.core.spec import _Reader, load_spec, parse_robustness, parse_spec
+from arssmc.core.trajectory import load_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 MEGA = REPO / "profiles" / "mega-adk.toml"

@@ -1,5 +1,5 @@
 """SIL tier: the C++ runtime (firmware/src) and the generated protocol header, built for
-the host with -Wall -Wextra -Werror, checked byte for byte against arssmc.protocol.
+the host with -Wall -Wextra -Werror, checked byte for byte against arssmc.core.protocol.
 
 The differential fuzzing helpers live in fuzz/fuzz_parser.py (also a stand-alone tool).
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from arssmc import protocol as P
+from arssmc.core import protocol as P
 from arssmc_codegen.protocol_codegen import write_protocol_header
 
 REPO = Path(__file__).resolve().parents[1]

@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 
 import arssmc
-from arssmc.errors import SpecError
-from arssmc.scenario import Disturbances
-from arssmc.spec import Disturbance, XiTerm, load_spec
+from arssmc.core.errors import SpecError
+from arssmc.core.scenario import Disturbances
+from arssmc.core.spec import Disturbance, XiTerm, load_spec
 
 PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
 EPS = 1e-9

@@ -1,8 +1,8 @@
 """SIL: the generated control core (host build, ctypes) against the float32 Python reference.
 
-The Python float32 path of :mod:`arssmc.controllers` is the firmware's arithmetic operation
+The Python float32 path of :mod:`arssmc.core.controllers` is the firmware's arithmetic operation
 for operation (folded constants, evaluation order, and the firmware's own sin/cos polynomial
-:func:`arssmc.controllers.sincos32` instead of a libm), so wherever both see the same inputs
+:func:`arssmc.core.controllers.sincos32` instead of a libm), so wherever both see the same inputs
 they agree to the last bit. The paper profile (paper gains, 2 kHz, velocity feedback, no
 supply clip) on whole runs of trajectories I (63 s) and II (120 s). Three comparisons, each
 with its tolerance explained:
@@ -30,7 +30,7 @@ with its tolerance explained:
    dominated by float32 rounding noise (volts, docs/paper.md) and the core's own float32
    reference adds to that noise: its tolerance is 35 %.
 
-The core's sin/cos itself is checked bit for bit against :func:`arssmc.controllers.sincos32`
+The core's sin/cos itself is checked bit for bit against :func:`arssmc.core.controllers.sincos32`
 on arguments covering every reduction path, and its duty rounding against the same rule in
 numpy (on the replays) and against the float add it replaced (every float32 duty).
 
@@ -45,13 +45,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arssmc.controllers import make_controller
-from arssmc.metrics import compute_metrics
-from arssmc.scenario import Disturbances
+from arssmc.core.controllers import make_controller
+from arssmc.core.metrics import compute_metrics
+from arssmc.core.scenario import Disturbances
 from arssmc.sil import SilBuildError, SilController, build_core_library, closed_loop
-from arssmc.sim import simulate
-from arssmc.spec import load_spec
-from arssmc.trajectory import load_trajectory
+from arssmc.core.sim import simulate
+from arssmc.core.spec import load_spec
+from arssmc.core.trajectory import load_trajectory
 from arssmc_codegen.generate import generate
 
 pytestmark = [pytest.mark.sil,
@@ -239,7 +239,7 @@ def test_pose_only_feedback_runs_the_estimator(spec, tmp_path):
     """With feedback = "pose" the core estimates the velocity exactly as estimator.py (float32)."""
     from dataclasses import replace
 
-    from arssmc.estimator import VelocityEstimator
+    from arssmc.core.estimator import VelocityEstimator
 
     s = replace(spec, controller=replace(spec.controller, feedback="pose"))
     generate(s, tmp_path / "p", None, "II")
@@ -526,7 +526,7 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
     the table (up to 17 pi/4), beyond it (rounded n), the boundaries, zeros, huge, inf, NaN."""
     import subprocess
 
-    from arssmc.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, SINCOS_TINY_LIMIT, sincos32
+    from arssmc.core.controllers import SINCOS_LIMITS, SINCOS_SHORT_LIMIT, SINCOS_TINY_LIMIT, sincos32
 
     src = tmp_path / "sincos_driver.cpp"
     src.write_text(_SINCOS_DRIVER)

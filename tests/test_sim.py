@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import arssmc
-from arssmc.sensor import PoseSensor
-from arssmc.sim import RunResult, simulate
-from arssmc.spec import Sensor, load_spec
+from arssmc.core.sensor import PoseSensor
+from arssmc.core.sim import RunResult, simulate
+from arssmc.core.spec import Sensor, load_spec
 
 PAPER = Path(arssmc.__file__).parent / "profiles" / "paper.toml"
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.errors import SpecError
-from arssmc.spec import load_spec, parse_spec
+from arssmc.core.errors import SpecError
+from arssmc.core.spec import load_spec, parse_spec
 
 PAPER = Path(__file__).resolve().parents[1] / "profiles" / "paper.toml"
 

@@ -4,16 +4,16 @@ from pathlib import Path
 
 import pytest
 
-from arssmc import spec_doc
-from arssmc.errors import SpecError
-from arssmc.spec import parse_spec
+from arssmc.core import spec_doc
+from arssmc.core.errors import SpecError
+from arssmc.core.spec import parse_spec
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "spec.md"
 
 
 def test_docs_spec_md_is_the_current_rendering():
     assert DOC.read_text() == spec_doc.render(), (
-        "docs/spec.md is stale: python -m arssmc.spec_doc > docs/spec.md")
+        "docs/spec.md is stale: python -m arssmc.core.spec_doc > docs/spec.md")
 
 
 def test_every_field_read_by_the_validation_is_described():

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from arssmc import stress
-from arssmc.spec import load_spec
+from arssmc.core.spec import load_spec
 
 MEGA = Path(__file__).resolve().parents[1] / "profiles" / "mega-adk.toml"
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from arssmc import cli, timing
-from arssmc.spec import load_spec
+from arssmc.core.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 MEGA = ROOT / "profiles" / "mega-adk.toml"

@@ -1,4 +1,4 @@
-"""Reference feasibility by inverse dynamics (arssmc.trajcheck) and its CLI."""
+"""Reference feasibility by inverse dynamics (arssmc.core.trajcheck) and its CLI."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from arssmc.cli import main
-from arssmc.plant import Plant
-from arssmc.spec import load_spec
-from arssmc.trajcheck import check, free_speed_rad_s, top_speeds
-from arssmc.trajectory import PiecewiseLinear, load_trajectory
+from arssmc.core.plant import Plant
+from arssmc.core.spec import load_spec
+from arssmc.core.trajcheck import check, free_speed_rad_s, top_speeds
+from arssmc.core.trajectory import PiecewiseLinear, load_trajectory
 
 from pathlib import Path
 
@@ -35,7 +35,7 @@ def test_trajectory_i_is_feasible_on_the_default_profile(spec):
 def test_inverse_dynamics_voltages_drive_the_plant_along_the_reference(spec):
     """Open loop: the voltages the check says are needed make the Newton-Euler plant (an
     independent implementation) follow trajectory I to within a millimetre over 2 s."""
-    from arssmc.scenario import Disturbances
+    from arssmc.core.scenario import Disturbances
 
     traj = load_trajectory("I")
     f = check(spec, traj, duration_s=2.0)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from arssmc.errors import SpecError
-from arssmc.trajectory import load_trajectory, parse_trajectory
+from arssmc.core.errors import SpecError
+from arssmc.core.trajectory import load_trajectory, parse_trajectory
 
 
 def test_trajectory_i_shape_and_start():

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from arssmc import cli, tune, tune_eval
-from arssmc.metrics import compute_metrics
-from arssmc.sim import simulate
-from arssmc.spec import load_spec, parse_spec
-from arssmc.trajectory import load_trajectory
+from arssmc.core.metrics import compute_metrics
+from arssmc.core.sim import simulate
+from arssmc.core.spec import load_spec, parse_spec
+from arssmc.core.trajectory import load_trajectory
 from arssmc.tune import Checkpoint, Outcome, Param, TuneError, pattern_search
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -271,7 +271,7 @@ def test_compiled_loop_flags_the_sampled_data_condition_and_prunes():
 def test_monte_carlo_plant_matches_the_reference_model_with_that_plant(monkeypatch):
     """The compiled loop with a perturbed plant = the reference model whose Plant simulates the
     perturbed robot while the controller keeps the nominal one."""
-    import arssmc.sim as sim
+    import arssmc.core.sim as sim
 
     spec = load_spec(MEGA)
     p = tune.build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=3, duration_s=4.0)
@@ -307,9 +307,9 @@ def test_python_backend_gives_the_same_outcome():
 def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
     """Output delay and 8-bit PWM against a loop written out with the model's public pieces:
     over [t_k, t_k + r h) the plant gets u_{k-q-1}, then u_{k-q} (delay = q + r periods)."""
-    from arssmc.controllers import make_controller
-    from arssmc.plant import Plant
-    from arssmc.scenario import Disturbances
+    from arssmc.core.controllers import make_controller
+    from arssmc.core.plant import Plant
+    from arssmc.core.scenario import Disturbances
 
     spec = load_spec(PAPER)  # 2 kHz, true velocities, no noise: 4 RK4 steps per period
     spec = dataclasses.replace(spec, supply=dataclasses.replace(spec.supply, voltage_v=500.0))

@@ -17,8 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from arssmc.errors import SpecError
-from arssmc.spec import CONTROLLER_KINDS
+from arssmc.core.errors import SpecError
+from arssmc.core.spec import CONTROLLER_KINDS
 
 FLASH_LIMIT_BYTES = 253_952  # Mega ADK: 256 KiB minus the 8 KiB bootloader
 RAM_LIMIT_BYTES = 8_192
@@ -68,8 +68,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     problem = out_dir_problem(Path(args.out), getattr(args, "force", False))
     if problem:
         return _err(problem)
-    from arssmc.spec import load_spec
-    from arssmc.trajcheck import warn_infeasible
+    from arssmc.core.spec import load_spec
+    from arssmc.core.trajcheck import warn_infeasible
 
     from .model import resolve_trajectory
 

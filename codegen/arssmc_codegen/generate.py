@@ -25,7 +25,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from arssmc.spec import Spec, load_spec
+from arssmc.core.spec import Spec, load_spec
 
 from .model import PROTOCOL_TOML, RUNTIME_DIR, FirmwareModel, build_model, runtime_version
 from .render import render

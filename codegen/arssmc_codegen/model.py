@@ -7,13 +7,13 @@ microseconds and CPU cycles, the estimator coefficients, the compiled reference 
 baud, fail-safe, the spec's hash and the version numbers. The templates only substitute.
 
 Float constants are computed in float64 with the *same expressions* as the float32 path of the
-Python reference controllers (:mod:`arssmc.controllers`, :mod:`arssmc.estimator`; the float32
+Python reference controllers (:mod:`arssmc.core.controllers`, :mod:`arssmc.core.estimator`; the float32
 path is the firmware's arithmetic, operation for operation) and rounded once to float32
 (:func:`arssmc_codegen.literals.c_float`), so the generated control core and the float32
 reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
 
 Reference trajectory on the board (docs/paper.md, float32 hygiene): time is the integer tick
-count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulate`), never a float clock.
+count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.core.sim.simulate`), never a float clock.
 
 - Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
   (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
@@ -24,7 +24,7 @@ count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.sim.simulat
   error): no sin/cos, no division, and an error that does not grow with the run time.
 - Piecewise-linear trajectories (II, user files): a table of segments with their last tick
   ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
-  corner, as :class:`arssmc.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
+  corner, as :class:`arssmc.core.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
   position there, so ``pos = p_anchor + (slope h) (k - k_anchor)`` is formed from a local tick
   count of at most one segment (``slope h`` rounded once, in float64 here); after the last
   segment the final pose is held.
@@ -40,15 +40,15 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
+from arssmc.core.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,
                                 SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_SHORT_C,
                                 SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S,
                                 SINCOS_TWO_OVER_PI)
-from arssmc.errors import SpecError
-from arssmc.spec import CONTROLLER_KINDS, Spec, check_control_rate
-from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
+from arssmc.core.errors import SpecError
+from arssmc.core.spec import CONTROLLER_KINDS, Spec, check_control_rate
+from arssmc.core.trajectory import EightTrajectory, Trajectory, load_trajectory
 
-from arssmc import resources
+from arssmc.core import resources
 
 from . import __version__ as GENERATOR_VERSION
 from .literals import (c_byte_list, c_float, c_float_list, c_hex32, c_string_body, c_uint, c_ulong,
@@ -967,7 +967,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
             _fd("CTL_EST_B", est_b, "b = (1 - a) / h, 1/s"),
         )),
         ("drift model f and closed-form g+", _model_section(spec, period_s) + _model_flags(spec)),
-        ("sin/cos of the firmware (arssmc.controllers.sincos32)", _sincos_section()),
+        ("sin/cos of the firmware (arssmc.core.controllers.sincos32)", _sincos_section()),
         *_gain_sections(kind, gains, period_s, traj.name, spec.robot),
         (f"reference trajectory {comment_safe(traj.name)} ({traj_kind})", ref_defs),
         ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),

@@ -2,7 +2,7 @@
 
 ``plan_pins(board) -> PinPlan`` checks the ``[[board.wheels]]`` wiring of a spec at generate
 time and works out what the firmware must set up. Every problem raises
-:class:`arssmc.errors.SpecError` naming the field (``board.wheels[2].pwm``,
+:class:`arssmc.core.errors.SpecError` naming the field (``board.wheels[2].pwm``,
 ``board.wheels[0].dir[1]``, ``board.pwm_frequency_hz``) and saying what was expected.
 
 Rules (facts of the ATmega2560 and of the Arduino ``mega`` variant, ``pins_arduino.h``):
@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
-from arssmc.errors import SpecError
+from arssmc.core.errors import SpecError
 
 F_CPU_HZ = 16_000_000
 N_PINS = 70  # Mega digital pins 0..69 (A0..A15 are 54..69)
@@ -108,7 +108,7 @@ def _check_pin(field: str, pin: object) -> int:
 
 
 def plan_pins(board, frequencies_hz: Sequence[float] | None = None) -> PinPlan:
-    """Validate ``board.wheels`` (a :class:`arssmc.spec.Board`) and plan the PWM timers.
+    """Validate ``board.wheels`` (a :class:`arssmc.core.spec.Board`) and plan the PWM timers.
 
     ``frequencies_hz`` gives one PWM frequency per wheel (default: ``board.pwm_frequency_hz``
     for all). Raises :class:`SpecError` naming the offending field.

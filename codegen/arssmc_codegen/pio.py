@@ -14,7 +14,7 @@ Without registry access PlatformIO cannot fetch ``atmelavr``, ``native``, their
 toolchain/framework packages, nor its own SCons package ``tool-scons``. This
 module seeds a *project-local* PlatformIO core directory (default
 ``<checkout>/.pio-core``, or ``~/.cache/arssmc/pio-core`` installed from a wheel:
-:func:`arssmc.resources.pio_core_dir`) with
+:func:`arssmc.core.resources.pio_core_dir`) with
 
 * the stand-in dev-platforms ``atmelavr`` and ``native`` of ``codegen/pio_standin/``
   (system avr-gcc + Debian's Arduino AVR core; host gcc/g++), and
@@ -67,7 +67,7 @@ import sys
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
-from arssmc import resources
+from arssmc.core import resources
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 STANDIN_DIR = resources.standin_dir()

@@ -1,6 +1,6 @@
 """protocol.toml -> ``protocol_messages.h``, the generated C++ side of the serial protocol.
 
-Pipeline: :func:`arssmc.protocol.load_protocol` (parse + validate, raises
+Pipeline: :func:`arssmc.core.protocol.load_protocol` (parse + validate, raises
 ``ProtocolSpecError`` naming the field) -> :func:`build_protocol_model` (every literal,
 macro name, offset and check condition computed here) -> :func:`render_protocol_header`
 (the jinja2 template only substitutes) -> :func:`write_protocol_header`.
@@ -18,7 +18,7 @@ from typing import Any
 
 import jinja2
 
-from arssmc.protocol import DIRECTIONS, FieldDef, MessageDef, Protocol, load_protocol
+from arssmc.core.protocol import DIRECTIONS, FieldDef, MessageDef, Protocol, load_protocol
 
 from . import __version__
 

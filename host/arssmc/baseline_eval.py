@@ -1,14 +1,14 @@
 """Compiled closed loop of the ARSMC and PID baselines, the counterpart of :mod:`arssmc.tune_eval`.
 
-:func:`run` performs what :func:`arssmc.sim.simulate` performs for an ARSMC or a PID
+:func:`run` performs what :func:`arssmc.core.sim.simulate` performs for an ARSMC or a PID
 controller in float32 (sensor -> estimator -> controller -> clip -> plant, the same order,
 the same divergence rules), on a :class:`arssmc.tune_eval.Prepared` scenario: the same plant
 kernel (``tune_eval._KERNEL``), the same ``sincos32``, the same board-like actuation (output
 delay, 8-bit PWM) and the same on-the-fly metrics, so a run's result vector has the layout
 of :data:`arssmc.tune_eval.RESULT_FIELDS` (``mu_peak``: ARSMC's mu, 0 for PID).
 
-The laws are the float32 paths of :class:`arssmc.controllers.Arsmc` and
-:class:`arssmc.controllers.Pid` operation for operation; their folded constants are read
+The laws are the float32 paths of :class:`arssmc.core.controllers.Arsmc` and
+:class:`arssmc.core.controllers.Pid` operation for operation; their folded constants are read
 from a float32 reference controller built for the same robot (:func:`fold_gains`), so the
 constants are the reference's by construction, and so are the bounds of the laws (ARSMC's
 ``error_max``, ``integral_max`` and ``leakage`` of mu; PID's ``integral_error_max`` and
@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from .controllers import make_controller
-from .spec import Spec
+from .core.controllers import make_controller
+from .core.spec import Spec
 from .tune_eval import _KERNEL, _SINCOS, N_RESULT, Prepared, _clip_mag32, _pwm_volts, _sincos32
 
 LAW_CODES = {"arsmc": 1, "pid": 2}
@@ -43,7 +43,7 @@ PID_BOUND_ROWS = {ROW_EMAX: "_emax", ROW_ZMAX: "_zmaxu"}
 
 def fold_gains(spec: Spec, kind: str, gains, psi_rad: float = 0.0, lever_m: float = 0.0) -> np.ndarray:
     """The (18, 3) float32 constant table of ``kind`` with ``gains`` for ``spec.robot`` (the
-    controller's robot), taken from a float32 :func:`arssmc.controllers.make_controller`."""
+    controller's robot), taken from a float32 :func:`arssmc.core.controllers.make_controller`."""
     if kind not in LAW_CODES:
         raise ValueError(f"kind: expected arsmc or pid, got {kind!r}")
     c = spec.controller

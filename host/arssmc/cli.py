@@ -23,8 +23,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from . import __version__
-from .errors import SpecError
-from .spec import CONTROLLER_KINDS, PROFILE_DIR, Spec, load_spec, resolve_spec_path  # noqa: F401
+from .core.errors import SpecError
+from .core.profiles import PROFILE_DIR, resolve_spec_path  # noqa: F401
+from .core.spec import CONTROLLER_KINDS, Spec, load_spec
+from .report import disturbance_note
 
 
 # ---------------------------------------------------------------------------- registry
@@ -102,7 +104,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     kind = args.controller or spec.controller.kind
     _check_job(spec, kind, args.rate)
-    _disturbance_note(spec, args.disturbance, traj)
+    disturbance_note(spec, args.disturbance, traj)
     job = _Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
                args.disturbance)
     run, metrics = _run_job(job)
@@ -117,7 +119,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     spec, traj_arg, traj = _load_inputs(args)
     for kind in CONTROLLER_KINDS:
         _check_job(spec, kind, args.rate)
-    _disturbance_note(spec, args.disturbance, traj)
+    disturbance_note(spec, args.disturbance, traj)
     jobs = [_Job(str(Path(spec.source)), traj_arg, kind, args.rate, args.float32, args.duration,
                  args.disturbance) for kind in CONTROLLER_KINDS]
     n_proc = args.jobs or min(3, os.cpu_count() or 1)
@@ -159,10 +161,16 @@ def cmd_timing(args: argparse.Namespace) -> int:
 
 
 def cmd_trajectory(args: argparse.Namespace) -> int:
-    """Reference feasibility by inverse dynamics (arssmc.trajcheck)."""
-    from .trajcheck import cmd_trajectory as run
+    """``arssmc trajectory check``: the reference's needs by inverse dynamics
+    (:mod:`arssmc.core.trajcheck`); 0, or 2 with ``--strict`` when infeasible."""
+    from .core.trajcheck import check
+    from .core.trajectory import load_trajectory
 
-    return run(args)
+    spec = load_spec(args.spec)
+    f = check(spec, load_trajectory(args.trajectory), args.duration)
+    print(f"spec {spec.name!r}, {spec.controller.rate_hz:g} Hz samples")
+    print(f.report())
+    return 2 if args.strict and not f.feasible else 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -384,16 +392,6 @@ def _load_inputs(args: argparse.Namespace) -> tuple[Spec, str, Any]:
     return spec, args.trajectory, _load_trajectory(args.trajectory)
 
 
-def _disturbance_note(spec: Spec, choice: str, traj: Any) -> None:
-    """Print why the spec's disturbance does not apply to this trajectory, if it does not."""
-    from .report import wrap_text
-    from .scenario import Disturbances
-
-    note = Disturbances(spec.with_disturbance(choice).experiment.disturbance, traj.name).note
-    if note:
-        print(wrap_text(f"note: {note}", "", "  "))
-
-
 def _check_job(spec: Spec, kind: str, rate_hz: float | None) -> None:
     """Raise the SpecError a worker would raise, before any process is started."""
     spec = spec.with_controller(kind)
@@ -402,7 +400,7 @@ def _check_job(spec: Spec, kind: str, rate_hz: float | None) -> None:
 
 
 def _load_trajectory(traj_arg: str) -> Any:
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     return load_trajectory(traj_arg)
 
@@ -414,9 +412,9 @@ def _run_job(job: _Job, bar: bool | None = None) -> tuple[Any, Any]:
     traj = _load_trajectory(job.trajectory)
     import numpy as np
 
-    from .metrics import compute_metrics
+    from .core.metrics import compute_metrics
     from .progress import Progress
-    from .sim import simulate
+    from .core.sim import simulate
 
     total_s = job.duration_s or spec.experiment.duration_s or traj.duration_s
     progress = Progress(f"simulate {job.kind}", total_s, bar=bar)

@@ -25,9 +25,9 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import BoardError, SpecError
-from .resources import work_dir
-from .spec import Spec
+from .core.errors import BoardError, SpecError
+from .core.resources import work_dir
+from .core.spec import Spec
 
 WORK_DIR = work_dir()
 
@@ -100,7 +100,7 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     under the first free name; the run JSON and figures where asked, or into ``out_dir``
     when it is given. An explicit ``log_path`` that exists is refused (exit 2)."""
     from .boards import open_board
-    from .metrics import compute_metrics
+    from .core.metrics import compute_metrics
     from .report import paper_table, run_to_json, write_json
     from .rig import run_hil
 
@@ -120,7 +120,7 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     board = open_board(board_kind, spec, project, port, mode)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     from .progress import Progress
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     h = spec.controller.period_s
     total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
@@ -210,17 +210,17 @@ def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> s
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from .cli import _load_trajectory
-    from .spec import load_spec
+    from .core.trajectory import load_trajectory as _load_trajectory
+    from .core.spec import load_spec
 
-    from .trajcheck import warn_infeasible
+    from .core.trajcheck import warn_infeasible
 
     spec = load_spec(args.spec).with_disturbance(args.disturbance)
     traj = _load_trajectory(args.trajectory)
     kind = args.controller or spec.controller.kind
-    from .cli import _disturbance_note
+    from .report import disturbance_note
 
-    _disturbance_note(spec, "spec", traj)
+    disturbance_note(spec, "spec", traj)
     if warn_infeasible(spec, [args.trajectory], getattr(args, "strict", False)):
         return 2
     try:
@@ -238,7 +238,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from arssmc_codegen import pio
 
     from .boards.emulated import harness_path
-    from .spec import load_spec
+    from .core.spec import load_spec
 
     pio.seed_core()
     harness_path(build=True)

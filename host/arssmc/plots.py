@@ -30,9 +30,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .metrics import covered_samples, error_norm
+from .core.metrics import covered_samples, error_norm
 from .report import KIND_ORDER, LABELS
-from .sim import format_time_s
+from .core.sim import format_time_s
 
 MAX_POINTS = 5000
 DPI = 110

@@ -9,8 +9,8 @@
 - :data:`PAPER` holds the published numbers; :func:`paper_comparison` puts ours beside them.
 
 ``results`` arguments map a controller kind (``"arssmc"``, ``"arsmc"``, ``"pid"``) to a pair
-``(run, metrics)`` (a :class:`arssmc.sim.RunResult`-like object and its
-:class:`arssmc.metrics.Metrics`).
+``(run, metrics)`` (a :class:`arssmc.core.sim.RunResult`-like object and its
+:class:`arssmc.core.metrics.Metrics`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from .metrics import AXES, Metrics
+from .core.metrics import AXES, Metrics
+from .core.scenario import Disturbances
+from .core.spec import Spec
 
 RUN_SCHEMA = "arssmc.run/1"
 COMPARE_SCHEMA = "arssmc.compare/1"
@@ -166,7 +168,7 @@ def status_text(run: Any) -> str:
     text = s.state
     time_s = getattr(s, "time_s", None)
     if time_s is not None:
-        from .sim import format_time_s
+        from .core.sim import format_time_s
 
         text += f" at {format_time_s(time_s)} s"
     reason = getattr(s, "reason", None)
@@ -226,7 +228,7 @@ def status_brief(run: Any) -> str:
     time_s = getattr(s, "time_s", None)
     if time_s is None:
         return s.state
-    from .sim import format_time_s
+    from .core.sim import format_time_s
 
     return f"{s.state} at {format_time_s(time_s)} s"
 
@@ -333,3 +335,10 @@ def _md(head: list[str], rows: list[list[str]]) -> str:
 
     out = [cells(head), "|" + "|".join("---" for _ in head) + "|", *map(cells, rows)]
     return "\n".join(out) + "\n"
+
+
+def disturbance_note(spec: Spec, choice: str, traj: Any) -> None:
+    """Print why the spec's disturbance does not apply to this trajectory, if it does not."""
+    note = Disturbances(spec.with_disturbance(choice).experiment.disturbance, traj.name).note
+    if note:
+        print(wrap_text(f"note: {note}", "", "  "))

@@ -46,14 +46,14 @@ import numpy as np
 
 from . import __version__
 from .boards.base import Board, Readback
-from .errors import BoardError, BoardMismatch
-from .plant import Plant
-from .protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags
-from .scenario import Disturbances
-from .sensor import PoseSensor
-from .sim import RunResult, Status, format_time_s
-from .spec import Spec
-from .trajectory import Trajectory, load_trajectory
+from .core.errors import BoardError, BoardMismatch
+from .core.plant import Plant
+from .core.protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags
+from .core.scenario import Disturbances
+from .core.sensor import PoseSensor
+from .core.sim import RunResult, Status, format_time_s
+from .core.spec import Spec
+from .core.trajectory import Trajectory, load_trajectory
 
 LOG_SCHEMA = "arssmc.hil-log/1"
 KIND_IDS = {"arssmc": 1, "arsmc": 2, "pid": 3}

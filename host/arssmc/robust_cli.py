@@ -1,6 +1,6 @@
 """``arssmc robustness``: a Monte-Carlo study of the controllers over sampled robots and conditions.
 
-What a study varies comes from the spec's ``[robustness]`` table (:class:`arssmc.spec.Robustness`;
+What a study varies comes from the spec's ``[robustness]`` table (:class:`arssmc.core.spec.Robustness`;
 without one: the defaults, +-20 % on the robot's parameters), changed by ``--spread``. The
 samples run on Dask (:mod:`arssmc.robust_engine`), their rows land in ``--out`` as they finish
 (:mod:`arssmc.robust_store`; the same command resumes an interrupted study), then the report
@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import SpecError
-from .spec import (CONTROLLER_KINDS, ROBUSTNESS_PARAMETERS, Robustness, Spec, _Reader, load_spec,
+from .core.errors import SpecError
+from .core.spec import (CONTROLLER_KINDS, ROBUSTNESS_PARAMETERS, Robustness, Spec, _Reader, load_spec,
                    parse_robustness)
 
 # the tolerances of the model-against-emulated-board test (hil_tests/test_hil_rig.py)
@@ -64,10 +64,10 @@ def _split(text: str) -> tuple[str, ...]:
 
 
 def build_study(args) -> "Study":
-    from .cli import resolve_spec_path
+    from .core.profiles import resolve_spec_path
     from .robust_engine import Study
-    from .scenario import Disturbances
-    from .trajectory import load_trajectory
+    from .core.scenario import Disturbances
+    from .core.trajectory import load_trajectory
 
     spec = load_spec(resolve_spec_path(args.spec))
     trajs = ("I", "II") if args.trajectory == "all" else _split(args.trajectory)
@@ -146,7 +146,7 @@ def _rate(study, counts, wall: float) -> str:
 
 
 def describe_robustness(r: Robustness) -> str:
-    from .spec import Distribution
+    from .core.spec import Distribution
 
     def d(x: Distribution) -> str:
         if x.shape == "uniform":
@@ -187,7 +187,7 @@ def _board_replays(study, table, k: int, out: Path) -> Path:
     (the compiled evaluator's IAE and the reference model's path); ``board_vs_model.md``."""
     import numpy as np
 
-    from .metrics import compute_metrics
+    from .core.metrics import compute_metrics
     from .robust_replay import replay_board, replay_model
     from .robust_report import worst_samples
     from .robust_sample import draw

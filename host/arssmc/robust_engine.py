@@ -32,7 +32,7 @@ import numpy as np
 
 from . import __version__
 from .robust_sample import Conditions, draw
-from .spec import Robustness, Spec
+from .core.spec import Robustness, Spec
 
 RESULT_COLUMNS = ("sample", "trajectory", "controller", "status", "reason", "t_fail_s", "iae_x",
                   "iae_y", "iae_phi", "energy_v2s", "tv_v", "sat_fraction", "mu_peak_x",
@@ -87,8 +87,8 @@ def _base(study: Study, trajectory: str, disturbance: str):
     if hit is not None:
         return hit
     from . import baseline_eval, tune_eval
-    from .scenario import Disturbances
-    from .trajectory import load_trajectory
+    from .core.scenario import Disturbances
+    from .core.trajectory import load_trajectory
 
     spec = study.spec
     traj = load_trajectory(trajectory)
@@ -112,7 +112,7 @@ def _base(study: Study, trajectory: str, disturbance: str):
 def sample_prepared(study: Study, prep, dist, c: Conditions):
     """``prep`` adjusted to sample ``c``: its plant, noise stream, latency, output delay,
     F_ex factor and the failure bound (``tune_eval.Prepared`` fields)."""
-    from .plant import plant_params
+    from .core.plant import plant_params
 
     s = study.spec.sensor
     n = prep.ref.shape[0]

@@ -6,7 +6,7 @@ supply factor folded into alpha, :mod:`arssmc.robust_sample`), sensor (noise dev
 times the factor, the sample's noise seed, its latency), disturbance (the scenario, F_ex times
 the factor) and the study's failure bound as the divergence bound. The controller keeps the
 spec's robot, supply and gains: on the model it is built from the nominal spec
-(:func:`replay_model`, :func:`arssmc.sim.simulate` in float32); on the emulated board it is
+(:func:`replay_model`, :func:`arssmc.core.sim.simulate` in float32); on the emulated board it is
 the firmware generated from the nominal spec (:func:`replay_board`, the ``arssmc hil --board
 emulated`` machinery in lockstep), whose HELLO names the nominal spec's hash. The reference
 model has no output delay: a sample's drawn delay acts in the compiled evaluator only (the
@@ -22,7 +22,7 @@ import numpy as np
 
 from .robust_engine import Study
 from .robust_sample import Conditions
-from .spec import Spec
+from .core.spec import Spec
 
 
 def plant_spec(study: Study, c: Conditions) -> Spec:
@@ -42,10 +42,10 @@ def plant_spec(study: Study, c: Conditions) -> Spec:
 
 def replay_model(study: Study, c: Conditions, trajectory: str, kind: str):
     """Sample ``c`` on the reference model (float32 controller of the nominal spec) -> RunResult."""
-    from .controllers import make_controller
-    from .scenario import Disturbances
-    from .sim import simulate
-    from .trajectory import load_trajectory
+    from .core.controllers import make_controller
+    from .core.scenario import Disturbances
+    from .core.sim import simulate
+    from .core.trajectory import load_trajectory
 
     spec = study.spec
     traj = load_trajectory(trajectory)
@@ -66,7 +66,7 @@ def replay_board(study: Study, c: Conditions, trajectory: str, kind: str, work_d
     from .boards import open_board
     from .hil_cli import prepare_firmware
     from .rig import run_hil
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     spec = study.spec.with_controller(kind)
     traj = load_trajectory(trajectory)

@@ -182,7 +182,7 @@ def plot_distributions(table, path: Path) -> Path:
 
 def plot_paths(replays: list[dict], path: Path) -> Path:
     """The x-y paths of replayed worst cases against their reference, one panel each;
-    ``replays``: dicts with ``title``, ``run`` (an :class:`arssmc.sim.RunResult`)."""
+    ``replays``: dicts with ``title``, ``run`` (an :class:`arssmc.core.sim.RunResult`)."""
     import matplotlib
 
     matplotlib.use("Agg")

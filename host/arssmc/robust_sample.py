@@ -1,4 +1,4 @@
-"""Draw the robots and conditions of a robustness study (:class:`arssmc.spec.Robustness`).
+"""Draw the robots and conditions of a robustness study (:class:`arssmc.core.spec.Robustness`).
 
 Sample ``i`` of a study with seed ``K`` draws from its own generator,
 ``numpy.random.default_rng(SeedSequence(K, spawn_key=(i,)))`` (the ``i``-th child of
@@ -12,7 +12,7 @@ order. What one sample holds (:class:`Conditions`):
   force per commanded volt by ``V / V0`` (the board's PWM duty is computed for ``V0``), so it
   multiplies alpha too. The controller keeps the spec's robot and supply.
 - the sensor: a factor on the spec's noise deviations and the sample's own noise seed (the
-  stream of :class:`arssmc.sensor.PoseSensor` with that seed), the latency in periods;
+  stream of :class:`arssmc.core.sensor.PoseSensor` with that seed), the latency in periods;
 - the output delay in periods (board-like actuation, :func:`arssmc.tune_eval.prepare`);
 - the disturbance scenario (``"spec"`` or ``"none"``) and a factor on the external force.
 """
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .spec import Distribution, Robot, Robustness, Spec
+from .core.spec import Distribution, Robot, Robustness, Spec
 
 CONDITION_COLUMNS = ("mass_kg", "inertia_kgm2", "friction_x", "friction_y", "friction_z",
                      "alpha_n_per_v", "beta_kg_per_s", "wheel_radius_m", "supply_voltage_v",

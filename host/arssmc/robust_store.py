@@ -13,7 +13,7 @@ import json
 import os
 from pathlib import Path
 
-from .errors import SpecError
+from .core.errors import SpecError
 from .robust_engine import RESULT_COLUMNS, Study
 from .robust_sample import CONDITION_COLUMNS
 

@@ -3,7 +3,7 @@
 ``SilController(project_dir)`` compiles ``src/control_core.cpp`` of a generated project (it
 includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``: pure
 C++, no Arduino, no runtime) into a shared library and calls its C ABI through ctypes. It has
-the interface of the Python reference controllers (:mod:`arssmc.controllers`)::
+the interface of the Python reference controllers (:mod:`arssmc.core.controllers`)::
 
     ctl = SilController("build/paper")
     ctl.reset()
@@ -31,7 +31,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from .controllers import ControlOutput
+from .core.controllers import ControlOutput
 
 ABI_VERSION = 1
 CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
@@ -141,7 +141,7 @@ def build_core_library(project_dir: str | Path, build_dir: str | Path | None = N
 class SilController:
     """The generated control core behind the reference controllers' ``reset``/``step``."""
 
-    float32 = True  # the core computes in float32 (as the AVR): arssmc.sim records it so
+    float32 = True  # the core computes in float32 (as the AVR): arssmc.core.sim records it so
 
     def __init__(self, project_dir: str | Path, build_dir: str | Path | None = None):
         self.project_dir = Path(project_dir)
@@ -200,14 +200,14 @@ class SilController:
 def closed_loop(spec, trajectory, controller, duration_s: float | None = None):
     """Close the loop of ``controller`` (e.g. a :class:`SilController`) with the Python plant.
 
-    :func:`arssmc.sim.simulate` with ``controller=``: the same sample order, sensor, plant and
+    :func:`arssmc.core.sim.simulate` with ``controller=``: the same sample order, sensor, plant and
     divergence checks as the model run. With pose-only feedback the core ignores the velocity
     the sim passes (the generated core runs its own estimator). Returns the
-    :class:`arssmc.sim.RunResult` with ``board = "sil"``.
+    :class:`arssmc.core.sim.RunResult` with ``board = "sil"``.
     """
     from dataclasses import replace
 
-    from .sim import simulate
+    from .core.sim import simulate
 
     run = simulate(spec, trajectory, getattr(controller, "kind", None), duration_s=duration_s,
                    controller=controller)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sim import simulate
-from .spec import Spec
-from .trajectory import EightTrajectory
+from .core.sim import simulate
+from .core.spec import Spec
+from .core.trajectory import EightTrajectory
 
 
 def soak(spec: Spec, kind: str = "arssmc", duration_s: float = 1200.0, settle_s: float = 300.0,

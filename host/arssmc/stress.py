@@ -1,7 +1,7 @@
 """Stress cases for bounded control: steps, an over-speed path and single pose glitches.
 
-Each case is a reference (a :class:`arssmc.trajectory.PiecewiseLinear` or trajectory I) plus
-an optional one-sample pose glitch, run on the model (:func:`arssmc.sim.simulate`) with the
+Each case is a reference (a :class:`arssmc.core.trajectory.PiecewiseLinear` or trajectory I) plus
+an optional one-sample pose glitch, run on the model (:func:`arssmc.core.sim.simulate`) with the
 divergence limits opened wide (``|e| <= 1000``, ``|u_cmd| <= 1e30 V``: in effect, non-finite values only) so that what is
 measured is the law's own behaviour, not the run's stop rule:
 
@@ -9,7 +9,7 @@ measured is the law's own behaviour, not the run's stop rule:
   the origin, the reference holds for 1 s, then steps within one control period and holds
   (10 s in all);
 - ``path_2x_3s``: from rest, the reference moves along x at twice the robot's top speed (from
-  :func:`arssmc.trajcheck.top_speeds`) for 3 s, then holds;
+  :func:`arssmc.core.trajcheck.top_speeds`) for 3 s, then holds;
 - ``glitch_5m``, ``glitch_100m``: trajectory I, one measured pose at t = 5 s off by 5 m (100 m)
   in x.
 
@@ -32,9 +32,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .sim import simulate
-from .spec import Spec
-from .trajectory import PiecewiseLinear, load_trajectory
+from .core.sim import simulate
+from .core.spec import Spec
+from .core.trajectory import PiecewiseLinear, load_trajectory
 
 CASES = ("step_x_1m", "step_y_0.5m", "step_phi_90deg", "step_phi_180deg", "path_2x_3s",
          "glitch_5m", "glitch_100m")
@@ -54,7 +54,7 @@ class Case:
 
 def make_case(spec: Spec, name: str) -> Case:
     """The case ``name`` (one of :data:`CASES`) for the robot of ``spec``."""
-    from .trajcheck import top_speeds
+    from .core.trajcheck import top_speeds
 
     h = spec.controller.period_s
     t1 = STEP_T_S + h
@@ -106,8 +106,8 @@ def wide_limits(spec: Spec) -> Spec:
 
 def run_case(spec: Spec, kind: str, case: Case, dtype=np.float64):
     """``(RunResult, integral_max)`` of ``case`` for controller ``kind`` on the model."""
-    from .controllers import make_controller
-    from .scenario import Disturbances
+    from .core.controllers import make_controller
+    from .core.scenario import Disturbances
 
     s = wide_limits(spec)
     if case.glitch is None:  # the paper's disturbance windows belong to trajectories I and II

@@ -70,9 +70,9 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
-from .resources import work_dir
+from .core.resources import work_dir
 from .rig import POSE_MESSAGES
-from .spec import Spec
+from .core.spec import Spec
 
 SCHEMA = "arssmc.timing/1"
 F_CPU = 16_000_000
@@ -107,7 +107,7 @@ def period_cycles(rate_hz: float) -> float:
 
 def wire_sizes() -> dict[str, int]:
     """Bytes on the wire of every message (COBS + delimiter), from firmware/protocol.toml."""
-    from .protocol import default_protocol_path, load_protocol
+    from .core.protocol import default_protocol_path, load_protocol
 
     proto = load_protocol(default_protocol_path())
     return {m.name: m.wire_size for m in proto.messages}
@@ -707,7 +707,7 @@ def _measuring_board_class():
     from .boards.base import Transport
     from .boards.emulated import EmulatedBoard, stack_paint_address
     from .boards.emulated_rig import EmulatedRigBoard
-    from .protocol import LinkReceiver
+    from .core.protocol import LinkReceiver
 
     class _Tap(Transport):
         def __init__(self, inner: Transport, frames: list):
@@ -770,7 +770,7 @@ def measure_emulated(spec: Spec, kind: str, trajectory: str, duration_s: float |
     step_id, ids = phase_ids(project)
     board = _measuring_board_class()(Path(build["elf"]), spec, step_id)
     from .progress import Progress
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     h = spec.controller.period_s
     total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
@@ -868,7 +868,7 @@ def spec_ref(spec: Spec) -> tuple[str, str]:
 
 
 def _load_ref(ref: str | tuple[str, str]) -> Spec:
-    from .spec import load_spec
+    from .core.spec import load_spec
 
     path, choice = (ref, "spec") if isinstance(ref, str) else ref
     return load_spec(path).with_disturbance(choice)
@@ -880,7 +880,7 @@ def model_run(spec_path: str | tuple[str, str], kind: str, trajectory: str, rate
     turns the sensor's noise and quantisation off."""
     from dataclasses import replace
 
-    from .sim import simulate
+    from .core.sim import simulate
 
     spec = _load_ref(spec_path)
     if noise_free:
@@ -893,7 +893,7 @@ def model_run(spec_path: str | tuple[str, str], kind: str, trajectory: str, rate
 
 
 def _clip_duration(duration_s: float | None, trajectory: str) -> float | None:
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     if duration_s is None:
         return None
@@ -1059,7 +1059,7 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun],
 
 def firmware_section(spec: Spec, emu: Mapping[str, EmulatorRun], max_isr: float) -> dict[str, Any]:
     """The firmware's own step time, overrun and slip counters, checked against the emulator."""
-    from .protocol import decode_flags
+    from .core.protocol import decode_flags
 
     period = period_cycles(spec.controller.rate_hz)
     out: dict[str, Any] = {"scope": "firmware step_cycles: from just after the step's begin marker "
@@ -1493,11 +1493,11 @@ def format_report(doc: Mapping[str, Any]) -> str:
 # ============================================================================ command
 def cmd_timing(args) -> int:
     """``arssmc timing``: 0 when FEASIBLE, 3 when INFEASIBLE (1 on errors, 2 on a bad spec)."""
-    from .errors import BoardError
+    from .core.errors import BoardError
     from .report import write_json
-    from .spec import load_spec
+    from .core.spec import load_spec
 
-    from .trajcheck import warn_infeasible
+    from .core.trajcheck import warn_infeasible
 
     spec = load_spec(args.spec).with_disturbance(getattr(args, "disturbance", "spec"))
     kind = args.controller or spec.controller.kind

@@ -32,7 +32,7 @@ Three layers, usable apart:
    incumbent, runs stop as soon as their partial cost reaches the incumbent's (pruning).
 3. Evaluation backends (``backend``): ``"numba"`` (:mod:`arssmc.tune_eval`, the whole closed
    loop compiled, no per-step Python; ARSSMC) and ``"python"`` (the reference model,
-   :mod:`arssmc.sim`, float32; any controller kind, slow). Candidates are spread over local
+   :mod:`arssmc.core.sim`, float32; any controller kind, slow). Candidates are spread over local
    processes (:class:`Evaluator`). The generated firmware core has its gains compiled in, so
    evaluating candidates *on* it would mean generating and compiling a core per candidate
    (``benchmarks/bench_tune.py --sil`` measures that). Instead, with ``reference="firmware"``
@@ -67,8 +67,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from . import __version__
-from .errors import SpecError
-from .spec import Robot, Spec, load_spec, parse_spec
+from .core.errors import SpecError
+from .core.spec import Robot, Spec, load_spec, parse_spec
 
 CHECKPOINT_SCHEMA = "arssmc.tune-checkpoint/1"
 TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
@@ -536,7 +536,7 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     uncertain latency) and ``pwm``: board-like actuation, see :func:`arssmc.tune_eval.prepare`
     (numba backend only).
     """
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     if rate_hz is not None:
         spec = spec.with_rate(rate_hz)
@@ -650,7 +650,7 @@ class Objective:
     """Evaluates points of a :class:`TuneProblem` in this process (scenarios prepared once)."""
 
     def __init__(self, problem: TuneProblem):
-        from .trajectory import load_trajectory
+        from .core.trajectory import load_trajectory
 
         self.problem = problem
         self._traj = {t: load_trajectory(t) for t in problem.trajectories}
@@ -670,8 +670,8 @@ class Objective:
                         problem.pwm)
                 prep = base[key]
                 if s.plant != 0:
-                    from .plant import plant_params
-                    from .scenario import Disturbances
+                    from .core.plant import plant_params
+                    from .core.scenario import Disturbances
 
                     d = problem.spec.experiment.disturbance
                     dist = Disturbances(d, s.trajectory)
@@ -773,9 +773,9 @@ class Objective:
 
 
 def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.ndarray:
-    """One scenario on the reference model (:mod:`arssmc.sim`, float32) -> RESULT_FIELDS vector."""
-    from .metrics import compute_metrics
-    from .scenario import Disturbances
+    """One scenario on the reference model (:mod:`arssmc.core.sim`, float32) -> RESULT_FIELDS vector."""
+    from .core.metrics import compute_metrics
+    from .core.scenario import Disturbances
     from .tune_eval import CONDITION, DIVERGED, N_RESULT, OK
 
     spec = p.spec
@@ -786,12 +786,12 @@ def _python_scenario(p: TuneProblem, s: Scenario, traj, gains, limits) -> np.nda
     if s.disturbance == "none":
         d = dataclasses.replace(spec.experiment.disturbance, kind="none")
         spec = dataclasses.replace(spec, experiment=dataclasses.replace(spec.experiment, disturbance=d))
-    from .sim import simulate
+    from .core.sim import simulate
 
     ctl = None
     cref = p.controller_reference(s.trajectory)
     if cref is not None:
-        from .controllers import make_controller
+        from .core.controllers import make_controller
 
         c = spec.controller
         dist = Disturbances(spec.experiment.disturbance, traj.name)
@@ -854,7 +854,7 @@ def firmware_references(spec: Spec, kind: str, trajectories: Sequence[str],
     """
     import tempfile
 
-    from .trajectory import load_trajectory
+    from .core.trajectory import load_trajectory
 
     try:
         from arssmc_codegen.generate import generate
@@ -1172,7 +1172,7 @@ def run_cli(args) -> int:
     """``arssmc tune`` (see cli.py for the options)."""
     import time
 
-    from .cli import resolve_spec_path
+    from .core.profiles import resolve_spec_path
 
     spec_path = resolve_spec_path(args.spec)
     spec = load_spec(spec_path)
@@ -1263,13 +1263,13 @@ def confirm(path: str | Path, problem: TuneProblem, how: str = "model",
     """Run the written spec on each tuned trajectory (nominal robot, the spec's disturbance)
     independently of the tuner's evaluator and print the IAE per axis beside the tuner's.
 
-    ``how``: ``"model"`` (:func:`arssmc.sim.simulate`, float32) or ``"sil"`` (the generated
+    ``how``: ``"model"`` (:func:`arssmc.core.sim.simulate`, float32) or ``"sil"`` (the generated
     control core built for the host, :func:`arssmc.sil.closed_loop`). Returns one dict per run.
     """
     import tempfile
 
-    from .metrics import compute_metrics
-    from .sim import simulate
+    from .core.metrics import compute_metrics
+    from .core.sim import simulate
 
     spec = load_spec(path)
     rows = []

@@ -1,20 +1,20 @@
 """Fast closed-loop evaluation for the tuner: the whole run in one numba-compiled loop.
 
-:func:`closed_loop` runs what :func:`arssmc.sim.simulate` runs for an ARSSMC controller in
+:func:`closed_loop` runs what :func:`arssmc.core.sim.simulate` runs for an ARSSMC controller in
 float32 (sensor -> estimator -> controller -> clip -> plant, the same order, the same
 divergence rules), without any per-step Python: the plant step is the RK4 kernel of
-:mod:`arssmc.plant` (``plant._rk4_advance``, plain ``math`` code) compiled here by
-``numba.njit``, the controller is the float32 path of :class:`arssmc.controllers.Arssmc`
+:mod:`arssmc.core.plant` (``plant._rk4_advance``, plain ``math`` code) compiled here by
+``numba.njit``, the controller is the float32 path of :class:`arssmc.core.controllers.Arssmc`
 written out in numba float32 (every constant folded in float64 and rounded once, the same
 evaluation order, no fast-math so no re-association and no FMA contraction), the estimator
-that of :class:`arssmc.estimator.VelocityEstimator`. The run is measured on the fly as
-:func:`arssmc.metrics.compute_metrics` would measure it (IAE, control energy and total
+that of :class:`arssmc.core.estimator.VelocityEstimator`. The run is measured on the fly as
+:func:`arssmc.core.metrics.compute_metrics` would measure it (IAE, control energy and total
 variation of the applied voltage, share of saturated samples, largest mu reached), so
 nothing is recorded.
 
 What is precomputed in Python, once per scenario (:func:`prepare`): the reference at every
 sample (``trajectory.reference(t_k)``), ``F_ex(t_k)``, the sensor noise (the stream of
-:class:`arssmc.sensor.PoseSensor`: ``default_rng(seed)`` normals in blocks, times the
+:class:`arssmc.core.sensor.PoseSensor`: ``default_rng(seed)`` normals in blocks, times the
 deviations), the plant parameter tuple and the xi rows. The reference the *controller* is
 given may be another array than the one the errors are measured against: the tuner can
 feed it the reference the generated firmware core computes itself (float32, from its tick
@@ -27,7 +27,7 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 - pruning: the run stops as soon as its weighted partial cost (which only grows) reaches
   ``bound`` -- its final cost could not be below it.
 
-The law is the float32 path of :class:`arssmc.controllers.Arssmc` operation for operation
+The law is the float32 path of :class:`arssmc.core.controllers.Arssmc` operation for operation
 (its states sigma/h, c lambda h, c mu/delta with c the g+ scale of the axis, and the
 predictor's combinations A, B; its zero-reference rules; its polynomial
 ``sincos32``; its allocation), which is the arithmetic of the generated firmware core: a run
@@ -48,12 +48,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
-from .controllers import model_constants
-from .plant import _rk4_advance, plant_params
-from .scenario import Disturbances
-from .spec import ArssmcGains, Robot, Spec
-from .trajectory import Trajectory
+from .core.controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
+from .core.controllers import model_constants
+from .core.plant import _rk4_advance, plant_params
+from .core.scenario import Disturbances
+from .core.spec import ArssmcGains, Robot, Spec
+from .core.trajectory import Trajectory
 
 OK, DIVERGED, CONDITION, PRUNED = 0, 1, 2, 3
 STATUS_NAMES = {OK: "ok", DIVERGED: "diverged", CONDITION: "sampled-data condition violated",
@@ -117,7 +117,7 @@ def sincos_tables() -> np.ndarray:
     """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
     the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2, then
     the tiny path's limit and U1 (each computed in float64, rounded once; indices ``_SC_*``)."""
-    from . import controllers as c
+    from .core import controllers as c
 
     vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
             c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2,

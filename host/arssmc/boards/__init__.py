@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import BoardError
+from ..core.errors import BoardError
 from .base import Board
 
 BOARD_KINDS = ("emulated", "native", "serial")

@@ -109,8 +109,8 @@ from typing import Iterable, NamedTuple
 
 import serial  # pyserial
 
-from arssmc import resources
-from arssmc.errors import BoardError
+from arssmc.core import resources
+from arssmc.core.errors import BoardError
 
 F_CPU = 16_000_000
 """CPU clock of the emulated ATmega2560 in Hz (the Mega ADK's crystal)."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
-from ..spec import Spec
+from ..core.spec import Spec
 from .base import Board, Readback, SerialTransport, Transport
 from .emulated import F_CPU, EmulatedBoard
 

@@ -32,7 +32,7 @@ import time
 import tty
 from pathlib import Path
 
-from ..errors import BoardError
+from ..core.errors import BoardError
 from .base import Board, Readback, Transport, WallClockPacer
 
 MODES = ("lockstep", "realtime")

@@ -26,8 +26,8 @@ import time
 
 import serial
 
-from ..errors import BoardError
-from ..protocol import LinkReceiver
+from ..core.errors import BoardError
+from ..core.protocol import LinkReceiver
 from .base import Board, SerialTransport, Transport
 
 F_CPU_HZ = 16_000_000

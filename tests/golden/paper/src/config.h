@@ -69,7 +69,7 @@
 #define CTL_KSY_NONZERO 0 /* CTL_KSY_U != 0 */
 #define CTL_KPSI_NONZERO 1 /* CTL_KPSI_R != 0 */
 
-/* ---- sin/cos of the firmware (arssmc.controllers.sincos32) */
+/* ---- sin/cos of the firmware (arssmc.core.controllers.sincos32) */
 #define CTL_SC_TINY_LIMIT_BITS 0x3c800000ul /* bit pattern of 2^-6: the tiny path's bound */
 #define CTL_SC_U1 (-0.16666667f) /* |x| <= 2^-6: sin x = x + (x z) U1, U1 = -1/6; cos x = 1 - z/2, z = x^2 */
 #define CTL_SC_SHORT_LIMIT_BITS 0x3ec90fdbul /* bit pattern of pi/8: the short path's bound */

@@ -5,7 +5,7 @@
  * do not edit: change the spec and run `arssmc generate` again
  *
  * The control core (API and contract in control_core.h). The arithmetic is the float32 path
- * of host/arssmc/controllers.py and estimator.py operation by operation (same folded
+ * of host/arssmc/core/controllers.py and estimator.py operation by operation (same folded
  * constants, same evaluation order, the same sin/cos polynomial, no libm), so the host build
  * agrees with them to the last bit, and so does the AVR build: its +, - and * are
  * ctl_fastfp.S (and avr-libc's int-to-float), IEEE binary32 round-to-nearest-even like

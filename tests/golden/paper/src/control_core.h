@@ -20,7 +20,7 @@
  *                         firmware calls it when it sends DIAG)
  * ctl_step() runs all six in order. ctl_reset() returns to sample 0 (initial states; the
  * first sample after a reset makes no Heun step, as the Python reference controllers).
- * The arithmetic is the float32 path of host/arssmc/controllers.py, operation for operation.
+ * The arithmetic is the float32 path of host/arssmc/core/controllers.py, operation for operation.
  *
  * Outputs: u_v is the commanded voltage before any clip (what the reference controller
  * returns); u_applied_v is clipped to +-CTL_VMAX and drives the PWM:

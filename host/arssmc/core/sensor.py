@@ -13,7 +13,7 @@ per control sample, in order:
 
 With ``feedback == "pose_velocity"`` the world velocity ``(xd, yd, phid)`` is returned too, true
 (no noise, no quantisation) but delayed with the pose; with ``"pose"`` it is ``None`` (the
-controller side runs :class:`arssmc.estimator.VelocityEstimator`).
+controller side runs :class:`arssmc.core.estimator.VelocityEstimator`).
 """
 
 from __future__ import annotations

@@ -6,17 +6,17 @@ each control sample ``k = 0 .. N`` (``t_k = k / rate_hz``, so ``t[-1] = N h``, w
 ``duration_s`` when the duration is a whole number of periods):
 
 1. the true state (x, y, phi, xd, yd, phid) is checked (non-finite -> diverged);
-2. :class:`arssmc.sensor.PoseSensor` measures it (pose, plus the velocity with
+2. :class:`arssmc.core.sensor.PoseSensor` measures it (pose, plus the velocity with
    ``controller.feedback = "pose_velocity"``; with ``"pose"`` the velocity comes from
-   :class:`arssmc.estimator.VelocityEstimator` at ``controller.estimator_cutoff_hz``);
-3. the controller (:mod:`arssmc.controllers`, gains ``spec.controller.gains_for(kind,
+   :class:`arssmc.core.estimator.VelocityEstimator` at ``controller.estimator_cutoff_hz``);
+3. the controller (:mod:`arssmc.core.controllers`, gains ``spec.controller.gains_for(kind,
    trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k``;
 4. the commanded voltages ``u_cmd`` are checked, clipped (``supply.saturate``) to ``u``;
 5. the plant advances over ``[t_k, t_k + h)`` with ``controller.plant_substeps`` RK4 steps,
    ``u`` held (not after the last sample).
 
 Every sample is recorded (arrays of length ``N + 1`` for a complete run). The initial state is
-``trajectory.initial_pose`` at rest. Disturbances: :class:`arssmc.scenario.Disturbances` of
+``trajectory.initial_pose`` at rest. Disturbances: :class:`arssmc.core.scenario.Disturbances` of
 ``spec.experiment.disturbance`` for the trajectory's name.
 
 Divergence stops the run at the sample where it is detected (``status.state = "diverged"``,

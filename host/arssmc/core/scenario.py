@@ -5,7 +5,7 @@
 - ``f_ex(t)``: the magnitude of the external force in N, ``f_ex_n`` on the half-open window
   ``f_ex_start_s < t <= f_ex_end_s`` and 0 elsewhere (the paper: 1.5 N on ``7 < t <= 10``).
   It acts at the angle ``psi_rad`` (``f_ex_angle_rad``) with the lever ``lever_m``
-  (``f_ex_lever_m``), see eqs. 11/12 and :mod:`arssmc.kinematics`.
+  (``f_ex_lever_m``), see eqs. 11/12 and :mod:`arssmc.core.kinematics`.
 - ``xi(t) -> (xi_x, xi_y, xi_phi)``: an *acceleration* (m/s^2, m/s^2, rad/s^2) added to the
   world-frame ``(xdd, ydd, phidd)`` of the plant. The controller never sees it.
 

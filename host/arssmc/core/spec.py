@@ -1,7 +1,7 @@
 """Load and validate a robot + controller + experiment spec (TOML).
 
 Pipeline stage one: ``load_spec(path) -> Spec``. Every invalid value raises
-:class:`arssmc.errors.SpecError` whose message starts with the dotted field name and says
+:class:`arssmc.core.errors.SpecError` whose message starts with the dotted field name and says
 what was expected, e.g. ``robot.mass_kg: expected a number > 0, got -6``.
 
 The spec is a frozen tree of dataclasses; nothing is mutated after loading. Per-axis gains
@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import SpecError
+from .profiles import PROFILE_DIR, profile_names, resolve_spec_path  # noqa: F401
 
 Vec3 = tuple[float, float, float]
 
@@ -233,20 +234,6 @@ class Spec:
 
 
 # ---------------------------------------------------------------------------- loading
-PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
-
-
-def profile_names() -> list[str]:
-    """The shipped profiles, by the names every command's ``--spec`` takes."""
-    return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
-
-
-def resolve_spec_path(text: str | Path) -> Path:
-    """``text`` as a path, or the shipped profile of that name (``paper`` -> profiles/paper.toml)."""
-    path = Path(text)
-    if not path.exists() and path.suffix == "" and (PROFILE_DIR / f"{path}.toml").is_file():
-        return PROFILE_DIR / f"{path}.toml"
-    return path
 
 
 def load_spec(path: str | Path) -> Spec:
@@ -269,7 +256,7 @@ def parse_spec(doc: dict[str, Any], source: str = "<dict>", sha256: str = "",
     """Validate a parsed TOML document. ``sha256`` identifies the spec in banners/hello frames.
 
     ``record``, when given, receives a :class:`FieldInfo` for every field the validation read
-    (keyed by its dotted path): the schema as the code applies it, which ``arssmc.spec_doc``
+    (keyed by its dotted path): the schema as the code applies it, which ``arssmc.core.spec_doc``
     turns into the spec reference."""
     r = _Reader(doc, "", record)
     _known(r, {"meta", "robot", "motor", "supply", "controller", "sensor", "experiment", "board",

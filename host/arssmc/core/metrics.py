@@ -1,7 +1,7 @@
 """Performance measures of one closed-loop run (the paper's Tables 2/3 and 5/6).
 
 ``compute_metrics(run, supply_voltage_v=...) -> Metrics``. ``run`` is anything with the
-attributes of :class:`arssmc.sim.RunResult` that are used here: ``t`` (N,), ``pose`` (N, 3),
+attributes of :class:`arssmc.core.sim.RunResult` that are used here: ``t`` (N,), ``pose`` (N, 3),
 ``ref`` (N, 3), ``u_cmd`` (N, 4), ``u`` (N, 4), ``lam`` / ``mu`` (N, 3), ``rate_hz`` and
 ``status`` (``state``, ``time_s``).
 

@@ -1,7 +1,7 @@
 """The simulated robot: Newton-Euler rigid body on four Mecanum wheels with DC motors.
 
 Written from the paper's equations of motion, *not* from the controller's ``f + g u``
-(:mod:`arssmc.kinematics`), so the two implementations can be compared in tests:
+(:mod:`arssmc.core.kinematics`), so the two implementations can be compared in tests:
 
 1. body velocity ``v_xr = c xd + s yd``, ``v_yr = -s xd + c yd`` (``c, s = cos phi, sin phi``);
 2. rim speeds ``r = W (v_xr, v_yr, phid)`` (eq. 5 corrected);
@@ -249,7 +249,7 @@ def plant_params(robot: Robot, psi_rad: float = 0.0, lever_m: float = 0.0) -> tu
 class Plant:
     """The robot. ``state`` = ``(x, y, phi, xd, yd, phid)`` (world frame, m, rad, m/s, rad/s).
 
-    ``disturbances`` is a :class:`arssmc.scenario.Disturbances` (``None``: no F_ex, no xi).
+    ``disturbances`` is a :class:`arssmc.core.scenario.Disturbances` (``None``: no F_ex, no xi).
     """
 
     def __init__(self, robot: Robot, supply: Supply, disturbances: Disturbances | None = None,

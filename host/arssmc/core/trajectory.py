@@ -17,7 +17,7 @@ at rest) and ``reference(t) -> (pos3, vel3, acc3)`` (tuples of floats).
       waypoints = [[0, 0, 0, 0], [10, 1, 0, 0], [20, 1, 1, 1.57]]   # [t_s, x_m, y_m, phi_rad]
 
   ``t`` strictly increasing, first ``t = 0``, at least 2 points; errors raise
-  :class:`arssmc.errors.SpecError` naming the field (``trajectory.waypoints[2]: ...``).
+  :class:`arssmc.core.errors.SpecError` naming the field (``trajectory.waypoints[2]: ...``).
 
 Piecewise-linear trajectories are linear between waypoints: on segment ``i``,
 ``t0_i < t <= t1_i`` (the first segment also holds ``t = t0 = 0``), ``pos = p0_i + slope_i (t - t0_i)``,

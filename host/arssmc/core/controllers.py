@@ -995,7 +995,7 @@ def make_controller(kind: str, gains, robot: Robot, supply: Supply, anti_windup:
                     f_ex_lever_m: float = 0.0) -> _Controller:
     """A fresh (reset) controller of ``kind`` ('arssmc', 'arsmc', 'pid'); see the module docstring.
 
-    ``gains`` is the matching :mod:`arssmc.spec` gain set (``spec.controller.gains_for(kind,
+    ``gains`` is the matching :mod:`arssmc.core.spec` gain set (``spec.controller.gains_for(kind,
     trajectory_name)``); ``f_ex_angle_rad``/``f_ex_lever_m`` are psi and h of the measured F_ex.
     """
     if kind not in CONTROLLERS:

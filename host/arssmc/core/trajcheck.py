@@ -1,6 +1,6 @@
 """Reference feasibility: the spec's robot run backwards along a reference (inverse dynamics).
 
-For the nominal model ``qdd = f(q, qd) + g(phi) u`` (:mod:`arssmc.kinematics`; the measured
+For the nominal model ``qdd = f(q, qd) + g(phi) u`` (:mod:`arssmc.core.kinematics`; the measured
 ``F_ex`` of the spec's disturbance included -- none for a trajectory the paper's windows do not
 cover -- the unknown ``xi`` not), the wheel voltages that make
 the robot follow the reference exactly are ``u = g+(phi_r) (qdd_r - f(q_r, qd_r))`` and its
@@ -166,15 +166,3 @@ def warn_infeasible(spec: Spec, trajectories, strict: bool, stream=None) -> int:
                   f"{fail[2]} (arssmc trajectory check --spec ... --trajectory {traj.name})", file=stream)
     return 2 if bad and strict else 0
 
-
-def cmd_trajectory(args) -> int:
-    """``arssmc trajectory check``: the report; 0, or 2 with ``--strict`` when infeasible."""
-    from .cli import resolve_spec_path
-    from .spec import load_spec
-
-    spec = load_spec(resolve_spec_path(args.spec))
-    traj = load_trajectory(args.trajectory)
-    f = check(spec, traj, args.duration)
-    print(f"spec {spec.name!r}, {spec.controller.rate_hz:g} Hz samples")
-    print(f.report())
-    return 2 if args.strict and not f.feasible else 0

@@ -1,14 +1,14 @@
 """The spec reference (``docs/spec.md``), generated from the validation itself.
 
-``arssmc.spec.parse_spec(doc, record=...)`` notes every field it reads with its type,
-constraint and default (:class:`arssmc.spec.FieldInfo`). This module parses the shipped
+``arssmc.core.spec.parse_spec(doc, record=...)`` notes every field it reads with its type,
+constraint and default (:class:`arssmc.core.spec.FieldInfo`). This module parses the shipped
 profiles and one document that fills every optional table, merges what was read, and renders
 a Markdown table per section with the descriptions below. A field the validation reads but
 this module does not describe, or a description of a field no longer read, is an error, so
 the reference cannot drift from the code (``tests/test_spec_doc.py`` also checks that
 ``docs/spec.md`` is the current rendering).
 
-    python -m arssmc.spec_doc > docs/spec.md
+    python -m arssmc.core.spec_doc > docs/spec.md
 """
 
 from __future__ import annotations
@@ -207,10 +207,10 @@ def render() -> str:
     if missing or stale:
         raise ValueError(f"spec_doc.DESCRIPTIONS out of date: undescribed {missing}, unread {stale}")
     lines = ["# Spec reference", "",
-             "A spec is a TOML file; `arssmc.spec.load_spec` validates it and every error names the",
+             "A spec is a TOML file; `arssmc.core.spec.load_spec` validates it and every error names the",
              "dotted field and what was expected. Per-axis gains are a number (all three axes) or a",
              "list `[x, y, phi]`. This page is generated from the validation code",
-             "(`python -m arssmc.spec_doc > docs/spec.md`); a test keeps it current.", ""]
+             "(`python -m arssmc.core.spec_doc > docs/spec.md`); a test keeps it current.", ""]
     for section in _SECTIONS:
         rows = sorted(p for p in fields if p.split(".")[0] == section)
         lines += [f"## [{section}]", "", "| field | type | constraint | default | meaning |",

@@ -52,8 +52,8 @@ def harness_source_dir() -> Path:
 @cache
 def checkout_root() -> Path | None:
     """The source checkout this package runs from (an editable install), else ``None``."""
-    root = Path(__file__).resolve().parents[2]
-    if (root / "pyproject.toml").is_file() and (root / "host" / "arssmc" / "resources.py").is_file():
+    root = Path(__file__).resolve().parents[3]
+    if (root / "pyproject.toml").is_file() and (root / "host" / "arssmc" / "core" / "resources.py").is_file():
         return root
     return None
 

@@ -1,10 +1,10 @@
 """Kinematics and the control-affine model ``qdd = f(q, qd) + g(phi) u + xi`` (paper eqs. 5, 19).
 
-This module is the *controller's* model (the one ARSSMC inverts); :mod:`arssmc.plant` is an
+This module is the *controller's* model (the one ARSSMC inverts); :mod:`arssmc.core.plant` is an
 independent Newton-Euler implementation of the same physics, and the tests check that the two
 agree. All equations follow ``docs/design.md`` (the paper corrected per ``docs/paper.md``).
 
-Symbols (``robot`` is an :class:`arssmc.spec.Robot`):
+Symbols (``robot`` is an :class:`arssmc.core.spec.Robot`):
 
 - ``a = robot.half_length_m``, ``b = robot.half_width_m``, ``L = a + b``;
 - ``M = robot.mass_kg``, ``I = robot.inertia_kgm2``;

@@ -452,7 +452,7 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
 
 def default_protocol_path() -> Path:
     """``$ARSSMC_PROTOCOL_TOML``, else the package's ``protocol.toml`` (the runtime's,
-    ``firmware/protocol.toml`` in a checkout: :func:`arssmc.resources.protocol_toml`)."""
+    ``firmware/protocol.toml`` in a checkout: :func:`arssmc.core.resources.protocol_toml`)."""
     env = os.environ.get("ARSSMC_PROTOCOL_TOML")
     if env:
         return Path(env)
