@@ -15,7 +15,6 @@ about 8x). Every attempt must complete with no damaged or refused frame.
 from __future__ import annotations
 
 import json
-import os
 import random
 import shutil
 import subprocess
@@ -24,8 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.boards.emulated import (HOST_RT_PRIORITY, MEGA_ADK_BOOTLOADER, EmulatedBoard,
-                                    elf_flash_image, emulated_mega_adk, harness_path,
+from arssmc.boards.emulated import (HOST_RT_PRIORITY, MEGA_ADK_BOOTLOADER, elf_flash_image, emulated_mega_adk, harness_path,
                                     set_realtime_priority)
 
 pytestmark = pytest.mark.emulator

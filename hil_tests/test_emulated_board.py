@@ -6,7 +6,6 @@ header comment lists what it does and the exact cycle counts asserted here.
 
 from __future__ import annotations
 
-import os
 import random
 import signal
 import subprocess

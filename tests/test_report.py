@@ -9,7 +9,6 @@ import sys
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
 
 from arssmc.core.metrics import compute_metrics
 from arssmc.report import (PAPER, compare_to_json, dumps_json, paper_comparison, paper_markdown,

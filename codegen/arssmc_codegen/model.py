@@ -734,7 +734,6 @@ def eight_budget(ax: float, ay: float, q: dict) -> dict:
     def deriv(order: int) -> float:  # max |f^(order)| over a node's interval, by its series
         return sum(math.perm(m, order) * amax[m] * big_b ** (m - order) for m in range(order, 10))
 
-    b_unit = 2.0 ** -EIGHT_B_Q
     k_err = abs(EIGHT_K24 - 2 ** 16 / 24) * 24 / 2 ** 16  # relative error of b^3/6 from K
     acc = {
         "trunc": sum(m * (m - 1) * amax[m] * big_b ** (m - 2) for m in range(6, 10)),

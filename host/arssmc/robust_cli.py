@@ -16,6 +16,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .core.errors import SpecError
 from .core.spec import (CONTROLLER_KINDS, ROBUSTNESS_PARAMETERS, Robustness, Spec, _Reader, load_spec,
@@ -25,6 +26,9 @@ from .core.spec import (CONTROLLER_KINDS, ROBUSTNESS_PARAMETERS, Robustness, Spe
 BOARD_IAE_REL = 0.35
 BOARD_PATH_M = 0.006
 BOARD_PATH_RAD = 0.003
+
+if TYPE_CHECKING:  # the engine imports dask: only when a study runs
+    from .robust_engine import Study
 
 
 def parse_spread(text: str | None, spec: Spec) -> Robustness:

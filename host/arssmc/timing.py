@@ -996,7 +996,7 @@ def cpu_section(spec: Spec, emu: Mapping[str, EmulatorRun],
     max_isr = max((s["max"] for s in isr.values()), default=0) + ISR_HW_OVERHEAD_CYCLES
 
     # busy cycles of every board period: its step + what the period needs outside the step
-    busy_all, extra_all, decode_all, idle_isr_all, hw_all, step_of = [], [], [], [], [], []
+    busy_all, decode_all, idle_isr_all, hw_all, step_of = [], [], [], [], []
     for r in emu.values():
         ok = np.isfinite(r.decode_after) & np.isfinite(r.isr_after)
         busy = r.step_cycles + r.step_isr_hw + r.decode_after + r.isr_after
@@ -1448,7 +1448,7 @@ def format_report(doc: Mapping[str, Any]) -> str:
                 if a["cap_below_limit"]:
                     trend += f", capped at {a['cap']:g}"
                 elif a.get("time_to_limit_s") is not None:
-                    trend += f", limit in {a['time_to_limit_s']:.3g} s" 
+                    trend += f", limit in {a['time_to_limit_s']:.3g} s"
                 cells.append(f"{ax} {a['mu_max']:.4g} < {a['limit']:.4g} (x{a['margin']:.3g}, {trend})"
                              if a["ok"] else f"{ax} {a['mu_max']:.4g} >= {a['limit']:.4g} FAIL")
             L.append(f"   {t} [{tr['source']}, model run {tr['model_status']}]: " + "; ".join(cells))

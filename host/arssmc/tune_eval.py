@@ -263,11 +263,10 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     """The compiled loop (see the module docstring); writes the result vector into ``out``."""
     kernel = _KERNEL
     f32 = np.float32
-    one = f32(1.0)
     zero = f32(0.0)
     # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
     kfx, kfy, kfz, kcx, ksy, kpsi = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
-    h32, h2, vmax32, est_a, est_b = consts[8], consts[9], consts[10], consts[11], consts[12]
+    vmax32, est_a, est_b = consts[10], consts[11], consts[12]
     freeze = iflags[0] != 0
     use_est = iflags[1] != 0
     lat = iflags[2]

@@ -640,7 +640,6 @@ class Arssmc(_Controller):
 
     def _step32(self, meas, ref) -> ControlOutput:
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
-        h, h2 = self._h, self._h2
         st = self._st
         first = self._first
         adapt = not (self._freeze and self._sat)
