@@ -485,6 +485,9 @@ class _Controller:
         self._setup()
         self.reset()
 
+    def reset(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
     def _setup(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 

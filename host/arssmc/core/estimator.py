@@ -39,7 +39,7 @@ class VelocityEstimator:
     def reset(self) -> None:
         z = self._cast(0.0)
         self._v = (z, z, z)
-        self._p = None
+        self._p: tuple | None = None
 
     def update(self, pose) -> tuple:
         c = self._cast

@@ -117,17 +117,17 @@ def compute_metrics(run: Any, supply_voltage_v: float | None = None) -> Metrics:
     mu = _arr(run.mu, 3)[:n]
     ei, ti, ui = abs_e[:ni], t[:ni], u[:ni]
     return Metrics(
-        ise=_tup(np.sum(ei**2, axis=0) * h),
-        iae=_tup(np.sum(ei, axis=0) * h),
-        itae=_tup(np.sum(ti[:, None] * ei, axis=0) * h),
-        max_abs_error=_tup(_max0(abs_e)),
-        energy_v2s=_tup(np.sum(ui**2, axis=0) * h),
-        tv_v=_tup(np.sum(np.abs(np.diff(u, axis=0)), axis=0)),
-        max_abs_u_v=_tup(_max0(np.abs(u))),
+        ise=_vec3(np.sum(ei**2, axis=0) * h),
+        iae=_vec3(np.sum(ei, axis=0) * h),
+        itae=_vec3(np.sum(ti[:, None] * ei, axis=0) * h),
+        max_abs_error=_vec3(_max0(abs_e)),
+        energy_v2s=_vec4(np.sum(ui**2, axis=0) * h),
+        tv_v=_vec4(np.sum(np.abs(np.diff(u, axis=0)), axis=0)),
+        max_abs_u_v=_vec4(_max0(np.abs(u))),
         saturated_fraction=sat,
-        lambda_final=_tup(_last_measured(lam)),
-        mu_final=_tup(_last_measured(mu)),
-        mu_max=_tup(_max_measured(mu)),
+        lambda_final=_vec3(_last_measured(lam)),
+        mu_final=_vec3(_last_measured(mu)),
+        mu_max=_vec3(_max_measured(mu)),
         samples=ni,
         covered_s=ni * h,
     )
@@ -183,3 +183,11 @@ def _max_measured(x: np.ndarray) -> np.ndarray:
 
 def _tup(x: np.ndarray) -> tuple[float, ...]:
     return tuple(float(v) for v in x)
+
+
+def _vec3(x: np.ndarray) -> tuple[float, float, float]:
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
+def _vec4(x: np.ndarray) -> tuple[float, float, float, float]:
+    return (float(x[0]), float(x[1]), float(x[2]), float(x[3]))

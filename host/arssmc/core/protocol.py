@@ -325,6 +325,7 @@ def _load_field(raw: Any, where: str, index: int, offset: int, direction: str,
     typ = raw["type"]
     m = _TYPE_RE.match(typ) if isinstance(typ, str) else None
     _expect(m is not None, f"{where}.type", "u8, u16, u32, i16, f32 or an array like f32[4]", typ)
+    assert m is not None
     base = m.group(1)
     count = int(m.group(2)) if m.group(2) else 1
     _expect(count <= 64, f"{where}.type", "at most 64 array elements", typ)

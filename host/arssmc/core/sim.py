@@ -143,7 +143,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     ctl = controller if controller is not None else make_controller(
         kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype, dist.psi_rad, dist.lever_m)
     float32 = bool(getattr(ctl, "float32", False))
-    sensor = PoseSensor(spec.sensor, ctl_spec.feedback)
+    sensor: PoseSensor | _GlitchedSensor = PoseSensor(spec.sensor, ctl_spec.feedback)
     if pose_glitch is not None:
         sensor = _GlitchedSensor(sensor, round(pose_glitch[0] * ctl_spec.rate_hz) / ctl_spec.rate_hz,
                                  pose_glitch[1])

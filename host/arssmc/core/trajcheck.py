@@ -129,7 +129,7 @@ def check(spec: Spec, traj: Trajectory, duration_s: float | None = None) -> Feas
         pos, vel, acc = nxt
         nxt = traj.reference((k + 1) * h)
         if piecewise:
-            acc = tuple((b - a) / h for a, b in zip(vel, nxt[1]))
+            acc = ((nxt[1][0] - vel[0]) / h, (nxt[1][1] - vel[1]) / h, (nxt[1][2] - vel[2]) / h)
         u[k], w[k] = _needs(spec, pos, vel, acc, dist.f_ex(k * h), dist.psi_rad, dist.lever_m)
     return Feasibility(traj.name, float(spec.supply.voltage_v), free_speed_rad_s(spec), t, u, w)
 
@@ -144,7 +144,7 @@ def top_speeds(spec: Spec) -> tuple[float, float, float]:
         per_unit = max(max(abs(v) for v in u) / spec.supply.voltage_v,
                        max(abs(v) for v in w) / free_speed_rad_s(spec))
         out.append(1.0 / per_unit if per_unit > 0 else math.inf)
-    return tuple(out)
+    return (out[0], out[1], out[2])
 
 
 def warn_infeasible(spec: Spec, trajectories, strict: bool, stream=None) -> int:

@@ -104,11 +104,12 @@ class PiecewiseLinear(Trajectory):
         self.waypoints = tuple(pts)
         self.duration_s = float(duration_s if duration_s is not None else pts[-1][0])
         self.initial_pose = (pts[0][1], pts[0][2], pts[0][3])
-        segs = []
-        for (t0, *p0), (t1, *p1) in zip(pts[:-1], pts[1:]):
-            dt = t1 - t0
-            slope = tuple((b - a) / dt for a, b in zip(p0, p1))
-            segs.append((t0, t1, tuple(p0), slope))
+        segs: list[tuple[float, float, Vec3, Vec3]] = []
+        for a, b in zip(pts[:-1], pts[1:]):
+            dt = b[0] - a[0]
+            p0: Vec3 = (a[1], a[2], a[3])
+            slope: Vec3 = ((b[1] - a[1]) / dt, (b[2] - a[2]) / dt, (b[3] - a[3]) / dt)
+            segs.append((a[0], b[0], p0, slope))
         self._segs = segs
         self._t1 = [s[1] for s in segs]
         self._end = self.waypoints[-1]
@@ -148,7 +149,7 @@ def trajectory_ii() -> PiecewiseLinear:
     return PiecewiseLinear("II", TRAJECTORY_II_WAYPOINTS)
 
 
-def load_trajectory(name_or_path: str | Path) -> Trajectory:
+def load_trajectory(name_or_path: "str | Path | Trajectory") -> Trajectory:
     """``"I"``, ``"II"`` or the path of a trajectory TOML file (see the module docstring)."""
     if isinstance(name_or_path, Trajectory):
         return name_or_path
