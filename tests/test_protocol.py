@@ -111,7 +111,7 @@ def test_message_table_and_wire_sizes():
     assert sizes == {
         "POSE": (0x01, 32, 39),
         "POSE_ONLY": (0x03, 16, 23),
-        "COMMAND": (0x02, 1, 8),
+        "COMMAND": (0x02, 5, 12),
         "HELLO": (0x81, 18, 25),
         "TELEMETRY": (0x82, 42, 49),
         "DIAG": (0x83, 40, 47),
@@ -247,7 +247,7 @@ def _reject_cases():
         ("bad-length", raw_frame(0x01, 1, good + b"\x01"), P.RejectReason.BAD_LENGTH,
          "rejected", 0x01, 33, r"POSE seq 1: body is 33 bytes, expected 32"),
         ("bad-length-short", raw_frame(0x02, 1, b""), P.RejectReason.BAD_LENGTH, "rejected",
-         0x02, 0, r"COMMAND seq 1: body is 0 bytes, expected 1"),
+         0x02, 0, r"COMMAND seq 1: body is 0 bytes, expected 5"),
         ("nan", P.encode_frame("POSE", 1, pose(y_m=math.nan), validate=False),
          P.RejectReason.NOT_FINITE, "rejected", 0x01, 8,
          r"POSE field y_m \(body byte 8\): nan is not finite"),
@@ -498,7 +498,7 @@ def test_a_board_on_another_protocol_version_is_refused_by_name():
     hello = {"protocol_version": P.PROTOCOL.version, "spec_sha8": spec.sha256[:16],
              "controller_kind": 1, "rate_hz": 200}
     _check_hello(hello, spec, "arssmc")  # the board this host expects
-    with pytest.raises(BoardError, match=r"protocol version 2, this host version 3 .*rebuild"):
+    with pytest.raises(BoardError, match=r"protocol version 2, this host version 4 .*rebuild"):
         _check_hello(dict(hello, protocol_version=2), spec, "arssmc")
     with pytest.raises(BoardError, match=r"spec sha256 00"):
         _check_hello(dict(hello, spec_sha8="00" * 8), spec, "arssmc")

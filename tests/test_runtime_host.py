@@ -131,20 +131,26 @@ def test_cpp_crc_matches_binascii_and_the_bitwise_register(drivers):
 
 
 def _failsafe_model(script: str, timeout: int) -> str:
-    """Reference of rt_failsafe.h's contract: the N-th consecutive missed period trips."""
-    timeout = max(timeout, 1)
-    state, missed, fed, out = 0, 0, False, []
+    """Reference of rt_failsafe.h's contract on board time (periods of 1000 us): a period
+    start at least ``timeout`` periods after the last pose (or START) trips, skipped
+    periods ("s") counting with their time."""
+    timeout_us = max(timeout * 1000, 1)
+    state, last, now, fed, out = 0, 0, 0, False, []
     for op in script:
         if op in "ad":
-            state, missed, fed = (1 if op == "a" else 0), 0, False
+            state, fed = (1 if op == "a" else 0), False
+            last = now if op == "a" else last
         elif op == "f":
             fed = True
+        elif op == "s":
+            now += 1000
         elif op == "t":
+            now += 1000
             if state == 1:
-                missed = 0 if fed else missed + 1
-                if missed >= timeout:
+                if fed:
+                    last, fed = now, False
+                elif now - last >= timeout_us:
                     state = 2
-            fed = False
             out.append(str(state))
     return "".join(out)
 
@@ -157,6 +163,8 @@ def _failsafe_model(script: str, timeout: int) -> str:
     ("a f t f t f t d t", 2, "1110"),    # fed every period; STOP disarms
     ("a t t a t", 2, "121"),             # START clears a trip
     ("a t", 0, "2"),                     # timeout 0 is treated as 1
+    ("a f t s s t", 3, "12"),            # skipped periods count with their board time
+    ("a f t s t f t", 3, "111"),         # less than the timeout since the last pose
 ])
 def test_failsafe_contract(drivers, script, timeout, expected):
     res = subprocess.run([str(drivers["plain"]), "failsafe", str(timeout)], input=script,
@@ -168,7 +176,7 @@ def test_failsafe_contract(drivers, script, timeout, expected):
 def test_failsafe_random_scripts_match_the_model(drivers):
     rng = random.Random(8)
     for timeout in (1, 2, 5, 40):
-        script = "".join(rng.choices("adfttt", weights=[1, 1, 12, 20, 0, 0], k=20_000))
+        script = "".join(rng.choices("adfts", weights=[1, 1, 12, 20, 3], k=20_000))
         res = subprocess.run([str(drivers["plain"]), "failsafe", str(timeout)], input=script,
                              capture_output=True, text=True, check=True)
         assert res.stdout.split()[0] == _failsafe_model(script, timeout)
@@ -195,7 +203,7 @@ def test_cpp_reports_each_reject_reason_like_python(drivers):
         P.cobs_frame(P.build_payload(0x01, 10, good)),                   # STALE_SEQ
         P.cobs_frame(P.build_payload(0x01, 13, bytes(bad_nan))),         # NOT_FINITE
         P.cobs_frame(P.build_payload(0x01, 14, bytes(bad_range))),       # RANGE
-        P.cobs_frame(P.build_payload(0x02, 15, b"\x07")),                # RANGE (enum)
+        P.cobs_frame(P.build_payload(0x02, 15, b"\x07" + bytes(4))),     # RANGE (enum)
         P.cobs_frame(P.build_payload(0x01, 16, good)),                   # accepted
     ])
     c = fz.run_c(drivers["plain"], stream)
@@ -268,9 +276,10 @@ def test_fuzz_100k_frames_cpp_agrees_with_python(drivers):
     summary = fz.fuzz_once(drivers["sanitized"], random.Random(12345), 100_000)
     assert summary["problems"] == []
     reasons = set(summary["reasons"])
-    # every reason a byte stream can cause (LOST comes from the serial driver, tested above)
+    # every reason a byte stream can cause (LOST comes from the serial driver, tested above;
+    # IMPLAUSIBLE from the application's pose gate, tested on the emulated board)
     assert reasons == {r.name for r in P.RejectReason
-                       if r not in (P.RejectReason.NONE, P.RejectReason.LOST)}
+                       if r not in (P.RejectReason.NONE, P.RejectReason.LOST, P.RejectReason.IMPLAUSIBLE)}
     assert summary["events"] >= 90_000
     assert summary["counters"]["accepted"] >= 20_000
     # frames/s of the C++ parser (informative; never a timed assertion)

@@ -45,7 +45,7 @@ from arssmc.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_
                                 SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S,
                                 SINCOS_TWO_OVER_PI)
 from arssmc.errors import SpecError
-from arssmc.spec import CONTROLLER_KINDS, Spec
+from arssmc.spec import CONTROLLER_KINDS, Spec, pose_gate_limits
 from arssmc.trajectory import EightTrajectory, Trajectory, load_trajectory
 
 from . import __version__ as GENERATOR_VERSION
@@ -254,6 +254,22 @@ def _ud(name: str, n: int, doc: str, long: bool = False) -> Define:
 
 def _flag(name: str, on: bool, doc: str) -> Define:
     return Define(name, "1" if on else "0", doc, int(on))
+
+
+def _gate_section(spec: Spec) -> tuple[Define, ...]:
+    """The pose gate's limits (arssmc.spec.pose_gate_limits): per-period limit + margin as the
+    top 16 bits of its float32 (what ctl_input compares), and the parts that widen it."""
+    xy_step, xy_margin, phi_step, phi_margin = pose_gate_limits(spec)
+    return (
+        _ud("CTL_GATE_XY_HI", f32_bits(xy_step + xy_margin) >> 16,
+            "pose gate, one period: top 16 bits of the largest x/y jump taken, m"),
+        _ud("CTL_GATE_PHI_HI", f32_bits(phi_step + phi_margin) >> 16,
+            "pose gate, one period: top 16 bits of the largest phi jump taken, rad"),
+        _fd("CTL_GATE_XY_STEP_M", xy_step, "pose gate: x/y allowance per period since the last pose used, m"),
+        _fd("CTL_GATE_XY_MARGIN_M", xy_margin, "pose gate: x/y margin, m"),
+        _fd("CTL_GATE_PHI_STEP_RAD", phi_step, "pose gate: phi allowance per period, rad"),
+        _fd("CTL_GATE_PHI_MARGIN_RAD", phi_margin, "pose gate: phi margin, rad"),
+    )
 
 
 def resolve_trajectory(spec: Spec, trajectory: str | Path | Trajectory | None) -> Trajectory:
@@ -920,6 +936,16 @@ def build_model(spec: Spec, controller_kind: str | None = None,
             _ud("CTL_BAUD", spec.board.baud, "serial baud rate (8N1)", True),
             _ud("CTL_FAILSAFE_PERIODS", ctl.failsafe_periods,
                 "periods without a valid pose before the fail-safe trips"),
+            _ud("CTL_FAILSAFE_US", ctl.failsafe_periods * period_us_i,
+                "fail-safe timeout, microseconds of board time (CTL_FAILSAFE_PERIODS periods)", True),
+            _ud("CTL_SOFT_START_PERIODS", ctl.soft_start_periods,
+                "after START |u| <= V_supply n / N in the n-th period, N = this"),
+            _ud("CTL_SOFT_START_STEP_Q8", -(-255 * 256 // ctl.soft_start_periods),
+                "soft start: duty limit step per period, 1/256 duty counts (ceil 255 256 / N)"),
+            _fd("CTL_VOLTS_PER_DUTY", vmax / 255.0, "V_supply / 255: volts of one duty count"),
+            _flag("CTL_POSE_GATE", ctl.pose_gate,
+                  "refuse poses that jump farther than the robot can move (controller.pose_gate)"),
+            *_gate_section(spec),
             _ud("CTL_DIAG_EVERY", spec.board.telemetry_diag_every,
                 "send DIAG every N periods (0: never)"),
             _ud("CTL_CONTROLLER_KIND_ID", kind_ids[kind], "protocol enum controller_kind"),

@@ -53,7 +53,8 @@
  * RX: the USART0_RX ISR puts each byte into a RT_HAL_SERIAL_RX_RING-byte (256) ring
  *     (RT_HAL_SERIAL_RX_RING - 1 usable), read by rt_hal_serial_read(). A full ring, a
  *     data overrun (DOR0) or a frame error (FE0) records a loss at that ring position
- *     (the first one until the reader reaches it); a byte with a frame error is dropped.
+ *     (every one: the first until the reader reaches it, and the latest; the reader skips
+ *     the bytes between and reports the loss at both); a byte with a frame error is dropped.
  * TX: rt_hal_serial_write() copies into a RT_HAL_SERIAL_TX_RING-byte (256) ring (one
  *     TELEMETRY plus one DIAG frame fit without blocking), drained one byte per USART0_UDRE
  *     interrupt; rt_hal_serial_tx_reserve() hands out a contiguous free run of the ring to be
@@ -109,6 +110,9 @@ void rt_hal_serial_write(const uint8_t *data, uint8_t len);
 #define RT_HAL_SERIAL_TX_RESERVE_MAX 64u
 uint8_t *rt_hal_serial_tx_reserve(uint8_t n);
 void rt_hal_serial_tx_commit(uint8_t k);
+/* 1 when everything written has gone out (AVR: the TX ring is empty; POSIX: always, writes
+ * go straight to the port): a reply written now cannot make the next period's writes wait. */
+uint8_t rt_hal_serial_tx_idle(void);
 #if defined(ARDUINO) && defined(__AVR__)
 uint8_t rt_hal_serial_rx_ready(void);
 int16_t rt_hal_serial_rx_run(const uint8_t **run);

@@ -60,8 +60,10 @@ enum {
     RT_REJECT_STALE_SEQ = 7,    /* seq equal to or older than the last accepted */
     RT_REJECT_NOT_FINITE = 8,   /* NaN/Inf; detail = body byte offset of the value */
     RT_REJECT_RANGE = 9,        /* out of range / not an enum member; detail = offset */
-    RT_REJECT_LOST = 10         /* framing: the serial driver lost received bytes here
+    RT_REJECT_LOST = 10,        /* framing: the serial driver lost received bytes here
                                  * (rt_link_input_lost: ring overflow, overrun, frame error) */
+    RT_REJECT_IMPLAUSIBLE = 11  /* counted in rejected by the application, not the link: a
+                                 * pose farther from the last one than the robot can move */
 };
 
 /* rt_link_push() results */

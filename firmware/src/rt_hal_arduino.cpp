@@ -16,12 +16,14 @@
  *       publishing bytes. Both write UCSR0B as a whole constant (one sts, no read-modify-
  *       write), and an ISR runs atomically with respect to the writer, so the interrupt is
  *       never left off with bytes waiting.
- * Lost input (RX ring full, hardware data overrun, frame error): the RX ISR records the
- * ring position (the first loss since the reader last saw one), and rt_hal_serial_read
- * returns RT_HAL_SERIAL_LOST when the reader reaches it, so the frame in progress is
- * dropped and counted by the link (rt_link_input_lost -> framing_errors). A byte with a
- * frame error is discarded; the byte that reported a data overrun is kept (the loss is
- * before it).
+ * Lost input (RX ring full, hardware data overrun, frame error): the RX ISR records every
+ * loss: the ring position of the first one since the reader last saw one, and that of the
+ * latest. rt_hal_serial_read returns RT_HAL_SERIAL_LOST when the reader reaches the first;
+ * the bytes from there to the latest are skipped (a frame among them may span a loss the
+ * record no longer places) and RT_HAL_SERIAL_LOST is returned again at the latest, so every
+ * frame that spans a loss is dropped whole and counted by the link (rt_link_input_lost ->
+ * framing_errors, once per run of losses). A byte with a frame error is discarded; the byte
+ * that reported a data overrun is kept (the loss is before it).
  */
 #ifdef ARDUINO
 
@@ -51,7 +53,8 @@ extern "C" {
 extern volatile uint8_t rt_hal_rx_head;
 extern volatile uint8_t rt_hal_rx_tail;
 extern volatile uint8_t rt_hal_rx_lost;    /* a loss is recorded at rt_hal_rx_lost_at */
-extern volatile uint8_t rt_hal_rx_lost_at; /* ring index of the byte after the loss */
+extern volatile uint8_t rt_hal_rx_lost_at; /* ring index of the byte after the first loss */
+extern volatile uint8_t rt_hal_rx_lost_end; /* ring index of the byte after the latest loss */
 extern volatile uint8_t rt_hal_rx_zero_end; /* ring index after the last 0x00 stored */
 extern volatile uint8_t rt_hal_tx_head;
 extern volatile uint8_t rt_hal_tx_tail;
@@ -94,6 +97,7 @@ void rt_hal_serial_begin(uint32_t baud)
     rt_hal_rx_head = rt_hal_rx_tail = 0;
     rt_hal_tx_head = rt_hal_tx_tail = 0;
     rt_hal_rx_lost = 0;
+    rt_hal_rx_lost_end = 0;
     rt_hal_rx_zero_end = 0;
     UCSR0A = (uint8_t)(u2x ? (1u << U2X0) : 0u); /* U2X first: the baud is set by the UBRR writes */
     UBRR0H = (uint8_t)(ubrr >> 8);
@@ -103,13 +107,30 @@ void rt_hal_serial_begin(uint32_t baud)
     SREG = sreg;
 }
 
+/* The reader has reached the first recorded loss (tail == rt_hal_rx_lost_at): with later
+ * losses recorded, skip to the latest and keep it pending (reported at the next read, where
+ * tail now is), else clear the record. Interrupts off: the ISR may record another loss. */
+static void rx_reach_loss(void)
+{
+    const uint8_t sreg = SREG;
+    cli();
+    const uint8_t end = rt_hal_rx_lost_end;
+    if (end != rt_hal_rx_tail) {
+        rt_hal_rx_tail = end;
+        rt_hal_rx_lost_at = end;
+    } else {
+        rt_hal_rx_lost = 0;
+    }
+    SREG = sreg;
+}
+
 int16_t rt_hal_serial_read(void)
 {
     const uint8_t t = rt_hal_rx_tail;
     const uint8_t h = rt_hal_rx_head; /* head before lost: a loss the ISR recorded before
                                        * storing a byte is seen before that byte */
     if (rt_hal_rx_lost && rt_hal_rx_lost_at == t) {
-        rt_hal_rx_lost = 0;
+        rx_reach_loss();
         return RT_HAL_SERIAL_LOST;
     }
     if (t == h) {
@@ -149,7 +170,7 @@ int16_t rt_hal_serial_rx_run(const uint8_t **run)
     if (rt_hal_rx_lost) {
         const uint8_t d = (uint8_t)(rt_hal_rx_lost_at - t);
         if (d == 0) {
-            rt_hal_rx_lost = 0;
+            rx_reach_loss();
             return RT_HAL_SERIAL_LOST;
         }
         if (d < n) {
@@ -250,6 +271,11 @@ uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
     return (uint16_t)(end - h) >= n ? &rt_hal_tx_buf[h] : 0;
 }
 
+uint8_t rt_hal_serial_tx_idle(void)
+{
+    return (uint8_t)(rt_hal_tx_head == rt_hal_tx_tail);
+}
+
 void rt_hal_serial_tx_commit(uint8_t k)
 {
     RING_BARRIER(); /* the run is written before it is published */
@@ -283,6 +309,11 @@ uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
 {
     (void)n;
     return 0; /* the core's Serial has its own buffer: rt_hal_serial_write */
+}
+
+uint8_t rt_hal_serial_tx_idle(void)
+{
+    return (uint8_t)(Serial.availableForWrite() >= 64);
 }
 
 void rt_hal_serial_tx_commit(uint8_t k)

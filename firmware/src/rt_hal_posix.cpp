@@ -525,6 +525,11 @@ uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
     return n <= sizeof hal.tx_reserved ? hal.tx_reserved : 0;
 }
 
+uint8_t rt_hal_serial_tx_idle(void)
+{
+    return 1u; /* writes go straight to the port */
+}
+
 void rt_hal_serial_tx_commit(uint8_t k)
 {
     rt_hal_serial_write(hal.tx_reserved, k);

@@ -26,12 +26,13 @@
 
     .section .bss.rt_hal_uart, "aw", @nobits
     .global __do_clear_bss                 /* .bss is zeroed by the startup code */
-    .global rt_hal_rx_head, rt_hal_rx_tail, rt_hal_rx_lost, rt_hal_rx_lost_at
+    .global rt_hal_rx_head, rt_hal_rx_tail, rt_hal_rx_lost, rt_hal_rx_lost_at, rt_hal_rx_lost_end
     .global rt_hal_tx_head, rt_hal_tx_tail, rt_hal_rx_zero_end
 rt_hal_rx_head:    .skip 1                 /* next slot the RX ISR fills */
 rt_hal_rx_tail:    .skip 1                 /* next slot the reader takes */
 rt_hal_rx_lost:    .skip 1                 /* 0, or 1: a loss is recorded at rt_hal_rx_lost_at */
-rt_hal_rx_lost_at: .skip 1
+rt_hal_rx_lost_at: .skip 1                 /* ring index of the first loss not yet reached */
+rt_hal_rx_lost_end: .skip 1                /* ring index of the latest loss */
 rt_hal_rx_zero_end: .skip 1                /* the slot after the last 0x00 stored */
 rt_hal_tx_head:    .skip 1                 /* next slot the writer fills */
 rt_hal_tx_tail:    .skip 1                 /* next slot the UDRE ISR sends */
@@ -91,9 +92,13 @@ USART0_RX_vect:
     sbrc r30, FE0
     rjmp .Lrx_done
     rjmp .Lrx_store
-/* rt_hal_rx_lost_at = head, rt_hal_rx_lost = 1, unless a loss is already pending (the
- * reader has not reached it yet: keep the first). Clobbers r31 only. */
+/* Every loss is recorded: rt_hal_rx_lost_end = head always; rt_hal_rx_lost_at = head and
+ * rt_hal_rx_lost = 1 too unless a loss is already pending (the reader has not reached it
+ * yet: the first is kept, and the reader drops everything from it to the latest one).
+ * Clobbers r31 only. */
 .Lrx_record_loss:
+    lds r31, rt_hal_rx_head
+    sts rt_hal_rx_lost_end, r31
     lds r31, rt_hal_rx_lost
     sbrc r31, 0
     ret

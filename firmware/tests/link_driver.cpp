@@ -30,9 +30,11 @@
  *       CRC of stdin (at most 65535 bytes).
  *
  *   link_driver failsafe N
- *       rt_failsafe with a timeout of N periods, driven by a script on stdin: a = arm
- *       (START), d = disarm (STOP), f = feed (valid pose), t = tick; prints the state
- *       digit (RT_FS_*) returned by every tick, then "missed=<n> state=<n>".
+ *       rt_failsafe with a timeout of N periods of 1000 us, driven by a script on stdin:
+ *       a = arm (START), d = disarm (STOP), f = feed (valid pose), t = the next period
+ *       start (the clock advances 1000 us, then a tick), s = a skipped period (the clock
+ *       advances 1000 us, no tick); prints the state digit (RT_FS_*) returned by every
+ *       tick, then "quiet_us=<n> state=<n>".
  *
  *   link_driver loop [--port PATH]
  *       A miniature board loop on the POSIX HAL: serial from PATH (a pty) or stdin;
@@ -84,7 +86,8 @@ int slots_pose_only(arssmc_pose_only_t *m, slot *s)
 int slots_command(arssmc_command_t *m, slot *s)
 {
     s[0] = {&m->op, 'b'};
-    return 1;
+    s[1] = {&m->tick, 'i'};
+    return 2;
 }
 
 int slots_hello(arssmc_hello_t *m, slot *s)
@@ -391,7 +394,7 @@ int run_loop(int argc, char **argv)
     rt_hal_posix_parse_args(argc, argv);
     rt_hal_serial_begin(115200);
     rt_link_init(&link, table, count);
-    rt_failsafe_init(&fs, 10);
+    rt_failsafe_init(&fs, 10000UL);
     for (uint8_t i = 0; i < 4; ++i) {
         rt_hal_pin_output((uint8_t)(2 + i));
     }
@@ -415,7 +418,7 @@ int run_loop(int argc, char **argv)
             arssmc_command_t cmd;
             arssmc_command_unpack(fr.body, &cmd);
             if (cmd.op == ARSSMC_COMMAND_OP_START) {
-                rt_failsafe_arm(&fs);
+                rt_failsafe_arm(&fs, rt_hal_micros());
                 rt_link_reset_seq(&link);
             } else if (cmd.op == ARSSMC_COMMAND_OP_RESET_STATE) {
                 rt_link_reset_seq(&link);
@@ -428,7 +431,7 @@ int run_loop(int argc, char **argv)
         arssmc_pose_t pose;
         arssmc_pose_unpack(fr.body, &pose);
         rt_failsafe_feed(&fs);
-        const uint8_t fs_state = rt_failsafe_tick(&fs);
+        const uint8_t fs_state = rt_failsafe_tick(&fs, rt_hal_micros());
         arssmc_telemetry_t t;
         memset(&t, 0, sizeof(t));
         t.pose_seq = fr.seq;
@@ -495,18 +498,20 @@ int run_failsafe(unsigned long timeout_periods)
     /* script from stdin: a = START (arm), d = STOP (disarm), f = valid pose (feed),
      * t = control period (tick, prints the state digit); other bytes are ignored */
     rt_failsafe fs;
-    rt_failsafe_init(&fs, (uint16_t)timeout_periods);
+    rt_failsafe_init(&fs, (uint32_t)timeout_periods * 1000UL);
+    uint32_t now_us = 0;
     int c;
     while ((c = getchar()) != EOF) {
         switch (c) {
-        case 'a': rt_failsafe_arm(&fs); break;
+        case 'a': rt_failsafe_arm(&fs, now_us); break;
         case 'd': rt_failsafe_disarm(&fs); break;
         case 'f': rt_failsafe_feed(&fs); break;
-        case 't': putchar('0' + rt_failsafe_tick(&fs)); break;
+        case 's': now_us += 1000u; break;
+        case 't': now_us += 1000u; putchar('0' + rt_failsafe_tick(&fs, now_us)); break;
         default: break;
         }
     }
-    printf("\nmissed=%u state=%u\n", (unsigned)rt_failsafe_missed(&fs),
+    printf("\nquiet_us=%lu state=%u\n", (unsigned long)rt_failsafe_quiet_us(&fs, now_us),
            (unsigned)rt_failsafe_state(&fs));
     return 0;
 }

@@ -140,6 +140,7 @@ class RejectReason(enum.IntEnum):
     NOT_FINITE = 8  # NaN or Inf in a range-checked float (detail = body byte offset)
     RANGE = 9  # value outside its range or enum (detail = body byte offset)
     LOST = 10  # the board's serial driver lost received bytes inside the frame (never from a byte stream)
+    IMPLAUSIBLE = 11  # board only: a pose farther from the last accepted one than the robot can move
 
     @property
     def counter(self) -> str:
@@ -187,6 +188,7 @@ class FieldDef:
     enum: str | None
     allowed: tuple[int, ...] | None  # enum member values, sorted
     flags: str | None
+    default: int | None = None  # integer fields only: the value an encoder uses when it is not given
 
     @property
     def elem_size(self) -> int:
@@ -316,7 +318,7 @@ def _load_field(raw: Any, where: str, index: int, offset: int, direction: str,
                 enums: Mapping[str, Mapping[str, int]],
                 flags: Mapping[str, Mapping[str, int]]) -> FieldDef:
     _expect(isinstance(raw, dict), where, "a table", raw)
-    _check_keys(raw, where, {"name", "type", "unit"}, {"doc", "range", "enum", "flags"})
+    _check_keys(raw, where, {"name", "type", "unit"}, {"doc", "range", "enum", "flags", "default"})
     name = raw["name"]
     _expect(isinstance(name, str) and _IDENT_RE.match(name) is not None
             and name == name.lower(), f"{where}.name", "a lower-case identifier", name)
@@ -370,9 +372,13 @@ def _load_field(raw: Any, where: str, index: int, offset: int, direction: str,
         _expect(base in ("u8", "u16", "u32"), f"{where}.flags", "an unsigned field", typ)
         _expect(all(v <= tmax for v in flags[flags_name].values()), f"{where}.flags",
                 f"bits that fit {base}", flags[flags_name])
+    default = raw.get("default")
+    if default is not None:
+        _expect(_is_int(default) and base != "f32" and count == 1 and tmin <= default <= tmax,
+                f"{where}.default", f"an integer in [{tmin}, {tmax}] of a scalar integer field", default)
     return FieldDef(name=name, type=typ, base=base, count=count, unit=unit, doc=doc,
                     offset=offset, index=index, range=rng, enum=enum_name, allowed=allowed,
-                    flags=flags_name)
+                    flags=flags_name, default=default)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:
@@ -496,9 +502,9 @@ def _flatten(msg: MessageDef, fields: Mapping[str, Any]) -> list[Any]:
         raise EncodeError(f"{msg.name}.{sorted(unknown)[0]}: not a field of {msg.name}")
     values: list[Any] = []
     for f in msg.fields:
-        if f.name not in fields:
+        if f.name not in fields and f.default is None:
             raise EncodeError(f"{msg.name}.{f.name}: missing")
-        v = fields[f.name]
+        v = fields.get(f.name, f.default)
         if f.is_array:
             if isinstance(v, (str, bytes, bytearray)) and f.base != "u8":
                 raise EncodeError(f"{msg.name}.{f.name}: expected {f.count} numbers, got {v!r}")

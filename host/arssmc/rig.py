@@ -76,6 +76,8 @@ class Faults:
     """Faults the rig injects (times are plant/board time in seconds)."""
 
     stop_sending_at_s: float | None = None  # link loss: no POSE frames from then on
+    resume_at_s: float | None = None  # the link back: COMMAND START (with the host tick), then poses again
+    pose_glitch: tuple[tuple[float, float], ...] = ()  # (time s, x m): that period's pose says x instead
     garbage_at_s: tuple[float, ...] = ()  # a burst of random bytes at each time
     garbage_bytes: int = 64
     bit_flip_every: int = 0  # flip one random bit in every n-th POSE frame (0 = never)
@@ -140,11 +142,13 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
         log.write({"schema": LOG_SCHEMA, "arssmc": __version__, "spec": spec.name,
                    "sha256": spec.sha256, "board": board.kind, "controller": kind,
                    "trajectory": traj.name, "rate_hz": ctl.rate_hz, "hello": hello})
-        transport.write(enc.encode("COMMAND", {"op": 1}))
+        transport.write(enc.encode("COMMAND", {"op": 1, "tick": 0}))  # START at host tick 0
         tel: dict[str, Any] | None = None
         diag: dict[str, Any] | None = None
         garbage = sorted(faults.garbage_at_s)
         stop_at = faults.stop_sending_at_s
+        resume_at = faults.resume_at_s
+        glitches = sorted(faults.pose_glitch)
         reset_at = faults.reset_at_s
         for k in range(n_steps + 1):
             t = k * h
@@ -154,8 +158,14 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                 break
             pose, vel = sensor.measure(t, st)
             ref = traj.reference(t)
+            if resume_at is not None and t >= resume_at:
+                transport.write(enc.encode("COMMAND", {"op": 1, "tick": k}))  # START at host tick k
+                stop_at = resume_at = None
             sending = stop_at is None or t < stop_at
             if sending:
+                if glitches and glitches[0][0] <= t:
+                    pose = (glitches.pop(0)[1], *pose[1:])
+                    link["pose_glitches_sent"] = link.get("pose_glitches_sent", 0) + 1
                 frame = enc.encode(*pose_frame_fields(ctl.feedback, k, pose, vel, dist.f_ex(t)))
                 if faults.bit_flip_every and k % faults.bit_flip_every == faults.bit_flip_every - 1:
                     frame = _flip_bit(frame, rng)

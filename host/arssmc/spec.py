@@ -109,6 +109,13 @@ class Controller:
     cpu_budget_fraction: float  # timing verdict threshold (Simulink's default 0.7)
     gains: dict[str, Gains]  # default set per kind
     overrides: dict[str, dict[str, Gains]]  # kind -> trajectory name -> set
+    pose_gate: bool = True  # the board refuses poses that jump farther than the robot can move
+    soft_start_s: float = 0.1  # after START the wheel voltage limit ramps from 0 to the supply over this
+
+    @property
+    def soft_start_periods(self) -> int:
+        """Periods of the soft start after START (at least 1)."""
+        return max(1, round(self.soft_start_s * self.rate_hz))
 
     @property
     def period_s(self) -> float:
@@ -314,7 +321,7 @@ def _gains(t: "_Reader", kind: str, base: Gains | None) -> Gains:
 
 def _controller(t: "_Reader") -> Controller:
     _known(t, {"kind", "rate_hz", "plant_rate_hz", "feedback", "anti_windup", "estimator_cutoff_hz",
-               "failsafe_periods", "cpu_budget_fraction", *CONTROLLER_KINDS})
+               "failsafe_periods", "cpu_budget_fraction", "pose_gate", "soft_start_s", *CONTROLLER_KINDS})
     kind = t.choice("kind", CONTROLLER_KINDS)
     rate = t.positive("rate_hz")
     plant_rate = t.positive("plant_rate_hz", rate * 4)
@@ -348,6 +355,8 @@ def _controller(t: "_Reader") -> Controller:
         estimator_cutoff_hz=cutoff,
         failsafe_periods=t.integer("failsafe_periods", 3, minimum=1),
         cpu_budget_fraction=budget, gains=gains, overrides=overrides,
+        pose_gate=t.boolean("pose_gate", True),
+        soft_start_s=t.nonnegative("soft_start_s", 0.1),
     )
 
 
@@ -542,3 +551,34 @@ def _known(t: _Reader, allowed: set[str]) -> None:
     for key in sorted(t.doc):
         if key not in allowed:
             raise SpecError(t.field(key), f"unknown field; expected one of {', '.join(sorted(allowed))}")
+
+
+GATE_SPEED_FACTOR = 2.0  # the pose gate allows twice the robot's top speed
+GATE_MARGIN_M = 0.05  # plus this, and six noise standard deviations and one quantum
+GATE_MARGIN_RAD = 0.1
+GATE_NOISE_SIGMAS = 6.0
+
+
+def top_speeds(spec: "Spec") -> tuple[float, float]:
+    """``(v_max m/s, w_max rad/s)``: the fastest the robot can move on the supply voltage.
+
+    A wheel's rim speed settles where the motor force ``alpha V`` meets the back-EMF force
+    ``beta v`` (friction only lowers it): ``v_rim <= alpha V / beta``; Mecanum kinematics bound
+    each body speed by it, ``|vx|, |vy| <= v_rim`` and ``|wz| <= v_rim / (half_length + half_width)``.
+    """
+    r = spec.robot
+    v = r.alpha_n_per_v * spec.supply.voltage_v / r.beta_kg_per_s
+    return v, v / (r.half_length_m + r.half_width_m)
+
+
+def pose_gate_limits(spec: "Spec") -> tuple[float, float, float, float]:
+    """``(xy per period m, xy margin m, phi per period rad, phi margin rad)``: the board takes a
+    pose only when each of x, y moved at most ``n per_period + margin`` from the last one used
+    (or its prediction), n the periods since then; per period = 2 x top speed x h (:func:`top_speeds`),
+    margin = a fixed allowance + 6 sigma of the sensor noise + one quantum."""
+    v, w = top_speeds(spec)
+    h = spec.controller.period_s
+    sn = spec.sensor
+    xy_margin = GATE_MARGIN_M + GATE_NOISE_SIGMAS * sn.position_noise_m + sn.position_quantum_m
+    phi_margin = GATE_MARGIN_RAD + GATE_NOISE_SIGMAS * sn.angle_noise_rad + sn.angle_quantum_rad
+    return GATE_SPEED_FACTOR * v * h, xy_margin, GATE_SPEED_FACTOR * w * h, phi_margin
