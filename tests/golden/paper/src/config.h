@@ -13,7 +13,7 @@
 
 #define CTL_GENERATOR_VERSION "0.1.0"
 #define CTL_RT_VERSION_REQUIRED 1
-#define CTL_PROTOCOL_VERSION_REQUIRED 3
+#define CTL_PROTOCOL_VERSION_REQUIRED 4
 #define CTL_SPEC_NAME "paper"
 #define CTL_SPEC_SHA256 "b84c880c9fc2d9b46621be1b630cd07ab7d96efa170586f5d990d9df72ee5c24"
 #define CTL_SPEC_SHA8_INIT { 0xb8u, 0x4cu, 0x88u, 0x0cu, 0x9fu, 0xc2u, 0xd9u, 0xb4u }
@@ -27,6 +27,17 @@
 #define CTL_PERIOD_CYCLES 8000ul /* control period, CPU cycles at 16 MHz */
 #define CTL_BAUD 115200ul /* serial baud rate (8N1) */
 #define CTL_FAILSAFE_PERIODS 3u /* periods without a valid pose before the fail-safe trips */
+#define CTL_FAILSAFE_US 1500ul /* fail-safe timeout, microseconds of board time (CTL_FAILSAFE_PERIODS periods) */
+#define CTL_SOFT_START_PERIODS 200u /* after START |u| <= V_supply n / N in the n-th period, N = this */
+#define CTL_SOFT_START_STEP_Q8 327u /* soft start: duty limit step per period, 1/256 duty counts (ceil 255 256 / N) */
+#define CTL_VOLTS_PER_DUTY 0.047058824f /* V_supply / 255: volts of one duty count */
+#define CTL_POSE_GATE 1 /* refuse poses that jump farther than the robot can move (controller.pose_gate) */
+#define CTL_GATE_XY_HI 15693u /* pose gate, one period: top 16 bits of the largest x/y jump taken, m */
+#define CTL_GATE_PHI_HI 15821u /* pose gate, one period: top 16 bits of the largest phi jump taken, rad */
+#define CTL_GATE_XY_STEP_M 9.157895e-05f /* pose gate: x/y allowance per period since the last pose used, m */
+#define CTL_GATE_XY_MARGIN_M 0.05f /* pose gate: x/y margin, m */
+#define CTL_GATE_PHI_STEP_RAD 0.00031578948f /* pose gate: phi allowance per period, rad */
+#define CTL_GATE_PHI_MARGIN_RAD 0.1f /* pose gate: phi margin, rad */
 #define CTL_DIAG_EVERY 0u /* send DIAG every N periods (0: never) */
 #define CTL_CONTROLLER_KIND_ID 1u /* protocol enum controller_kind */
 

@@ -273,47 +273,81 @@ CTL_AXIS_INLINE float ctl_add_drag(float w, const ctl_state *st, uint8_t j, uint
 CTL_NOINLINE void ctl_reset(ctl_state *st)
 {
     memset(st, 0, sizeof *st);
+    st->first = 1;
+    st->gate_xy = CTL_GATE_OPEN;
+    st->gate_phi = CTL_GATE_OPEN;
     law_reset(st);
     reference_reset(st);
 }
 
-CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint8_t first)
+void ctl_restart(ctl_state *st, uint32_t tick)
+{
+    ctl_reset(st);
+    st->tick = tick;
+    reference_seek(st);
+}
+
+void ctl_hold(ctl_state *st, ctl_out *out)
+{
+    for (uint8_t j = 0; j < 3; ++j) {
+        ctl_axis_in *a = &st->in[j];
+        const float p = ctl_mul_add(CTL_H, a->vel, a->pose);
+        a->pose = p;
+        a->est_p = p;
+    }
+    out->tick = st->tick;
+    ++st->tick;
+    reference_advance(st);
+}
+
+/* 1 when |d| is beyond the gate's limit: its top 16 bits without the sign above lim. */
+CTL_AXIS_INLINE uint8_t ctl_gate_refuses(float d, uint16_t lim)
+{
+    return (uint8_t)((uint16_t)(ctl_bits(d) >> 16 & 0x7FFFu) > lim);
+}
+
+CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, float d)
 {
     ctl_axis_in *a = &st->in[j];
     const float p = meas->pose[j];
     a->pose = p;
 #if CTL_FEEDBACK_POSE
-    /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
-    if (!first) {
-        a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * (p - a->est_p));
-    }
+    /* v_k = a v_{k-1} + b (p_k - p_{k-1}) (estimator.py), d = p_k - p_{k-1} */
+    a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * d);
     a->est_p = p;
 #else
-    (void)first;
+    (void)d;
     a->vel = meas->vel[j];
 #endif
 }
 
-CTL_AXIS_INLINE void ctl_input_axes(ctl_state *st, const ctl_meas *meas, uint8_t first)
+CTL_NOINLINE uint8_t ctl_input(ctl_state *st, const ctl_meas *meas)
 {
-    ctl_input_axis(st, meas, 0, first);
-    ctl_input_axis(st, meas, 1, first);
-    ctl_input_axis(st, meas, 2, first);
-}
-
-CTL_NOINLINE void ctl_input(ctl_state *st, const ctl_meas *meas)
-{
-    st->f_ex_n = meas->f_ex_n;
-#if CTL_FEEDBACK_POSE
-    /* sample 0 (no estimator step) expanded apart: tick tested once, not per axis */
-    if (st->tick == 0) {
-        ctl_input_axes(st, meas, 1);
-    } else {
-        ctl_input_axes(st, meas, 0);
-    }
-#else
-    ctl_input_axes(st, meas, 0);
+    if (st->first) {
+        /* sample 0: no estimator step (v_0 = 0), no previous pose to gate against */
+        for (uint8_t j = 0; j < 3; ++j) {
+            ctl_axis_in *a = &st->in[j];
+            a->pose = meas->pose[j];
+            a->est_p = meas->pose[j];
+#if !CTL_FEEDBACK_POSE
+            a->vel = meas->vel[j];
 #endif
+        }
+        st->f_ex_n = meas->f_ex_n;
+        return 0;
+    }
+    const float d0 = meas->pose[0] - st->in[0].pose;
+    const float d1 = meas->pose[1] - st->in[1].pose;
+    const float d2 = meas->pose[2] - st->in[2].pose;
+    if (ctl_gate_refuses(d0, st->gate_xy) | ctl_gate_refuses(d1, st->gate_xy)
+        | ctl_gate_refuses(d2, st->gate_phi)) {
+        return 1;
+    }
+    st->f_ex_n = meas->f_ex_n;
+    ctl_input_axis(st, meas, 0, d0);
+    ctl_input_axis(st, meas, 1, d1);
+    ctl_input_axis(st, meas, 2, d2);
+    return 0;
 }
 
 CTL_NOINLINE void ctl_reference(ctl_state *st)
@@ -325,7 +359,7 @@ CTL_NOINLINE void ctl_reference(ctl_state *st)
  * a constant in each, not a flag tested (and kept across the calls) per axis. */
 CTL_NOINLINE void ctl_heun(ctl_state *st)
 {
-    if (st->tick == 0) {
+    if (st->first) {
         st->frozen = 0;
         law_heun(st, 1, 1);
     } else {
@@ -628,6 +662,7 @@ CTL_NOINLINE void ctl_output(ctl_state *st, ctl_out *out)
                            | (bad ? CTL_FLAG_NONFINITE : 0u));
     out->tick = st->tick;
     ++st->tick;
+    st->first = 0;
     reference_advance(st);
 }
 

@@ -20,6 +20,16 @@
  *                         firmware calls it when it sends DIAG)
  * ctl_step() runs all six in order. ctl_reset() returns to sample 0 (initial states; the
  * first sample after a reset makes no Heun step, as the Python reference controllers).
+ * ctl_restart(st, k): ctl_reset, then the reference clock set to tick k (the host's), the
+ * next sample being again a first one.
+ * ctl_hold(st, out): a period without a usable pose: no law step (integrators, adaptive
+ * gains and outputs untouched); the tick and the reference advance, and each axis' last pose
+ * moves on by its velocity estimate (the estimator's next difference is then taken from that
+ * prediction, the pose gate's too).
+ * Pose gate: ctl_input returns 1 and changes nothing when some axis' new pose is farther from
+ * the last one used than the limit in gate_xy (x, y) or gate_phi (phi): the top 16 bits of a
+ * positive float32 (a jump is refused when the top 16 bits of its |d| exceed them). ctl_reset
+ * opens it (0x7F80, +Inf: never refuses); the caller sets the limits.
  * The arithmetic is the float32 path of host/arssmc/controllers.py, operation for operation.
  *
  * Outputs: u_v is the commanded voltage before any clip (what the reference controller
@@ -99,15 +109,21 @@ typedef struct {
     uint8_t ref_seg;      /* piecewise: current segment */
     uint8_t sat_prev;     /* previous output had some |u_i| > V_supply (or NaN) */
     uint8_t frozen;       /* anti-windup holds lambda/mu in this sample */
-    uint8_t pad_;
+    uint8_t first;        /* the next sample is the first after a reset: no estimator or Heun step */
     float f_ex_n;         /* this sample's measured external force */
     float u[4];           /* last commanded output */
     ctl_axis_in in[3];    /* x, y, phi */
     ctl_axis_law lx[3];
+    uint16_t gate_xy;     /* pose gate: top 16 bits of the largest |jump| taken in x and y */
+    uint16_t gate_phi;    /* and in phi */
 } ctl_state;
 
+#define CTL_GATE_OPEN 0x7F80u /* +Inf's top 16 bits: the gate refuses no finite jump */
+
 void ctl_reset(ctl_state *st);
-void ctl_input(ctl_state *st, const ctl_meas *meas);
+void ctl_restart(ctl_state *st, uint32_t tick);
+void ctl_hold(ctl_state *st, ctl_out *out);
+uint8_t ctl_input(ctl_state *st, const ctl_meas *meas);
 void ctl_reference(ctl_state *st);
 void ctl_heun(ctl_state *st);
 void ctl_law(ctl_state *st, ctl_out *out);

@@ -11,14 +11,26 @@
  * board (Arduino setup()/loop()) and the host build (int main(), POSIX HAL on a pty: --port
  * PATH).
  *
- * Commands: START arms the fail-safe and clears the pose seq history; the controller runs
- * from the first valid POSE after it. STOP: motors off, disarmed. RESET_STATE: controller
- * back to sample 0 (initial states, reference time 0), pose history forgotten. HELLO_REQUEST:
- * answer with HELLO.
- * Fail-safe: while armed, CTL_FAILSAFE_PERIODS periods in a row without a valid POSE trip it:
- * motors to zero, status FAILSAFE, latched until the next START (rt_failsafe.h).
- * A period without a new POSE (STALE_INPUT) still steps the controller on the last pose: the
- * reference time advances with the tick, as it does on a real robot.
+ * Commands: START re-arms from a clean state: the fail-safe armed, the pose seq history
+ * cleared, the controller reset (integrators, adaptive gains, estimator) with its reference
+ * clock set to the host tick the START carries, and a soft start: in the n-th period after
+ * START every |u_i| <= V_supply n / CTL_SOFT_START_PERIODS (duty <= ceil(255 n / N)); the
+ * controller runs from the first valid POSE after it. STOP: motors off, disarmed.
+ * RESET_STATE: controller back to sample 0 (initial states, reference time 0), pose history
+ * forgotten. HELLO_REQUEST: a HELLO is queued, sent from a telemetry phase that finds the
+ * transmit ring empty (never a blocking write; several requests before it give one HELLO).
+ * Fail-safe: while armed, CTL_FAILSAFE_US microseconds of board time (CTL_FAILSAFE_PERIODS
+ * periods) since the last valid POSE trip it at the next period start: motors to zero,
+ * status FAILSAFE, latched until the next START (rt_failsafe.h).
+ * A period without a new usable POSE (STALE_INPUT: none arrived, or the pose gate refused it)
+ * holds: no law step (integrators and adaptive gains untouched), the wheel outputs keep their
+ * last values, the reference time advances with the tick and the pose moves on by its
+ * velocity estimate (ctl_hold).
+ * Pose gate (CTL_POSE_GATE): a pose whose x, y or phi is farther from the last pose used (or
+ * its prediction) than n CTL_GATE_*_STEP + CTL_GATE_*_MARGIN, n the periods since that pose,
+ * is refused: counted in the link's rejected counter (reason RT_REJECT_IMPLAUSIBLE), it
+ * neither steps the law nor feeds the fail-safe, so a run of them trips it.
+ * Receive work is bounded: one poll decodes at most kDrainRuns runs of the receive ring.
  *
  * Scheduler: period n starts at next_us; a start later than one whole period skips the lost
  * periods (each counted as an overrun), counts a slip and re-anchors; a period whose work
@@ -48,7 +60,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 3
+#if ARSSMC_PROTOCOL_VERSION != 4
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -70,6 +82,10 @@ typedef struct {
     uint8_t have_pose;      /* a pose was accepted since START / RESET_STATE */
     uint8_t fresh;          /* a pose was accepted during this period */
     uint8_t overrun_flag;   /* the previous period overran */
+    uint8_t hello_pending;  /* a HELLO_REQUEST waits for its HELLO */
+    uint8_t gate_wide;      /* the gate's limits are widened (periods without a pose used) */
+    uint16_t held;          /* periods since the last pose used (0: the last period used one) */
+    uint16_t soft_q8;       /* soft start: duty limit in 1/256 counts, 0xFFFF when over */
     uint16_t overruns;      /* periods overrun or skipped (wraps) */
     uint16_t slips;         /* late starts that skipped periods (wraps) */
     uint16_t diag_countdown;
@@ -210,13 +226,66 @@ static void send_hello(app_state *a)
     send_body(a, ARSSMC_MSG_HELLO, ARSSMC_HELLO_BODY_LEN);
 }
 
-static void on_command(app_state *a, uint8_t op)
+/* HELLO, if the transmit ring is empty (the frame then goes out well within a period, and the
+ * next TELEMETRY still finds room): framed in the ring, no blocking write. Returns 1 if sent. */
+static uint8_t send_hello_queued(app_state *a)
+{
+    static const uint8_t kLen = (uint8_t)(1u + RT_LINK_WIRE_LEN(ARSSMC_HELLO_BODY_LEN));
+    uint8_t *const frame = rt_hal_serial_tx_reserve(kLen);
+    if (frame == 0) {
+        return 0;
+    }
+    arssmc_hello_t m;
+    m.protocol_version = (uint8_t)ARSSMC_PROTOCOL_VERSION;
+    m.fw_version = (uint16_t)ARSSMC_RT_VERSION;
+    memcpy(m.spec_sha8, kSpecSha8, sizeof m.spec_sha8);
+    m.controller_kind = (uint8_t)CTL_CONTROLLER_KIND_ID;
+    m.rate_hz = (uint16_t)CTL_RATE_HZ;
+    m.baud = (uint32_t)CTL_BAUD;
+    frame[0] = 0; /* the leading delimiter, as send_hello */
+    arssmc_hello_pack(frame + 1u + RT_LINK_BODY_OFFSET, &m);
+    rt_hal_serial_tx_commit(
+        (uint8_t)(1u + rt_link_frame_in_place(&a->link, frame + 1, ARSSMC_MSG_HELLO, ARSSMC_HELLO_BODY_LEN)));
+    return 1;
+}
+
+/* The pose gate's limits for the next pose: one period's (held = 0), else widened by the
+ * periods since the last pose used. Off: open. */
+static void gate_set(app_state *a)
+{
+#if CTL_POSE_GATE
+    if (a->held == 0) {
+        a->ctl.gate_xy = (uint16_t)CTL_GATE_XY_HI;
+        a->ctl.gate_phi = (uint16_t)CTL_GATE_PHI_HI;
+        a->gate_wide = 0;
+        return;
+    }
+    const float n = (float)(uint16_t)(a->held + 1u);
+    const float xy = n * CTL_GATE_XY_STEP_M + CTL_GATE_XY_MARGIN_M;
+    const float phi = n * CTL_GATE_PHI_STEP_RAD + CTL_GATE_PHI_MARGIN_RAD;
+    uint32_t b;
+    memcpy(&b, &xy, sizeof b);
+    a->ctl.gate_xy = (uint16_t)(b >> 16);
+    memcpy(&b, &phi, sizeof b);
+    a->ctl.gate_phi = (uint16_t)(b >> 16);
+    a->gate_wide = 1;
+#else
+    (void)a;
+#endif
+}
+
+static void on_command(app_state *a, uint8_t op, uint32_t tick)
 {
     switch (op) {
     case ARSSMC_COMMAND_OP_START:
-        rt_failsafe_arm(&a->fs);
+        rt_failsafe_arm(&a->fs, rt_hal_micros());
         rt_link_reset_seq(&a->link);
         a->have_pose = 0;
+        a->fresh = 0;
+        ctl_restart(&a->ctl, tick);
+        a->held = 0;
+        gate_set(a);
+        a->soft_q8 = 0;
         break;
     case ARSSMC_COMMAND_OP_STOP:
         rt_failsafe_disarm(&a->fs);
@@ -226,22 +295,24 @@ static void on_command(app_state *a, uint8_t op)
         ctl_reset(&a->ctl);
         rt_link_reset_seq(&a->link);
         a->have_pose = 0;
+        a->held = 0;
+        gate_set(a);
         break;
     case ARSSMC_COMMAND_OP_HELLO_REQUEST:
-        send_hello(a);
+        a->hello_pending = 1;
         break;
     default:
         break; /* the link's enum check already rejected it */
     }
 }
 
-/* A POSE or POSE_ONLY frame, its fields now in a->meas. */
+/* A POSE or POSE_ONLY frame, its fields now in a->meas (the period judges it: pose gate,
+ * fail-safe feed). */
 static void on_pose(app_state *a, const rt_link_frame *f)
 {
     a->pose_seq = f->seq;
     a->have_pose = 1;
     a->fresh = 1;
-    rt_failsafe_feed(&a->fs);
 }
 
 static void on_frame(app_state *a, const rt_link_frame *f)
@@ -271,17 +342,22 @@ static void on_frame(app_state *a, const rt_link_frame *f)
     } else if (f->type == ARSSMC_MSG_COMMAND) {
         arssmc_command_t c;
         arssmc_command_unpack(f->body, &c);
-        on_command(a, c.op);
+        on_command(a, c.op, c.tick);
     }
 }
 
-/* Feed every waiting byte to the link, a contiguous run of the receive ring at a time;
- * returns 1 if there was any. Out of line: called once per frame, not per poll. */
+/* Runs of the receive ring one poll decodes at most (each up to the ring's end or a loss):
+ * bytes that keep arriving wait for the next poll, so input cannot hold the loop. */
+static const uint8_t kDrainRuns = 3;
+
+/* Feed the waiting bytes to the link, a contiguous run of the receive ring at a time, at most
+ * kDrainRuns runs; returns 1 if there was any. Out of line: called once per frame, not per
+ * poll. */
 static __attribute__((noinline)) uint8_t link_drain(app_state *a)
 {
     uint8_t any = 0;
     rt_link_frame f;
-    for (;;) {
+    for (uint8_t runs = kDrainRuns; runs != 0; --runs) {
         const uint8_t *run;
         const int16_t n = rt_hal_serial_rx_run(&run);
         if (n == 0) {
@@ -338,8 +414,48 @@ static_assert(ARSSMC_TELEMETRY_OFF_DUTY == ARSSMC_TELEMETRY_OFF_U_VOLTS + 16u &&
 static_assert(ARSSMC_TELEMETRY_WIRE_LEN == RT_LINK_WIRE_LEN(ARSSMC_TELEMETRY_BODY_LEN),
               "TELEMETRY: the reserved run holds the whole frame");
 
-/* The period's work inside the step region (app_loop_once marks it). */
-static void control_period(app_state *a)
+/* Soft start, the n-th period after START: every duty clipped to
+ * floor(n CTL_SOFT_START_STEP_Q8 / 256) (<= 255 n / N + n / 256) and its voltage to match, the
+ * law told it saturated (anti-windup holds the adaptive gains); then the next step. */
+static __attribute__((noinline)) void soft_start_clip(app_state *a, ctl_out *out)
+{
+    const uint32_t next = (uint32_t)a->soft_q8 + (uint32_t)CTL_SOFT_START_STEP_Q8;
+    const uint8_t lim = next >= 255u * 256u ? (uint8_t)255u : (uint8_t)(next >> 8);
+    const float lim_v = (float)lim * CTL_VOLTS_PER_DUTY;
+    for (uint8_t i = 0; i < 4; ++i) {
+        if (out->duty[i] > lim) {
+            out->duty[i] = lim;
+            out->u_applied_v[i] = out->u_applied_v[i] < 0.0f ? -lim_v : lim_v;
+            a->ctl.sat_prev = 1;
+            out->flags = (uint8_t)(out->flags | CTL_FLAG_SATURATED);
+        }
+    }
+    a->soft_q8 = next >= 255u * 256u ? (uint16_t)0xFFFFu : (uint16_t)next;
+}
+
+/* A period that holds (no usable pose): the law is not stepped, the outputs keep their values;
+ * the gate widens with the periods since the last pose used. Out of line: off the usual path. */
+static __attribute__((noinline)) void hold_period(app_state *a)
+{
+    ctl_hold(&a->ctl, &a->out);
+    if (a->held != 0xFFFFu) {
+        ++a->held;
+    }
+    gate_set(a);
+}
+
+/* A pose refused by the gate: counted with the link's rejects. */
+static __attribute__((noinline)) void pose_refused(app_state *a)
+{
+    a->link.counters.rejected++;
+    a->link.last_reject.reason = RT_REJECT_IMPLAUSIBLE;
+    a->link.last_reject.type = 0;
+    a->link.last_reject.seq = a->pose_seq;
+    a->link.last_reject.detail = 0;
+}
+
+/* The period's work inside the step region (app_loop_once marks it); start_us = its start. */
+static void control_period(app_state *a, uint32_t start_us)
 {
     const uint32_t c0 = rt_hal_cycles();
 
@@ -347,34 +463,55 @@ static void control_period(app_state *a)
     poll_serial(a);
     rt_hal_mark_end(CTL_PHASE_DECODE);
 
-    const uint8_t fs = rt_failsafe_tick(&a->fs);
+    uint8_t fresh = a->fresh;
+    a->fresh = 0;
+    const uint8_t drive = (uint8_t)(rt_failsafe_state(&a->fs) == RT_FS_ARMED && a->have_pose);
+    if (drive && fresh) {
+        rt_hal_mark_begin(CTL_PHASE_ESTIMATOR);
+        const uint8_t refused = ctl_input(&a->ctl, &a->meas);
+        rt_hal_mark_end(CTL_PHASE_ESTIMATOR);
+        if (refused) {
+            pose_refused(a);
+            fresh = 0;
+        } else {
+            rt_failsafe_feed(&a->fs);
+        }
+    }
+    const uint8_t fs = rt_failsafe_tick(&a->fs, start_us);
     uint8_t status = a->overrun_flag ? (uint8_t)ARSSMC_STATUS_OVERRUN : (uint8_t)0u;
-    if (!a->fresh) {
+    if (!fresh) {
         status |= (uint8_t)ARSSMC_STATUS_STALE_INPUT;
     }
-    a->fresh = 0;
 
     uint32_t tick;
-    const uint8_t running = (uint8_t)(fs == RT_FS_ARMED && a->have_pose);
+    const uint8_t running = (uint8_t)(fs == RT_FS_ARMED && drive);
     if (running) {
         ctl_state *st = &a->ctl;
         ctl_out *out = &a->out;
-        rt_hal_mark_begin(CTL_PHASE_ESTIMATOR);
-        ctl_input(st, &a->meas);
-        rt_hal_mark_end(CTL_PHASE_ESTIMATOR);
-        rt_hal_mark_begin(CTL_PHASE_REFERENCE);
-        ctl_reference(st);
-        rt_hal_mark_end(CTL_PHASE_REFERENCE);
-        rt_hal_mark_begin(CTL_PHASE_HEUN);
-        ctl_heun(st);
-        rt_hal_mark_end(CTL_PHASE_HEUN);
-        rt_hal_mark_begin(CTL_PHASE_LAW);
-        ctl_law(st, out);
-        rt_hal_mark_end(CTL_PHASE_LAW);
-        rt_hal_mark_begin(CTL_PHASE_PWM);
-        ctl_output(st, out);
-        motors_write(out->duty, out->dir_bits);
-        rt_hal_mark_end(CTL_PHASE_PWM);
+        if (fresh) {
+            rt_hal_mark_begin(CTL_PHASE_REFERENCE);
+            ctl_reference(st);
+            rt_hal_mark_end(CTL_PHASE_REFERENCE);
+            rt_hal_mark_begin(CTL_PHASE_HEUN);
+            ctl_heun(st);
+            rt_hal_mark_end(CTL_PHASE_HEUN);
+            rt_hal_mark_begin(CTL_PHASE_LAW);
+            ctl_law(st, out);
+            rt_hal_mark_end(CTL_PHASE_LAW);
+            rt_hal_mark_begin(CTL_PHASE_PWM);
+            ctl_output(st, out);
+            if (a->soft_q8 != 0xFFFFu) {
+                soft_start_clip(a, out);
+            }
+            motors_write(out->duty, out->dir_bits);
+            rt_hal_mark_end(CTL_PHASE_PWM);
+            if (a->gate_wide) {
+                a->held = 0;
+                gate_set(a);
+            }
+        } else {
+            hold_period(a);
+        }
         status |= (uint8_t)ARSSMC_STATUS_RUNNING;
         if (out->flags & CTL_FLAG_SATURATED) {
             status |= (uint8_t)ARSSMC_STATUS_SATURATED;
@@ -393,6 +530,7 @@ static void control_period(app_state *a)
     a->step_cycles = rt_hal_cycles() - c0;
 
     rt_hal_mark_begin(CTL_PHASE_TELEMETRY);
+    const uint8_t hello_now = (uint8_t)(a->hello_pending && rt_hal_serial_tx_idle());
     /* TELEMETRY is written where it is sent from: a free run of the serial transmit ring when
      * there is one (framed there, no copy; reserved only now, when the previous frame has had
      * most of a period to go out), else the link's transmit body; no struct, no pack */
@@ -420,6 +558,9 @@ static void control_period(app_state *a)
             rt_link_frame_in_place(&a->link, frame, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN));
     } else {
         send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
+    }
+    if (hello_now && send_hello_queued(a)) {
+        a->hello_pending = 0;
     }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
@@ -456,8 +597,10 @@ static void app_setup(app_state *a)
     pwm_setup();
     rt_hal_serial_begin((uint32_t)CTL_BAUD);
     rt_link_init(&a->link, kRxTable, (uint8_t)(sizeof kRxTable / sizeof kRxTable[0]));
-    rt_failsafe_init(&a->fs, (uint16_t)CTL_FAILSAFE_PERIODS);
+    rt_failsafe_init(&a->fs, (uint32_t)CTL_FAILSAFE_US);
     ctl_reset(&a->ctl);
+    gate_set(a);
+    a->soft_q8 = 0xFFFFu;
     a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
     send_hello(a);
     a->next_us = rt_hal_micros() + (uint32_t)CTL_PERIOD_US;
@@ -483,7 +626,7 @@ static uint8_t app_loop_once(app_state *a)
         start += lost * (uint32_t)CTL_PERIOD_US;
     }
     a->next_us = start + (uint32_t)CTL_PERIOD_US;
-    control_period(a);
+    control_period(a, start);
     a->overrun_flag = (uint8_t)((rt_hal_micros() - start) > (uint32_t)CTL_PERIOD_US);
     if (a->overrun_flag) {
         ++a->overruns;

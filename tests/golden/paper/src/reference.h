@@ -898,6 +898,16 @@ static void reference_reset(ctl_state *st)
     st->ref_hi = 0;
 }
 
+/* After the tick was set (ctl_restart): the phase of that tick, k D mod 2^64 (what k calls
+ * of reference_advance from 0 give). */
+static void reference_seek(ctl_state *st)
+{
+    const uint64_t d = ((uint64_t)CTL_REF_STEP_HI << 32) | (uint64_t)CTL_REF_STEP_LO;
+    const uint64_t phase = (uint64_t)st->tick * d;
+    st->ref_lo = (uint32_t)phase;
+    st->ref_hi = (uint32_t)(phase >> 32);
+}
+
 static void reference_eval(ctl_state *st)
 {
     ctl_eight_eval(st->ref_hi + (st->ref_lo >> 31) + (1ul << 21), kEight, &st->in[0].ref_pos,

@@ -1,0 +1,112 @@
+"""A lockstep probe of the generated firmware on the emulated board: frames in, registers and
+frames out, on board time.
+
+``LinkProbe(spec, project)`` starts the firmware of ``project`` on the emulated ATmega2560 in
+lockstep, waits for its boot HELLO, and then lets a caller write any bytes (valid frames from
+:meth:`send`, or raw bytes from :meth:`write`) and run board time in slices of its choice
+(:meth:`run`): after each slice the PWM duties and direction pins (:class:`Slice`) and every
+frame the board sent are recorded with the board time they were seen at. The safety tests and
+the on-board fuzz suite drive the board with it; the plant is left out (the poses are the
+caller's).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import BoardError
+from ..protocol import FrameEncoder, LinkReceiver
+from ..spec import Spec
+from . import open_board
+from .emulated import F_CPU
+
+
+@dataclass(frozen=True)
+class Slice:
+    """The board's outputs at the end of a slice: board time, duties 0..255 (-1 off PWM mode)."""
+
+    t_s: float
+    duties: tuple[int, ...]
+    dir_levels: tuple[int, ...]
+
+
+@dataclass
+class LinkProbe:
+    spec: Spec
+    project: Path
+    boot_timeout_s: float = 2.0
+    slices: list[Slice] = field(default_factory=list)
+    frames: list[tuple[float, Any]] = field(default_factory=list)  # (board time s, Frame)
+
+    def __post_init__(self) -> None:
+        self.board = open_board("emulated", self.spec, self.project, mode="lockstep")
+        self.transport = self.board.open()
+        self.rx = LinkReceiver("board_to_host")
+        self.enc = FrameEncoder()
+        self.period_s = self.spec.controller.period_s
+        self.t_s = 0.0
+        self._cycles = 0
+        while not self.of("HELLO"):
+            if self.t_s >= self.boot_timeout_s:
+                self.close()
+                raise BoardError(f"emulated board: no HELLO within {self.boot_timeout_s:g} s")
+            self.run(0.01)
+
+    # -- input ------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        """Queue raw bytes for the board (the emulator feeds them at the line rate)."""
+        self.transport.write(bytes(data))
+
+    def frame(self, name: str, fields: dict[str, Any]) -> bytes:
+        """A valid frame with the probe's own seq counter."""
+        return self.enc.encode(name, fields)
+
+    def send(self, name: str, fields: dict[str, Any]) -> bytes:
+        data = self.frame(name, fields)
+        self.write(data)
+        return data
+
+    # -- board time -------------------------------------------------------------------
+    def run(self, seconds: float, slice_s: float | None = None) -> list[Slice]:
+        """Run ``seconds`` of board time in slices of ``slice_s`` (default: one slice); returns
+        the new slices. Frames the board sent are decoded after each slice."""
+        step = seconds if slice_s is None else slice_s
+        out: list[Slice] = []
+        end = self.t_s + seconds
+        while self.t_s < end - 1e-12:
+            self.t_s = min(end, self.t_s + step)
+            target = round(self.t_s * F_CPU)
+            res = self.board.emu.run_cycles(target - self._cycles)
+            self._cycles = target
+            duties = tuple(-1 if d != d else int(round(d * 255)) for d in res.pwm_duties)
+            s = Slice(self.t_s, duties, tuple(res.dir_levels))
+            out.append(s)
+            for f in self.rx.feed(self.transport.read_available()):
+                self.frames.append((self.t_s, f))
+        self.slices.extend(out)
+        return out
+
+    def period(self, n: int = 1, slice_s: float | None = None) -> list[Slice]:
+        return self.run(n * self.period_s, slice_s)
+
+    # -- output -----------------------------------------------------------------------
+    def of(self, name: str, since_s: float = -1.0) -> list[dict[str, Any]]:
+        """Fields of every frame named ``name`` seen after board time ``since_s``."""
+        return [f.fields for t, f in self.frames if f.name == name and t > since_s]
+
+    def last_telemetry(self) -> dict[str, Any]:
+        tel = self.of("TELEMETRY")
+        if not tel:
+            raise BoardError("emulated board: no TELEMETRY frame yet")
+        return tel[-1]
+
+    def close(self) -> None:
+        self.board.close()
+
+    def __enter__(self) -> "LinkProbe":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
