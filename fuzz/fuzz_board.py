@@ -165,13 +165,16 @@ def _items(rng: random.Random, enc: P.FrameEncoder):
 
 
 def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
-             checkpoint_every: int = CHECKPOINT_EVERY) -> FuzzResult:
+             checkpoint_every: int = CHECKPOINT_EVERY, slice_s: float = 0.004) -> FuzzResult:
+    """``n_items`` items into the firmware of ``project`` (built from ``spec``); the traffic is
+    written and the registers read once per slice of whole periods (about ``slice_s``)."""
     res = FuzzResult()
     rng = random.Random(seed)
     h = spec.controller.period_s
+    n_slice = max(1, round(slice_s / h))
     byte_s = SIMAVR_BITS / spec.board.baud
-    budget = max(1, int(LINE_SHARE * h / byte_s))
-    deadline = (spec.controller.failsafe_periods + 1) * h + h  # + one period of readback slicing
+    budget = max(1, int(LINE_SHARE * n_slice * h / byte_s))
+    deadline = (spec.controller.failsafe_periods + 1) * h + n_slice * h  # + one readback slice
     gate = spec.controller.pose_gate
     oracle = Oracle(react_s=h)
     wall0 = time.perf_counter()
@@ -200,7 +203,7 @@ def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
                 res.bytes_sent += len(data)
                 if kind == "silence":
                     break
-            for s in p.period():
+            for s in p.period(n_slice):
                 settled, now = oracle.at(s.t_s)
                 if any(d > 0 for d in s.duties):
                     late = s.t_s - now.last_pose_s
@@ -215,7 +218,7 @@ def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
             if len(p.of("HELLO")) > 1 + oracle.hello_requests:
                 res.failures.append(f"t={p.t_s:.4f} s: {len(p.of('HELLO'))} HELLO frames for "
                                     f"{oracle.hello_requests} accepted HELLO_REQUEST (a reset?)")
-            if periods % checkpoint_every == 0 or res.items >= n_items:
+            if periods % max(1, checkpoint_every // n_slice) == 0 or res.items >= n_items:
                 # a delimiter ends a frame left open (the board decodes a frame once its
                 # delimiter is in), then the line quiet: the next TELEMETRY counts every byte
                 start = max(p.t_s, line_free)
@@ -266,11 +269,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gate-off", action="store_true", help="build with controller.pose_gate = false "
                     "(every counter then matches the model exactly)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--baud", type=int, help="build for this line rate instead of the spec's "
+                    "(more items per second of board time; the parser and the checks are the same)")
     ap.add_argument("--project", type=Path, help="an already built project for this spec")
     args = ap.parse_args(argv)
     spec = load_spec(args.spec)
     if args.gate_off:
         spec = dataclasses.replace(spec, controller=dataclasses.replace(spec.controller, pose_gate=False))
+    if args.baud:
+        spec = dataclasses.replace(spec, board=dataclasses.replace(spec.board, baud=args.baud))
     with tempfile.TemporaryDirectory(prefix="arssmc-fuzz-") as tmp:
         project = args.project or build(spec, Path(tmp))
         res = run_fuzz(spec, project, args.n_items, args.seed)
@@ -279,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"spec {spec.name} ({spec.controller.rate_hz:g} Hz, {spec.board.baud} baud), pose gate "
           f"{'on' if spec.controller.pose_gate else 'off'}, seed {args.seed}")
     print("categories: " + ", ".join(f"{k} {v:,}" for k, v in sorted(res.kinds.items())))
-    print(f"checkpoints {res.checkpoints:,}; model counters {res.model}; board {res.board}")
+    print(f"checkpoints {res.checkpoints:,} (counters equal at each); model counters {res.model}; board {res.board}")
     print(f"longest drive after the last pose {res.max_stop_latency_s * 1e3:.2f} ms")
     print(f"safety failures {len(res.failures)}")
     for f in res.failures[:20]:

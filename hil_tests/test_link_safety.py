@@ -203,3 +203,20 @@ def test_start_after_a_trip_soft_starts_and_tracks_again_within_1_s(restart_run,
     assert rb[first][1] <= v / n_soft + v / 255 + 1e-6
     band = _max_err(run, 3.0, 6.0)
     assert _max_err(run, resume + 1.0, resume + 2.0) <= 2 * band, band
+
+
+def test_fuzz_smoke_on_the_emulated_board_matches_the_receiver_model_and_stays_safe(mega_spec, firmware):
+    """A bounded subset of fuzz/fuzz_board.py (the benchmark runs 1,000,000 items): every
+    checkpoint's counters equal the receiver model's, no duty without an armed board and a
+    recent pose, no unrequested HELLO, no overrun."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fuzz"))
+    import fuzz_board
+
+    res = fuzz_board.run_fuzz(mega_spec, firmware["I"], 600, seed=7)
+    assert res.failures == []
+    assert res.items == 600 and res.checkpoints >= 5
+    assert len(res.kinds) >= 15  # most categories drawn
+    assert res.model["crc_errors"] > 0 and res.model["framing_errors"] > 0 and res.model["accepted"] > 100

@@ -544,7 +544,9 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
     from arssmc.protocol import FrameEncoder, LinkReceiver
     from arssmc.sil import SilController
 
-    s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0))
+    # no soft start (soft_start_s = 0): the first output is the core's own, unclipped
+    s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0,
+                                         soft_start_s=0.0))
     with _native_program(s, tmp_path) as pty:
         rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
         frames = pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
@@ -602,6 +604,7 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
 
     s = load_spec(ROOT / "profiles" / "mega-adk.toml")
     assert s.controller.feedback == "pose"
+    s = replace(s, controller=replace(s.controller, soft_start_s=0.0))  # the core's own first output
     with _native_program(s, tmp_path) as pty:
         rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
         assert pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
