@@ -220,3 +220,47 @@ def test_fuzz_smoke_on_the_emulated_board_matches_the_receiver_model_and_stays_s
     assert res.items == 600 and res.checkpoints >= 5
     assert len(res.kinds) >= 15  # most categories drawn
     assert res.model["crc_errors"] > 0 and res.model["framing_errors"] > 0 and res.model["accepted"] > 100
+
+
+def test_two_losses_pending_at_once_drop_every_frame_they_touch(mega_spec, firmware):
+    """Two bytes lost (frame errors) while the loop runs a control step, so both losses are
+    recorded before the reader reaches the first: the end of one POSE_ONLY frame and the start
+    of the next. Both frames are dropped as one framing error; none reaches the CRC check (with
+    only the first loss recorded the second frame's bytes did, as a CRC error); the next frame
+    is taken."""
+    byte_cycles = SIMAVR_BITS * 16_000_000 / mega_spec.board.baud
+    with LinkProbe(mega_spec, firmware["I"], record_regions=True) as p:
+        p.send("COMMAND", {"op": START, "tick": 0})
+        for _ in range(6):
+            p.send("POSE_ONLY", FAR_POSE)
+            p.period()
+        emu = p.board.emu
+        steps = [r for r in emu.region_pairs() if r.region == 1]
+        period = 16_000_000 * p.period_s
+        now = round(p.t_s * 16_000_000)
+        p0, a, b, c = (p.frame("POSE_ONLY", FAR_POSE) for _ in range(4))
+        # p0 is in before the step (which then runs the law: over 15,000 cycles); the stream's
+        # bytes `lost` get a frame error: the end of a and the start of b, the first 2,000
+        # cycles into the step (its decode phase is over then), the second 4 bytes later
+        lost = (len(p0) + len(a) - 3, len(p0) + len(a) + 1)
+        begin = steps[-1].begin
+        while begin + 2000 - (lost[0] + 1) * byte_cycles < now + 1000:
+            begin += period
+        p.run((begin + 2000 - (lost[0] + 1) * byte_cycles - now) / 16_000_000)
+        before = p.last_telemetry()
+        fed = int(emu.stats()["rx_fed"])
+        emu.frame_error_at(fed + lost[0])
+        p.write(p0 + a + b + c)
+        while int(emu.stats()["rx_fed"]) <= fed + lost[0]:
+            p.run(byte_cycles / 16_000_000)
+        emu.frame_error_at(fed + lost[1])
+        p.period(4)
+        after = p.last_telemetry()
+        used = {t["pose_seq"] for t in p.of("TELEMETRY", p.t_s - 4 * p.period_s)}
+        steps = [r for r in emu.region_pairs() if r.region == 1]
+        # both losses fell inside one step: recorded before the reader came back
+        assert any(r.begin <= begin + 2000 and r.end >= begin + 2000 + 5 * byte_cycles for r in steps)
+        assert after["crc_errors"] == before["crc_errors"]
+        assert after["framing_errors"] - before["framing_errors"] == 1
+        assert decode_frame(c).seq in used
+        assert decode_frame(a).seq not in used and decode_frame(b).seq not in used

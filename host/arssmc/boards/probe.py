@@ -37,11 +37,14 @@ class LinkProbe:
     spec: Spec
     project: Path
     boot_timeout_s: float = 2.0
+    record_regions: bool = False  # keep the marked regions for board.emu.region_pairs()
     slices: list[Slice] = field(default_factory=list)
     frames: list[tuple[float, Any]] = field(default_factory=list)  # (board time s, Frame)
 
     def __post_init__(self) -> None:
         self.board = open_board("emulated", self.spec, self.project, mode="lockstep")
+        if not self.record_regions:
+            self.board.emu.record_pairs = 0
         self.transport = self.board.open()
         self.rx = LinkReceiver("board_to_host")
         self.enc = FrameEncoder()
