@@ -67,7 +67,10 @@ static inline uint8_t rt_failsafe_tick(rt_failsafe *fs, uint32_t now_us)
 }
 
 /* Current state without advancing. */
-uint8_t rt_failsafe_state(const rt_failsafe *fs);
+static inline uint8_t rt_failsafe_state(const rt_failsafe *fs)
+{
+    return fs->state;
+}
 /* Board time since the last stamped pose (or arming), at now_us. */
 uint32_t rt_failsafe_quiet_us(const rt_failsafe *fs, uint32_t now_us);
 

@@ -22,11 +22,6 @@ void rt_failsafe_disarm(rt_failsafe *fs)
     fs->state = RT_FS_DISARMED;
 }
 
-uint8_t rt_failsafe_state(const rt_failsafe *fs)
-{
-    return fs->state;
-}
-
 uint32_t rt_failsafe_quiet_us(const rt_failsafe *fs, uint32_t now_us)
 {
     return (uint32_t)(now_us - fs->last_us);

@@ -291,34 +291,44 @@ void ctl_hold(ctl_state *st, ctl_out *out)
 {
     for (uint8_t j = 0; j < 3; ++j) {
         ctl_axis_in *a = &st->in[j];
-        const float p = ctl_mul_add(CTL_H, a->vel, a->pose);
-        a->pose = p;
-        a->est_p = p;
+        a->pose = ctl_mul_add(CTL_H, a->vel, a->pose);
     }
     out->tick = st->tick;
     ++st->tick;
     reference_advance(st);
 }
 
-/* 1 when |d| is beyond the gate's limit: its top 16 bits without the sign above lim. */
-CTL_AXIS_INLINE uint8_t ctl_gate_refuses(float d, uint16_t lim)
+/* 1 when |d| is beyond the gate's limit: its top 16 bits without the sign above lim. The
+ * constant one-period limit (CTL_GATE_*_HI, never above lim while the gate is on) is tested
+ * first: lim is read only for a jump beyond it. */
+CTL_AXIS_INLINE uint8_t ctl_gate_refuses(float d, uint16_t nominal, const uint16_t *lim)
 {
-    return (uint8_t)((uint16_t)(ctl_bits(d) >> 16 & 0x7FFFu) > lim);
+    const uint16_t top = (uint16_t)(ctl_bits(d) >> 16 & 0x7FFFu);
+    return (uint8_t)(top > nominal && top > *lim);
 }
 
-CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, float d)
+/* The gate's first pass over axis j: d = p - (last pose used) into est_p (scratch), and 1
+ * if the gate refuses it. */
+CTL_AXIS_INLINE uint8_t ctl_gate_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint16_t nominal,
+                                      const uint16_t *lim)
 {
     ctl_axis_in *a = &st->in[j];
-    const float p = meas->pose[j];
-    a->pose = p;
+    const float d = meas->pose[j] - a->pose;
+    a->est_p = d;
+    return ctl_gate_refuses(d, nominal, lim);
+}
+
+/* The commit of axis j, d = p - (last pose used) in est_p. */
+CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j)
+{
+    ctl_axis_in *a = &st->in[j];
 #if CTL_FEEDBACK_POSE
-    /* v_k = a v_{k-1} + b (p_k - p_{k-1}) (estimator.py), d = p_k - p_{k-1} */
-    a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * d);
-    a->est_p = p;
+    /* v_k = a v_{k-1} + b (p_k - p_{k-1}) (estimator.py) */
+    a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * a->est_p);
 #else
-    (void)d;
     a->vel = meas->vel[j];
 #endif
+    a->pose = meas->pose[j];
 }
 
 CTL_NOINLINE uint8_t ctl_input(ctl_state *st, const ctl_meas *meas)
@@ -328,7 +338,6 @@ CTL_NOINLINE uint8_t ctl_input(ctl_state *st, const ctl_meas *meas)
         for (uint8_t j = 0; j < 3; ++j) {
             ctl_axis_in *a = &st->in[j];
             a->pose = meas->pose[j];
-            a->est_p = meas->pose[j];
 #if !CTL_FEEDBACK_POSE
             a->vel = meas->vel[j];
 #endif
@@ -336,17 +345,15 @@ CTL_NOINLINE uint8_t ctl_input(ctl_state *st, const ctl_meas *meas)
         st->f_ex_n = meas->f_ex_n;
         return 0;
     }
-    const float d0 = meas->pose[0] - st->in[0].pose;
-    const float d1 = meas->pose[1] - st->in[1].pose;
-    const float d2 = meas->pose[2] - st->in[2].pose;
-    if (ctl_gate_refuses(d0, st->gate_xy) | ctl_gate_refuses(d1, st->gate_xy)
-        | ctl_gate_refuses(d2, st->gate_phi)) {
-        return 1;
+    if (ctl_gate_axis(st, meas, 0, CTL_GATE_XY_HI, &st->gate_xy)
+        || ctl_gate_axis(st, meas, 1, CTL_GATE_XY_HI, &st->gate_xy)
+        || ctl_gate_axis(st, meas, 2, CTL_GATE_PHI_HI, &st->gate_phi)) {
+        return 1; /* nothing taken (est_p is scratch) */
     }
     st->f_ex_n = meas->f_ex_n;
-    ctl_input_axis(st, meas, 0, d0);
-    ctl_input_axis(st, meas, 1, d1);
-    ctl_input_axis(st, meas, 2, d2);
+    ctl_input_axis(st, meas, 0);
+    ctl_input_axis(st, meas, 1);
+    ctl_input_axis(st, meas, 2);
     return 0;
 }
 

@@ -82,7 +82,7 @@ typedef struct {
 typedef struct {
     float pose;     /* this sample's measured pose */
     float vel;      /* velocity used (measured, or the estimator's state), world frame */
-    float est_p;    /* estimator: previous pose */
+    float est_p;    /* ctl_input's scratch: this sample's p minus the last pose used (`pose` before it) */
     float ref_pos;  /* this sample's reference */
     float ref_vel;
     float ref_acc;
