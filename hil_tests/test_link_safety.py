@@ -135,17 +135,18 @@ def test_stale_periods_hold_the_duty_and_never_raise_it(mega_spec, firmware):
         for _ in range(6):
             p.send("POSE_ONLY", FAR_POSE)
             p.period()
-        tel_before = p.of("TELEMETRY")[-1]
-        duty_before = tel_before["duty"]
-        cut = p.t_s
         p.period(mega_spec.controller.failsafe_periods + 2)
-        tel = p.of("TELEMETRY", cut)
-        stale = [t for t in tel if "STALE_INPUT" in decode_flags("status", t["status"])
-                 and "RUNNING" in decode_flags("status", t["status"])]
+        flags = [decode_flags("status", t["status"]) for t in p.of("TELEMETRY")]
+        tel = p.of("TELEMETRY")
+        stale = [i for i, f in enumerate(flags) if "STALE_INPUT" in f and "RUNNING" in f and i > 2]
         assert len(stale) >= 2
-        for t in stale:
-            assert t["duty"] == duty_before and t["u_volts"] == tel_before["u_volts"]
-        assert max(duty_before) > 0
+        last_fresh = tel[stale[0] - 1]
+        assert "STALE_INPUT" not in flags[stale[0] - 1]
+        duty_before = last_fresh["duty"]
+        for i in stale:
+            assert tel[i]["duty"] == duty_before and tel[i]["u_volts"] == last_fresh["u_volts"], i
+        fresh = [t for t, f in zip(tel, flags) if "RUNNING" in f and "STALE_INPUT" not in f]
+        assert max(fresh[-1]["duty"]) > max(fresh[0]["duty"]) > 0  # it was climbing
 
 
 @pytest.fixture(scope="module")
