@@ -12,9 +12,10 @@ and START/STOP spam, POSE floods and long silences), and checks against an oracl
   quiet for two periods) the board's TELEMETRY counters crc_errors and framing_errors equal
   the model's, and rejected too when the firmware's pose gate is off (on: the board's count may
   exceed the model's by at most the poses it accepted, the gate's refusals);
-* safety, on every period's register readback: a non-zero duty only while a START was accepted
-  after the last accepted STOP and a pose was accepted (its last byte in) at most
-  (failsafe_periods + 1) periods of board time before; no HELLO beyond one per accepted
+* safety, on every readback of the registers: a non-zero duty only while a START was accepted
+  after the last accepted STOP and a pose after that START (in some state the board may still
+  be acting on: the one a period before, or one after any command since), the last accepted
+  pose in at most failsafe_periods + 1 periods (+ one readback slice) of board time before; no HELLO beyond one per accepted
   HELLO_REQUEST and the boot HELLO; no overrun, no slip; no reset (the counters would fall back).
 
     python fuzz/fuzz_board.py [N_ITEMS] [--spec PROFILE] [--gate-off] [--seed S] [--project DIR]
@@ -120,21 +121,25 @@ class Oracle:
                     self.events.append((t_in, "pose"))
             start = end
 
-    def at(self, t_s: float) -> tuple[DriveState, DriveState]:
-        """(settled, now) at board time t_s: what the board must have done, what it may have."""
+    def at(self, t_s: float) -> tuple[bool, DriveState]:
+        """(may drive, now) at board time t_s: whether some state the board may still be acting
+        on (the one settled react_s ago, or one after any event since) lets it drive; and the
+        state with every event so far."""
         now = dataclasses.replace(self.settled)
         keep = []
         for t_in, what in self.events:
             if t_in <= t_s - self.react_s:
                 self.settled.apply(t_in, what)
                 now.apply(t_in, what)
-            elif t_in <= t_s:
+        may = now.may_drive()
+        for t_in, what in self.events:
+            if t_s - self.react_s < t_in <= t_s:
                 now.apply(t_in, what)
-                keep.append((t_in, what))
-            else:
+                may = may or now.may_drive()
+            if t_in > t_s - self.react_s:
                 keep.append((t_in, what))
         self.events = keep
-        return self.settled, now
+        return may, now
 
 
 def _items(rng: random.Random, enc: P.FrameEncoder):
@@ -165,7 +170,8 @@ def _items(rng: random.Random, enc: P.FrameEncoder):
 
 
 def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
-             checkpoint_every: int = CHECKPOINT_EVERY, slice_s: float = 0.004) -> FuzzResult:
+             checkpoint_every: int = CHECKPOINT_EVERY, slice_s: float = 0.004,
+             progress=None) -> FuzzResult:
     """``n_items`` items into the firmware of ``project`` (built from ``spec``); the traffic is
     written and the registers read once per slice of whole periods (about ``slice_s``)."""
     res = FuzzResult()
@@ -204,12 +210,12 @@ def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
                 if kind == "silence":
                     break
             for s in p.period(n_slice):
-                settled, now = oracle.at(s.t_s)
+                may, now = oracle.at(s.t_s)
                 if any(d > 0 for d in s.duties):
                     late = s.t_s - now.last_pose_s
-                    if now.may_drive():
+                    if may:
                         res.max_stop_latency_s = max(res.max_stop_latency_s, late)
-                    if not (settled.may_drive() or now.may_drive()) or late > deadline:
+                    if not may or late > deadline:
                         res.failures.append(f"t={s.t_s:.4f} s: duties {s.duties} with armed={now.armed} "
                                             f"pose_since_start={now.pose_since_start}, last pose "
                                             f"{late * 1e3:.1f} ms ago (allowed {deadline * 1e3:.1f} ms)")
@@ -227,6 +233,8 @@ def run_fuzz(spec, project: Path, n_items: int, seed: int = 1,
                 line_free = start + byte_s
                 p.run(line_free - p.t_s + QUIET_PERIODS * h)
                 _checkpoint(p, oracle, gate, res)
+                if progress is not None:
+                    progress(res)
             if len(res.failures) > 20:
                 break
         res.board_s = p.t_s
@@ -280,7 +288,22 @@ def main(argv: list[str] | None = None) -> int:
         spec = dataclasses.replace(spec, board=dataclasses.replace(spec.board, baud=args.baud))
     with tempfile.TemporaryDirectory(prefix="arssmc-fuzz-") as tmp:
         project = args.project or build(spec, Path(tmp))
-        res = run_fuzz(spec, project, args.n_items, args.seed)
+        step = max(1, args.n_items // 20)
+        mark = [step]
+
+        shown = [0]
+
+        def progress(r: FuzzResult) -> None:
+            for f in r.failures[shown[0]:]:
+                print("  failure: " + f, file=sys.stderr, flush=True)
+            shown[0] = len(r.failures)
+            if r.items >= mark[0]:
+                mark[0] += step
+                print(f"  {r.items:,} items, {r.checkpoints:,} checkpoints, {len(r.failures)} failures, "
+                      f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
+        t0 = time.perf_counter()
+        res = run_fuzz(spec, project, args.n_items, args.seed, progress=progress)
     print(f"items {res.items:,} ({res.bytes_sent:,} bytes) in {res.board_s:.1f} s of board time, "
           f"{res.wall_s:.1f} s wall: {res.items / res.wall_s:,.0f} items/s")
     print(f"spec {spec.name} ({spec.controller.rate_hz:g} Hz, {spec.board.baud} baud), pose gate "
