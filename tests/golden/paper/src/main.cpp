@@ -13,9 +13,11 @@
  *
  * Commands: START re-arms from a clean state: the fail-safe armed, the pose seq history
  * cleared, the controller reset (integrators, adaptive gains, estimator) with its reference
- * clock set to the host tick the START carries, and a soft start: in the n-th period after
- * START every |u_i| <= V_supply n / CTL_SOFT_START_PERIODS (duty <= ceil(255 n / N)); the
- * controller runs from the first valid POSE after it. STOP: motors off, disarmed.
+ * clock set to the host tick the START carries; a START after an earlier one (a re-arm after
+ * STOP or a trip; not the first after boot or RESET_STATE, which starts as the model does)
+ * also soft-starts: in the n-th period after it every duty <= floor(n CTL_SOFT_START_STEP_Q8 /
+ * 256), so |u_i| <= V_supply n / CTL_SOFT_START_PERIODS + V_supply / 255; the controller runs
+ * from the first valid POSE after it. STOP: motors off, disarmed.
  * RESET_STATE: controller back to sample 0 (initial states, reference time 0), pose history
  * forgotten. HELLO_REQUEST: a HELLO is queued, sent by the main loop between periods once the
  * transmit ring is empty, framed in the ring (never a blocking write; several requests
@@ -87,6 +89,7 @@ typedef struct {
     uint8_t gate_wide;      /* the gate's limits are widened (periods without a pose used) */
     uint16_t held;          /* periods since the last pose used (0: the last period used one) */
     uint16_t soft_q8;       /* soft start: duty limit in 1/256 counts, 0xFFFF when over */
+    uint8_t rearm;          /* a START since boot / RESET_STATE: the next one soft-starts */
     uint16_t overruns;      /* periods overrun or skipped (wraps) */
     uint16_t slips;         /* late starts that skipped periods (wraps) */
     uint16_t diag_countdown;
@@ -286,7 +289,8 @@ static void on_command(app_state *a, uint8_t op, uint32_t tick)
         ctl_restart(&a->ctl, tick);
         a->held = 0;
         gate_set(a);
-        a->soft_q8 = 0;
+        a->soft_q8 = a->rearm ? (uint16_t)0u : (uint16_t)0xFFFFu;
+        a->rearm = 1;
         break;
     case ARSSMC_COMMAND_OP_STOP:
         rt_failsafe_disarm(&a->fs);
@@ -298,6 +302,7 @@ static void on_command(app_state *a, uint8_t op, uint32_t tick)
         a->have_pose = 0;
         a->held = 0;
         gate_set(a);
+        a->rearm = 0;
         break;
     case ARSSMC_COMMAND_OP_HELLO_REQUEST:
         a->hello_pending = 1;
