@@ -128,10 +128,11 @@ def test_a_frame_spanning_a_receive_loss_is_dropped_whole_at_every_byte_position
 
 
 def test_stale_periods_hold_the_duty_and_never_raise_it(mega_spec, firmware):
-    """Poses at the origin while the reference runs away: with poses the duty climbs; in the
-    stale periods before the trip it stays exactly where it was."""
+    """Poses at the origin while the reference runs away, after a re-arm (its soft start): with
+    poses the duty climbs; in the stale periods before the trip it stays exactly where it was."""
     with LinkProbe(mega_spec, firmware["I"]) as p:
         p.send("COMMAND", {"op": START, "tick": 0})
+        p.send("COMMAND", {"op": START, "tick": 0})  # a re-arm: soft start
         for _ in range(6):
             p.send("POSE_ONLY", FAR_POSE)
             p.period()
