@@ -251,10 +251,10 @@ def _checkpoint(p: LinkProbe, oracle: Oracle, gate: bool, res: FuzzResult) -> No
     where = f"checkpoint {res.checkpoints} (t={p.t_s:.3f} s)"
     for k in ("crc_errors", "framing_errors"):
         if tel[k] != getattr(m, k) & 0xFFFF:
-            res.failures.append(f"{where}: board {k} {tel[k]}, model {getattr(m, k)}")
+            res.failures.append(f"{where}: board {k} {tel[k]}, model {getattr(m, k) & 0xFFFF} (mod 2^16)")
     extra = (tel["rejected"] - m.rejected) & 0xFFFF
     if (extra != 0) if not gate else (extra > oracle.poses_accepted):
-        res.failures.append(f"{where}: board rejected {tel['rejected']}, model {m.rejected}"
+        res.failures.append(f"{where}: board rejected {tel['rejected']}, model {m.rejected & 0xFFFF} (mod 2^16)"
                             + (f" (+ at most {oracle.poses_accepted} gate refusals)" if gate else ""))
     if tel["overruns"] or tel["slips"]:
         res.failures.append(f"{where}: {tel['overruns']} overruns, {tel['slips']} slips")
@@ -309,9 +309,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"spec {spec.name} ({spec.controller.rate_hz:g} Hz, {spec.board.baud} baud), pose gate "
           f"{'on' if spec.controller.pose_gate else 'off'}, seed {args.seed}")
     print("categories: " + ", ".join(f"{k} {v:,}" for k, v in sorted(res.kinds.items())))
-    print(f"checkpoints {res.checkpoints:,} (counters equal at each); model counters {res.model}; board {res.board}")
+    counters = [f for f in res.failures if f.startswith("checkpoint") and "overrun" not in f]
+    print(f"checkpoints {res.checkpoints:,} ({len(counters)} with counters unequal); model counters {res.model}; board {res.board}")
     print(f"longest drive after the last pose {res.max_stop_latency_s * 1e3:.2f} ms")
-    print(f"safety failures {len(res.failures)}")
+    print(f"counter mismatches {len(counters)}, safety failures {len(res.failures) - len(counters)}")
     for f in res.failures[:20]:
         print("  " + f)
     return 1 if res.failures else 0
