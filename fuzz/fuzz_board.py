@@ -309,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"spec {spec.name} ({spec.controller.rate_hz:g} Hz, {spec.board.baud} baud), pose gate "
           f"{'on' if spec.controller.pose_gate else 'off'}, seed {args.seed}")
     print("categories: " + ", ".join(f"{k} {v:,}" for k, v in sorted(res.kinds.items())))
-    counters = [f for f in res.failures if f.startswith("checkpoint") and "overrun" not in f]
+    counters = [f for f in res.failures if f.startswith("checkpoint") and "overrun" not in f.lower()]
     print(f"checkpoints {res.checkpoints:,} ({len(counters)} with counters unequal); model counters {res.model}; board {res.board}")
     print(f"longest drive after the last pose {res.max_stop_latency_s * 1e3:.2f} ms")
     print(f"counter mismatches {len(counters)}, safety failures {len(res.failures) - len(counters)}")
