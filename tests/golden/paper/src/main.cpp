@@ -19,9 +19,9 @@
  * 256), so |u_i| <= V_supply n / CTL_SOFT_START_PERIODS + V_supply / 255; the controller runs
  * from the first valid POSE after it. STOP: motors off, disarmed.
  * RESET_STATE: controller back to sample 0 (initial states, reference time 0), pose history
- * forgotten. HELLO_REQUEST: a HELLO is queued, sent by the main loop between periods once the
- * transmit ring is empty, framed in the ring (never a blocking write; several requests
- * before it give one HELLO).
+ * forgotten. HELLO_REQUEST: a HELLO is queued, sent after the TELEMETRY of a period whose
+ * telemetry phase finds the transmit ring empty, framed in the ring (never a blocking write;
+ * several requests before it give one HELLO).
  * Fail-safe: while armed, CTL_FAILSAFE_US microseconds of board time (CTL_FAILSAFE_PERIODS
  * periods) since the last valid POSE trip it at the next period start: motors to zero,
  * status FAILSAFE, latched until the next START (rt_failsafe.h).
@@ -536,6 +536,7 @@ static void control_period(app_state *a, uint32_t start_us)
     a->step_cycles = rt_hal_cycles() - c0;
 
     rt_hal_mark_begin(CTL_PHASE_TELEMETRY);
+    const uint8_t hello_now = (uint8_t)(a->hello_pending && rt_hal_serial_tx_idle());
     /* TELEMETRY is written where it is sent from: a free run of the serial transmit ring when
      * there is one (framed there, no copy; reserved only now, when the previous frame has had
      * most of a period to go out), else the link's transmit body; no struct, no pack */
@@ -563,6 +564,9 @@ static void control_period(app_state *a, uint32_t start_us)
             rt_link_frame_in_place(&a->link, frame, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN));
     } else {
         send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
+    }
+    if (hello_now && send_hello_queued(a)) {
+        a->hello_pending = 0;
     }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
@@ -614,10 +618,6 @@ static uint8_t app_loop_once(app_state *a)
     const uint8_t busy = poll_serial(a);
     const uint32_t now = rt_hal_micros();
     if ((int32_t)(now - a->next_us) < 0) {
-        if (a->hello_pending && rt_hal_serial_tx_idle() && send_hello_queued(a)) {
-            a->hello_pending = 0; /* between periods, once the last frame has gone out */
-            return 1;
-        }
         return busy;
     }
     /* the step region: all the period's work, the scheduler's bookkeeping around the control
