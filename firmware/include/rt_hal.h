@@ -113,6 +113,8 @@ void rt_hal_serial_tx_commit(uint8_t k);
 /* 1 when everything written has gone out (AVR: the TX ring is empty; POSIX: always, writes
  * go straight to the port): a reply written now cannot make the next period's writes wait. */
 uint8_t rt_hal_serial_tx_idle(void);
+/* Bytes written and not yet gone out (AVR: in the TX ring; POSIX: 0). */
+uint8_t rt_hal_serial_tx_queued(void);
 #if defined(ARDUINO) && defined(__AVR__)
 uint8_t rt_hal_serial_rx_ready(void);
 int16_t rt_hal_serial_rx_run(const uint8_t **run);

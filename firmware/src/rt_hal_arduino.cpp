@@ -276,6 +276,11 @@ uint8_t rt_hal_serial_tx_idle(void)
     return (uint8_t)(rt_hal_tx_head == rt_hal_tx_tail);
 }
 
+uint8_t rt_hal_serial_tx_queued(void)
+{
+    return (uint8_t)(rt_hal_tx_head - rt_hal_tx_tail);
+}
+
 void rt_hal_serial_tx_commit(uint8_t k)
 {
     RING_BARRIER(); /* the run is written before it is published */
@@ -314,6 +319,11 @@ uint8_t *rt_hal_serial_tx_reserve(uint8_t n)
 uint8_t rt_hal_serial_tx_idle(void)
 {
     return (uint8_t)(Serial.availableForWrite() >= 64);
+}
+
+uint8_t rt_hal_serial_tx_queued(void)
+{
+    return (uint8_t)(Serial.availableForWrite() >= 64 ? 0u : 255u);
 }
 
 void rt_hal_serial_tx_commit(uint8_t k)

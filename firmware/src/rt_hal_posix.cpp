@@ -530,6 +530,11 @@ uint8_t rt_hal_serial_tx_idle(void)
     return 1u; /* writes go straight to the port */
 }
 
+uint8_t rt_hal_serial_tx_queued(void)
+{
+    return 0u;
+}
+
 void rt_hal_serial_tx_commit(uint8_t k)
 {
     rt_hal_serial_write(hal.tx_reserved, k);

@@ -253,6 +253,16 @@ static uint8_t send_hello_queued(app_state *a)
     return 1;
 }
 
+/* A HELLO queued by HELLO_REQUEST, after this period's TELEMETRY, if that frame is all the
+ * transmit ring holds (the previous frames gone: the line's backlog never grows). Out of line:
+ * off the usual path. */
+static __attribute__((noinline)) void hello_after_telemetry(app_state *a)
+{
+    if (rt_hal_serial_tx_queued() <= (uint8_t)ARSSMC_TELEMETRY_WIRE_LEN && send_hello_queued(a)) {
+        a->hello_pending = 0;
+    }
+}
+
 /* The pose gate's limits for the next pose: one period's (held = 0), else widened by the
  * periods since the last pose used. Off: open. */
 static void gate_set(app_state *a)
@@ -536,7 +546,6 @@ static void control_period(app_state *a, uint32_t start_us)
     a->step_cycles = rt_hal_cycles() - c0;
 
     rt_hal_mark_begin(CTL_PHASE_TELEMETRY);
-    const uint8_t hello_now = (uint8_t)(a->hello_pending && rt_hal_serial_tx_idle());
     /* TELEMETRY is written where it is sent from: a free run of the serial transmit ring when
      * there is one (framed there, no copy; reserved only now, when the previous frame has had
      * most of a period to go out), else the link's transmit body; no struct, no pack */
@@ -565,8 +574,8 @@ static void control_period(app_state *a, uint32_t start_us)
     } else {
         send_body(a, ARSSMC_MSG_TELEMETRY, ARSSMC_TELEMETRY_BODY_LEN);
     }
-    if (hello_now && send_hello_queued(a)) {
-        a->hello_pending = 0;
+    if (a->hello_pending) {
+        hello_after_telemetry(a);
     }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
