@@ -284,47 +284,88 @@ CTL_AXIS_INLINE float ctl_add_drag(float w, const ctl_state *st, uint8_t j, uint
 CTL_NOINLINE void ctl_reset(ctl_state *st)
 {
     memset(st, 0, sizeof *st);
+    st->first = 1;
+    st->gate_xy = CTL_GATE_OPEN;
+    st->gate_phi = CTL_GATE_OPEN;
     law_reset(st);
     reference_reset(st);
 }
 
-CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint8_t first)
+void ctl_restart(ctl_state *st, uint32_t tick)
+{
+    ctl_reset(st);
+    st->tick = tick;
+    reference_seek(st);
+}
+
+void ctl_hold(ctl_state *st, ctl_out *out)
+{
+    for (uint8_t j = 0; j < 3; ++j) {
+        ctl_axis_in *a = &st->in[j];
+        a->pose = ctl_mul_add(CTL_H, a->vel, a->pose);
+    }
+    out->tick = st->tick;
+    ++st->tick;
+    reference_advance(st);
+}
+
+/* 1 when |d| is beyond the gate's limit: its top 16 bits without the sign above lim. The
+ * constant one-period limit (CTL_GATE_*_HI, never above lim while the gate is on) is tested
+ * first: lim is read only for a jump beyond it. */
+CTL_AXIS_INLINE uint8_t ctl_gate_refuses(float d, uint16_t nominal, const uint16_t *lim)
+{
+    const uint16_t top = (uint16_t)(ctl_bits(d) >> 16 & 0x7FFFu);
+    return (uint8_t)(top > nominal && top > *lim);
+}
+
+/* The gate's first pass over axis j: d = p - (last pose used) into est_p (scratch), and 1
+ * if the gate refuses it. */
+CTL_AXIS_INLINE uint8_t ctl_gate_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint16_t nominal,
+                                      const uint16_t *lim)
 {
     ctl_axis_in *a = &st->in[j];
-    const float p = meas->pose[j];
-    a->pose = p;
+    const float d = meas->pose[j] - a->pose;
+    a->est_p = d;
+    return ctl_gate_refuses(d, nominal, lim);
+}
+
+/* The commit of axis j, d = p - (last pose used) in est_p. */
+CTL_AXIS_INLINE void ctl_input_axis(ctl_state *st, const ctl_meas *meas, uint8_t j)
+{
+    ctl_axis_in *a = &st->in[j];
 #if CTL_FEEDBACK_POSE
-    /* v_k = a v_{k-1} + b (p_k - p_{k-1}); v_0 = 0 (estimator.py) */
-    if (!first) {
-        a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * (p - a->est_p));
-    }
-    a->est_p = p;
+    /* v_k = a v_{k-1} + b (p_k - p_{k-1}) (estimator.py) */
+    a->vel = ctl_mul_add(CTL_EST_A, a->vel, CTL_EST_B * a->est_p);
 #else
-    (void)first;
     a->vel = meas->vel[j];
 #endif
+    a->pose = meas->pose[j];
 }
 
-CTL_AXIS_INLINE void ctl_input_axes(ctl_state *st, const ctl_meas *meas, uint8_t first)
+CTL_NOINLINE uint8_t ctl_input(ctl_state *st, const ctl_meas *meas)
 {
-    ctl_input_axis(st, meas, 0, first);
-    ctl_input_axis(st, meas, 1, first);
-    ctl_input_axis(st, meas, 2, first);
-}
-
-CTL_NOINLINE void ctl_input(ctl_state *st, const ctl_meas *meas)
-{
-    st->f_ex_n = meas->f_ex_n;
-#if CTL_FEEDBACK_POSE
-    /* sample 0 (no estimator step) expanded apart: tick tested once, not per axis */
-    if (st->tick == 0) {
-        ctl_input_axes(st, meas, 1);
-    } else {
-        ctl_input_axes(st, meas, 0);
-    }
-#else
-    ctl_input_axes(st, meas, 0);
+    if (st->first) {
+        /* sample 0: no estimator step (v_0 = 0), no previous pose to gate against */
+        for (uint8_t j = 0; j < 3; ++j) {
+            ctl_axis_in *a = &st->in[j];
+            a->pose = meas->pose[j];
+#if !CTL_FEEDBACK_POSE
+            a->vel = meas->vel[j];
 #endif
+        }
+        st->f_ex_n = meas->f_ex_n;
+        return 0;
+    }
+    if (ctl_gate_axis(st, meas, 0, CTL_GATE_XY_HI, &st->gate_xy)
+        || ctl_gate_axis(st, meas, 1, CTL_GATE_XY_HI, &st->gate_xy)
+        || ctl_gate_axis(st, meas, 2, CTL_GATE_PHI_HI, &st->gate_phi)) {
+        return 1; /* nothing taken (est_p is scratch) */
+    }
+    st->f_ex_n = meas->f_ex_n;
+    ctl_input_axis(st, meas, 0);
+    ctl_input_axis(st, meas, 1);
+    ctl_input_axis(st, meas, 2);
+    return 0;
 }
 
 CTL_NOINLINE void ctl_reference(ctl_state *st)
@@ -336,7 +377,7 @@ CTL_NOINLINE void ctl_reference(ctl_state *st)
  * a constant in each, not a flag tested (and kept across the calls) per axis. */
 CTL_NOINLINE void ctl_heun(ctl_state *st)
 {
-    if (st->tick == 0) {
+    if (st->first) {
         st->frozen = 0;
         law_heun(st, 1, 1);
     } else {
@@ -639,6 +680,7 @@ CTL_NOINLINE void ctl_output(ctl_state *st, ctl_out *out)
                            | (bad ? CTL_FLAG_NONFINITE : 0u));
     out->tick = st->tick;
     ++st->tick;
+    st->first = 0;
     reference_advance(st);
 }
 
