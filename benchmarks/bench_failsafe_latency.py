@@ -53,7 +53,7 @@ def latencies_s(spec, project: Path, phases: int, resolution_s: float) -> list[f
 
 def main(argv: list[str] | None = None) -> int:
     from arssmc.hil_cli import prepare_firmware
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", nargs="+", default=[str(REPO / "profiles" / "mega-adk.toml"),

@@ -7,7 +7,7 @@ truncations, insertions, deletions, swaps, NaN/Inf/out-of-range values, bad leng
 types, oversize frames, garbage, short and empty frames; plus delimiter storms, HELLO_REQUEST
 and START/STOP spam, POSE floods and long silences), and checks against an oracle:
 
-* the receiver model (arssmc.protocol.LinkReceiver, host_to_board, seq history cleared on
+* the receiver model (arssmc.core.protocol.LinkReceiver, host_to_board, seq history cleared on
   every accepted START and RESET_STATE, as the board does): at every checkpoint (the line
   quiet for two periods) the board's TELEMETRY counters crc_errors and framing_errors equal
   the model's, and rejected too when the firmware's pose gate is off (on: the board's count may
@@ -36,9 +36,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from arssmc import protocol as P
+from arssmc.core import protocol as P
 from arssmc.boards.probe import LinkProbe
-from arssmc.protocol import decode_flags
+from arssmc.core.protocol import decode_flags
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fuzz_parser as fz  # noqa: E402
@@ -269,7 +269,7 @@ def build(spec, out_dir: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from arssmc.spec import load_spec
+    from arssmc.core.spec import load_spec
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("n_items", nargs="?", type=int, default=1_000_000)

@@ -16,7 +16,7 @@ import pytest
 
 from arssmc.boards import open_board
 from arssmc.boards.probe import LinkProbe
-from arssmc.protocol import decode_flags, decode_frame
+from arssmc.core.protocol import decode_flags, decode_frame
 from arssmc.rig import Faults, run_hil
 
 pytestmark = pytest.mark.emulator

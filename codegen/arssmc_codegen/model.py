@@ -258,7 +258,7 @@ def _flag(name: str, on: bool, doc: str) -> Define:
 
 
 def _gate_section(spec: Spec) -> tuple[Define, ...]:
-    """The pose gate's limits (arssmc.spec.pose_gate_limits): per-period limit + margin as the
+    """The pose gate's limits (arssmc.core.spec.pose_gate_limits): per-period limit + margin as the
     top 16 bits of its float32 (what ctl_input compares), and the parts that widen it."""
     xy_step, xy_margin, phi_step, phi_margin = pose_gate_limits(spec)
     return (

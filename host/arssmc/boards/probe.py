@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import BoardError
-from ..protocol import FrameEncoder, LinkReceiver
-from ..spec import Spec
+from ..core.errors import BoardError
+from ..core.protocol import FrameEncoder, LinkReceiver
+from ..core.spec import Spec
 from . import open_board
 from .emulated import F_CPU
 

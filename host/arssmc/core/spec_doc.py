@@ -53,6 +53,11 @@ DESCRIPTIONS: dict[str, str] = {
     "controller.estimator_cutoff_hz": "Pose-only feedback: the velocity low-pass cutoff, < rate_hz/2.",
     "controller.failsafe_periods": "Periods without a valid pose before the fail-safe stops the motors.",
     "controller.cpu_budget_fraction": "Share of a period the timing verdict allows the firmware.",
+    "controller.pose_gate": "Refuse a pose farther from the last one than the robot can move in "
+                            "the elapsed periods (top speed from the motors, plus a margin); "
+                            "refusals count as rejected and a run of them trips the fail-safe.",
+    "controller.soft_start_s": "After a re-arm (a START after a stop or trip) the output limit "
+                               "ramps from 0 to the supply over this time.",
     "controller.<kind>.kp": "Proportional gain of the surface, per axis (x, y, φ).",
     "controller.<kind>.ki": "Integral gain of the surface, per axis.",
     "controller.<kind>.kd": "Derivative gain of the surface, per axis.",

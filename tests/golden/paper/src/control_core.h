@@ -30,7 +30,7 @@
  * the last one used than the limit in gate_xy (x, y) or gate_phi (phi): the top 16 bits of a
  * positive float32 (a jump is refused when the top 16 bits of its |d| exceed them). ctl_reset
  * opens it (0x7F80, +Inf: never refuses); the caller sets the limits.
- * The arithmetic is the float32 path of host/arssmc/controllers.py, operation for operation.
+ * The arithmetic is the float32 path of host/arssmc/core/controllers.py, operation for operation.
  *
  * Outputs: u_v is the commanded voltage before any clip (what the reference controller
  * returns); u_applied_v is clipped to +-CTL_VMAX and drives the PWM:
