@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", nargs="+", default=[str(REPO / "profiles" / "mega-adk.toml"),
-                                                   str(REPO / "profiles" / "mega-adk-500hz.toml")])
+                                                   str(REPO / "profiles" / "mega-adk-400hz.toml")])
     ap.add_argument("--phases", type=int, default=8)
     ap.add_argument("--resolution-us", type=float, default=10.0)
     args = ap.parse_args(argv)

@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("n_items", nargs="?", type=int, default=1_000_000)
-    ap.add_argument("--spec", default=str(Path(__file__).resolve().parents[1] / "profiles" / "mega-adk-500hz.toml"))
+    ap.add_argument("--spec", default=str(Path(__file__).resolve().parents[1] / "profiles" / "mega-adk-400hz.toml"))
     ap.add_argument("--gate-off", action="store_true", help="build with controller.pose_gate = false "
                     "(every counter then matches the model exactly)")
     ap.add_argument("--seed", type=int, default=1)

@@ -28,7 +28,7 @@ SIMAVR_BITS = 11  # the emulator feeds one byte every 11 bit times
 
 def _driving_probe(spec, project, periods=40) -> LinkProbe:
     """A board after START and ``periods`` poses at the origin while the reference moves on:
-    the law saturates, every duty at 255."""
+    every wheel driven (the error the surface sees is clipped, so not every duty reaches 255)."""
     p = LinkProbe(spec, project)
     p.send("COMMAND", {"op": START, "tick": 0})
     for _ in range(periods):
@@ -50,7 +50,7 @@ def test_hello_request_flood_without_poses_zeroes_duties_within_the_failsafe_tim
     h = mega_spec.controller.period_s
     n_fs = mega_spec.controller.failsafe_periods
     with _driving_probe(mega_spec, firmware["I"]) as p:
-        assert p.last_telemetry()["duty"] == (255, 255, 255, 255)
+        assert all(d > 0 for d in p.last_telemetry()["duty"])  # every wheel driven
         cut = p.t_s
         req = len(p.frame("COMMAND", {"op": HELLO_REQUEST}))
         per_period = int(_line_bytes_per_period(mega_spec) // req) + 2  # more than the line carries

@@ -23,6 +23,7 @@ TIMER0_ISR_CYCLES = 36  # fixture's TIMER0_OVF: vector jmp 3 + 5 push 10 + in/eo
 RET_CYCLES = 5  # RET with a 3-byte PC
 TIMER0_PERIOD = 16384  # fixture: timer 0 /64, 8-bit
 DURATION_S = 4.0  # of each trajectory in the report tests
+DIAG_WIRE_B = 47  # a DIAG frame on the wire (protocol.toml: 40-byte body)
 OFFSET_RANGE = (64, 160)  # cycles: code between the step/telemetry markers and the micros() samples
 
 
@@ -206,12 +207,18 @@ def emulator_run(tmp_path_factory, mega_spec):
     return measure_emulated(mega_spec, "arssmc", "I", DURATION_S, tmp_path_factory.mktemp("timing-run"))
 
 
-def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report):
+def _frames_left_at_the_end(spec) -> int:
+    """TELEMETRY frames a run may end with still on the UART: the last one, and one more queued
+    behind a DIAG frame when the profile sends DIAG."""
+    return 1 + (1 if spec.board.telemetry_diag_every else 0)
+
+
+def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report, mega_spec):
     from arssmc.timing import MICROS_RESOLUTION_CYCLES as RES
 
     r = emulator_run
     n = r.fw_step_cycles.size
-    assert abs(n - r.step_cycles.size) <= 1 and n >= DURATION_S * 200
+    assert abs(n - r.step_cycles.size) <= _frames_left_at_the_end(mega_spec) and n >= DURATION_S * 200
     assert np.all(r.fw_step_cycles % RES == 0)  # micros() x 16
     d = r.fw_step_cycles - r.emu_fw_interval[:n]
     offset = -np.median(d[d >= np.median(d) - RES])  # stated: 64..160 cycles, the code around the samples
@@ -227,7 +234,7 @@ def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_
         assert OFFSET_RANGE[0] <= fw["cross_check"]["offset_cycles"] <= OFFSET_RANGE[1]
 
 
-def test_steps_phases_and_overruns(emulator_run, report):
+def test_steps_phases_and_overruns(emulator_run, report, mega_spec):
     r = emulator_run
     phase_sum = sum(r.phases[name] for name in r.phases)
     assert np.all(r.step_cycles >= phase_sum)
@@ -240,7 +247,7 @@ def test_steps_phases_and_overruns(emulator_run, report):
         assert fw["emulator_schedule"]["slips"] == 0
         assert fw["slips_check"] == {"firmware": 0, "emulator": 0, "steps": fw["telemetry_frames"],
                                      "ok": True}, traj
-        assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= 1
+        assert fw["pairs_dropped"] == 0 and fw["unmatched_steps"] <= _frames_left_at_the_end(mega_spec)
     step = report["cpu"]["step"]
     assert step["max"] == max(t["max"] for t in step["per_trajectory"].values())
 
@@ -264,10 +271,12 @@ def test_net_of_interrupts_agrees_with_the_interrupt_accounting(emulator_run, re
     assert report["cpu"]["core"]["meets_target"] == (core_net["max"] <= 16_000)
 
 
-def test_interrupt_load_matches_the_traffic(report):
+def test_interrupt_load_matches_the_traffic(report, mega_spec):
     v = report["cpu"]["interrupts"]["vectors"]
     assert v["USART0_RX"]["per_period"] == pytest.approx(23, abs=1)  # one per POSE_ONLY byte
-    assert v["USART0_UDRE"]["per_period"] == pytest.approx(49, abs=1.5)  # one per TELEMETRY byte
+    every = mega_spec.board.telemetry_diag_every
+    sent = 49 + (DIAG_WIRE_B / every if every else 0.0)  # one per TELEMETRY and DIAG byte
+    assert v["USART0_UDRE"]["per_period"] == pytest.approx(sent, abs=1.5)
     # the driver's ISRs (rt_hal_uart_isr.S), exact: response 5 + jmp 3 + body to reti inclusive
     # RX: 45, 46 for a 0x00 (it also notes the ring index after it); one 0x00 per 23-byte POSE_ONLY
     assert v["USART0_RX"]["max_cycles_hw"] == 46
@@ -285,11 +294,12 @@ def test_interrupt_load_matches_the_traffic(report):
     assert b["busy_cycles"] > b["worst_step_cycles"]
 
 
-def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
+def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_spec):
     """The firmware's USART0 vectors are the runtime's own (rt_hal_uart_isr.S); Arduino's
     HardwareSerial/Print are not linked; the telemetry phase (pack, CRC + COBS, ring copy)
-    stays within its measured cost (2,114 cycles worst with this firmware; Arduino's Serial
-    path took 8,407)."""
+    stays within its measured cost in the periods that send no DIAG (2,114 cycles worst with
+    this firmware; Arduino's Serial path took 8,407); a DIAG period also frames the DIAG through
+    the link's buffer."""
     syms = elf_symbols(emulator_run.build["elf"])
     assert not [k for k in syms if "HardwareSerial" in k or "Print" in k or k == "Serial"]
     for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
@@ -297,7 +307,10 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run):
     assert {"rt_hal_rx_buf", "rt_hal_tx_buf"} <= set(syms)
     # the ISRs address a ring slot as (hi8(ring), index): each ring starts at a multiple of 256
     assert syms["rt_hal_rx_buf"] % 256 == 0 and syms["rt_hal_tx_buf"] % 256 == 0
-    assert report["cpu"]["phases"]["telemetry"]["max"] <= 2_300
+    tel = emulator_run.phases["telemetry"]
+    every = mega_spec.board.telemetry_diag_every
+    assert np.mean(tel > 2_300) <= (1.0 / every if every else 0.0) + 0.002  # only DIAG periods
+    assert tel.max() <= 6_000  # a DIAG period: 5,347 cycles measured
     # GPIOR1/GPIOR2 (I/O 0x2a/0x2b, data 0x4a/0x4b) belong to the UART ISRs, which keep r30/r31
     # there: no other code of the firmware touches them
     dis = subprocess.run(["avr-objdump", "-d", emulator_run.build["elf"]], capture_output=True,

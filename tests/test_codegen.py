@@ -669,9 +669,9 @@ def _avr_gcc_missing() -> str | None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
-    the ATmega2560 for every controller, within 32 KB of flash (trajectory I's Taylor
-    table is 10.3 KB of it: 257 rows of 40 bytes, PROGMEM; the whole image stays below 64 KB, so
-    the table is within near lpm reach) and 2 KB RAM."""
+    the ATmega2560 for every controller, below 64 KB of flash (trajectory I's Taylor table is
+    10.3 KB of it: 257 rows of 40 bytes, PROGMEM, read with near lpm, which reaches the first
+    64 KB only) and within 2 KB of RAM."""
     why = _avr_gcc_missing()
     if why:
         pytest.skip(why)
@@ -684,7 +684,7 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     with capsys.disabled():
         print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
     assert res.flash_max == 253_952 and res.ram_max == 8_192
-    assert res.flash_bytes <= 32 * 1024 and res.ram_bytes <= 2 * 1024
+    assert res.flash_bytes < 64 * 1024 and res.ram_bytes <= 2 * 1024
 
 
 @pytest.mark.emulator

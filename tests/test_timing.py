@@ -13,7 +13,7 @@ from arssmc.core.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 MEGA = ROOT / "profiles" / "mega-adk.toml"
-MEGA500 = ROOT / "profiles" / "mega-adk-500hz.toml"
+MEGA400 = ROOT / "profiles" / "mega-adk-400hz.toml"
 PAPER = ROOT / "profiles" / "paper.toml"
 
 
@@ -424,14 +424,14 @@ def test_firmware_slips_are_cross_checked_against_the_emulator_and_can_fail_the_
 
 
 # ---------------------------------------------------------------------------- profiles, CLI
-def test_500_hz_profile_is_retuned_for_its_rate():
-    spec = load_spec(MEGA500)
+def test_400_hz_profile_keeps_the_sampled_data_margin_at_its_rate():
+    spec = load_spec(MEGA400)
     c = spec.controller
-    assert c.rate_hz == 500 and spec.board.baud == 500_000 and c.plant_substeps == 10
+    assert c.rate_hz == 400 and spec.board.baud == 500_000 and c.plant_substeps == 10
     g = c.gains_for("arssmc", "I")
     for j in range(3):
         limit = timing.sampled_data_limit("arssmc", g, j, c.period_s)
-        assert g.mu_max[j] * 15 <= limit  # the cap keeps a 15x margin at 500 Hz (profile comment)
+        assert g.mu_max[j] * 12 <= limit  # the cap keeps a 12x margin at 400 Hz (profile comment)
     link = timing.serial_budget(c.rate_hz, spec.board.baud)
     assert link["board_to_host"]["real"]["utilisation"] < 0.5
 
