@@ -42,7 +42,7 @@ from pathlib import Path
 
 import arssmc
 import arssmc_codegen
-from arssmc import resources
+from arssmc.core import resources
 
 repo = Path(sys.argv[1]).resolve()
 for mod in (arssmc, arssmc_codegen):
