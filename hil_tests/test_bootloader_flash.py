@@ -113,7 +113,8 @@ def _hil_json(args: list[str], out: Path, rt_priority: int | None = None) -> dic
 
     proc = subprocess.run(ARSSMC + ["hil", "--spec", str(MEGA), "--trajectory", "I",
                                     "--duration", "10", "--json", str(out), *args],
-                          capture_output=True, text=True, timeout=600, preexec_fn=_prio)
+                          capture_output=True, text=True, timeout=600, preexec_fn=_prio,
+                          cwd=out.parent)  # the run's log goes where the JSON goes
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     return json.loads(out.read_text())
 
@@ -234,7 +235,7 @@ def test_serial_hil_over_a_socket_url_runs_clean(tmp_path):
                                             "--duration", "3", "--json", str(tmp_path / "s.json"),
                                             "--board", "serial", "--port",
                                             f"socket://127.0.0.1:{tcp_port}"],
-                                  capture_output=True, text=True, timeout=300,
+                                  capture_output=True, text=True, timeout=300, cwd=tmp_path,
                                   preexec_fn=lambda: set_realtime_priority(0, HOST_RT_PRIORITY))
         finally:
             close()
