@@ -36,6 +36,7 @@ import tomllib
 from pathlib import Path
 
 from .errors import SpecError
+from .ppoly import PiecewisePolynomial
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -54,6 +55,10 @@ class Trajectory:
     def segments(self) -> list[tuple[float, float, Vec3, Vec3]] | None:
         """Piecewise-linear description, or None for an analytic trajectory."""
         return None
+
+    def polynomials(self) -> PiecewisePolynomial:
+        """The trajectory as piecewise polynomials of time (the form the board evaluates)."""
+        raise NotImplementedError(f"{type(self).__name__} has no piecewise-polynomial form")
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, duration_s={self.duration_s:g})"
@@ -117,6 +122,12 @@ class PiecewiseLinear(Trajectory):
     def segments(self) -> list[tuple[float, float, Vec3, Vec3]]:
         """``[(t0, t1, p0, slope), ...]``: ``pos = p0 + slope (t - t0)`` on ``t0 < t <= t1``."""
         return list(self._segs)
+
+    def polynomials(self) -> PiecewisePolynomial:
+        """One linear piece per segment, expanded about its start."""
+        breaks = tuple([s[0] for s in self._segs] + [self._segs[-1][1]])
+        coeffs = tuple(tuple((s[2][j], s[3][j]) for j in range(3)) for s in self._segs)
+        return PiecewisePolynomial(breaks, tuple(s[0] for s in self._segs), coeffs)
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
         if t > self._t1[-1]:
