@@ -86,7 +86,7 @@ def test_user_trajectory_file(tmp_path):
     ("[[0, 0, 0, 0], [5, 1, 0, 0], [5, 2, 0, 0]]", "trajectory.waypoints[2]", "strictly increasing"),
     ("[[0, 0, 0, 0], [5, 1, 0, 0], [4, 2, 0, 0]]", "trajectory.waypoints[2]", "strictly increasing"),
     ("[[1, 0, 0, 0], [5, 1, 0, 0]]", "trajectory.waypoints[0]", "t = 0"),
-    ("[[0, 0, 0, 0]]", "trajectory.waypoints", "at least 2"),
+    ("[[0, 0, 0, 0]]", "trajectory.waypoints[0]", "at least 2"),
     ("[[0, 0, 0, 0], [5, 1, 0]]", "trajectory.waypoints[1]", "[t_s, x_m, y_m, phi_rad]"),
     ('[[0, 0, 0, 0], [5, "a", 0, 0]]', "trajectory.waypoints[1]", "finite numbers"),
     ("[[0, 0, 0, 0], [5, 1, 0, true]]", "trajectory.waypoints[1]", "finite numbers"),

@@ -31,12 +31,18 @@ windows, ``t0 < t <= t1``). After the last waypoint the pose is held (vel = acc 
 from __future__ import annotations
 
 import bisect
+import csv
 import math
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
+
+import numpy as np
 
 from .errors import SpecError
 from .ppoly import PiecewisePolynomial
+from .splines import FitReport, fit_report, fit_samples, interpolate
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -48,6 +54,8 @@ class Trajectory:
     name: str
     duration_s: float
     initial_pose: Vec3
+    description: str = "analytic"
+    fit: FitReport | None = None  # how the polynomials meet the table a file gave
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -74,6 +82,7 @@ class EightTrajectory(Trajectory):
         self.ax = float(ax)
         self.ay = float(ay)
         self.initial_pose = (self.ax, 0.0, 0.0)
+        self.description = "figure eight (eq. 38), analytic"
 
     def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
         """Exact derivatives by the quotient rule: for ``r = Q / D``,
@@ -109,6 +118,7 @@ class PiecewiseLinear(Trajectory):
         self.waypoints = tuple(pts)
         self.duration_s = float(duration_s if duration_s is not None else pts[-1][0])
         self.initial_pose = (pts[0][1], pts[0][2], pts[0][3])
+        self.description = f"linear through {len(pts)} waypoints"
         segs: list[tuple[float, float, Vec3, Vec3]] = []
         for a, b in zip(pts[:-1], pts[1:]):
             dt = b[0] - a[0]
@@ -160,8 +170,53 @@ def trajectory_ii() -> PiecewiseLinear:
     return PiecewiseLinear("II", TRAJECTORY_II_WAYPOINTS)
 
 
+class SplineTrajectory(Trajectory):
+    """A trajectory given by its piecewise polynomials: a spline through waypoints or a fit of
+    samples (see the module docstring). ``reference(t)`` evaluates :attr:`pp` in float64."""
+
+    def __init__(self, name: str, pp: PiecewisePolynomial, description: str,
+                 fit: FitReport | None = None):
+        self.name = name
+        self.pp = pp
+        self.description = description
+        self.fit = fit
+        self.duration_s = float(pp.breaks_s[-1])
+        p = pp.evaluate(0.0)[0]
+        self.initial_pose = (p[0], p[1], p[2])
+
+    def polynomials(self) -> PiecewisePolynomial:
+        return self.pp
+
+    def reference(self, t: float) -> tuple[Vec3, Vec3, Vec3]:
+        return self.pp.evaluate(t)
+
+
+# ----------------------------------------------------------------------------- files
+COLUMNS = ("t_s", "x_m", "y_m", "phi_rad")
+VEL_COLUMNS = ("vx_m_s", "vy_m_s", "vphi_rad_s")
+ACC_COLUMNS = ("ax_m_s2", "ay_m_s2", "aphi_rad_s2")
+ALL_COLUMNS = COLUMNS + VEL_COLUMNS + ACC_COLUMNS
+INTERPOLATIONS = ("linear", "cubic", "quintic")
+DEFAULT_TOLERANCE_M = 1e-4
+DEFAULT_TOLERANCE_RAD = 1e-3
+PLAUSIBLE_SPEED_M_S = 5.0
+PLAUSIBLE_TURN_RAD_S = 20.0
+END_FIELDS = ("start_velocity", "end_velocity", "start_acceleration", "end_acceleration")
+FIELDS = ("name", "waypoints", "samples", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad")
+CSV_FIELDS = ("name", "kind", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad")
+
+
+@dataclass
+class _Table:
+    """Rows of a trajectory table in the column order of :data:`ALL_COLUMNS` (a prefix of it)."""
+
+    columns: tuple[str, ...]
+    data: np.ndarray  # (n, len(columns))
+    where: Callable[[int], str]  # row index -> the field that names it in an error
+
+
 def load_trajectory(name_or_path: "str | Path | Trajectory") -> Trajectory:
-    """``"I"``, ``"II"`` or the path of a trajectory TOML file (see the module docstring)."""
+    """``"I"``, ``"II"``, or the path of a trajectory TOML or CSV file (see the module docstring)."""
     if isinstance(name_or_path, Trajectory):
         return name_or_path
     key = str(name_or_path)
@@ -170,49 +225,263 @@ def load_trajectory(name_or_path: "str | Path | Trajectory") -> Trajectory:
     if key == "II":
         return trajectory_ii()
     path = Path(key)
+    text = _read_text(path, "expected 'I', 'II' or a readable TOML or CSV file")
+    if path.suffix.lower() == ".csv":
+        fields, table = _parse_csv(text, path.name, directives=True)
+        kind = fields.pop("kind", "waypoints")
+        if kind not in ("waypoints", "samples"):
+            raise SpecError(f"{path.name}: kind", f"expected 'waypoints' or 'samples', got {kind!r}")
+        return _build(fields, kind, table, path.stem, prefix=f"{path.name}: ")
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise SpecError("trajectory", f"expected 'I', 'II' or a readable TOML file, cannot read "
-                                      f"{key!r}: {exc.strerror}") from exc
-    try:
-        doc = tomllib.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise SpecError("trajectory", f"{path} is not valid TOML: {exc}") from exc
-    return parse_trajectory(doc, default_name=path.stem)
+    return parse_trajectory(doc, default_name=path.stem, base_dir=path.parent)
 
 
-def parse_trajectory(doc: dict, default_name: str = "user") -> PiecewiseLinear:
-    """Validate a parsed trajectory TOML document (``[trajectory]`` table)."""
+def parse_trajectory(doc: dict, default_name: str = "user", base_dir: Path | None = None) -> Trajectory:
+    """Validate a parsed trajectory TOML document (``[trajectory]`` table); a table given as a
+    file name is read relative to ``base_dir`` (default: the working directory)."""
     for key in sorted(doc):
         if key != "trajectory":
             raise SpecError(key, "unknown table; expected [trajectory]")
     t = doc.get("trajectory")
     if not isinstance(t, dict):
         raise SpecError("trajectory", "required table [trajectory] is missing")
-    for key in sorted(t):
-        if key not in ("name", "waypoints"):
-            raise SpecError(f"trajectory.{key}", "unknown field; expected one of name, waypoints")
-    name = t.get("name", default_name)
+    fields = dict(t)
+    if "waypoints" in fields and "samples" in fields:
+        raise SpecError("trajectory.samples", "expected either waypoints or samples, got both")
+    kind = "samples" if "samples" in fields else "waypoints"
+    value = fields.pop(kind, None)
+    field = f"trajectory.{kind}"
+    if value is None:
+        raise SpecError("trajectory.waypoints", "required field is missing (or samples)")
+    if isinstance(value, str):
+        csv_path = (base_dir or Path(".")) / value
+        text = _read_text(csv_path, f"{field}: expected a readable CSV file")
+        _, table = _parse_csv(text, csv_path.name, directives=False)
+    elif isinstance(value, list):
+        table = _rows_table(value, field, kind)
+    else:
+        raise SpecError(field, f"expected an array of [t_s, x_m, y_m, phi_rad] rows or a CSV file "
+                               f"name, got {type(value).__name__}")
+    return _build(fields, kind, table, default_name, prefix="trajectory.")
+
+
+def _build(fields: dict, kind: str, table: _Table, default_name: str, prefix: str) -> Trajectory:
+    """The trajectory of a checked table and its fields (name, interpolation, tolerances)."""
+    interp = fields.get("interpolation", "linear")
+    if kind == "samples":
+        allowed: tuple[str, ...] = ("name", "tolerance_m", "tolerance_rad")
+    elif interp == "cubic" and len(table.columns) == 4:
+        allowed = ("name", "interpolation", "start_velocity", "end_velocity")
+    elif interp == "quintic" and len(table.columns) == 4:
+        allowed = ("name", "interpolation", *END_FIELDS)
+    else:
+        allowed = ("name", "interpolation")
+    for key in sorted(fields):
+        if key not in allowed:
+            known = FIELDS if prefix == "trajectory." else CSV_FIELDS
+            what = (f"not a field of {interp} waypoints{' with derivative columns' if len(table.columns) > 4 else ''}"
+                    if kind == "waypoints" and key in known else f"not a field of {kind}" if key in known
+                    else "unknown field")
+            raise SpecError(f"{prefix}{key}", f"{what}; expected one of {', '.join(allowed)}")
+    name = fields.get("name", default_name)
     if not isinstance(name, str) or not name:
-        raise SpecError("trajectory.name", f"expected a non-empty string, got {name!r}")
-    wps = t.get("waypoints")
-    if wps is None:
-        raise SpecError("trajectory.waypoints", "required field is missing")
-    if not isinstance(wps, list):
-        raise SpecError("trajectory.waypoints",
-                        f"expected an array of [t, x, y, phi] points, got {type(wps).__name__}")
-    pts = []
-    for i, w in enumerate(wps):
-        field = f"trajectory.waypoints[{i}]"
-        if not isinstance(w, list) or len(w) != 4:
-            raise SpecError(field, f"expected [t_s, x_m, y_m, phi_rad], got {w!r}")
-        for v in w:
+        raise SpecError(f"{prefix}name", f"expected a non-empty string, got {name!r}")
+    if kind == "samples":
+        if table.columns != COLUMNS:
+            raise SpecError(table.where(-1), f"column {table.columns[4]}: samples take the columns "
+                                             f"{', '.join(COLUMNS)} only")
+        data = table.data.copy()
+        data[:, 3] = np.unwrap(data[:, 3])  # headings wrapped to (-pi, pi] by a planner
+        _check_table(_Table(table.columns, data, table.where))
+        tol = (_tolerance(fields, "tolerance_m", DEFAULT_TOLERANCE_M, prefix),
+               _tolerance(fields, "tolerance_rad", DEFAULT_TOLERANCE_RAD, prefix))
+        pp = fit_samples(data[:, 0], data[:, 1:4], tol[0], tol[1], table.where)
+        fit = fit_report(pp, data[:, 0], data[:, 1:4], tol)
+        return SplineTrajectory(name, pp, f"quintic fit of {len(data)} samples", fit)
+    _check_table(table)
+    if interp not in INTERPOLATIONS:
+        raise SpecError(f"{prefix}interpolation", f"expected one of {', '.join(INTERPOLATIONS)}, got {interp!r}")
+    ncol = len(table.columns)
+    need = {"linear": (4,), "cubic": (4, 7), "quintic": (4, 10)}[interp]
+    if ncol not in need:
+        extra = table.columns[4] if ncol > 4 else "vx_m_s"
+        hint = {"linear": "linear waypoints take positions only",
+                "cubic": "cubic waypoints take velocities (vx_m_s, vy_m_s, vphi_rad_s), not accelerations",
+                "quintic": "quintic waypoints take velocities and accelerations together"}[interp]
+        raise SpecError(table.where(-1), f"column {extra}: {hint} (interpolation = {interp!r})")
+    data = table.data
+    if interp == "linear":
+        traj: Trajectory = PiecewiseLinear(name, [tuple(r) for r in data])
+        pp = traj.polynomials()
+    else:
+        vel = data[:, 4:7] if ncol >= 7 else None
+        acc = data[:, 7:10] if ncol >= 10 else None
+        ends = tuple(_vector(fields, key, prefix) for key in END_FIELDS)
+        pp = interpolate(data[:, 0], data[:, 1:4], interp, vel, acc, ends)
+        given = " with given velocities" + (" and accelerations" if acc is not None else "") if vel is not None else ""
+        traj = SplineTrajectory(name, pp, f"{interp} spline through {len(data)} waypoints{given}")
+    traj.fit = fit_report(pp, data[:, 0], data[:, 1:4])
+    return traj
+
+
+def _vector(fields: dict, key: str, prefix: str) -> tuple[float, float, float]:
+    """A clamped end's [x, y, phi] velocity (m/s, rad/s) or acceleration (m/s^2, rad/s^2); default 0."""
+    v = fields.get(key, [0.0, 0.0, 0.0])
+    if (not isinstance(v, list) or len(v) != 3
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v)):
+        raise SpecError(f"{prefix}{key}", f"expected [x, y, phi], 3 finite numbers, got {v!r}")
+    if key.endswith("velocity"):
+        for x, lim, axis in zip(v, (PLAUSIBLE_SPEED_M_S, PLAUSIBLE_SPEED_M_S, PLAUSIBLE_TURN_RAD_S), ("x", "y", "phi")):
+            if abs(x) > lim:
+                raise SpecError(f"{prefix}{key}", f"{x:g} along {axis}: expected at most {lim:g} in magnitude")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _tolerance(fields: dict, key: str, default: float, prefix: str) -> float:
+    v = fields.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+        raise SpecError(f"{prefix}{key}", f"expected a finite number > 0, got {v!r}")
+    return float(v)
+
+
+def _read_text(path: Path, expected: str) -> str:
+    try:
+        return path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise SpecError("trajectory", f"{expected}, cannot read {str(path)!r}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise SpecError("trajectory", f"{path} is not UTF-8 text: {exc}") from exc
+
+
+def _rows_table(rows: list, field: str, kind: str) -> _Table:
+    """A TOML array of rows: 4 numbers each (t_s, x_m, y_m, phi_rad), for waypoints 7 (+ the
+    velocities) or 10 (+ the accelerations), every row as wide as the first."""
+    widths = (4, 7, 10) if kind == "waypoints" else (4,)
+    where = lambda i: f"{field}[{i if i >= 0 else 0}]"
+    if not rows:
+        raise SpecError(field, "empty: expected at least 2 rows [t_s, x_m, y_m, phi_rad]")
+    width = len(rows[0]) if isinstance(rows[0], list) else 0
+    if width not in widths:
+        width = 4
+    cols = ALL_COLUMNS[:width]
+    data = np.empty((len(rows), width))
+    for i, w in enumerate(rows):
+        if not isinstance(w, list) or len(w) != width:
+            raise SpecError(where(i), f"expected [{', '.join(cols)}] ({width} numbers, as row 0), got {w!r}")
+        for j, v in enumerate(w):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SpecError(field, f"expected 4 finite numbers, got {w!r}")
-        pts.append(tuple(float(v) for v in w))
-    _check_waypoints(pts, "trajectory.waypoints")
-    return PiecewiseLinear(name, pts)
+                raise SpecError(where(i), f"column {cols[j]}: expected finite numbers, got {v!r}")
+            data[i, j] = float(v)
+    return _Table(cols, data, where)
+
+
+def _parse_csv(text: str, label: str, directives: bool) -> tuple[dict, _Table]:
+    """A CSV table: optional leading ``#`` lines (with ``directives``: TOML ``key = value``
+    fields of the trajectory), a header line naming the columns, then one row per line."""
+    lines = text.splitlines()
+    head: list[str] = []
+    i = 0
+    while i < len(lines) and (not lines[i].strip() or lines[i].lstrip().startswith("#")):
+        head.append(lines[i].lstrip()[1:] if lines[i].strip() else "")
+        i += 1
+    fields: dict = {}
+    if directives:
+        try:
+            fields = tomllib.loads("\n".join(head))
+        except tomllib.TOMLDecodeError as exc:
+            raise SpecError(f"{label}: header comments", f"expected TOML key = value lines: {exc}") from exc
+        for key in fields:
+            if key not in CSV_FIELDS:
+                raise SpecError(f"{label}: {key}", f"unknown field; expected one of {', '.join(CSV_FIELDS)}")
+    if i == len(lines):
+        raise SpecError(label, f"empty: expected a header line naming the columns "
+                               f"{','.join(COLUMNS)}[,{','.join(VEL_COLUMNS)}[,{','.join(ACC_COLUMNS)}]] "
+                               f"and at least 2 rows")
+    header_line = i + 1
+    names = [c.strip() for c in next(csv.reader([lines[i]]))]
+    hfield = f"{label}: line {header_line} (header)"
+    for c in names:
+        if c not in ALL_COLUMNS:
+            raise SpecError(hfield, f"unknown column {c!r}; expected {', '.join(ALL_COLUMNS)}")
+        if names.count(c) > 1:
+            raise SpecError(hfield, f"column {c} appears twice")
+    groups = [COLUMNS, VEL_COLUMNS, ACC_COLUMNS]
+    width = 0
+    for g, group in enumerate(groups):
+        present = [c for c in group if c in names]
+        if present and g > 0 and width < len(COLUMNS) + 3 * (g - 1):
+            raise SpecError(hfield, f"column {present[0]}: accelerations need the velocity columns too")
+        if g == 0 or present:
+            missing = [c for c in group if c not in names]
+            if missing:
+                raise SpecError(hfield, f"missing column {missing[0]}; expected {', '.join(group)}")
+            width += len(group)
+    cols = ALL_COLUMNS[:width]
+    order = [names.index(c) for c in cols]
+    rows: list[list[float]] = []
+    line_of: list[int] = []
+    where = lambda r: (f"{label}: row {r + 1} (line {line_of[r]})" if 0 <= r < len(line_of)
+                       else hfield)
+    for n, line in enumerate(lines[i + 1:], start=header_line + 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        line_of.append(n)
+        values = next(csv.reader([line]))
+        r = len(line_of) - 1
+        if len(values) != len(names):
+            lost = names[len(values)] if len(values) < len(names) else None
+            raise SpecError(where(r), (f"column {lost}: missing value" if lost else
+                                       f"{len(values)} values for {len(names)} columns"))
+        row = []
+        for j, c in zip(order, cols):
+            try:
+                v = float(values[j])
+            except ValueError:
+                raise SpecError(where(r), f"column {c}: expected a number, got {values[j].strip()!r}") from None
+            if not math.isfinite(v):
+                raise SpecError(where(r), f"column {c}: expected a finite number, got {values[j].strip()!r}")
+            row.append(v)
+        rows.append(row)
+    if not rows:
+        raise SpecError(label, "empty: a header but no rows; expected at least 2 rows")
+    return fields, _Table(cols, np.array(rows, dtype=float), where)
+
+
+def _check_table(table: _Table) -> None:
+    """At least 2 rows, ``t_s`` from 0 strictly increasing, and no row further from the one
+    before than a plausible robot goes (:data:`PLAUSIBLE_SPEED_M_S` on x and y,
+    :data:`PLAUSIBLE_TURN_RAD_S` on phi, velocity columns alike)."""
+    d = table.data
+    if len(d) < 2:
+        raise SpecError(table.where(0), f"expected at least 2 rows, got {len(d)}")
+    if d[0, 0] != 0.0:
+        raise SpecError(table.where(0), f"column t_s: expected the first time t = 0, got {d[0, 0]:g}")
+    dt = np.diff(d[:, 0])
+    bad = np.nonzero(~(dt > 0))[0]
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise SpecError(table.where(i), f"column t_s: expected t > {d[i - 1, 0]:g} (strictly increasing), "
+                                        f"got {d[i, 0]:g}")
+    limits = (PLAUSIBLE_SPEED_M_S, PLAUSIBLE_SPEED_M_S, PLAUSIBLE_TURN_RAD_S)
+    units = ("m", "m", "rad")
+    rate = np.abs(np.diff(d[:, 1:4], axis=0)) / dt[:, None]
+    over = rate > np.array(limits)
+    if over.any():
+        i, j = (int(v) for v in np.argwhere(over)[0])
+        step = d[i + 1, j + 1] - d[i, j + 1]
+        raise SpecError(table.where(i + 1), f"column {COLUMNS[j + 1]}: a jump of {step:g} {units[j]} in "
+                                            f"{dt[i]:g} s from the row before ({rate[i, j]:.3g} {units[j]}/s); "
+                                            f"expected at most {limits[j]:g} {units[j]}/s")
+    if len(table.columns) > 4:
+        v = np.abs(d[:, 4:7])
+        over = v > np.array(limits)
+        if over.any():
+            i, j = (int(x) for x in np.argwhere(over)[0])
+            raise SpecError(table.where(i), f"column {VEL_COLUMNS[j]}: {d[i, 4 + j]:g} {units[j]}/s, "
+                                            f"expected at most {limits[j]:g} {units[j]}/s in magnitude")
 
 
 def _check_waypoints(pts, field: str) -> None:
