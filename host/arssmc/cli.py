@@ -66,7 +66,8 @@ def _positive_int(text: str) -> int:
 SPEC = arg("--spec", required=True, metavar="S",
            help="spec TOML file, or the name of a shipped profile (e.g. paper)")
 TRAJECTORY = arg("--trajectory", required=True, metavar="I|II|FILE",
-                 help="built-in trajectory I (figure eight) or II (rectangle), or a trajectory TOML file")
+                 help="built-in trajectory I (figure eight) or II (rectangle), or a trajectory file "
+                      "(TOML or CSV: waypoints or samples, docs/trajectories.md)")
 CONTROLLER = arg("--controller", choices=CONTROLLER_KINDS, default=None,
                  help="controller to run (default: the spec's controller.kind)")
 RATE = arg("--rate", type=_positive_float, default=None, metavar="HZ",
@@ -162,12 +163,33 @@ def cmd_timing(args: argparse.Namespace) -> int:
 
 def cmd_trajectory(args: argparse.Namespace) -> int:
     """``arssmc trajectory check``: the reference's needs by inverse dynamics
-    (:mod:`arssmc.core.trajcheck`); 0, or 2 with ``--strict`` when infeasible."""
-    from .core.trajcheck import check
+    (:mod:`arssmc.core.trajcheck`); 0, or 2 with ``--strict`` when infeasible.
+    ``arssmc trajectory show``: duration, fit error, peak speeds and accelerations per axis
+    (:mod:`arssmc.trajshow`), and with ``--plot`` their figures."""
     from .core.trajectory import load_trajectory
 
-    spec = load_spec(args.spec)
-    f = check(spec, load_trajectory(args.trajectory), args.duration)
+    if args.name is not None and args.trajectory is not None:
+        return error(f"trajectory {args.action}: give the trajectory once, got {args.name!r} and "
+                     f"--trajectory {args.trajectory!r}")
+    name = args.name if args.name is not None else args.trajectory
+    if name is None:
+        return error(f"trajectory {args.action}: expected a trajectory (I, II or a file)")
+    traj = load_trajectory(name)
+    if args.action == "show":
+        from .trajshow import sample, summary, write_plot
+
+        samples = sample(traj)
+        print("\n".join(summary(traj, samples)))
+        if args.plot is not None:
+            paths = write_plot(traj, args.plot, samples)
+            print(f"wrote {len(paths)} figures to {args.plot}")
+        return 0
+    from .core.trajcheck import check
+
+    if args.spec is None:
+        return error("trajectory check: the following argument is required: --spec")
+    spec = load_spec(resolve_spec_path(args.spec))
+    f = check(spec, traj, args.duration)
     print(f"spec {spec.name!r}, {spec.controller.rate_hz:g} Hz samples")
     print(f.report())
     return 2 if args.strict and not f.feasible else 0
@@ -188,23 +210,36 @@ COMMANDS: list[Command] = [
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
             (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, DISTURBANCE, JSON, PLOT, LOG,
              HIL_OUT, STRICT)),
-    Command("trajectory", "check a reference against the robot's supply by inverse dynamics: the wheel "
-            "voltages and speeds it needs, and where it fails", cmd_trajectory,
-            (arg("action", choices=("check",), help="check: the feasibility report"), SPEC, TRAJECTORY,
+    Command("trajectory", "check a reference against the robot's supply by inverse dynamics (the wheel "
+            "voltages and speeds it needs, and where it fails), or show its duration, fit error, peak "
+            "speeds and accelerations", cmd_trajectory,
+            (arg("action", choices=("check", "show"),
+                 help="check: the feasibility report (needs --spec); show: the trajectory's figures"),
+             arg("name", nargs="?", default=None, metavar="T",
+                 help="I, II or a trajectory file (TOML or CSV; or --trajectory)"),
+             arg("--spec", default=None, metavar="S",
+                 help="spec TOML file, or the name of a shipped profile (check)"),
+             arg("--trajectory", default=None, metavar="I|II|FILE", help="the trajectory (or T)"),
              arg("--duration", type=_positive_float, default=None, metavar="S",
-                 help="seconds checked (default: the spec's, else the trajectory's)"), STRICT)),
+                 help="seconds checked (default: the spec's, else the trajectory's)"), STRICT,
+             arg("--plot", type=Path, default=None, metavar="DIR",
+                 help="show: write position, velocity and acceleration figures into DIR"))),
     Command("demo", "generate, build and run the default MCU profile on the emulated board", cmd_demo,
             (DURATION, OUT)),
     Command("timing", "real-time feasibility on the emulated ATmega2560: cycles, CPU/serial/RAM budgets, "
             "sampled-data stability, verdict (exit 3 when INFEASIBLE)", cmd_timing,
             (SPEC, CONTROLLER, RATE, DISTURBANCE,
+             arg("--trajectory", default=None, metavar="T[,T...]",
+                 help="trajectories measured, one firmware build each: I, II or files (default: the "
+                      "spec's experiment.trajectory when it is a file, else I and II)"),
              arg("--duration", type=_positive_float, default=None, metavar="S",
                  help="seconds of each trajectory (default: the spec's, else the whole trajectory)"),
              arg("--json", type=Path, default=None, metavar="FILE",
                  help="write the report (schema arssmc.timing/1) as JSON"),
              arg("--jobs", type=_positive_int, default=None, metavar="N",
                  help="parallel processes (default 2: one per trajectory)"),
-             arg("--sweep", action="store_true", help="also report the highest feasible control rate"),
+             arg("--sweep", action="store_true",
+                 help="also report the highest control rate feasible on every trajectory measured"),
              arg("--core-target-cycles", type=_positive_int, default=16_000, metavar="N",
                  help="worst-case cycles allowed to the control core net of interrupts, reported "
                       "as met or missed (default 16000 = 1 ms at 16 MHz)"),

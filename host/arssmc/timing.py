@@ -2,8 +2,9 @@
 
 ``timing_report(spec, kind)`` measures and checks:
 
-1. **Step time.** The generated firmware runs trajectories I and II on the emulated board in
-   lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
+1. **Step time.** The generated firmware runs each trajectory (``--trajectory T[,T...]``; by
+   default the spec's when it names a file, else I and II; the firmware embeds its trajectory,
+   so there is one build per trajectory) on the emulated board in lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
    exactly through the firmware's GPIOR0 markers (ids from the generated ``src/config.h``:
    1 = the step, all the work of a period once its start is due, the scheduler's
    bookkeeping around the control period included ("other" below); 2 decode, 3 estimator,
@@ -50,7 +51,8 @@
 7. **Verdict.** FEASIBLE or INFEASIBLE with every margin and the failing reasons.
 
 ``--sweep`` extrapolates the measured cycles to other rates (CPU- and link-limited) and runs
-the model at each candidate rate for the sampled-data condition with the spec's gains.
+the model at each candidate rate for the sampled-data condition with the spec's gains, on
+every trajectory measured: the highest feasible rate holds for all of them.
 
 Conventions in the figures: cycles are ATmega2560 cycles at 16 MHz; "sim" cycles are simavr's
 timeline (the step regions), "hw" adds the interrupt overhead simavr leaves out.
@@ -58,6 +60,7 @@ timeline (the step regions), "hw" adds the interrupt overhead simavr leaves out.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 import sys
@@ -664,7 +667,10 @@ class EmulatorRun:
 
 
 def project_dir(spec: Spec, kind: str, trajectory: str, work_dir: Path | None = None) -> Path:
-    tag = Path(trajectory).stem if trajectory not in TRAJECTORIES else trajectory
+    tag = trajectory
+    if trajectory not in TRAJECTORIES:  # a file: its stem and where it is (two circle.toml apart)
+        where = hashlib.sha256(str(Path(trajectory).resolve()).encode()).hexdigest()[:8]
+        tag = f"{Path(trajectory).stem}-{where}"
     rate = f"{spec.controller.rate_hz:g}".replace(".", "p")
     return (work_dir or DEFAULT_WORK_DIR) / f"{spec.name}-{spec.sha256[:8]}-{kind}-{tag}-{rate}hz"
 
@@ -914,7 +920,37 @@ def _emulator_task(args: tuple) -> EmulatorRun:
 
 # ============================================================================ the report
 def _gains(spec: Spec, kind: str, trajectory: str):
-    return spec.controller.gains_for(kind, trajectory)
+    """The gain set the firmware compiles in: the override of the trajectory's name, if any."""
+    from .core.trajectory import load_trajectory
+
+    name = trajectory if trajectory in TRAJECTORIES else load_trajectory(trajectory).name
+    return spec.controller.gains_for(kind, name)
+
+
+def timing_trajectories(spec: Spec, arg: str | None) -> list[str]:
+    """The trajectories ``timing`` measures: ``--trajectory T[,T...]``; by default the spec's
+    ``experiment.trajectory`` when it names a file (relative to the spec file), else I and II.
+    Each is loaded once here, so that a bad one is refused (SpecError) before any build."""
+    from .core.errors import SpecError
+    from .core.trajectory import load_trajectory
+
+    if arg is None:
+        name = spec.experiment.trajectory
+        if name in TRAJECTORIES:
+            return list(TRAJECTORIES)
+        p = Path(name)
+        if not p.is_absolute() and spec.source and Path(spec.source).exists():
+            p = Path(spec.source).resolve().parent / p
+        names = [str(p)]
+    else:
+        names = [t.strip() for t in arg.split(",")]
+        if not all(names):
+            raise SpecError("--trajectory", f"expected I, II or files separated by commas, got {arg!r}")
+        if len(set(names)) != len(names):
+            raise SpecError("--trajectory", f"a trajectory is named twice in {arg!r}")
+    for t in names:
+        load_trajectory(t)
+    return names
 
 
 def sampled_data_section(spec: Spec, kind: str, runs: Mapping[str, ModelRun],
@@ -1501,11 +1537,12 @@ def cmd_timing(args) -> int:
 
     spec = load_spec(args.spec).with_disturbance(getattr(args, "disturbance", "spec"))
     kind = args.controller or spec.controller.kind
-    if warn_infeasible(spec, ["I", "II"], getattr(args, "strict", False)):
+    trajectories = timing_trajectories(spec, getattr(args, "trajectory", None))
+    if warn_infeasible(spec, trajectories, getattr(args, "strict", False)):
         return 2
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
-                            jobs=args.jobs or 2, rate_hz=args.rate,
+                            jobs=args.jobs or 2, rate_hz=args.rate, trajectories=trajectories,
                             core_target_cycles=args.core_target_cycles)
     except BoardError as exc:
         print(f"arssmc: error: {exc}", file=sys.stderr)

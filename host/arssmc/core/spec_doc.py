@@ -89,7 +89,7 @@ DESCRIPTIONS: dict[str, str] = {
     "sensor.angle_quantum_rad": "Quantisation step of φ (0: none).",
     "sensor.latency_periods": "Control periods between measuring and sending a pose.",
     "sensor.seed": "Seed of the noise generator.",
-    "experiment.trajectory": "`I`, `II` or a trajectory file.",
+    "experiment.trajectory": "`I`, `II` or a trajectory file (TOML or CSV waypoints or samples: docs/trajectories.md).",
     "experiment.duration_s": "Run length (default: the trajectory's).",
     "experiment.disturbance.kind": "`paper`: the paper's F_ex and ξ windows; `none`; `custom`: "
                                    "what this table declares.",

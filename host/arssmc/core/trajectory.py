@@ -472,7 +472,7 @@ def _check_table(table: _Table) -> None:
     if over.any():
         i, j = (int(v) for v in np.argwhere(over)[0])
         step = d[i + 1, j + 1] - d[i, j + 1]
-        raise SpecError(table.where(i + 1), f"column {COLUMNS[j + 1]}: a jump of {step:g} {units[j]} in "
+        raise SpecError(table.where(i + 1), f"column {COLUMNS[j + 1]}: a jump of {step:.4g} {units[j]} in "
                                             f"{dt[i]:g} s from the row before ({rate[i, j]:.3g} {units[j]}/s); "
                                             f"expected at most {limits[j]:g} {units[j]}/s")
     if len(table.columns) > 4:
