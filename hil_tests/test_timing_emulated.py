@@ -357,3 +357,30 @@ def test_default_profile_is_feasible(report):
     # the spec's budget (70 %) holds, with room: at most 50 % worst case over the whole
     # trajectories I and II
     assert report["cpu"]["budget"]["utilisation"] <= 0.5
+
+
+def test_timing_measures_a_user_trajectory_and_sweeps_over_it(tmp_path, monkeypatch, capsys, mega_spec):
+    import json
+    from pathlib import Path
+
+    from arssmc import cli, timing
+
+    circle = Path(__file__).resolve().parents[1] / "examples" / "trajectories" / "circle_linear.toml"
+    monkeypatch.setattr(timing, "DEFAULT_WORK_DIR", tmp_path / "build")
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["timing", "--spec", "mega-adk", "--trajectory", str(circle), "--duration", "3",
+                   "--sweep", "--json", "t.json"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "verdict: FEASIBLE" in out
+    doc = json.loads((tmp_path / "t.json").read_text())
+    t = str(circle)
+    assert doc["trajectories"] == [t] and list(doc["firmware"]["trajectories"]) == [t]
+    run = doc["runs"][t]
+    assert run["emulator"]["state"] == "ok" and run["emulator_periods"] == 601  # 3 s at 200 Hz
+    assert run["link"]["telemetry_frames"] >= 599 and doc["firmware"]["trajectories"][t]["fw_overruns"] == 0
+    built = timing.project_dir(mega_spec, "arssmc", t, tmp_path / "build")
+    assert [d for d in (tmp_path / "build").iterdir()] == [built]  # one build: the trajectory's
+    rows = {r["rate_hz"]: r for r in doc["sweep"]["rates"]}
+    assert rows[200.0]["feasible"] and rows[200.0]["model_ok"] and 0 < rows[200.0]["mu_over_limit"] < 1
+    assert doc["sweep"]["highest_feasible_hz"] >= 200.0
+

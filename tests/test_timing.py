@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from arssmc import cli, timing
+from arssmc.core.errors import SpecError
 from arssmc.core.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -450,3 +451,33 @@ def test_frames_in_flight_counts_the_telemetry_queued_behind_a_diag():
     assert frames_in_flight({"TELEMETRY": 49}) == 1  # the last step's own frame
     assert frames_in_flight({"TELEMETRY": 49, "DIAG": 47, "diag_every": 20}) == 2
     assert frames_in_flight({"TELEMETRY": 49, "DIAG": 60, "diag_every": 5}) == 3
+
+
+def test_timing_measures_the_spec_s_trajectory_file_else_i_and_ii(tmp_path):
+    assert timing.timing_trajectories(load_spec(MEGA), None) == ["I", "II"]  # the profile names I
+    (tmp_path / "paths").mkdir()
+    line = tmp_path / "paths" / "line.toml"
+    line.write_text('[trajectory]\nwaypoints = [[0, 0, 0, 0], [10, 0.5, 0, 0]]\n')
+    spec = tmp_path / "spec.toml"
+    spec.write_text(MEGA.read_text().replace('trajectory = "I"', 'trajectory = "paths/line.toml"'))
+    assert timing.timing_trajectories(load_spec(spec), None) == [str(line)]  # relative to the spec
+    assert timing.timing_trajectories(load_spec(MEGA), f"II, {line}") == ["II", str(line)]
+    with pytest.raises(SpecError, match=r"^--trajectory: a trajectory is named twice"):
+        timing.timing_trajectories(load_spec(MEGA), "I,I")
+    with pytest.raises(SpecError, match=r"^--trajectory: expected I, II or files"):
+        timing.timing_trajectories(load_spec(MEGA), "I,,II")
+
+
+def test_timing_refuses_a_bad_trajectory_before_building(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,x_m,y_m,phi_rad\n0,0,0,0\n1,0.1,0,0\n1,0.2,0,0\n")
+    assert cli.main(["timing", "--spec", str(MEGA), "--trajectory", f"I,{bad}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("arssmc: error: bad.csv: row 3 (line 4): column t_s") and "timing:" not in err
+
+
+def test_build_folders_of_two_files_of_one_name_differ(tmp_path):
+    spec = load_spec(MEGA)
+    a, b = (timing.project_dir(spec, "arssmc", str(tmp_path / d / "circle.toml"), tmp_path) for d in "ab")
+    assert a != b and a.name.startswith("mega-adk-") and "-circle-" in a.name
+    assert timing.project_dir(spec, "arssmc", "I", tmp_path).name.endswith("-arssmc-I-200hz")
