@@ -1,7 +1,8 @@
 """Reference trajectories: pose, velocity and acceleration at time t (world frame, x, y, phi).
 
 Every trajectory has ``name``, ``duration_s``, ``initial_pose`` (the robot's initial posture,
-at rest) and ``reference(t) -> (pos3, vel3, acc3)`` (tuples of floats).
+at rest), ``description``, ``reference(t) -> (pos3, vel3, acc3)`` (tuples of floats) and
+``polynomials()``: its :class:`PiecewisePolynomial` (the form the board evaluates).
 
 - ``"I"`` (:class:`EightTrajectory`, paper eq. 38): the figure eight
   ``x = 0.3 cos t / (1 + sin^2 t)``, ``y = 0.4 sin t cos t / (1 + sin^2 t)``, ``phi = 0``,
@@ -10,14 +11,35 @@ at rest) and ``reference(t) -> (pos3, vel3, acc3)`` (tuples of floats).
   rectangle through the waypoints t = 0, 20, 40, 60, 80, 100, 120 s ->
   (0,0,0), (2,0,0), (2,0,1.57), (2,1.5,1.57), (0,1.5,1.57), (0,0,1.57), (0,0,0); 120 s;
   initial pose (0, 0, 0).
-- user trajectories from a TOML file (:func:`load_trajectory` with a path)::
+- user trajectories from a TOML or CSV file (:func:`load_trajectory` with a path; the formats
+  in full in docs/trajectories.md)::
 
       [trajectory]
-      name = "square"                       # optional, default: the file's stem
+      name = "square"                  # optional, default: the file's stem
+      interpolation = "cubic"          # "linear" (default), "cubic" or "quintic"
       waypoints = [[0, 0, 0, 0], [10, 1, 0, 0], [20, 1, 1, 1.57]]   # [t_s, x_m, y_m, phi_rad]
+      start_velocity = [0, 0, 0]       # cubic/quintic clamped ends (default 0: at rest);
+      end_velocity = [0, 0, 0]         # quintic also start_acceleration, end_acceleration
 
-  ``t`` strictly increasing, first ``t = 0``, at least 2 points; errors raise
-  :class:`arssmc.core.errors.SpecError` naming the field (``trajectory.waypoints[2]: ...``).
+  A waypoint row may carry the velocities (7 numbers: + vx_m_s, vy_m_s, vphi_rad_s; cubic:
+  the C1 Hermite spline through them) and the accelerations (10: + ax_m_s2, ay_m_s2,
+  aphi_rad_s2; quintic: the C2 quintic Hermite spline); without them cubic is the C2 and
+  quintic the C4 spline with clamped ends (:mod:`arssmc.core.splines`). Dense samples from a
+  planner instead: ``samples = [[t_s, x_m, y_m, phi_rad], ...]`` with ``tolerance_m``
+  (default 1e-4) and ``tolerance_rad`` (default 1e-3): a quintic least-squares spline within
+  them at every sample, headings unwrapped first (a step of more than pi between two samples
+  is a wrap), the achieved error in :attr:`Trajectory.fit`. ``waypoints`` or ``samples`` may
+  name a CSV file (relative to the TOML file) instead; a CSV file given directly has a header
+  line naming its columns (``t_s,x_m,y_m,phi_rad[,vx_m_s,vy_m_s,vphi_rad_s[,ax_m_s2,ay_m_s2,
+  aphi_rad_s2]]``, in any order) after optional ``#`` lines holding the same fields as TOML
+  ``key = value`` lines, plus ``kind = "waypoints"`` (default) or ``"samples"``.
+
+  Every table: at least 2 rows, ``t_s`` strictly increasing from 0, finite numbers, and no row
+  further from the one before than :data:`PLAUSIBLE_SPEED_M_S` (5 m/s) on x or y or
+  :data:`PLAUSIBLE_TURN_RAD_S` (20 rad/s) on phi (velocity columns alike: a robot of this
+  class is far slower; ``arssmc trajectory check`` holds a path against the spec's supply).
+  Errors raise :class:`arssmc.core.errors.SpecError` naming the row and the column
+  (``trajectory.waypoints[2]: column t_s: ...``; ``plan.csv: row 5 (line 7): column x_m: ...``).
 
 Piecewise-linear trajectories are linear between waypoints: on segment ``i``,
 ``t0_i < t <= t1_i`` (the first segment also holds ``t = t0 = 0``), ``pos = p0_i + slope_i (t - t0_i)``,
@@ -26,6 +48,8 @@ Piecewise-linear trajectories are linear between waypoints: on segment ``i``,
 step. At a corner time ``t = t1_i`` the left segment ``i`` applies (as the paper writes its
 windows, ``t0 < t <= t1``). After the last waypoint the pose is held (vel = acc = 0).
 ``segments()`` lists ``(t0, t1, p0 (3), slope (3))`` for the code generator.
+:class:`SplineTrajectory` (splines and fits) evaluates its polynomials in float64 with the
+same piece selection and hold; it has no ``segments()``.
 """
 
 from __future__ import annotations
