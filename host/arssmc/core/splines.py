@@ -51,11 +51,12 @@ class FitReport:
 
     def text(self) -> str:
         e = self.max_error
+        pieces = f"{self.pieces} piece{'s' if self.pieces != 1 else ''}"
         err = f"max |error| x {e[0] * 1e3:.3g} mm, y {e[1] * 1e3:.3g} mm, phi {e[2] * 1e3:.3g} mrad"
         if self.tolerance is None:
-            return f"interpolates {self.rows} waypoints in {self.pieces} pieces ({err})"
+            return f"interpolates {self.rows} waypoints in {pieces} ({err})"
         tm, tr = self.tolerance
-        return (f"fits {self.rows} samples in {self.pieces} pieces within {tm * 1e3:g} mm / "
+        return (f"fits {self.rows} samples in {pieces} within {tm * 1e3:g} mm / "
                 f"{tr * 1e3:g} mrad ({err})")
 
 

@@ -303,12 +303,13 @@ def _build(fields: dict, kind: str, table: _Table, default_name: str, prefix: st
         allowed = ("name", "interpolation", *END_FIELDS)
     else:
         allowed = ("name", "interpolation")
+    this = "samples" if kind == "samples" else f"{interp} waypoints"
+    if len(table.columns) > 4:
+        this += " with derivative columns"
     for key in sorted(fields):
         if key not in allowed:
-            known = FIELDS if prefix == "trajectory." else CSV_FIELDS
-            what = (f"not a field of {interp} waypoints{' with derivative columns' if len(table.columns) > 4 else ''}"
-                    if kind == "waypoints" and key in known else f"not a field of {kind}" if key in known
-                    else "unknown field")
+            known = key in (FIELDS if prefix == "trajectory." else CSV_FIELDS)
+            what = f"not a field of {this}" if known else "unknown field"
             raise SpecError(f"{prefix}{key}", f"{what}; expected one of {', '.join(allowed)}")
     name = fields.get("name", default_name)
     if not isinstance(name, str) or not name:
@@ -373,7 +374,7 @@ def _tolerance(fields: dict, key: str, default: float, prefix: str) -> float:
 
 def _read_text(path: Path, expected: str) -> str:
     try:
-        return path.read_bytes().decode("utf-8")
+        return path.read_bytes().decode("utf-8-sig")  # a BOM, as spreadsheets write, is no column
     except OSError as exc:
         raise SpecError("trajectory", f"{expected}, cannot read {str(path)!r}: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:
