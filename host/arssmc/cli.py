@@ -191,6 +191,8 @@ def cmd_trajectory(args: argparse.Namespace) -> int:
     spec = load_spec(resolve_spec_path(args.spec))
     f = check(spec, traj, args.duration)
     print(f"spec {spec.name!r}, {spec.controller.rate_hz:g} Hz samples")
+    if traj.fit is not None and traj.fit.tolerance is not None:
+        print(f"trajectory {traj.name}: {traj.fit.text()}")
     print(f.report())
     return 2 if args.strict and not f.feasible else 0
 
