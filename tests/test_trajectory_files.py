@@ -179,3 +179,13 @@ def test_circle_as_cubic_spline_and_as_samples_tracks_alike_on_the_model(tmp_pat
     for a, b in zip(cubic, samples):
         assert abs(a - b) <= 0.1 * min(a, b), (cubic, samples)
     assert "no disturbance on trajectory 'circle-cubic'" in capsys.readouterr().out.replace("\n  ", " ")
+
+
+def test_ten_minutes_of_100_hz_samples_fit_in_a_few_hundred_pieces(tmp_path):
+    def plan(t):
+        return 0.5 * np.sin(0.3 * t) + 0.2 * np.sin(0.11 * t + 1), 0.4 * np.cos(0.23 * t) * np.sin(0.05 * t), 0.15 * t
+
+    tr = load_trajectory(_samples_csv(tmp_path, 100.0, 600.0, plan))
+    assert tr.fit.rows == 60001 and tr.fit.pieces <= 400
+    assert max(tr.fit.max_error[:2]) <= 1e-4 and tr.fit.max_error[2] <= 1e-3
+    assert tr.reference(600.0)[0][2] == pytest.approx(90.0, abs=1e-3)  # 14.3 turns, unwrapped

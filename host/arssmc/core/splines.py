@@ -124,7 +124,7 @@ def fit_samples(t_s: np.ndarray, pos: np.ndarray, tol_m: float, tol_rad: float,
             unit, tol = ("mm", tol_m) if j < 2 else ("mrad", tol_rad)
             raise SpecError(where(stuck), f"column {AXES[j]}: the fit misses this sample by "
                                           f"{got * 1e3:.3g} {unit}, above the tolerance "
-                                          f"{tol * 1e3:g} {unit}, with pieces of "
+                                          f"{tol * 1e3:g} {unit}, with pieces of fewer than "
                                           f"{FIT_MIN_SAMPLES} samples (noise or a corner in the "
                                           f"samples: raise tolerance_m / tolerance_rad)")
         if not new_cuts:
