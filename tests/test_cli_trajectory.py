@@ -120,6 +120,8 @@ def test_unknown_fields_and_columns_exit_2(tmp_path, capsys):
     assert rc == 2 and err.startswith("arssmc: error: c.csv: line 1 (header): unknown column 'z_m'")
     rc, _, err = _show(capsys, _write(tmp_path, "d.csv", "# smoothing = 3\n" + HEADER + "0,0,0,0\n1,0,0,0\n"))
     assert rc == 2 and err.startswith("arssmc: error: d.csv: smoothing: unknown field")
+    rc, _, err = _show(capsys, _write(tmp_path, "k.csv", '# kind = "plan"\n' + HEADER + "0,0,0,0\n1,0,0,0\n"))
+    assert rc == 2 and err.startswith("arssmc: error: k.csv: kind: expected 'waypoints' or 'samples', got 'plan'")
     rc, _, err = _show(capsys, _write(tmp_path, "i.toml", '[trajectory]\ninterpolation = "spline"\n'
                                                           "waypoints = [[0, 0, 0, 0], [1, 0, 0, 0]]\n"))
     assert rc == 2 and "trajectory.interpolation: expected one of linear, cubic, quintic, got 'spline'" in err
