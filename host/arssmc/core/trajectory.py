@@ -282,7 +282,7 @@ def parse_trajectory(doc: dict, default_name: str = "user", base_dir: Path | Non
         raise SpecError("trajectory.waypoints", "required field is missing (or samples)")
     if isinstance(value, str):
         csv_path = (base_dir or Path(".")) / value
-        text = _read_text(csv_path, f"{field}: expected a readable CSV file")
+        text = _read_text(csv_path, "expected a readable CSV file", field)
         _, table = _parse_csv(text, csv_path.name, directives=False)
     elif isinstance(value, list):
         table = _rows_table(value, field, kind)
@@ -372,13 +372,13 @@ def _tolerance(fields: dict, key: str, default: float, prefix: str) -> float:
     return float(v)
 
 
-def _read_text(path: Path, expected: str) -> str:
+def _read_text(path: Path, expected: str, field: str = "trajectory") -> str:
     try:
         return path.read_bytes().decode("utf-8-sig")  # a BOM, as spreadsheets write, is no column
     except OSError as exc:
-        raise SpecError("trajectory", f"{expected}, cannot read {str(path)!r}: {exc.strerror}") from exc
+        raise SpecError(field, f"{expected}, cannot read {str(path)!r}: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:
-        raise SpecError("trajectory", f"{path} is not UTF-8 text: {exc}") from exc
+        raise SpecError(field, f"{path} is not UTF-8 text: {exc}") from exc
 
 
 def _rows_table(rows: list, field: str, kind: str) -> _Table:
