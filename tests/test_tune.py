@@ -540,21 +540,21 @@ def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
 
 
 def test_stress_cases_make_a_diverging_candidate_infeasible():
-    """With --stress, a point that diverges on the 180 degree heading step is infeasible, whatever
+    """With --stress, a point that diverges on the 1 m step in x is infeasible, whatever
     its tracking cost; the default profile's bounded gains pass the same case."""
     from arssmc.tune import Objective, build_problem
 
     spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped, tuned gains
-    problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_x_1m",))
     obj = Objective(problem)
     assert obj.evaluate(problem.x0()).feasible
     unbounded = dataclasses.replace(spec.controller.gains["arssmc"], error_max=(math.inf,) * 3,
                                     sigma_max=(math.inf,) * 3, lambda_max=(math.inf,) * 3)
     spec2 = dataclasses.replace(spec, controller=dataclasses.replace(
         spec.controller, gains={**spec.controller.gains, "arssmc": unbounded}))
-    p2 = build_problem(spec2, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    p2 = build_problem(spec2, ("I",), fields=("kp",), duration_s=2.0, stress=("step_x_1m",))
     out = Objective(p2).evaluate(p2.x0())
-    assert not out.feasible and "stress step_phi_180deg" in out.note
+    assert not out.feasible and "stress step_x_1m" in out.note
     assert "stress" in p2.describe() and "stress" not in build_problem(spec, ("I",), fields=("kp",),
                                                                         duration_s=2.0).describe()
     with pytest.raises(Exception) as err:

@@ -25,7 +25,8 @@ import numpy as np
 
 from .core.controllers import make_controller
 from .core.spec import Spec
-from .tune_eval import _KERNEL, _SINCOS, N_RESULT, Prepared, _clip_mag32, _pwm_volts, _sincos32
+from .tune_eval import (_KERNEL, _SINCOS, N_RESULT, Prepared, _clip_mag32, _pwm_volts, _sincos32,
+                        _wrap32, _wrap_pi)
 
 LAW_CODES = {"arsmc": 1, "pid": 2}
 # rows of the folded table (float32, (18, 3)): the Arsmc float32 path's constants, its bounds
@@ -147,6 +148,7 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
             my = quant[1] * math.floor(my / quant[1] + 0.5)
         if quant[2] > 0.0:
             mp = quant[2] * math.floor(mp / quant[2] + 0.5)
+        mp = _wrap_pi(mp)
         slot = k % (lat + 1)
         hist[slot, 0] = mx
         hist[slot, 1] = my
@@ -166,7 +168,7 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
             else:
                 est_v[0] = est_a * est_v[0] + est_b * (p0 - est_p[0])
                 est_v[1] = est_a * est_v[1] + est_b * (p1 - est_p[1])
-                est_v[2] = est_a * est_v[2] + est_b * (p2 - est_p[2])
+                est_v[2] = est_a * est_v[2] + est_b * _wrap32(p2 - est_p[2])
                 est_p[0] = p0
                 est_p[1] = p1
                 est_p[2] = p2
@@ -188,6 +190,8 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
             rv = f32(cref[k, 3 + j])
             ra = f32(cref[k, 6 + j])
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
+            if j == 2:
+                e = _wrap32(e)
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
             if pid:  # controllers.Pid._step32
                 P = cg[0, j] * e + cg[1, j] * ed

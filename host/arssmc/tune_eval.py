@@ -50,6 +50,7 @@ import numpy as np
 
 from .core.controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
 from .core.controllers import model_constants
+from .core.heading import HALF32, INV_TWO_PI32, PI32, TWO_PI, TWO_PI32, wrap_pi
 from .core.plant import _rk4_advance, plant_params
 from .core.scenario import Disturbances
 from .core.spec import ArssmcGains, Robot, Spec
@@ -232,6 +233,9 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     quant = np.array([s.position_quantum_m, s.position_quantum_m, s.angle_quantum_rad])
     if controller_reference is None:
         cref = ref
+        if not np.all(np.abs(ref[:, 2]) <= math.pi):  # the heading reduced as sim gives it
+            cref = ref.copy()
+            cref[:, 2] = [wrap_pi(float(v)) for v in ref[:, 2]]
     else:
         cref = np.ascontiguousarray(np.asarray(controller_reference, dtype=np.float64)[: n_steps + 1])
         if cref.shape != ref.shape:
@@ -347,6 +351,7 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             my = quant[1] * math.floor(my / quant[1] + 0.5)
         if quant[2] > 0.0:
             mp = quant[2] * math.floor(mp / quant[2] + 0.5)
+        mp = _wrap_pi(mp)
         slot = k % (lat + 1)
         hist[slot, 0] = mx
         hist[slot, 1] = my
@@ -366,7 +371,7 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             else:
                 est_v[0] = est_a * est_v[0] + est_b * (p0 - est_p[0])
                 est_v[1] = est_a * est_v[1] + est_b * (p1 - est_p[1])
-                est_v[2] = est_a * est_v[2] + est_b * (p2 - est_p[2])
+                est_v[2] = est_a * est_v[2] + est_b * _wrap32(p2 - est_p[2])
                 est_p[0] = p0
                 est_p[1] = p1
                 est_p[2] = p2
@@ -396,6 +401,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             fold = in_law and acc0 and rv == zero and math.copysign(1.0, rv) > 0.0
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
+            if j == 2:
+                e = _wrap32(e)
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
             if e_clipped:
                 e = _clip_mag32(e, cg[20, j])
@@ -600,6 +607,22 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
 
 
 import numba  # noqa: E402  (a dependency of the tuner's fast path)
+
+
+@numba.njit(cache=True)
+def _wrap_pi(d):
+    """heading.wrap_pi: d reduced to about [-pi, pi], float64."""
+    if -math.pi <= d <= math.pi:
+        return d
+    return d - TWO_PI * math.floor(d / TWO_PI + 0.5)
+
+
+@numba.njit(cache=True)
+def _wrap32(d):
+    """heading.wrap32: the board's float32 reduction."""
+    if -PI32 <= d <= PI32:
+        return d
+    return d - TWO_PI32 * np.floor(d * INV_TWO_PI32 + HALF32)
 
 
 @numba.njit(cache=True)

@@ -16,8 +16,8 @@ f_ex_lever_m=0.0)`` returns a controller with ``reset()`` and
   ``sigmadot``: 3-tuples (see each law for their meaning; zeros where a law has none).
 
 ``step`` must be called once per control sample ``t_k = k h`` (``h = period_s``) after ``reset()``.
-Errors are ``e = ref - measured``, ``edot = ref_vel - measured_vel`` (world frame, no angle
-wrapping: the references are continuous and so is the robot's phi).
+Errors are ``e = ref - measured``, ``edot = ref_vel - measured_vel`` (world frame); the heading's
+error is taken modulo 2 pi (:mod:`arssmc.core.heading`; the sensor reports phi in [-pi, pi]).
 
 Internal states advance by one Heun (explicit trapezoid) step per sample using the
 measurements of the previous and the current sample: with ``F(s, m)`` the state derivative,
@@ -236,6 +236,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .heading import wrap32, wrap_pi
 from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
 
 
@@ -655,6 +656,8 @@ class Arssmc(_Controller):
                 lmins, smaxs, emax, hleak, lam0s, mu0s) in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             if e_clipped:
                 e = clip_mag32(e, emax)
@@ -720,7 +723,7 @@ class Arssmc(_Controller):
         for j, (kp, ki, kd, kap, kpd, kid, kapd, kl, km, idl, lmax, mmax, lmin, smax, emax, hleak, kapi,
                 lam0, mu0) in enumerate(self._ax):
             z, sig, lam, mu, e1, s1 = st[j]
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
             if not first:
@@ -816,6 +819,8 @@ class Arsmc(_Controller):
         z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             if e_clipped:
                 e = clip_mag32(e, self._emax[j])
@@ -869,7 +874,7 @@ class Arsmc(_Controller):
         so = [None, None, None]
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             emax, zmax = self._emax[j], self._zmax[j]
             e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
@@ -938,6 +943,8 @@ class Pid(_Controller):
         z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             P = self._kpu[j] * e + self._kdu[j] * ed
             ke = self._kih2u[j] * (clip_mag32(e, self._emax[j]) if e_clipped else e)
@@ -971,7 +978,7 @@ class Pid(_Controller):
         first = self._first
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             emax, zmax = self._emax[j], self._zmax[j]
             ec = -emax if e < -emax else (emax if e > emax else e)  # the error z integrates

@@ -8,7 +8,8 @@ Per axis j, a first-order low-passed backward difference of the measured pose::
 ``v_k = a v_{k-1} + (1 - a) (p_k - p_{k-1}) / h``; ``v_0 = 0`` at the first sample (which only
 stores ``p_0``). ``a`` and ``b`` are computed in float64; in float32 mode they are rounded once
 to float32, the pose is rounded to float32 and every result is a float32, evaluated in the
-order written: ``a * v + b * (p - p_prev)``.
+order written: ``a * v + b * (p - p_prev)``. The heading's difference ``p - p_prev`` is taken
+modulo 2 pi (:mod:`arssmc.core.heading`: ``wrap_pi``, ``wrap32`` in float32).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .heading import wrap32, wrap_pi
 
 
 class VelocityEstimator:
@@ -32,6 +35,7 @@ class VelocityEstimator:
         f32 = dtype in (np.float32, "float32") or (isinstance(dtype, np.dtype) and dtype == np.float32)
         self._cast = np.float32 if f32 else float
         self.dtype = np.float32 if f32 else np.float64
+        self._wrap = wrap32 if f32 else wrap_pi
         self._a = self._cast(a)
         self._b = self._cast(b)
         self.reset()
@@ -50,6 +54,6 @@ class VelocityEstimator:
         a, b = self._a, self._b
         q, v = self._p, self._v
         self._v = (a * v[0] + b * (p[0] - q[0]), a * v[1] + b * (p[1] - q[1]),
-                   a * v[2] + b * (p[2] - q[2]))
+                   a * v[2] + b * self._wrap(p[2] - q[2]))
         self._p = p
         return self._v

@@ -99,3 +99,51 @@ def _poly(c: tuple[float, ...], tau: float, deriv: int) -> float:
             k *= m - j
         acc = acc * tau + k * c[m]
     return acc
+
+
+def reexpand(c: tuple[float, ...], shift_s: float) -> tuple[float, ...]:
+    """The coefficients of the same polynomial in powers of ``tau - shift_s``:
+    ``c'_m = sum_{n >= m} binom(n, m) c_n shift^(n - m)`` (float64)."""
+    return tuple(sum(math.comb(n, m) * c[n] * shift_s ** (n - m) for n in range(m, len(c)))
+                 for m in range(len(c)))
+
+
+def reduce_heading(pp: PiecewisePolynomial, max_move_rad: float = math.pi) -> PiecewisePolynomial:
+    """The same reference with the heading of every piece reduced modulo 2 pi.
+
+    A piece whose heading moves more than ``max_move_rad`` from its origin is first split into
+    equal sub-pieces (each re-expanded about its own start, :func:`reexpand`); then each piece's
+    constant term loses the multiple of 2 pi that brings its heading at the origin into
+    [-pi, pi]. The heading stays within ``pi + max_move_rad`` of zero on every piece whatever
+    the number of turns, so float32 keeps its resolution; the laws take the heading error modulo
+    2 pi (:mod:`arssmc.core.heading`), so control is the same. Positions x, y are re-expanded
+    only where a piece is split."""
+    breaks: list[float] = [0.0]
+    origins: list[float] = []
+    coeffs: list[tuple[tuple[float, ...], ...]] = []
+    for i in range(pp.n_pieces):
+        t0, t1, o = pp.breaks_s[i], pp.breaks_s[i + 1], pp.origins_s[i]
+        rows = pp.coeffs[i]
+        move = _heading_move(rows[2], t0 - o, t1 - o)
+        n_sub = max(1, math.ceil(move / max_move_rad)) if move > max_move_rad else 1
+        for k in range(n_sub):
+            a = t0 + (t1 - t0) * k / n_sub
+            b = t1 if k == n_sub - 1 else t0 + (t1 - t0) * (k + 1) / n_sub
+            origin = o if n_sub == 1 else a
+            sub = rows if n_sub == 1 else tuple(reexpand(c, a - o) for c in rows)
+            phi = sub[2]
+            turns = math.floor(phi[0] / (2.0 * math.pi) + 0.5)  # the heading at the origin
+            if turns:
+                phi = (phi[0] - 2.0 * math.pi * turns,) + tuple(phi[1:])
+            breaks.append(b)
+            origins.append(origin)
+            coeffs.append((sub[0], sub[1], phi))
+    return PiecewisePolynomial(tuple(breaks), tuple(origins), tuple(coeffs),
+                               breaks[-1] if pp.period_s is not None else None)
+
+
+def _heading_move(c: tuple[float, ...], tau0: float, tau1: float, samples: int = 64) -> float:
+    """The largest distance of the heading from its value at the origin over [tau0, tau1]
+    (sampled; the end points included)."""
+    base = _poly(c, 0.0, 0)
+    return max(abs(_poly(c, tau0 + (tau1 - tau0) * s / samples, 0) - base) for s in range(samples + 1))

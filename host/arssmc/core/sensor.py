@@ -8,7 +8,9 @@ per control sample, in order:
    (standard normals in blocks, axis order x, y, phi; no draws when both deviations are 0);
 2. quantisation: ``q * floor(v / q + 1/2)`` with ``position_quantum_m`` / ``angle_quantum_rad``
    (0 = none);
-3. latency: a FIFO of ``latency_periods`` control periods; the sample taken ``latency_periods``
+3. the heading reduced to [-pi, pi] (:func:`arssmc.core.heading.wrap_pi`), so a run may turn
+   any number of times; what subtracts headings takes the difference modulo 2 pi;
+4. latency: a FIFO of ``latency_periods`` control periods; the sample taken ``latency_periods``
    calls ago is returned (the first sample is repeated until the FIFO has filled).
 
 With ``feedback == "pose_velocity"`` the world velocity ``(xd, yd, phid)`` is returned too, true
@@ -23,6 +25,7 @@ from collections import deque
 
 import numpy as np
 
+from .heading import wrap_pi
 from .spec import Sensor
 
 _BLOCK = 1024
@@ -69,7 +72,7 @@ class PoseSensor:
             x = q[0] * math.floor(x / q[0] + 0.5) if q[0] > 0 else x
             y = q[1] * math.floor(y / q[1] + 0.5) if q[1] > 0 else y
             phi = q[2] * math.floor(phi / q[2] + 0.5) if q[2] > 0 else phi
-        pose = (x, y, phi)
+        pose = (x, y, wrap_pi(phi))
         vel = ((float(true_state[3]), float(true_state[4]), float(true_state[5]))
                if self.feedback == "pose_velocity" else None)
         if self._lat == 0:

@@ -37,6 +37,7 @@ import numpy as np
 
 from .controllers import make_controller
 from .estimator import VelocityEstimator
+from .heading import wrap_pi
 from .plant import Plant
 from .scenario import Disturbances
 from .sensor import PoseSensor
@@ -194,6 +195,17 @@ class _GlitchedSensor:
         return pose, vel
 
 
+PI = math.pi
+
+
+def _heading_reduced(ref):
+    """The controller's copy of the reference, its heading reduced to [-pi, pi] (as the board's
+    reference table holds it, :func:`arssmc.core.ppoly.reduce_heading`); the recorded reference
+    stays continuous."""
+    pos, vel, acc = ref
+    return (pos[0], pos[1], wrap_pi(pos[2])), vel, acc
+
+
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec,
           progress=None) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
@@ -223,7 +235,7 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
             vel_m = estimate(pose_m)
         ref = reference(t)
         pos = ref[0]
-        out = step((pose_m, vel_m, f_ex(t)), ref)
+        out = step((pose_m, vel_m, f_ex(t)), ref if -PI <= pos[2] <= PI else _heading_reduced(ref))
         uc = out.u_v
         u1, u2, u3, u4 = float(uc[0]), float(uc[1]), float(uc[2]), float(uc[3])
         su = u1 + u2 + u3 + u4

@@ -15,6 +15,7 @@
  * (reference.h); velocity: pose_velocity feedback.
  */
 #include <stdint.h>
+#include <math.h>
 #include <string.h>
 
 #include "config.h"
@@ -239,6 +240,23 @@ CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
     return ctl_ref_zero(r, j) ? -x : r - x;
 }
 
+/* d reduced to about [-pi, pi] (heading.wrap32): d when |d| <= pi (its magnitude's bits
+ * against pi's), else d - 2 pi floor(d / (2 pi) + 1/2), each operation rounded to float32. */
+static float ctl_wrap_pi(float d)
+{
+    if ((ctl_bits(d) & 0x7FFFFFFFul) <= 0x40490FDBul) { /* pi in float32 */
+        return d;
+    }
+    return d - 6.28318548f * floorf(d * 0.159154937f + 0.5f);
+}
+
+/* The position error of axis j: ctl_error, the heading's taken modulo 2 pi. */
+CTL_AXIS_INLINE float ctl_pos_error(float r, float x, uint8_t j)
+{
+    const float e = ctl_error(r, x, j);
+    return j == 2 ? ctl_wrap_pi(e) : e;
+}
+
 /* acc of axis j is +0 (the float32 path's rule: then no acc_ref term): at compile time on the
  * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
 CTL_AXIS_INLINE uint8_t ctl_acc_zero(float acc, uint8_t j)
@@ -318,13 +336,13 @@ CTL_AXIS_INLINE uint8_t ctl_gate_refuses(float d, uint16_t nominal, const uint16
     return (uint8_t)(top > nominal && top > *lim);
 }
 
-/* The gate's first pass over axis j: d = p - (last pose used) into est_p (scratch), and 1
- * if the gate refuses it. */
+/* The gate's first pass over axis j: d = p - (last pose used) into est_p (scratch; the
+ * heading's modulo 2 pi), and 1 if the gate refuses it. */
 CTL_AXIS_INLINE uint8_t ctl_gate_axis(ctl_state *st, const ctl_meas *meas, uint8_t j, uint16_t nominal,
                                       const uint16_t *lim)
 {
     ctl_axis_in *a = &st->in[j];
-    const float d = meas->pose[j] - a->pose;
+    const float d = j == 2 ? ctl_wrap_pi(meas->pose[j] - a->pose) : meas->pose[j] - a->pose;
     a->est_p = d;
     return ctl_gate_refuses(d, nominal, lim);
 }

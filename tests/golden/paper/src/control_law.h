@@ -75,9 +75,9 @@ CTL_AXIS_INLINE void law_heun_axis(ctl_state *st, uint8_t first, uint8_t adapt, 
     ctl_axis_law *a = &st->lx[j];
     const law_gains *g = &kGains[j];
 #if CTL_LAW_ERROR_CLIPPED
-    const float e = ctl_clip_mag(ctl_error(in->ref_pos, in->pose, j), g->error_max, g->error_max_bits);
+    const float e = ctl_clip_mag(ctl_pos_error(in->ref_pos, in->pose, j), g->error_max, g->error_max_bits);
 #else
-    const float e = ctl_error(in->ref_pos, in->pose, j);
+    const float e = ctl_pos_error(in->ref_pos, in->pose, j);
 #endif
     const float ed = ctl_error(in->ref_vel, in->vel, j);
     a->ed = ed;
