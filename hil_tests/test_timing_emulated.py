@@ -23,7 +23,7 @@ TIMER0_ISR_CYCLES = 36  # fixture's TIMER0_OVF: vector jmp 3 + 5 push 10 + in/eo
 RET_CYCLES = 5  # RET with a 3-byte PC
 TIMER0_PERIOD = 16384  # fixture: timer 0 /64, 8-bit
 DURATION_S = 4.0  # of each trajectory in the report tests
-DIAG_WIRE_B = 47  # a DIAG frame on the wire (protocol.toml: 40-byte body)
+DIAG_WIRE_B = 59  # a DIAG frame on the wire (protocol.toml: 52-byte body)
 OFFSET_RANGE = (64, 160)  # cycles: code between the step/telemetry markers and the micros() samples
 
 

@@ -310,9 +310,11 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
                   "c_h2_gamma_over_delta_kd2": "C_H2_GAMMA_OVER_DELTA_KD2", "delta_over_kd": "DELTA_OVER_KD",
                   "c_kd_mu_max_over_delta": "C_KD_MU_MAX_OVER_DELTA", "c_kd_mu0_over_delta": "C_KD_MU0_OVER_DELTA",
                   "c_scale": "C_SCALE", "kd": "KD", "delta_over_c_kd": "DELTA_OVER_C_KD", "error_max": "ERROR_MAX",
-                  "ki_integral_max_over_kd": "KI_INTEGRAL_MAX_OVER_KD", "h_leakage": "H_LEAKAGE"},
+                  "ki_integral_max_over_kd": "KI_INTEGRAL_MAX_OVER_KD", "h_leakage": "H_LEAKAGE",
+                  "kd_over_ki": "KD_OVER_KI"},
         "pid": {"kp_scaled": "KP_SCALED", "kd_scaled": "KD_SCALED", "kih2_scaled": "KIH2_SCALED",
-                "integral_error_max": "INTEGRAL_ERROR_MAX", "ki_integral_max_scaled": "KI_INTEGRAL_MAX_SCALED"},
+                "integral_error_max": "INTEGRAL_ERROR_MAX", "ki_integral_max_scaled": "KI_INTEGRAL_MAX_SCALED",
+                "inv_c_ki": "INV_C_KI"},
     }[kind]
     bounds = {"arssmc": ("SIGMA_MAX_OVER_H_KD", "ERROR_MAX"), "arsmc": ("ERROR_MAX", "KI_INTEGRAL_MAX_OVER_KD"),
               "pid": ("INTEGRAL_ERROR_MAX", "KI_INTEGRAL_MAX_SCALED")}[kind]

@@ -114,7 +114,7 @@ def test_message_table_and_wire_sizes():
         "COMMAND": (0x02, 5, 12),
         "HELLO": (0x81, 18, 25),
         "TELEMETRY": (0x82, 42, 49),
-        "DIAG": (0x83, 40, 47),
+        "DIAG": (0x83, 52, 59),
     }
     # 200 Hz at 115200 baud 8N1 leaves 57.6 bytes per period and direction: TELEMETRY (49 B
     # since it carries slips) takes 85 % of it, POSE 68 %, POSE_ONLY 40 %
@@ -498,7 +498,7 @@ def test_a_board_on_another_protocol_version_is_refused_by_name():
     hello = {"protocol_version": P.PROTOCOL.version, "spec_sha8": spec.sha256[:16],
              "controller_kind": 1, "rate_hz": 200}
     _check_hello(hello, spec, "arssmc")  # the board this host expects
-    with pytest.raises(BoardError, match=r"protocol version 2, this host version 4 .*rebuild"):
+    with pytest.raises(BoardError, match=r"protocol version 2, this host version 5 .*rebuild"):
         _check_hello(dict(hello, protocol_version=2), spec, "arssmc")
     with pytest.raises(BoardError, match=r"spec sha256 00"):
         _check_hello(dict(hello, spec_sha8="00" * 8), spec, "arssmc")

@@ -9,6 +9,7 @@ import sys
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from arssmc.core.metrics import compute_metrics
 from arssmc.report import (PAPER, compare_to_json, dumps_json, paper_comparison, paper_markdown,
@@ -30,6 +31,7 @@ def fake_run(kind="arssmc", n=2000, rate_hz=200.0, scale=1e-3, state="ok", time_
         spec_name="paper", spec_sha256="ab" * 32, board="model", controller=kind, trajectory="I",
         rate_hz=rate_hz, duration_s=n / rate_hz, t=t, pose=pose, vel=np.zeros((n, 3)), ref=ref,
         u_cmd=u * 1.5, u=u, sigma=scale * np.column_stack([np.sin(5 * t)] * 3), lam=mu * 2, mu=mu,
+        integral=scale * np.column_stack([np.cos(5 * t)] * 3),
         status=SimpleNamespace(state=state, time_s=time_s, reason=reason))
 
 
@@ -49,7 +51,9 @@ def test_run_json_schema_and_key_order():
     assert list(doc["status"]) == ["state", "time_s", "reason"]
     assert doc["status"] == {"state": "ok", "time_s": None, "reason": None}
     assert list(doc["metrics"]) == METRIC_KEYS
-    assert list(doc["adaptive"]) == ["lambda_final", "mu_final", "mu_max"]
+    assert list(doc["adaptive"]) == ["lambda_final", "mu_final", "mu_max", "integral_final", "integral_max_abs"]
+    assert doc["adaptive"]["integral_final"] == pytest.approx(list(run.integral[-1]))
+    assert doc["adaptive"]["integral_max_abs"] == pytest.approx([1e-3] * 3, rel=1e-4)
     for key, size in zip(METRIC_KEYS, (3, 3, 3, 3, 4, 4, 4)):
         assert len(doc["metrics"][key]) == size and all(isinstance(v, float) for v in doc["metrics"][key])
     assert isinstance(doc["metrics"]["saturated_fraction"], float)
@@ -141,14 +145,15 @@ def test_write_figures(tmp_path):
     names = sorted(p.name for p in paths)
     assert names == sorted(["xy_I.png", "error_norm_I.png", "phi_I.png", "voltages_arssmc_I.png",
                             "voltages_arsmc_I.png", "voltages_pid_I.png", "wheel12_I.png",
-                            "sigma_arssmc_I.png", "lambda_arssmc_I.png", "mu_arssmc_I.png"])
+                            "sigma_arssmc_I.png", "lambda_arssmc_I.png", "mu_arssmc_I.png",
+                            "z_arsmc_I.png", "z_pid_I.png"])
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     again = write_figures(res, tmp_path / "figs2", "I")
     assert [p.read_bytes() for p in paths] == [p.read_bytes() for p in again]
     one = write_figures({"pid": res["pid"]}, tmp_path / "one", "traj/loop.toml")
     assert sorted(p.name for p in one) == ["error_norm_loop.png", "phi_loop.png", "voltages_pid_loop.png",
-                                           "xy_loop.png"]
+                                           "xy_loop.png", "z_pid_loop.png"]
 
 
 def test_thinning_keeps_peaks():

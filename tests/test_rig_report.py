@@ -73,7 +73,7 @@ class ScriptedBoard(Board):
             if self.diag_every and self.tick % self.diag_every == 0:
                 self.pipe.inbox += self.enc.encode("DIAG", {
                     "tick": self.tick, "sigma": (0.1, 0.2, 0.3), "lam": (0.01 * self.tick, 0.0, 0.0),
-                    "mu": (0.5, 0.25, 0.125)})
+                    "mu": (0.5, 0.25, 0.125), "integral": (0.002 * self.tick, -0.5, 0.0)})
             self.tick += 1
         return None
 
@@ -117,11 +117,15 @@ def test_run_without_diag_reports_null_adaptive_values_and_says_so_on_the_plot(s
                   log_path=tmp_path / "n.jsonl", duration_s=0.2)
     m = compute_metrics(res.run, spec.supply.voltage_v)
     doc = run_to_json(res.run, m)
-    assert doc["adaptive"] == {"lambda_final": [None] * 3, "mu_final": [None] * 3, "mu_max": [None] * 3}
+    assert doc["adaptive"] == {"lambda_final": [None] * 3, "mu_final": [None] * 3, "mu_max": [None] * 3,
+                               "integral_final": [None] * 3, "integral_max_abs": [None] * 3}
     fig = plots._states(res.run, "mu", "mu", "I")
     ax = fig.axes[0]
     assert not ax.lines  # nothing drawn that was not measured
     assert [t.get_text() for t in ax.texts] == ["mu-hat not measured: the serial board sent no DIAG frame"]
+    ax = plots._states(res.run, "integral", "z", "I", "pid").axes[0]
+    assert not ax.lines
+    assert [t.get_text() for t in ax.texts] == ["z not measured: the serial board sent no DIAG frame"]
 
 
 def test_diag_values_are_placed_at_their_tick_and_nowhere_else(spec, tmp_path):
@@ -134,6 +138,10 @@ def test_diag_values_are_placed_at_their_tick_and_nowhere_else(spec, tmp_path):
     m = compute_metrics(res.run, spec.supply.voltage_v)
     assert m.lambda_final[0] == pytest.approx(0.01 * measured[-1])
     assert m.mu_max == pytest.approx((0.5, 0.25, 0.125))
+    z = res.run.integral
+    assert [k for k in range(len(z)) if math.isfinite(z[k][0])] == measured
+    assert m.integral_final == pytest.approx((0.002 * measured[-1], -0.5, 0.0))
+    assert m.integral_max_abs == pytest.approx((0.002 * measured[-1], 0.5, 0.0))
 
 
 @pytest.mark.parametrize("exc, state", [(BoardError("link lost"), "board_died"),

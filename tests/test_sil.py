@@ -292,6 +292,7 @@ def _replay_bit_exact(spec, project, kind, traj, duration_s, tmp_path):
         p = py.step(meas, ref)
         for name in ("u_v", "sigma", "lam", "mu", "sigmadot"):
             assert tuple(map(float, getattr(o, name))) == tuple(map(float, getattr(p, name))), (k, name)
+        assert sil.integral_states() == py.integral_states(), (k, "integral")
         last = sil.last
         assert tuple(last.u_applied_v) == pytest.approx([min(vmax, max(-vmax, u)) for u in o.u_v], abs=0)
         is_sat = any(abs(u) > vmax for u in o.u_v)
@@ -589,6 +590,7 @@ def test_bounds_and_leakage_bit_exact_through_a_pose_glitch(kind, tmp_path):
         p = py.step(meas, ref)
         assert {n: tuple(map(float, getattr(o, n))) for n in p._fields} == {n: tuple(map(float, getattr(p, n))) for n in p._fields}, k
         z = py.integral_states()
+        assert sil.integral_states() == z, (k, "integral")
         if kind == "arssmc":
             sig_at_bound += any(abs(v) == pytest.approx(m, rel=1e-6) for v, m in zip(o.sigma, g.sigma_max))
             lam_at_floor += float(o.lam[0]) == pytest.approx(0.001, rel=1e-6)

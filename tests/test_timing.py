@@ -25,7 +25,7 @@ def test_period_and_wire_sizes():
     # payload = type 1 + seq 2 + body + crc 2; wire = payload + COBS code byte + delimiter
     assert sizes["POSE"] == 1 + 2 + 32 + 2 + 2 == 39
     assert sizes["TELEMETRY"] == 1 + 2 + 42 + 2 + 2 == 49
-    assert sizes["DIAG"] == 1 + 2 + 40 + 2 + 2
+    assert sizes["DIAG"] == 1 + 2 + 52 + 2 + 2
 
 
 def test_serial_budget_at_200_hz_115200():
@@ -53,7 +53,7 @@ def test_serial_budget_takes_the_pose_frame_the_rig_sends_for_the_feedback():
 
 def test_serial_budget_counts_diag_frames_and_fails_beyond_the_line():
     s = timing.serial_budget(200, 115200, diag_every=4)
-    assert s["board_to_host"]["bytes_per_period"] == pytest.approx(49 + 47 / 4)
+    assert s["board_to_host"]["bytes_per_period"] == pytest.approx(49 + 59 / 4)
     fast = timing.serial_budget(2000, 115200)
     assert not fast["board_to_host"]["real"]["ok"]
     assert fast["board_to_host"]["real"]["utilisation"] == pytest.approx(8.507, abs=1e-3)
@@ -448,5 +448,5 @@ def test_frames_in_flight_counts_the_telemetry_queued_behind_a_diag():
     from arssmc.timing import frames_in_flight
 
     assert frames_in_flight({"TELEMETRY": 49}) == 1  # the last step's own frame
-    assert frames_in_flight({"TELEMETRY": 49, "DIAG": 47, "diag_every": 20}) == 2
+    assert frames_in_flight({"TELEMETRY": 49, "DIAG": 59, "diag_every": 20}) == 3
     assert frames_in_flight({"TELEMETRY": 49, "DIAG": 60, "diag_every": 5}) == 3

@@ -418,6 +418,8 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("C_SCALE", c, "c: the g+ scale of the axis (ku, ku, kr), times acc_ref"),
             ("KD", kd, "kd: s from the state (diagnostics)"),
             ("DELTA_OVER_C_KD", [dl / s for s, dl in zip(ckd, g.delta)], "delta / (c kd): mu from the state (diagnostics)"),
+            ("KD_OVER_KI", [d / i if i > 0 else 0.0 for d, i in zip(kd, g.ki)],
+             "kd / ki: z from the state Z = ki z / kd (diagnostics; 0 without an integral)"),
             ("ERROR_MAX", g.error_max, "clip of the error the surface sees (CTL_INF: none)"),
             ("KI_INTEGRAL_MAX_OVER_KD", [i * v / d if i > 0 else math.inf for i, v, d in zip(g.ki, g.integral_max, kd)],
              "projection bound of |ki z / kd| (CTL_INF: none)"),
@@ -431,6 +433,8 @@ def gain_vectors(kind: str, g, period_s: float, robot=None
             ("INTEGRAL_ERROR_MAX", g.integral_error_max, "clip of the error z integrates (CTL_INF: none)"),
             ("KI_INTEGRAL_MAX_SCALED", [i * v * s if i > 0 else math.inf for i, v, s in zip(g.ki, g.integral_max, c)],
              "projection bound of |c ki z| (CTL_INF: none)"),
+            ("INV_C_KI", [1.0 / (i * s) if i > 0 else 0.0 for i, s in zip(g.ki, c)],
+             "1 / (c ki): z from the state Z = c ki z (diagnostics; 0 without an integral)"),
         ]
     return tuple((n, tuple(float(v) for v in vs), d) for n, vs, d in out)
 

@@ -139,6 +139,9 @@ int slots_diag(arssmc_diag_t *m, slot *s)
     for (int k = 0; k < 3; ++k) {
         s[n++] = {&m->mu[k], 'f'};
     }
+    for (int k = 0; k < 3; ++k) {
+        s[n++] = {&m->integral[k], 'f'};
+    }
     return n;
 }
 

@@ -12,6 +12,8 @@ trajectory name, or the stem of a trajectory file):
 - ``sigma_arssmc_T.png``, ``lambda_arssmc_T.png``, ``mu_arssmc_T.png``  ARSSMC's sliding
   variable and adaptive gains (Figs. 18-20, 28-30), when ARSSMC is among the results; of a
   board run only the periods its DIAG frames measured (the figure says when none was)
+- ``z_K_T.png``           the integral of the error, z, of ARSMC or PID (K), when among the
+  results; measured periods only, as above (ARSSMC's integral state is its sigma)
 
 Matplotlib's Agg canvas is used directly (no pyplot, no display, no global state). A run is
 drawn up to the samples its metrics cover (a diverged run ends in a cross). Lines are thinned
@@ -64,6 +66,10 @@ def write_figures(results: Mapping[str, tuple[Any, Any]], out_dir: str | Path, t
         run = res["arssmc"][0]
         for attr, sym in (("sigma", "sigma"), ("lam", "lambda"), ("mu", "mu")):
             paths.append(_save(_states(run, attr, sym, tag), out / f"{sym}_arssmc_{tag}.png"))
+    for kind in ("arsmc", "pid"):
+        if kind in res and getattr(res[kind][0], "integral", None) is not None:
+            run = res[kind][0]
+            paths.append(_save(_states(run, "integral", "z", tag, kind), out / f"z_{kind}_{tag}.png"))
     return paths
 
 
@@ -152,16 +158,16 @@ def _wheel12(res: dict, tag: str) -> Figure:
     return fig
 
 
-def _states(run: Any, attr: str, sym: str, tag: str) -> Figure:
-    """One adaptive state per axis; only its measured (finite) samples are drawn, and a run
+def _states(run: Any, attr: str, sym: str, tag: str, kind: str = "arssmc") -> Figure:
+    """One controller state per axis; only its measured (finite) samples are drawn, and a run
     that measured none says so instead of drawing a line (a board that sent no DIAG)."""
     fig, ax = _figure(7.5, 4.2)
     n = covered_samples(run)
     t = np.asarray(run.t, dtype=float)[:n]
     x = np.asarray(getattr(run, attr), dtype=float)[:n]
-    hat = "" if sym == "sigma" else "-hat"
+    hat = "" if sym in ("sigma", "z") else "-hat"
     measured = np.isfinite(x).all(axis=1)
-    title = f"ARSSMC {sym}{hat}, trajectory {tag}"
+    title = f"{LABELS.get(kind, kind)} {sym}{hat}, trajectory {tag}"
     if not measured.any():
         ax.text(0.5, 0.5, f"{sym}{hat} not measured: the {run.board} board sent no DIAG frame",
                 ha="center", va="center", transform=ax.transAxes)

@@ -103,6 +103,8 @@ def run_to_json(run: Any, metrics: Metrics, extra: Mapping[str, Any] | None = No
             "lambda_final": metrics.lambda_final,
             "mu_final": metrics.mu_final,
             "mu_max": metrics.mu_max,
+            "integral_final": metrics.integral_final,
+            "integral_max_abs": metrics.integral_max_abs,
         },
     }
     for key, value in (extra or {}).items():

@@ -16,8 +16,9 @@
 4. reads the board's frames: TELEMETRY (the commanded voltages before the clip, duties,
    status, step cycles, link counters, overruns and slips: ``link.board`` holds the last
    frame's counters, ``link.overruns`` the frames flagged OVERRUN; a frame with a non-finite
-   voltage is refused and counted in ``link.nonfinite_telemetry``), DIAG (sigma, lambda, mu
-   at a board tick: the run's adaptive series hold them at that tick and NaN at every other),
+   voltage is refused and counted in ``link.nonfinite_telemetry``), DIAG (sigma, lambda, mu and
+   the integral state at a board tick: the run's series of them hold the values at that tick
+   and NaN at every other),
    HELLO (the MCU has reset: the run stops with status "reset");
 5. writes one JSON line per period to ``log_path`` and flushes it, so a crash keeps every
    period already measured, and always a last line ``{"end": state, ...}`` with the state
@@ -40,7 +41,7 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -89,6 +90,16 @@ class Faults:
     seed: int = 1
 
 
+class DiagFrame(NamedTuple):
+    """One DIAG frame: the board tick and the controller internals it measured (protocol.toml)."""
+
+    tick: int
+    sigma: tuple
+    lam: tuple
+    mu: tuple
+    integral: tuple  # ARSSMC sigma, ARSMC and PID z
+
+
 @dataclass
 class HilResult:
     run: RunResult
@@ -97,7 +108,7 @@ class HilResult:
     timing: dict[str, Any]
     log_path: Path | None
     readbacks: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)  # (t, volts) per slice
-    diag: list[tuple[int, tuple, tuple, tuple]] = field(default_factory=list)  # (tick, sigma, lam, mu)
+    diag: list[DiagFrame] = field(default_factory=list)  # one per DIAG frame received
     error: BaseException | None = None  # what ended the run early (board_died, interrupted, rig_failed)
 
 
@@ -139,7 +150,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                             "nonfinite_telemetry": 0, "failsafe_periods": 0, "stale_periods": 0,
                             "overruns": 0, "poses_sent": 0, "bit_flips_sent": 0,
                             "garbage_bytes_sent": 0}
-    diags: list[tuple[int, tuple, tuple, tuple]] = []  # (board tick, sigma, lam, mu) per DIAG
+    diags: list[DiagFrame] = []
     step_cycles: list[int] = []
     readbacks: list[tuple[float, tuple[float, ...]]] = []
     recent_duties: deque = deque(maxlen=4 * slices)
@@ -209,7 +220,8 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                         link["register_mismatches"] += 1
                 elif f.name == "DIAG":
                     d = f.fields
-                    diags.append((int(d["tick"]), tuple(d["sigma"]), tuple(d["lam"]), tuple(d["mu"])))
+                    diags.append(DiagFrame(int(d["tick"]), tuple(d["sigma"]), tuple(d["lam"]), tuple(d["mu"]),
+                                           tuple(d["integral"])))
                     link["diag_frames"] += 1
                 elif f.name == "HELLO":
                     reset_seen = True
@@ -274,14 +286,16 @@ def _last_t(rec: dict[str, list]) -> float | None:
     return rec["t"][-1] if rec["t"] else None
 
 
-def _diag_series(rec: dict[str, list], diags: list, n: int) -> None:
-    """sigma, lam, mu per period from the DIAG frames, placed at their board tick; NaN (null
-    in the run document) at every period the board sent none for."""
-    for key in ("sigma", "lam", "mu"):
+def _diag_series(rec: dict[str, list], diags: list[DiagFrame], n: int) -> None:
+    """sigma, lam, mu and the integral state per period from the DIAG frames, placed at their
+    board tick; NaN (null in the run document) at every period the board sent none for."""
+    keys = ("sigma", "lam", "mu", "integral")
+    for key in keys:
         rec[key] = [(math.nan,) * 3] * n
-    for tick, sig, lam, mu in diags:
-        if 0 <= tick < n:
-            rec["sigma"][tick], rec["lam"][tick], rec["mu"][tick] = sig, lam, mu
+    for d in diags:
+        if 0 <= d.tick < n:
+            for key in keys:
+                rec[key][d.tick] = getattr(d, key)
 
 
 # ---------------------------------------------------------------------------- pieces
@@ -390,7 +404,7 @@ def _result(spec, board_kind, kind, traj, duration, rec, status) -> RunResult:
                      t=np.asarray(rec["t"], dtype=np.float64), pose=arr("pose", 3), vel=arr("vel", 3),
                      ref=arr("ref", 3), u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3),
                      lam=arr("lam", 3), mu=arr("mu", 3), sigmadot=np.zeros((len(rec["t"]), 3)),
-                     status=status, dtype="float32")
+                     status=status, dtype="float32", integral=arr("integral", 3))
 
 
 class _Log:

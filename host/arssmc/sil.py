@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .core.controllers import ControlOutput
 
-ABI_VERSION = 1
+ABI_VERSION = 2
 CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
                 "src/reference.h")
 CXXFLAGS = ("-std=c++11", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror",
@@ -56,7 +56,7 @@ class CtlMeas(ctypes.Structure):
 
 
 class CtlOut(ctypes.Structure):
-    """Mirror of ``ctl_out`` (control_core.h, CTL_ABI_VERSION 1)."""
+    """Mirror of ``ctl_out`` (control_core.h, CTL_ABI_VERSION 2)."""
 
     _fields_ = [
         ("u_v", ctypes.c_float * 4),
@@ -74,6 +74,7 @@ class CtlOut(ctypes.Structure):
         ("dir_bits", ctypes.c_uint8),
         ("flags", ctypes.c_uint8),
         ("pad_", ctypes.c_uint8 * 2),
+        ("integral", ctypes.c_float * 3),
     ]
 
 
@@ -190,6 +191,11 @@ class SilController:
         self._lib.ctl_step(self._state, ctypes.byref(m), ctypes.byref(self.last))
         o = self.last
         return ControlOutput(tuple(o.u_v), tuple(o.sigma), tuple(o.lam), tuple(o.mu), tuple(o.sigmadot))
+
+    def integral_states(self) -> tuple:
+        """The integral state per axis after the last step (ctl_out.integral: ARSSMC sigma,
+        ARSMC and PID z), as the reference controllers' ``integral_states``."""
+        return tuple(float(v) for v in self.last.integral)
 
     def reference(self) -> tuple[tuple, tuple, tuple]:
         """The reference (pos, vel, acc) the core used at the last step."""

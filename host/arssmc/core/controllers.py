@@ -794,6 +794,7 @@ class Arsmc(_Controller):
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._zmaxc = self._vec("ki_integral_max_over_kd", [i * v / d if i > 0 else INF_F
                                                             for i, v, d in zip(g.ki, g.integral_max, kd)])
+        self._kdki = self._vec("kd_over_ki", [d / i if i > 0 else 0.0 for d, i in zip(kd, g.ki)])
 
     def reset(self) -> None:
         zero = self._zero
@@ -853,8 +854,8 @@ class Arsmc(_Controller):
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
-        if self.float32:  # Z = ki z / kd
-            return tuple(float(Z) * d / i if i else 0.0 for Z, d, i in zip(self._z, self.gains.kd, self.gains.ki))
+        if self.float32:  # Z = ki z / kd: z = Z (kd / ki) in float32, as the firmware's DIAG
+            return tuple(float(Z * k) for Z, k in zip(self._z, self._kdki))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
@@ -922,6 +923,7 @@ class Pid(_Controller):
                                                               for i, v in zip(g.ki, g.integral_max)], scale)
         self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
                            any(math.isfinite(v) for v in g.integral_error_max))
+        self._inv_cki = self._vec("inv_c_ki", [1.0 / (i * s) if i > 0 else 0.0 for i, s in zip(g.ki, scale)])
 
     def reset(self) -> None:
         zero = self._zero
@@ -956,9 +958,8 @@ class Pid(_Controller):
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
-        if self.float32:  # Z = c ki z
-            return tuple(float(Z) / (2.0 * float(k) / self.period_s) if k else 0.0
-                         for Z, k in zip(self._z, self._kih2u))
+        if self.float32:  # Z = c ki z: z = Z (1 / (c ki)) in float32, as the firmware's DIAG
+            return tuple(float(Z * k) for Z, k in zip(self._z, self._inv_cki))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:

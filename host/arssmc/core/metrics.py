@@ -19,7 +19,9 @@ stands for the interval ``[t_k, t_k + h)``, which is exactly what the zero-order
 - ``max_abs_u_v`` per wheel, of the applied voltage;
 - ``lambda_final``, ``mu_final``, ``mu_max``: the last and the largest *measured* value per
   axis; NaN samples (a board run's periods without a DIAG frame) are not measured, and a run
-  with none gives NaN (``null`` in the run document);
+  with none gives NaN (``null`` in the run document); ``integral_final`` and
+  ``integral_max_abs``: the same, last and largest magnitude, of the law's integral state
+  (``run.integral``: ARSSMC sigma, ARSMC and PID z; NaN when the run has none);
 - ``saturated_fraction``: share of the samples in which any wheel's commanded voltage
   exceeds the supply voltage (``|u_cmd_i| > supply_voltage_v``).
 
@@ -64,6 +66,8 @@ class Metrics:
     mu_max: Vec3  # largest mu-hat reached (not the spec's cap)
     samples: int  # control samples in the integrals
     covered_s: float  # samples * h: the span [0, t_end) the integrals cover
+    integral_final: Vec3 = (math.nan, math.nan, math.nan)  # last measured integral state
+    integral_max_abs: Vec3 = (math.nan, math.nan, math.nan)  # largest measured |integral state|
 
 
 def covered_samples(run: Any) -> int:
@@ -115,6 +119,8 @@ def compute_metrics(run: Any, supply_voltage_v: float | None = None) -> Metrics:
         sat = float(np.count_nonzero(over.any(axis=1))) / n
     lam = _arr(run.lam, 3)[:n]
     mu = _arr(run.mu, 3)[:n]
+    raw = getattr(run, "integral", None)
+    z = _arr(raw, 3)[:n] if raw is not None else np.full((n, 3), np.nan)
     ei, ti, ui = abs_e[:ni], t[:ni], u[:ni]
     return Metrics(
         ise=_vec3(np.sum(ei**2, axis=0) * h),
@@ -130,6 +136,8 @@ def compute_metrics(run: Any, supply_voltage_v: float | None = None) -> Metrics:
         mu_max=_vec3(_max_measured(mu)),
         samples=ni,
         covered_s=ni * h,
+        integral_final=_vec3(_last_measured(z)),
+        integral_max_abs=_vec3(_max_measured(np.abs(z))),
     )
 
 

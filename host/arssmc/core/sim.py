@@ -45,7 +45,7 @@ from .trajectory import Trajectory, load_trajectory
 
 AXES = ("x", "y", "phi")
 _COLUMNS = (("t", 1), ("pose", 3), ("vel", 3), ("ref", 3), ("ref_vel", 3), ("u_cmd", 4), ("u", 4),
-            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3))
+            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3), ("integral", 3))
 _OFFSET = {}
 _WIDTH = 0
 for _name, _w in _COLUMNS:
@@ -85,6 +85,10 @@ class RunResult:
     status: Status = field(default_factory=lambda: Status("ok"))
     ref_vel: np.ndarray | None = None  # (N, 3) reference velocity
     dtype: str = "float64"
+    # (N, 3) the law's integral state after each sample (ARSSMC sigma, ARSMC and PID z, the
+    # integral of the error); NaN where not known (a controller without integral_states, a
+    # board period without DIAG)
+    integral: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -175,7 +179,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         t=arr("t", 1), pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3),
         u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
         mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
-        dtype="float32" if float32 else "float64")
+        dtype="float32" if float32 else "float64", integral=arr("integral", 3))
 
 
 PROGRESS_EVERY = 1000  # samples between two progress calls
@@ -203,6 +207,8 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
     reference = traj.reference
     f_ex = dist.f_ex
     step = ctl.step
+    integral_states = getattr(ctl, "integral_states", None)
+    unknown = (math.nan, math.nan, math.nan)
     advance = plant.advance
     clip = plant.clip
     isfinite = math.isfinite
@@ -258,7 +264,8 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
             ua = clip((u1, u2, u3, u4))
         rv = ref[1]
         record((t, x, y, phi, xd, yd, phid, pos[0], pos[1], pos[2], rv[0], rv[1], rv[2],
-                u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd))
+                u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd,
+                *(integral_states() if integral_states is not None else unknown)))
         if reason is not None:
             return Status("diverged", t, reason)
     return Status("ok")

@@ -16,7 +16,7 @@
  *   ctl_law(st, out)      output law, one sin/cos of phi, closed-form g+ -> u      phase 5
  *   ctl_output(st, out)   clip to the supply, anti-windup flag, duty + direction,
  *                         advance the tick                                         phase 7
- *   ctl_diag(st, out)     sigma, lambda, mu, sigmadot into out (diagnostics only: the
+ *   ctl_diag(st, out)     sigma, lambda, mu, sigmadot, integral into out (diagnostics only: the
  *                         firmware calls it when it sends DIAG)
  * ctl_step() runs all six in order. ctl_reset() returns to sample 0 (initial states; the
  * first sample after a reset makes no Heun step, as the Python reference controllers).
@@ -47,7 +47,7 @@ extern "C" {
 #endif
 
 /* Layout version of the structs below (host/arssmc/sil.py mirrors them with ctypes). */
-#define CTL_ABI_VERSION 1
+#define CTL_ABI_VERSION 2
 
 #define CTL_FLAG_SATURATED 0x01u    /* some |u_i| > V_supply: clipped */
 #define CTL_FLAG_ADAPT_FROZEN 0x02u /* anti-windup held lambda/mu in this sample */
@@ -76,6 +76,7 @@ typedef struct {
     uint8_t dir_bits;      /* bit i: wheel i reverse */
     uint8_t flags;         /* CTL_FLAG_* */
     uint8_t pad_[2];
+    float integral[3];     /* written by ctl_diag(): ARSSMC sigma / ARSMC and PID z, the integral of the error */
 } ctl_out;
 
 /* Per-axis inputs (x, y, phi). */

@@ -181,6 +181,7 @@ static void law_diag(const ctl_state *st, ctl_out *out)
     for (uint8_t j = 0; j < 3; ++j) {
         const ctl_axis_law *a = &st->lx[j];
         out->sigma[j] = a->sig * kDiag[j][0];
+        out->integral[j] = out->sigma[j]; /* sigma: the integral of the surface */
         out->lam[j] = a->lam * kDiag[j][2];
         out->mu[j] = a->mu * kDiag[j][3];
         out->sigmadot[j] = a->sd * kDiag[j][1];

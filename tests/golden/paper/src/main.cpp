@@ -63,7 +63,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 4
+#if ARSSMC_PROTOCOL_VERSION != 5
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -581,11 +581,12 @@ static void control_period(app_state *a, uint32_t start_us)
     if (--a->diag_countdown == 0) {
         arssmc_diag_t d;
         a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
-        ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu of the last sample */
+        ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu, integral state of the last sample */
         d.tick = tick;
         memcpy(d.sigma, a->out.sigma, sizeof d.sigma);
         memcpy(d.lam, a->out.lam, sizeof d.lam);
         memcpy(d.mu, a->out.mu, sizeof d.mu);
+        memcpy(d.integral, a->out.integral, sizeof d.integral);
         arssmc_diag_pack(rt_link_tx_body(&a->link), &d);
         send_body(a, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN);
     }
