@@ -4,10 +4,11 @@ from the board's DIAG frames, saturation from the board's pre-clip command.
 - A board program killed mid-run ends the per-period log with ``{"end": "board_died"}`` and
   still gives a run document saying ``board_died`` (native board, lockstep and real time).
 - On the native board (the generated core built by g++, bit-exact with the Python float32
-  model) the DIAG series (sigma, lambda, mu) equal those of the Python float32 controller fed
-  the very poses the board used, at every DIAG tick.
+  model) the DIAG series (sigma, lambda, mu, integral state) equal those of the Python float32
+  controller fed the very poses the board used, at every DIAG tick, for ARSSMC, ARSMC and PID.
 - On the emulated board the DIAG series of a closed-loop run agree with the float32 model's
-  closed loop within the tolerances stated at the test.
+  closed loop within the tolerances stated at the tests (ARSSMC's adaptive gains; ARSMC's and
+  PID's integral of the error).
 - The demo's run JSON carries measured, non-zero lambda and mu when the model's are non-zero.
 - On a path that saturates (trajectory I on a 4.6 V supply, 10 s: 9.0 % of the model's
   samples command more than the supply, 9.2 % of the emulated board's) the board's
@@ -121,18 +122,19 @@ class _DeadBoard:
         pass
 
 
-def _replay_python(spec, project, log_lines, ticks):
-    """The Python float32 controller (given the firmware's own reference, from the SIL core
-    of the same project) fed, for board ticks 0..max(ticks), the pose each tick used; its
-    outputs at ``ticks``. In lockstep the board's tick j runs on the pose the rig measured
-    and sent in host period j (the frame arrives within that period of board time)."""
+def _replay_python(spec, project, log_lines, ticks, kind="arssmc"):
+    """The Python float32 controller ``kind`` (given the firmware's own reference, from the SIL
+    core of the same project) fed, for board ticks 0..max(ticks), the pose each tick used; its
+    outputs and integral states at ``ticks``. In lockstep the board's tick j runs on the pose
+    the rig measured and sent in host period j (the frame arrives within that period of board
+    time)."""
     from arssmc.sil import SilController
 
     meas = {x["k"]: x["meas"] for x in log_lines if "k" in x}
     h = spec.controller.period_s
     dist = Disturbances(spec.experiment.disturbance, "I")
     sil = SilController(project, build_dir=project / ".sil")
-    py = make_controller("arssmc", spec.controller.gains_for("arssmc", "I"), spec.robot, spec.supply,
+    py = make_controller(kind, spec.controller.gains_for(kind, "I"), spec.robot, spec.supply,
                          spec.controller.anti_windup, h, np.float32, dist.psi_rad, dist.lever_m)
     est = VelocityEstimator(spec.controller.estimator_cutoff_hz, h, np.float32)
     out = {}
@@ -143,24 +145,37 @@ def _replay_python(spec, project, log_lines, ticks):
         ref = tuple(tuple(float(v) for v in part) for part in sil.reference())
         p = py.step((pose, est.update(pose), f_ex), ref)
         if tick in ticks:
-            out[tick] = p
+            out[tick] = (p, py.integral_states())
     return out
 
 
-def test_native_board_diag_equals_the_python_float32_model_bit_for_bit(mega_spec, firmware, tmp_path):
-    board = open_board("native", mega_spec, firmware["I"], mode="lockstep")
-    res = run_hil(mega_spec, "I", board, log_path=tmp_path / "nat.jsonl", duration_s=8.0)
+def _project(kind, spec, firmware, tmp_path, board):
+    """The default profile's project for ``kind`` on trajectory I (ARSSMC: the session build)."""
+    if kind == "arssmc":
+        return spec, firmware["I"]
+    s = spec.with_controller(kind)
+    return s, prepare_firmware(s, kind, "I", board, tmp_path / f"fw-{kind}")
+
+
+@pytest.mark.parametrize("kind", ["arssmc", "arsmc", "pid"])
+def test_native_board_diag_equals_the_python_float32_model_bit_for_bit(mega_spec, firmware, tmp_path, kind):
+    spec, project = _project(kind, mega_spec, firmware, tmp_path, "native")
+    board = open_board("native", spec, project, mode="lockstep")
+    res = run_hil(spec, "I", board, kind=kind, log_path=tmp_path / "nat.jsonl", duration_s=8.0)
     assert res.run.status.state == "ok"
-    every = mega_spec.board.telemetry_diag_every
-    assert every > 0 and len(res.diag) >= 8.0 * mega_spec.controller.rate_hz / every - 2
-    ticks = {d[0] for d in res.diag}
-    want = _replay_python(mega_spec, firmware["I"], _lines(res.log_path), ticks)
-    for tick, sigma, lam, mu in res.diag:
-        p = want[tick]
-        got = (sigma, lam, mu)
-        exp = tuple(tuple(float(np.float32(v)) for v in vec) for vec in (p.sigma, p.lam, p.mu))
-        assert got == exp, (tick, got, exp)
-    assert max(abs(v) for d in res.diag for v in d[3]) > 0.1  # mu adapts: not a test of zeros
+    every = spec.board.telemetry_diag_every
+    assert every > 0 and len(res.diag) >= 8.0 * spec.controller.rate_hz / every - 2
+    ticks = {d.tick for d in res.diag}
+    want = _replay_python(spec, project, _lines(res.log_path), ticks, kind)
+    for d in res.diag:
+        p, z = want[d.tick]
+        got = (d.sigma, d.lam, d.mu, d.integral)
+        exp = tuple(tuple(float(np.float32(v)) for v in vec) for vec in (p.sigma, p.lam, p.mu, z))
+        assert got == exp, (d.tick, got, exp)
+    # not a test of zeros: mu adapts (ARSSMC, ARSMC), the integral state moves (all three)
+    if kind != "pid":
+        assert max(abs(v) for d in res.diag for v in d.mu) > 0.1
+    assert max(abs(v) for d in res.diag for v in d.integral) > 1e-3
 
 
 # Emulated board against the float32 model, closed loop, 10 s of trajectory I (100 DIAG
@@ -181,14 +196,40 @@ def test_emulated_board_diag_agrees_with_the_float32_model(mega_spec, firmware, 
     mu_model = np.asarray(model.mu)
     scale = np.abs(mu_model).max(axis=0)
     assert res.diag
-    for tick, _sigma, _lam, mu in res.diag:
-        dev = np.abs(np.asarray(mu) - mu_model[tick]) / scale
-        assert (dev <= MU_TOL).all(), (tick, mu, mu_model[tick])
+    for d in res.diag:
+        dev = np.abs(np.asarray(d.mu) - mu_model[d.tick]) / scale
+        assert (dev <= MU_TOL).all(), (d.tick, d.mu, mu_model[d.tick])
+        assert d.integral == d.sigma  # ARSSMC's integral state is its sigma
     mb = compute_metrics(res.run, mega_spec.supply.voltage_v)
     mm = compute_metrics(model, mega_spec.supply.voltage_v)
     for j in range(2):  # x and y (phi's lambda stays within float32 noise of 0)
         assert abs(mb.lambda_final[j] - mm.lambda_final[j]) <= LAMBDA_FINAL_TOL * abs(mm.lambda_final[j]), \
             (j, mb.lambda_final, mm.lambda_final)
+
+
+# ARSMC's and PID's integral of the error, z, on the emulated board against the float32 model,
+# closed loop, 10 s of trajectory I (80 DIAG frames), measured: the largest per-tick difference
+# is 4.1 % (ARSMC, phi) and 0.4 % (PID) of the model's largest |z| over the three axes (ARSMC:
+# x 2.5 %, y 3.3 %; its phi integral stays at the noise level, 1.5e-4 rad s at most); final
+# and largest |z| as the model's within these. Tolerance: about 2x the measured deviation.
+Z_TOL = 0.10
+
+
+@pytest.mark.parametrize("kind", ["arsmc", "pid"])
+def test_emulated_board_integral_state_agrees_with_the_float32_model(mega_spec, firmware, tmp_path, kind):
+    spec, project = _project(kind, mega_spec, firmware, tmp_path, "emulated")
+    board = open_board("emulated", spec, project, mode="lockstep")
+    res = run_hil(spec, "I", board, kind=kind, log_path=tmp_path / "emu.jsonl", duration_s=10.0)
+    assert res.run.status.state == "ok"
+    model = simulate(spec, "I", kind, dtype=np.float32, duration_s=10.0)
+    z_model = np.asarray(model.integral)
+    scale = np.abs(z_model).max()
+    assert scale > 1e-3 and len(res.diag) >= 10.0 * spec.controller.rate_hz / spec.board.telemetry_diag_every - 2
+    for d in res.diag:
+        dev = np.abs(np.asarray(d.integral) - z_model[d.tick]) / scale
+        assert (dev <= Z_TOL).all(), (d.tick, d.integral, z_model[d.tick])
+    mb = compute_metrics(res.run, spec.supply.voltage_v)
+    assert all(v is not None and np.isfinite(v) for v in mb.integral_final)
 
 
 def test_demo_run_json_carries_measured_nonzero_adaptive_values(tmp_path):

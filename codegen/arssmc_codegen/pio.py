@@ -61,13 +61,13 @@ import re
 import shlex
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
 
-from arssmc.core import resources
+from arssmc.core import elf, resources
+from arssmc.core.elf import ElfError
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 STANDIN_DIR = resources.standin_dir()
@@ -78,12 +78,6 @@ DEFAULT_ENV = "megaADK"
 _STAMP_NAME = ".arssmc-seed.json"
 _LOCK_NAME = ".arssmc-seed.lock"
 _LOG_TAIL_LINES = 40
-
-# ELF constants used by the section-size reader
-_SHT_NOBITS = 8
-_SHF_WRITE = 0x1
-_SHF_ALLOC = 0x2
-_EM_AVR = 83
 
 
 class PioError(RuntimeError):
@@ -427,49 +421,11 @@ def _board_limits(
 
 
 def elf_memory_usage(elf_path: Path | str) -> tuple[int, int]:
-    """(flash_bytes, ram_bytes) of an ELF file, from its section headers.
-
-    AVR (like ``avr-size`` and PlatformIO): flash = .text + .data + .bootloader,
-    RAM = .data + .bss + .noinit. Other machines (Berkeley ``size``):
-    flash = allocated sections with contents, RAM = writable allocated sections.
-    """
-    data = Path(elf_path).read_bytes()
-    if data[:4] != b"\x7fELF":
-        raise PioError("%s is not an ELF file" % elf_path)
-    is64 = data[4] == 2
-    endian = "<" if data[5] == 1 else ">"
-    (machine,) = struct.unpack_from(endian + "H", data, 18)
-    if is64:
-        (shoff,) = struct.unpack_from(endian + "Q", data, 0x28)
-        shentsize, shnum, shstrndx = struct.unpack_from(endian + "HHH", data, 0x3A)
-        sh_fmt = endian + "IIQQQQIIQQ"
-    else:
-        (shoff,) = struct.unpack_from(endian + "I", data, 0x20)
-        shentsize, shnum, shstrndx = struct.unpack_from(endian + "HHH", data, 0x2E)
-        sh_fmt = endian + "IIIIIIIIII"
-    headers = [struct.unpack_from(sh_fmt, data, shoff + i * shentsize) for i in range(shnum)]
-    str_off = headers[shstrndx][4] if shnum else 0
-
-    def _name(offset: int) -> str:
-        end = data.index(b"\0", str_off + offset)
-        return data[str_off + offset : end].decode("ascii", "replace")
-
-    flash = ram = 0
-    for sh_name, sh_type, sh_flags, _addr, _off, sh_size, *_ in headers:
-        name = _name(sh_name)
-        if machine == _EM_AVR:
-            if name in (".text", ".data", ".bootloader"):
-                flash += sh_size
-            if name in (".data", ".bss", ".noinit"):
-                ram += sh_size
-            continue
-        if not sh_flags & _SHF_ALLOC:
-            continue
-        if sh_type != _SHT_NOBITS:
-            flash += sh_size
-        if sh_flags & _SHF_WRITE:
-            ram += sh_size
-    return flash, ram
+    """(flash_bytes, ram_bytes) of an ELF file (:func:`arssmc.core.elf.memory_usage`)."""
+    try:
+        return elf.memory_usage(elf_path)
+    except ElfError as exc:
+        raise PioError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- build / flash

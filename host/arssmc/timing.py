@@ -70,6 +70,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
+from .core import elf
 from .core.resources import work_dir
 from .rig import POSE_MESSAGES
 from .core.spec import Spec
@@ -299,21 +300,6 @@ _INSN = re.compile(r"^\s*([0-9a-f]+):\s+(?:[0-9a-f]{2} )+\s*(\S+)\s*([^;]*)(?:;(
 _TARGET = re.compile(r"0x([0-9a-f]+)\s*<([^>]*)>")
 
 
-def _elf_section(data: bytes, name: str) -> bytes:
-    """Contents of one section of a 32-bit little-endian ELF (empty if absent or NOBITS)."""
-    import struct
-
-    shoff, = struct.unpack_from("<I", data, 0x20)
-    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x2E)
-    secs = [struct.unpack_from("<IIIIIIIIII", data, shoff + i * shentsize) for i in range(shnum)]
-    strtab = secs[shstrndx][4]
-    for sh in secs:
-        end = data.index(b"\0", strtab + sh[0])
-        if data[strtab + sh[0]:end].decode("latin-1") == name and sh[1] != 8:
-            return data[sh[4]:sh[4] + sh[5]]
-    return b""
-
-
 def parse_disassembly(text: str) -> dict[int, dict[str, Any]]:
     """Functions of ``avr-objdump -d -C`` output: ``{entry: {name, insns: [(addr, op, args, target)]}}``."""
     funcs: dict[int, dict[str, Any]] = {}
@@ -433,7 +419,7 @@ def static_stack_of_elf(elf_path: str | Path) -> dict[str, Any]:
     proc = subprocess.run([objdump, "-d", "-C", str(elf_path)], capture_output=True, text=True)
     if proc.returncode != 0:
         return {"available": False, "reason": proc.stderr.strip()[-200:]}
-    data = _elf_section(Path(elf_path).read_bytes(), ".data")
+    data = elf.section_bytes(elf_path, ".data")
     words = [int.from_bytes(data[i:i + 2], "little") for i in range(0, len(data) - 1, 2)]
     return static_stack(parse_disassembly(proc.stdout), words)
 
@@ -694,11 +680,9 @@ def phase_ids(project: Path) -> tuple[int, dict[str, int]]:
     return step, ids
 
 
-def _poll_serial_pc(elf: Path) -> int | None:
+def _poll_serial_pc(elf_path: Path) -> int | None:
     """Entry of the firmware's ``poll_serial`` (the link decoder the main loop calls)."""
-    from .boards.emulated import elf_symbols
-
-    found = [v for k, v in elf_symbols(elf).items() if "poll_serial" in k and v < 0x40000]
+    found = [v for k, v in elf.symbols(elf_path).items() if "poll_serial" in k and v < 0x40000]
     return found[0] if len(found) == 1 else None
 
 

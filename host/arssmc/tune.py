@@ -56,7 +56,6 @@ import hashlib
 import json
 import math
 import os
-import re
 import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -65,6 +64,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import tomlkit
 
 from . import __version__
 from .core.errors import SpecError
@@ -932,109 +932,50 @@ class Evaluator:
 
 
 # ============================================================================ the output spec
-_TABLE_RE = re.compile(r"^\s*\[\s*([^\[\]#]+?)\s*\]\s*(#.*)?$")
-_ARRAY_TABLE_RE = re.compile(r"^\s*\[\[\s*([^\[\]#]+?)\s*\]\]\s*(#.*)?$")
-_KEY_RE = re.compile(r"^(\s*)([A-Za-z0-9_-]+)(\s*=\s*)(.*)$")
-
-
-def _fmt_value(v) -> str:
+def _plain(v) -> Any:
+    """A gain value as TOML writes it: floats (``inf`` for an open bound), lists for vectors."""
     if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
-    v = float(v)
-    if math.isinf(v):
-        return "inf" if v > 0 else "-inf"
-    return repr(v)
+        return [_plain(x) for x in v]
+    return float(v)
 
 
-def _value_end(lines: list[str], i: int, start: int) -> tuple[int, int]:
-    """(line, column) just past the TOML value that begins at ``lines[i][start:]`` (arrays may span lines)."""
-    line = lines[i]
-    if line[start:start + 1] != "[":
-        hash_at = line.find("#", start)
-        end = len(line) if hash_at < 0 else hash_at
-        return i, len(line[:end].rstrip())
-    depth = 0
-    j, col = i, start
-    while j < len(lines):
-        text = lines[j]
-        while col < len(text):
-            ch = text[col]
-            if ch == "#":
-                break
-            if ch == "[":
-                depth += 1
-            elif ch == "]":
-                depth -= 1
-                if depth == 0:
-                    return j, col + 1
-            col += 1
-        j, col = j + 1, 0
-    raise TuneError("--spec", f"unterminated array in line {i + 1}")
+def _toml_table(doc: tomlkit.TOMLDocument, name: str):
+    """The table ``name`` (dotted) of ``doc``; :class:`TuneError` when the file has none."""
+    t: Any = doc
+    for part in name.split("."):
+        t = t.get(part) if hasattr(t, "get") else None
+        if t is None or not hasattr(t, "item"):
+            raise TuneError("--spec", f"table [{name}] is not in the spec file; cannot put the "
+                                      "tuned values there")
+    return t
 
 
 def edit_toml_tables(text: str, values: dict[str, dict[str, Any]],
                      comment_out: dict[str, tuple[set[str], str]] | None = None) -> str:
-    """Set ``values[table][key]`` in the text of a TOML file, keeping everything else.
+    """Set ``values[table][key]`` in the text of a TOML file, keeping everything else
+    (comments, layout, key order; tomlkit).
 
-    Tables are found by their ``[header]`` lines (a table given as an inline table or through
-    dotted keys is not supported: :class:`TuneError`). An existing ``key = value`` line keeps
-    its indentation and trailing comment; a missing key is added after the table's last key.
-    ``comment_out[table] = (keys, reason)`` turns those key lines into comments.
+    An existing key keeps its place, indentation and trailing comment; a missing key is added
+    at the end of its table. ``comment_out[table] = (keys, reason)`` replaces those keys by a
+    comment ``# key = value  # reason`` at the end of the table. A table the file does not
+    have is a :class:`TuneError`.
     """
-    comment_out = comment_out or {}
-    lines = text.split("\n")
-    table = ""
-    done: dict[str, set[str]] = {t: set() for t in values}
-    last_line: dict[str, int] = {}
-    out: list[str] = []
-    i = 0
-    while i < len(lines):
-        line = lines[i]
-        m = _ARRAY_TABLE_RE.match(line) or _TABLE_RE.match(line)
-        if m:
-            table = re.sub(r"\s*\.\s*", ".", m.group(1))
-            out.append(line)
-            last_line[table] = len(out)
-            i += 1
-            continue
-        km = _KEY_RE.match(line)
-        if km and (table in values or table in comment_out):
-            key = km.group(2)
-            start = len(km.group(1)) + len(key) + len(km.group(3))
-            j, col = _value_end(lines, i, start)
-            rest = lines[j][col:]
-            if table in values and key in values[table]:
-                out.append(f"{km.group(1)}{key}{km.group(3)}{_fmt_value(values[table][key])}{rest}")
-                done[table].add(key)
-                last_line[table] = len(out)
-                i = j + 1
-                continue
-            if table in comment_out and key in comment_out[table][0]:
-                for k in range(i, j + 1):
-                    out.append("# " + lines[k] + (f"  # {comment_out[table][1]}" if k == j else ""))
-                last_line[table] = len(out)
-                i = j + 1
-                continue
-            out.extend(lines[i:j + 1])
-            last_line[table] = len(out)
-            i = j + 1
-            continue
-        out.append(line)
-        if km and table:
-            last_line[table] = len(out)
-        i += 1
-    inserts = []
-    for t, kv in values.items():
-        missing = [k for k in kv if k not in done[t]]
-        if not missing:
-            continue
-        if t not in last_line:
-            raise TuneError("--spec", f"table [{t}] is not written as a [{t}] header in the spec "
-                                      "file; cannot put the tuned values there")
-        inserts.append((last_line[t], [f"{k} = {_fmt_value(kv[k])}" for k in missing]))
-    for at, new in sorted(inserts, reverse=True):
-        out[at:at] = new
-    return "\n".join(out)
+    doc = tomlkit.parse(text)
+    for name, kv in values.items():
+        t = _toml_table(doc, name)
+        for key, v in kv.items():
+            new = tomlkit.item(_plain(v))
+            if key in t:
+                old = t.item(key).trivia
+                new.trivia.indent, new.trivia.comment_ws, new.trivia.comment = old.indent, old.comment_ws, old.comment
+            t[key] = new
+    for name, (keys, reason) in (comment_out or {}).items():
+        t = _toml_table(doc, name)
+        for key in [k for k in t if k in keys]:
+            old = " ".join(t.item(key).as_string().split())
+            t.remove(key)
+            t.add(tomlkit.comment(f"{key} = {old}  # {reason}"))
+    return tomlkit.dumps(doc)
 
 
 def tuned_spec_text(problem: TuneProblem, source_text: str, x: Sequence[float],
@@ -1248,7 +1189,7 @@ def run_cli(args) -> int:
     for (f, j), v in zip(problem.fields, res.x):
         if j == 0:
             vals = [res.x[k] for k, (ff, _) in enumerate(problem.fields) if ff == f]
-            print(f"  {f:<6} = {_fmt_value(vals)}")
+            print(f"  {f:<6} = {tomlkit.item(_plain(vals)).as_string()}")
     print(f"wrote {out}")
     if not res.outcome.feasible:
         print("warning: no feasible gains were found (see the final cost); more iterations, a "

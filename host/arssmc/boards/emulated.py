@@ -109,7 +109,7 @@ from typing import Iterable, NamedTuple
 
 import serial  # pyserial
 
-from arssmc.core import resources
+from arssmc.core import elf, resources
 from arssmc.core.errors import BoardError
 
 F_CPU = 16_000_000
@@ -326,32 +326,15 @@ VECTOR_NAMES = {23: "TIMER0_OVF", 25: "USART0_RX", 26: "USART0_UDRE", 27: "USART
 
 
 def elf_symbols(elf_path: str | os.PathLike) -> dict[str, int]:
-    """``{name: value}`` of the ELF's symbol table (32-bit little-endian ELF, as avr-gcc writes).
+    """``{name: value}`` of the ELF's symbol table (:func:`arssmc.core.elf.symbols`).
 
     Data-space symbols keep their 0x800000 offset (``__bss_end`` = 0x8005b3); subtract it for
     a data address.
     """
-    import struct
-
-    data = Path(elf_path).read_bytes()
-    if data[:4] != b"\x7fELF" or data[4] != 1 or data[5] != 1:
-        raise EmulatorError(f"{elf_path}: expected a 32-bit little-endian ELF file")
-    shoff, = struct.unpack_from("<I", data, 0x20)
-    shentsize, shnum = struct.unpack_from("<HH", data, 0x2E)
-    sections = [struct.unpack_from("<IIIIIIIIII", data, shoff + i * shentsize) for i in range(shnum)]
-    out: dict[str, int] = {}
-    for sh in sections:
-        if sh[1] != 2:  # SHT_SYMTAB
-            continue
-        strtab = sections[sh[6]]
-        str_off = strtab[4]
-        for j in range(sh[5] // 16):
-            name_off, value, _size, _info, _other, _shndx = struct.unpack_from("<IIIBBH", data, sh[4] + 16 * j)
-            if not name_off:
-                continue
-            end = data.index(b"\0", str_off + name_off)
-            out[data[str_off + name_off:end].decode("latin-1")] = value
-    return out
+    try:
+        return elf.symbols(elf_path)
+    except elf.ElfError as exc:
+        raise EmulatorError(str(exc)) from None
 
 
 def set_realtime_priority(pid: int, priority: int) -> bool:
@@ -385,26 +368,12 @@ def emulated_mega_adk(elf_path: str | os.PathLike | None = None, **kwargs) -> "E
 
 
 def elf_flash_image(elf_path: str | os.PathLike) -> bytes:
-    """The bytes an ELF puts into flash from address 0 (its loadable segments below the
-    0x800000 data-space offset, at their load addresses: .text then the .data initialisers;
-    gaps 0xFF as erased flash): what a programmer writes and reads back."""
-    import struct
-
-    data = Path(elf_path).read_bytes()
-    if data[:4] != b"\x7fELF" or data[4] != 1 or data[5] != 1:
-        raise EmulatorError(f"{elf_path}: expected a 32-bit little-endian ELF file")
-    phoff, = struct.unpack_from("<I", data, 0x1C)
-    phentsize, phnum = struct.unpack_from("<HH", data, 0x2A)
-    image = bytearray()
-    for i in range(phnum):
-        p_type, p_offset, _vaddr, p_paddr, p_filesz = struct.unpack_from("<IIIII", data, phoff + i * phentsize)
-        if p_type != 1 or not p_filesz or p_paddr >= 0x800000:  # PT_LOAD into flash
-            continue
-        end = p_paddr + p_filesz
-        if len(image) < end:
-            image.extend(b"\xff" * (end - len(image)))
-        image[p_paddr:end] = data[p_offset:p_offset + p_filesz]
-    return bytes(image)
+    """The bytes an ELF puts into flash from address 0 (:func:`arssmc.core.elf.flash_image`):
+    what a programmer writes and reads back."""
+    try:
+        return elf.flash_image(elf_path)
+    except elf.ElfError as exc:
+        raise EmulatorError(str(exc)) from None
 
 
 def stack_paint_address(elf_path: str | os.PathLike) -> int:

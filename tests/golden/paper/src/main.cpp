@@ -213,7 +213,8 @@ static void send_body(app_state *a, uint8_t type, uint8_t body_len)
     }
 }
 
-static void send_hello(app_state *a)
+/* The HELLO body (this board's identification) into body[0 .. ARSSMC_HELLO_BODY_LEN). */
+static void hello_pack(uint8_t *body)
 {
     arssmc_hello_t m;
     m.protocol_version = (uint8_t)ARSSMC_PROTOCOL_VERSION;
@@ -222,7 +223,12 @@ static void send_hello(app_state *a)
     m.controller_kind = (uint8_t)CTL_CONTROLLER_KIND_ID;
     m.rate_hz = (uint16_t)CTL_RATE_HZ;
     m.baud = (uint32_t)CTL_BAUD;
-    arssmc_hello_pack(rt_link_tx_body(&a->link), &m);
+    arssmc_hello_pack(body, &m);
+}
+
+static void send_hello(app_state *a)
+{
+    hello_pack(rt_link_tx_body(&a->link));
     /* A leading delimiter ends whatever partial frame the host holds (a frame cut by a
      * reset), so the HELLO after a reset is never glued to it and lost. */
     static const uint8_t kDelimiter = 0;
@@ -239,15 +245,8 @@ static uint8_t send_hello_queued(app_state *a)
     if (frame == 0) {
         return 0;
     }
-    arssmc_hello_t m;
-    m.protocol_version = (uint8_t)ARSSMC_PROTOCOL_VERSION;
-    m.fw_version = (uint16_t)ARSSMC_RT_VERSION;
-    memcpy(m.spec_sha8, kSpecSha8, sizeof m.spec_sha8);
-    m.controller_kind = (uint8_t)CTL_CONTROLLER_KIND_ID;
-    m.rate_hz = (uint16_t)CTL_RATE_HZ;
-    m.baud = (uint32_t)CTL_BAUD;
     frame[0] = 0; /* the leading delimiter, as send_hello */
-    arssmc_hello_pack(frame + 1u + RT_LINK_BODY_OFFSET, &m);
+    hello_pack(frame + 1u + RT_LINK_BODY_OFFSET);
     rt_hal_serial_tx_commit(
         (uint8_t)(1u + rt_link_frame_in_place(&a->link, frame + 1, ARSSMC_MSG_HELLO, ARSSMC_HELLO_BODY_LEN)));
     return 1;
