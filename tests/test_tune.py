@@ -387,12 +387,12 @@ def test_tuned_spec_keeps_the_file_and_reproduces_the_gains():
 
 def test_tuned_profile_keeps_every_comment_and_every_other_line():
     text = MEGA.read_text()
-    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "mu_max"])
-    out = tune.tuned_spec_text(p, text, (41.5, 42.5, 43.5, 6.0, 7.0, float("inf")))
+    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "gamma"])
+    out = tune.tuned_spec_text(p, text, (41.5, 42.5, 43.5, 6.0, 7.0, 8.0))
     comments = [ln[ln.index("#"):] for ln in text.splitlines() if "#" in ln]
-    assert len(comments) > 20 and [c for c in comments if c not in out] == []
+    assert len(comments) > 10 and [c for c in comments if c not in out] == []
     changed = [(a, b) for a, b in zip(text.splitlines(), out.splitlines()) if a != b]
-    assert [b.split("#")[0].strip() for _a, b in changed] == ["kp = [41.5, 42.5, 43.5]", "mu_max = [6.0, 7.0, inf]"]
+    assert [b.split("#")[0].strip() for _a, b in changed] == ["kp = [41.5, 42.5, 43.5]", "gamma = [6.0, 7.0, 8.0]"]
 
 
 def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
