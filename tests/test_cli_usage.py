@@ -234,3 +234,30 @@ def test_every_run_command_takes_disturbance_none(command):
     argv = [command, "--spec", "paper", "--disturbance", "none"]
     argv += {"timing": [], "tune": ["--trajectory", "I", "--out", "x.toml"]}.get(command, ["--trajectory", "I"])
     assert cli.build_parser().parse_args(argv).disturbance == "none"
+
+
+def test_verbose_switch_adds_debugging_lines_and_keeps_the_output(capsys):
+    args = ["trajectory", "check", "--spec", "mega-adk", "--trajectory", "I"]
+    assert cli.main(args) == 0
+    plain = capsys.readouterr()
+    assert cli.main(["-v", *args]) == 0
+    verbose = capsys.readouterr()
+    assert verbose.out == plain.out and plain.out
+    from arssmc import __version__
+
+    assert "Python" not in plain.err
+    assert verbose.err.startswith(f"arssmc {__version__}, Python ") and " ".join(args) in verbose.err
+
+
+def test_diagnostics_go_through_logging_to_stderr_as_plain_lines(capsys):
+    import logging
+
+    cli.configure_logging(verbose=False)
+    logging.getLogger("arssmc.tune").info("tuning 3 gains")
+    logging.getLogger("arssmc_codegen.pio").warning("warning: a note")
+    logging.getLogger("arssmc.rig").debug("hidden without --verbose")
+    assert capsys.readouterr() == ("", "tuning 3 gains\nwarning: a note\n")
+    cli.configure_logging(verbose=True)
+    logging.getLogger("arssmc.rig").debug("shown with --verbose")
+    assert capsys.readouterr().err == "shown with --verbose\n"
+    cli.configure_logging(verbose=False)

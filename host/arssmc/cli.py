@@ -14,6 +14,7 @@ errors stay fast.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import time
@@ -27,6 +28,8 @@ from .core.errors import SpecError
 from .core.profiles import PROFILE_DIR, resolve_spec_path  # noqa: F401
 from .core.spec import CONTROLLER_KINDS, Spec, load_spec
 from .report import disturbance_note
+
+_log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------- registry
@@ -309,6 +312,8 @@ def build_parser(commands: list[Command] | None = None) -> argparse.ArgumentPars
         prog="arssmc", description="ARSSMC Mecanum-robot controller: spec -> model runs, firmware, HIL proof")
     parser.add_argument("--version", action="version", version=f"arssmc {__version__}")
     parser.add_argument("--traceback", action="store_true", help="show the traceback of unexpected errors")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="also print debugging diagnostics on stderr (commands run, files used)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for c in commands if commands is not None else COMMANDS:
         p = sub.add_parser(c.name, help=c.help, description=c.help)
@@ -330,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (argparse prints them)
         return exc.code if isinstance(exc.code, int) else 2
+    configure_logging(getattr(args, "verbose", False))
+    _log.debug("arssmc %s, Python %s: %s", __version__, sys.version.split()[0], " ".join(sys.argv[1:] if argv is None else argv))
     run = getattr(args, "run", None) or getattr(args, "func", None)
     if run is None:
         parser.print_help(sys.stderr)
@@ -352,6 +359,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ERROR_PREFIX}{type(exc).__name__}: {exc} (rerun with --traceback for details)",
               file=sys.stderr)
         return 1
+
+
+class _StderrHandler(logging.Handler):
+    """Each record's message on the current ``sys.stderr`` (looked up at every record, so a
+    replaced stderr gets it too)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(self.format(record) + "\n")
+            sys.stderr.flush()
+        except Exception:  # noqa: BLE001 - logging's own policy for a failing handler
+            self.handleError(record)
+
+
+def configure_logging(verbose: bool = False) -> None:
+    """The tools' diagnostics (loggers ``arssmc`` and ``arssmc_codegen``) on stderr as plain
+    lines: progress and notes (INFO) always, debugging (DEBUG) with ``--verbose``."""
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    for name in ("arssmc", "arssmc_codegen"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(logging.DEBUG if verbose else logging.INFO)
+        logger.propagate = False
 
 
 def _silence_stdout() -> None:
@@ -458,7 +489,7 @@ def _run_jobs(jobs: list[_Job], n_proc: int) -> list[tuple[Any, Any]]:
 def _progress(job: _Job, run: Any, t0: float) -> None:
     from .report import status_text
 
-    print(f"{job.kind}: {status_text(run)} ({time.monotonic() - t0:.1f} s)", file=sys.stderr)
+    _log.info("%s: %s (%.1f s)", job.kind, status_text(run), time.monotonic() - t0)
 
 
 def _print_results(results: dict[str, tuple[Any, Any]], traj: Any, comparison: bool) -> None:

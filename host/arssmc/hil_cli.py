@@ -21,6 +21,7 @@ into ``--out`` (default ``./arssmc-demo``).
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
@@ -28,6 +29,8 @@ from pathlib import Path
 from .core.errors import BoardError, SpecError
 from .core.resources import work_dir
 from .core.spec import Spec
+
+_log = logging.getLogger(__name__)
 
 WORK_DIR = work_dir()
 
@@ -51,15 +54,16 @@ def prepare_firmware(spec: Spec, kind: str, trajectory: str, board: str,
 
     project = project or project_dir_for(spec, kind, trajectory)
     generate(spec, project, kind, trajectory)
+    _log.debug("generated %s for %s on trajectory %s; building PlatformIO env %s", project, kind, trajectory,
+               {"emulated": "megaADK", "native": "host"}.get(board, "(none)"))
     env = {"emulated": "megaADK", "native": "host"}.get(board)
     if env is not None:
         res = pio.build(project, env)
         if env == "megaADK":
             from arssmc_codegen.commands import usage_line
 
-            print(f"firmware {res.elf_path.relative_to(project)}: "
-                  f"{usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}",
-                  file=sys.stderr)
+            _log.info("firmware %s: %s", res.elf_path.relative_to(project),
+                      usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max))
     return project
 
 
@@ -245,8 +249,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     spec = load_spec("mega-adk")
     out = args.out or DEMO_OUT
     out.mkdir(parents=True, exist_ok=True)
-    print(f"demo: {spec.name} ({spec.description}); trajectory I on the emulated ATmega2560, lockstep",
-          file=sys.stderr)
+    _log.info("demo: %s (%s); trajectory I on the emulated ATmega2560, lockstep", spec.name, spec.description)
     try:
         return run_hil_command(spec, "I", spec.controller.kind, "emulated", None, "lockstep",
                                out / "hil-I.json", out / "figures", free_path(out / "hil-I.jsonl"),

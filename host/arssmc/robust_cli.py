@@ -12,15 +12,18 @@ beside the model (``board_vs_model.md``).
 
 from __future__ import annotations
 
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .core.errors import SpecError
+
 from .core.spec import (CONTROLLER_KINDS, ROBUSTNESS_PARAMETERS, Robustness, Spec, _Reader, load_spec,
                    parse_robustness)
+
+_log = logging.getLogger(__name__)
 
 # the tolerances of the model-against-emulated-board test (hil_tests/test_hil_rig.py)
 BOARD_IAE_REL = 0.35
@@ -103,16 +106,15 @@ def run_cli(args) -> int:
     store = Store(out, study)
     where = (f"the cluster at {args.scheduler}" if args.scheduler else
              ("this process" if args.workers == 0 else "a local Dask cluster"))
-    print(f"robustness: {study.samples} samples x {len(study.trajectories)} trajectory(ies) x "
-          f"{len(study.controllers)} controller(s) of {study.spec.name}, seed {study.seed}, on {where}",
-          file=sys.stderr)
+    _log.info(f"robustness: {study.samples} samples x {len(study.trajectories)} trajectory(ies) x "
+              f"{len(study.controllers)} controller(s) of {study.spec.name}, seed {study.seed}, on {where}")
     t0 = time.monotonic()
     try:
         counts = run_study(study, store, scheduler=args.scheduler, workers=args.workers,
                            progress=not args.no_progress)
     except KeyboardInterrupt:
-        print(f"interrupted: the finished chunks are in {out / 'chunks'}; rerun the same command "
-              "to resume", file=sys.stderr)
+        _log.warning(f"interrupted: the finished chunks are in {out / 'chunks'}; rerun the same command "
+                     "to resume")
         raise
     wall = time.monotonic() - t0
     table = store.table()

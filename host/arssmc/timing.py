@@ -58,6 +58,7 @@ timeline (the step regions), "hw" adds the interrupt overhead simavr leaves out.
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import sys
@@ -74,6 +75,8 @@ from .core import elf
 from .core.resources import work_dir
 from .rig import POSE_MESSAGES
 from .core.spec import Spec
+
+_log = logging.getLogger(__name__)
 
 SCHEMA = "arssmc.timing/1"
 F_CPU = 16_000_000
@@ -1201,7 +1204,7 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
     ``core_target_cycles``: the worst-case cycles allowed to the control core net of
     interrupts (estimator + reference + law + Heun + PWM write), reported as met or missed;
     it is a figure of merit, not part of the verdict (the CPU budget is)."""
-    log = log or (lambda msg: print(msg, file=sys.stderr))
+    log = log or _log.info
     if rate_hz is not None:
         spec = spec.with_rate(rate_hz)
     kind = kind or spec.controller.kind

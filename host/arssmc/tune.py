@@ -54,6 +54,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import os
 import sys
@@ -69,6 +70,8 @@ import tomlkit
 from . import __version__
 from .core.errors import SpecError
 from .core.spec import Robot, Spec, load_spec, parse_spec
+
+_log = logging.getLogger(__name__)
 
 CHECKPOINT_SCHEMA = "arssmc.tune-checkpoint/1"
 TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
@@ -1133,10 +1136,9 @@ def run_cli(args) -> int:
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
     jobs = args.jobs or min(3, os.cpu_count() or 1)  # as the other commands (--jobs help)
-    print(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
-          f"{problem.spec.controller.rate_hz:g} Hz (plant {problem.spec.controller.plant_rate_hz:g} Hz), "
-          f"{len(problem.scenarios)} scenario(s), {jobs} process(es), backend {problem.backend}",
-          file=sys.stderr)
+    _log.info(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
+              f"{problem.spec.controller.rate_hz:g} Hz (plant {problem.spec.controller.plant_rate_hz:g} Hz), "
+              f"{len(problem.scenarios)} scenario(s), {jobs} process(es), backend {problem.backend}")
     ckpt = (Checkpoint(args.checkpoint, problem.fingerprint(), problem.describe())
             if args.checkpoint else None)
     t0 = time.monotonic()
@@ -1147,8 +1149,8 @@ def run_cli(args) -> int:
                                  checkpoint=ckpt, progress=not args.no_progress)
         except KeyboardInterrupt:
             if ckpt is not None:
-                print(f"interrupted: finished evaluations are in {ckpt.path}; rerun the same "
-                      "command to resume", file=sys.stderr)
+                _log.warning(f"interrupted: finished evaluations are in {ckpt.path}; rerun the same "
+                             "command to resume")
             raise
         wall = time.monotonic() - t0
         start_d = ev.local.details(res.start_x)
@@ -1192,8 +1194,8 @@ def run_cli(args) -> int:
             print(f"  {f:<6} = {tomlkit.item(_plain(vals)).as_string()}")
     print(f"wrote {out}")
     if not res.outcome.feasible:
-        print("warning: no feasible gains were found (see the final cost); more iterations, a "
-              "larger --step or other --bounds may help", file=sys.stderr)
+        _log.warning("warning: no feasible gains were found (see the final cost); more iterations, a "
+                     "larger --step or other --bounds may help")
     if args.confirm != "none":
         confirm(out, problem, args.confirm, final_d)
     return 0
