@@ -310,7 +310,7 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_sp
     tel = emulator_run.phases["telemetry"]
     every = mega_spec.board.telemetry_diag_every
     assert np.mean(tel > 2_300) <= (1.0 / every if every else 0.0) + 0.002  # only DIAG periods
-    assert tel.max() <= 6_000  # a DIAG period: 5,347 cycles measured
+    assert tel.max() <= 6_000  # a DIAG period (52-byte body): 5,860 cycles worst over whole trajectories I and II
     # GPIOR1/GPIOR2 (I/O 0x2a/0x2b, data 0x4a/0x4b) belong to the UART ISRs, which keep r30/r31
     # there: no other code of the firmware touches them
     dis = subprocess.run(["avr-objdump", "-d", emulator_run.build["elf"]], capture_output=True,

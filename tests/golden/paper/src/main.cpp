@@ -52,6 +52,7 @@
  *   7 pwm
  *   8 telemetry
  */
+#include <stddef.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -469,6 +470,35 @@ static __attribute__((noinline)) void pose_refused(app_state *a)
     a->link.last_reject.detail = 0;
 }
 
+#if CTL_DIAG_EVERY > 0
+/* sigma, lam and mu: one run of ctl_out and of the DIAG body */
+static_assert(ARSSMC_DIAG_OFF_LAM == ARSSMC_DIAG_OFF_SIGMA + 12u && ARSSMC_DIAG_OFF_MU == ARSSMC_DIAG_OFF_LAM + 12u &&
+                  offsetof(ctl_out, lam) == offsetof(ctl_out, sigma) + 12u &&
+                  offsetof(ctl_out, mu) == offsetof(ctl_out, lam) + 12u,
+              "DIAG: sigma, lam, mu adjacent");
+static_assert(ARSSMC_DIAG_WIRE_LEN == RT_LINK_WIRE_LEN(ARSSMC_DIAG_BODY_LEN) &&
+                  ARSSMC_DIAG_WIRE_LEN <= RT_HAL_SERIAL_TX_RESERVE_MAX,
+              "DIAG: the reserved run holds the whole frame");
+
+/* DIAG of the last sample (sigma, lambda, mu, integral state) at board tick `tick`, written
+ * where it is sent from as TELEMETRY is (a free run of the transmit ring, else the link's
+ * transmit body). Out of line: one period in CTL_DIAG_EVERY. */
+static __attribute__((noinline)) void send_diag(app_state *a, uint32_t tick)
+{
+    ctl_diag(&a->ctl, &a->out);
+    uint8_t *const frame = rt_hal_serial_tx_reserve(ARSSMC_DIAG_WIRE_LEN);
+    uint8_t *const body = frame != 0 ? frame + RT_LINK_BODY_OFFSET : rt_link_tx_body(&a->link);
+    memcpy(body + ARSSMC_DIAG_OFF_TICK, &tick, sizeof tick);
+    memcpy(body + ARSSMC_DIAG_OFF_SIGMA, a->out.sigma, 36u); /* sigma, lam, mu */
+    memcpy(body + ARSSMC_DIAG_OFF_INTEGRAL, a->out.integral, sizeof a->out.integral);
+    if (frame != 0) {
+        rt_hal_serial_tx_commit(rt_link_frame_in_place(&a->link, frame, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN));
+    } else {
+        send_body(a, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN);
+    }
+}
+#endif
+
 /* The period's work inside the step region (app_loop_once marks it); start_us = its start. */
 static void control_period(app_state *a, uint32_t start_us)
 {
@@ -578,16 +608,8 @@ static void control_period(app_state *a, uint32_t start_us)
     }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
-        arssmc_diag_t d;
         a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
-        ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu, integral state of the last sample */
-        d.tick = tick;
-        memcpy(d.sigma, a->out.sigma, sizeof d.sigma);
-        memcpy(d.lam, a->out.lam, sizeof d.lam);
-        memcpy(d.mu, a->out.mu, sizeof d.mu);
-        memcpy(d.integral, a->out.integral, sizeof d.integral);
-        arssmc_diag_pack(rt_link_tx_body(&a->link), &d);
-        send_body(a, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN);
+        send_diag(a, tick);
     }
 #endif
     rt_hal_mark_end(CTL_PHASE_TELEMETRY);
