@@ -7,7 +7,7 @@ host-side into the one pose reading sent at t = 5 s (the plant is untouched; the
 x within +-100 m, so the 100 m glitch reaches the board as x = 99.9 m, a 99.6 m jump). Prints the
 figures of arssmc.stress.summarize per run; lambda, mu and sigma come from the board's DIAG
 frames, one every 50 periods (so their maxima are sampled); the largest integral state is the
-board's sigma for ARSSMC (ARSMC and PID send no integral: n/a). Nothing is asserted.
+largest the board's DIAG frames carried (ARSSMC sigma, ARSMC and PID z). Nothing is asserted.
 
     .venv/bin/python benchmarks/bench_stress_board.py [--controllers arssmc,arsmc,pid] [--cases ...]
 """
@@ -34,7 +34,7 @@ from arssmc.core.sim import _GlitchedSensor  # noqa: E402
 from arssmc.core.spec import load_spec  # noqa: E402
 
 
-DIAG_EVERY = 50  # a DIAG frame (sigma, lambda, mu) every 50 periods (the link has room for it)
+DIAG_EVERY = 50  # a DIAG frame (sigma, lambda, mu, integral state) every 50 periods (the link has room for it)
 
 
 def _trajectory_file(case, folder: Path) -> str:
@@ -79,7 +79,8 @@ def run_case(spec, kind: str, name: str, folder: Path) -> dict:
     finally:
         rig.PoseSensor = PoseSensor
     run = res.run
-    zmax = float(np.max(np.abs(run.sigma))) if kind == "arssmc" and len(run.t) else math.nan
+    z = np.abs(np.asarray(run.integral, dtype=float))
+    zmax = float(np.nanmax(z)) if np.isfinite(z).any() else math.nan  # periods without DIAG: NaN
     m = stress.summarize(run, case, zmax, stress.own_band(run, case))
     m["overruns"] = res.link.get("overruns")
     return m
