@@ -208,9 +208,10 @@ def emulator_run(tmp_path_factory, mega_spec):
 
 
 def _frames_left_at_the_end(spec) -> int:
-    """TELEMETRY frames a run may end with still on the UART: the last one, and one more queued
-    behind a DIAG frame when the profile sends DIAG."""
-    return 1 + (1 if spec.board.telemetry_diag_every else 0)
+    """TELEMETRY frames a run may end with still on the UART: the last one, and those queued
+    behind a DIAG frame when the profile sends DIAG (a DIAG longer than a TELEMETRY frame
+    delays two)."""
+    return 1 + (-(-DIAG_WIRE_B // 49) if spec.board.telemetry_diag_every else 0)
 
 
 def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report, mega_spec):
@@ -298,8 +299,7 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_sp
     """The firmware's USART0 vectors are the runtime's own (rt_hal_uart_isr.S); Arduino's
     HardwareSerial/Print are not linked; the telemetry phase (pack, CRC + COBS, ring copy)
     stays within its measured cost in the periods that send no DIAG (2,114 cycles worst with
-    this firmware; Arduino's Serial path took 8,407); a DIAG period also frames the DIAG through
-    the link's buffer."""
+    this firmware; Arduino's Serial path took 8,407); a DIAG period also frames the DIAG."""
     syms = elf_symbols(emulator_run.build["elf"])
     assert not [k for k in syms if "HardwareSerial" in k or "Print" in k or k == "Serial"]
     for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
@@ -310,7 +310,7 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_sp
     tel = emulator_run.phases["telemetry"]
     every = mega_spec.board.telemetry_diag_every
     assert np.mean(tel > 2_300) <= (1.0 / every if every else 0.0) + 0.002  # only DIAG periods
-    assert tel.max() <= 6_000  # a DIAG period (52-byte body): 5,860 cycles worst over whole trajectories I and II
+    assert tel.max() <= 6_000  # a DIAG period (52-byte body): 5,065 cycles worst over whole trajectories I and II
     # GPIOR1/GPIOR2 (I/O 0x2a/0x2b, data 0x4a/0x4b) belong to the UART ISRs, which keep r30/r31
     # there: no other code of the firmware touches them
     dis = subprocess.run(["avr-objdump", "-d", emulator_run.build["elf"]], capture_output=True,
