@@ -178,7 +178,7 @@ def test_native_board_diag_equals_the_python_float32_model_bit_for_bit(mega_spec
     assert max(abs(v) for d in res.diag for v in d.integral) > 1e-3
 
 
-# Emulated board against the float32 model, closed loop, 10 s of trajectory I (100 DIAG
+# Emulated board against the float32 model, closed loop, 10 s of trajectory I (80 DIAG
 # frames), measured: the largest per-tick difference of mu is 6.6 % of the model's largest mu
 # on that axis; final lambda x 0.0184 vs 0.0228 (-20 %), y 0.00569 vs 0.00506 (+13 %); final
 # mu (2.73, 1.91, 0.533) vs (2.93, 1.96, 0.528). The board's outputs act 1-2 periods later than
