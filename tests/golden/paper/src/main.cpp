@@ -52,6 +52,7 @@
  *   7 pwm
  *   8 telemetry
  */
+#include <stddef.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -63,7 +64,7 @@
 #if ARSSMC_RT_VERSION != 1
 #error "runtime/generator version mismatch: regenerate"
 #endif
-#if ARSSMC_PROTOCOL_VERSION != 4
+#if ARSSMC_PROTOCOL_VERSION != 5
 #error "protocol/generator version mismatch: regenerate"
 #endif
 
@@ -213,7 +214,8 @@ static void send_body(app_state *a, uint8_t type, uint8_t body_len)
     }
 }
 
-static void send_hello(app_state *a)
+/* The HELLO body (this board's identification) into body[0 .. ARSSMC_HELLO_BODY_LEN). */
+static void hello_pack(uint8_t *body)
 {
     arssmc_hello_t m;
     m.protocol_version = (uint8_t)ARSSMC_PROTOCOL_VERSION;
@@ -222,7 +224,12 @@ static void send_hello(app_state *a)
     m.controller_kind = (uint8_t)CTL_CONTROLLER_KIND_ID;
     m.rate_hz = (uint16_t)CTL_RATE_HZ;
     m.baud = (uint32_t)CTL_BAUD;
-    arssmc_hello_pack(rt_link_tx_body(&a->link), &m);
+    arssmc_hello_pack(body, &m);
+}
+
+static void send_hello(app_state *a)
+{
+    hello_pack(rt_link_tx_body(&a->link));
     /* A leading delimiter ends whatever partial frame the host holds (a frame cut by a
      * reset), so the HELLO after a reset is never glued to it and lost. */
     static const uint8_t kDelimiter = 0;
@@ -239,15 +246,8 @@ static uint8_t send_hello_queued(app_state *a)
     if (frame == 0) {
         return 0;
     }
-    arssmc_hello_t m;
-    m.protocol_version = (uint8_t)ARSSMC_PROTOCOL_VERSION;
-    m.fw_version = (uint16_t)ARSSMC_RT_VERSION;
-    memcpy(m.spec_sha8, kSpecSha8, sizeof m.spec_sha8);
-    m.controller_kind = (uint8_t)CTL_CONTROLLER_KIND_ID;
-    m.rate_hz = (uint16_t)CTL_RATE_HZ;
-    m.baud = (uint32_t)CTL_BAUD;
     frame[0] = 0; /* the leading delimiter, as send_hello */
-    arssmc_hello_pack(frame + 1u + RT_LINK_BODY_OFFSET, &m);
+    hello_pack(frame + 1u + RT_LINK_BODY_OFFSET);
     rt_hal_serial_tx_commit(
         (uint8_t)(1u + rt_link_frame_in_place(&a->link, frame + 1, ARSSMC_MSG_HELLO, ARSSMC_HELLO_BODY_LEN)));
     return 1;
@@ -470,6 +470,35 @@ static __attribute__((noinline)) void pose_refused(app_state *a)
     a->link.last_reject.detail = 0;
 }
 
+#if CTL_DIAG_EVERY > 0
+/* sigma, lam and mu: one run of ctl_out and of the DIAG body */
+static_assert(ARSSMC_DIAG_OFF_LAM == ARSSMC_DIAG_OFF_SIGMA + 12u && ARSSMC_DIAG_OFF_MU == ARSSMC_DIAG_OFF_LAM + 12u &&
+                  offsetof(ctl_out, lam) == offsetof(ctl_out, sigma) + 12u &&
+                  offsetof(ctl_out, mu) == offsetof(ctl_out, lam) + 12u,
+              "DIAG: sigma, lam, mu adjacent");
+static_assert(ARSSMC_DIAG_WIRE_LEN == RT_LINK_WIRE_LEN(ARSSMC_DIAG_BODY_LEN) &&
+                  ARSSMC_DIAG_WIRE_LEN <= RT_HAL_SERIAL_TX_RESERVE_MAX,
+              "DIAG: the reserved run holds the whole frame");
+
+/* DIAG of the last sample (sigma, lambda, mu, integral state) at board tick `tick`, written
+ * where it is sent from as TELEMETRY is (a free run of the transmit ring, else the link's
+ * transmit body). Out of line: one period in CTL_DIAG_EVERY. */
+static __attribute__((noinline)) void send_diag(app_state *a, uint32_t tick)
+{
+    ctl_diag(&a->ctl, &a->out);
+    uint8_t *const frame = rt_hal_serial_tx_reserve(ARSSMC_DIAG_WIRE_LEN);
+    uint8_t *const body = frame != 0 ? frame + RT_LINK_BODY_OFFSET : rt_link_tx_body(&a->link);
+    memcpy(body + ARSSMC_DIAG_OFF_TICK, &tick, sizeof tick);
+    memcpy(body + ARSSMC_DIAG_OFF_SIGMA, a->out.sigma, 36u); /* sigma, lam, mu */
+    memcpy(body + ARSSMC_DIAG_OFF_INTEGRAL, a->out.integral, sizeof a->out.integral);
+    if (frame != 0) {
+        rt_hal_serial_tx_commit(rt_link_frame_in_place(&a->link, frame, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN));
+    } else {
+        send_body(a, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN);
+    }
+}
+#endif
+
 /* The period's work inside the step region (app_loop_once marks it); start_us = its start. */
 static void control_period(app_state *a, uint32_t start_us)
 {
@@ -579,15 +608,8 @@ static void control_period(app_state *a, uint32_t start_us)
     }
 #if CTL_DIAG_EVERY > 0
     if (--a->diag_countdown == 0) {
-        arssmc_diag_t d;
         a->diag_countdown = (uint16_t)CTL_DIAG_EVERY;
-        ctl_diag(&a->ctl, &a->out); /* sigma, lambda, mu of the last sample */
-        d.tick = tick;
-        memcpy(d.sigma, a->out.sigma, sizeof d.sigma);
-        memcpy(d.lam, a->out.lam, sizeof d.lam);
-        memcpy(d.mu, a->out.mu, sizeof d.mu);
-        arssmc_diag_pack(rt_link_tx_body(&a->link), &d);
-        send_body(a, ARSSMC_MSG_DIAG, ARSSMC_DIAG_BODY_LEN);
+        send_diag(a, tick);
     }
 #endif
     rt_hal_mark_end(CTL_PHASE_TELEMETRY);
