@@ -10,7 +10,9 @@ each control sample ``k = 0 .. N`` (``t_k = k / rate_hz``, so ``t[-1] = N h``, w
    ``controller.feedback = "pose_velocity"``; with ``"pose"`` the velocity comes from
    :class:`arssmc.core.estimator.VelocityEstimator` at ``controller.estimator_cutoff_hz``);
 3. the controller (:mod:`arssmc.core.controllers`, gains ``spec.controller.gains_for(kind,
-   trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k``;
+   trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k`` (through
+   the reference shaper, :mod:`arssmc.core.shaper`, when ``controller.shaper.enabled``: in
+   the controller's arithmetic; the errors stay those against the reference itself);
 4. the commanded voltages ``u_cmd`` are checked, clipped (``supply.saturate``) to ``u``;
 5. the plant advances over ``[t_k, t_k + h)`` with ``controller.plant_substeps`` RK4 steps,
    ``u`` held (not after the last sample).
@@ -40,12 +42,13 @@ from .estimator import VelocityEstimator
 from .plant import Plant
 from .scenario import Disturbances
 from .sensor import PoseSensor
+from .shaper import ReferenceShaper
 from .spec import Spec
 from .trajectory import Trajectory, load_trajectory
 
 AXES = ("x", "y", "phi")
 _COLUMNS = (("t", 1), ("pose", 3), ("vel", 3), ("ref", 3), ("ref_vel", 3), ("u_cmd", 4), ("u", 4),
-            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3))
+            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3), ("ref_ctl", 3))
 _OFFSET = {}
 _WIDTH = 0
 for _name, _w in _COLUMNS:
@@ -85,6 +88,7 @@ class RunResult:
     status: Status = field(default_factory=lambda: Status("ok"))
     ref_vel: np.ndarray | None = None  # (N, 3) reference velocity
     dtype: str = "float64"
+    ref_ctl: np.ndarray | None = None  # (N, 3) the reference pose the controller was given (shaped)
 
     @property
     def error(self) -> np.ndarray:
@@ -143,6 +147,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     ctl = controller if controller is not None else make_controller(
         kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype, dist.psi_rad, dist.lever_m)
     float32 = bool(getattr(ctl, "float32", False))
+    shaper = ReferenceShaper.from_spec(spec, np.float32 if float32 else np.float64)
     sensor: PoseSensor | _GlitchedSensor = PoseSensor(spec.sensor, ctl_spec.feedback)
     if pose_glitch is not None:
         sensor = _GlitchedSensor(sensor, round(pose_glitch[0] * ctl_spec.rate_hz) / ctl_spec.rate_hz,
@@ -157,7 +162,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     old = np.seterr(all="ignore") if float32 else None
     try:
         status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
-                       n_steps, e_max, u_max, rec, progress)
+                       n_steps, e_max, u_max, rec, progress, shaper)
     finally:
         if old is not None:
             np.seterr(**old)
@@ -175,7 +180,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         t=arr("t", 1), pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3),
         u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
         mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
-        dtype="float32" if float32 else "float64")
+        dtype="float32" if float32 else "float64", ref_ctl=arr("ref_ctl", 3))
 
 
 PROGRESS_EVERY = 1000  # samples between two progress calls
@@ -195,12 +200,13 @@ class _GlitchedSensor:
 
 
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec,
-          progress=None) -> Status:
+          progress=None, shaper=None) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
     record = rec.extend
     measure = sensor.measure
     estimate = estimator.update if estimator is not None else None
     reference = traj.reference
+    shape = shaper.step if shaper is not None else None
     f_ex = dist.f_ex
     step = ctl.step
     advance = plant.advance
@@ -223,7 +229,8 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
             vel_m = estimate(pose_m)
         ref = reference(t)
         pos = ref[0]
-        out = step((pose_m, vel_m, f_ex(t)), ref)
+        cref = shape(ref) if shape is not None else ref
+        out = step((pose_m, vel_m, f_ex(t)), cref)
         uc = out.u_v
         u1, u2, u3, u4 = float(uc[0]), float(uc[1]), float(uc[2]), float(uc[3])
         su = u1 + u2 + u3 + u4
@@ -256,9 +263,9 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
                 reason = f"plant integration failed ({exc}) on [{_fmt(t)}, {_fmt(t + h)}] s"
         else:
             ua = clip((u1, u2, u3, u4))
-        rv = ref[1]
+        rv, cp = ref[1], cref[0]
         record((t, x, y, phi, xd, yd, phid, pos[0], pos[1], pos[2], rv[0], rv[1], rv[2],
-                u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd))
+                u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd, float(cp[0]), float(cp[1]), float(cp[2])))
         if reason is not None:
             return Status("diverged", t, reason)
     return Status("ok")

@@ -109,6 +109,16 @@ Gains = ArssmcGains | ArsmcGains | PidGains
 
 
 @dataclass(frozen=True)
+class Shaper:
+    """The reference shaper of ``[controller.shaper]`` (:mod:`arssmc.core.shaper`): off by
+    default; limits None take the defaults from the motors (:func:`arssmc.core.shaper.shaper_limits`)."""
+
+    enabled: bool = False
+    speed_max: Vec3 | None = None  # m/s, m/s, rad/s
+    accel_max: Vec3 | None = None  # m/s^2, m/s^2, rad/s^2
+
+
+@dataclass(frozen=True)
 class Controller:
     kind: str
     rate_hz: float
@@ -122,6 +132,7 @@ class Controller:
     overrides: dict[str, dict[str, Gains]]  # kind -> trajectory name -> set
     pose_gate: bool = True  # the board refuses poses that jump farther than the robot can move
     soft_start_s: float = 0.1  # after START the wheel voltage limit ramps from 0 to the supply over this
+    shaper: Shaper = Shaper()  # the reference shaper (off by default)
 
     @property
     def soft_start_periods(self) -> int:
@@ -362,7 +373,7 @@ def _gains(t: "_Reader", kind: str, base: Gains | None) -> Gains:
 
 def _controller(t: "_Reader") -> Controller:
     _known(t, {"kind", "rate_hz", "plant_rate_hz", "feedback", "anti_windup", "estimator_cutoff_hz",
-               "failsafe_periods", "cpu_budget_fraction", "pose_gate", "soft_start_s", *CONTROLLER_KINDS})
+               "failsafe_periods", "cpu_budget_fraction", "pose_gate", "soft_start_s", "shaper", *CONTROLLER_KINDS})
     kind = t.choice("kind", CONTROLLER_KINDS)
     rate = t.positive("rate_hz")
     check_control_rate(t.field("rate_hz"), rate)
@@ -399,7 +410,15 @@ def _controller(t: "_Reader") -> Controller:
         cpu_budget_fraction=budget, gains=gains, overrides=overrides,
         pose_gate=t.boolean("pose_gate", True),
         soft_start_s=t.nonnegative("soft_start_s", 0.1),
+        shaper=_shaper(t.table("shaper", optional=True)),
     )
+
+
+def _shaper(t: "_Reader") -> Shaper:
+    _known(t, {"enabled", "speed_max", "accel_max"})
+    return Shaper(enabled=t.boolean("enabled", False),
+                  speed_max=t.vec3("speed_max", positive=True, default=None),
+                  accel_max=t.vec3("accel_max", positive=True, default=None))
 
 
 def _sensor(t: "_Reader") -> Sensor:
