@@ -45,6 +45,7 @@ from arssmc.core.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINC
                                 SINCOS_SHORT_LIMIT, SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S,
                                 SINCOS_TWO_OVER_PI)
 from arssmc.core.errors import SpecError
+from arssmc.core.shaper import shaper_constants, shaper_limits
 from arssmc.core.spec import CONTROLLER_KINDS, Spec, check_control_rate, pose_gate_limits
 from arssmc.core.trajectory import EightTrajectory, Trajectory, load_trajectory
 
@@ -192,6 +193,7 @@ class FirmwareModel:
     diag_every: int
     feedback: str
     anti_windup: str
+    shaper: bool  # the reference shaper runs after the reference (ctl_shape)
     # config.h sections: (title, tuple of Define)
     sections: tuple[tuple[str, tuple[Define, ...]], ...]
     # piecewise reference table (empty for the eight)
@@ -271,6 +273,38 @@ def _gate_section(spec: Spec) -> tuple[Define, ...]:
         _fd("CTL_GATE_PHI_STEP_RAD", phi_step, "pose gate: phi allowance per period, rad"),
         _fd("CTL_GATE_PHI_MARGIN_RAD", phi_margin, "pose gate: phi margin, rad"),
     )
+
+
+def _shaper_section(spec: Spec, period_s: float) -> tuple[Define, ...]:
+    """The reference shaper's flag and, when it is on, its per-axis constants
+    (arssmc.core.shaper.shaper_constants, each rounded once to float32)."""
+    on = spec.controller.shaper.enabled
+    defs = [_flag("CTL_SHAPER", on, "the reference passes through the shaper (controller.shaper.enabled)")]
+    if not on:
+        return tuple(defs)
+    v, a = shaper_limits(spec)
+    c = shaper_constants(v, a, period_s)
+    defs.append(_fd("CTL_SHP_H2_HALF", c["h2_half"][0], "h^2 / 2, s^2"))
+    for i, (suffix, axis) in enumerate(AXES):
+        defs += [
+            _fd(f"CTL_SHP_VMAX_{suffix}", c["speed_max"][i], f"speed limit V of {axis}"),
+            _fd(f"CTL_SHP_AMAX_{suffix}", c["accel_max"][i], f"acceleration limit A of {axis}"),
+            _fd(f"CTL_SHP_GAIN_{suffix}", c["gain"][i], f"approach rate K = A / V of {axis}, 1/s"),
+            _fd(f"CTL_SHP_AMAX_H_{suffix}", c["accel_h"][i], f"A h of {axis}: velocity tolerance and change a period"),
+            _fd(f"CTL_SHP_AMAX_H2_{suffix}", c["accel_h2"][i], f"A h^2 of {axis}: position tolerance"),
+        ]
+        for name, key in (("VMAX", "speed_max"), ("AMAX", "accel_max"), ("AMAX_H", "accel_h"),
+                          ("AMAX_H2", "accel_h2")):
+            defs.append(_bits(f"CTL_SHP_{name}_BITS_{suffix}", c[key][i],
+                              f"bit pattern of CTL_SHP_{name}_{suffix} (a magnitude bound by an integer compare)"))
+    return tuple(defs)
+
+
+def _shaper_manifest(spec: Spec) -> dict:
+    if not spec.controller.shaper.enabled:
+        return {"enabled": False}
+    v, a = shaper_limits(spec)
+    return {"enabled": True, "speed_max": list(v), "accel_max": list(a)}
 
 
 def resolve_trajectory(spec: Spec, trajectory: str | Path | Trajectory | None) -> Trajectory:
@@ -995,6 +1029,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         ("sin/cos of the firmware (arssmc.core.controllers.sincos32)", _sincos_section()),
         *_gain_sections(kind, gains, period_s, traj.name, spec.robot),
         (f"reference trajectory {comment_safe(traj.name)} ({traj_kind})", ref_defs),
+        ("reference shaper (arssmc.core.shaper)", _shaper_section(spec, period_s)),
         ("motor driver pins (Arduino numbering; validated by pins.py)", _pin_section(plan)),
         ("control-step region ids for rt_hal_mark_begin/end (GPIOR0 on the AVR)", tuple(
             _ud(f"CTL_PHASE_{name.upper()}", i, f"{name} region") for name, i in
@@ -1042,6 +1077,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         diag_every=spec.board.telemetry_diag_every,
         feedback=ctl.feedback,
         anti_windup=ctl.anti_windup,
+        shaper=ctl.shaper.enabled,
         sections=sections,
         segments=segments,
         eight_rows=eight_rows,
@@ -1065,6 +1101,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         "baud": spec.board.baud,
         "feedback": ctl.feedback,
         "anti_windup": ctl.anti_windup,
+        "shaper": _shaper_manifest(spec),
         "failsafe_periods": ctl.failsafe_periods,
         "supply_v": vmax,
         "pwm": {
