@@ -19,6 +19,10 @@ deviations), the plant parameter tuple and the xi rows. The reference the *contr
 given may be another array than the one the errors are measured against: the tuner can
 feed it the reference the generated firmware core computes itself (float32, from its tick
 count), recorded once from the core's host build (:func:`arssmc.tune.firmware_references`).
+With the reference shaper on (``controller.shaper.enabled``) the controller is given the
+shaped reference: the shaper is a function of the reference's samples alone, so it is run
+here once, in float32 (:class:`arssmc.core.shaper.ReferenceShaper`, the core's arithmetic),
+over the reference (the core's own reference, when given, is shaped by the core already).
 
 Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 
@@ -52,6 +56,7 @@ from .core.controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
 from .core.controllers import model_constants
 from .core.plant import _rk4_advance, plant_params
 from .core.scenario import Disturbances
+from .core.shaper import ReferenceShaper
 from .core.spec import ArssmcGains, Robot, Spec
 from .core.trajectory import Trajectory
 
@@ -169,7 +174,8 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     (None: the spec's disturbance). ``controller_reference``: (at least N + 1, 9) pos/vel/acc
     given to the controller instead of ``traj.reference(t_k)`` (e.g. the reference the
     generated firmware core computes in float32 from its tick count); the tracking errors
-    that are measured stay those against ``traj.reference``.
+    that are measured stay those against ``traj.reference``. Without it the controller is
+    given ``traj.reference(t_k)``, through the spec's reference shaper when it is on (float32).
 
     Board-like actuation (the model has neither): ``output_delay`` (periods, >= 0) holds the
     previous voltages for that long after each sample before the new ones act, as when the
@@ -231,7 +237,7 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
                      duration_s, output_delay], dtype=np.float64)
     quant = np.array([s.position_quantum_m, s.position_quantum_m, s.angle_quantum_rad])
     if controller_reference is None:
-        cref = ref
+        cref = _shaped(spec, ref)
     else:
         cref = np.ascontiguousarray(np.asarray(controller_reference, dtype=np.float64)[: n_steps + 1])
         if cref.shape != ref.shape:
@@ -240,6 +246,20 @@ def prepare(spec: Spec, traj: Trajectory, duration_s: float, plant_robot: Robot 
     return Prepared(consts, iflags, scal, quant, ref, cref, fex, noise, x0,
                     plant_params(robot, dist.psi_rad, dist.lever_m), terms, h, float(duration_s),
                     (ku, ku, kr), (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"]))
+
+
+def _shaped(spec: Spec, ref: np.ndarray) -> np.ndarray:
+    """``ref`` (rows pos, vel, acc) through the spec's reference shaper in float32, or ``ref``
+    itself when the shaper is off."""
+    shaper = ReferenceShaper.from_spec(spec, np.float32)
+    if shaper is None:
+        return ref
+    out = np.empty_like(ref)
+    for k in range(len(ref)):
+        r = ref[k]
+        p, v, a = shaper.step(((r[0], r[1], r[2]), (r[3], r[4], r[5]), (r[6], r[7], r[8])))
+        out[k, 0:3], out[k, 3:6], out[k, 6:9] = p, v, a
+    return out
 
 
 def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,

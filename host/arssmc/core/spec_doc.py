@@ -58,6 +58,14 @@ DESCRIPTIONS: dict[str, str] = {
                             "refusals count as rejected and a run of them trips the fail-safe.",
     "controller.soft_start_s": "After a re-arm (a START after a stop or trip) the output limit "
                                "ramps from 0 to the supply over this time.",
+    "controller.shaper.enabled": "Pass the reference through the reference shaper on the board "
+                                 "and in the model: per axis, the speed and acceleration bounded, "
+                                 "the reference itself while it keeps within them, else approached "
+                                 "as fast as they allow (a step no longer winds the controller up). "
+                                 "`arssmc trajectory check` then judges the shaped reference.",
+    "controller.shaper.speed_max": "Speed limit of the shaped reference per axis (m/s, m/s, rad/s).",
+    "controller.shaper.accel_max": "Acceleration limit of the shaped reference per axis "
+                                   "(m/s², m/s², rad/s²).",
     "controller.<kind>.kp": "Proportional gain of the surface, per axis (x, y, φ).",
     "controller.<kind>.ki": "Integral gain of the surface, per axis.",
     "controller.<kind>.kd": "Derivative gain of the surface, per axis.",
@@ -132,6 +140,8 @@ DESCRIPTIONS: dict[str, str] = {
 # Defaults that depend on other fields, said in words.
 DEFAULT_TEXT: dict[str, str] = {
     "controller.plant_rate_hz": "4 × rate_hz",
+    "controller.shaper.speed_max": "⅓ of the axis's top speed on the supply",
+    "controller.shaper.accel_max": "⅓ of the axis's acceleration from rest on the supply",
     "controller.<kind>.overrides.<trajectory>.*": "the table's value",
     **{f"motor.{k}": "one form required" for k in (
         "alpha_n_per_v", "beta_kg_per_s", "torque_const_nm_per_a", "back_emf_v_s_per_rad",

@@ -11,6 +11,10 @@ sample ``t_k = k h`` of the spec's rate:
   analytic trajectory, and for a piecewise-linear one the change of its velocity over the
   period, ``(qd_r(t_{k+1}) - qd_r(t_k)) / h`` (a corner is a velocity step the robot has one
   period to make);
+- with the reference shaper on (``controller.shaper.enabled``, :mod:`arssmc.core.shaper`) the
+  reference judged is the shaped one the controller is given (float64): its pose and velocity,
+  and as acceleration the shaper's own (the change of its velocity over the next period for a
+  piecewise-linear reference, which also counts the shaper's return onto the reference);
 - the reference is *infeasible* at ``t_k`` when some ``|u_i| > supply.voltage_v`` (the voltage
   includes the back-EMF of the wheel's speed, so a reference too fast for the supply fails
   here too) or some ``|thetadot_i|`` exceeds the free-running wheel speed on the supply,
@@ -31,6 +35,7 @@ import numpy as np
 from .kinematics import f_vector, g_pinv_apply, wheel_rim_speeds, body_from_world
 from .scenario import Disturbances
 from .errors import SpecError
+from .shaper import ReferenceShaper
 from .spec import Spec
 from .trajectory import Trajectory, load_trajectory
 
@@ -43,6 +48,7 @@ class Feasibility:
     t: np.ndarray  # (N + 1,) s
     u_v: np.ndarray  # (N + 1, 4) wheel voltages needed
     wheel_rad_s: np.ndarray  # (N + 1, 4) wheel speeds needed
+    shaped: bool = False  # the reference judged is the shaper's output
 
     @property
     def max_voltage(self) -> tuple[float, float, int]:
@@ -82,7 +88,8 @@ class Feasibility:
         """Lines for the terminal."""
         umax, ut, ui = self.max_voltage
         wmax, wt, wi = self.max_speed
-        lines = [f"trajectory {self.trajectory}: max |u| = {umax:.3g} V (wheel {ui}, t = {ut:.4g} s) "
+        what = "shaped reference of trajectory" if self.shaped else "trajectory"
+        lines = [f"{what} {self.trajectory}: max |u| = {umax:.3g} V (wheel {ui}, t = {ut:.4g} s) "
                  f"of {self.supply_v:g} V; max |wheel speed| = {wmax:.3g} rad/s (wheel {wi}, "
                  f"t = {wt:.4g} s) of {self.free_speed_rad_s:.3g} rad/s free-running"]
         f = self.failure
@@ -121,17 +128,20 @@ def check(spec: Spec, traj: Trajectory, duration_s: float | None = None) -> Feas
     except SpecError:  # the paper's windows belong to trajectories I and II: no measured F_ex
         dist = Disturbances.none()
     piecewise = traj.segments() is not None
+    shaper = ReferenceShaper.from_spec(spec)
+    reference = traj.reference if shaper is None else (lambda tk: shaper.step(traj.reference(tk)))
     t = np.arange(n + 1) * h
     u = np.empty((n + 1, 4))
     w = np.empty((n + 1, 4))
-    nxt = traj.reference(0.0)
+    nxt = reference(0.0)
     for k in range(n + 1):
         pos, vel, acc = nxt
-        nxt = traj.reference((k + 1) * h)
+        nxt = reference((k + 1) * h)
         if piecewise:
             acc = ((nxt[1][0] - vel[0]) / h, (nxt[1][1] - vel[1]) / h, (nxt[1][2] - vel[2]) / h)
         u[k], w[k] = _needs(spec, pos, vel, acc, dist.f_ex(k * h), dist.psi_rad, dist.lever_m)
-    return Feasibility(traj.name, float(spec.supply.voltage_v), free_speed_rad_s(spec), t, u, w)
+    return Feasibility(traj.name, float(spec.supply.voltage_v), free_speed_rad_s(spec), t, u, w,
+                       shaper is not None)
 
 
 def top_speeds(spec: Spec) -> tuple[float, float, float]:

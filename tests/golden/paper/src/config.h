@@ -207,6 +207,9 @@
 #define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
 #define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
 
+/* ---- reference shaper (arssmc.core.shaper) */
+#define CTL_SHAPER 0 /* the reference passes through the shaper (controller.shaper.enabled) */
+
 /* ---- motor driver pins (Arduino numbering; validated by pins.py) */
 #define CTL_PWM_PINS { 2u, 3u, 5u, 6u } /* PWM pin of wheels 1..4 */
 #define CTL_DIR_PINS_A { 22u, 23u, 24u, 25u } /* direction pin of wheels 1..4: high = reverse (u < 0) */
