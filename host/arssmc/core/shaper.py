@@ -149,13 +149,9 @@ class ReferenceShaper:
 
     def step(self, ref: Ref) -> Ref:
         pos, vel, acc = ref
-        if self.float32:
-            f32 = np.float32
-            raw = [(f32(pos[j]), f32(vel[j]), f32(acc[j])) for j in range(3)]
-            step_axis = _axis32
-        else:
-            raw = [(float(pos[j]), float(vel[j]), float(acc[j])) for j in range(3)]
-            step_axis = _axis64
+        cast = np.float32 if self.float32 else float
+        raw = [(cast(pos[j]), cast(vel[j]), cast(acc[j])) for j in range(3)]
+        step_axis = _axis32 if self.float32 else _axis64
         if self._state is None:
             st = [_first(r, k, self.float32) for r, k in zip(raw, self._ax)]
         else:
