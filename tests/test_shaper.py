@@ -221,3 +221,36 @@ def test_law_bit_exact_with_the_shaper_through_a_step(spec, tmp_path):
         assert {n: tuple(map(float, getattr(o, n))) for n in p._fields} == {n: tuple(map(float, getattr(p, n))) for n in p._fields}, k
         accelerating += ref[2][2] != 0.0
     assert accelerating > 10  # the shaped heading's acceleration fed the law
+
+
+@pytest.mark.sil
+@sil
+def test_a_held_period_steps_the_shaper_too(spec, tmp_path):
+    """Periods without a usable pose (ctl_hold) advance the shaper with the tick, so the shaped
+    reference after them is the one of an unbroken run: the float32 shaper of every tick."""
+    import ctypes
+
+    from arssmc.sil import CtlOut, SilController
+    from arssmc_codegen.generate import generate
+
+    s_on = _on(spec)
+    tr = _step(0, 1.0, 3.0)
+    generate(s_on, tmp_path / "on", None, tr)
+    generate(spec, tmp_path / "off", None, tr)
+    on = SilController(tmp_path / "on", build_dir=tmp_path / "lib_on")
+    off = SilController(tmp_path / "off", build_dir=tmp_path / "lib_off")
+    on._lib.ctl_hold.argtypes = [ctypes.c_void_p, ctypes.POINTER(CtlOut)]
+    on._lib.ctl_hold.restype = None
+    py = ReferenceShaper.from_spec(s_on, np.float32)
+    held = CtlOut()
+    for k in range(500):
+        pos, vel, _ = tr.reference(k * H)
+        off.step((pos, vel, 0.0))
+        want = tuple(tuple(float(v) for v in p) for p in py.step(off.reference()))
+        if 200 <= k < 260 and k % 3:  # two of every three periods held, during the shaped approach
+            on._lib.ctl_hold(on._state, ctypes.byref(held))
+            assert held.tick == k
+            continue
+        on.step((pos, vel, 0.0))
+        assert on.last.tick == k
+        assert tuple(tuple(float(v) for v in p) for p in on.reference()) == want, k
