@@ -10,7 +10,9 @@ each control sample ``k = 0 .. N`` (``t_k = k / rate_hz``, so ``t[-1] = N h``, w
    ``controller.feedback = "pose_velocity"``; with ``"pose"`` the velocity comes from
    :class:`arssmc.core.estimator.VelocityEstimator` at ``controller.estimator_cutoff_hz``);
 3. the controller (:mod:`arssmc.core.controllers`, gains ``spec.controller.gains_for(kind,
-   trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k``;
+   trajectory.name)``) gets ``(pose, vel, F_ex(t_k))`` and the reference at ``t_k`` (through
+   the reference shaper, :mod:`arssmc.core.shaper`, when ``controller.shaper.enabled``: in
+   the controller's arithmetic; the errors stay those against the reference itself);
 4. the commanded voltages ``u_cmd`` are checked, clipped (``supply.saturate``) to ``u``;
 5. the plant advances over ``[t_k, t_k + h)`` with ``controller.plant_substeps`` RK4 steps,
    ``u`` held (not after the last sample).
@@ -41,12 +43,13 @@ from .heading import wrap_pi
 from .plant import Plant
 from .scenario import Disturbances
 from .sensor import PoseSensor
+from .shaper import ReferenceShaper
 from .spec import Spec
 from .trajectory import Trajectory, load_trajectory
 
 AXES = ("x", "y", "phi")
 _COLUMNS = (("t", 1), ("pose", 3), ("vel", 3), ("ref", 3), ("ref_vel", 3), ("u_cmd", 4), ("u", 4),
-            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3), ("integral", 3))
+            ("sigma", 3), ("lam", 3), ("mu", 3), ("sigmadot", 3), ("integral", 3), ("ref_ctl", 3))
 _OFFSET = {}
 _WIDTH = 0
 for _name, _w in _COLUMNS:
@@ -90,6 +93,7 @@ class RunResult:
     # integral of the error); NaN where not known (a controller without integral_states, a
     # board period without DIAG)
     integral: np.ndarray | None = None
+    ref_ctl: np.ndarray | None = None  # (N, 3) the reference pose the controller was given (shaped)
 
     @property
     def error(self) -> np.ndarray:
@@ -148,6 +152,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     ctl = controller if controller is not None else make_controller(
         kind, gains, spec.robot, spec.supply, ctl_spec.anti_windup, h, dtype, dist.psi_rad, dist.lever_m)
     float32 = bool(getattr(ctl, "float32", False))
+    shaper = ReferenceShaper.from_spec(spec, np.float32 if float32 else np.float64)
     sensor: PoseSensor | _GlitchedSensor = PoseSensor(spec.sensor, ctl_spec.feedback)
     if pose_glitch is not None:
         sensor = _GlitchedSensor(sensor, round(pose_glitch[0] * ctl_spec.rate_hz) / ctl_spec.rate_hz,
@@ -162,7 +167,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     old = np.seterr(all="ignore") if float32 else None
     try:
         status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
-                       n_steps, e_max, u_max, rec, progress)
+                       n_steps, e_max, u_max, rec, progress, shaper)
     finally:
         if old is not None:
             np.seterr(**old)
@@ -180,7 +185,8 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
         t=arr("t", 1), pose=arr("pose", 3), vel=arr("vel", 3), ref=arr("ref", 3),
         u_cmd=arr("u_cmd", 4), u=arr("u", 4), sigma=arr("sigma", 3), lam=arr("lam", 3),
         mu=arr("mu", 3), sigmadot=arr("sigmadot", 3), status=status, ref_vel=arr("ref_vel", 3),
-        dtype="float32" if float32 else "float64", integral=arr("integral", 3))
+        dtype="float32" if float32 else "float64", integral=arr("integral", 3),
+        ref_ctl=arr("ref_ctl", 3))
 
 
 PROGRESS_EVERY = 1000  # samples between two progress calls
@@ -211,12 +217,13 @@ def _heading_reduced(ref):
 
 
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec,
-          progress=None) -> Status:
+          progress=None, shaper=None) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
     record = rec.extend
     measure = sensor.measure
     estimate = estimator.update if estimator is not None else None
     reference = traj.reference
+    shape = shaper.step if shaper is not None else None
     f_ex = dist.f_ex
     step = ctl.step
     integral_states = getattr(ctl, "integral_states", None)
@@ -241,7 +248,9 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
             vel_m = estimate(pose_m)
         ref = reference(t)
         pos = ref[0]
-        out = step((pose_m, vel_m, f_ex(t)), ref if -PI <= pos[2] <= PI else _heading_reduced(ref))
+        cref = shape(ref) if shape is not None else ref
+        cp = cref[0]
+        out = step((pose_m, vel_m, f_ex(t)), cref if -PI <= cp[2] <= PI else _heading_reduced(cref))
         uc = out.u_v
         u1, u2, u3, u4 = float(uc[0]), float(uc[1]), float(uc[2]), float(uc[3])
         su = u1 + u2 + u3 + u4
@@ -277,7 +286,8 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
         rv = ref[1]
         record((t, x, y, phi, xd, yd, phid, pos[0], pos[1], pos[2], rv[0], rv[1], rv[2],
                 u1, u2, u3, u4, *ua, *sg, *lm, *mu, *sd,
-                *(integral_states() if integral_states is not None else unknown)))
+                *(integral_states() if integral_states is not None else unknown),
+                float(cp[0]), float(cp[1]), float(cp[2])))
         if reason is not None:
             return Status("diverged", t, reason)
     return Status("ok")
