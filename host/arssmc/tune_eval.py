@@ -261,35 +261,11 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
 def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
                  bound, out):
     """The compiled loop (see the module docstring); writes the result vector into ``out``."""
-    kernel = _KERNEL
     f32 = np.float32
     zero = f32(0.0)
     # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
-    kfx, kfy, kfz, kcx, ksy, kpsi = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
-    vmax32, est_a, est_b = consts[10], consts[11], consts[12]
-    freeze = iflags[0] != 0
-    use_est = iflags[1] != 0
-    lat = iflags[2]
+    kfx, kfy, kfz = consts[0], consts[1], consts[2]
     n_steps = iflags[3]
-    n_sub = iflags[4]
-    clip = iflags[5] != 0
-    pwm = iflags[6] != 0
-    rate = scal[0]
-    e_max = scal[1]
-    u_max = scal[2]
-    vsup = scal[3]
-    fex_n, fex_t0, fex_t1 = scal[4], scal[5], scal[6]
-    h = 1.0 / rate
-    delay = scal[8]
-    dq = int(delay)  # whole periods of output delay
-    dr = delay - dq  # and the fraction
-    n_a = 0  # RK4 steps of the first part of a period (the older voltages)
-    if dr > 0.0:
-        n_a = int(round(n_sub * dr))
-        n_a = 1 if n_a < 1 else (n_sub - 1 if n_a > n_sub - 1 and n_sub > 1 else n_a)
-    n_b = n_sub - n_a if n_sub - n_a >= 1 else 1
-    u_hist = np.zeros((dq + 2, 4))  # applied voltages of the last dq + 2 samples
-    pwm_scale = f32(255.0 / vsup)
     half32 = f32(0.5)
     # controller states (float32)
     sig = np.zeros(3, dtype=np.float32)  # sigma / h
@@ -312,79 +288,19 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         e_clipped = e_clipped or cg[20, j] < np.inf
         leaks = leaks or cg[21, j] > zero
     iso = kfx == kfy  # isotropic drag: the allocation's shorter form
-    est_p = np.zeros(3, dtype=np.float32)
-    est_v = np.zeros(3, dtype=np.float32)
-    hist = np.empty((lat + 1, 6))  # latency ring: measured pose, true velocity
+    hist, est, meas, u_hist, acc, u_prev, mu_peak = _buffers(iflags, scal)
     first = True
-    sat_prev = False
-    x, y, phi, xd, yd, phid = x0[0], x0[1], x0[2], x0[3], x0[4], x0[5]
-    iae = np.zeros(3)
-    energy = np.zeros(4)
-    tv = np.zeros(4)
-    mu_peak = np.full(3, -np.inf)
-    u_prev = np.zeros(4)
-    sat_count = 0
-    status = 0
-    t_bad = np.nan
-    covered = 0
-    n_int = 0
+    adapt = True
     n_all = n_steps + 1
+    x, y, phi, xd, yd, phid = x0[0], x0[1], x0[2], x0[3], x0[4], x0[5]
+    status = 0
     cost = 0.0
     for k in range(n_steps + 1):
-        t = k / rate
-        s = x + y + phi + xd + yd + phid
-        if s - s != 0.0:  # non-finite plant state: not recorded
-            status = 1
-            t_bad = t
+        status = _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, meas)
+        if status != 0:  # non-finite plant state: not recorded
             break
-        # --- sensor: noise, quantisation, latency
-        mx = x + noise[k, 0]
-        my = y + noise[k, 1]
-        mp = phi + noise[k, 2]
-        if quant[0] > 0.0:
-            mx = quant[0] * math.floor(mx / quant[0] + 0.5)
-        if quant[1] > 0.0:
-            my = quant[1] * math.floor(my / quant[1] + 0.5)
-        if quant[2] > 0.0:
-            mp = quant[2] * math.floor(mp / quant[2] + 0.5)
-        slot = k % (lat + 1)
-        hist[slot, 0] = mx
-        hist[slot, 1] = my
-        hist[slot, 2] = mp
-        hist[slot, 3] = xd
-        hist[slot, 4] = yd
-        hist[slot, 5] = phid
-        src = (k - lat) % (lat + 1) if k >= lat else 0
-        p0 = f32(hist[src, 0])
-        p1 = f32(hist[src, 1])
-        p2 = f32(hist[src, 2])
-        if use_est:
-            if k == 0:
-                est_p[0] = p0
-                est_p[1] = p1
-                est_p[2] = p2
-            else:
-                est_v[0] = est_a * est_v[0] + est_b * (p0 - est_p[0])
-                est_v[1] = est_a * est_v[1] + est_b * (p1 - est_p[1])
-                est_v[2] = est_a * est_v[2] + est_b * (p2 - est_p[2])
-                est_p[0] = p0
-                est_p[1] = p1
-                est_p[2] = p2
-            v0, v1, v2 = est_v[0], est_v[1], est_v[2]
-        else:
-            v0 = f32(hist[src, 3])
-            v1 = f32(hist[src, 4])
-            v2 = f32(hist[src, 5])
-        fex = f32(fexs[k])
         # --- ARSSMC, the float32 path of controllers.Arssmc (the firmware's operations)
-        adapt = not (freeze and sat_prev)
         for j in range(3):
-            if j == 0:
-                pj, vj = p0, v0
-            elif j == 1:
-                pj, vj = p1, v1
-            else:
-                pj, vj = p2, v2
             rp = f32(cref[k, j])
             rv = f32(cref[k, 3 + j])
             # controllers._drag_term: the law adds the drag of phi (and of x and y when it is
@@ -394,6 +310,7 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             acc0 = ra == zero and math.copysign(1.0, ra) > 0.0
             in_law = j == 2 or iso
             fold = in_law and acc0 and rv == zero and math.copysign(1.0, rv) > 0.0
+            pj, vj = meas[j], meas[3 + j]  # the sensed pose and velocity of the axis
             # controllers.sub_ref32: -x when the reference is +0
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
@@ -455,83 +372,19 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
             lam_o[j] = lm * cg[15, j]
             mu[j] = ms * cg[16, j]
             sd1[j] = sd
-        sn, c = _sincos32(p2, sc)
-        if iso:  # the drag of x and y is in w
-            arx = c * w[0] + sn * w[1]
-            ary = c * w[1] - sn * w[0]
-            if kcx != zero:
-                arx = arx + fex * kcx
-            if ksy != zero:
-                ary = ary - fex * ksy
-        else:
-            arx = c * w[0] + sn * w[1]
-            ary = c * w[1] - sn * w[0]
-            vxr = c * v0 + sn * v1
-            vyr = c * v1 - sn * v0
-            arx = arx + (kfx * vxr + fex * kcx)
-            ary = ary + (kfy * vyr - fex * ksy)
-        aph = w[2]  # the heading's drag is in w[2]
-        if kpsi != zero:
-            aph = aph - fex * kpsi
-        pp = arx + ary
-        mm = ary - arx
-        rr = aph
-        uc0 = mm + rr
-        uc1 = pp - rr
-        uc2 = mm - rr
-        uc3 = pp + rr
+        arx, ary, aph = _allocate(k, w, meas, fexs, consts, sc, True)
         first = False
-        sat_prev = abs(uc0) > vmax32 or abs(uc1) > vmax32 or abs(uc2) > vmax32 or abs(uc3) > vmax32
-        u1 = np.float64(uc0)
-        u2 = np.float64(uc1)
-        u3 = np.float64(uc2)
-        u4 = np.float64(uc3)
-        su = u1 + u2 + u3 + u4
-        sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
-                        + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
-                        + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
-        if su - su != 0.0 or sq - sq != 0.0:  # non-finite controller output: not recorded
-            status = 1
-            t_bad = t
-            break
         ex = ref[k, 0] - x
         ey = ref[k, 1] - y
         ep = ref[k, 2] - phi
-        bad = (abs(ex) > e_max or abs(ey) > e_max or abs(ep) > e_max or abs(u1) > u_max
-               or abs(u2) > u_max or abs(u3) > u_max or abs(u4) > u_max)
-        # applied voltages
-        a1_ = u1
-        a2_ = u2
-        a3_ = u3
-        a4_ = u4
-        if clip or pwm:
-            a1_ = -vsup if a1_ < -vsup else (vsup if a1_ > vsup else a1_)
-            a2_ = -vsup if a2_ < -vsup else (vsup if a2_ > vsup else a2_)
-            a3_ = -vsup if a3_ < -vsup else (vsup if a3_ > vsup else a3_)
-            a4_ = -vsup if a4_ < -vsup else (vsup if a4_ > vsup else a4_)
-        if pwm:
-            a1_ = _pwm_volts(a1_, vsup, pwm_scale)
-            a2_ = _pwm_volts(a2_, vsup, pwm_scale)
-            a3_ = _pwm_volts(a3_, vsup, pwm_scale)
-            a4_ = _pwm_volts(a4_, vsup, pwm_scale)
-        us = k % (dq + 2)
-        u_hist[us, 0] = a1_
-        u_hist[us, 1] = a2_
-        u_hist[us, 2] = a3_
-        u_hist[us, 3] = a4_
-        # --- measure this (recorded) sample
-        covered += 1
-        if not (abs(u1) <= vsup and abs(u2) <= vsup and abs(u3) <= vsup and abs(u4) <= vsup):
-            sat_count += 1
-        if k > 0:
-            tv[0] += abs(a1_ - u_prev[0])
-            tv[1] += abs(a2_ - u_prev[1])
-            tv[2] += abs(a3_ - u_prev[2])
-            tv[3] += abs(a4_ - u_prev[3])
-        u_prev[0] = a1_
-        u_prev[1] = a2_
-        u_prev[2] = a3_
-        u_prev[3] = a4_
+        sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
+                        + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
+                        + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
+        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal,
+                                                           consts, u_hist, acc, u_prev)
+        if not recorded:  # non-finite controller output
+            status = 1
+            break
         violated = False
         for j in range(3):
             m = np.float64(mu[j])
@@ -539,64 +392,22 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
                 mu_peak[j] = m
             if m > limits[j]:
                 violated = True
-        if k < n_steps:
-            n_int += 1
-            iae[0] += abs(ex) * h
-            iae[1] += abs(ey) * h
-            iae[2] += abs(ep) * h
-            energy[0] += a1_ * a1_ * h
-            energy[1] += a2_ * a2_ * h
-            energy[2] += a3_ * a3_ * h
-            energy[3] += a4_ * a4_ * h
-        cost = (weights[0] * iae[0] + weights[1] * iae[1] + weights[2] * iae[2]
-                + weights[3] * (energy[0] + energy[1] + energy[2] + energy[3])
-                + weights[4] * (tv[0] + tv[1] + tv[2] + tv[3])
-                + weights[5] * sat_count / n_all)
+        cost = (weights[0] * acc[0] + weights[1] * acc[1] + weights[2] * acc[2]
+                + weights[3] * (acc[3] + acc[4] + acc[5] + acc[6])
+                + weights[4] * (acc[7] + acc[8] + acc[9] + acc[10])
+                + weights[5] * acc[12] / n_all)
         if bad:
             status = 1
-            t_bad = t
             break
         if violated:
             status = 2
-            t_bad = t
             break
         if cost >= bound:
             status = 3
-            t_bad = t
             break
-        if k < n_steps:
-            if delay == 0.0:
-                x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, t, h,
-                                                 n_sub, p, terms, fex_n, fex_t0, fex_t1)
-            else:
-                if dr > 0.0:  # older voltages over [t, t + dr h)
-                    i = k - dq - 1
-                    b1 = b2 = b3 = b4 = 0.0
-                    if i >= 0:
-                        r_ = i % (dq + 2)
-                        b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
-                    x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t,
-                                                     dr * h, n_a, p, terms, fex_n, fex_t0, fex_t1)
-                i = k - dq
-                b1 = b2 = b3 = b4 = 0.0
-                if i >= 0:
-                    r_ = i % (dq + 2)
-                    b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
-                x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t + dr * h,
-                                                 h - dr * h, n_b, p, terms, fex_n, fex_t0, fex_t1)
-    out[0] = status
-    out[1] = t_bad
-    out[2] = iae[0]
-    out[3] = iae[1]
-    out[4] = iae[2]
-    for i in range(4):
-        out[5 + i] = energy[i]
-        out[9 + i] = tv[i]
-    out[13] = sat_count / covered if covered > 0 else np.nan
-    for j in range(3):
-        out[14 + j] = mu_peak[j] if covered > 0 else np.nan
-    out[17] = cost
-    out[18] = n_int
+        x, y, phi, xd, yd, phid = _advance(k, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal,
+                                           u_hist, p, terms)
+    _write_result(out, status, k, scal, acc, mu_peak, cost)
 
 
 import numba  # noqa: E402  (a dependency of the tuner's fast path)
@@ -671,3 +482,253 @@ def _sincos32(x, sc):
 _SINCOS = sincos_tables()
 _KERNEL = numba.njit(cache=True)(_rk4_advance)  # the plant's own RK4 source, compiled
 closed_loop = numba.njit(cache=True)(_closed_loop)
+
+
+# ---------------------------------------------------------------------------- shared stepping
+# The sensor, estimator, actuation, metrics and plant stepping of a closed loop, shared by the
+# ARSSMC loop here and the ARSMC/PID loop of arssmc.baseline_eval (the laws stay in the loops).
+# They read the scenario's arrays (Prepared: consts, iflags, scal) themselves.
+
+N_ACC = 14  # the metrics a run accumulates: IAE (3), energy (4), total variation (4), samples
+#             covered, saturated and integrated
+
+
+@numba.njit(cache=True, inline="always")
+def _buffers(iflags, scal):
+    """The state of the shared stepping of a run, ``(hist, est, meas, u_hist, acc, u_prev,
+    mu_peak)``: the latency ring (measured pose, true velocity), the estimator's pose and
+    velocity (float32, (2, 3)), the pose and velocity the law is given (float32, 6), the
+    applied voltages of the last ``dq + 2`` samples, the metrics (:data:`N_ACC`), the last
+    applied voltages and the largest mu per axis."""
+    return (np.empty((iflags[2] + 1, 6)), np.zeros((2, 3), dtype=np.float32), np.zeros(6, dtype=np.float32),
+            np.zeros((int(scal[8]) + 2, 4)), np.zeros(N_ACC), np.zeros(4), np.full(3, -np.inf))
+
+
+@numba.njit(cache=True)
+def _delay_split(delay, n_sub):
+    """An output delay of ``delay`` periods as ``(dq, dr, n_a, n_b)``: whole periods ``dq``, the
+    fraction ``dr``, and the RK4 steps of the two parts of a period (the older voltages over
+    ``dr h``, then the newer ones)."""
+    dq = int(delay)
+    dr = delay - dq
+    n_a = 0
+    if dr > 0.0:
+        n_a = int(round(n_sub * dr))
+        n_a = 1 if n_a < 1 else (n_sub - 1 if n_a > n_sub - 1 and n_sub > 1 else n_a)
+    n_b = n_sub - n_a if n_sub - n_a >= 1 else 1
+    return dq, dr, n_a, n_b
+
+
+@numba.njit(cache=True, inline="always")
+def _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, meas):
+    """Sample ``k`` of the sensor (noise, quantisation, latency through the ring ``hist``) and
+    of the velocity estimator (state ``est``): writes the float32 pose and velocity the law is
+    given into ``meas`` (the estimate when the feedback is the pose, else the true velocity)
+    and returns 0, or 1 (diverged, nothing written) when the plant state is not finite."""
+    f32 = np.float32
+    s = x + y + phi + xd + yd + phid
+    if s - s != 0.0:
+        return 1
+    lat = iflags[2]
+    mx = x + noise[k, 0]
+    my = y + noise[k, 1]
+    mp = phi + noise[k, 2]
+    if quant[0] > 0.0:
+        mx = quant[0] * math.floor(mx / quant[0] + 0.5)
+    if quant[1] > 0.0:
+        my = quant[1] * math.floor(my / quant[1] + 0.5)
+    if quant[2] > 0.0:
+        mp = quant[2] * math.floor(mp / quant[2] + 0.5)
+    slot = k % (lat + 1)
+    hist[slot, 0] = mx
+    hist[slot, 1] = my
+    hist[slot, 2] = mp
+    hist[slot, 3] = xd
+    hist[slot, 4] = yd
+    hist[slot, 5] = phid
+    src = (k - lat) % (lat + 1) if k >= lat else 0
+    p0 = f32(hist[src, 0])
+    p1 = f32(hist[src, 1])
+    p2 = f32(hist[src, 2])
+    if iflags[1] != 0:
+        est_a, est_b = consts[11], consts[12]
+        if k == 0:
+            est[0, 0] = p0
+            est[0, 1] = p1
+            est[0, 2] = p2
+        else:
+            est[1, 0] = est_a * est[1, 0] + est_b * (p0 - est[0, 0])
+            est[1, 1] = est_a * est[1, 1] + est_b * (p1 - est[0, 1])
+            est[1, 2] = est_a * est[1, 2] + est_b * (p2 - est[0, 2])
+            est[0, 0] = p0
+            est[0, 1] = p1
+            est[0, 2] = p2
+        meas[3] = est[1, 0]
+        meas[4] = est[1, 1]
+        meas[5] = est[1, 2]
+    else:
+        meas[3] = f32(hist[src, 3])
+        meas[4] = f32(hist[src, 4])
+        meas[5] = f32(hist[src, 5])
+    meas[0] = p0
+    meas[1] = p1
+    meas[2] = p2
+    return 0
+
+
+@numba.njit(cache=True, inline="always")
+def _allocate(k, w, meas, fexs, consts, sc, model):
+    """The law's outputs ``w`` (float32, world frame) as the voltages ``(arx, ary, aph)`` of x, y
+    and the heading in the robot frame (``controllers._allocate32``): rotated by the measured
+    heading, and with ``model`` the drift model's terms (F_ex at sample ``k``; the drag of x
+    and y unless it is isotropic, when the law carries it, as the heading's)."""
+    zero = np.float32(0.0)
+    kfx, kfy, kcx, ksy, kpsi = consts[0], consts[1], consts[3], consts[4], consts[5]
+    sn, c = _sincos32(meas[2], sc)
+    arx = c * w[0] + sn * w[1]
+    ary = c * w[1] - sn * w[0]
+    aph = w[2]
+    if model:
+        fex = np.float32(fexs[k])
+        if kfx == kfy:
+            if kcx != zero:
+                arx = arx + fex * kcx
+            if ksy != zero:
+                ary = ary - fex * ksy
+        else:
+            vxr = c * meas[3] + sn * meas[4]
+            vyr = c * meas[4] - sn * meas[3]
+            arx = arx + (kfx * vxr + fex * kcx)
+            ary = ary + (kfy * vyr - fex * ksy)
+        if kpsi != zero:
+            aph = aph - fex * kpsi
+    return arx, ary, aph
+
+
+@numba.njit(cache=True, inline="always")
+def _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
+    """Sample ``k``'s allocated float32 voltages ``arx, ary, aph`` (x, y and heading in the
+    robot frame; ``sq``: the sum of the law's outputs, for the finiteness check) and tracking
+    errors. The wheel voltages are the Mecanum mixing of the three. Returns ``(a1, a2, a3, a4, adapt,
+    recorded, bad)``: the applied voltages (the supply's clip with ``clip`` or ``pwm``, the
+    8-bit PWM with ``pwm``, also stored in the ring ``u_hist``), whether the next step adapts
+    (not frozen by saturation), whether the sample was recorded (``False``: a non-finite
+    output, diverged, nothing recorded) and whether it diverged (an error beyond ``e_max`` or
+    a command beyond ``u_max``); updates the metrics ``acc`` and ``u_prev``."""
+    pp = arx + ary
+    mm = ary - arx
+    uc0 = mm + aph
+    uc1 = pp - aph
+    uc2 = mm - aph
+    uc3 = pp + aph
+    vmax32 = consts[10]
+    sat_cmd = abs(uc0) > vmax32 or abs(uc1) > vmax32 or abs(uc2) > vmax32 or abs(uc3) > vmax32
+    adapt = not (iflags[0] != 0 and sat_cmd)
+    u1 = np.float64(uc0)
+    u2 = np.float64(uc1)
+    u3 = np.float64(uc2)
+    u4 = np.float64(uc3)
+    su = u1 + u2 + u3 + u4
+    if su - su != 0.0 or sq - sq != 0.0:
+        return 0.0, 0.0, 0.0, 0.0, adapt, False, True
+    e_max = scal[1]
+    u_max = scal[2]
+    vsup = scal[3]
+    h = 1.0 / scal[0]
+    clip = iflags[5] != 0
+    pwm = iflags[6] != 0
+    bad = (abs(ex) > e_max or abs(ey) > e_max or abs(ep) > e_max or abs(u1) > u_max
+           or abs(u2) > u_max or abs(u3) > u_max or abs(u4) > u_max)
+    a1_ = u1
+    a2_ = u2
+    a3_ = u3
+    a4_ = u4
+    if clip or pwm:
+        a1_ = -vsup if a1_ < -vsup else (vsup if a1_ > vsup else a1_)
+        a2_ = -vsup if a2_ < -vsup else (vsup if a2_ > vsup else a2_)
+        a3_ = -vsup if a3_ < -vsup else (vsup if a3_ > vsup else a3_)
+        a4_ = -vsup if a4_ < -vsup else (vsup if a4_ > vsup else a4_)
+    if pwm:
+        pwm_scale = np.float32(255.0 / vsup)
+        a1_ = _pwm_volts(a1_, vsup, pwm_scale)
+        a2_ = _pwm_volts(a2_, vsup, pwm_scale)
+        a3_ = _pwm_volts(a3_, vsup, pwm_scale)
+        a4_ = _pwm_volts(a4_, vsup, pwm_scale)
+    us = k % (int(scal[8]) + 2)
+    u_hist[us, 0] = a1_
+    u_hist[us, 1] = a2_
+    u_hist[us, 2] = a3_
+    u_hist[us, 3] = a4_
+    acc[11] += 1.0
+    if not (abs(u1) <= vsup and abs(u2) <= vsup and abs(u3) <= vsup and abs(u4) <= vsup):
+        acc[12] += 1.0
+    if k > 0:
+        acc[7] += abs(a1_ - u_prev[0])
+        acc[8] += abs(a2_ - u_prev[1])
+        acc[9] += abs(a3_ - u_prev[2])
+        acc[10] += abs(a4_ - u_prev[3])
+    u_prev[0] = a1_
+    u_prev[1] = a2_
+    u_prev[2] = a3_
+    u_prev[3] = a4_
+    if k < iflags[3]:
+        acc[13] += 1.0
+        acc[0] += abs(ex) * h
+        acc[1] += abs(ey) * h
+        acc[2] += abs(ep) * h
+        acc[3] += a1_ * a1_ * h
+        acc[4] += a2_ * a2_ * h
+        acc[5] += a3_ * a3_ * h
+        acc[6] += a4_ * a4_ * h
+    return a1_, a2_, a3_, a4_, adapt, True, bad
+
+
+@numba.njit(cache=True, inline="always")
+def _advance(k, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal, u_hist, p, terms):
+    """The plant over the period after sample ``k`` (none after the last): the applied voltages
+    ``a1_ .. a4_``, or with an output delay (:func:`_delay_split`) those of the ring ``u_hist``
+    (zero before the first output); returns the new state."""
+    kernel = _KERNEL
+    n_sub = iflags[4]
+    if k >= iflags[3]:
+        return x, y, phi, xd, yd, phid
+    rate = scal[0]
+    t = k / rate
+    h = 1.0 / rate
+    fex_n, fex_t0, fex_t1 = scal[4], scal[5], scal[6]
+    delay = scal[8]
+    if delay == 0.0:
+        return kernel(x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, t, h, n_sub, p, terms, fex_n,
+                      fex_t0, fex_t1)
+    dq, dr, n_a, n_b = _delay_split(delay, n_sub)
+    if dr > 0.0:  # older voltages over [t, t + dr h)
+        i = k - dq - 1
+        b1 = b2 = b3 = b4 = 0.0
+        if i >= 0:
+            r_ = i % (dq + 2)
+            b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
+        x, y, phi, xd, yd, phid = kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t, dr * h, n_a, p,
+                                         terms, fex_n, fex_t0, fex_t1)
+    i = k - dq
+    b1 = b2 = b3 = b4 = 0.0
+    if i >= 0:
+        r_ = i % (dq + 2)
+        b1, b2, b3, b4 = u_hist[r_, 0], u_hist[r_, 1], u_hist[r_, 2], u_hist[r_, 3]
+    return kernel(x, y, phi, xd, yd, phid, b1, b2, b3, b4, t + dr * h, h - dr * h, n_b, p, terms,
+                  fex_n, fex_t0, fex_t1)
+
+
+@numba.njit(cache=True)
+def _write_result(out, status, k, scal, acc, mu_peak, cost):
+    """The :data:`RESULT_FIELDS` vector of a run that ended at sample ``k`` with ``status``
+    into ``out`` (``acc``, ``mu_peak``: :func:`_buffers`)."""
+    out[0] = status
+    out[1] = k / scal[0] if status != 0 else np.nan
+    for i in range(11):
+        out[2 + i] = acc[i]
+    covered = acc[11]
+    out[13] = acc[12] / covered if covered > 0 else np.nan
+    for j in range(3):
+        out[14 + j] = mu_peak[j] if covered > 0 else np.nan
+    out[17] = cost
+    out[18] = acc[13]
