@@ -2,10 +2,11 @@
 
 :func:`run` performs what :func:`arssmc.core.sim.simulate` performs for an ARSMC or a PID
 controller in float32 (sensor -> estimator -> controller -> clip -> plant, the same order,
-the same divergence rules), on a :class:`arssmc.tune_eval.Prepared` scenario: the same plant
-kernel (``tune_eval._KERNEL``), the same ``sincos32``, the same board-like actuation (output
-delay, 8-bit PWM) and the same on-the-fly metrics, so a run's result vector has the layout
-of :data:`arssmc.tune_eval.RESULT_FIELDS` (``mu_peak``: ARSMC's mu, 0 for PID).
+the same divergence rules), on a :class:`arssmc.tune_eval.Prepared` scenario, with the
+stepping of the tuner's loop (``tune_eval._sense``, ``_allocate``, ``_record``, ``_advance``:
+sensor and estimator, the allocation, board-like actuation (output delay, 8-bit PWM),
+the on-the-fly metrics and the plant kernel), so a run's result vector has the layout of
+:data:`arssmc.tune_eval.RESULT_FIELDS` (``mu_peak``: ARSMC's mu, 0 for PID).
 
 The laws are the float32 paths of :class:`arssmc.core.controllers.Arsmc` and
 :class:`arssmc.core.controllers.Pid` operation for operation; their folded constants are read
