@@ -422,6 +422,55 @@ def test_edit_toml_handles_multiline_arrays_and_missing_keys():
         tune.edit_toml_tables(text, {"c": {"k": 1.0}})
 
 
+
+def test_monte_carlo_tune_on_two_dask_workers_equals_the_in_process_evaluation(tmp_path, capsys):
+    """The Monte-Carlo tuner on the engine of ``arssmc robustness``: a cluster of 2 worker
+    processes, reached by its scheduler's address as with ``--scheduler``, against this
+    process. The same outcome for every point of a batch, with and without a bound (pruning),
+    the same search (point, cost, path), and from the command line the same tuned spec."""
+    distributed = pytest.importorskip("dask.distributed")
+    spec = load_spec(MEGA)
+    p = tune.build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=4, duration_s=1.5,
+                           reference="model")
+    assert [s.plant for s in p.scenarios] == [0, 1, 2]
+    x0 = p.x0()
+    points = [tuple(v * (1.0 + 0.05 * i * (-1) ** j) for j, v in enumerate(x0)) for i in range(4)]
+    alone = tune.Objective(p)
+    cut = 1.05 * alone.evaluate(x0).cost
+    want = {b: [alone.evaluate(x, b) for x in points] for b in (math.inf, cut)}
+    assert any(o.pruned for o in want[cut]) and not any(o.pruned for o in want[math.inf])
+    in_process = pattern_search(tune.DaskEvaluator(p, workers=0), p.params, x0, iterations=3)
+    out = {w: tmp_path / f"tuned-{w}.toml" for w in ("here", "cluster")}
+    argv = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--duration", "1.5", "--iterations", "2",
+            "--monte-carlo", "2", "--seed", "4", "--reference", "model", "--confirm", "none",
+            "--no-progress"]
+    assert cli.main(argv + ["--workers", "0", "--out", str(out["here"])]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster:
+        with tune.DaskEvaluator(p, scheduler=cluster.scheduler_address) as ev:
+            assert ev.batch == 2
+            got = {b: ev(points, b) for b in (math.inf, cut)}
+            on_cluster = pattern_search(ev, p.params, x0, iterations=3, batch=ev.batch)
+        assert cli.main(argv + ["--scheduler", cluster.scheduler_address, "--out", str(out["cluster"])]) == 0
+    assert got == want
+    assert (on_cluster.x, on_cluster.outcome, on_cluster.polled, on_cluster.history) == \
+        (in_process.x, in_process.outcome, in_process.polled, in_process.history)
+    assert on_cluster.x != x0
+    text = {w: f.read_text().replace(f.name, "OUT") for w, f in out.items()}
+    assert text["cluster"] == text["here"]
+    assert "the Dask cluster at tcp://" in capsys.readouterr().err
+
+
+def test_dask_worker_options_are_checked(tmp_path, capsys):
+    base = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--out", str(tmp_path / "o.toml"),
+            "--no-progress", "--iterations", "1", "--duration", "0.5", "--reference", "model"]
+    assert cli.main(base + ["--workers", "2"]) == 2  # no Monte-Carlo plants: the process pool
+    assert "--workers: the local Dask cluster evaluates Monte-Carlo tunes" in capsys.readouterr().err
+    assert cli.main(base + ["--monte-carlo", "1", "--workers", "-1"]) == 2
+    assert "--workers: expected a number of worker processes >= 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "o.toml").exists()
+
+
 # ---------------------------------------------------------------------------- command line
 def test_option_errors_exit_2(tmp_path, capsys):
     base = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--out", str(tmp_path / "o.toml"),

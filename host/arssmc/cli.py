@@ -222,6 +222,12 @@ COMMANDS: list[Command] = [
         arg("--mc-spread", type=_positive_float, default=0.1, metavar="F",
             help="Monte-Carlo errors: factors uniform in 1 +- F (default 0.1)"),
         arg("--seed", type=int, default=1, help="Monte-Carlo seed (default 1)"),
+        arg("--scheduler", default=None, metavar="ADDRESS",
+            help="evaluate on a running Dask scheduler (tcp://HOST:8786), as arssmc robustness; "
+                 "Monte-Carlo tunes default to a local Dask cluster"),
+        arg("--workers", type=int, default=None, metavar="N",
+            help="Monte-Carlo tunes: local Dask cluster size (default: --jobs, else one process "
+                 "per core; 0 = in this process)"),
         arg("--disturbance", choices=("spec", "none", "both"), default="spec",
             help="disturbance scenarios: the spec's, none, or both (default spec)"),
         arg("--weights", default=None, metavar="K=V,...",

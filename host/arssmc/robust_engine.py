@@ -9,9 +9,10 @@ for ARSMC and PID) on a scenario prepared once per worker and adjusted per sampl
 plant's parameters, the noise stream, latency, output delay, F_ex, the failure bound). A
 run that raises is a row with status ``"error"`` and its reason; nothing is dropped.
 
-:func:`run_study` spreads the chunks over a Dask cluster (``dask.distributed``): a
-``LocalCluster`` with one single-threaded worker process per core unless a scheduler address
-is given, or this process alone (``workers=0``). Each finished chunk is written at once to
+:func:`run_study` spreads the chunks over a Dask cluster (``dask.distributed``,
+:func:`dask_client`, also the engine of ``arssmc tune --monte-carlo``): a ``LocalCluster``
+with one single-threaded worker process per core unless a scheduler address is given, or
+this process alone (``workers=0``). Each finished chunk is written at once to
 the output directory (:mod:`arssmc.robust_store`), so an interrupted study resumes with the
 chunks that are missing. A sample's rows depend only on the study and its index, never on
 the worker that ran it or the number of workers.
@@ -25,8 +26,9 @@ import json
 import math
 import os
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -217,8 +219,12 @@ def run_study(study: Study, store, *, scheduler: str | None = None, workers: int
             "samples_ran": sum(b - a for a, b in todo)}
 
 
-def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int | None) -> None:
-    from dask.distributed import Client, LocalCluster, as_completed
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+    """A ``dask.distributed`` client for the time of the ``with``: on the running cluster at
+    ``scheduler`` (``tcp://HOST:8786``), else on a ``LocalCluster`` of ``workers``
+    single-threaded worker processes (default: one per core), closed on leaving."""
+    from dask.distributed import Client, LocalCluster
 
     cluster = None
     if scheduler is None:
@@ -229,11 +235,18 @@ def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int |
     else:
         client = Client(scheduler)
     try:
-        fut_study = client.scatter(study, broadcast=True)
-        futures = {client.submit(evaluate_chunk, fut_study, a, b, pure=False): (a, b) for a, b in todo}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int | None) -> None:
+    from dask.distributed import as_completed
+
+    with dask_client(scheduler, workers) as client:
+        fut_study = client.scatter(study, broadcast=True)
+        futures = {client.submit(evaluate_chunk, fut_study, a, b, pure=False): (a, b) for a, b in todo}
+        for fut in as_completed(futures):
+            finished(futures[fut], fut.result())

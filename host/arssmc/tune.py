@@ -931,6 +931,67 @@ class Evaluator:
         return list(self._pool.map(_work, [(x, bound) for x in points], chunksize=1))
 
 
+_DASK_OBJECTIVE: tuple[TuneProblem, Objective] | None = None  # per Dask worker process
+
+
+def _dask_work(problem: TuneProblem, x: tuple[float, ...], bound: float) -> Outcome:
+    """One point on a Dask worker; the worker's :class:`Objective` (its prepared scenarios) is
+    built once per problem."""
+    global _DASK_OBJECTIVE
+    held = _DASK_OBJECTIVE
+    if held is None or (held[0] is not problem and held[0].fingerprint() != problem.fingerprint()):
+        held = _DASK_OBJECTIVE = (problem, Objective(problem))
+    return held[1].evaluate(x, bound)
+
+
+class DaskEvaluator:
+    """Batch evaluation on the engine of ``arssmc robustness`` (:func:`arssmc.robust_engine.dask_client`):
+    the running cluster at ``scheduler``, else a ``LocalCluster`` of ``workers`` processes
+    (default one per core); ``workers=0``: in this process. A point's outcome depends only on
+    the point and the bound, never on the worker that ran it, so a search gives the same
+    result on any number of workers. ``batch``: the points evaluated at once (the cluster's
+    worker threads). Use as a context."""
+
+    def __init__(self, problem: TuneProblem, scheduler: str | None = None, workers: int | None = None):
+        self.problem = problem
+        self.scheduler = scheduler
+        self.workers = workers
+        self.batch = 1
+        self._local: Objective | None = None
+        self._client: Any = None
+        self._problem_future: Any = None
+        self._context: Any = None
+
+    @property
+    def local(self) -> Objective:
+        if self._local is None:
+            self._local = Objective(self.problem)
+        return self._local
+
+    def __enter__(self) -> "DaskEvaluator":
+        if self.scheduler is None and self.workers == 0:
+            return self
+        from .robust_engine import dask_client
+
+        self._context = dask_client(self.scheduler, self.workers)
+        self._client = self._context.__enter__()
+        self._problem_future = self._client.scatter(self.problem, broadcast=True)
+        self.batch = max(1, sum(self._client.nthreads().values()))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._context is not None:
+            self._context.__exit__(*exc)
+            self._context = self._client = self._problem_future = None
+
+    def __call__(self, points: list[tuple[float, ...]], bound: float) -> list[Outcome]:
+        if self._client is None:
+            return [self.local.evaluate(x, bound) for x in points]
+        futures = [self._client.submit(_dask_work, self._problem_future, x, bound, pure=False)
+                   for x in points]
+        return self._client.gather(futures)
+
+
 # ============================================================================ the output spec
 _TABLE_RE = re.compile(r"^\s*\[\s*([^\[\]#]+?)\s*\]\s*(#.*)?$")
 _ARRAY_TABLE_RE = re.compile(r"^\s*\[\[\s*([^\[\]#]+?)\s*\]\]\s*(#.*)?$")
@@ -1191,18 +1252,22 @@ def run_cli(args) -> int:
         stress=_split(args.stress))
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
-    jobs = args.jobs or min(3, os.cpu_count() or 1)  # as the other commands (--jobs help)
+    ev = _evaluator(problem, args)
+    where = (f"{ev.jobs} process(es)" if isinstance(ev, Evaluator) else
+             (f"the Dask cluster at {args.scheduler}" if args.scheduler else
+              ("this process" if ev.workers == 0 else "a local Dask cluster")))
     print(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
           f"{problem.spec.controller.rate_hz:g} Hz (plant {problem.spec.controller.plant_rate_hz:g} Hz), "
-          f"{len(problem.scenarios)} scenario(s), {jobs} process(es), backend {problem.backend}",
+          f"{len(problem.scenarios)} scenario(s), {where}, backend {problem.backend}",
           file=sys.stderr)
     ckpt = (Checkpoint(args.checkpoint, problem.fingerprint(), problem.describe())
             if args.checkpoint else None)
     t0 = time.monotonic()
-    with Evaluator(problem, jobs) as ev:
+    with ev:
+        batch = ev.jobs if isinstance(ev, Evaluator) else ev.batch
         try:
             res = pattern_search(ev, problem.params, x0, iterations=args.iterations,
-                                 initial_step=args.step, min_step=args.min_step, batch=jobs,
+                                 initial_step=args.step, min_step=args.min_step, batch=batch,
                                  checkpoint=ckpt, progress=not args.no_progress)
         except KeyboardInterrupt:
             if ckpt is not None:
@@ -1256,6 +1321,23 @@ def run_cli(args) -> int:
     if args.confirm != "none":
         confirm(out, problem, args.confirm, final_d)
     return 0
+
+
+def _evaluator(problem: TuneProblem, args) -> "Evaluator | DaskEvaluator":
+    """The tune's evaluator: the Dask engine (:class:`DaskEvaluator`) for Monte-Carlo plants or
+    with ``--scheduler``, else the local process pool (``--jobs``)."""
+    scheduler = getattr(args, "scheduler", None)
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 0:
+        raise TuneError("--workers", f"expected a number of worker processes >= 0, got {workers}")
+    if not (args.monte_carlo or scheduler):
+        if workers is not None:
+            raise TuneError("--workers", "the local Dask cluster evaluates Monte-Carlo tunes "
+                                         "(--monte-carlo N); use --jobs for the process pool")
+        return Evaluator(problem, args.jobs or min(3, os.cpu_count() or 1))  # as the other commands
+    if workers is None and args.jobs is not None:  # --jobs 1: this process, as without Dask
+        workers = 0 if args.jobs == 1 else args.jobs
+    return DaskEvaluator(problem, scheduler, workers)
 
 
 def confirm(path: str | Path, problem: TuneProblem, how: str = "model",
