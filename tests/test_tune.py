@@ -461,13 +461,17 @@ def test_monte_carlo_tune_on_two_dask_workers_equals_the_in_process_evaluation(t
     assert "the Dask cluster at tcp://" in capsys.readouterr().err
 
 
-def test_dask_worker_options_are_checked(tmp_path, capsys):
+def test_dask_worker_and_scheduler_options_are_checked(tmp_path, capsys):
     base = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--out", str(tmp_path / "o.toml"),
             "--no-progress", "--iterations", "1", "--duration", "0.5", "--reference", "model"]
     assert cli.main(base + ["--workers", "2"]) == 2  # no Monte-Carlo plants: the process pool
     assert "--workers: the local Dask cluster evaluates Monte-Carlo tunes" in capsys.readouterr().err
     assert cli.main(base + ["--monte-carlo", "1", "--workers", "-1"]) == 2
     assert "--workers: expected a number of worker processes >= 0, got -1" in capsys.readouterr().err
+    dask = pytest.importorskip("dask")
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        assert cli.main(base + ["--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert "--scheduler: no Dask scheduler answers at 'tcp://127.0.0.1:9'" in capsys.readouterr().err
     assert not (tmp_path / "o.toml").exists()
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from . import __version__
 from .robust_sample import Conditions, draw
+from .core.errors import SpecError
 from .core.spec import Robustness, Spec
 
 RESULT_COLUMNS = ("sample", "trajectory", "controller", "status", "reason", "t_fail_s", "iae_x",
@@ -223,7 +224,8 @@ def run_study(study: Study, store, *, scheduler: str | None = None, workers: int
 def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
     """A ``dask.distributed`` client for the time of the ``with``: on the running cluster at
     ``scheduler`` (``tcp://HOST:8786``), else on a ``LocalCluster`` of ``workers``
-    single-threaded worker processes (default: one per core), closed on leaving."""
+    single-threaded worker processes (default: one per core), closed on leaving. A scheduler
+    that does not answer is a :class:`SpecError` naming ``--scheduler``."""
     from dask.distributed import Client, LocalCluster
 
     cluster = None
@@ -233,7 +235,11 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                                dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SpecError("--scheduler", f"no Dask scheduler answers at {scheduler!r} ({exc}); "
+                                           "expected the address of a running one, tcp://HOST:8786") from None
     try:
         yield client
     finally:

@@ -975,8 +975,12 @@ class DaskEvaluator:
 
         self._context = dask_client(self.scheduler, self.workers)
         self._client = self._context.__enter__()
-        self._problem_future = self._client.scatter(self.problem, broadcast=True)
-        self.batch = max(1, sum(self._client.nthreads().values()))
+        try:
+            self._problem_future = self._client.scatter(self.problem, broadcast=True)
+            self.batch = max(1, sum(self._client.nthreads().values()))
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
