@@ -900,11 +900,12 @@ def _work(task: tuple[tuple[float, ...], float]) -> Outcome:
 
 
 class Evaluator:
-    """Batch evaluation over ``jobs`` local processes (1: in this process). Use as a context."""
+    """Batch evaluation over ``jobs`` local processes (1: in this process). Use as a context.
+    ``batch``: the points evaluated at once."""
 
     def __init__(self, problem: TuneProblem, jobs: int = 1):
         self.problem = problem
-        self.jobs = max(1, int(jobs))
+        self.jobs = self.batch = max(1, int(jobs))
         self._local: Objective | None = None
         self._pool: ProcessPoolExecutor | None = None
 
@@ -944,7 +945,7 @@ def _dask_work(problem: TuneProblem, x: tuple[float, ...], bound: float) -> Outc
     return held[1].evaluate(x, bound)
 
 
-class DaskEvaluator:
+class DaskEvaluator(Evaluator):
     """Batch evaluation on the engine of ``arssmc robustness`` (:func:`arssmc.robust_engine.dask_client`):
     the running cluster at ``scheduler``, else a ``LocalCluster`` of ``workers`` processes
     (default one per core); ``workers=0``: in this process. A point's outcome depends only on
@@ -953,20 +954,12 @@ class DaskEvaluator:
     worker threads). Use as a context."""
 
     def __init__(self, problem: TuneProblem, scheduler: str | None = None, workers: int | None = None):
-        self.problem = problem
+        super().__init__(problem, 1)
         self.scheduler = scheduler
         self.workers = workers
-        self.batch = 1
-        self._local: Objective | None = None
         self._client: Any = None
         self._problem_future: Any = None
         self._context: Any = None
-
-    @property
-    def local(self) -> Objective:
-        if self._local is None:
-            self._local = Objective(self.problem)
-        return self._local
 
     def __enter__(self) -> "DaskEvaluator":
         if self.scheduler is None and self.workers == 0:
@@ -1257,7 +1250,7 @@ def run_cli(args) -> int:
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
     ev = _evaluator(problem, args)
-    where = (f"{ev.jobs} process(es)" if isinstance(ev, Evaluator) else
+    where = (f"{ev.jobs} process(es)" if not isinstance(ev, DaskEvaluator) else
              (f"the Dask cluster at {args.scheduler}" if args.scheduler else
               ("this process" if ev.workers == 0 else "a local Dask cluster")))
     print(f"tuning {len(problem.params)} gains of {problem.kind} on {spec_path} at "
@@ -1268,10 +1261,9 @@ def run_cli(args) -> int:
             if args.checkpoint else None)
     t0 = time.monotonic()
     with ev:
-        batch = ev.jobs if isinstance(ev, Evaluator) else ev.batch
         try:
             res = pattern_search(ev, problem.params, x0, iterations=args.iterations,
-                                 initial_step=args.step, min_step=args.min_step, batch=batch,
+                                 initial_step=args.step, min_step=args.min_step, batch=ev.batch,
                                  checkpoint=ckpt, progress=not args.no_progress)
         except KeyboardInterrupt:
             if ckpt is not None:
@@ -1327,7 +1319,7 @@ def run_cli(args) -> int:
     return 0
 
 
-def _evaluator(problem: TuneProblem, args) -> "Evaluator | DaskEvaluator":
+def _evaluator(problem: TuneProblem, args) -> Evaluator:
     """The tune's evaluator: the Dask engine (:class:`DaskEvaluator`) for Monte-Carlo plants or
     with ``--scheduler``, else the local process pool (``--jobs``)."""
     scheduler = getattr(args, "scheduler", None)
