@@ -33,7 +33,8 @@ Three layers, usable apart:
 3. Evaluation backends (``backend``): ``"numba"`` (:mod:`arssmc.tune_eval`, the whole closed
    loop compiled, no per-step Python; ARSSMC) and ``"python"`` (the reference model,
    :mod:`arssmc.core.sim`, float32; any controller kind, slow). Candidates are spread over local
-   processes (:class:`Evaluator`). The generated firmware core has its gains compiled in, so
+   processes (:class:`Evaluator`), or, with Monte-Carlo plants or a scheduler's address, over
+   the Dask engine of ``arssmc robustness`` (:class:`DaskEvaluator`). The generated firmware core has its gains compiled in, so
    evaluating candidates *on* it would mean generating and compiling a core per candidate
    (``benchmarks/bench_tune.py --sil`` measures that). Instead, with ``reference="firmware"``
    the controller is given the reference the core computes itself (float32, from its tick
