@@ -76,6 +76,7 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
     zero = f32(0.0)
     pid = law == 2
     kfx, kfy, kfz = consts[0], consts[1], consts[2]
+    h = 1.0 / scal[0]
     # controller states (float32): Arsmc's Z, E, Zp, previous s, c kd mu / delta; Pid's E
     Es = np.zeros(3, dtype=np.float32)
     Zps = np.zeros(3, dtype=np.float32)
@@ -163,8 +164,8 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
         ep = ref[k, 2] - phi
         sq = np.float64(so[0] + so[1] + so[2] + cg[13, 0] + cg[13, 1] + cg[13, 2] + mo[0] + mo[1]
                         + mo[2])
-        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal,
-                                                           consts, u_hist, acc, u_prev)
+        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, h, arx, ary, aph, sq, ex, ey, ep, iflags,
+                                                           scal, consts, u_hist, acc, u_prev)
         if not recorded:  # non-finite controller output
             status = 1
             break
@@ -175,8 +176,8 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
         if bad:
             status = 1
             break
-        x, y, phi, xd, yd, phid = _advance(k, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal,
-                                           u_hist, p, terms)
+        x, y, phi, xd, yd, phid = _advance(k, h, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags,
+                                           scal, u_hist, p, terms)
     _write_result(out, status, k, scal, acc, mu_peak, acc[0] + acc[1] + acc[2])
 
 

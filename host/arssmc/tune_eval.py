@@ -266,6 +266,7 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
     # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
     kfx, kfy, kfz = consts[0], consts[1], consts[2]
     n_steps = iflags[3]
+    h = 1.0 / scal[0]
     half32 = f32(0.5)
     # controller states (float32)
     sig = np.zeros(3, dtype=np.float32)  # sigma / h
@@ -380,8 +381,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
                         + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
                         + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
-        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal,
-                                                           consts, u_hist, acc, u_prev)
+        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, h, arx, ary, aph, sq, ex, ey, ep, iflags,
+                                                           scal, consts, u_hist, acc, u_prev)
         if not recorded:  # non-finite controller output
             status = 1
             break
@@ -405,8 +406,8 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         if cost >= bound:
             status = 3
             break
-        x, y, phi, xd, yd, phid = _advance(k, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal,
-                                           u_hist, p, terms)
+        x, y, phi, xd, yd, phid = _advance(k, h, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags,
+                                           scal, u_hist, p, terms)
     _write_result(out, status, k, scal, acc, mu_peak, cost)
 
 
@@ -606,8 +607,8 @@ def _allocate(k, w, meas, fexs, consts, sc, model):
 
 
 @numba.njit(cache=True, inline="always")
-def _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
-    """Sample ``k``'s allocated float32 voltages ``arx, ary, aph`` (x, y and heading in the
+def _record(k, h, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
+    """Sample ``k``'s (period ``h`` = 1 / rate) allocated float32 voltages ``arx, ary, aph`` (x, y and heading in the
     robot frame; ``sq``: the sum of the law's outputs, for the finiteness check) and tracking
     errors. The wheel voltages are the Mecanum mixing of the three. Returns ``(a1, a2, a3, a4, adapt,
     recorded, bad)``: the applied voltages (the supply's clip with ``clip`` or ``pwm``, the
@@ -634,7 +635,6 @@ def _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc,
     e_max = scal[1]
     u_max = scal[2]
     vsup = scal[3]
-    h = 1.0 / scal[0]
     clip = iflags[5] != 0
     pwm = iflags[6] != 0
     bad = (abs(ex) > e_max or abs(ey) > e_max or abs(ep) > e_max or abs(u1) > u_max
@@ -684,17 +684,15 @@ def _record(k, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc,
 
 
 @numba.njit(cache=True, inline="always")
-def _advance(k, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal, u_hist, p, terms):
-    """The plant over the period after sample ``k`` (none after the last): the applied voltages
+def _advance(k, h, x, y, phi, xd, yd, phid, a1_, a2_, a3_, a4_, iflags, scal, u_hist, p, terms):
+    """The plant over the period ``h`` (= 1 / rate) after sample ``k`` (none after the last): the applied voltages
     ``a1_ .. a4_``, or with an output delay (:func:`_delay_split`) those of the ring ``u_hist``
     (zero before the first output); returns the new state."""
     kernel = _KERNEL
     n_sub = iflags[4]
     if k >= iflags[3]:
         return x, y, phi, xd, yd, phid
-    rate = scal[0]
-    t = k / rate
-    h = 1.0 / rate
+    t = k / scal[0]
     fex_n, fex_t0, fex_t1 = scal[4], scal[5], scal[6]
     delay = scal[8]
     if delay == 0.0:
