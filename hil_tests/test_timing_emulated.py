@@ -23,7 +23,7 @@ TIMER0_ISR_CYCLES = 36  # fixture's TIMER0_OVF: vector jmp 3 + 5 push 10 + in/eo
 RET_CYCLES = 5  # RET with a 3-byte PC
 TIMER0_PERIOD = 16384  # fixture: timer 0 /64, 8-bit
 DURATION_S = 4.0  # of each trajectory in the report tests
-DIAG_WIRE_B = 47  # a DIAG frame on the wire (protocol.toml: 40-byte body)
+DIAG_WIRE_B = 59  # a DIAG frame on the wire (protocol.toml: 52-byte body)
 OFFSET_RANGE = (64, 160)  # cycles: code between the step/telemetry markers and the micros() samples
 
 
@@ -208,9 +208,10 @@ def emulator_run(tmp_path_factory, mega_spec):
 
 
 def _frames_left_at_the_end(spec) -> int:
-    """TELEMETRY frames a run may end with still on the UART: the last one, and one more queued
-    behind a DIAG frame when the profile sends DIAG."""
-    return 1 + (1 if spec.board.telemetry_diag_every else 0)
+    """TELEMETRY frames a run may end with still on the UART: the last one, and those queued
+    behind a DIAG frame when the profile sends DIAG (a DIAG longer than a TELEMETRY frame
+    delays two)."""
+    return 1 + (-(-DIAG_WIRE_B // 49) if spec.board.telemetry_diag_every else 0)
 
 
 def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report, mega_spec):
@@ -298,8 +299,7 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_sp
     """The firmware's USART0 vectors are the runtime's own (rt_hal_uart_isr.S); Arduino's
     HardwareSerial/Print are not linked; the telemetry phase (pack, CRC + COBS, ring copy)
     stays within its measured cost in the periods that send no DIAG (2,114 cycles worst with
-    this firmware; Arduino's Serial path took 8,407); a DIAG period also frames the DIAG through
-    the link's buffer."""
+    this firmware; Arduino's Serial path took 8,407); a DIAG period also frames the DIAG."""
     syms = elf_symbols(emulator_run.build["elf"])
     assert not [k for k in syms if "HardwareSerial" in k or "Print" in k or k == "Serial"]
     for vec in ("__vector_25", "__vector_26"):  # USART0 RX complete, data register empty
@@ -310,7 +310,7 @@ def test_lean_serial_path_replaces_hardware_serial(report, emulator_run, mega_sp
     tel = emulator_run.phases["telemetry"]
     every = mega_spec.board.telemetry_diag_every
     assert np.mean(tel > 2_300) <= (1.0 / every if every else 0.0) + 0.002  # only DIAG periods
-    assert tel.max() <= 6_000  # a DIAG period: 5,347 cycles measured
+    assert tel.max() <= 6_000  # a DIAG period (52-byte body): 5,065 cycles worst over whole trajectories I and II
     # GPIOR1/GPIOR2 (I/O 0x2a/0x2b, data 0x4a/0x4b) belong to the UART ISRs, which keep r30/r31
     # there: no other code of the firmware touches them
     dis = subprocess.run(["avr-objdump", "-d", emulator_run.build["elf"]], capture_output=True,
@@ -357,3 +357,30 @@ def test_default_profile_is_feasible(report):
     # the spec's budget (70 %) holds, with room: at most 50 % worst case over the whole
     # trajectories I and II
     assert report["cpu"]["budget"]["utilisation"] <= 0.5
+
+
+def test_timing_measures_a_user_trajectory_and_sweeps_over_it(tmp_path, monkeypatch, capsys, mega_spec):
+    import json
+    from pathlib import Path
+
+    from arssmc import cli, timing
+
+    circle = Path(__file__).resolve().parents[1] / "examples" / "trajectories" / "circle_linear.toml"
+    monkeypatch.setattr(timing, "DEFAULT_WORK_DIR", tmp_path / "build")
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["timing", "--spec", "mega-adk", "--trajectory", str(circle), "--duration", "3",
+                   "--sweep", "--json", "t.json"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "verdict: FEASIBLE" in out
+    doc = json.loads((tmp_path / "t.json").read_text())
+    t = str(circle)
+    assert doc["trajectories"] == [t] and list(doc["firmware"]["trajectories"]) == [t]
+    run = doc["runs"][t]
+    assert run["emulator"]["state"] == "ok" and run["emulator_periods"] == 601  # 3 s at 200 Hz
+    assert run["link"]["telemetry_frames"] >= 599 and doc["firmware"]["trajectories"][t]["fw_overruns"] == 0
+    built = timing.project_dir(mega_spec, "arssmc", t, tmp_path / "build")
+    assert [d for d in (tmp_path / "build").iterdir()] == [built]  # one build: the trajectory's
+    rows = {r["rate_hz"]: r for r in doc["sweep"]["rates"]}
+    assert rows[200.0]["feasible"] and rows[200.0]["model_ok"] and 0 < rows[200.0]["mu_over_limit"] < 1
+    assert doc["sweep"]["highest_feasible_hz"] >= 200.0
+

@@ -385,6 +385,16 @@ def test_tuned_spec_keeps_the_file_and_reproduces_the_gains():
     assert tune.tuned_spec_text(p, out, x, ["again"]).startswith("# tuned: again\n# Default")
 
 
+def test_tuned_profile_keeps_every_comment_and_every_other_line():
+    text = MEGA.read_text()
+    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "gamma"])
+    out = tune.tuned_spec_text(p, text, (41.5, 42.5, 43.5, 6.0, 7.0, 8.0))
+    comments = [ln[ln.index("#"):] for ln in text.splitlines() if "#" in ln]
+    assert len(comments) > 10 and [c for c in comments if c not in out] == []
+    changed = [(a, b) for a, b in zip(text.splitlines(), out.splitlines()) if a != b]
+    assert [b.split("#")[0].strip() for _a, b in changed] == ["kp = [41.5, 42.5, 43.5]", "gamma = [6.0, 7.0, 8.0]"]
+
+
 def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
     p = tune.build_problem(load_spec(PAPER), ["I", "II"], 200.0, fields=["kd"], duration_s=1.0)
     out = tune.tuned_spec_text(p, PAPER.read_text(), (1.0, 2.0, 3.0))
@@ -593,21 +603,21 @@ def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
 
 
 def test_stress_cases_make_a_diverging_candidate_infeasible():
-    """With --stress, a point that diverges on the 180 degree heading step is infeasible, whatever
+    """With --stress, a point that diverges on the 1 m step in x is infeasible, whatever
     its tracking cost; the default profile's bounded gains pass the same case."""
     from arssmc.tune import Objective, build_problem
 
     spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped, tuned gains
-    problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_x_1m",))
     obj = Objective(problem)
     assert obj.evaluate(problem.x0()).feasible
     unbounded = dataclasses.replace(spec.controller.gains["arssmc"], error_max=(math.inf,) * 3,
                                     sigma_max=(math.inf,) * 3, lambda_max=(math.inf,) * 3)
     spec2 = dataclasses.replace(spec, controller=dataclasses.replace(
         spec.controller, gains={**spec.controller.gains, "arssmc": unbounded}))
-    p2 = build_problem(spec2, ("I",), fields=("kp",), duration_s=2.0, stress=("step_phi_180deg",))
+    p2 = build_problem(spec2, ("I",), fields=("kp",), duration_s=2.0, stress=("step_x_1m",))
     out = Objective(p2).evaluate(p2.x0())
-    assert not out.feasible and "stress step_phi_180deg" in out.note
+    assert not out.feasible and "stress step_x_1m" in out.note
     assert "stress" in p2.describe() and "stress" not in build_problem(spec, ("I",), fields=("kp",),
                                                                         duration_s=2.0).describe()
     with pytest.raises(Exception) as err:

@@ -27,7 +27,7 @@ import numpy as np
 from .core.controllers import make_controller
 from .core.spec import Spec
 from .tune_eval import (_SINCOS, N_RESULT, Prepared, _advance, _allocate, _buffers, _clip_mag32, _record,
-                        _sense, _write_result)
+                        _sense, _wrap32, _write_result)
 
 LAW_CODES = {"arsmc": 1, "pid": 2}
 # rows of the folded table (float32, (18, 3)): the Arsmc float32 path's constants, its bounds
@@ -107,6 +107,8 @@ def _closed_loop(law, cg, sc, consts, iflags, scal, quant, ref, cref, fexs, nois
             rv = f32(cref[k, 3 + j])
             ra = f32(cref[k, 6 + j])
             e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
+            if j == 2:
+                e = _wrap32(e)
             ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
             if pid:  # controllers.Pid._step32
                 P = cg[0, j] * e + cg[1, j] * ed

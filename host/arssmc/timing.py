@@ -2,8 +2,9 @@
 
 ``timing_report(spec, kind)`` measures and checks:
 
-1. **Step time.** The generated firmware runs trajectories I and II on the emulated board in
-   lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
+1. **Step time.** The generated firmware runs each trajectory (``--trajectory T[,T...]``; by
+   default the spec's when it names a file, else I and II; the firmware embeds its trajectory,
+   so there is one build per trajectory) on the emulated board in lockstep (:func:`arssmc.rig.run_hil`); every control step and its phases are timed
    exactly through the firmware's GPIOR0 markers (ids from the generated ``src/config.h``:
    1 = the step, all the work of a period once its start is due, the scheduler's
    bookkeeping around the control period included ("other" below); 2 decode, 3 estimator,
@@ -50,7 +51,8 @@
 7. **Verdict.** FEASIBLE or INFEASIBLE with every margin and the failing reasons.
 
 ``--sweep`` extrapolates the measured cycles to other rates (CPU- and link-limited) and runs
-the model at each candidate rate for the sampled-data condition with the spec's gains.
+the model at each candidate rate for the sampled-data condition with the spec's gains, on
+every trajectory measured: the highest feasible rate holds for all of them.
 
 Conventions in the figures: cycles are ATmega2560 cycles at 16 MHz; "sim" cycles are simavr's
 timeline (the step regions), "hw" adds the interrupt overhead simavr leaves out.
@@ -58,6 +60,8 @@ timeline (the step regions), "hw" adds the interrupt overhead simavr leaves out.
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
 import re
 import sys
@@ -70,9 +74,12 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
+from .core import elf
 from .core.resources import work_dir
 from .rig import POSE_MESSAGES
 from .core.spec import Spec
+
+_log = logging.getLogger(__name__)
 
 SCHEMA = "arssmc.timing/1"
 F_CPU = 16_000_000
@@ -299,21 +306,6 @@ _INSN = re.compile(r"^\s*([0-9a-f]+):\s+(?:[0-9a-f]{2} )+\s*(\S+)\s*([^;]*)(?:;(
 _TARGET = re.compile(r"0x([0-9a-f]+)\s*<([^>]*)>")
 
 
-def _elf_section(data: bytes, name: str) -> bytes:
-    """Contents of one section of a 32-bit little-endian ELF (empty if absent or NOBITS)."""
-    import struct
-
-    shoff, = struct.unpack_from("<I", data, 0x20)
-    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", data, 0x2E)
-    secs = [struct.unpack_from("<IIIIIIIIII", data, shoff + i * shentsize) for i in range(shnum)]
-    strtab = secs[shstrndx][4]
-    for sh in secs:
-        end = data.index(b"\0", strtab + sh[0])
-        if data[strtab + sh[0]:end].decode("latin-1") == name and sh[1] != 8:
-            return data[sh[4]:sh[4] + sh[5]]
-    return b""
-
-
 def parse_disassembly(text: str) -> dict[int, dict[str, Any]]:
     """Functions of ``avr-objdump -d -C`` output: ``{entry: {name, insns: [(addr, op, args, target)]}}``."""
     funcs: dict[int, dict[str, Any]] = {}
@@ -433,7 +425,7 @@ def static_stack_of_elf(elf_path: str | Path) -> dict[str, Any]:
     proc = subprocess.run([objdump, "-d", "-C", str(elf_path)], capture_output=True, text=True)
     if proc.returncode != 0:
         return {"available": False, "reason": proc.stderr.strip()[-200:]}
-    data = _elf_section(Path(elf_path).read_bytes(), ".data")
+    data = elf.section_bytes(elf_path, ".data")
     words = [int.from_bytes(data[i:i + 2], "little") for i in range(0, len(data) - 1, 2)]
     return static_stack(parse_disassembly(proc.stdout), words)
 
@@ -664,7 +656,10 @@ class EmulatorRun:
 
 
 def project_dir(spec: Spec, kind: str, trajectory: str, work_dir: Path | None = None) -> Path:
-    tag = Path(trajectory).stem if trajectory not in TRAJECTORIES else trajectory
+    tag = trajectory
+    if trajectory not in TRAJECTORIES:  # a file: its stem and where it is (two circle.toml apart)
+        where = hashlib.sha256(str(Path(trajectory).resolve()).encode()).hexdigest()[:8]
+        tag = f"{Path(trajectory).stem}-{where}"
     rate = f"{spec.controller.rate_hz:g}".replace(".", "p")
     return (work_dir or DEFAULT_WORK_DIR) / f"{spec.name}-{spec.sha256[:8]}-{kind}-{tag}-{rate}hz"
 
@@ -694,11 +689,9 @@ def phase_ids(project: Path) -> tuple[int, dict[str, int]]:
     return step, ids
 
 
-def _poll_serial_pc(elf: Path) -> int | None:
+def _poll_serial_pc(elf_path: Path) -> int | None:
     """Entry of the firmware's ``poll_serial`` (the link decoder the main loop calls)."""
-    from .boards.emulated import elf_symbols
-
-    found = [v for k, v in elf_symbols(elf).items() if "poll_serial" in k and v < 0x40000]
+    found = [v for k, v in elf.symbols(elf_path).items() if "poll_serial" in k and v < 0x40000]
     return found[0] if len(found) == 1 else None
 
 
@@ -914,7 +907,37 @@ def _emulator_task(args: tuple) -> EmulatorRun:
 
 # ============================================================================ the report
 def _gains(spec: Spec, kind: str, trajectory: str):
-    return spec.controller.gains_for(kind, trajectory)
+    """The gain set the firmware compiles in: the override of the trajectory's name, if any."""
+    from .core.trajectory import load_trajectory
+
+    name = trajectory if trajectory in TRAJECTORIES else load_trajectory(trajectory).name
+    return spec.controller.gains_for(kind, name)
+
+
+def timing_trajectories(spec: Spec, arg: str | None) -> list[str]:
+    """The trajectories ``timing`` measures: ``--trajectory T[,T...]``; by default the spec's
+    ``experiment.trajectory`` when it names a file (relative to the spec file), else I and II.
+    Each is loaded once here, so that a bad one is refused (SpecError) before any build."""
+    from .core.errors import SpecError
+    from .core.trajectory import load_trajectory
+
+    if arg is None:
+        name = spec.experiment.trajectory
+        if name in TRAJECTORIES:
+            return list(TRAJECTORIES)
+        p = Path(name)
+        if not p.is_absolute() and spec.source and Path(spec.source).exists():
+            p = Path(spec.source).resolve().parent / p
+        names = [str(p)]
+    else:
+        names = [t.strip() for t in arg.split(",")]
+        if not all(names):
+            raise SpecError("--trajectory", f"expected I, II or files separated by commas, got {arg!r}")
+        if len(set(names)) != len(names):
+            raise SpecError("--trajectory", f"a trajectory is named twice in {arg!r}")
+    for t in names:
+        load_trajectory(t)
+    return names
 
 
 def sampled_data_section(spec: Spec, kind: str, runs: Mapping[str, ModelRun],
@@ -1217,7 +1240,7 @@ def timing_report(spec: Spec, kind: str | None = None, duration_s: float | None 
     ``core_target_cycles``: the worst-case cycles allowed to the control core net of
     interrupts (estimator + reference + law + Heun + PWM write), reported as met or missed;
     it is a figure of merit, not part of the verdict (the CPU budget is)."""
-    log = log or (lambda msg: print(msg, file=sys.stderr))
+    log = log or _log.info
     if rate_hz is not None:
         spec = spec.with_rate(rate_hz)
     kind = kind or spec.controller.kind
@@ -1501,11 +1524,12 @@ def cmd_timing(args) -> int:
 
     spec = load_spec(args.spec).with_disturbance(getattr(args, "disturbance", "spec"))
     kind = args.controller or spec.controller.kind
-    if warn_infeasible(spec, ["I", "II"], getattr(args, "strict", False)):
+    trajectories = timing_trajectories(spec, getattr(args, "trajectory", None))
+    if warn_infeasible(spec, trajectories, getattr(args, "strict", False)):
         return 2
     try:
         doc = timing_report(spec, kind, duration_s=args.duration, sweep=args.sweep,
-                            jobs=args.jobs or 2, rate_hz=args.rate,
+                            jobs=args.jobs or 2, rate_hz=args.rate, trajectories=trajectories,
                             core_target_cycles=args.core_target_cycles)
     except BoardError as exc:
         print(f"arssmc: error: {exc}", file=sys.stderr)

@@ -16,8 +16,8 @@ f_ex_lever_m=0.0)`` returns a controller with ``reset()`` and
   ``sigmadot``: 3-tuples (see each law for their meaning; zeros where a law has none).
 
 ``step`` must be called once per control sample ``t_k = k h`` (``h = period_s``) after ``reset()``.
-Errors are ``e = ref - measured``, ``edot = ref_vel - measured_vel`` (world frame, no angle
-wrapping: the references are continuous and so is the robot's phi).
+Errors are ``e = ref - measured``, ``edot = ref_vel - measured_vel`` (world frame); the heading's
+error is taken modulo 2 pi (:mod:`arssmc.core.heading`; the sensor reports phi in [-pi, pi]).
 
 Internal states advance by one Heun (explicit trapezoid) step per sample using the
 measurements of the previous and the current sample: with ``F(s, m)`` the state derivative,
@@ -236,6 +236,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .heading import wrap32, wrap_pi
 from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
 
 
@@ -655,6 +656,8 @@ class Arssmc(_Controller):
                 lmins, smaxs, emax, hleak, lam0s, mu0s) in enumerate(self._ax32):
             sigs, lams, mus, A, B, s1 = st[j]
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             if e_clipped:
                 e = clip_mag32(e, emax)
@@ -720,7 +723,7 @@ class Arssmc(_Controller):
         for j, (kp, ki, kd, kap, kpd, kid, kapd, kl, km, idl, lmax, mmax, lmin, smax, emax, hleak, kapi,
                 lam0, mu0) in enumerate(self._ax):
             z, sig, lam, mu, e1, s1 = st[j]
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
             if not first:
@@ -794,6 +797,7 @@ class Arsmc(_Controller):
         self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
         self._zmaxc = self._vec("ki_integral_max_over_kd", [i * v / d if i > 0 else INF_F
                                                             for i, v, d in zip(g.ki, g.integral_max, kd)])
+        self._kdki = self._vec("kd_over_ki", [d / i if i > 0 else 0.0 for d, i in zip(kd, g.ki)])
 
     def reset(self) -> None:
         zero = self._zero
@@ -816,6 +820,8 @@ class Arsmc(_Controller):
         z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             if e_clipped:
                 e = clip_mag32(e, self._emax[j])
@@ -853,8 +859,8 @@ class Arsmc(_Controller):
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
-        if self.float32:  # Z = ki z / kd
-            return tuple(float(Z) * d / i if i else 0.0 for Z, d, i in zip(self._z, self.gains.kd, self.gains.ki))
+        if self.float32:  # Z = ki z / kd: z = Z (kd / ki) in float32, as the firmware's DIAG
+            return tuple(float(Z * k) for Z, k in zip(self._z, self._kdki))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
@@ -869,7 +875,7 @@ class Arsmc(_Controller):
         so = [None, None, None]
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             emax, zmax = self._emax[j], self._zmax[j]
             e = -emax if e < -emax else (emax if e > emax else e)  # the error the surface sees
@@ -922,6 +928,7 @@ class Pid(_Controller):
                                                               for i, v in zip(g.ki, g.integral_max)], scale)
         self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
                            any(math.isfinite(v) for v in g.integral_error_max))
+        self._inv_cki = self._vec("inv_c_ki", [1.0 / (i * s) if i > 0 else 0.0 for i, s in zip(g.ki, scale)])
 
     def reset(self) -> None:
         zero = self._zero
@@ -938,6 +945,8 @@ class Pid(_Controller):
         z_bounded, e_clipped = self._bounded32
         for j in range(3):
             e = sub_ref32(pos[j], pose[j])
+            if j == 2:
+                e = wrap32(e)
             ed = sub_ref32(rvel[j], vel[j])
             P = self._kpu[j] * e + self._kdu[j] * ed
             ke = self._kih2u[j] * (clip_mag32(e, self._emax[j]) if e_clipped else e)
@@ -956,9 +965,8 @@ class Pid(_Controller):
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
-        if self.float32:  # Z = c ki z
-            return tuple(float(Z) / (2.0 * float(k) / self.period_s) if k else 0.0
-                         for Z, k in zip(self._z, self._kih2u))
+        if self.float32:  # Z = c ki z: z = Z (1 / (c ki)) in float32, as the firmware's DIAG
+            return tuple(float(Z * k) for Z, k in zip(self._z, self._inv_cki))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
@@ -971,7 +979,7 @@ class Pid(_Controller):
         first = self._first
         w = [None, None, None]
         for j in range(3):
-            e = pos[j] - pose[j]
+            e = pos[j] - pose[j] if j != 2 else wrap_pi(pos[j] - pose[j])
             ed = rvel[j] - vel[j]
             emax, zmax = self._emax[j], self._zmax[j]
             ec = -emax if e < -emax else (emax if e > emax else e)  # the error z integrates
