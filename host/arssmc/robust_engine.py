@@ -9,9 +9,10 @@ for ARSMC and PID) on a scenario prepared once per worker and adjusted per sampl
 plant's parameters, the noise stream, latency, output delay, F_ex, the failure bound). A
 run that raises is a row with status ``"error"`` and its reason; nothing is dropped.
 
-:func:`run_study` spreads the chunks over a Dask cluster (``dask.distributed``): a
-``LocalCluster`` with one single-threaded worker process per core unless a scheduler address
-is given, or this process alone (``workers=0``). Each finished chunk is written at once to
+:func:`run_study` spreads the chunks over a Dask cluster (``dask.distributed``,
+:func:`dask_client`, also the engine of ``arssmc tune --monte-carlo``): a ``LocalCluster``
+with one single-threaded worker process per core unless a scheduler address is given, or
+this process alone (``workers=0``). Each finished chunk is written at once to
 the output directory (:mod:`arssmc.robust_store`), so an interrupted study resumes with the
 chunks that are missing. A sample's rows depend only on the study and its index, never on
 the worker that ran it or the number of workers.
@@ -25,13 +26,15 @@ import json
 import math
 import os
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from . import __version__
 from .robust_sample import Conditions, draw
+from .core.errors import SpecError
 from .core.spec import Robustness, Spec
 
 RESULT_COLUMNS = ("sample", "trajectory", "controller", "status", "reason", "t_fail_s", "iae_x",
@@ -217,8 +220,13 @@ def run_study(study: Study, store, *, scheduler: str | None = None, workers: int
             "samples_ran": sum(b - a for a, b in todo)}
 
 
-def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int | None) -> None:
-    from dask.distributed import Client, LocalCluster, as_completed
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+    """A ``dask.distributed`` client for the time of the ``with``: on the running cluster at
+    ``scheduler`` (``tcp://HOST:8786``), else on a ``LocalCluster`` of ``workers``
+    single-threaded worker processes (default: one per core), closed on leaving. A scheduler
+    that does not answer is a :class:`SpecError` naming ``--scheduler``."""
+    from dask.distributed import Client, LocalCluster
 
     cluster = None
     if scheduler is None:
@@ -227,13 +235,24 @@ def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int |
                                dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SpecError("--scheduler", f"no Dask scheduler answers at {scheduler!r} ({exc}); "
+                                           "expected the address of a running one, tcp://HOST:8786") from None
     try:
-        fut_study = client.scatter(study, broadcast=True)
-        futures = {client.submit(evaluate_chunk, fut_study, a, b, pure=False): (a, b) for a, b in todo}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _on_dask(study: Study, todo, finished, scheduler: str | None, workers: int | None) -> None:
+    from dask.distributed import as_completed
+
+    with dask_client(scheduler, workers) as client:
+        fut_study = client.scatter(study, broadcast=True)
+        futures = {client.submit(evaluate_chunk, fut_study, a, b, pure=False): (a, b) for a, b in todo}
+        for fut in as_completed(futures):
+            finished(futures[fut], fut.result())
