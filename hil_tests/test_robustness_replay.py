@@ -37,3 +37,19 @@ def test_perturbed_sample_on_the_emulated_board_agrees_with_its_model(mega_spec,
     n = min(len(model.t), len(board.t))
     dev = np.abs(model.pose[:n] - board.pose[:n]).max(axis=0)
     assert dev[0] < 0.006 and dev[1] < 0.006 and dev[2] < 0.003, dev
+
+
+def test_a_study_replays_its_worst_sample_on_the_emulated_board_by_default(tmp_path, capsys):
+    """``arssmc robustness`` without ``--replay``: the worst sample of each controller runs on
+    the emulated board, and board_vs_model.md puts it beside the model, agreeing."""
+    from arssmc.cli import main
+
+    out = tmp_path / "study"
+    rc = main(["robustness", "--spec", "mega-adk", "--trajectory", "I", "--controllers", "arssmc",
+               "--samples", "3", "--chunk", "3", "--duration", "3", "--workers", "0", "--no-progress",
+               "--worst", "0", "--out", str(out)])
+    assert rc == 0
+    rows = [ln for ln in (out / "board_vs_model.md").read_text().splitlines() if ln.startswith("| I |")]
+    assert len(rows) == 1, rows
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[1] == "arssmc" and cells[4] == "ok" and cells[-1] == "yes", cells

@@ -256,7 +256,7 @@ def test_command_writes_tables_parquet_and_figures(tmp_path, capsys):
     out = tmp_path / "study"
     rc = main(["robustness", "--spec", str(MEGA), "--trajectory", "I", "--samples", "3", "--chunk", "2",
                "--duration", "2", "--spread", "0.1,disturbances=spec|none", "--workers", "0",
-               "--no-progress", "--worst", "1", "--out", str(out)])
+               "--no-progress", "--worst", "1", "--replay", "0", "--out", str(out)])
     text = capsys.readouterr().out
     assert rc == 0
     assert "| I | arssmc | 3 | 0.00 % (0) |" in text and "Most robust on trajectory I:" in text

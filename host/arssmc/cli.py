@@ -323,9 +323,9 @@ COMMANDS: list[Command] = [
             help="samples per task and per result file (default 50)"),
         arg("--worst", type=int, default=1, metavar="K",
             help="worst samples per controller replayed on the model for worst_paths.png (default 1)"),
-        arg("--replay", type=int, default=0, metavar="K",
-            help="worst samples per controller replayed on the emulated board beside the model "
-                 "(default 0)"),
+        arg("--replay", type=int, default=1, metavar="K",
+            help="worst samples per controller replayed on the emulated board beside the model, "
+                 "in board_vs_model.md (default 1; 0: none)"),
         arg("--no-progress", action="store_true", help="no progress bar"),
         arg("--out", type=Path, required=True, metavar="DIR",
             help="output directory (an interrupted study resumes from it)"))),

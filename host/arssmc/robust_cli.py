@@ -6,8 +6,8 @@ samples run on Dask (:mod:`arssmc.robust_engine`), their rows land in ``--out`` 
 (:mod:`arssmc.robust_store`; the same command resumes an interrupted study), then the report
 (:mod:`arssmc.robust_report`): ``samples.parquet``, ``summary.md`` / ``summary.json``,
 ``iae_distributions.png``, ``worst_paths.png`` (the worst samples replayed on the reference
-model), and with ``--replay K`` the K worst samples of each controller on the emulated board,
-beside the model (``board_vs_model.md``).
+model), and ``board_vs_model.md``: the ``--replay K`` (default 1) worst samples of each
+controller on the emulated board, beside the model.
 """
 
 from __future__ import annotations
