@@ -91,3 +91,26 @@ def test_twenty_minute_soak_keeps_the_estimates_bounded_and_flat(spec):
     assert all(abs(s) * 10 <= 0.01 * m for s, m in zip(r["mu_slope_per_min"], g.mu_max))
     per_lap = [v / (300.0 / (2 * math.pi)) for v in r["iae_last_window"]]
     assert all(v < 0.02 for v in per_lap)
+
+
+def test_summary_of_a_board_run_with_diag_gaps_is_not_a_divergence(spec):
+    """A board run's estimates are NaN between DIAG frames (not measured): the summary takes
+    the maxima over the measured periods and does not call the run diverged; an infinite
+    estimate is a divergence."""
+    from types import SimpleNamespace
+
+    from arssmc.core.sim import Status
+
+    case = stress.make_case(spec, "step_x_1m")
+    t = np.arange(0.0, case.duration_s + 1e-9, 0.005)
+    lam = np.full((len(t), 3), np.nan)
+    mu = np.full((len(t), 3), np.nan)
+    lam[::25] = (0.5, -2.0, 0.1)
+    mu[::25] = (1.0, 4.0, 2.0)
+    ref = np.zeros((len(t), 3))
+    res = SimpleNamespace(t=t, ref=ref, pose=ref.copy(), lam=lam, mu=mu, controller="arssmc",
+                          status=Status("ok"))
+    f = stress.summarize(res, case, 0.5)
+    assert not f["diverged"] and f["lam_abs_max"] == 2.0 and f["mu_max"] == 4.0
+    lam[50] = (np.inf, 0.0, 0.0)
+    assert stress.summarize(res, case, 0.5)["diverged"]

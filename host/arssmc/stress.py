@@ -159,15 +159,17 @@ def summarize(res, case: Case, integral_max: float, band=(0.01, 0.01, 0.02)) -> 
         t_back = 0.0
     else:
         t_back = float(t[idx[-1] + 1] - case.t_feasible_s)
-    finite = bool(np.all(np.isfinite(res.lam)) and np.all(np.isfinite(res.mu)))
+    # NaN: a period the board sent no DIAG for (not measured); an infinity is a diverged estimate
+    finite = not (np.any(np.isinf(res.lam)) or np.any(np.isinf(res.mu)))
+    measured = len(t) and not np.all(np.isnan(res.lam))
     return {
         "case": case.name, "controller": res.controller,
         # integral_max nan: not known (a board that sends no integral state)
         "diverged": res.status.state != "ok" or not finite or math.isinf(integral_max),
         "reason": res.status.reason if res.status.state != "ok" else "",
         "peak_error": peak, "t_back_s": t_back,
-        "lam_abs_max": float(np.max(np.abs(res.lam))) if len(t) else math.nan,
-        "mu_max": float(np.max(res.mu)) if len(t) else math.nan,
+        "lam_abs_max": float(np.nanmax(np.abs(res.lam))) if measured else math.nan,
+        "mu_max": float(np.nanmax(res.mu)) if measured else math.nan,
         "integral_max": float(integral_max),
     }
 
