@@ -254,3 +254,18 @@ def test_a_held_period_steps_the_shaper_too(spec, tmp_path):
         on.step((pos, vel, 0.0))
         assert on.last.tick == k
         assert tuple(tuple(float(v) for v in p) for p in on.reference()) == want, k
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_a_heading_that_jumps_by_a_whole_turn_is_not_slewed(spec, dtype):
+    """The reference's heading reduced modulo 2 pi (a jump of 2 pi between two samples, as the
+    board's table holds a heading of many turns): the shaper takes the difference modulo 2 pi,
+    so it follows at once instead of slewing a whole turn back."""
+    sh = ReferenceShaper.from_spec(_on(spec), dtype)
+    rate = 1.0
+    h = spec.controller.period_s
+    for k in range(200):
+        phi = math.remainder(rate * k * h + 3.0, 2.0 * math.pi)  # crosses +pi once
+        out = sh.step(((0.0, 0.0, phi), (0.0, 0.0, rate), (0.0, 0.0, 0.0)))
+        assert abs(math.remainder(float(out[0][2]) - phi, 2.0 * math.pi)) < 1e-5, k
+        assert abs(float(out[1][2]) - rate) < 1e-5, k

@@ -17,7 +17,7 @@ Per axis, with the raw reference ``(pr, vr, ar)`` of sample k, the shaper's last
     first sample after a reset:  p = pr; v = clip(vr, V); a = clip(ar, A)
     otherwise:
         pp = p + h v [+ (h^2/2) a];  vp = v [+ h a]     # [..]: only when a is not +0
-        dp = pr - pp;  dv = vr - vp
+        dp = pr - pp (the heading's modulo 2 pi);  dv = vr - vp
         if |vr| <= V and |ar| <= A and |dp| <= A h^2 and |dv| <= A h:
             p, v, a = pr, vr, ar                          # follow the reference
         else:
@@ -55,6 +55,7 @@ import math
 import numpy as np
 
 from .controllers import clip_mag32, is_pos_zero
+from .heading import wrap32, wrap_pi
 from .kinematics import body_from_world, f_vector, g_pinv_apply, wheel_rim_speeds
 from .spec import Spec
 
@@ -155,7 +156,7 @@ class ReferenceShaper:
         if self._state is None:
             st = [_first(r, k, self.float32) for r, k in zip(raw, self._ax)]
         else:
-            st = [step_axis(r, s, k) for r, s, k in zip(raw, self._state, self._ax)]
+            st = [step_axis(r, s, k, j == 2) for j, (r, s, k) in enumerate(zip(raw, self._state, self._ax))]
         self._state = st
         return ((st[0][0], st[1][0], st[2][0]), (st[0][1], st[1][1], st[2][1]),
                 (st[0][2], st[1][2], st[2][2]))
@@ -169,13 +170,13 @@ def _first(raw, k, float32: bool):
     return pr, max(-vmax, min(vmax, vr)), max(-amax, min(amax, ar))
 
 
-def _axis64(raw, state, k):
+def _axis64(raw, state, k, heading: bool):
     pr, vr, ar = raw
     p, v, a = state
     vmax, amax, gain, amax_h, amax_h2, h, hh2, inv_h = k
     pp = p + h * v + hh2 * a
     vp = v + h * a
-    dp = pr - pp
+    dp = wrap_pi(pr - pp) if heading else pr - pp
     dv = vr - vp
     if abs(vr) <= vmax and abs(ar) <= amax and abs(dp) <= amax_h2 and abs(dv) <= amax_h:
         return pr, vr, ar
@@ -189,7 +190,7 @@ def _mag_le32(x, t) -> bool:
     return (int(np.float32(x).view(np.uint32)) & 0x7FFFFFFF) <= int(np.float32(t).view(np.uint32))
 
 
-def _axis32(raw, state, k):
+def _axis32(raw, state, k, heading: bool):
     pr, vr, ar = raw
     p, v, a = state
     vmax, amax, gain, amax_h, amax_h2, h, hh2, inv_h = k
@@ -198,7 +199,7 @@ def _axis32(raw, state, k):
     if not is_pos_zero(a):
         pp = hh2 * a + pp
         vp = h * a + v
-    dp = pr - pp
+    dp = wrap32(pr - pp) if heading else pr - pp
     dv = vr - vp
     if _mag_le32(vr, vmax) and _mag_le32(ar, amax) and _mag_le32(dp, amax_h2) and _mag_le32(dv, amax_h):
         return pr, vr, ar

@@ -224,6 +224,16 @@ static ctl_sc ctl_sincos(float x)
     return r;
 }
 
+/* d reduced to about [-pi, pi] (heading.wrap32): d when |d| <= pi (its magnitude's bits
+ * against pi's), else d - 2 pi floor(d / (2 pi) + 1/2), each operation rounded to float32. */
+static float ctl_wrap_pi(float d)
+{
+    if ((ctl_bits(d) & 0x7FFFFFFFul) <= 0x40490FDBul) { /* pi in float32 */
+        return d;
+    }
+    return d - 6.28318548f * floorf(d * 0.159154937f + 0.5f);
+}
+
 #include "reference.h"
 
 /* r is +0 (controllers.is_pos_zero), at compile time on the axes whose reference is
@@ -238,16 +248,6 @@ CTL_AXIS_INLINE uint8_t ctl_ref_zero(float r, uint8_t j)
 CTL_AXIS_INLINE float ctl_error(float r, float x, uint8_t j)
 {
     return ctl_ref_zero(r, j) ? -x : r - x;
-}
-
-/* d reduced to about [-pi, pi] (heading.wrap32): d when |d| <= pi (its magnitude's bits
- * against pi's), else d - 2 pi floor(d / (2 pi) + 1/2), each operation rounded to float32. */
-static float ctl_wrap_pi(float d)
-{
-    if ((ctl_bits(d) & 0x7FFFFFFFul) <= 0x40490FDBul) { /* pi in float32 */
-        return d;
-    }
-    return d - 6.28318548f * floorf(d * 0.159154937f + 0.5f);
 }
 
 /* The position error of axis j: ctl_error, the heading's taken modulo 2 pi. */
