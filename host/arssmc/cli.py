@@ -187,7 +187,10 @@ COMMANDS: list[Command] = [
             (SPEC, TRAJECTORY, RATE, FLOAT32, DURATION, DISTURBANCE, JSON, PLOT, JOBS)),
     Command("hil", "run the generated firmware on a board in the loop with the plant", cmd_hil,
             (SPEC, TRAJECTORY, CONTROLLER, BOARD, PORT, MODE, DURATION, DISTURBANCE, JSON, PLOT, LOG,
-             HIL_OUT, STRICT)),
+             HIL_OUT, STRICT,
+             arg("--jitter", action="store_true",
+                 help="inject pose-timing faults, seeded: each pose sent up to +-1.5 ms off its period "
+                      "start, 1 %% dropped, 1 %% sent in pairs (arssmc.rig.JITTER_STANDARD)"))),
     Command("trajectory", "check a reference against the robot's supply by inverse dynamics: the wheel "
             "voltages and speeds it needs, and where it fails", cmd_trajectory,
             (arg("action", choices=("check",), help="check: the feasibility report"), SPEC, TRAJECTORY,

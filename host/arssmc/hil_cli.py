@@ -94,7 +94,8 @@ def run_name(spec: Spec, kind: str, board_kind: str, trajectory: str) -> str:
 def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, port: str | None,
                     mode: str, json_path: Path | None, plot_dir: Path | None,
                     log_path: Path | None, duration_s: float | None = None,
-                    project: Path | None = None, out_dir: Path | None = None) -> int:
+                    project: Path | None = None, out_dir: Path | None = None,
+                    jitter: bool = False) -> int:
     """Build, run and report one rig run. Outputs: the log ``log_path``, else
     ``out_dir`` (default: the working directory) / ``hil-<spec>-<kind>-<board>-<traj>.jsonl``
     under the first free name; the run JSON and figures where asked, or into ``out_dir``
@@ -102,7 +103,7 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     from .boards import open_board
     from .core.metrics import compute_metrics
     from .report import paper_table, run_to_json, write_json
-    from .rig import run_hil
+    from .rig import JITTER_STANDARD, run_hil
 
     check_port(board_kind, port)
     if mode != "realtime" and board_kind == "serial":
@@ -128,7 +129,7 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     t0 = time.monotonic()
     try:
         res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
-                      progress=lambda k, n: bar.update(k * h))
+                      progress=lambda k, n: bar.update(k * h), jitter=JITTER_STANDARD if jitter else None)
     finally:
         bar.close()
     wall = time.monotonic() - t0
@@ -183,7 +184,9 @@ def link_summary(link: dict) -> str:
             f"other={b.get('rejected', '?')}; host rx crc={h.get('crc_errors', 0)} "
             f"framing={h.get('framing_errors', 0)}; register mismatches "
             f"{link['register_mismatches']}; fail-safe periods {link['failsafe_periods']}; "
-            f"overruns {b.get('overruns', '?')}, slips {b.get('slips', '?')} (the board's counters)")
+            f"overruns {b.get('overruns', '?')}, slips {b.get('slips', '?')} (the board's counters)"
+            + (f"; jitter injected: {link['poses_dropped']} poses dropped, {link['poses_paired']} "
+               f"sent in pairs, stale periods {link['stale_periods']}" if "poses_dropped" in link else ""))
 
 
 def timing_summary(spec: Spec, timing: dict, board_s: float, wall_s: float) -> str:
@@ -225,7 +228,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
         return 2
     try:
         return run_hil_command(spec, args.trajectory, kind, args.board, args.port, args.mode,
-                               args.json, args.plot, args.log, args.duration, out_dir=args.out)
+                               args.json, args.plot, args.log, args.duration, out_dir=args.out,
+                               jitter=getattr(args, "jitter", False))
     except BoardError as exc:
         print(f"arssmc: error: {exc}", file=sys.stderr)
         return 1

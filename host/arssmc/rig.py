@@ -4,9 +4,11 @@
 
 1. opens the link and waits for the board's HELLO frame, checking that the board runs this
    spec (sha256 prefix), this controller kind and this control rate;
-2. sends COMMAND START, then once per control period ``k`` (``t_k = k h``):
-   measures the plant through the spec's sensor model (noise, quantisation, latency) and
-   sends a POSE frame (seq = tick = k);
+2. sends COMMAND START (with the host tick 0), then once per control period ``k`` (``t_k =
+   k h``): measures the plant through the spec's sensor model (noise, quantisation, latency)
+   and sends a POSE or POSE_ONLY frame whose seq is the host tick ``k`` (modulo 2^16; the
+   board's sample clock follows it); with :class:`Jitter` the pose is measured and sent at
+   ``t_k`` plus a seeded offset, or dropped, or held back and sent with the next one;
 3. lets one period of board time pass. A lockstep board (the emulator) runs it in
    ``slices`` equal slices; after each, the PWM and direction registers give the voltages
    (``u = V duty``, negative where the direction pin says reverse) that the plant then
@@ -29,7 +31,9 @@ values seen in the last periods (``link.register_mismatches`` counts frames whos
 registers never held), and its voltages against its duties.
 
 Fault injection (:class:`Faults`) serves the robustness tests: stop sending poses (link
-loss), garbage bursts and bit flips on the line, a reset of the MCU.
+loss), garbage bursts and bit flips on the line, a reset of the MCU. Timing injection
+(:class:`Jitter`) serves the jitter tests: deterministic on a lockstep board (the offsets are
+board time), on top of the host's own wall-clock jitter on a real-time one.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ from . import __version__
 from .boards.base import Board, Readback
 from .core.errors import BoardError, BoardMismatch
 from .core.plant import Plant
-from .core.protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags
+from .core.protocol import PROTOCOL, FrameEncoder, LinkReceiver, decode_flags, encode_frame
 from .core.scenario import Disturbances
 from .core.sensor import PoseSensor
 from .core.sim import RunResult, Status, format_time_s
@@ -89,6 +93,52 @@ class Faults:
     seed: int = 1
 
 
+@dataclass(frozen=True)
+class Jitter:
+    """Timing faults of the pose stream, seeded: pose ``k`` is measured and sent at ``t_k +
+    phase_s + o_k`` with ``o_k`` uniform in ``[-offset_max_s, offset_max_s]`` (``phase_s``: where
+    the host's periods fall against the board's, which a real-time START leaves to chance; ``o_k``: a host whose clock wanders
+    against the board's; never before ``t = 0``, and never before the pose before it: the
+    stream keeps its order); a fraction ``drop_fraction`` of the poses is not sent (measured,
+    lost on the way); a fraction ``pair_fraction`` is held back and sent together with the next
+    pose (two poses in one board period, none in the one before). START's pose (k = 0) is
+    neither dropped nor held."""
+
+    offset_max_s: float = 0.0
+    drop_fraction: float = 0.0
+    pair_fraction: float = 0.0
+    seed: int = 1
+    phase_s: float = 0.0
+
+    def schedule(self, n_steps: int, h: float) -> list[tuple[float, float | None]]:
+        """``(measure time s, send time s or None when dropped)`` of poses ``0 .. n_steps``."""
+        rng = random.Random(self.seed)
+        out: list[tuple[float, float | None]] = []
+        last_send = 0.0
+        for k in range(n_steps + 1):
+            o = rng.uniform(-self.offset_max_s, self.offset_max_s) if self.offset_max_s > 0 else 0.0
+            m = max(0.0, k * h + self.phase_s + o, last_send)
+            drop = k > 0 and rng.random() < self.drop_fraction
+            pair = k > 0 and rng.random() < self.pair_fraction
+            out.append((m, None if drop else (-1.0 if pair else m)))
+            if not drop:
+                last_send = m
+        # a held pose goes out with the next pose sent (or, the last one, at the end of its period)
+        nxt = None
+        for k in range(n_steps, -1, -1):
+            m, send = out[k]
+            if send == -1.0:
+                out[k] = (m, nxt if nxt is not None else m + h)
+            elif send is not None:
+                nxt = send
+        return out
+
+
+JITTER_STANDARD = Jitter(offset_max_s=1.5e-3, drop_fraction=0.01, pair_fraction=0.01)
+"""The jitter the tests and ``arssmc hil --jitter`` inject: offsets up to +-1.5 ms, 1 % of the
+poses dropped, 1 % sent in pairs."""
+
+
 @dataclass
 class HilResult:
     run: RunResult
@@ -113,7 +163,8 @@ def volts_from_readback(rb: Readback, supply_v: float) -> tuple[float, float, fl
 def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind: str | None = None,
             log_path: str | Path | None = None, faults: Faults | None = None,
             duration_s: float | None = None, slices: int = 4,
-            progress: Callable[[int, int], None] | None = None) -> HilResult:
+            progress: Callable[[int, int], None] | None = None,
+            jitter: Jitter | None = None) -> HilResult:
     """Close the loop of ``spec`` on ``board``; see the module docstring."""
     traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
     kind = kind or spec.controller.kind
@@ -160,28 +211,64 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
         resume_at = faults.resume_at_s
         glitches = sorted(faults.pose_glitch)
         reset_at = faults.reset_at_s
+        plan = jitter.schedule(n_steps, h) if jitter is not None else None
+        last_meas: list[Any] = [None]  # the latest pose measured (the log's "meas")
+        pending: dict[int, bytes] = {}  # pose k measured, waiting for its send time
+        events: list[tuple[float, int, int]] = []  # (time s, 0 measure / 1 send, pose k)
+        if plan is not None:
+            for j, (m, send) in enumerate(plan):
+                events.append((m, 0, j))
+                if send is not None:
+                    events.append((send, 1, j))
+            events.sort()
+            sends = [s for _, s in plan if s is not None]
+            link.update(poses_dropped=len(plan) - len(sends), poses_paired=len(sends) - len(set(sends)))
+
+        def measure_pose(k: int, t_m: float) -> bytes | None:
+            """Pose ``k`` measured at ``t_m`` (the plant's state now): its frame, or None while
+            the link is cut."""
+            pose, vel = sensor.measure(t_m, plant.state)
+            last_meas[0] = pose
+            if not (stop_at is None or t_m < stop_at):
+                return None
+            if glitches and glitches[0][0] <= t_m:
+                pose = (glitches.pop(0)[1], *pose[1:])
+                link["pose_glitches_sent"] = link.get("pose_glitches_sent", 0) + 1
+            name, fields = pose_frame_fields(ctl.feedback, k, pose, vel, dist.f_ex(t_m))
+            frame = encode_frame(name, k & 0xFFFF, fields)
+            if faults.bit_flip_every and k % faults.bit_flip_every == faults.bit_flip_every - 1:
+                frame = _flip_bit(frame, rng)
+                link["bit_flips_sent"] += 1
+            return frame
+
+        def fire(kind: int, j: int, t_e: float) -> None:
+            if kind == 0:
+                frame = measure_pose(j, t_e)
+                if frame is not None:
+                    pending[j] = frame
+            elif j in pending:
+                transport.write(pending.pop(j))
+                link["poses_sent"] += 1
+
         for k in range(n_steps + 1):
             t = k * h
             st = plant.state
             if not all(math.isfinite(v) for v in st):
                 status = Status("diverged", t, f"non-finite plant state at t = {format_time_s(t)} s")
                 break
-            pose, vel = sensor.measure(t, st)
             ref = traj.reference(t)
             if resume_at is not None and t >= resume_at:
                 transport.write(enc.encode("COMMAND", {"op": 1, "tick": k}))  # START at host tick k
                 stop_at = resume_at = None
-            sending = stop_at is None or t < stop_at
-            if sending:
-                if glitches and glitches[0][0] <= t:
-                    pose = (glitches.pop(0)[1], *pose[1:])
-                    link["pose_glitches_sent"] = link.get("pose_glitches_sent", 0) + 1
-                frame = enc.encode(*pose_frame_fields(ctl.feedback, k, pose, vel, dist.f_ex(t)))
-                if faults.bit_flip_every and k % faults.bit_flip_every == faults.bit_flip_every - 1:
-                    frame = _flip_bit(frame, rng)
-                    link["bit_flips_sent"] += 1
-                transport.write(frame)
-                link["poses_sent"] += 1
+            if plan is None:
+                frame = measure_pose(k, t)
+                if frame is not None:
+                    transport.write(frame)
+                    link["poses_sent"] += 1
+            else:
+                while events and events[0][0] <= t + 1e-12:
+                    _, kind, j = events.pop(0)
+                    fire(kind, j, t)
             while garbage and garbage[0] <= t:
                 garbage.pop(0)
                 transport.write(bytes(rng.randrange(256) for _ in range(faults.garbage_bytes)))
@@ -189,8 +276,11 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             if reset_at is not None and t >= reset_at:
                 board.reset()
                 reset_at = None
+            inside = []  # this period's events after its start
+            while events and events[0][0] < t + h - 1e-12:
+                inside.append(events.pop(0))
             u_applied = _advance_period(board, plant, t, h, slices, inner, v_supply, tel,
-                                        recent_duties, readbacks)
+                                        recent_duties, readbacks, inside, fire)
             reset_seen = False
             for f in rx.feed(transport.read_available()):
                 if f.name == "TELEMETRY":
@@ -216,7 +306,7 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             e = [ref[0][j] - st[j] for j in range(3)]
             u_cmd = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
             _append(rec, t, st, ref[0], u_cmd, u_applied)
-            log.write({"k": k, "t": round(t, 9), "pose": st[:3], "ref": ref[0], "meas": pose,
+            log.write({"k": k, "t": round(t, 9), "pose": st[:3], "ref": ref[0], "meas": last_meas[0],
                        "u": u_applied, "tel": _tel_summary(tel)})
             if progress:
                 progress(k, n_steps)
@@ -320,21 +410,50 @@ def _check_hello(hello: dict[str, Any], spec: Spec, kind: str) -> None:
                          f"{spec.controller.rate_hz:g} Hz")
 
 
-def _advance_period(board, plant, t, h, slices, inner, v_supply, tel, recent_duties, readbacks):
-    """One control period of board time; returns the period-mean applied voltages."""
-    if not board.lockstep:
-        board.advance(h)
-        u = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
-        return plant.advance(u, t, h, inner * slices)
+def _advance_period(board, plant, t, h, slices, inner, v_supply, tel, recent_duties, readbacks,
+                    events=(), fire=None):
+    """One control period of board time; returns the period-mean applied voltages.
+
+    ``events``: ``(time s, kind, pose)`` inside ``(t, t + h)``, in order: the period is cut
+    there (board and plant both), and ``fire(kind, pose, time)`` runs at that instant."""
+    if not events:
+        if not board.lockstep:
+            board.advance(h)
+            u = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
+            return plant.advance(u, t, h, inner * slices)
+        hs = h / slices
+        acc = [0.0, 0.0, 0.0, 0.0]
+        for s in range(slices):
+            rb = board.advance(hs)
+            recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
+            u = plant.advance(volts_from_readback(rb, v_supply), t + s * hs, hs, inner)
+            readbacks.append((t + (s + 1) * hs, u))
+            for i in range(4):
+                acc[i] += u[i] / slices
+        return tuple(acc)
     hs = h / slices
+    cuts = sorted({t + s * hs for s in range(1, slices)} | {e[0] for e in events} | {t + h})
     acc = [0.0, 0.0, 0.0, 0.0]
-    for s in range(slices):
-        rb = board.advance(hs)
-        recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
-        u = plant.advance(volts_from_readback(rb, v_supply), t + s * hs, hs, inner)
-        readbacks.append((t + (s + 1) * hs, u))
-        for i in range(4):
-            acc[i] += u[i] / slices
+    a = t
+    queue = list(events)
+    u_rt = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
+    for b in cuts:
+        dt = b - a
+        if dt > 1e-12:
+            n = max(1, round(inner * dt / hs))
+            rb = board.advance(dt)
+            if board.lockstep:
+                recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
+                u = plant.advance(volts_from_readback(rb, v_supply), a, dt, n)
+                readbacks.append((b, u))
+            else:
+                u = plant.advance(u_rt, a, dt, n)
+            for i in range(4):
+                acc[i] += u[i] * dt / h
+        a = b
+        while queue and queue[0][0] <= b + 1e-12:
+            when, kind, j = queue.pop(0)
+            fire(kind, j, when)
     return tuple(acc)
 
 

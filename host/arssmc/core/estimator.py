@@ -9,6 +9,11 @@ Per axis j, a first-order low-passed backward difference of the measured pose::
 stores ``p_0``). ``a`` and ``b`` are computed in float64; in float32 mode they are rounded once
 to float32, the pose is rounded to float32 and every result is a float32, evaluated in the
 order written: ``a * v + b * (p - p_prev)``.
+
+A sample without a pose (:meth:`VelocityEstimator.hold`: dropped on the link, or refused)
+keeps ``v`` and moves the stored pose on by it, ``p_prev <- h v + p_prev`` (float32: the product
+rounded, then the sum), so the next difference is taken from that prediction (the firmware's
+``ctl_hold``).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ class VelocityEstimator:
         self.dtype = np.float32 if f32 else np.float64
         self._a = self._cast(a)
         self._b = self._cast(b)
+        self._h = self._cast(self.period_s)
         self.reset()
 
     def reset(self) -> None:
@@ -52,4 +58,12 @@ class VelocityEstimator:
         self._v = (a * v[0] + b * (p[0] - q[0]), a * v[1] + b * (p[1] - q[1]),
                    a * v[2] + b * (p[2] - q[2]))
         self._p = p
+        return self._v
+
+    def hold(self) -> tuple:
+        """A sample without a pose: ``v`` kept, the stored pose predicted one period on by it
+        (nothing before the first pose)."""
+        if self._p is not None:
+            h, q, v = self._h, self._p, self._v
+            self._p = (h * v[0] + q[0], h * v[1] + q[1], h * v[2] + q[2])
         return self._v

@@ -15,6 +15,12 @@ each control sample ``k = 0 .. N`` (``t_k = k / rate_hz``, so ``t[-1] = N h``, w
 5. the plant advances over ``[t_k, t_k + h)`` with ``controller.plant_substeps`` RK4 steps,
    ``u`` held (not after the last sample).
 
+A sample in ``pose_drops`` (its pose lost on the link) is a stale one, as on the board: no law
+step (integrators and adaptive gains untouched), the outputs hold (``u_cmd`` and the recorded
+sigma, lambda, mu, sigmadot are those of the last sample stepped; all zero before the first),
+the reference advances with the sample, and with ``feedback = "pose"`` the estimator keeps its
+velocity and predicts the pose by it (:meth:`VelocityEstimator.hold`).
+
 Every sample is recorded (arrays of length ``N + 1`` for a complete run). The initial state is
 ``trajectory.initial_pose`` at rest. Disturbances: :class:`arssmc.core.scenario.Disturbances` of
 ``spec.experiment.disturbance`` for the trajectory's name.
@@ -31,11 +37,12 @@ from __future__ import annotations
 
 import math
 from array import array
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import make_controller
+from .controllers import ControlOutput, make_controller
 from .estimator import VelocityEstimator
 from .plant import Plant
 from .scenario import Disturbances
@@ -109,7 +116,8 @@ def format_time_s(t: float) -> str:
 def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str | None = None,
              rate_hz: float | None = None, dtype=np.float64,
              duration_s: float | None = None, controller=None, progress=None,
-             pose_glitch: tuple[float, tuple[float, float, float]] | None = None) -> RunResult:
+             pose_glitch: tuple[float, tuple[float, float, float]] | None = None,
+             pose_drops: Collection[int] = ()) -> RunResult:
     """Run the closed loop of ``spec`` on ``trajectory``; see the module docstring.
 
     ``controller``: an object with the reference controllers' ``reset()``/``step(meas, ref)``
@@ -123,6 +131,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     ``progress``: called with the simulated seconds done, every ``PROGRESS_EVERY`` samples.
     ``pose_glitch = (t_s, (dx_m, dy_m, dphi_rad))`` adds the offset to the measured pose of the
     one sample ``k = round(t_s rate)`` (a corrupted sensor reading; the plant is untouched).
+    ``pose_drops``: the samples ``k`` whose pose never reaches the controller (module docstring).
     """
     traj = load_trajectory(trajectory if trajectory is not None else spec.experiment.trajectory)
     if rate_hz is not None:
@@ -157,7 +166,7 @@ def simulate(spec: Spec, trajectory: Trajectory | str | None = None, kind: str |
     old = np.seterr(all="ignore") if float32 else None
     try:
         status = _loop(plant, ctl, sensor, estimator, traj, dist, float(ctl_spec.rate_hz), n_sub,
-                       n_steps, e_max, u_max, rec, progress)
+                       n_steps, e_max, u_max, rec, progress, frozenset(int(k) for k in pose_drops))
     finally:
         if old is not None:
             np.seterr(**old)
@@ -194,8 +203,19 @@ class _GlitchedSensor:
         return pose, vel
 
 
+HELD_NOTHING = ControlOutput((0.0,) * 4, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3)
+"""The output of a stale sample before any sample was stepped: no drive."""
+
+
+def stale_output(estimator: VelocityEstimator | None, last: ControlOutput | None) -> ControlOutput:
+    """A stale sample (no pose): the estimator holds, the last output holds (no law step)."""
+    if estimator is not None:
+        estimator.hold()
+    return last if last is not None else HELD_NOTHING
+
+
 def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max, u_max, rec,
-          progress=None) -> Status:
+          progress=None, drops: frozenset = frozenset()) -> Status:
     """The hot loop (local names only; see the module docstring for the order)."""
     record = rec.extend
     measure = sensor.measure
@@ -207,6 +227,7 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
     clip = plant.clip
     isfinite = math.isfinite
     h = 1.0 / rate
+    last = None
     for k in range(n_steps + 1):
         t = k / rate
         if progress is not None and k % PROGRESS_EVERY == 0:
@@ -219,11 +240,14 @@ def _loop(plant, ctl, sensor, estimator, traj, dist, rate, n_sub, n_steps, e_max
             what = ", ".join(bad) if bad else "sum of the state overflows"
             return Status("diverged", t, f"non-finite plant state ({what}) at t = {_fmt(t)} s")
         pose_m, vel_m = measure(t, st)
-        if estimate is not None:
-            vel_m = estimate(pose_m)
         ref = reference(t)
         pos = ref[0]
-        out = step((pose_m, vel_m, f_ex(t)), ref)
+        if k in drops:
+            out = stale_output(estimator, last)
+        else:
+            if estimate is not None:
+                vel_m = estimate(pose_m)
+            out = last = step((pose_m, vel_m, f_ex(t)), ref)
         uc = out.u_v
         u1, u2, u3, u4 = float(uc[0]), float(uc[1]), float(uc[2]), float(uc[3])
         su = u1 + u2 + u3 + u4
