@@ -572,7 +572,8 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
     s = replace(spec, controller=replace(spec.controller, rate_hz=200.0, plant_rate_hz=800.0,
                                          soft_start_s=0.0))
     with _native_program(s, tmp_path) as pty:
-        rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
+        # poses numbered by their host tick from 0 (the board's sample clock), commands apart
+        rx, enc, cmd = LinkReceiver("board_to_host"), FrameEncoder(), FrameEncoder()
         frames = pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
         hello = [f for f in frames if f.name == "HELLO"]
         assert hello, frames
@@ -584,9 +585,9 @@ def test_native_program_talks_the_protocol(tmp_path, spec):
         frames = pty.read_frames(rx, 1.0, lambda fs: sum(f.name == "TELEMETRY" for f in fs) >= 3)
         tel = [f.fields for f in frames if f.name == "TELEMETRY"]
         assert tel and all(not (t["status"] & 0x01) for t in tel)
-        os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
+        os.write(pty.fd, cmd.encode("COMMAND", {"op": 3}) + cmd.encode("COMMAND", {"op": 1}))
         # this board needs the measured velocity: it refuses POSE_ONLY (unknown type), unfed
-        os.write(pty.fd, enc.encode("POSE_ONLY", {"x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "f_ex_n": 0.0}))
+        os.write(pty.fd, cmd.encode("POSE_ONLY", {"x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "f_ex_n": 0.0}))
         frames = pty.read_frames(rx, 2.0, lambda fs: any(f.name == "TELEMETRY" and f.fields["rejected"]
                                                           for f in fs))
         refused = [f.fields for f in frames if f.name == "TELEMETRY" and f.fields["rejected"]]
@@ -630,9 +631,10 @@ def test_native_program_under_pose_feedback_runs_on_pose_only_frames(tmp_path):
     assert s.controller.feedback == "pose"
     s = replace(s, controller=replace(s.controller, soft_start_s=0.0))  # the core's own first output
     with _native_program(s, tmp_path) as pty:
-        rx, enc = LinkReceiver("board_to_host"), FrameEncoder()
+        # poses numbered by their host tick from 0 (the board's sample clock), commands apart
+        rx, enc, cmd = LinkReceiver("board_to_host"), FrameEncoder(), FrameEncoder()
         assert pty.read_frames(rx, 5.0, lambda fs: any(f.name == "HELLO" for f in fs))
-        os.write(pty.fd, enc.encode("COMMAND", {"op": 3}) + enc.encode("COMMAND", {"op": 1}))
+        os.write(pty.fd, cmd.encode("COMMAND", {"op": 3}) + cmd.encode("COMMAND", {"op": 1}))
         pose = {"x_m": 0.29, "y_m": 0.01, "phi_rad": 0.02, "f_ex_n": 0.0}
         running = []
         end = time.monotonic() + 5.0

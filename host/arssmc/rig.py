@@ -95,14 +95,17 @@ class Faults:
 
 @dataclass(frozen=True)
 class Jitter:
-    """Timing faults of the pose stream, seeded: pose ``k`` is measured and sent at ``t_k +
-    phase_s + o_k`` with ``o_k`` uniform in ``[-offset_max_s, offset_max_s]`` (``phase_s``: where
-    the host's periods fall against the board's, which a real-time START leaves to chance; ``o_k``: a host whose clock wanders
+    """Timing faults of the pose stream, seeded: pose ``k`` is measured and sent at ``t_k + o_k``
+    with ``o_k`` uniform in ``[-offset_max_s, offset_max_s]`` (a host whose clock wanders
     against the board's; never before ``t = 0``, and never before the pose before it: the
-    stream keeps its order); a fraction ``drop_fraction`` of the poses is not sent (measured,
+    stream keeps its order); ``phase_s`` of board time passes between the board's HELLO and
+    START (where the host's periods fall against the board's, which a real-time START leaves
+    to chance); a fraction ``drop_fraction`` of the poses is not sent (measured,
     lost on the way); a fraction ``pair_fraction`` is held back and sent together with the next
     pose (two poses in one board period, none in the one before). START's pose (k = 0) is
-    neither dropped nor held."""
+    neither dropped nor held, and a drop or a pair follows the last one after at least two
+    poses on time: no gap in the stream reaches the fail-safe's three periods (a drop next to
+    a pair leaves two periods without a pose, and an offset a third)."""
 
     offset_max_s: float = 0.0
     drop_fraction: float = 0.0
@@ -115,11 +118,15 @@ class Jitter:
         rng = random.Random(self.seed)
         out: list[tuple[float, float | None]] = []
         last_send = 0.0
+        quiet = 0  # poses on time since the last drop or pair
         for k in range(n_steps + 1):
             o = rng.uniform(-self.offset_max_s, self.offset_max_s) if self.offset_max_s > 0 else 0.0
-            m = max(0.0, k * h + self.phase_s + o, last_send)
-            drop = k > 0 and rng.random() < self.drop_fraction
-            pair = k > 0 and rng.random() < self.pair_fraction
+            m = max(0.0, k * h + o, last_send)
+            drop = rng.random() < self.drop_fraction
+            pair = rng.random() < self.pair_fraction
+            if k == 0 or quiet < 2:
+                drop = pair = False
+            quiet = 0 if drop or pair else quiet + 1
             out.append((m, None if drop else (-1.0 if pair else m)))
             if not drop:
                 last_send = m
@@ -205,6 +212,8 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
         log.write({"schema": LOG_SCHEMA, "arssmc": __version__, "spec": spec.name,
                    "sha256": spec.sha256, "board": board.kind, "controller": kind,
                    "trajectory": traj.name, "rate_hz": ctl.rate_hz, "hello": hello})
+        if jitter is not None and jitter.phase_s > 0:
+            board.advance(jitter.phase_s)  # the board's periods shifted against the host's
         transport.write(enc.encode("COMMAND", {"op": 1, "tick": 0}))  # START at host tick 0
         garbage = sorted(faults.garbage_at_s)
         stop_at = faults.stop_sending_at_s

@@ -25,10 +25,19 @@
  * Fail-safe: while armed, CTL_FAILSAFE_US microseconds of board time (CTL_FAILSAFE_PERIODS
  * periods) since the last valid POSE trip it at the next period start: motors to zero,
  * status FAILSAFE, latched until the next START (rt_failsafe.h).
- * A period without a new usable POSE (STALE_INPUT: none arrived, or the pose gate refused it)
- * holds: no law step (integrators and adaptive gains untouched), the wheel outputs keep their
- * last values, the reference time advances with the tick and the pose moves on by its
- * velocity estimate (ctl_hold).
+ * Samples follow the host's clock, not the board's: a pose's seq is its host control tick
+ * (START carries the tick of the next pose), and the controller's sample index is that tick.
+ * Each period takes the newest pose that arrived since the last one; a pose n > 0 samples
+ * ahead of the controller's next sample (poses dropped, or two in one period) first holds the
+ * n samples it skipped (ctl_hold: reference and tick advance, the pose moves on by its
+ * velocity estimate), then steps on its own sample, so the reference is always the one of the
+ * pose's time wherever it falls in the board's period, early, late or in pairs. A pose more
+ * than kMaxCatchup samples ahead, or behind the controller's clock (a seq before START's
+ * tick), is not used (STALE_INPUT, the fail-safe not fed: a host whose clock jumped is
+ * stopped by it; START re-synchronises).
+ * A period without a new usable POSE (STALE_INPUT: none arrived, the pose gate refused it, or
+ * it was too far ahead) holds: no law step (integrators and adaptive gains untouched), the
+ * wheel outputs keep their last values, the sample index stays (the next pose catches up).
  * Pose gate (CTL_POSE_GATE): a pose whose x, y or phi is farther from the last pose used (or
  * its prediction) than n CTL_GATE_*_STEP + CTL_GATE_*_MARGIN, n the periods since that pose,
  * is refused: counted in the link's rejected counter (reason RT_REJECT_IMPLAUSIBLE), it
@@ -449,11 +458,29 @@ static __attribute__((noinline)) void soft_start_clip(app_state *a, ctl_out *out
     a->soft_q8 = next >= 255u * 256u ? (uint16_t)0xFFFFu : (uint16_t)next;
 }
 
-/* A period that holds (no usable pose): the law is not stepped, the outputs keep their values;
- * the gate widens with the periods since the last pose used. Out of line: off the usual path. */
+/* Samples a pose may skip: a gap a link can have while the fail-safe stays armed
+ * (CTL_FAILSAFE_PERIODS periods), plus the pose's own period and one of arrival jitter. */
+static const uint16_t kMaxCatchup = (uint16_t)(CTL_FAILSAFE_PERIODS + 2u);
+
+/* The n samples a pose skipped (n = its seq minus the controller's next sample, mod 2^16, > 0),
+ * held (ctl_hold) before it steps; returns 0 when it is too far ahead to be used. Out of
+ * line: off the usual path. */
+static __attribute__((noinline)) uint8_t catch_up(app_state *a, uint16_t n)
+{
+    if (n > kMaxCatchup) {
+        return 0;
+    }
+    do {
+        ctl_hold(&a->ctl, &a->out);
+    } while (--n != 0);
+    return 1;
+}
+
+/* A period that holds (no usable pose): the law is not stepped, the outputs keep their values,
+ * the sample index stays; the gate widens with the periods since the last pose used. Out of
+ * line: off the usual path. */
 static __attribute__((noinline)) void hold_period(app_state *a)
 {
-    ctl_hold(&a->ctl, &a->out);
     if (a->held != 0xFFFFu) {
         ++a->held;
     }
@@ -482,6 +509,12 @@ static void control_period(app_state *a, uint32_t start_us)
     uint8_t fresh = a->fresh;
     a->fresh = 0;
     const uint8_t drive = (uint8_t)(rt_failsafe_state(&a->fs) == RT_FS_ARMED && a->have_pose);
+    if (drive && fresh) {
+        const uint16_t ahead = (uint16_t)(a->pose_seq - (uint16_t)a->ctl.tick);
+        if (ahead != 0 && !catch_up(a, ahead)) {
+            fresh = 0;
+        }
+    }
     if (drive && fresh) {
         rt_hal_mark_begin(CTL_PHASE_ESTIMATOR);
         const uint8_t refused = ctl_input(&a->ctl, &a->meas);
