@@ -40,11 +40,12 @@ def _iae(spec, board_kind, project, jitter, duration_s=DURATION_S):
     return compute_metrics(res.run, spec.supply.voltage_v).iae, res.link
 
 
-@pytest.mark.parametrize("phase", (0.0, 0.25, 0.5, 0.75))
-def test_jitter_keeps_the_native_boards_iae_within_1_3x_at_every_phase(mega_spec, firmware, phase):
-    """Native board, lockstep, 10 s of trajectory I, the host's periods at a quarter-period
-    phase step against the board's: offsets up to +-1.5 ms, 1 % dropped, 1 % in pairs give IAE
-    within 1.3x of the same phase without them, on every axis."""
+@pytest.mark.parametrize("phase", (0.0, 0.5))
+def test_jitter_keeps_the_native_boards_iae_within_1_3x(mega_spec, firmware, phase):
+    """Native board, lockstep, 10 s of trajectory I, the board's periods at 0 and half a period
+    against the host's: offsets up to +-1.5 ms, 1 % dropped, 1 % in pairs give IAE within 1.3x
+    of the same phase without them, on every axis (benchmarks/bench_jitter.py sweeps 8
+    phases on both boards)."""
     ph = phase * mega_spec.controller.period_s
     clean, _ = _iae(mega_spec, "native", firmware["I"], Jitter(phase_s=ph))
     jit, link = _iae(mega_spec, "native", firmware["I"], dataclasses.replace(JITTER_STANDARD, phase_s=ph))
@@ -55,8 +56,8 @@ def test_jitter_keeps_the_native_boards_iae_within_1_3x_at_every_phase(mega_spec
 
 
 def test_jitter_keeps_the_emulated_boards_iae_within_1_3x(mega_spec, firmware):
-    """The emulated ATmega2560 at the phase where the poses' arrivals straddle its period
-    starts (half a period on from the native board's default): as the native board."""
+    """The emulated ATmega2560, its periods half a period on against the host's: as the
+    native board."""
     ph = 0.5 * mega_spec.controller.period_s
     clean, _ = _iae(mega_spec, "emulated", firmware["I"], Jitter(phase_s=ph))
     jit, link = _iae(mega_spec, "emulated", firmware["I"], dataclasses.replace(JITTER_STANDARD, phase_s=ph))

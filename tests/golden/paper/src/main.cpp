@@ -47,8 +47,8 @@
  * Scheduler: period n starts at next_us; a start later than one whole period skips the lost
  * periods (each counted as an overrun), counts a slip and re-anchors; a period whose work
  * (step + telemetry) ends after its own length is an overrun too (OVERRUN flag in the next
- * telemetry). TELEMETRY carries both counters since boot (overruns, slips). Telemetry: tick = the controller sample of this period when RUNNING, else the
- * number of samples run; step_cycles = rt_hal_cycles() from the start of the period to the
+ * telemetry). TELEMETRY carries both counters since boot (overruns, slips). Telemetry: tick = the controller sample of the period's step when RUNNING (a
+ * stale period repeats the last one), else the controller's next sample; step_cycles = rt_hal_cycles() from the start of the period to the
  * start of the telemetry phase.
  *
  * Control-step regions (rt_hal_mark_begin/end, GPIOR0 on the AVR, ids in config.h):
