@@ -27,7 +27,8 @@
  * status FAILSAFE, latched until the next START (rt_failsafe.h).
  * Samples follow the host's clock, not the board's: a pose's seq is its host control tick
  * (START carries the tick of the next pose), and the controller's sample index is that tick.
- * Each period takes the newest pose that arrived since the last one; a pose n > 0 samples
+ * Each period takes the oldest pose not yet taken, of at most two (two arrived in one period:
+ * the older steps this period, the newer the next; a third drops the oldest); a pose n > 0 samples
  * ahead of the controller's next sample (poses dropped, or two in one period) first holds the
  * n samples it skipped (ctl_hold: reference and tick advance, the pose moves on by its
  * velocity estimate), then steps on its own sample, so the reference is always the one of the
@@ -89,10 +90,13 @@ typedef struct {
     rt_failsafe fs;
     ctl_state ctl;
     ctl_out out;
-    ctl_meas meas;          /* latest accepted pose */
-    uint16_t pose_seq;      /* its seq */
+    ctl_meas meas;          /* the pose the next period takes */
+    ctl_meas meas_next;     /* a newer one, for the period after (two in one period) */
+    uint16_t pose_seq;      /* meas's seq */
+    uint16_t seq_next;      /* meas_next's seq */
     uint8_t have_pose;      /* a pose was accepted since START / RESET_STATE */
-    uint8_t fresh;          /* a pose was accepted during this period */
+    uint8_t fresh;          /* meas holds a pose not yet taken */
+    uint8_t have_next;      /* meas_next holds one too */
     uint8_t overrun_flag;   /* the previous period overran */
     uint8_t hello_pending;  /* a HELLO_REQUEST waits for its HELLO */
     uint8_t gate_wide;      /* the gate's limits are widened (periods without a pose used) */
@@ -305,6 +309,7 @@ static void on_command(app_state *a, uint8_t op, uint32_t tick)
         rt_link_reset_seq(&a->link);
         a->have_pose = 0;
         a->fresh = 0;
+        a->have_next = 0;
         ctl_restart(&a->ctl, tick);
         a->held = 0;
         gate_set(a);
@@ -319,6 +324,8 @@ static void on_command(app_state *a, uint8_t op, uint32_t tick)
         ctl_reset(&a->ctl);
         rt_link_reset_seq(&a->link);
         a->have_pose = 0;
+        a->fresh = 0;
+        a->have_next = 0;
         a->held = 0;
         gate_set(a);
         a->rearm = 0;
@@ -331,39 +338,69 @@ static void on_command(app_state *a, uint8_t op, uint32_t tick)
     }
 }
 
-/* A POSE or POSE_ONLY frame, its fields now in a->meas (the period judges it: pose gate,
- * fail-safe feed). */
-static void on_pose(app_state *a, const rt_link_frame *f)
+/* The newer pose waiting becomes the one the next period takes. Out of line: two poses in
+ * one period are off the usual path. */
+static __attribute__((noinline)) void pose_next(app_state *a)
 {
-    a->pose_seq = f->seq;
-    a->have_pose = 1;
+    memcpy(&a->meas, &a->meas_next, sizeof a->meas);
+    a->pose_seq = a->seq_next;
+    a->have_next = 0;
     a->fresh = 1;
+}
+
+/* Where a new pose's fields go: meas when no pose waits, else meas_next (both taken: the
+ * oldest is dropped first; the catch-up holds its sample). */
+static ctl_meas *pose_slot(app_state *a)
+{
+    if (!a->fresh) {
+        return &a->meas;
+    }
+    if (a->have_next) {
+        pose_next(a);
+    }
+    return &a->meas_next;
+}
+
+/* A POSE or POSE_ONLY frame, its fields now in `slot` (the period judges it: pose gate,
+ * fail-safe feed). */
+static void on_pose(app_state *a, const rt_link_frame *f, const ctl_meas *slot)
+{
+    a->have_pose = 1;
+    if (slot == &a->meas) {
+        a->pose_seq = f->seq;
+        a->fresh = 1;
+    } else {
+        a->seq_next = f->seq;
+        a->have_next = 1;
+    }
 }
 
 static void on_frame(app_state *a, const rt_link_frame *f)
 {
 #if CTL_FEEDBACK_POSE
     if (f->type == ARSSMC_MSG_POSE_ONLY) {
-        /* the fields straight into meas, a float at a time (unrolled loads and stores) */
-        memcpy(&a->meas.pose[0], f->body + ARSSMC_POSE_ONLY_OFF_X_M, sizeof(float));
-        memcpy(&a->meas.pose[1], f->body + ARSSMC_POSE_ONLY_OFF_Y_M, sizeof(float));
-        memcpy(&a->meas.pose[2], f->body + ARSSMC_POSE_ONLY_OFF_PHI_RAD, sizeof(float));
-        memcpy(&a->meas.f_ex_n, f->body + ARSSMC_POSE_ONLY_OFF_F_EX_N, sizeof(float));
-        on_pose(a, f);
+        /* the fields straight into the slot, a float at a time (unrolled loads and stores) */
+        ctl_meas *const m = pose_slot(a);
+        memcpy(&m->pose[0], f->body + ARSSMC_POSE_ONLY_OFF_X_M, sizeof(float));
+        memcpy(&m->pose[1], f->body + ARSSMC_POSE_ONLY_OFF_Y_M, sizeof(float));
+        memcpy(&m->pose[2], f->body + ARSSMC_POSE_ONLY_OFF_PHI_RAD, sizeof(float));
+        memcpy(&m->f_ex_n, f->body + ARSSMC_POSE_ONLY_OFF_F_EX_N, sizeof(float));
+        on_pose(a, f, m);
         return;
     }
 #endif
     if (f->type == ARSSMC_MSG_POSE) {
         arssmc_pose_t p;
         arssmc_pose_unpack(f->body, &p);
-        a->meas.pose[0] = p.x_m;
-        a->meas.pose[1] = p.y_m;
-        a->meas.pose[2] = p.phi_rad;
-        a->meas.vel[0] = p.vx_mps; /* unused under feedback = "pose" */
-        a->meas.vel[1] = p.vy_mps;
-        a->meas.vel[2] = p.wz_radps;
-        a->meas.f_ex_n = p.f_ex_n;
-        on_pose(a, f);
+        ctl_meas *const m = pose_slot(a);
+        m->pose[0] = p.x_m;
+        m->pose[1] = p.y_m;
+        m->pose[2] = p.phi_rad;
+        m->vel[0] = p.vx_mps; /* unused under feedback = "pose" */
+        m->vel[1] = p.vy_mps;
+        m->vel[2] = p.wz_radps;
+        m->f_ex_n = p.f_ex_n;
+        on_pose(a, f, m);
     } else if (f->type == ARSSMC_MSG_COMMAND) {
         arssmc_command_t c;
         arssmc_command_unpack(f->body, &c);
@@ -508,6 +545,7 @@ static void control_period(app_state *a, uint32_t start_us)
 
     uint8_t fresh = a->fresh;
     a->fresh = 0;
+    const uint16_t seq_taken = a->pose_seq;
     const uint8_t drive = (uint8_t)(rt_failsafe_state(&a->fs) == RT_FS_ARMED && a->have_pose);
     if (drive && fresh) {
         const uint16_t ahead = (uint16_t)(a->pose_seq - (uint16_t)a->ctl.tick);
@@ -525,6 +563,9 @@ static void control_period(app_state *a, uint32_t start_us)
         } else {
             rt_failsafe_feed(&a->fs);
         }
+    }
+    if (a->have_next) {
+        pose_next(a); /* the newer of two poses: the next period's */
     }
     const uint8_t fs = rt_failsafe_tick(&a->fs, start_us);
     uint8_t status = a->overrun_flag ? (uint8_t)ARSSMC_STATUS_OVERRUN : (uint8_t)0u;
@@ -592,7 +633,7 @@ static void control_period(app_state *a, uint32_t start_us)
     } else {
         memset(tb + ARSSMC_TELEMETRY_OFF_U_VOLTS, 0, kTelDriveBytes); /* u_volts, duty, dir_bits */
     }
-    TEL_PUT(tb, POSE_SEQ, pose_seq, a->pose_seq);
+    TEL_PUT(tb, POSE_SEQ, pose_seq, seq_taken);
     TEL_PUT(tb, TICK, tick, tick);
     TEL_PUT(tb, STATUS, status, status);
     TEL_PUT(tb, STEP_CYCLES, step_cycles, a->step_cycles);
