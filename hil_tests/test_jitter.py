@@ -131,7 +131,7 @@ def test_stale_samples_hold_the_same_in_the_model_and_on_the_board(mega_spec, fi
     tel = _replay(board, spec, poses, dropped)
     model = _model_outputs(spec, firmware["I"], poses, dropped, tmp_path)
     n = len(tel)
-    assert n >= len(poses) - 2, (n, len(poses))  # the last frame or so is still on the line
+    assert n >= len(poses) - 4, (n, len(poses))  # the last frames are still on the line (emulated UART)
     stale = [i for i, t in enumerate(tel) if "STALE_INPUT" in decode_flags("status", int(t["status"]))]
     assert stale == sorted(k for k in dropped if k < n)
     got = [(int(t["tick"]), tuple(float(u) for u in t["u_volts"])) for t in tel]
