@@ -14,7 +14,8 @@ board's own period starts), giving the range.
 The fail-safe trips at the first period start at least failsafe_periods periods after the
 period start that used the last pose, which comes up to a period after its arrival: expect
 (N - 1) h .. (N + 1) h (N = controller.failsafe_periods), plus the few hundred cycles until the
-motors are off.
+motors are off, and one period more at a phase where a pose waits behind another (two in one
+period: the older is taken first).
 """
 
 from __future__ import annotations

@@ -4,12 +4,10 @@ the same pty in real time.
 
 Real time on a shared machine: the harness runs at :data:`BOARD_RT_PRIORITY` and the
 ``arssmc hil`` process at :data:`HOST_RT_PRIORITY` (round-robin real-time scheduling where
-permitted), and the strict comparison with the lockstep run (IAE within 1.5x per axis) takes
-the best of up to :data:`SERIAL_ATTEMPTS` runs: a host stall only ever worsens a run (a late
-pose, at worst the fail-safe), and where the run's START falls in the board's period decides
-whether the board's first control sample takes the first or the second pose, which shifts the
-board's reference by one period against the host's (measured: about one run in three, IAE x
-about 8x). Every attempt must complete with no damaged or refused frame.
+permitted), and the run is compared with the lockstep run (IAE within 1.5x per axis) in one
+attempt. Where the run's START falls in the board's period no longer matters: the board's
+sample clock follows the poses' seq (the host tick), so its reference is that of each pose's
+own time whichever period takes it. The run must complete with no damaged or refused frame.
 """
 
 from __future__ import annotations
@@ -31,7 +29,6 @@ pytestmark = pytest.mark.emulator
 REPO = Path(__file__).resolve().parents[1]
 MEGA = REPO / "profiles" / "mega-adk.toml"
 ARSSMC = [sys.executable, "-m", "arssmc"]
-SERIAL_ATTEMPTS = 4
 IAE_RATIO_MAX = 1.5
 BOOT_SECTION = 0x3E000  # 4096 words below the top of the 256 KiB flash (high fuse 0xD8)
 
@@ -161,23 +158,18 @@ def test_generate_flash_through_the_bootloader_then_serial_hil_tracks_trajectory
         assert board.read_flash(0, len(image)) == image
         assert board.read_flash(len(image), 256) == b"\xff" * 256
 
-        attempts = []
-        for attempt in range(SERIAL_ATTEMPTS):
-            board.start_seconds(3600)
-            run = _hil_json(["--board", "serial", "--port", board.pty_path],
-                            tmp_path / f"serial-{attempt}.json", rt_priority=HOST_RT_PRIORITY)
-            res = board.stop()
-            _assert_link_intact(run)
-            ratio = max(s / l for s, l in zip(run["metrics"]["iae"], lockstep["metrics"]["iae"]))
-            attempts.append({"worst_axis_iae_ratio": round(ratio, 3), "clean": _clean(run),
-                             "failsafe_periods": run["link"]["failsafe_periods"],
-                             "board_lag_max_ms": round(res.lag_max_us / 1000, 1)})
-            print(f"serial attempt {attempt}: IAE {run['metrics']['iae']} vs lockstep "
-                  f"{lockstep['metrics']['iae']}: {attempts[-1]}")
-            if attempts[-1]["clean"] and ratio <= IAE_RATIO_MAX:
-                break
-        assert any(a["clean"] and a["worst_axis_iae_ratio"] <= IAE_RATIO_MAX for a in attempts), attempts
-        assert board.opens == 1 + len(attempts)  # avrdude's open, then one per hil run
+        board.start_seconds(3600)
+        run = _hil_json(["--board", "serial", "--port", board.pty_path], tmp_path / "serial.json",
+                        rt_priority=HOST_RT_PRIORITY)
+        res = board.stop()
+        _assert_link_intact(run)
+        ratio = max(s / l for s, l in zip(run["metrics"]["iae"], lockstep["metrics"]["iae"]))
+        summary = {"worst_axis_iae_ratio": round(ratio, 3), "clean": _clean(run),
+                   "failsafe_periods": run["link"]["failsafe_periods"],
+                   "board_lag_max_ms": round(res.lag_max_us / 1000, 1)}
+        print(f"serial: IAE {run['metrics']['iae']} vs lockstep {lockstep['metrics']['iae']}: {summary}")
+        assert summary["clean"] and ratio <= IAE_RATIO_MAX, summary
+        assert board.opens == 2  # avrdude's open, then the hil run
 
 
 def _tcp_bridge(pty_path: str):
