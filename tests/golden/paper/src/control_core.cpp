@@ -298,6 +298,12 @@ void ctl_restart(ctl_state *st, uint32_t tick)
     reference_seek(st);
 }
 
+void ctl_seek(ctl_state *st, uint32_t tick)
+{
+    st->tick = tick;
+    reference_seek(st);
+}
+
 void ctl_hold(ctl_state *st, ctl_out *out)
 {
     for (uint8_t j = 0; j < 3; ++j) {

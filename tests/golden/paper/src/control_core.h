@@ -22,6 +22,7 @@
  * first sample after a reset makes no Heun step, as the Python reference controllers).
  * ctl_restart(st, k): ctl_reset, then the reference clock set to tick k (the host's), the
  * next sample being again a first one.
+ * ctl_seek(st, k): the reference clock set to tick k (the next sample), nothing else changed.
  * ctl_hold(st, out): a period without a usable pose: no law step (integrators, adaptive
  * gains and outputs untouched); the tick and the reference advance, and each axis' last pose
  * moves on by its velocity estimate (the estimator's next difference is then taken from that
@@ -122,6 +123,7 @@ typedef struct {
 
 void ctl_reset(ctl_state *st);
 void ctl_restart(ctl_state *st, uint32_t tick);
+void ctl_seek(ctl_state *st, uint32_t tick);
 void ctl_hold(ctl_state *st, ctl_out *out);
 uint8_t ctl_input(ctl_state *st, const ctl_meas *meas);
 void ctl_reference(ctl_state *st);

@@ -33,11 +33,12 @@
  * n samples it skipped (ctl_hold: reference and tick advance, the pose moves on by its
  * velocity estimate), then steps on its own sample, so the reference is always the one of the
  * pose's time wherever it falls in the board's period, early, late or in pairs. A pose more
- * than kMaxCatchup samples ahead, or behind the controller's clock (a seq before START's
- * tick), is not used (STALE_INPUT, the fail-safe not fed: a host whose clock jumped is
- * stopped by it; START re-synchronises).
+ * than kMaxCatchup samples ahead (the board itself stalled, or the host's clock jumped) holds
+ * kMaxCatchup samples and sets the reference clock to its tick (ctl_seek); one behind the
+ * controller's clock (a seq before START's tick) is not used (STALE_INPUT, the fail-safe not
+ * fed; START re-synchronises).
  * A period without a new usable POSE (STALE_INPUT: none arrived, the pose gate refused it, or
- * it was too far ahead) holds: no law step (integrators and adaptive gains untouched), the
+ * it was behind) holds: no law step (integrators and adaptive gains untouched), the
  * wheel outputs keep their last values, the sample index stays (the next pose catches up).
  * Pose gate (CTL_POSE_GATE): a pose whose x, y or phi is farther from the last pose used (or
  * its prediction) than n CTL_GATE_*_STEP + CTL_GATE_*_MARGIN, n the periods since that pose,
@@ -495,21 +496,28 @@ static __attribute__((noinline)) void soft_start_clip(app_state *a, ctl_out *out
     a->soft_q8 = next >= 255u * 256u ? (uint16_t)0xFFFFu : (uint16_t)next;
 }
 
-/* Samples a pose may skip: a gap a link can have while the fail-safe stays armed
- * (CTL_FAILSAFE_PERIODS periods), plus the pose's own period and one of arrival jitter. */
+/* Skipped samples held one by one (their pose predicted): a gap a link can have while the
+ * fail-safe stays armed (CTL_FAILSAFE_PERIODS periods), plus the pose's own period and one of
+ * arrival jitter; beyond, the reference clock jumps (ctl_seek). */
 static const uint16_t kMaxCatchup = (uint16_t)(CTL_FAILSAFE_PERIODS + 2u);
 
 /* The n samples a pose skipped (n = its seq minus the controller's next sample, mod 2^16, > 0),
- * held (ctl_hold) before it steps; returns 0 when it is too far ahead to be used. Out of
- * line: off the usual path. */
+ * held (ctl_hold) before it steps, at most kMaxCatchup of them, the reference clock then set
+ * to the pose's tick; returns 0 for a pose behind the controller's clock (n >= 2^15: not
+ * used). Out of line: off the usual path. */
 static __attribute__((noinline)) uint8_t catch_up(app_state *a, uint16_t n)
 {
-    if (n > kMaxCatchup) {
+    if (n >= 0x8000u) {
         return 0;
     }
+    uint16_t k = n > kMaxCatchup ? kMaxCatchup : n;
+    const uint16_t rest = (uint16_t)(n - k);
     do {
         ctl_hold(&a->ctl, &a->out);
-    } while (--n != 0);
+    } while (--k != 0);
+    if (rest != 0) {
+        ctl_seek(&a->ctl, a->ctl.tick + rest);
+    }
     return 1;
 }
 
