@@ -19,7 +19,7 @@ import pytest
 
 from arssmc.boards import open_board
 from arssmc.core.metrics import compute_metrics
-from arssmc.core.protocol import FrameEncoder, LinkReceiver, decode_flags
+from arssmc.core.protocol import LinkReceiver, decode_flags, encode_frame
 from arssmc.rig import Faults, run_hil
 from arssmc.core.sim import simulate
 from arssmc.core.trajectory import load_trajectory
@@ -156,8 +156,9 @@ def test_model_and_native_lockstep_board_agree(native_i, mega_spec):
 
 def replay_poses(board, spec, poses):
     """Drive ``board`` open loop: wait for HELLO, COMMAND START, then one POSE per control
-    period (pose, velocity); returns the fields of every TELEMETRY frame of a running step."""
-    enc, rx = FrameEncoder(), LinkReceiver("board_to_host")
+    period (pose, velocity), numbered by its tick; returns the fields of every TELEMETRY frame
+    of a running step."""
+    rx = LinkReceiver("board_to_host")
     h = spec.controller.period_s
     tel = []
     with board:
@@ -168,9 +169,9 @@ def replay_poses(board, spec, poses):
                 break
         else:
             raise AssertionError(f"{board.kind} board: no HELLO within 2 s")
-        link.write(enc.encode("COMMAND", {"op": 1}))
+        link.write(encode_frame("COMMAND", 0, {"op": 1}))
         for k, (pose, vel) in enumerate(poses):
-            link.write(enc.encode("POSE", {"tick": k, "x_m": pose[0], "y_m": pose[1], "phi_rad": pose[2],
+            link.write(encode_frame("POSE", k, {"tick": k, "x_m": pose[0], "y_m": pose[1], "phi_rad": pose[2],
                                            "vx_mps": vel[0], "vy_mps": vel[1], "wz_radps": vel[2],
                                            "f_ex_n": 0.0}))
             for _ in range(4):
