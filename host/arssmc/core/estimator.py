@@ -10,6 +10,11 @@ stores ``p_0``). ``a`` and ``b`` are computed in float64; in float32 mode they a
 to float32, the pose is rounded to float32 and every result is a float32, evaluated in the
 order written: ``a * v + b * (p - p_prev)``. The heading's difference ``p - p_prev`` is taken
 modulo 2 pi (:mod:`arssmc.core.heading`: ``wrap_pi``, ``wrap32`` in float32).
+
+A sample without a pose (:meth:`VelocityEstimator.hold`: dropped on the link, or refused)
+keeps ``v`` and moves the stored pose on by it, ``p_prev <- h v + p_prev`` (float32: the product
+rounded, then the sum), so the next difference is taken from that prediction (the firmware's
+``ctl_hold``).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class VelocityEstimator:
         self._wrap = wrap32 if f32 else wrap_pi
         self._a = self._cast(a)
         self._b = self._cast(b)
+        self._h = self._cast(self.period_s)
         self.reset()
 
     def reset(self) -> None:
@@ -56,4 +62,12 @@ class VelocityEstimator:
         self._v = (a * v[0] + b * (p[0] - q[0]), a * v[1] + b * (p[1] - q[1]),
                    a * v[2] + b * self._wrap(p[2] - q[2]))
         self._p = p
+        return self._v
+
+    def hold(self) -> tuple:
+        """A sample without a pose: ``v`` kept, the stored pose predicted one period on by it
+        (nothing before the first pose)."""
+        if self._p is not None:
+            h, q, v = self._h, self._p, self._v
+            self._p = (h * v[0] + q[0], h * v[1] + q[1], h * v[2] + q[2])
         return self._v
