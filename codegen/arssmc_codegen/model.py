@@ -3,7 +3,7 @@
 Everything the templates print is decided here, in Python: gain ratios, the Heun coefficients
 folded for the fixed step, the closed-form g+ and drift-model constants, PWM scale, periods in
 microseconds and CPU cycles, the estimator coefficients, the compiled reference trajectory
-(analytic figure eight with a reduced phase, or a segment table in ticks), pins and timers,
+(the table of piecewise polynomials, reftable.py), pins and timers,
 baud, fail-safe, the spec's hash and the version numbers. The templates only substitute.
 
 Float constants are computed in float64 with the *same expressions* as the float32 path of the
@@ -13,21 +13,11 @@ path is the firmware's arithmetic, operation for operation) and rounded once to 
 reference start from bit-identical constants (``tests/test_codegen.py`` checks every one).
 
 Reference trajectory on the board (docs/paper.md, float32 hygiene): time is the integer tick
-count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.core.sim.simulate`), never a float clock.
-
-- Trajectory I (the figure eight, period 2 pi): the tick count drives a 64-bit integer phase
-  (unit 2^-64 turn, step ``round(2^64 h / 2 pi)``, :func:`eight_phase_step`); its nearest of
-  1024 nodes per turn picks a row of a table of local Taylor coefficients of x and y
-  (:func:`eight_fixed`, the quarter turn by symmetry, integers in Q formats chosen from the
-  amplitudes), evaluated in integer fixed point at the offset from the node and converted to
-  float32 once (:func:`eight_eval_fixed` is the board's arithmetic; :func:`eight_budget` its
-  error): no sin/cos, no division, and an error that does not grow with the run time.
-- Piecewise-linear trajectories (II, user files): a table of segments with their last tick
-  ``k_end`` (sample ``k`` is on the first segment with ``k <= k_end``: the left segment at a
-  corner, as :class:`arssmc.core.trajectory.PiecewiseLinear`), an anchor tick ``k_anchor`` and the
-  position there, so ``pos = p_anchor + (slope h) (k - k_anchor)`` is formed from a local tick
-  count of at most one segment (``slope h`` rounded once, in float64 here); after the last
-  segment the final pose is held.
+count ``k`` (sample ``k`` at ``t_k = k / rate``, as in :func:`arssmc.core.sim.simulate`), never
+a float clock. Every trajectory gives its piecewise polynomials
+(:meth:`arssmc.core.trajectory.Trajectory.polynomials`), compiled into one table format and
+evaluated by one routine (:mod:`arssmc_codegen.reftable`: an exact 64-bit time index, pieces
+in fixed point, each output converted to float32 once).
 """
 
 from __future__ import annotations
@@ -46,7 +36,7 @@ from arssmc.core.controllers import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINC
                                 SINCOS_TWO_OVER_PI)
 from arssmc.core.errors import SpecError
 from arssmc.core.spec import CONTROLLER_KINDS, Spec, check_control_rate, pose_gate_limits
-from arssmc.core.trajectory import EightTrajectory, Trajectory, load_trajectory
+from arssmc.core.trajectory import Trajectory, load_trajectory
 
 from arssmc.core import resources
 
@@ -54,6 +44,7 @@ from . import __version__ as GENERATOR_VERSION
 from .literals import (c_byte_list, c_float, c_float_list, c_hex32, c_string_body, c_uint, c_ulong,
                        comment_safe, f32, f32_bits)
 from .pins import F_CPU_HZ, PinPlan, plan_pins
+from .reftable import PIECES_PER_CHUNK, RECORD_BYTES, RefTable, compile_table
 
 RUNTIME_DIR = resources.runtime_dir()
 PROTOCOL_TOML = resources.protocol_toml()
@@ -74,18 +65,6 @@ class Define:
     text: str
     doc: str
     value: object  # float (float32-exact), int, or tuple of floats
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One row of the piecewise reference table (ticks and float32 literals)."""
-
-    k_end: str
-    k_anchor: str
-    p_anchor: str  # C initializer {x, y, phi}
-    slope: str
-    step: str  # slope h: the position's change per tick
-    doc: str
 
 
 # Arduino Mega pin -> (port letter, bit), from variants/mega/pins_arduino.h
@@ -180,7 +159,7 @@ class FirmwareModel:
     controller_kind_id: int  # protocol enum controller_kind
     trajectory_name: str  # comment_safe
     trajectory_name_c: str
-    trajectory_kind: str  # "eight" | "piecewise"
+    trajectory_kind: str  # "periodic" | "held" (the last pose held after the table's end)
     law_template: str
     reference_template: str
     # link and loop
@@ -194,12 +173,15 @@ class FirmwareModel:
     anti_windup: str
     # config.h sections: (title, tuple of Define)
     sections: tuple[tuple[str, tuple[Define, ...]], ...]
-    # piecewise reference table (empty for the eight)
-    segments: tuple[Segment, ...]
-    # figure-eight Taylor table rows, C initializers (empty for piecewise trajectories)
-    eight_rows: tuple[str, ...]
-    # figure eight: the assembler's immediates, Q formats and error budget lines (empty for piecewise)
-    eight: dict
+    # the reference table: C initializers of the pieces, (chunk, pieces) of its C arrays, and
+    # the lines that describe it
+    ref_pieces: tuple[str, ...]
+    ref_chunks: tuple[tuple[int, int], ...]
+    ref_doc: tuple[str, ...]
+    ref_phi_zero: bool
+    ref_acc_zero: bool
+    ref_record_bytes: int
+    ref_per_chunk: int
     # pins
     wheels: tuple[WheelPins, ...]
     timers: tuple[TimerSetup, ...]  # configured by setup()
@@ -523,344 +505,46 @@ def _model_flags(spec: Spec) -> tuple[Define, ...]:
     )
 
 
-# Trajectory I on the board: an exact integer phase and a table of local Taylor expansions,
-# evaluated in integer fixed point (reference_eight.h.j2; eight_eval_fixed is the same arithmetic).
-EIGHT_NODES_PER_QUARTER = 256  # table nodes on [0, pi/2] (1024 per turn): |b| <= pi/1024
-_PI_60 = "3.14159265358979323846264338327950288419716939937510582097494459"
-# Fixed-point formats at shift e = 0 (each Q n: value = integer 2^-n); EightFixed.shift lowers
-# all six by the same e, which leaves every product's shift (and the assembler) unchanged.
-EIGHT_Q_BASE = {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
-EIGHT_B_Q = 31  # b = |offset| in 2^-31 rad (23 bits, sign apart); b^2 2^-39, b^3 2^-44, b^3/6 2^-42
-EIGHT_PI21 = round(math.pi * 2 ** 21)  # 6588397: b = round(|r| pi), r the offset in 2^-32 turn
-EIGHT_K24 = round(2 ** 16 / 24)  # 2731: b^3/6 (2^-42) = round(b^3 (2^-44) K / 2^16)
-EIGHT_R_MAX = 1 << 21  # |r| <= 2^21 (half a node in 2^-32 turn)
-
-
-def eight_phase_step(rate_hz: float) -> int:
-    """``round(2^64 h / (2 pi))``, ``h = 1 / rate_hz``: the per-tick increment of the board's
-    64-bit phase (unit: 2^-64 turn), correctly rounded (60-digit decimal arithmetic)."""
-    import decimal
-
-    with decimal.localcontext() as ctx:
-        ctx.prec = 60
-        two64 = decimal.Decimal(2) ** 64
-        step = two64 / (2 * decimal.Decimal(_PI_60) * decimal.Decimal(repr(float(rate_hz))))
-        return int(step.to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
-
-
-def _series_mul(a, b):
-    return [sum(a[i] * b[k - i] for i in range(k + 1)) for k in range(len(a))]
-
-
-def _series_div(a, b):
-    q: list[float] = []
-    for k in range(len(a)):
-        q.append((a[k] - sum(q[i] * b[k - i] for i in range(k))) / b[0])
-    return q
-
-
-def eight_taylor(ax: float, ay: float, theta: float, n: int = 6, sc: tuple[float, float] | None = None):
-    """Taylor coefficients ``a_m = f^(m)(theta) / m!`` (m = 0 .. n-1) of the figure eight
-    ``x = ax cos / (1 + sin^2)``, ``y = ay sin cos / (1 + sin^2)`` at ``theta``, by truncated
-    power-series arithmetic in float64 (exact derivatives, no differencing). ``sc``: ``(sin,
-    cos)`` of theta if the caller has them more exactly (the table's nodes)."""
-    s0, c0 = sc if sc is not None else (math.sin(theta), math.cos(theta))
-    d_sin = (s0, c0, -s0, -c0)  # m-th derivative of sin at theta
-    s = [d_sin[m % 4] / math.factorial(m) for m in range(n)]
-    c = [d_sin[(m + 1) % 4] / math.factorial(m) for m in range(n)]
-    d = _series_mul(s, s)
-    d[0] += 1.0
-    x = [ax * v for v in _series_div(c, d)]
-    y = [ay * v for v in _series_div(_series_mul(s, c), d)]
-    return x, y
-
-
-def eight_node_taylor(ax: float, ay: float, k: int, n: int = 6, nodes: int = EIGHT_NODES_PER_QUARTER):
-    """:func:`eight_taylor` at node ``k`` of the quarter turn, ``theta_k = k (pi/2) / nodes``,
-    with sin and cos taken from the angle nearer 0 (exact 0 and 1 at the ends)."""
-    sk = math.sin(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.cos((nodes - k) * (math.pi / 2) / nodes)
-    ck = math.cos(k * (math.pi / 2) / nodes) if 2 * k <= nodes else math.sin((nodes - k) * (math.pi / 2) / nodes)
-    return eight_taylor(ax, ay, k * (math.pi / 2) / nodes, n=n, sc=(sk, ck))
-
-
-def eight_table(ax: float, ay: float, nodes: int = EIGHT_NODES_PER_QUARTER) -> tuple[tuple[float, ...], ...]:
-    """Rows ``k = 0 .. nodes`` (node ``theta_k = k (pi/2) / nodes`` of the quarter turn) of
-    ``(6 a3, 12 a4, 20 a5, 2 a2, a1, a0)`` of x, then of y, in float64: the values the fixed-point
-    table rounds once (:func:`eight_fixed`): jerk, snap / 2 and crackle / 6 at the node, then
-    acceleration, velocity and position."""
-    rows = []
-    for k in range(nodes + 1):
-        x, y = eight_node_taylor(ax, ay, k, nodes=nodes)
-        rows.append(tuple(v + 0.0 for f in (x, y)
-                          for v in (6.0 * f[3], 12.0 * f[4], 20.0 * f[5], 2.0 * f[2], f[1], f[0])))
-    return tuple(rows)
-
-
-def _round_half_up(x: float) -> int:
-    return math.floor(x + 0.5)
-
-
-def _rshift_round(x: int, n: int) -> int:
-    """round(x / 2^n), halves up: floor((x + 2^(n-1)) / 2^n), as the board's integer arithmetic."""
-    return (x + (1 << (n - 1))) >> n
-
-
-@dataclass(frozen=True)
-class EightFixed:
-    """The figure-eight table in fixed point and its formats (:func:`eight_fixed`)."""
-
-    shift: int  # e: every Q below is EIGHT_Q_BASE - e
-    q: dict  # "pos", "vel", "acc", "j", "s", "c" -> Q
-    rows: tuple  # per node k = 0 .. 256: ((J, S, C, A0, V0, P0) of x, the same of y), integers
-    budget: dict  # "pos", "vel", "acc" -> dict of error terms (float64, SI units), see eight_budget
-
-
-def _eight_b_powers(ra: int) -> tuple[int, int, int, int]:
-    """The board's offset powers at ``ra = |r|`` (unit 2^-32 turn), all non-negative: b = |offset|
-    (2^-31 rad), b^2 (2^-39), b^3 (2^-44) and b^3 / 6 (2^-42)."""
-    b = _rshift_round(ra * EIGHT_PI21, 21)
-    b2 = _rshift_round(b * b, 23)
-    b3 = _rshift_round(b2 * b, 26)
-    b36 = _rshift_round(b3 * EIGHT_K24, 16)
-    return b, b2, b3, b36
-
-
-def _eight_offset(r: int) -> tuple[int, tuple[int, int, int, int]]:
-    """The offset ``r`` (2^-32 turn, after the quadrant's mirroring) as the board splits it: its
-    sign s (-1 if r < 0, else +1) and the powers of its magnitude (:func:`_eight_b_powers`)."""
-    return (-1 if r < 0 else 1), _eight_b_powers(abs(r))
-
-
-def _eight_coord(t: tuple[int, ...], bp: tuple[int, int, int, int], sg: int) -> tuple[int, int, int]:
-    """pos, vel, acc (Q pos / vel / acc integers) of one coordinate from its row ``t`` = (J, S, C,
-    A0, V0, P0), the powers ``bp`` of the offset's magnitude and its sign ``sg``: the arithmetic
-    of reference_eight.h.j2, exactly. The terms odd in the offset take the sign through an
-    operand (sJ, sC, s (X >> 8), s S, s (Y >> 8)), so every product is signed x non-negative."""
-    j, s, c, a0, v0, p0 = t
-    b, b2, b3, b36 = bp
-    js, cs = sg * j, sg * c
-    acc = a0 + _rshift_round(js * b + s * b2 + cs * b3, 21)
-    vel = v0 + _rshift_round(sg * ((a0 + acc) >> 8) * b - sg * s * b36, 23)
-    pos = p0 + _rshift_round(sg * ((v0 + vel) >> 8) * b - (js >> 8) * b36, 23)
-    return pos, vel, acc
-
-
-_EIGHT_FLIP = (0x00, 0x2D, 0x07, 0x2A)  # per quadrant: bit o set = output o changes sign
-
-
-def eight_eval_fixed(fx: EightFixed, u: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """What the board's ``ctl_eight_eval(u, ...)`` stores: ``((pos, vel, acc) of x, (...) of
-    y)``, float32 values, for ``u`` = the rounded high word of the phase + 2^21 (mod 2^32).
-    Each integer result is converted to float32 once (round to nearest even) and scaled by
-    2^-Q exactly; a quadrant's sign change flips the sign bit (so +0 becomes -0)."""
-    import numpy as np
-
-    u &= 0xFFFFFFFF
-    quad = u >> 30
-    k = (u >> 22) & 255
-    r = (u & 0x3FFFFF) - (1 << 21)
-    if quad & 1:
-        k, r = 256 - k, -r
-    flip = _EIGHT_FLIP[quad]
-    sg, bp = _eight_offset(r)
-    out = []
-    for n in range(2):
-        ints = _eight_coord(fx.rows[k][n], bp, sg)
-        vals = []
-        for o, (v, name) in enumerate(zip(ints, ("pos", "vel", "acc"))):
-            f = np.float32(v * 2.0 ** -fx.q[name])
-            vals.append(float(-f if flip >> (3 * n + o) & 1 else f))
-        out.append(tuple(vals))
-    return out[0], out[1]
-
-
-def _eight_limits_ok(rows, b_max: int, b2_max: int, b3_max: int, b36_max: int) -> bool:
-    """Every integer of the evaluation fits its width at the extreme offset (bounds by the
-    triangle inequality, each rounding counted as one unit): the coefficients their fields, the
-    results 32 bits, A0 + acc and V0 + vel such that their >> 8 negates in 24 bits, the
-    trapezoid terms 24 bits, and acc's sum (doubled on the board) 48 bits."""
-    lim31, lim15 = (1 << 31) - 1, (1 << 15) - 1
-    for row in rows:
-        for j, s, c, a0, v0, p0 in row:
-            # J: 24 bits, and J >> 8 negated in 16 (so |J| < 2^23 - 256)
-            if abs(j) > (1 << 23) - 256 or abs(s) > lim15 or abs(c) > lim15 or max(abs(a0), abs(v0), abs(p0)) > lim31:
-                return False
-            acc_sum = abs(j) * b_max + abs(s) * b2_max + abs(c) * b3_max
-            acc = abs(a0) + acc_sum // (1 << 21) + 1
-            x = abs(a0) + acc
-            dv = ((x >> 8) * b_max + abs(s) * b36_max) // (1 << 23) + 1
-            vel = abs(v0) + dv
-            y = abs(v0) + vel
-            dp = ((y >> 8) * b_max + (abs(j) >> 8) * b36_max) // (1 << 23) + 1
-            pos = abs(p0) + dp
-            if (max(acc, vel, pos) > lim31 or max(x, y) > lim31 - 255 or max(dv, dp) >= 1 << 23
-                    or 2 * acc_sum >= 1 << 47):
-                return False
-    return True
-
-
-def eight_fixed(ax: float, ay: float) -> EightFixed:
-    """The fixed-point table of the figure eight with amplitudes ``ax``, ``ay``: the Taylor
-    coefficients of :func:`eight_table`, each rounded once to its Q format, at the smallest
-    common shift e (the most precision) for which every integer of the evaluation fits its
-    width (J 24 bits, S and C 16, the rest 32). Raises SpecError if none does."""
-    table = eight_table(ax, ay)
-    bp = _eight_b_powers(EIGHT_R_MAX)
-    for e in range(-8, 33):
-        q = {name: base - e for name, base in EIGHT_Q_BASE.items()}
-        if min(q.values()) < 0:
-            break
-        order = ("j", "s", "c", "acc", "vel", "pos")
-        rows = tuple(tuple(tuple(_round_half_up(v * 2.0 ** q[name]) for v, name in zip(r[6 * n:6 * n + 6], order))
-                           for n in range(2)) for r in table)
-        if _eight_limits_ok(rows, *bp):
-            return EightFixed(e, q, rows, eight_budget(ax, ay, q))
-    raise SpecError("experiment.trajectory", f"figure eight amplitudes {ax:g} m, {ay:g} m do not fit "
-                                             f"the board's fixed-point formats")
-
-
-def eight_budget(ax: float, ay: float, q: dict) -> dict:
-    """Bounds of the board's error against the exact figure eight before the float32 rounding,
-    per output (m, m/s, m/s^2), term by term, over the table (B = pi/1024 the largest offset,
-    |a_m| the largest over the nodes, the series to a_9: the rest is below 1e-15):
-
-    - ``trunc``: what the formulas leave out: acc's Taylor tail 30 a6 b^4 + ...; vel's trapezoid
-      (with its b^3 term) overshoots by 5 a5 b^4 and omits 6 a6 b^5 ...; pos's by a4 b^4 +
-      4 a5 b^5 and omits a6 b^6 ...;
-    - ``coef``: the table's roundings, half a unit of each coefficient times its power of B
-      (A0 counts twice in vel, V0 in pos, through A0 + acc and V0 + vel);
-    - ``offset``: the offset's error (the phase's high word rounded, 2^-33 turn; b's rounding and
-      PI21's) times the largest derivative of the output;
-    - ``arith``: the integer roundings (each result; b^2, b^3, b^3/6 and K24's error) and the
-      8-bit truncations of A0 + acc and V0 + vel, plus the computed acc's (vel's) whole bound
-      carried into vel (pos) by b/2;
-
-    ``total`` their sum, ``float32`` half an ulp of the largest value (with a margin of 0.1 %
-    for the values between the nodes), the last rounding."""
-    nodes = EIGHT_NODES_PER_QUARTER
-    big_b = math.pi / (4 * nodes)
-    amax = [0.0] * 10  # max |a_m| over the quarter turn, both coordinates
-    for k in range(nodes + 1):
-        x, y = eight_node_taylor(ax, ay, k, n=10, nodes=nodes)
-        amax = [max(m, abs(u), abs(v)) for m, u, v in zip(amax, x, y)]
-    u = {name: 2.0 ** -qn for name, qn in q.items()}  # one unit of each format
-    # offset: phase rounding (2^-33 turn) + b's rounding (1/2) + |r (PI21 - pi 2^21)| / 2^21 (2^-31 rad)
-    d_b = 2 * math.pi * 2.0 ** -33 + (0.5 + abs(EIGHT_PI21 - math.pi * 2 ** 21)) * 2.0 ** -EIGHT_B_Q
-
-    def deriv(order: int) -> float:  # max |f^(order)| over a node's interval, by its series
-        return sum(math.perm(m, order) * amax[m] * big_b ** (m - order) for m in range(order, 10))
-
-    k_err = abs(EIGHT_K24 - 2 ** 16 / 24) * 24 / 2 ** 16  # relative error of b^3/6 from K
-    acc = {
-        "trunc": sum(m * (m - 1) * amax[m] * big_b ** (m - 2) for m in range(6, 10)),
-        "coef": 0.5 * (u["acc"] + u["j"] * big_b + u["s"] * big_b ** 2 + u["c"] * big_b ** 3),
-        "offset": deriv(3) * d_b,
-        "arith": 0.5 * u["acc"] + 12 * amax[4] * 0.5 * 2.0 ** -39 + 20 * amax[5] * 0.6 * 2.0 ** -44,
-    }
-    acc_err = sum(acc.values())
-    vel = {
-        "trunc": sum(m * amax[m] * big_b ** (m - 1) for m in range(6, 10)) + 5 * amax[5] * big_b ** 4,
-        "coef": 0.5 * (u["vel"] + u["acc"] * big_b + u["s"] * big_b ** 3 / 6),
-        "offset": deriv(2) * d_b,
-        "arith": (0.5 * u["vel"] + big_b / 2 * (2.0 ** 8 * u["acc"] + acc_err)
-                  + 12 * amax[4] * (0.6 * 2.0 ** -42 + k_err * big_b ** 3 / 6)),
-    }
-    vel_err = sum(vel.values())
-    pos = {
-        "trunc": amax[4] * big_b ** 4 + 4 * amax[5] * big_b ** 5 + sum(amax[m] * big_b ** m for m in range(6, 10)),
-        "coef": 0.5 * (u["pos"] + u["vel"] * big_b + 2.0 ** 8 * u["j"] * big_b ** 3 / 12),
-        "offset": deriv(1) * d_b,
-        "arith": (0.5 * u["pos"] + big_b / 2 * (2.0 ** 8 * u["vel"] + vel_err)
-                  + 6 * amax[3] * (0.6 * 2.0 ** -42 + k_err * big_b ** 3 / 6) / 2
-                  + 2.0 ** 8 * u["j"] * big_b ** 3 / 12),
-    }
-    peak = {"pos": amax[0], "vel": amax[1], "acc": 2 * amax[2]}
-    out = {}
-    for name, terms in (("pos", pos), ("vel", vel), ("acc", acc)):
-        terms = dict(terms)
-        terms["total"] = sum(terms.values())
-        terms["float32"] = 2.0 ** (math.floor(math.log2(1.001 * peak[name])) - 24) if peak[name] > 0 else 0.0
-        out[name] = terms
-    return out
-
-
-def _eight_section(traj: EightTrajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[str, ...], EightFixed]:
-    step = eight_phase_step(rate_hz)
-    n = EIGHT_NODES_PER_QUARTER
-    node_bits = (4 * n).bit_length() - 1  # nodes per turn = 2^node_bits
-    if n != 256:  # pragma: no cover - the board's decoding and row stride assume 256
-        raise AssertionError(n)
-    fx = eight_fixed(traj.ax, traj.ay)
-    rows = tuple("{ " + ", ".join(f"{{ {j << 8}l, {s}, {c}, {a0}l, {v0}l, {p0}l }}"
-                                  for j, s, c, a0, v0, p0 in row) + f" }}, /* node {k} */"
-                 for k, row in enumerate(fx.rows))
-    q = fx.q
+def _reference_section(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], RefTable]:
+    """The trajectory's piecewise polynomials compiled to the board's table (reftable.py)."""
+    try:
+        pp = traj.polynomials()
+    except NotImplementedError as exc:
+        raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: {exc}") from None
+    table = compile_table(pp, rate_hz)
+    bounds = table.error_bounds()
     defs = (
-        _ud("CTL_REF_STEP_HI", step >> 32,
-            "phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word", True),
-        _ud("CTL_REF_STEP_LO", step & 0xFFFFFFFF, "phase step per tick: low word", True),
-        _ud("CTL_REF_NODES", n, "table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows)"),
-        _ud("CTL_REF_NODE_SHIFT", 32 - node_bits, "bits of the phase's high word below the node index"),
-        _ud("CTL_REF_PI21", EIGHT_PI21, "round(pi 2^21): the offset b = round(r pi), 2^-31 rad", True),
-        _ud("CTL_REF_K24", EIGHT_K24, "round(2^16 / 24): b^3 / 6 (2^-42) from b^3 (2^-44)"),
-        _ud("CTL_REF_Q_POS", q["pos"], "position: Q format (value = integer 2^-Q)"),
-        _ud("CTL_REF_Q_VEL", q["vel"], "velocity: Q format"),
-        _ud("CTL_REF_Q_ACC", q["acc"], "acceleration: Q format"),
-        _ud("CTL_REF_Q_J", q["j"], "table: 6 a3 (jerk), Q format (24 bits)"),
-        _ud("CTL_REF_Q_S", q["s"], "table: 12 a4 (snap / 2), Q format (16 bits)"),
-        _ud("CTL_REF_Q_C", q["c"], "table: 20 a5 (crackle / 6), Q format (16 bits)"),
-        _fd("CTL_REF_AX", traj.ax, "x amplitude, m (folded into the table)"),
-        _fd("CTL_REF_AY", traj.ay, "y amplitude, m (folded into the table)"),
+        _ud("CTL_REF_N_PIECES", len(table.pieces), "pieces of the reference table (reference.h)"),
+        _ud("CTL_REF_PIECES_PER_CHUNK", PIECES_PER_CHUNK, "pieces per C array of the table (a power of two)"),
+        _flag("CTL_REF_PERIODIC", table.periodic, "the time index wraps with the period (else the last pose is held)"),
+        _ud("CTL_REF_STEP_HI", table.step >> 32, "time-index step per tick, high word (2^-32 period, or 1 tick)", True),
+        _ud("CTL_REF_STEP_LO", table.step & 0xFFFFFFFF, "time-index step per tick, low word", True),
+        _fd("CTL_REF_ERR_POS", bounds["pos"], "bound of the table arithmetic's position error, m or rad (before float32)"),
+        _fd("CTL_REF_ERR_VEL", bounds["vel"], "bound of its velocity error"),
+        _fd("CTL_REF_ERR_ACC", bounds["acc"], "bound of its acceleration error"),
     )
-    return defs, rows, fx
+    return defs, table
 
 
-def _eight_template(fx: EightFixed) -> dict:
-    """What reference_eight.h.j2 substitutes: the assembler's immediates (hex bytes of 2 PI21 and
-    K24, the biased exponents 158 - Q of the three outputs), the Q formats and the error budget
-    as comment lines."""
-    q = fx.q
-    names = {"pos": "pos, m", "vel": "vel, m/s", "acc": "acc, m/s^2"}
-    budget = []
-    for name in ("pos", "vel", "acc"):
-        t = fx.budget[name]
-        budget.append(f"{names[name]:12} truncation {t['trunc']:.1e}, coefficients {t['coef']:.1e}, "
-                      f"offset {t['offset']:.1e}, arithmetic {t['arith']:.1e}: {t['total']:.1e}; "
-                      f"+ float32 {t['float32']:.1e}")
-    return {
-        "pi2_bytes": tuple(f"0x{(2 * EIGHT_PI21 >> (8 * i)) & 0xFF:02x}" for i in range(3)),
-        "k_bytes": tuple(f"0x{(EIGHT_K24 >> (8 * i)) & 0xFF:02x}" for i in range(2)),
-        "exp_pos": 158 - q["pos"], "exp_vel": 158 - q["vel"], "exp_acc": 158 - q["acc"],
-        "q": dict(q), "shift": fx.shift, "budget": tuple(budget),
-    }
+def _piece_lines(table: RefTable) -> tuple[str, ...]:
+    """C initializers of the table's pieces (ctl_ref_piece), one a line."""
+    lines = []
+    for i, p in enumerate(table.pieces):
+        coefs = ", ".join("{ " + ", ".join(f"{v}l" for v in axis) + " }" for axis in p.c)
+        lines.append(f"{{ {p.first}ul, {p.shift}u, {{ {', '.join(str(v) for v in p.q)} }}, {{ {coefs} }} }},"
+                     f" /* {i}: t >= {p.t0_s:.6f} s */")
+    return tuple(lines)
 
 
-def _piecewise(traj: Trajectory, rate_hz: float) -> tuple[tuple[Define, ...], tuple[Segment, ...]]:
-    segs = traj.segments()
-    if not segs:
-        raise SpecError("experiment.trajectory", f"trajectory {traj.name!r} has no segments")
-    if len(segs) > 255:
-        raise SpecError("experiment.trajectory", f"expected at most 255 segments for the firmware, "
-                                                 f"got {len(segs)}")
-    rows = []
-    for i, (t0, t1, p0, slope) in enumerate(segs):
-        k_end = last_tick_at_or_before(t1, rate_hz)
-        k_anchor = int(round(t0 * rate_hz))
-        dt = k_anchor / rate_hz - t0
-        p_anchor = tuple(p + s * dt for p, s in zip(p0, slope))
-        rows.append(Segment(
-            k_end=c_ulong(k_end), k_anchor=c_ulong(k_anchor), p_anchor=c_float_list(p_anchor),
-            slope=c_float_list(slope), step=c_float_list(tuple(v / rate_hz for v in slope)),
-            doc=f"segment {i}: {t0:g} < t <= {t1:g} s"))
-        if k_end >= 2**31 or k_anchor >= 2**31:
-            raise SpecError("experiment.trajectory", f"segment {i} ends beyond 2^31 ticks")
-    t0, t1, p0, slope = segs[-1]
-    hold = tuple(p + s * (t1 - t0) for p, s in zip(p0, slope))
-    defs = (
-        _ud("CTL_REF_N_SEGMENTS", len(rows), "rows of the segment table (reference.h)"),
-        _fv("CTL_REF_HOLD_POS", hold, "pose held after the last segment (x_m, y_m, phi_rad)"),
+def _reference_doc(table: RefTable) -> tuple[str, ...]:
+    b = table.error_bounds()
+    kind = (f"periodic, period {table.duration_s:.9g} s (time index: 2^-32 of the period)" if table.periodic
+            else f"{table.duration_s:.9g} s, then the last pose held (time index: the tick)")
+    return (
+        f"{len(table.pieces)} pieces of {RECORD_BYTES} bytes ({table.n_bytes:,} bytes of flash); {kind}",
+        f"bounds of the fixed-point error (before the float32 rounding): pos {b['pos']:.1e}, "
+        f"vel {b['vel']:.1e}, acc {b['acc']:.1e} (SI units)",
     )
-    return defs, tuple(rows)
 
 
 def _pin_section(plan: PinPlan) -> tuple[Define, ...]:
@@ -935,19 +619,8 @@ def build_model(spec: Spec, controller_kind: str | None = None,
     sha = spec.sha256
     if not re.fullmatch(r"[0-9a-f]{64}", sha or ""):
         raise SpecError("spec", f"expected a sha256 hex digest, got {sha!r}")
-    if isinstance(traj, EightTrajectory):
-        traj_kind = "eight"
-        ref_defs, eight_rows, eight_fx = _eight_section(traj, rate)
-        eight = _eight_template(eight_fx)
-        segments: tuple[Segment, ...] = ()
-    elif traj.segments():
-        traj_kind = "piecewise"
-        ref_defs, segments = _piecewise(traj, rate)
-        eight_rows: tuple[str, ...] = ()
-        eight: dict = {}
-    else:
-        raise SpecError("experiment.trajectory", f"cannot compile trajectory {traj.name!r}: neither "
-                                                 f"the figure eight nor piecewise segments")
+    ref_defs, table = _reference_section(traj, rate)
+    traj_kind = "periodic" if table.periodic else "held"
     est_a = math.exp(-2.0 * math.pi * ctl.estimator_cutoff_hz * period_s)
     est_b = (1.0 - est_a) / period_s
 
@@ -1033,7 +706,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         trajectory_name_c=c_string_body(traj.name),
         trajectory_kind=traj_kind,
         law_template=f"control_law_{kind}.h.j2",
-        reference_template=f"reference_{traj_kind}.h.j2",
+        reference_template="reference.h.j2",
         rate_hz=int(round(rate)),
         period_us=period_us_i,
         period_cycles=period_cycles,
@@ -1043,9 +716,14 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         feedback=ctl.feedback,
         anti_windup=ctl.anti_windup,
         sections=sections,
-        segments=segments,
-        eight_rows=eight_rows,
-        eight=eight,
+        ref_pieces=_piece_lines(table),
+        ref_chunks=tuple((c, min(PIECES_PER_CHUNK, len(table.pieces) - c * PIECES_PER_CHUNK))
+                         for c in range(-(-len(table.pieces) // PIECES_PER_CHUNK))),
+        ref_doc=_reference_doc(table),
+        ref_phi_zero=table.phi_zero,
+        ref_acc_zero=table.acc_zero,
+        ref_record_bytes=RECORD_BYTES,
+        ref_per_chunk=PIECES_PER_CHUNK,
         wheels=wheels,
         timers=tuple(t for t, p in zip(timers, plan.timers) if p.configurable),
         fixed_timers=tuple(t for t, p in zip(timers, plan.timers) if not p.configurable),

@@ -40,6 +40,7 @@ from .ppoly import PiecewisePolynomial
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+EIGHT_PIECES = 256  # pieces per period of trajectory I's piecewise-polynomial form
 
 
 class Trajectory:
@@ -97,6 +98,47 @@ class EightTrajectory(Trajectory):
         yd = self.ay * (p1 * D - p0 * D1) * iD2
         ydd = self.ay * (p2 * D * D - 2.0 * p1 * D1 * D - p0 * D2 * D + 2.0 * p0 * D1 * D1) * iD3
         return (x, y, 0.0), (xd, yd, 0.0), (xdd, ydd, 0.0)
+
+    def polynomials(self, pieces: int = EIGHT_PIECES) -> PiecewisePolynomial:
+        """Periodic (period 2 pi) pieces of equal length, each the degree-5 Taylor polynomial
+        of x and y about its centre (exact derivatives by power-series arithmetic,
+        :func:`eight_taylor`); phi is 0. With 256 pieces the truncation (the terms from a6
+        on, at most pi/256 from the centre) stays below 1e-11 m, 3e-9 m/s and 6e-7 m/s^2."""
+        period = 2.0 * math.pi
+        breaks = tuple(period * i / pieces for i in range(pieces)) + (period,)
+        origins = tuple(0.5 * (a + b) for a, b in zip(breaks[:-1], breaks[1:]))
+        coeffs = []
+        for o in origins:
+            x, y = eight_taylor(self.ax, self.ay, o)
+            coeffs.append((tuple(x), tuple(y), (0.0,)))
+        return PiecewisePolynomial(breaks, origins, tuple(coeffs), period_s=period)
+
+
+
+def _series_mul(a, b):
+    return [sum(a[i] * b[k - i] for i in range(k + 1)) for k in range(len(a))]
+
+
+def _series_div(a, b):
+    q: list[float] = []
+    for k in range(len(a)):
+        q.append((a[k] - sum(q[i] * b[k - i] for i in range(k))) / b[0])
+    return q
+
+
+def eight_taylor(ax: float, ay: float, theta: float, n: int = 6) -> tuple[list[float], list[float]]:
+    """Taylor coefficients ``a_m = f^(m)(theta) / m!`` (m = 0 .. n-1) of the figure eight
+    ``x = ax cos / (1 + sin^2)``, ``y = ay sin cos / (1 + sin^2)`` at ``theta``, by truncated
+    power-series arithmetic in float64 (exact derivatives, no differencing)."""
+    s0, c0 = math.sin(theta), math.cos(theta)
+    d_sin = (s0, c0, -s0, -c0)  # m-th derivative of sin at theta
+    s = [d_sin[m % 4] / math.factorial(m) for m in range(n)]
+    c = [d_sin[(m + 1) % 4] / math.factorial(m) for m in range(n)]
+    d = _series_mul(s, s)
+    d[0] += 1.0
+    x = [ax * v for v in _series_div(c, d)]
+    y = [ay * v for v in _series_div(_series_mul(s, c), d)]
+    return x, y
 
 
 class PiecewiseLinear(Trajectory):
