@@ -569,3 +569,66 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     cyc = np.frombuffer(b"".join(raw[i * rec + ctypes.sizeof(CtlOut):(i + 1) * rec] for i in range(n)),
                         dtype="<u4").reshape(n, 8)
     return AvrCoreRun(outs, cyc)
+
+
+_AVR_REFERENCE_DRIVER = r"""
+/* The reference phase alone on the emulated ATmega2560: one tick k per request (GPIOR1 = 1:
+ * g_in holds k), ctl_reference at that tick (a restart when k is not the next tick, so runs of
+ * consecutive ticks walk the table as the firmware does), region 4 marking the call; GPIOR1 =
+ * 2: g_out holds pos, vel, acc of x, y and phi. */
+#include <avr/io.h>
+#include "control_core.cpp"
+
+volatile uint8_t g_in[4];
+volatile float g_out[9];
+static ctl_state g_st;
+
+int main(void)
+{
+    ctl_reset(&g_st);
+    uint32_t next = 0;
+    for (;;) {
+        GPIOR1 = 1;
+        uint32_t k = 0;
+        for (uint8_t i = 0; i < 4u; ++i) {
+            k |= (uint32_t)g_in[i] << (8u * i);
+        }
+        if (k != next) {
+            ctl_restart(&g_st, k);
+        }
+        GPIOR0 = 4;
+        ctl_reference(&g_st);
+        GPIOR0 = 0x84;
+        for (uint8_t j = 0; j < 3u; ++j) {
+            g_out[3u * j] = g_st.in[j].ref_pos;
+            g_out[3u * j + 1u] = g_st.in[j].ref_vel;
+            g_out[3u * j + 2u] = g_st.in[j].ref_acc;
+        }
+        ++g_st.tick;
+        reference_advance(&g_st);
+        next = k + 1u;
+        GPIOR1 = 2;
+    }
+}
+"""
+
+
+def run_reference_on_avr(project_dir: str | Path, ticks, work_dir: str | Path):
+    """The project's compiled reference at ``ticks`` on simavr (avr-g++ -Os -flto, as the
+    firmware): ``(values, cycles)``, values (N, 9) float32 (per axis pos, vel, acc) and the exact
+    cycles of each call of ``ctl_reference`` (consecutive ticks walk the table as on the board;
+    a jump restarts at the tick)."""
+    import numpy as np
+
+    project = Path(project_dir).resolve()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "ref_driver.cpp").write_text(_AVR_REFERENCE_DRIVER)
+    drv = build_avr_driver(work, [work / "ref_driver.cpp"], "reference", include_dir=project / "src")
+    ticks = np.asarray(ticks, dtype="<u4")
+    (work / "ticks.bin").write_bytes(ticks.tobytes())
+    raw = drv.run(4, 36, work / "ticks.bin", work / "values.bin", "running the reference on simavr")
+    rows = np.frombuffer(raw, dtype="<u4").reshape(-1, 9 + 8)
+    if len(rows) != len(ticks):
+        raise SilBuildError(f"simavr returned {len(rows)} samples of {len(ticks)}")
+    return rows[:, :9].copy().view(np.float32), rows[:, 9 + 3].astype(np.int64)
