@@ -32,7 +32,8 @@ from arssmc.core.trajectory import load_trajectory
 from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
-from arssmc_codegen.model import (build_model, eight_taylor, last_tick_at_or_before, pwm_scale_fields,
+from arssmc_codegen.reftable import compile_table
+from arssmc_codegen.model import (build_model, last_tick_at_or_before, pwm_scale_fields,
                                   runtime_version)
 from arssmc_codegen.render import file_pairs, render
 
@@ -369,45 +370,27 @@ def test_every_constant_matches_the_python_reference(spec, kind, traj):
     assert d["CTL_PWM_PINS"] == (2, 3, 5, 6) and d["CTL_DIR_PINS_A"] == (22, 23, 24, 25)
     sha8 = parse_defines(files["src/config.h"])["CTL_SPEC_SHA8_INIT"]
     assert bytes(int(x, 16) for x in re.findall(r"0x([0-9a-f]{2})u", sha8)) == bytes.fromhex(spec.sha256[:16])
-    # reference
+    # reference: the trajectory's polynomials compiled to the table (arssmc_codegen.reftable)
     tr = load_trajectory(traj)
+    table = compile_table(tr.polynomials(), 2000.0)
+    assert d["CTL_REF_N_PIECES"] == len(table.pieces)
+    rows = re.findall(r"^\s*\{ (\d+)ul, (\d+)u, \{ ([^}]*) \}, \{ (.*) \} \},", files["src/reference.h"], re.MULTILINE)
+    assert len(rows) == len(table.pieces)
+    for (first, shift, q, c), p in zip(rows, table.pieces):
+        assert (int(first), int(shift)) == (p.first, p.shift)
+        assert tuple(int(v) for v in q.split(",")) == p.q
+        assert tuple(int(v) for v in re.findall(r"-?\d+", c)) == tuple(v for axis in p.c for v in axis)
+    step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
     if traj == "I":
-        # phase step round(2^64 h / 2 pi): within half a unit of the exact value (to 1e-19 turns)
-        step = (d["CTL_REF_STEP_HI"] << 32) | d["CTL_REF_STEP_LO"]
-        assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0  # float64 of ~1.5e15: +-0.3
-        assert d["CTL_REF_NODE_SHIFT"] == 32 - int(math.log2(4 * d["CTL_REF_NODES"]))
-        assert d["CTL_REF_PI21"] == round(math.pi * 2 ** 21) and d["CTL_REF_K24"] == round(2 ** 16 / 24)
-        assert d["CTL_REF_AX"] == f32(tr.ax) and d["CTL_REF_AY"] == f32(tr.ay)
-        q = {name: d[f"CTL_REF_Q_{name.upper()}"] for name in ("pos", "vel", "acc", "j", "s", "c")}
-        # the paper's amplitudes take the base formats; every Q moves together otherwise
-        assert q == {"pos": 32, "vel": 31, "acc": 30, "j": 20, "s": 12, "c": 7}
-        # the table: Taylor coefficients at the quarter-turn nodes, each rounded once to its Q
-        rows = re.findall(r"^\s*\{ \{ ([^}]*) \}, \{ ([^}]*) \} \}, /\* node (\d+) \*/",
-                          files["src/reference.h"], re.MULTILINE)
-        n = d["CTL_REF_NODES"]
-        assert len(rows) == n + 1 and [int(r[2]) for r in rows] == list(range(n + 1))
-        for k in (0, 1, n // 3, n - 1, n):  # against the series at k (pi/2) / n (float64 sin/cos)
-            x, y = eight_taylor(tr.ax, tr.ay, k * (math.pi / 2) / n)
-            for got, f in zip(rows[k][:2], (x, y)):
-                j, s, c, a0, v0, p0 = (int(v.strip().rstrip("l")) for v in got.split(","))
-                assert j % 256 == 0  # J in bits 8..31
-                for v, want, qn in ((j >> 8, 6 * f[3], q["j"]), (s, 12 * f[4], q["s"]),
-                                    (c, 20 * f[5], q["c"]), (a0, 2 * f[2], q["acc"]),
-                                    (v0, f[1], q["vel"]), (p0, f[0], q["pos"])):
-                    assert abs(v - want * 2.0 ** qn) <= 0.5 + 1e-3, (k, v, want)
-        assert rows[0][0].split(",")[5].strip() == f"{round(tr.ax * 2 ** 32)}l"  # x(0) = ax
+        # periodic: step round(2^64 h / 2 pi), within a unit of the exact value
+        assert d["CTL_REF_PERIODIC"] == 1
+        assert abs(step - 2.0 ** 64 / (2 * math.pi * 2000.0)) <= 1.0
     else:
-        segs = tr.segments()
-        assert d["CTL_REF_N_SEGMENTS"] == len(segs)
-        rows = re.findall(r"^\s*\{ (\d+)ul, (\d+)ul, \{ ([^}]*) \}, \{ ([^}]*) \}, \{ ([^}]*) \} \},",
-                          files["src/reference.h"], re.MULTILINE)
-        assert len(rows) == len(segs)
-        for (k_end, k_anchor, p, s, st), (t0, t1, p0, slope) in zip(rows, segs):
-            assert int(k_end) == round(t1 * 2000) and int(k_anchor) == round(t0 * 2000)
-            assert tuple(parse_c_float(v) for v in p.split(",")) == tuple(f32(v) for v in p0)
-            assert tuple(parse_c_float(v) for v in s.split(",")) == tuple(f32(v) for v in slope)
-            # per-tick step slope h, rounded once (+0 for a coordinate that does not move)
-            assert tuple(parse_c_float(v) for v in st.split(",")) == tuple(f32(v / 2000) for v in slope)
+        # a table that ends: the index's high word is the tick; the last piece holds the end pose
+        assert d["CTL_REF_PERIODIC"] == 0 and step == 1 << 32
+        assert table.pieces[-1].first == round(120.0 * 2000) + 1
+        hold = table.pieces[-1]
+        assert all(v == 0 for axis in hold.c for v in axis[1:])
 
 
 def test_manifest_lists_constants(spec, paper_files):
@@ -486,7 +469,7 @@ def test_whole_project_compiles_on_the_host(tmp_path, spec, kind, traj, feedback
 @pytest.mark.sil
 @needs_gxx
 def test_user_trajectory_and_odd_names_compile(tmp_path, spec):
-    """A waypoint file becomes a segment table (non-integer corner times in ticks); names that
+    """A waypoint file becomes a table that ends (non-integer corner times in ticks); names that
     would break C strings or comments are escaped."""
     from arssmc.sil import SilController
 
@@ -496,7 +479,7 @@ def test_user_trajectory_and_odd_names_compile(tmp_path, spec):
     s = replace(spec, name='odd "name" */ ??=', controller=replace(spec.controller, rate_hz=500.0,
                                                                    plant_rate_hz=2000.0))
     res = generate(s, tmp_path / "p", "arsmc", str(traj))
-    assert res.model.trajectory_kind == "piecewise"
+    assert res.model.trajectory_kind == "held"
     proc = _compile_project(tmp_path / "p", tmp_path / "program")
     assert proc.returncode == 0, proc.stderr
     sil = SilController(tmp_path / "p", build_dir=tmp_path / "lib")
@@ -669,9 +652,9 @@ def _avr_gcc_missing() -> str | None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
-    the ATmega2560 for every controller, below 64 KB of flash (trajectory I's Taylor table is
-    10.3 KB of it: 257 rows of 40 bytes, PROGMEM, read with near lpm, which reaches the first
-    64 KB only) and within 2 KB of RAM."""
+    the ATmega2560 for every controller: the code and its other data below 64 KB of flash
+    besides the reference table (trajectory I's is larger than 64 KB, read with elpm from
+    far flash), within 2 KB of RAM."""
     why = _avr_gcc_missing()
     if why:
         pytest.skip(why)
@@ -684,7 +667,9 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     with capsys.disabled():
         print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
     assert res.flash_max == 253_952 and res.ram_max == 8_192
-    assert res.flash_bytes < 64 * 1024 and res.ram_bytes <= 2 * 1024
+    table = compile_table(load_trajectory(spec.experiment.trajectory).polynomials(), spec.controller.rate_hz)
+    assert table.n_bytes > 64 * 1024
+    assert res.flash_bytes - table.n_bytes < 64 * 1024 and res.ram_bytes <= 2 * 1024
 
 
 @pytest.mark.emulator
