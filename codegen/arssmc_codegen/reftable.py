@@ -23,11 +23,12 @@ and integer coefficients ``c_m = round(a_m 2^q)`` of ``value(x) = sum a_m x^m`` 
 ``|sum |a_m|| 2^q <= 2^30``. The board (and :func:`evaluate`, the same integers):
 
     Xh, Xl = X >> 16, X & 0xffff
-    P2 = Xh Xh + ((Xh Xl) >> 15)            x^2, 32 bits;  P2h = P2 >> 16
-    P3 = (P2h Xh) >> 16, P4 = (P2h P2h) >> 16, P5 = (P4 Xh) >> 16      16 bits
+    P2 = Xh Xh + ((Xh Xl) >> 15)                              x^2, 32 bits;  P2h = P2 >> 16
+    P3 = P2h Xh + ((P2h Xl) >> 16) + ((P2l Xh) >> 16)         x^3, 32 bits
+    P4 = (P2h P2h) >> 16, P5 = (P4 Xh) >> 16                  16 bits
     M32(c, P) = ch Ph + ((ch Pl) >> 16) + ((cl Ph) >> 16)     (ch = c >> 16 signed, cl = c & 0xffff)
     M16(c, P) = ch P + ((cl P) >> 16)
-    R = c0 + M32(c1, X) + M32(c2, P2) + M16(c3, P3) + M16(c4, P4) + M16(c5, P5)   (int32)
+    R = c0 + M32(c1, X) + M32(c2, P2) + M32(c3, P3) + M16(c4, P4) + M16(c5, P5)   (int32)
 
 and the output is float32(R 2^-q), rounded to nearest even once (an integer R = 0 gives
 +0). Every product is 16 x 16 bits; every shift is arithmetic (floor).
@@ -122,7 +123,7 @@ def _quantize(a: np.ndarray) -> tuple[int, tuple[int, ...], float]:
     bound = 0.0
     for m, c in enumerate(ints):
         if c:  # a zero coefficient adds exactly 0
-            bound += 0.5 + (0.0 if m == 0 else 3.0 if m <= 2 else 2.0 + (2 * m - 1) * abs(c) * 2.0 ** -16)
+            bound += 0.5 + (0.0 if m == 0 else 3.0 if m <= 3 else 2.0 + (2 * m - 1) * abs(c) * 2.0 ** -16)
     return q, ints, bound
 
 
@@ -247,11 +248,11 @@ def evaluate(table: RefTable, k) -> np.ndarray:
     xh, xl = X >> 16, X & 0xFFFF
     p2 = xh * xh + ((xh * xl) >> 15)
     p2h = p2 >> 16
-    p3 = (p2h * xh) >> 16
+    p3 = p2h * xh + ((p2h * xl) >> 16) + (((p2 & 0xFFFF) * xh) >> 16)
     p4 = (p2h * p2h) >> 16
     p5 = (p4 * xh) >> 16
-    pw32 = (X, p2)
-    pw16 = (p3, p4, p5)
+    pw32 = (X, p2, p3)
+    pw16 = (p4, p5)
     C = np.array([p.c for p in table.pieces], dtype=np.int64)[idx]  # (N, 3, 15)
     Q = np.array([p.q for p in table.pieces], dtype=np.int64)[idx]  # (N, 9)
     out = np.empty((len(k), 9), dtype=np.float32)
@@ -263,12 +264,12 @@ def evaluate(table: RefTable, k) -> np.ndarray:
             for m in range(1, n):
                 cm = c[:, m]
                 ch, cl = cm >> 16, cm & 0xFFFF
-                if m <= 2:
+                if m <= 3:
                     P = pw32[m - 1]
                     ph, pl = P >> 16, P & 0xFFFF
                     r = r + ch * ph + ((ch * pl) >> 16) + ((cl * ph) >> 16)
                 else:
-                    P = pw16[m - 3]
+                    P = pw16[m - 4]
                     r = r + ch * P + ((cl * P) >> 16)
             r = ((r + 2 ** 31) & 0xFFFFFFFF) - 2 ** 31
             out[:, 3 * j + o_] = to_float32(r, Q[:, 3 * j + o_])
