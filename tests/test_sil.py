@@ -14,8 +14,7 @@ with its tolerance explained:
    multiply-add) and evaluates sin/cos of phi with the same polynomial.
 2. **Open loop, end to end** (whole runs). The measurement sequence of the Python float32
    closed-loop run is replayed into the core, which uses its *own* compiled reference (tick
-   count: for I a fixed-point Taylor table converted to float32 once, for II a segment table in
-   float32) while the Python controller got ``float32(reference(t))`` computed in float64. The
+   count: the table of fixed-point pieces, each output converted to float32 once) while the Python controller got ``float32(reference(t))`` computed in float64. The
    references differ by float32 ulps (<= 5e-7 m; checked here too), and the law's gains
    amplify an ulp of position error (3e-8 m at 0.3 m, 2.4e-7 m at 2 m) by ``kp`` ~ 120 into
    sigmadot and by ``mu/delta`` ~ 100 and ``M/(2 alpha)`` ~ 34 into volts: up to ~0.1-0.2 V at
@@ -136,9 +135,9 @@ def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp
         got["sigma"][k], got["lam"][k], got["mu"][k], got["sigmadot"][k] = o.sigma, o.lam, o.mu, o.sigmadot
         rp, rv, ra = sil.reference()
         got["ref"][k], got["ref_vel"][k], got["ref_acc"][k] = rp, rv, ra
-    # the compiled reference: within half a float32 ulp and the budget of the float64 model (I:
-    # the fixed-point Taylor table, test_figure_eight_reference_precision; II: the segment
-    # table, positions up to 2 m whose ulp is 2.4e-7, float32 slopes, acceleration +0)
+    # the compiled reference: within the table's bound and the float32 rounding of the float64
+    # model (I: test_figure_eight_reference_precision; II: linear pieces, positions up to 2 m
+    # whose ulp is 2.4e-7, slopes to half an ulp, acceleration +0)
     acc = np.array([tr.reference(float(t))[2] for t in run.t[::50]])
     bounds = EIGHT_BOUNDS if traj == "I" else (5e-7, 1e-8, 0.0)
     assert np.abs(got["ref"] - run.ref).max() <= bounds[0]
@@ -157,24 +156,22 @@ def test_open_loop_replay_whole_trajectory(spec, projects, model_runs, traj, tmp
 
 
 # Largest error of the core's figure eight against the float64 model (EightTrajectory), over
-# whole runs: the generator's error budget (arssmc_codegen.model.eight_budget: the fixed-point
-# evaluation's truncation, table roundings, offset and integer roundings, 9e-10 m, 2.3e-9 m/s,
-# 1.0e-8 m/s^2) plus the one rounding to float32 (half an ulp: 1.5e-8 below 0.5 m and m/s,
-# 3.0e-8 below 1 m/s^2). Measured 1.52e-8 m, 1.60e-8 m/s, 3.37e-8 m/s^2 (the worst of 200, 500
-# and 2000 Hz; 1.51e-8, 1.55e-8, 3.31e-8 over the hour at 200 Hz). The phase is an exact integer
-# count, so the error does not grow with the run time (the 1-hour run).
-EIGHT_BOUNDS = (1.6e-8, 1.75e-8, 4.1e-8)  # pos (m), vel (m/s), acc (m/s^2)
+# whole runs: the table's fixed-point bound (arssmc_codegen.reftable: 7.8e-9 m, 8.7e-9 m/s,
+# 1.0e-8 m/s^2), the one rounding to float32 (half an ulp: 1.5e-8 below 0.5 m and m/s) and the
+# degree-5 pieces' truncation (trajectory.EightTrajectory.polynomials: 2.8e-12 m, 1.4e-9 m/s,
+# 5.6e-7 m/s^2). Measured about 1.8e-8 m, 1.85e-8 m/s, 5.9e-7 m/s^2 at 200 and 2000 Hz, the
+# same over the hour: the time index is an exact integer, so the error does not grow.
+EIGHT_BOUNDS = (2.5e-8, 2.6e-8, 7e-7)  # pos (m), vel (m/s), acc (m/s^2)
 
 
-def test_figure_eight_bounds_are_the_budget():
-    """EIGHT_BOUNDS are the generator's budget (plus the float32 rounding), rounded up."""
-    from arssmc_codegen.model import eight_fixed
+def test_figure_eight_bounds_cover_the_table_bound():
+    """EIGHT_BOUNDS are at least the table's bound plus the float32 rounding and the truncation."""
+    from arssmc_codegen.reftable import compile_table
 
     tr = load_trajectory("I")
-    budget = eight_fixed(tr.ax, tr.ay).budget
-    for bound, name in zip(EIGHT_BOUNDS, ("pos", "vel", "acc")):
-        t = budget[name]
-        assert t["total"] + t["float32"] <= bound <= 1.05 * (t["total"] + t["float32"]), (name, t, bound)
+    b = compile_table(tr.polynomials(), 200.0).error_bounds()
+    for bound, name, rest in zip(EIGHT_BOUNDS, ("pos", "vel", "acc"), (1.5e-8 + 3e-12, 1.5e-8 + 1.4e-9, 3e-8 + 5.6e-7)):
+        assert b[name] + rest <= bound <= 1.6 * (b[name] + rest), (name, b[name], bound)
 
 
 @pytest.mark.parametrize("rate, seconds, every", [(200.0, 63.0, 1), (500.0, 63.0, 1),
