@@ -191,21 +191,15 @@
 #define CTL_LAW_LEAKS 0 /* some axis has a leakage > 0 */
 #define CTL_LAW_SIGMA_BOUNDED 0 /* some axis has a finite sigma_max */
 
-/* ---- reference trajectory I (eight) */
-#define CTL_REF_STEP_HI 341782ul /* phase step per tick round(2^64 h / 2 pi), unit 2^-64 turn: high word */
-#define CTL_REF_STEP_LO 2739279529ul /* phase step per tick: low word */
-#define CTL_REF_NODES 256u /* table nodes per quarter turn (the table has CTL_REF_NODES + 1 rows) */
-#define CTL_REF_NODE_SHIFT 22u /* bits of the phase's high word below the node index */
-#define CTL_REF_PI21 6588397ul /* round(pi 2^21): the offset b = round(r pi), 2^-31 rad */
-#define CTL_REF_K24 2731u /* round(2^16 / 24): b^3 / 6 (2^-42) from b^3 (2^-44) */
-#define CTL_REF_Q_POS 32u /* position: Q format (value = integer 2^-Q) */
-#define CTL_REF_Q_VEL 31u /* velocity: Q format */
-#define CTL_REF_Q_ACC 30u /* acceleration: Q format */
-#define CTL_REF_Q_J 20u /* table: 6 a3 (jerk), Q format (24 bits) */
-#define CTL_REF_Q_S 12u /* table: 12 a4 (snap / 2), Q format (16 bits) */
-#define CTL_REF_Q_C 7u /* table: 20 a5 (crackle / 6), Q format (16 bits) */
-#define CTL_REF_AX 0.3f /* x amplitude, m (folded into the table) */
-#define CTL_REF_AY 0.4f /* y amplitude, m (folded into the table) */
+/* ---- reference trajectory I (periodic) */
+#define CTL_REF_N_PIECES 259u /* pieces of the reference table (reference.h) */
+#define CTL_REF_PIECES_PER_CHUNK 128u /* pieces per C array of the table (a power of two) */
+#define CTL_REF_PERIODIC 1 /* the time index wraps with the period (else the last pose is held) */
+#define CTL_REF_STEP_HI 341782ul /* time-index step per tick, high word (2^-32 period, or 1 tick) */
+#define CTL_REF_STEP_LO 2739279529ul /* time-index step per tick, low word */
+#define CTL_REF_ERR_POS 7.794249e-09f /* bound of the table arithmetic's position error, m or rad (before float32) */
+#define CTL_REF_ERR_VEL 8.670817e-09f /* bound of its velocity error */
+#define CTL_REF_ERR_ACC 1.0244548e-08f /* bound of its acceleration error */
 
 /* ---- motor driver pins (Arduino numbering; validated by pins.py) */
 #define CTL_PWM_PINS { 2u, 3u, 5u, 6u } /* PWM pin of wheels 1..4 */

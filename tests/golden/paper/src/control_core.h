@@ -104,9 +104,11 @@ typedef struct {
 
 typedef struct {
     uint32_t tick;        /* index k of the next sample (0 after reset) */
-    uint32_t ref_lo;      /* figure eight: 64-bit phase (unit 2^-64 turn), low word */
+    uint32_t ref_lo;      /* reference time index (64 bits, reference.h): low word */
     uint32_t ref_hi;      /* and high word */
-    uint8_t ref_seg;      /* piecewise: current segment */
+    uint32_t ref_first;   /* first index (high word) of that piece */
+    uint32_t ref_next;    /* and of the next one (0xffffffff after the last) */
+    uint16_t ref_piece;   /* the table piece of the last evaluation */
     uint8_t sat_prev;     /* previous output had some |u_i| > V_supply (or NaN) */
     uint8_t frozen;       /* anti-windup holds lambda/mu in this sample */
     uint8_t first;        /* the next sample is the first after a reset: no estimator or Heun step */
