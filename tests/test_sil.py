@@ -14,7 +14,8 @@ with its tolerance explained:
    multiply-add) and evaluates sin/cos of phi with the same polynomial.
 2. **Open loop, end to end** (whole runs). The measurement sequence of the Python float32
    closed-loop run is replayed into the core, which uses its *own* compiled reference (tick
-   count: the table of fixed-point pieces, each output converted to float32 once) while the Python controller got ``float32(reference(t))`` computed in float64. The
+   count: the table of fixed-point pieces, each output converted to float32 once) while
+   the Python controller got ``float32(reference(t))`` computed in float64. The
    references differ by float32 ulps (<= 5e-7 m; checked here too), and the law's gains
    amplify an ulp of position error (3e-8 m at 0.3 m, 2.4e-7 m at 2 m) by ``kp`` ~ 120 into
    sigmadot and by ``mu/delta`` ~ 100 and ``M/(2 alpha)`` ~ 34 into volts: up to ~0.1-0.2 V at

@@ -115,11 +115,11 @@ class EightTrajectory(Trajectory):
 
 
 
-def _series_mul(a, b):
+def _series_mul(a: list[float], b: list[float]) -> list[float]:
     return [sum(a[i] * b[k - i] for i in range(k + 1)) for k in range(len(a))]
 
 
-def _series_div(a, b):
+def _series_div(a: list[float], b: list[float]) -> list[float]:
     q: list[float] = []
     for k in range(len(a)):
         q.append((a[k] - sum(q[i] * b[k - i] for i in range(k))) / b[0])
