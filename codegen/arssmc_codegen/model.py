@@ -44,7 +44,7 @@ from . import __version__ as GENERATOR_VERSION
 from .literals import (c_byte_list, c_float, c_float_list, c_hex32, c_string_body, c_uint, c_ulong,
                        comment_safe, f32, f32_bits)
 from .pins import F_CPU_HZ, PinPlan, plan_pins
-from .reftable import PIECES_PER_CHUNK, RECORD_BYTES, RefTable, compile_table
+from .reftable import PIECES_PER_CHUNK, RECORD_BYTES, RefTable, compile_table, last_tick_at_or_before  # noqa: F401
 
 RUNTIME_DIR = resources.runtime_dir()
 PROTOCOL_TOML = resources.protocol_toml()
@@ -266,16 +266,6 @@ def resolve_trajectory(spec: Spec, trajectory: str | Path | Trajectory | None) -
         if not p.is_absolute() and spec.source and Path(spec.source).exists():
             name = str(Path(spec.source).resolve().parent / p)
     return load_trajectory(name)
-
-
-def last_tick_at_or_before(t_s: float, rate_hz: float) -> int:
-    """Largest ``k >= 0`` with ``k / rate_hz <= t_s`` in float64 (the sim's ``t_k = k / rate``)."""
-    k = max(0, int(math.floor(t_s * rate_hz)))
-    while (k + 1) / rate_hz <= t_s:
-        k += 1
-    while k > 0 and k / rate_hz > t_s:
-        k -= 1
-    return k
 
 
 # ----------------------------------------------------------------------------- sections

@@ -11,7 +11,7 @@ has ``A_k = k step mod 2^64`` exactly (no drift, whatever the run time):
 
 Pieces: piece ``i`` holds ``first_i <= hi < first_{i+1}`` (``first_0 = 0``). For a table
 that ends the generator maps each input piece ``b_i < t <= b_{i+1}`` to the ticks it holds
-(:func:`arssmc_codegen.model.last_tick_at_or_before`: the left piece at a break, as the
+(:func:`last_tick_at_or_before`: the left piece at a break, as the
 model), drops the pieces that hold no tick and appends a hold piece (the last pose, zero
 velocity and acceleration). Each piece is expanded about its first index ``first`` (time
 ``t_s``) and normalized by ``L = 2^b`` index units (``2^b > `` the piece's length):
@@ -98,6 +98,16 @@ class RefTable:
 
 
 # ----------------------------------------------------------------------------- compile
+def last_tick_at_or_before(t_s: float, rate_hz: float) -> int:
+    """Largest ``k >= 0`` with ``k / rate_hz <= t_s`` in float64 (the sim's ``t_k = k / rate``)."""
+    k = max(0, int(math.floor(t_s * rate_hz)))
+    while (k + 1) / rate_hz <= t_s:
+        k += 1
+    while k > 0 and k / rate_hz > t_s:
+        k -= 1
+    return k
+
+
 def _shift_poly(c: np.ndarray, delta: float) -> np.ndarray:
     """Coefficients of ``p(tau + delta)`` in powers of ``tau`` (``c``: ascending, float64)."""
     n = len(c)
@@ -178,8 +188,6 @@ def compile_table(pp: PiecewisePolynomial, rate_hz: float, max_bytes: int | None
     stretch of this trajectory would fit."""
     pieces: list[Piece] = []
     if pp.period_s is None:
-        from .model import last_tick_at_or_before
-
         h = 1.0 / rate_hz
         k_next = 0
         for i in range(pp.n_pieces):
