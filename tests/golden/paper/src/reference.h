@@ -785,7 +785,10 @@ static void reference_eval(ctl_state *st)
         ctl_ref_enter(st, 0); /* a periodic index wrapped */
     }
     while (hi >= st->ref_next && st->ref_piece + 1u < CTL_REF_N_PIECES) {
-        ctl_ref_enter(st, (uint16_t)(st->ref_piece + 1u));
+        const uint16_t i = (uint16_t)(st->ref_piece + 1u);
+        st->ref_piece = i;
+        st->ref_first = st->ref_next;
+        st->ref_next = i + 1u < CTL_REF_N_PIECES ? ctl_ref_first((uint16_t)(i + 1u)) : 0xfffffffful;
     }
     ctl_far a = ctl_ref_addr(st->ref_piece) + 4u;
     const uint32_t d = hi - st->ref_first;
