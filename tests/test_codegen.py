@@ -653,8 +653,7 @@ def _avr_gcc_missing() -> str | None:
 def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
     """generate + `pio run` (offline, project-local core seeded by the pio module): an ELF for
     the ATmega2560 for every controller: the code and its other data below 64 KB of flash
-    besides the reference table (trajectory I's is larger than 64 KB, read with elpm from
-    far flash), within 2 KB of RAM."""
+    besides the reference table (read with elpm, so it may pass 64 KB), within 2 KB of RAM."""
     why = _avr_gcc_missing()
     if why:
         pytest.skip(why)
@@ -668,7 +667,6 @@ def test_pio_builds_the_paper_profile(tmp_path, spec, kind, capsys):
         print(f"\n  {kind}: {usage_line(res.flash_bytes, res.ram_bytes, res.flash_max, res.ram_max)}")
     assert res.flash_max == 253_952 and res.ram_max == 8_192
     table = compile_table(load_trajectory(spec.experiment.trajectory).polynomials(), spec.controller.rate_hz)
-    assert table.n_bytes > 64 * 1024
     assert res.flash_bytes - table.n_bytes < 64 * 1024 and res.ram_bytes <= 2 * 1024
 
 

@@ -132,7 +132,11 @@ CASES = [("I", PAPER), ("II", DEFAULT), ("cubic", DEFAULT)]
 
 
 def _trajectory(name):
-    return cubic_path() if name == "cubic" else load_trajectory(name)
+    if name == "cubic":
+        return cubic_path()
+    if name == "cubic-far":  # 420 pieces, 81 KB of table: read beyond 64 KB of flash
+        return cubic_path(420, 0.05)
+    return load_trajectory(name)
 
 
 def _ticks(name, rate):
@@ -142,6 +146,9 @@ def _ticks(name, rate):
         starts = [0, int(per) - 30, int(63 * rate) - 40, int(3600 * rate) - 40]
     elif name == "II":
         starts = [0, int(20 * rate) - 20, int(40 * rate) - 20, int(120 * rate) - 20]
+    elif name == "cubic-far":
+        end = int(420 * 0.05 * rate)
+        starts = [0, end // 2, end - 300, end - 20]
     else:
         starts = [0, int(0.37 * rate) - 20, int(7.4 * rate) - 20, int(40 * 0.37 * rate) - 20]
     return np.concatenate([np.arange(s, s + 60) for s in starts] + [np.arange(0, 3000)])
@@ -172,7 +179,7 @@ def test_host_core_stores_the_model_bits(tmp_path, name, profile):
 
 
 @pytest.mark.emulator
-@pytest.mark.parametrize("name,profile", CASES)
+@pytest.mark.parametrize("name,profile", CASES + [("cubic-far", DEFAULT)])
 def test_avr_stores_the_model_bits(tmp_path, name, profile):
     from arssmc import sil
 
@@ -185,7 +192,9 @@ def test_avr_stores_the_model_bits(tmp_path, name, profile):
     generate(spec, tmp_path / "p", trajectory=traj)
     ticks = _ticks(name, rate)
     got, cycles = sil.run_reference_on_avr(tmp_path / "p", ticks, tmp_path / "avr")
-    want = evaluate(compile_table(traj.polynomials(), rate), ticks)
+    table = compile_table(traj.polynomials(), rate)
+    assert name != "cubic-far" or table.n_bytes > 64 * 1024
+    want = evaluate(table, ticks)
     bad = np.nonzero(np.any(got.view(np.uint32) != want.view(np.uint32), axis=1))[0]
     assert len(bad) == 0, (len(bad), [(int(ticks[i]), got[i], want[i]) for i in bad[:3]])
     walk = cycles[1:][np.diff(ticks) == 1]
