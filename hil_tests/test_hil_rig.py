@@ -297,3 +297,40 @@ def test_batched_emulation_is_identical_to_stock(mega_spec, firmware, tmp_path):
         regions[batch] = board.region_cycles()
     assert logs[1] == logs[1000]
     assert regions[1] == regions[1000] and len(regions[1][1]) > 500
+
+
+@pytest.fixture(scope="module")
+def circle_runs(mega_spec, tmp_path_factory):
+    """The example circle (0.8 m radius in 25 s, heading turning at 0.15 rad/s) given as
+    linear waypoints, a cubic spline (CSV) and 100 Hz planner samples (fitted), each compiled
+    to the board's table and run on the emulated board in lockstep."""
+    from pathlib import Path
+
+    from arssmc.hil_cli import prepare_firmware
+
+    root = tmp_path_factory.mktemp("circle")
+    examples = Path(__file__).resolve().parents[1] / "examples" / "trajectories"
+    out = {}
+    for form, name in (("linear", "circle_linear.toml"), ("cubic", "circle_cubic.csv"),
+                       ("samples", "circle_samples.toml")):
+        path = str(examples / name)
+        project = prepare_firmware(mega_spec, "arssmc", path, "emulated", root / form)
+        board = open_board("emulated", mega_spec, project, mode="lockstep")
+        out[form] = run_hil(mega_spec, path, board, log_path=root / f"{form}.jsonl")
+    return out
+
+
+def test_a_user_circle_tracks_on_the_board_as_well_as_trajectory_i(circle_runs, run_i, mega_spec):
+    """Every form of the circle tracks on the emulated board with IAE per axis at most 1.2x
+    trajectory I's on the same board and profile; the cubic spline and the fitted samples,
+    the same path, give IAEs within 10 % of each other per axis."""
+    v = mega_spec.supply.voltage_v
+    iae_i = compute_metrics(run_i.run, v).iae
+    iae = {}
+    for form, res in circle_runs.items():
+        assert res.run.status.state == "ok", (form, res.run.status)
+        assert res.link["failsafe_periods"] == 0 and res.link["register_mismatches"] == 0, form
+        iae[form] = compute_metrics(res.run, v).iae
+        assert all(a <= 1.2 * b for a, b in zip(iae[form], iae_i)), (form, iae[form], iae_i)
+    for a, b in zip(iae["cubic"], iae["samples"]):
+        assert abs(a - b) <= 0.10 * max(a, b), iae

@@ -114,9 +114,9 @@ def test_a_frame_spanning_a_receive_loss_is_dropped_whole_at_every_byte_position
             b = p.send("POSE_ONLY", FAR_POSE)
             p.period(2)
             c = p.send("POSE_ONLY", FAR_POSE)
-            p.period(3)  # the TELEMETRY of the period that takes c is in by then
+            p.period(4)  # the TELEMETRY of the period that takes c is in by then (after a DIAG too)
             seq = [decode_frame(f).seq for f in (a, b, c)]
-            tel = p.of("TELEMETRY", p.t_s - 5 * p.period_s)
+            tel = p.of("TELEMETRY", p.t_s - 6 * p.period_s)
             used = {t["pose_seq"] for t in tel}
             after = p.last_telemetry()
             assert after["framing_errors"] - before["framing_errors"] == 1, pos
