@@ -142,3 +142,12 @@ def test_simulate_refuses_bad_trajectory_input_the_same_way(tmp_path, capsys):
     p = _write(tmp_path, "nan.csv", HEADER + "0,0,0,0\n1,0.1,0,nan\n")
     assert cli.main(["simulate", "--spec", "mega-adk", "--trajectory", str(p)]) == 2
     assert capsys.readouterr().err.startswith("arssmc: error: nan.csv: row 2 (line 3): column phi_rad")
+
+
+def test_the_trajectory_may_follow_the_options_and_stray_arguments_are_refused(capsys):
+    """`trajectory check --spec S T` as `trajectory check T --spec S`; any other argument left
+    over is a usage error (exit 2) naming it."""
+    assert cli.main(["trajectory", "check", "--spec", "mega-adk", "I"]) == 0
+    assert "feasible" in capsys.readouterr().out
+    assert cli.main(["trajectory", "check", "--spec", "mega-adk", "I", "II"]) == 2
+    assert "unrecognized arguments: I II" in capsys.readouterr().err

@@ -378,7 +378,11 @@ def main(argv: list[str] | None = None) -> int:
     pipe early (``arssmc simulate ... | head``) ends the output quietly."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra and getattr(args, "name", "") is None and len(extra) == 1 and not extra[0].startswith("-"):
+            args.name = extra[0]  # `trajectory check --spec S T`: the trajectory after the options
+        elif extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:  # --help, --version, usage errors (argparse prints them)
         return exc.code if isinstance(exc.code, int) else 2
     configure_logging(getattr(args, "verbose", False))
