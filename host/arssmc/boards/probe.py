@@ -12,6 +12,8 @@ caller's).
 
 from __future__ import annotations
 
+import bisect
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,9 @@ class LinkProbe:
     record_regions: bool = False  # keep the marked regions for board.emu.region_pairs()
     slices: list[Slice] = field(default_factory=list)
     frames: list[tuple[float, Any]] = field(default_factory=list)  # (board time s, Frame)
+    # the same frames by name, (board time s, fields): what of() and last_telemetry() read, so
+    # that a long run's per-period checks do not rescan every frame seen
+    by_name: dict[str, list[tuple[float, dict[str, Any]]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.board = open_board("emulated", self.spec, self.project, mode="lockstep")
@@ -88,6 +93,7 @@ class LinkProbe:
             out.append(s)
             for f in self.rx.feed(self.transport.read_available()):
                 self.frames.append((self.t_s, f))
+                self.by_name.setdefault(f.name, []).append((self.t_s, f.fields))
         self.slices.extend(out)
         return out
 
@@ -97,13 +103,15 @@ class LinkProbe:
     # -- output -----------------------------------------------------------------------
     def of(self, name: str, since_s: float = -1.0) -> list[dict[str, Any]]:
         """Fields of every frame named ``name`` seen after board time ``since_s``."""
-        return [f.fields for t, f in self.frames if f.name == name and t > since_s]
+        seen = self.by_name.get(name, [])
+        i = bisect.bisect_right(seen, since_s, key=lambda e: e[0])
+        return [fields for _t, fields in seen[i:]]
 
     def last_telemetry(self) -> dict[str, Any]:
-        tel = self.of("TELEMETRY")
+        tel = self.by_name.get("TELEMETRY")
         if not tel:
             raise BoardError("emulated board: no TELEMETRY frame yet")
-        return tel[-1]
+        return tel[-1][1]
 
     def close(self) -> None:
         self.board.close()
