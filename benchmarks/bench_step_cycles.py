@@ -1,6 +1,6 @@
 """Cycles of the control step on the emulated ATmega2560 (prints figures, asserts nothing).
 
-Default: the whole firmware (``arssmc timing``'s measurement, arssmc.timing.measure_emulated):
+Default: the whole firmware (``arssmc timing``'s measurement, arssmc.timing.emulator.measure_emulated):
 for each controller and trajectory the generated firmware runs the trajectory on the emulated
 board in lockstep, closed with the plant, and every control step (GPIOR0 region 1: decode,
 estimator, reference, law, Heun, PWM, telemetry) and each phase is timed exactly. Printed:
@@ -38,7 +38,7 @@ F_CPU = 16_000_000
 def _measure(task):
     spec_path, rate, kind, traj, duration, work = task
     from arssmc.core.spec import load_spec
-    from arssmc.timing import measure_emulated
+    from arssmc.timing.emulator import measure_emulated
 
     spec = load_spec(spec_path)
     if rate:
@@ -48,7 +48,7 @@ def _measure(task):
 
 def whole_firmware(args) -> int:
     from arssmc.core.spec import load_spec
-    from arssmc.timing import CORE_PHASES, PHASES, build_firmware, project_dir
+    from arssmc.timing.emulator import CORE_PHASES, PHASES, build_firmware, project_dir
 
     spec = load_spec(args.spec)
     if args.rate:

@@ -194,7 +194,7 @@ def test_snapshots_at_each_region_begin(fixture_elf):
 # ---------------------------------------------------------------------------- the default profile
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, mega_spec):
-    from arssmc.timing import timing_report
+    from arssmc.timing.report import timing_report
 
     return timing_report(mega_spec, duration_s=DURATION_S, jobs=2,
                          work_dir=tmp_path_factory.mktemp("timing"), log=lambda msg: None)
@@ -202,7 +202,7 @@ def report(tmp_path_factory, mega_spec):
 
 @pytest.fixture(scope="module")
 def emulator_run(tmp_path_factory, mega_spec):
-    from arssmc.timing import measure_emulated
+    from arssmc.timing.emulator import measure_emulated
 
     return measure_emulated(mega_spec, "arssmc", "I", DURATION_S, tmp_path_factory.mktemp("timing-run"))
 
@@ -215,7 +215,7 @@ def _frames_left_at_the_end(spec) -> int:
 
 
 def test_firmware_step_time_matches_the_emulator_within_its_resolution(emulator_run, report, mega_spec):
-    from arssmc.timing import MICROS_RESOLUTION_CYCLES as RES
+    from arssmc.timing.cycles import MICROS_RESOLUTION_CYCLES as RES
 
     r = emulator_run
     n = r.fw_step_cycles.size
@@ -363,10 +363,11 @@ def test_timing_measures_a_user_trajectory_and_sweeps_over_it(tmp_path, monkeypa
     import json
     from pathlib import Path
 
-    from arssmc import cli, timing
+    from arssmc import cli
+    from arssmc.timing import emulator
 
     circle = Path(__file__).resolve().parents[1] / "examples" / "trajectories" / "circle_linear.toml"
-    monkeypatch.setattr(timing, "DEFAULT_WORK_DIR", tmp_path / "build")
+    monkeypatch.setattr(emulator, "DEFAULT_WORK_DIR", tmp_path / "build")
     monkeypatch.chdir(tmp_path)
     rc = cli.main(["timing", "--spec", "mega-adk", "--trajectory", str(circle), "--duration", "3",
                    "--sweep", "--json", "t.json"])
@@ -378,7 +379,7 @@ def test_timing_measures_a_user_trajectory_and_sweeps_over_it(tmp_path, monkeypa
     run = doc["runs"][t]
     assert run["emulator"]["state"] == "ok" and run["emulator_periods"] == 601  # 3 s at 200 Hz
     assert run["link"]["telemetry_frames"] >= 599 and doc["firmware"]["trajectories"][t]["fw_overruns"] == 0
-    built = timing.project_dir(mega_spec, "arssmc", t, tmp_path / "build")
+    built = emulator.project_dir(mega_spec, "arssmc", t, tmp_path / "build")
     assert [d for d in (tmp_path / "build").iterdir()] == [built]  # one build: the trajectory's
     rows = {r["rate_hz"]: r for r in doc["sweep"]["rates"]}
     assert rows[200.0]["feasible"] and rows[200.0]["model_ok"] and 0 < rows[200.0]["mu_over_limit"] < 1

@@ -159,7 +159,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
 def cmd_timing(args: argparse.Namespace) -> int:
     """Real-time feasibility report of the spec's firmware (arssmc.timing); exit 3 when INFEASIBLE."""
-    from .timing import cmd_timing as run
+    from .timing.cli import cmd_timing as run
 
     return run(args)
 
