@@ -7,7 +7,7 @@ Prints
 
 1. full evaluations per second (whole 63 s of trajectory I at the rate, the spec's plant rate,
    all 21 ARSSMC gains varied, no pruning) in one process and in ``--jobs`` processes (the
-   tuner's :class:`arssmc.tune.Evaluator`), over the same ``--evals`` distinct candidates;
+   tuner's :class:`arssmc.tune.evaluators.Evaluator`), over the same ``--evals`` distinct candidates;
 2. the projected wall time of a 1000-iteration tune over all gains: (a) the worst case, every
    poll failing (2 x 21 = 42 full evaluations per iteration, no pruning), at the measured
    multi-process rate; (b) measured: a real tune of ``--tune-iterations`` iterations from the
@@ -42,12 +42,15 @@ def main(argv=None) -> int:
     ap.add_argument("--sil", action="store_true", help="also time the SIL core (needs g++)")
     a = ap.parse_args(argv)
 
-    from arssmc import tune
     from arssmc.core.spec import load_spec
+    from arssmc.tune.evaluators import Evaluator
+    from arssmc.tune.objective import Objective
+    from arssmc.tune.problem import build_problem
+    from arssmc.tune.search import pattern_search
 
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     spec = load_spec(a.spec)
-    problem = tune.build_problem(spec, ["I"], a.rate)
+    problem = build_problem(spec, ["I"], a.rate)
     c = problem.spec.controller
     n = len(problem.params)
     print(f"spec {a.spec}: trajectory I {problem.scenarios[0].duration_s:g} s at {c.rate_hz:g} Hz, "
@@ -63,7 +66,7 @@ def main(argv=None) -> int:
     inf = float("inf")
 
     t0 = time.perf_counter()
-    obj = tune.Objective(problem)
+    obj = Objective(problem)
     obj.evaluate(x0)  # compile / load the cached machine code
     t_setup = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -73,7 +76,7 @@ def main(argv=None) -> int:
     rate1 = len(cands) / t1
     print(f"1 process : {len(cands)} evaluations in {t1:.2f} s = {rate1:.1f} evaluations/s "
           f"({1e3 / rate1:.1f} ms each; {feas} feasible; set-up {t_setup:.2f} s)")
-    with tune.Evaluator(problem, a.jobs) as ev:
+    with Evaluator(problem, a.jobs) as ev:
         ev([x0] * a.jobs, inf)  # start and warm the workers
         t0 = time.perf_counter()
         outs2 = ev(cands, inf)
@@ -87,10 +90,10 @@ def main(argv=None) -> int:
           f"1000 iterations in {worst / 60:.1f} min")
 
     if a.tune_iterations > 0:
-        with tune.Evaluator(problem, a.jobs) as ev:
+        with Evaluator(problem, a.jobs) as ev:
             ev([x0] * a.jobs, inf)
             t0 = time.perf_counter()
-            res = tune.pattern_search(ev, problem.params, x0, iterations=a.tune_iterations,
+            res = pattern_search(ev, problem.params, x0, iterations=a.tune_iterations,
                                       batch=a.jobs, progress=False)
             tt = time.perf_counter() - t0
         per = tt / max(res.iterations, 1)
@@ -108,7 +111,7 @@ def main(argv=None) -> int:
 def _bench_sil(problem, x0) -> None:
     from arssmc.sil import SilBuildError, SilController, closed_loop
     from arssmc.core.spec import load_spec
-    from arssmc.tune import tuned_spec_text
+    from arssmc.tune.spec_edit import tuned_spec_text
 
     try:
         from arssmc_codegen.generate import generate

@@ -253,7 +253,7 @@ def test_diagnostics_go_through_logging_to_stderr_as_plain_lines(capsys):
     import logging
 
     cli.configure_logging(verbose=False)
-    logging.getLogger("arssmc.tune").info("tuning 3 gains")
+    logging.getLogger("arssmc.tune.cli").info("tuning 3 gains")
     logging.getLogger("arssmc_codegen.pio").warning("warning: a note")
     logging.getLogger("arssmc.rig").debug("hidden without --verbose")
     assert capsys.readouterr() == ("", "tuning 3 gains\nwarning: a note\n")

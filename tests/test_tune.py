@@ -12,12 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arssmc import cli, tune, tune_eval
+from arssmc import cli, tune_eval
 from arssmc.core.metrics import compute_metrics
 from arssmc.core.sim import simulate
 from arssmc.core.spec import load_spec, parse_spec
 from arssmc.core.trajectory import load_trajectory
-from arssmc.tune import Checkpoint, Outcome, Param, TuneError, pattern_search
+from arssmc.tune.evaluators import DaskEvaluator
+from arssmc.tune.objective import Objective
+from arssmc.tune.problem import build_problem
+from arssmc.tune.search import Checkpoint, Outcome, Param, TuneError, pattern_search
+from arssmc.tune.spec_edit import edit_toml_tables, tuned_spec_text
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "profiles" / "paper.toml"
@@ -274,30 +278,30 @@ def test_monte_carlo_plant_matches_the_reference_model_with_that_plant(monkeypat
     import arssmc.core.sim as sim
 
     spec = load_spec(MEGA)
-    p = tune.build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=3, duration_s=4.0)
+    p = build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=3, duration_s=4.0)
     assert [s.plant for s in p.scenarios] == [0, 1, 2]
     robot = p.scenarios[2].robot
     assert robot != spec.robot and robot.mass_kg != spec.robot.mass_kg
     assert abs(robot.alpha_n_per_v / spec.robot.alpha_n_per_v - 1) <= 0.1
     x = p.x0()
-    r = tune.Objective(p).run_scenario(2, x)
+    r = Objective(p).run_scenario(2, x)
     real_plant = sim.Plant
     monkeypatch.setattr(sim, "Plant", lambda _robot, *a, **k: real_plant(robot, *a, **k))
     run = simulate(spec, "I", dtype=np.float32, duration_s=4.0)
     m = compute_metrics(run, supply_voltage_v=spec.supply.voltage_v)
     assert r[2:5] == pytest.approx(m.iae, rel=1e-4)
-    nominal = tune.Objective(p).run_scenario(0, x)
+    nominal = Objective(p).run_scenario(0, x)
     assert abs(nominal[2] - r[2]) > 1e-3 * r[2]  # the perturbation matters
     with pytest.raises(TuneError, match="numba"):
-        tune.build_problem(spec, ["I"], 200.0, monte_carlo=1, backend="python")
+        build_problem(spec, ["I"], 200.0, monte_carlo=1, backend="python")
 
 
 def test_python_backend_gives_the_same_outcome():
     spec = load_spec(MEGA)
-    prob = {b: tune.build_problem(spec, ["I"], 200.0, duration_s=3.0, backend=b)
+    prob = {b: build_problem(spec, ["I"], 200.0, duration_s=3.0, backend=b)
             for b in ("numba", "python")}
     x = prob["numba"].x0()
-    out = {b: tune.Objective(q).evaluate(x) for b, q in prob.items()}
+    out = {b: Objective(q).evaluate(x) for b, q in prob.items()}
     assert out["numba"].feasible and out["python"].feasible
     assert out["numba"].cost == pytest.approx(out["python"].cost, rel=1e-4)
     assert prob["numba"].fingerprint() != prob["python"].fingerprint()
@@ -314,9 +318,9 @@ def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
     spec = load_spec(PAPER)  # 2 kHz, true velocities, no noise: 4 RK4 steps per period
     spec = dataclasses.replace(spec, supply=dataclasses.replace(spec.supply, voltage_v=500.0))
     dur = 0.5
-    p = tune.build_problem(spec, ["I"], None, duration_s=dur, output_delay=delay, pwm=pwm,
+    p = build_problem(spec, ["I"], None, duration_s=dur, output_delay=delay, pwm=pwm,
                            fields=["kp"])
-    r = tune.Objective(p).run_scenario(0, p.x0())
+    r = Objective(p).run_scenario(0, p.x0())
     c, traj = spec.controller, load_trajectory("I")
     h, n_sub, v = c.period_s, c.plant_substeps, spec.supply.voltage_v
     dist = Disturbances(spec.experiment.disturbance, "I")
@@ -351,30 +355,30 @@ def test_board_like_actuation_matches_a_plain_loop(delay, pwm):
     np.seterr(**old)
     assert r[0] == tune_eval.OK
     assert r[2:5] == pytest.approx(iae, rel=1e-12, abs=1e-18)
-    plain = tune.build_problem(spec, ["I"], None, duration_s=dur, fields=["kp"])
-    free = tune.Objective(plain).run_scenario(0, p.x0())
+    plain = build_problem(spec, ["I"], None, duration_s=dur, fields=["kp"])
+    free = Objective(plain).run_scenario(0, p.x0())
     assert abs(free[2] - r[2]) > 1e-3 * r[2]  # the actuation model matters
 
 
 def test_several_output_delays_are_scenarios():
-    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=[1.5, 2.0], pwm=True,
+    p = build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=[1.5, 2.0], pwm=True,
                            duration_s=2.0, fields=["kp"])
     assert [s.label for s in p.scenarios] == ["I/spec/nominal/delay1.5", "I/spec/nominal/delay2"]
-    obj = tune.Objective(p)
-    one = [tune.Objective(tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=d,
+    obj = Objective(p)
+    one = [Objective(build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=d,
                                              pwm=True, duration_s=2.0, fields=["kp"])).evaluate(p.x0())
            for d in (1.5, 2.0)]
     assert obj.evaluate(p.x0()).cost == pytest.approx((one[0].cost + one[1].cost) / 2, rel=1e-12)
     with pytest.raises(TuneError, match="numba"):
-        tune.build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=1.0, backend="python")
+        build_problem(load_spec(MEGA), ["I"], 200.0, output_delay=1.0, backend="python")
 
 
 # ---------------------------------------------------------------------------- spec file
 def test_tuned_spec_keeps_the_file_and_reproduces_the_gains():
     text = MEGA.read_text()
-    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "delta"])
+    p = build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "delta"])
     x = (41.5, 42.5, 43.5, 0.25, 0.3, 0.35)
-    out = tune.tuned_spec_text(p, text, x, ["first line", "second line"])
+    out = tuned_spec_text(p, text, x, ["first line", "second line"])
     assert out.startswith("# tuned: first line\n# tuned: second line\n# Default MCU profile")
     spec = parse_spec(tomllib.loads(out))
     g = spec.controller.gains_for("arssmc", "I")
@@ -382,13 +386,13 @@ def test_tuned_spec_keeps_the_file_and_reproduces_the_gains():
     assert g.ki == (20.0, 20.0, 20.0) and g.mu_max == (5.0, 5.0, 5.0)
     assert "kp = [41.5, 42.5, 43.5]" in out and "delta = [0.25, 0.3, 0.35]" in out
     assert out.count("\n") == text.count("\n") + 2  # same lines, in place
-    assert tune.tuned_spec_text(p, out, x, ["again"]).startswith("# tuned: again\n# Default")
+    assert tuned_spec_text(p, out, x, ["again"]).startswith("# tuned: again\n# Default")
 
 
 def test_tuned_profile_keeps_every_comment_and_every_other_line():
     text = MEGA.read_text()
-    p = tune.build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "gamma"])
-    out = tune.tuned_spec_text(p, text, (41.5, 42.5, 43.5, 6.0, 7.0, 8.0))
+    p = build_problem(load_spec(MEGA), ["I"], 200.0, fields=["kp", "gamma"])
+    out = tuned_spec_text(p, text, (41.5, 42.5, 43.5, 6.0, 7.0, 8.0))
     comments = [ln[ln.index("#"):] for ln in text.splitlines() if "#" in ln]
     assert len(comments) > 10 and [c for c in comments if c not in out] == []
     changed = [(a, b) for a, b in zip(text.splitlines(), out.splitlines()) if a != b]
@@ -396,16 +400,16 @@ def test_tuned_profile_keeps_every_comment_and_every_other_line():
 
 
 def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
-    p = tune.build_problem(load_spec(PAPER), ["I", "II"], 200.0, fields=["kd"], duration_s=1.0)
-    out = tune.tuned_spec_text(p, PAPER.read_text(), (1.0, 2.0, 3.0))
+    p = build_problem(load_spec(PAPER), ["I", "II"], 200.0, fields=["kd"], duration_s=1.0)
+    out = tuned_spec_text(p, PAPER.read_text(), (1.0, 2.0, 3.0))
     spec = parse_spec(tomllib.loads(out))
     assert spec.controller.rate_hz == 200.0 and spec.controller.plant_rate_hz == 8000.0
     for t in ("I", "II"):
         assert spec.controller.gains_for("arssmc", t).kd == (1.0, 2.0, 3.0)
     assert spec.controller.gains_for("arssmc", "II").kp == (142.6, 167.8, 136.7)  # untouched
     assert "# kd = [23.8, 19.2, 16.4]  # tuned: superseded by [controller.arssmc]" in out
-    one = tune.build_problem(load_spec(PAPER), ["II"], 200.0, fields=["kd"], duration_s=1.0)
-    out = tune.tuned_spec_text(one, PAPER.read_text(), (1.0, 2.0, 3.0))
+    one = build_problem(load_spec(PAPER), ["II"], 200.0, fields=["kd"], duration_s=1.0)
+    out = tuned_spec_text(one, PAPER.read_text(), (1.0, 2.0, 3.0))
     spec = parse_spec(tomllib.loads(out))
     assert spec.controller.gains_for("arssmc", "II").kd == (1.0, 2.0, 3.0)
     assert spec.controller.gains_for("arssmc", "I").kd == (23.4, 18.6, 6.74)
@@ -414,22 +418,22 @@ def test_tuned_spec_for_all_trajectories_supersedes_the_overrides():
 def test_user_trajectory_file_without_disturbance(tmp_path):
     path = tmp_path / "square.toml"
     path.write_text('[trajectory]\nname = "sq"\nwaypoints = [[0, 0, 0, 0], [4, 0.2, 0, 0]]\n')
-    tune.build_problem(load_spec(MEGA), [str(path)], 200.0)  # 'paper' injects nothing on "sq"
-    p = tune.build_problem(load_spec(MEGA), [str(path)], 200.0, disturbances=["none"], fields=["kp"])
+    build_problem(load_spec(MEGA), [str(path)], 200.0)  # 'paper' injects nothing on "sq"
+    p = build_problem(load_spec(MEGA), [str(path)], 200.0, disturbances=["none"], fields=["kp"])
     assert p.name(str(path)) == "sq" and p.scenarios[0].duration_s == 4.0
-    o = tune.Objective(p).evaluate(p.x0())
+    o = Objective(p).evaluate(p.x0())
     assert o.feasible and o.cost > 0
-    out = tune.tuned_spec_text(p, MEGA.read_text(), (30.0, 31.0, 32.0))
+    out = tuned_spec_text(p, MEGA.read_text(), (30.0, 31.0, 32.0))
     assert parse_spec(tomllib.loads(out)).controller.gains_for("arssmc", "sq").kp == (30.0, 31.0, 32.0)
 
 
 def test_edit_toml_handles_multiline_arrays_and_missing_keys():
     text = "[a]\nk = [1,\n  2, 3]  # c\nj = 1\n\n[b]\nz = 2\n"
-    out = tune.edit_toml_tables(text, {"a": {"k": (4.0, 5.0, 6.0), "new": 7.0}})
+    out = edit_toml_tables(text, {"a": {"k": (4.0, 5.0, 6.0), "new": 7.0}})
     assert tomllib.loads(out) == {"a": {"k": [4.0, 5.0, 6.0], "j": 1, "new": 7.0}, "b": {"z": 2}}
     assert "k = [4.0, 5.0, 6.0]  # c" in out
     with pytest.raises(TuneError, match=r"\[c\]"):
-        tune.edit_toml_tables(text, {"c": {"k": 1.0}})
+        edit_toml_tables(text, {"c": {"k": 1.0}})
 
 
 
@@ -440,16 +444,16 @@ def test_monte_carlo_tune_on_two_dask_workers_equals_the_in_process_evaluation(t
     the same search (point, cost, path), and from the command line the same tuned spec."""
     distributed = pytest.importorskip("dask.distributed")
     spec = load_spec(MEGA)
-    p = tune.build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=4, duration_s=1.5,
+    p = build_problem(spec, ["I"], 200.0, monte_carlo=2, mc_seed=4, duration_s=1.5,
                            reference="model")
     assert [s.plant for s in p.scenarios] == [0, 1, 2]
     x0 = p.x0()
     points = [tuple(v * (1.0 + 0.05 * i * (-1) ** j) for j, v in enumerate(x0)) for i in range(4)]
-    alone = tune.Objective(p)
+    alone = Objective(p)
     cut = 1.05 * alone.evaluate(x0).cost
     want = {b: [alone.evaluate(x, b) for x in points] for b in (math.inf, cut)}
     assert any(o.pruned for o in want[cut]) and not any(o.pruned for o in want[math.inf])
-    in_process = pattern_search(tune.DaskEvaluator(p, workers=0), p.params, x0, iterations=3)
+    in_process = pattern_search(DaskEvaluator(p, workers=0), p.params, x0, iterations=3)
     out = {w: tmp_path / f"tuned-{w}.toml" for w in ("here", "cluster")}
     argv = ["tune", "--spec", str(MEGA), "--trajectory", "I", "--duration", "1.5", "--iterations", "2",
             "--monte-carlo", "2", "--seed", "4", "--reference", "model", "--confirm", "none",
@@ -457,7 +461,7 @@ def test_monte_carlo_tune_on_two_dask_workers_equals_the_in_process_evaluation(t
     assert cli.main(argv + ["--workers", "0", "--out", str(out["here"])]) == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=":0") as cluster:
-        with tune.DaskEvaluator(p, scheduler=cluster.scheduler_address) as ev:
+        with DaskEvaluator(p, scheduler=cluster.scheduler_address) as ev:
             assert ev.batch == 2
             got = {b: ev(points, b) for b in (math.inf, cut)}
             on_cluster = pattern_search(ev, p.params, x0, iterations=3, batch=ev.batch)
@@ -555,15 +559,15 @@ def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, du
     src = tmp_path / "src.toml"
     src.write_text(text)
     try:
-        p = tune.build_problem(load_spec(src), ["I"], 200.0, reference="firmware",
+        p = build_problem(load_spec(src), ["I"], 200.0, reference="firmware",
                                duration_s=duration, fields=["kp"], margin=1.0)
     except TuneError as exc:
         pytest.skip(str(exc))
     x = p.x0()
-    r = tune.Objective(p).run_scenario(0, x)
+    r = Objective(p).run_scenario(0, x)
     assert r[0] == tune_eval.OK
     sp = tmp_path / "at200.toml"
-    sp.write_text(tune.tuned_spec_text(p, text, x))
+    sp.write_text(tuned_spec_text(p, text, x))
     spec = load_spec(sp)
     generate(spec, tmp_path / "project", trajectory="I")
     try:
@@ -605,8 +609,6 @@ def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
 def test_stress_cases_make_a_diverging_candidate_infeasible():
     """With --stress, a point that diverges on the 1 m step in x is infeasible, whatever
     its tracking cost; the default profile's bounded gains pass the same case."""
-    from arssmc.tune import Objective, build_problem
-
     spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped, tuned gains
     problem = build_problem(spec, ("I",), fields=("kp",), duration_s=2.0, stress=("step_x_1m",))
     obj = Objective(problem)

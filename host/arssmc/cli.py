@@ -135,7 +135,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Tune the gains by pattern search at the target rate (arssmc.tune); writes a tuned spec."""
-    from .tune import run_cli
+    from .tune.cli import run_cli
 
     return run_cli(args)
 
