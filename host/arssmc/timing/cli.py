@@ -1,8 +1,9 @@
 """``arssmc timing`` on the command line: the report, its text and its exit status.
 
 :func:`cmd_timing` loads the spec (``--disturbance``), chooses and checks the trajectories,
-refuses an infeasible reference (``--strict``), runs :func:`~arssmc.timing.report.timing_report`,
-prints :func:`~arssmc.timing.text.format_report` and writes the JSON (``--json``).
+warns of a reference the robot cannot follow (and refuses it with ``--strict``), runs
+:func:`~arssmc.timing.report.timing_report`, prints :func:`~arssmc.timing.text.format_report`
+and writes the JSON (``--json``).
 """
 
 from __future__ import annotations
