@@ -3,7 +3,7 @@
 model and the firmware.
 
 The board's sample clock follows the pose stream (a pose's seq is its host tick; a pose that
-skips samples holds them first: main.cpp's header, docs/design.md), so the reference the
+skips samples holds them first: rt_app.h's header, docs/design.md), so the reference the
 law uses is always that of the pose's time, wherever the pose lands in the board's period.
 """
 

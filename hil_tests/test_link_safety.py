@@ -2,7 +2,7 @@
 lockstep, driven frame by frame (:class:`arssmc.boards.probe.LinkProbe`) or closed with the
 plant (:func:`arssmc.rig.run_hil`). Times are board time.
 
-What the firmware promises (main.cpp's header, docs/design.md): no input keeps the control
+What the firmware promises (rt_app.h's header, docs/design.md): no input keeps the control
 period from running (HELLO replies queued, receive work bounded); the fail-safe counts board
 time and zeroes the duties CTL_FAILSAFE_PERIODS periods after the last pose; a frame that spans
 a receive loss is dropped whole; a stale period holds the outputs; an implausible pose is

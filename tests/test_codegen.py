@@ -158,10 +158,13 @@ def test_core_is_pure(paper_files):
 
 def test_main_marks_every_phase(paper_files):
     main = paper_files["src/main.cpp"]
+    assert main.rstrip().endswith('#include "rt_app.h"')  # the board application, marks and all
+    app = (ROOT / "firmware" / "include" / "rt_app.h").read_text()
     for name in ("STEP", "DECODE", "ESTIMATOR", "REFERENCE", "LAW", "HEUN", "PWM", "TELEMETRY"):
-        assert f"rt_hal_mark_begin(CTL_PHASE_{name})" in main
-        assert f"rt_hal_mark_end(CTL_PHASE_{name})" in main
-    assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
+        assert f"rt_hal_mark_begin(CTL_PHASE_{name})" in app
+        assert f"rt_hal_mark_end(CTL_PHASE_{name})" in app
+    for text in (main, app):
+        assert text.count("cosf(") + text.count("sinf(") == 0  # the core does the trig
     core = paper_files["src/control_core.cpp"]
     assert core.count("cosf(") + core.count("sinf(") == 0  # its own polynomial, not libm's
     # one sin/cos pair of phi per step (ctl_law); the figure eight needs none (Taylor table)
@@ -170,6 +173,18 @@ def test_main_marks_every_phase(paper_files):
     ref = paper_files["src/reference.h"]
     code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)
     assert ref.count("ctl_sincos(") == 0 and "/" not in code  # and no division
+
+
+@pytest.mark.parametrize("template", ["main.cpp.j2"])
+def test_template_holds_only_the_spec_dependent_text(template):
+    """No run of more than 40 lines without a jinja expression or statement: static code
+    lives in the runtime (firmware/), not in a template."""
+    path = ROOT / "codegen" / "arssmc_codegen" / "templates" / template
+    run = longest = 0
+    for line in path.read_text().splitlines():
+        run = 0 if ("{{" in line or "{%" in line) else run + 1
+        longest = max(longest, run)
+    assert longest <= 40, (template, longest)
 
 
 def test_pwm_mode_and_frequency_explicit(paper_files):

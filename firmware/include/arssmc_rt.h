@@ -6,6 +6,11 @@
  * hardware abstraction. C++ compiled in a C style: no exceptions, no heap, no
  * Arduino.h outside src/rt_hal_arduino.cpp, every public name prefixed rt_.
  *
+ * Not included here: rt_app.h (the board application: link, commands, scheduler, fail-safe,
+ * telemetry, entry points) and rt_motors_hal.h (motor writes by the HAL's pin calls), which
+ * the generated main.cpp includes into its own translation unit (static functions on the
+ * spec's constants and motor writes).
+ *
  * Version lock: generated code checks
  *     #if ARSSMC_RT_VERSION != N
  *     #error "arssmc runtime version mismatch: regenerate the project"

@@ -237,7 +237,7 @@ AVR_PHASES = (("step", 1), ("estimator", 3), ("reference", 4), ("law", 5), ("heu
 _AVR_DRIVER = r"""
 /* arssmc.sil: drives the generated control core on the emulated ATmega2560, one sample per
  * request. GPIOR1 = 1: the harness writes the next ctl_meas into g_in (or ends the run);
- * GPIOR1 = 2: g_out holds the sample's output. GPIOR0: region marks, as in main.cpp. */
+ * GPIOR1 = 2: g_out holds the sample's output. GPIOR0: region marks, as in rt_app.h. */
 #include <avr/io.h>
 #include "control_core.h"
 
@@ -262,7 +262,7 @@ int main(void)
         GPIOR0 = 5; ctl_law(&g_st, &out); GPIOR0 = 0x85;
         GPIOR0 = 7; ctl_output(&g_st, &out); GPIOR0 = 0x87;
         GPIOR0 = 0x81;
-        ctl_diag(&g_st, &out); /* diagnostics: outside the step, as in main.cpp */
+        ctl_diag(&g_st, &out); /* diagnostics: outside the step, as in rt_app.h */
         for (uint8_t j = 0; j < 3; ++j) {
             out.ref_pos[j] = g_st.in[j].ref_pos;
             out.ref_vel[j] = g_st.in[j].ref_vel;
@@ -541,7 +541,7 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     The core is built with avr-g++ as in the PlatformIO build (``-Os -flto``, with the project's
     :data:`AVR_FASTFP`), next to a small driver; a harness against libsimavr feeds one
     measurement per sample into the AVR's RAM and records the output and the exact cycles of
-    each region (mark ids as in main.cpp: 1 step, 3 estimator, 4 reference, 6 heun, 5 law,
+    each region (mark ids as in rt_app.h: 1 step, 3 estimator, 4 reference, 6 heun, 5 law,
     7 pwm/output; ``ctl_diag`` runs after the step, outside the marks, as in the firmware).
     """
     import numpy as np
