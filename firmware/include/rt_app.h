@@ -9,15 +9,15 @@
  * Contract. Not part of the umbrella arssmc_rt.h: the generated src/main.cpp includes it once,
  * at its end, and it becomes the rest of that translation unit (every function and object here
  * is static: the compiler sees the application, the motor writes and the core's inline parts
- * together). Before the include, the including file provides
- *   - config.h (CTL_* constants of the spec: rate, baud, fail-safe, soft start, pose gate,
- *     DIAG period, controller kind, spec hash, phase ids CTL_PHASE_*), control_core.h (ctl_*)
- *     and protocol_messages.h (ARSSMC_* frames), each included again here (guarded);
- *   - the motor outputs of the spec's pins and timers:
+ * together). It needs
+ *   - the generated headers, which it includes: config.h (CTL_* constants of the spec: rate,
+ *     baud, fail-safe, soft start, pose gate, DIAG period, controller kind, spec hash, phase
+ *     ids CTL_PHASE_*), control_core.h (ctl_*) and protocol_messages.h (ARSSMC_* frames);
+ *   - the motor outputs of the spec's pins and timers, defined before the include:
  *       static void pwm_setup(void);                                  pins and timers, duty 0
  *       static void motors_write(const uint8_t duty[4], uint8_t dir_bits);  bit i: wheel i reverses
  *       static void motors_off(void);                                 every duty 0
- *     (rt_motors_hal.h writes them with the HAL's pin calls).
+ *     (rt_motors_hal.h defines the last two by the HAL's pin calls).
  * The preprocessor switches are config.h's: CTL_FEEDBACK_POSE (POSE_ONLY taken, the velocity
  * estimated on board), CTL_POSE_GATE (the pose gate), CTL_DIAG_EVERY (0: no DIAG); ARDUINO
  * selects the entry points (setup()/loop() or main()).
