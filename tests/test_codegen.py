@@ -33,7 +33,7 @@ from arssmc_codegen import __version__ as GEN_VERSION
 from arssmc_codegen.generate import RUNTIME_DEST, generate, generated_files, runtime_digest
 from arssmc_codegen.literals import c_float, parse_c_float
 from arssmc_codegen.reftable import compile_table
-from arssmc_codegen.model import (build_model, last_tick_at_or_before, pwm_scale_fields,
+from arssmc_codegen.model import (RUNTIME_DIR, build_model, last_tick_at_or_before, pwm_scale_fields,
                                   runtime_version)
 from arssmc_codegen.render import file_pairs, render
 
@@ -140,17 +140,23 @@ def test_version_lock(paper_files):
     assert f"ARSSMC_RT_VERSION != {n}" in paper_files["src/protocol_messages.h"]
 
 
+REFTABLE_HEADERS = ("include/ctl_reftable.h", "include/ctl_reftable_eval.h")  # of the runtime
+
+
 def test_core_is_pure(paper_files):
+    files = {**paper_files, **{f"{RUNTIME_DEST}/{h}": (RUNTIME_DIR / h).read_text() for h in REFTABLE_HEADERS}}
+    reftable = tuple(f"{RUNTIME_DEST}/{h}" for h in REFTABLE_HEADERS)
     for path in ("src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/reference.h",
-                 "src/config.h"):
-        text = paper_files[path]
+                 "src/config.h", *reftable):
+        text = files[path]
         includes = re.findall(r'^#include [<"]([^>"]+)[>"]', text, re.MULTILINE)
         assert set(includes) <= {"stdint.h", "math.h", "string.h", "avr/pgmspace.h", "config.h",
-                                 "control_core.h", "control_law.h", "reference.h"}, (path, includes)
+                                 "control_core.h", "control_law.h", "reference.h", "ctl_reftable.h",
+                                 "ctl_reftable_eval.h"}, (path, includes)
         assert "double" not in re.sub(r"/\*.*?\*/", "", text, flags=re.S), path
     # float literals only: no bare 1.0 / 2e3 double constants in the C++ code
-    for path in ("src/control_core.cpp", "src/control_law.h", "src/reference.h", "src/config.h"):
-        code = re.sub(r"/\*.*?\*/", "", paper_files[path], flags=re.S)
+    for path in ("src/control_core.cpp", "src/control_law.h", "src/reference.h", "src/config.h", *reftable):
+        code = re.sub(r"/\*.*?\*/", "", files[path], flags=re.S)
         code = re.sub(r'"[^"\n]*"', "", code)
         for m in re.finditer(r"(?<![\w.])(\d+\.\d*(?:e[-+]?\d+)?|\d+e[-+]?\d+)(?![\w.])", code):
             raise AssertionError(f"{path}: double literal {m.group(0)!r}")
@@ -167,7 +173,7 @@ def test_main_marks_every_phase(paper_files):
     # one sin/cos pair of phi per step (ctl_law); the figure eight needs none (Taylor table)
     law = core[core.index("void ctl_law("):core.index("void ctl_output(")]
     assert law.count("ctl_sincos(") == 1
-    ref = paper_files["src/reference.h"]
+    ref = paper_files["src/reference.h"] + (RUNTIME_DIR / "include" / "ctl_reftable_eval.h").read_text()
     code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)
     assert ref.count("ctl_sincos(") == 0 and "/" not in code  # and no division
 
@@ -816,3 +822,18 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
           f"avr-libc {libc.round(1)}")
     assert np.all(fast < libc)
     assert fast[4] < fast[0] + fast[1]  # one add-subtract beats an add and a subtract
+
+
+def test_reference_template_is_the_table_only():
+    """reference.h.j2 writes what the trajectory decides (table, chunk addresses, flags); the
+    evaluator is the runtime's ctl_reftable_eval.h: no stretch of over 40 lines without a jinja
+    expression or statement."""
+    lines = (ROOT / "codegen" / "arssmc_codegen" / "templates" / "reference.h.j2").read_text().splitlines()
+    run = longest = 0
+    for line in lines:
+        run = 0 if ("{{" in line or "{%" in line) else run + 1
+        longest = max(longest, run)
+    assert longest <= 40
+    text = "\n".join(lines)
+    assert '#include "ctl_reftable.h"' in text and '#include "ctl_reftable_eval.h"' in text
+    assert "ctl_ref_sums" not in text and "ctl_ref_sums" in (RUNTIME_DIR / "include" / "ctl_reftable_eval.h").read_text()

@@ -20,7 +20,9 @@ velocity and acceleration). Each piece is expanded about its first index ``first
 
 Per piece, axis (x, y, phi) and output (pos: degree 5, vel: 4, acc: 3): an exponent ``q``
 and integer coefficients ``c_m = round(a_m 2^q)`` of ``value(x) = sum a_m x^m`` (SI units),
-``|sum |a_m|| 2^q <= 2^30``. The board (and :func:`evaluate`, the same integers):
+``|sum |a_m|| 2^q <= 2^30``. The board (the runtime's ``firmware/include/ctl_reftable_eval.h``,
+which the generated ``src/reference.h`` includes after the table; and :func:`evaluate`, the
+same integers):
 
     Xh, Xl = X >> 16, X & 0xffff
     P2 = Xh Xh + ((Xh Xl) >> 15)                              x^2, 32 bits;  P2h = P2 >> 16
@@ -49,7 +51,7 @@ from arssmc.core.ppoly import PiecewisePolynomial, reduce_heading
 DEGREES = (5, 4, 3)  # pos, vel, acc
 N_COEF = tuple(d + 1 for d in DEGREES)  # 6, 5, 4
 N_PER_AXIS = sum(N_COEF)  # 15
-RECORD_BYTES = 4 + 1 + 9 + 4 * 3 * N_PER_AXIS  # first, shift, q[9], c[3][15]: 194
+RECORD_BYTES = 4 + 1 + 9 + 4 * 3 * N_PER_AXIS  # first, shift, q[9], c[3][15]: 194 (ctl_reftable.h)
 CHUNK_BYTES = 32767  # one C array of the AVR at most (size_t is 16 bits)
 PIECES_PER_CHUNK = 1 << int(math.log2(CHUNK_BYTES // RECORD_BYTES))  # 128
 # Application flash of the Mega ADK (253,952 bytes below the boot loader) less what the

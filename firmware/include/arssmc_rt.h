@@ -6,6 +6,10 @@
  * hardware abstraction. C++ compiled in a C style: no exceptions, no heap, no
  * Arduino.h outside src/rt_hal_arduino.cpp, every public name prefixed rt_.
  *
+ * Not part of this umbrella: ctl_reftable.h and ctl_reftable_eval.h, the reference table's
+ * record and evaluator, which the generated reference.h includes into the control core
+ * (their names, as ctl_fastfp.S's, prefixed ctl_ like the core's).
+ *
  * Version lock: generated code checks
  *     #if ARSSMC_RT_VERSION != N
  *     #error "arssmc runtime version mismatch: regenerate the project"

@@ -1,8 +1,9 @@
 """Software in the loop: the generated control core, built for this computer, driven from Python.
 
 ``SilController(project_dir)`` compiles ``src/control_core.cpp`` of a generated project (it
-includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``: pure
-C++, no Arduino, no runtime) into a shared library and calls its C ABI through ctypes. It has
+includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``, which
+includes the runtime's reference-table evaluator ``lib/arssmc_rt/include/ctl_reftable*.h``:
+pure C++, no Arduino, no link runtime) into a shared library and calls its C ABI through ctypes. It has
 the interface of the Python reference controllers (:mod:`arssmc.core.controllers`)::
 
     ctl = SilController("build/paper")
@@ -16,7 +17,8 @@ velocity the core used, the applied voltages, duties, direction bits and flags).
 
 Build: ``g++ -O2 -shared -fPIC -Wall -Wextra -Werror -ffp-contract=off`` (no FMA contraction:
 every float operation rounds as on the AVR) into ``build_dir`` if given, else a cache directory
-(``$ARSSMC_SIL_CACHE``, default ``~/.cache/arssmc/sil``) keyed by the sha256 of the sources,
+(``$ARSSMC_SIL_CACHE``, default ``~/.cache/arssmc/sil``) keyed by the sha256 of the sources
+(the generated ones and the runtime's headers),
 the flags and the compiler's version, so an unchanged core is compiled once.
 """
 
@@ -36,6 +38,7 @@ from .core.controllers import ControlOutput
 ABI_VERSION = 2
 CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
                 "src/reference.h")
+RUNTIME_INCLUDE = "lib/arssmc_rt/include"  # in a generated project: the runtime's headers
 CXXFLAGS = ("-std=c++11", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror",
             "-ffp-contract=off")
 LIB_NAME = "libarssmc_control_core.so"
@@ -100,12 +103,21 @@ def _compiler_version(cxx: str) -> str:
         raise SilBuildError(f"{cxx} --version failed: {exc}") from exc
 
 
+def core_include_dirs(project_dir: str | Path) -> tuple[Path, Path]:
+    """The control core's include path in a generated project: ``src/`` and the runtime's
+    ``include/`` (reference.h includes the table evaluator from there)."""
+    project = Path(project_dir)
+    return project / "src", project / RUNTIME_INCLUDE
+
+
 def source_key(project_dir: str | Path, cxx: str | None = None) -> str:
-    """sha256 over the core's sources, the flags and the compiler version."""
+    """sha256 over the core's sources (and the runtime's headers), the flags and the compiler
+    version."""
     project = Path(project_dir)
     cxx = cxx or _compiler()
     h = hashlib.sha256()
-    for rel in CORE_SOURCES:
+    headers = sorted(p.relative_to(project).as_posix() for p in (project / RUNTIME_INCLUDE).glob("*.h"))
+    for rel in (*CORE_SOURCES, *headers):
         path = project / rel
         if not path.is_file():
             raise SilBuildError(f"{path} is missing: is {project} a generated project?")
@@ -127,7 +139,8 @@ def build_core_library(project_dir: str | Path, build_dir: str | Path | None = N
     out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=LIB_NAME + ".", suffix=".tmp", dir=out_dir)
     os.close(fd)
-    cmd = [cxx, *CXXFLAGS, "-I", str(project / "src"), str(project / "src" / "control_core.cpp"),
+    include = [f"-I{d}" for d in core_include_dirs(project)]
+    cmd = [cxx, *CXXFLAGS, *include, str(project / "src" / "control_core.cpp"),
            "-o", tmp, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -498,9 +511,9 @@ class AvrDriver:
         return Path(outputs).read_bytes()
 
 
-def build_avr_driver(work_dir: str | Path, sources, name: str, include_dir: str | Path | None = None,
-                     defines=()) -> AvrDriver:
-    """Compile ``sources`` (C++ with the firmware's avr-g++ flags, ``.S`` assembled) into
+def build_avr_driver(work_dir: str | Path, sources, name: str, include_dirs=(), defines=()) -> AvrDriver:
+    """Compile ``sources`` (C++ with the firmware's avr-g++ flags and ``-I`` of each of
+    ``include_dirs``, ``.S`` assembled) into
     ``work_dir/name.elf`` (linked before avr-libc's libm, as the firmware), and build the simavr
     harness (:data:`_AVR_HARNESS`) next to it. The program must define ``g_in`` and ``g_out``."""
     why = avr_tools_missing()
@@ -512,7 +525,7 @@ def build_avr_driver(work_dir: str | Path, sources, name: str, include_dir: str 
     harness = work / "avr_harness"
     _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
          "building the simavr harness")
-    include = ["-I", include_dir] if include_dir is not None else []
+    include = [f"-I{d}" for d in include_dirs]
     objs = []
     for src in (Path(x) for x in sources):
         obj = work / (src.stem + ".o")
@@ -554,7 +567,7 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     fastfp = project / AVR_FASTFP
     if fastfp.is_file():  # the firmware's float32 +, -, * (before avr-libc's, as in the build)
         sources.append(fastfp)
-    drv = build_avr_driver(work, sources, "core", include_dir=project / "src")
+    drv = build_avr_driver(work, sources, "core", include_dirs=core_include_dirs(project))
     inp = bytearray()
     n = 0
     for pose, vel, fex in measurements:
@@ -630,7 +643,7 @@ def run_reference_on_avr(project_dir: str | Path, ticks, work_dir: str | Path):
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     (work / "ref_driver.cpp").write_text(_AVR_REFERENCE_DRIVER)
-    drv = build_avr_driver(work, [work / "ref_driver.cpp"], "reference", include_dir=project / "src")
+    drv = build_avr_driver(work, [work / "ref_driver.cpp"], "reference", include_dirs=core_include_dirs(project))
     ticks = np.asarray(ticks, dtype="<u4")
     (work / "ticks.bin").write_bytes(ticks.tobytes())
     raw = drv.run(4, 36, work / "ticks.bin", work / "values.bin", "running the reference on simavr")
