@@ -14,16 +14,17 @@
  * not depend on the trajectory.
  *
  * Contract. Included once, by the generated src/reference.h after its table, inside
- * control_core.cpp: one translation unit, so the evaluator inlines into ctl_reference. Before
- * it the includer has defined
+ * control_core.cpp: one translation unit, every function static, so the compiler may inline
+ * them into the core's (on the AVR ctl_ref_sums stays one call). Before it the includer has
+ * defined
  *   - control_core.cpp: CTL_AXIS_INLINE (always inline), CTL_SIGN_BIT (0x80000000ul),
  *     float ctl_float(uint32_t) (the float of a bit pattern), and from control_core.h the
  *     ctl_state fields ref_lo, ref_hi (the time index), ref_first, ref_next, ref_piece (the
  *     current piece), tick and in[3] (ctl_axis_in: the floats ref_pos, ref_vel, ref_acc);
  *   - config.h: CTL_REF_N_PIECES, CTL_REF_PIECES_PER_CHUNK (a power of two), CTL_REF_STEP_HI,
  *     CTL_REF_STEP_LO;
- *   - reference.h: the table, arrays of CTL_REF_PIECES_PER_CHUNK ctl_ref_piece records
- *     (the last one shorter) with piece 0 first and first_0 = 0, and g_ref_chunk[c], chunk c's
+ *   - reference.h: the table, arrays of CTL_REF_PIECES_PER_CHUNK ctl_ref_piece records (the
+ *     last array may be shorter), piece 0 first and first_0 = 0, and g_ref_chunk[c], array c's
  *     address: on the AVR a ctl_far filled by ctl_ref_chunks_init() (which reference_reset
  *     calls), on the host a const ctl_ref_piece pointer.
  * It defines reference_reset, reference_seek, reference_eval and reference_advance (what the
