@@ -9,7 +9,9 @@
  * Not included here: rt_app.h (the board application: link, commands, scheduler, fail-safe,
  * telemetry, entry points) and rt_motors_hal.h (motor writes by the HAL's pin calls), which
  * the generated main.cpp includes into its own translation unit (static functions on the
- * spec's constants and motor writes).
+ * spec's constants and motor writes); ctl_reftable.h and ctl_reftable_eval.h, the reference
+ * table's record and evaluator, which the generated reference.h includes into the control
+ * core (their names, as ctl_fastfp.S's, prefixed ctl_ like the core's).
  *
  * Version lock: generated code checks
  *     #if ARSSMC_RT_VERSION != N
