@@ -27,7 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "host"))
 
-from arssmc.boards.emulated import F_CPU, EmulatedBoard  # noqa: E402
+from arssmc.boards.emulated import EmulatedBoard  # noqa: E402
+from arssmc.boards.emulated_mcu import F_CPU  # noqa: E402
 
 FIXTURE_SRC = REPO / "hil_tests" / "fixtures" / "board_fixture.c"
 SLICE_S = 0.005

@@ -52,7 +52,7 @@ def firmware(tmp_path_factory, mega_spec):
 
 def build_elf(out_dir: Path, src: Path, *defines: str) -> Path:
     """Compile one fixture with avr-gcc (skips the test when the tools are missing)."""
-    from arssmc.boards.emulated import EmulatorError, harness_path
+    from arssmc.boards.simavr_harness import EmulatorError, harness_path
 
     avr_gcc = shutil.which("avr-gcc")
     if avr_gcc is None:

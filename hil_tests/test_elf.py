@@ -10,7 +10,8 @@ import subprocess
 
 import pytest
 
-from arssmc.boards.emulated import EmulatorError, elf_flash_image, elf_symbols
+from arssmc.boards.emulated_elf import elf_flash_image, elf_symbols
+from arssmc.boards.simavr_harness import EmulatorError
 from arssmc.core import elf
 from arssmc_codegen import pio
 

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.boards.emulated import F_CPU, EmulatedBoard, EmulatorError, harness_path
+from arssmc.boards.emulated import EmulatedBoard
+from arssmc.boards.emulated_mcu import F_CPU
+from arssmc.boards.simavr_harness import EmulatorError, harness_path
 
 pytestmark = pytest.mark.emulator
 

@@ -14,8 +14,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from arssmc.boards.emulated import (EmulatedBoard, EmulatorError, elf_symbols,
-                                    stack_paint_address)
+from arssmc.boards.emulated import EmulatedBoard
+from arssmc.boards.emulated_elf import elf_symbols, stack_paint_address
+from arssmc.boards.simavr_harness import EmulatorError
 
 pytestmark = pytest.mark.emulator
 
@@ -99,7 +100,7 @@ def _build_fixture(tmp_path, name: str, source: str, *defines: str):
 
 
 def test_simavr_charges_5_cycles_of_interrupt_response_and_reti(tmp_path):
-    from arssmc.boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
+    from arssmc.boards.emulated_mcu import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
 
     elf = _build_fixture(tmp_path, "reti", RETI_FIXTURE)
     with EmulatedBoard(elf) as board:
@@ -141,7 +142,8 @@ def test_isr_runs_inside_each_region_occurrence_are_exact(tmp_path, irq):
     marker and region 1's begin marker (6). With the timer-0 interrupt on, the empty ISR
     (its vector's JMP, 3 cycles) runs inside both, and simavr adds 5 for response + RETI:
     the pairs carry that run, and the net cycles are the code's alone, as without it."""
-    from arssmc.boards.emulated import SIMAVR_ISR_CHARGE_CYCLES, RegionPair
+    from arssmc.boards.emulated_mcu import SIMAVR_ISR_CHARGE_CYCLES
+    from arssmc.boards.harness_replies import RegionPair
 
     elf = _build_fixture(tmp_path, "nested", NESTED_FIXTURE, f"-DTIMER0_IRQ={irq}")
     with EmulatedBoard(elf, record_pairs=1000) as board:
@@ -254,7 +256,7 @@ def test_steps_phases_and_overruns(emulator_run, report, mega_spec):
 
 
 def test_net_of_interrupts_agrees_with_the_interrupt_accounting(emulator_run, report):
-    from arssmc.boards.emulated import SIMAVR_ISR_CHARGE_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
+    from arssmc.boards.emulated_mcu import SIMAVR_ISR_CHARGE_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES
 
     r = emulator_run
     for name in r.phases:

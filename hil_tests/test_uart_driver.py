@@ -15,7 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from arssmc.boards.emulated import EmulatedBoard, EmulatorError, elf_symbols, harness_path
+from arssmc.boards.emulated import EmulatedBoard
+from arssmc.boards.emulated_elf import elf_symbols
+from arssmc.boards.simavr_harness import EmulatorError, harness_path
 
 pytestmark = pytest.mark.emulator
 

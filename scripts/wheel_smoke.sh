@@ -49,9 +49,11 @@ for mod in (arssmc, arssmc_codegen):
     where = Path(mod.__file__).resolve()
     assert repo not in where.parents, f"{mod.__name__} imported from the checkout: {where}"
 assert resources.checkout_root() is None
+harness_sources = sorted(p.name for p in (repo / "host" / "simavr_board").iterdir()
+                         if p.suffix in (".c", ".h") or p.name == "Makefile")
 for path in (resources.protocol_toml(), resources.runtime_dir() / "include" / "arssmc_rt.h",
              resources.standin_dir() / "atmelavr" / "platform.json",
-             resources.harness_source_dir() / "board.c"):
+             *(resources.harness_source_dir() / name for name in harness_sources)):
     assert path.is_file(), path
 print(f"wheel_smoke: resources from {resources.runtime_dir().parent}")
 EOF

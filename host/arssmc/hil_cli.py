@@ -245,7 +245,7 @@ DEMO_OUT = Path("arssmc-demo")
 def cmd_demo(args: argparse.Namespace) -> int:
     from arssmc_codegen import pio
 
-    from .boards.emulated import harness_path
+    from .boards.simavr_harness import harness_path
     from .core.spec import load_spec
 
     pio.seed_core()

@@ -10,6 +10,9 @@ LDLIBS  += $(SIMAVR_LIBS) -lelf -lm
 
 BUILD   := build
 TARGET  := $(BUILD)/arssmc-board
+# the harness, one concern per file (board.h lists them)
+SRCS    := main.c command.c run.c uart.c pty.c pins.c regions.c probes.c boot.c byte_queue.c util.c
+HDRS    := board.h
 
 .PHONY: all clean check-deps
 
@@ -19,9 +22,9 @@ check-deps:
 	@test -f /usr/include/simavr/sim_avr.h || pkg-config --exists simavr || \
 	  { echo "error: libsimavr-dev is not installed (apt-get install libsimavr-dev libelf-dev)" >&2; exit 1; }
 
-$(TARGET): board.c Makefile | check-deps
+$(TARGET): $(SRCS) $(HDRS) Makefile | check-deps
 	@mkdir -p $(BUILD)
-	$(CC) $(CFLAGS) $(SIMAVR_CFLAGS) -o $@ board.c $(LDFLAGS) $(LDLIBS)
+	$(CC) $(CFLAGS) $(SIMAVR_CFLAGS) -o $@ $(SRCS) $(LDFLAGS) $(LDLIBS)
 
 clean:
 	rm -rf $(BUILD)

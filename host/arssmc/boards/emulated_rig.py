@@ -19,7 +19,8 @@ from pathlib import Path
 
 from ..core.spec import Spec
 from .base import Board, Readback, SerialTransport, Transport
-from .emulated import F_CPU, EmulatedBoard
+from .emulated import EmulatedBoard
+from .emulated_mcu import F_CPU
 
 _PAIRS_CAPACITY = 4096
 _POLL_EVERY = 200  # slices between two PAIRS reads (well under the capacity)
@@ -77,7 +78,7 @@ class EmulatedRigBoard(Board):
     def region_net_cycles(self) -> dict[int, list[int]]:
         """Per region id, in order, the cycles of every completed region's own code: its
         duration minus the ISR runs inside it and simavr's response + RETI charge for each
-        (:attr:`~arssmc.boards.emulated.RegionPair.net_cycles`)."""
+        (:attr:`~arssmc.boards.harness_replies.RegionPair.net_cycles`)."""
         return {k: list(v) for k, v in sorted(self._pair_net.items())}
 
     def region_stats(self) -> dict[str, dict[str, float]]:

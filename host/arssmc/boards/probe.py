@@ -22,7 +22,7 @@ from ..core.errors import BoardError
 from ..core.protocol import FrameEncoder, LinkReceiver
 from ..core.spec import Spec
 from . import open_board
-from .emulated import F_CPU
+from .emulated_mcu import F_CPU
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ folders, mapped by ``pyproject.toml``):
 - :func:`runtime_dir` -- the firmware runtime library (``firmware/``: include/, src/,
   library.json) and :func:`protocol_toml`, the serial protocol's description;
 - :func:`standin_dir` -- the offline PlatformIO stand-in platforms and tool-scons;
-- :func:`harness_source_dir` -- the simavr harness source (``board.c``, ``Makefile``).
+- :func:`harness_source_dir` -- the simavr harness source (``*.c``, ``board.h``, ``Makefile``).
 
 Writable places (:func:`state_dir`): in a source checkout its own folders (``build/``,
 ``.pio-core``, ``host/simavr_board/build``), as before; installed from a wheel,
@@ -45,7 +45,7 @@ def standin_dir() -> Path:
 
 
 def harness_source_dir() -> Path:
-    """The simavr harness source (``board.c``, ``Makefile``)."""
+    """The simavr harness source (``*.c``, ``board.h``, ``Makefile``)."""
     return _package_dir("arssmc.simavr_board")
 
 

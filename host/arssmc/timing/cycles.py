@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..boards.emulated import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES
+from ..boards.emulated_mcu import ISR_HW_OVERHEAD_CYCLES, SIMAVR_ISR_SHORTFALL_CYCLES, SLEEP_WAKE_CYCLES
 
 F_CPU = 16_000_000
 MICROS_RESOLUTION_CYCLES = 64  # micros() advances every 4 us = 64 cycles (timer 0, prescaler 64)
@@ -145,7 +145,7 @@ def per_period_extra(step_begin: np.ndarray, snaps: Sequence[Sequence[int]], emp
     - decode = call cycles - calls x ``empty_poll_cycles`` (the work beyond polling an empty
       UART) + 5 per ISR inside those calls (simavr's shortfall);
     - isr = idle ISR cycles + 15 per idle ISR (response + RETI + the wake from IDLE sleep, an
-      upper bound: :data:`~arssmc.boards.emulated.SLEEP_WAKE_CYCLES`);
+      upper bound: :data:`~arssmc.boards.emulated_mcu.SLEEP_WAKE_CYCLES`);
     - step_hw = 5 per ISR inside the step.
 
     Returns three arrays aligned with ``step_begin`` (NaN where no snapshot pair exists).

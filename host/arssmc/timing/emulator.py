@@ -122,7 +122,8 @@ def _poll_serial_pc(elf_path: Path) -> int | None:
 def _measuring_board_class():
     """The rig's emulated board, plus stack painting, ISR/call accounting and a telemetry tap."""
     from ..boards.base import Transport
-    from ..boards.emulated import EmulatedBoard, stack_paint_address
+    from ..boards.emulated import EmulatedBoard
+    from ..boards.emulated_elf import stack_paint_address
     from ..boards.emulated_rig import EmulatedRigBoard
     from ..core.protocol import LinkReceiver
 

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..boards.emulated import ISR_HW_OVERHEAD_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
+from ..boards.emulated_mcu import ISR_HW_OVERHEAD_CYCLES, SLEEP_WAKE_CYCLES, VECTOR_NAMES
 from ..core.spec import Spec
 from .chatter import chatter_check
 from .cycles import F_CPU, TIMER0_OVF_HZ, cpu_budget, cross_check, histogram, period_cycles, schedule_check, stats
