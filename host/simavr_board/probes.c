@@ -33,6 +33,7 @@ void stack_paint(board_t *b)
 		avr->data[a] = STACK_PATTERN;
 }
 
+/* the RUNNING irq of one vector: 1 when the CPU enters it, 0 at its RETI */
 static void isr_hook(avr_irq_t *irq, uint32_t value, void *param)
 {
 	(void)irq;

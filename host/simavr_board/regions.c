@@ -30,6 +30,7 @@
  */
 #include "board.h"
 
+/* a new occurrence of region id begins at cycle `begin` */
 static void region_open(board_t *b, int id, uint64_t begin)
 {
 	region_t *r = &b->reg[id];

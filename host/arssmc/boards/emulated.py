@@ -5,7 +5,8 @@ Contract: :class:`EmulatedBoard` starts the harness ``host/simavr_board/build/ar
 which runs the firmware at 16 MHz, bridges USART0 to a pty of its own and answers a
 line-based control channel on stdin/stdout; the board speaks that channel, one command at a
 time, and gives the results as dataclasses (:mod:`arssmc.boards.harness_replies`). It never
-leaves the harness running: :meth:`EmulatedBoard.close` (or the ``with`` block) stops it.
+leaves the harness waiting: :meth:`EmulatedBoard.close` (or the end of the ``with`` block)
+stops it and never hangs.
 
 Two ways to run:
 
