@@ -79,7 +79,7 @@ static void open_reset_check(board_t *b)
 	b->avr->state = cpu_Running;
 }
 
-/* read everything the host wrote; write what we can; returns -1 on fatal */
+/* read everything the host wrote into the receive queue; write what we can of the output */
 void pty_service(board_t *b)
 {
 	open_reset_check(b);

@@ -178,6 +178,11 @@ class IsrStats:
     def mean_cycles(self) -> float:
         return self.sum_cycles / self.count if self.count else math.nan
 
+    @property
+    def max_s(self) -> float:
+        """Longest duration since the start, in seconds."""
+        return self.max_cycles / F_CPU
+
 
 @dataclass(frozen=True)
 class CallStats:
@@ -271,11 +276,6 @@ class RegionPair(NamedTuple):
         response + RETI charge for each (:data:`SIMAVR_ISR_CHARGE_CYCLES`), which the
         duration holds but ``isr_cycles`` does not. Exact on simavr's timeline."""
         return self.cycles - self.isr_cycles - SIMAVR_ISR_CHARGE_CYCLES * self.isr_count
-
-    @property
-    def max_s(self) -> float:
-        """Longest duration since the start, in seconds."""
-        return self.max_cycles / F_CPU
 
 
 def reply_fields(line: str) -> dict[str, str]:
