@@ -178,11 +178,6 @@ class IsrStats:
     def mean_cycles(self) -> float:
         return self.sum_cycles / self.count if self.count else math.nan
 
-    @property
-    def max_s(self) -> float:
-        """Longest duration since the start, in seconds."""
-        return self.max_cycles / F_CPU
-
 
 @dataclass(frozen=True)
 class CallStats:
@@ -248,6 +243,11 @@ class RegionStats:
     def mean_cycles(self) -> float:
         """Mean duration since the start, in cycles (NaN if never completed)."""
         return self.sum_cycles / self.count if self.count else math.nan
+
+    @property
+    def max_s(self) -> float:
+        """Longest duration since the start, in seconds."""
+        return self.max_cycles / F_CPU
 
 
 class RegionPair(NamedTuple):
