@@ -140,20 +140,56 @@ def test_version_lock(paper_files):
     assert f"ARSSMC_RT_VERSION != {n}" in paper_files["src/protocol_messages.h"]
 
 
+CORE_RUNTIME = ROOT / "firmware" / "include"  # the control core's static parts: ctl_*.h
+
+
+def _core_runtime() -> dict[str, str]:
+    return {p.name: p.read_text(encoding="utf-8") for p in sorted(CORE_RUNTIME.glob("ctl_*.h"))}
+
+
 def test_core_is_pure(paper_files):
-    for path in ("src/control_core.cpp", "src/control_core.h", "src/control_law.h", "src/reference.h",
-                 "src/config.h"):
-        text = paper_files[path]
+    runtime = _core_runtime()
+    assert {"ctl_core.h", "ctl_float32.h", "ctl_phases.h", "ctl_step.h", "ctl_law_arssmc.h"} <= set(runtime)
+    texts = {path: paper_files[path] for path in ("src/control_core.cpp", "src/control_core.h",
+                                                  "src/control_law.h", "src/reference.h", "src/config.h")}
+    texts.update({f"firmware/include/{name}": text for name, text in runtime.items()})
+    for path, text in texts.items():
         includes = re.findall(r'^#include [<"]([^>"]+)[>"]', text, re.MULTILINE)
         assert set(includes) <= {"stdint.h", "math.h", "string.h", "avr/pgmspace.h", "config.h",
-                                 "control_core.h", "control_law.h", "reference.h"}, (path, includes)
+                                 "control_core.h", "control_law.h", "reference.h", *runtime}, (path, includes)
         assert "double" not in re.sub(r"/\*.*?\*/", "", text, flags=re.S), path
     # float literals only: no bare 1.0 / 2e3 double constants in the C++ code
-    for path in ("src/control_core.cpp", "src/control_law.h", "src/reference.h", "src/config.h"):
-        code = re.sub(r"/\*.*?\*/", "", paper_files[path], flags=re.S)
+    for path, text in texts.items():
+        if path == "src/control_core.h":
+            continue
+        code = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
         code = re.sub(r'"[^"\n]*"', "", code)
+        code = re.sub(r'R"ASM\(.*?\)ASM"', "", code, flags=re.S)  # assembler text
         for m in re.finditer(r"(?<![\w.])(\d+\.\d*(?:e[-+]?\d+)?|\d+e[-+]?\d+)(?![\w.])", code):
             raise AssertionError(f"{path}: double literal {m.group(0)!r}")
+
+
+# the core's templates keep what the spec selects; their static C++ is the runtime's ctl_*.h
+CORE_TEMPLATES = ("control_core.cpp.j2", "control_core.h.j2", "control_law_arssmc.h.j2",
+                  "control_law_arsmc.h.j2", "control_law_pid.h.j2")
+
+
+def test_core_templates_have_no_long_static_runs():
+    from arssmc_codegen.render import TEMPLATE_DIR
+    for name in CORE_TEMPLATES:
+        run = longest = 0
+        for line in (TEMPLATE_DIR / name).read_text(encoding="utf-8").splitlines():
+            run = 0 if ("{{" in line or "{%" in line) else run + 1
+            longest = max(longest, run)
+        assert longest <= 40, (name, longest)
+
+
+def test_generated_core_includes_the_runtime_parts(paper_files):
+    runtime = _core_runtime()
+    core = paper_files["src/control_core.cpp"] + paper_files["src/control_core.h"] + paper_files["src/control_law.h"]
+    used = set(re.findall(r'^#include "(ctl_[a-z0-9_]+\.h)"', core, re.MULTILINE))
+    assert used and used <= set(runtime), used
+    assert '#include "ctl_law_arssmc.h"' in paper_files["src/control_law.h"]
 
 
 def test_main_marks_every_phase(paper_files):
@@ -162,10 +198,12 @@ def test_main_marks_every_phase(paper_files):
         assert f"rt_hal_mark_begin(CTL_PHASE_{name})" in main
         assert f"rt_hal_mark_end(CTL_PHASE_{name})" in main
     assert main.count("cosf(") + main.count("sinf(") == 0  # the core does the trig
-    core = paper_files["src/control_core.cpp"]
+    runtime = _core_runtime()
+    core = paper_files["src/control_core.cpp"] + "".join(runtime.values())
     assert core.count("cosf(") + core.count("sinf(") == 0  # its own polynomial, not libm's
     # one sin/cos pair of phi per step (ctl_law); the figure eight needs none (Taylor table)
-    law = core[core.index("void ctl_law("):core.index("void ctl_output(")]
+    phases = runtime["ctl_phases.h"]
+    law = phases[phases.index("void ctl_law("):]
     assert law.count("ctl_sincos(") == 1
     ref = paper_files["src/reference.h"]
     code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)

@@ -48,7 +48,7 @@ import pytest
 from arssmc.core.controllers import make_controller
 from arssmc.core.metrics import compute_metrics
 from arssmc.core.scenario import Disturbances
-from arssmc.sil import SilBuildError, SilController, build_core_library, closed_loop
+from arssmc.sil import SilBuildError, SilController, build_core_library, closed_loop, core_include_dirs
 from arssmc.core.sim import simulate
 from arssmc.core.spec import load_spec
 from arssmc.core.trajectory import load_trajectory
@@ -82,6 +82,11 @@ def projects(spec, tmp_path_factory):
 def model_runs(spec):
     """The Python float32 closed loop of each trajectory (measurements and reference outputs)."""
     return {traj: simulate(spec, traj, dtype=np.float32) for traj in TRAJS}
+
+
+def _includes(project: Path) -> list[str]:
+    """-I flags of a driver that includes the project's control_core.cpp."""
+    return [arg for d in core_include_dirs(project) for arg in ("-I", str(d))]
 
 
 def _sil(projects, traj, tmp_path) -> SilController:
@@ -407,7 +412,7 @@ def test_duty_is_the_float_rounding_for_every_voltage(pwm_projects, vmax, intege
     project = pwm_projects[vmax]
     assert f"#define CTL_PWM_INT {int(integer)} " in (project / "src" / "config.h").read_text()
     subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
-                    "-Wno-unused-function", "-I", str(project / "src"), str(src), "-o", str(exe)],
+                    "-Wno-unused-function", *_includes(project), str(src), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     bad, n, bad_round, n_round, dmax = subprocess.run([str(exe)], capture_output=True, text=True,
                                                       check=True).stdout.split()
@@ -478,11 +483,11 @@ def test_avr_duty_is_the_float_rounding(pwm_projects, vmax, integer, tmp_path):
     if why:
         pytest.skip(why)
     proj = pwm_projects[vmax]
-    src = proj / "src"
     work = tmp_path / "avr"
     work.mkdir()
     (work / "drv.cpp").write_text(_AVR_DUTY_DRIVER)
-    drv = sil.build_avr_driver(work, [work / "drv.cpp", proj / sil.AVR_FASTFP], "duty", include_dir=src)
+    drv = sil.build_avr_driver(work, [work / "drv.cpp", proj / sil.AVR_FASTFP], "duty",
+                               include_dirs=sil.core_include_dirs(proj))
     u = _duty_test_values(vmax)
     n = len(u)
     ub = np.concatenate([u, np.zeros((-n) % 64, dtype=np.uint32)])
@@ -531,7 +536,7 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
     src.write_text(_SINCOS_DRIVER)
     exe = tmp_path / "sincos_driver"
     subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra",
-                    "-Wno-unused-function", "-I", str(projects["I"] / "src"), str(src), "-o", str(exe)],
+                    "-Wno-unused-function", *_includes(projects["I"]), str(src), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     rng = np.random.default_rng(11)
     xs = [np.float32(v) for v in (0.0, -0.0, 1e-30, -1e-38, 1e-45, 0.5, -0.5, 1.0, 3.0, -3.0, 6.283185,

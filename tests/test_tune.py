@@ -580,7 +580,7 @@ def test_with_the_firmware_reference_the_evaluator_is_the_sil_core(spec_path, du
 
 def test_tuner_pwm_duty_rounds_ties_to_even_as_the_firmware():
     """The tuner's simulated 8-bit PWM takes the firmware's duty: fl(|u| scale) rounded to the
-    nearest integer with ties to even (control_core.cpp's ctl_round_byte); at an exact .5 the
+    nearest integer with ties to even (ctl_output.h's ctl_round_byte); at an exact .5 the
     duty is the even neighbour, elsewhere the nearest, and the sign follows u."""
     vsup = 12.0
     scale = np.float32(255.0 / vsup)  # 21.25, exact

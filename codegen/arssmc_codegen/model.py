@@ -173,6 +173,7 @@ class FirmwareModel:
     feedback: str
     anti_windup: str
     shaper: bool  # the reference shaper runs after the reference (ctl_shape)
+    axis_suffixes: tuple[str, ...]  # X, Y, PHI: per-axis suffix of config.h's constants, in axis order
     # config.h sections: (title, tuple of Define)
     sections: tuple[tuple[str, tuple[Define, ...]], ...]
     # the reference table: C initializers of the pieces, (chunk, pieces) of its C arrays, and
@@ -593,7 +594,7 @@ def _pin_section(plan: PinPlan) -> tuple[Define, ...]:
 
 def pwm_scale_fields(vmax: float) -> tuple[int, int] | None:
     """``(sig, eu_min)`` when the core computes the duty fl(|u| S) rounded to an integer in
-    integers (control_core.cpp's ``ctl_duty``, CTL_PWM_INT), for S = float32(255 / vmax) =
+    integers (the runtime ctl_output.h's ``ctl_duty``, CTL_PWM_INT), for S = float32(255 / vmax) =
     ``sig 2^(118 - eu_min)``; None when it multiplies in float (ctl_fastfp.S) instead. The
     integer path needs an 8-bit significand (sig in 128..255, the low 16 bits of S's zero: 12 V
     gives 21.25 = 170 2^-3), and that no exact product P = M sig (M a 24-bit significand of |u|,
@@ -745,6 +746,7 @@ def build_model(spec: Spec, controller_kind: str | None = None,
         feedback=ctl.feedback,
         anti_windup=ctl.anti_windup,
         shaper=ctl.shaper.enabled,
+        axis_suffixes=tuple(suffix for suffix, _axis in AXES),
         sections=sections,
         ref_pieces=_piece_lines(table),
         ref_chunks=tuple((c, min(PIECES_PER_CHUNK, len(table.pieces) - c * PIECES_PER_CHUNK))

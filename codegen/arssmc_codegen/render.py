@@ -4,7 +4,10 @@ The files come from an explicit list of ``(template, output)`` pairs (:func:`fil
 the controller kind and the trajectory kind pick which law and reference templates fill
 ``src/control_law.h`` and ``src/reference.h``. Jinja runs strictly (``StrictUndefined``,
 ``trim_blocks``, ``lstrip_blocks``, ``keep_trailing_newline``) and the templates only
-substitute model fields and loop over model lists.
+substitute model fields and loop over model lists. They hold what the spec selects (constants,
+gain tables, which law, feature switches as macros); the control core's static C++ is the
+runtime's ``ctl_*.h`` (``firmware/include``, copied into ``lib/arssmc_rt/``), which the
+generated ``control_core.cpp``, ``control_core.h`` and ``control_law.h`` include and configure.
 
 Every file starts with a banner: generator version, template, spec name and sha256, and
 "do not edit". Nothing time- or machine-dependent goes in, so the same spec gives the same

@@ -1,8 +1,9 @@
 """Software in the loop: the generated control core, built for this computer, driven from Python.
 
 ``SilController(project_dir)`` compiles ``src/control_core.cpp`` of a generated project (it
-includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``: pure
-C++, no Arduino, no runtime) into a shared library and calls its C ABI through ctypes. It has
+includes only the generated ``config.h``, ``control_core.h``, ``control_law.h`` and
+``reference.h`` and the runtime's ``ctl_*.h`` headers: pure C++, no Arduino, nothing else of the
+runtime) into a shared library and calls its C ABI through ctypes. It has
 the interface of the Python reference controllers (:mod:`arssmc.core.controllers`)::
 
     ctl = SilController("build/paper")
@@ -35,7 +36,9 @@ from .core.controllers import ControlOutput
 
 ABI_VERSION = 2
 CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
-                "src/reference.h")
+                "src/reference.h")  # generated; with them the runtime's CORE_HEADERS
+RUNTIME_INCLUDE = "lib/arssmc_rt/include"  # in a generated project: the runtime's headers
+CORE_HEADERS = "ctl_*.h"  # the control core's static parts among them
 CXXFLAGS = ("-std=c++11", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror",
             "-ffp-contract=off")
 LIB_NAME = "libarssmc_control_core.so"
@@ -100,12 +103,32 @@ def _compiler_version(cxx: str) -> str:
         raise SilBuildError(f"{cxx} --version failed: {exc}") from exc
 
 
+def core_include_dirs(project_dir: str | Path) -> list[Path]:
+    """The control core's include path: the project's ``src/`` and the runtime's headers."""
+    project = Path(project_dir)
+    return [project / "src", project / RUNTIME_INCLUDE]
+
+
+def core_sources(project_dir: str | Path) -> list[str]:
+    """The files the control core is compiled from, relative to the project: the generated
+    :data:`CORE_SOURCES` and the runtime's ``ctl_*.h``."""
+    project = Path(project_dir)
+    headers = sorted(p.relative_to(project).as_posix() for p in (project / RUNTIME_INCLUDE).glob(CORE_HEADERS))
+    if not headers:
+        raise SilBuildError(f"{project / RUNTIME_INCLUDE} has no {CORE_HEADERS}: is {project} a generated project?")
+    return [*CORE_SOURCES, *headers]
+
+
+def _include_flags(dirs) -> list[str]:
+    return [arg for d in dirs for arg in ("-I", str(d))]
+
+
 def source_key(project_dir: str | Path, cxx: str | None = None) -> str:
     """sha256 over the core's sources, the flags and the compiler version."""
     project = Path(project_dir)
     cxx = cxx or _compiler()
     h = hashlib.sha256()
-    for rel in CORE_SOURCES:
+    for rel in core_sources(project):
         path = project / rel
         if not path.is_file():
             raise SilBuildError(f"{path} is missing: is {project} a generated project?")
@@ -127,8 +150,8 @@ def build_core_library(project_dir: str | Path, build_dir: str | Path | None = N
     out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=LIB_NAME + ".", suffix=".tmp", dir=out_dir)
     os.close(fd)
-    cmd = [cxx, *CXXFLAGS, "-I", str(project / "src"), str(project / "src" / "control_core.cpp"),
-           "-o", tmp, "-lm"]
+    cmd = [cxx, *CXXFLAGS, *_include_flags(core_include_dirs(project)),
+           str(project / "src" / "control_core.cpp"), "-o", tmp, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         Path(tmp).unlink(missing_ok=True)
@@ -498,8 +521,7 @@ class AvrDriver:
         return Path(outputs).read_bytes()
 
 
-def build_avr_driver(work_dir: str | Path, sources, name: str, include_dir: str | Path | None = None,
-                     defines=()) -> AvrDriver:
+def build_avr_driver(work_dir: str | Path, sources, name: str, include_dirs=(), defines=()) -> AvrDriver:
     """Compile ``sources`` (C++ with the firmware's avr-g++ flags, ``.S`` assembled) into
     ``work_dir/name.elf`` (linked before avr-libc's libm, as the firmware), and build the simavr
     harness (:data:`_AVR_HARNESS`) next to it. The program must define ``g_in`` and ``g_out``."""
@@ -512,7 +534,7 @@ def build_avr_driver(work_dir: str | Path, sources, name: str, include_dir: str 
     harness = work / "avr_harness"
     _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
          "building the simavr harness")
-    include = ["-I", include_dir] if include_dir is not None else []
+    include = _include_flags(include_dirs)
     objs = []
     for src in (Path(x) for x in sources):
         obj = work / (src.stem + ".o")
@@ -554,7 +576,7 @@ def run_core_on_avr(project_dir: str | Path, measurements, work_dir: str | Path)
     fastfp = project / AVR_FASTFP
     if fastfp.is_file():  # the firmware's float32 +, -, * (before avr-libc's, as in the build)
         sources.append(fastfp)
-    drv = build_avr_driver(work, sources, "core", include_dir=project / "src")
+    drv = build_avr_driver(work, sources, "core", include_dirs=core_include_dirs(project))
     inp = bytearray()
     n = 0
     for pose, vel, fex in measurements:
@@ -630,7 +652,7 @@ def run_reference_on_avr(project_dir: str | Path, ticks, work_dir: str | Path):
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     (work / "ref_driver.cpp").write_text(_AVR_REFERENCE_DRIVER)
-    drv = build_avr_driver(work, [work / "ref_driver.cpp"], "reference", include_dir=project / "src")
+    drv = build_avr_driver(work, [work / "ref_driver.cpp"], "reference", include_dirs=core_include_dirs(project))
     ticks = np.asarray(ticks, dtype="<u4")
     (work / "ticks.bin").write_bytes(ticks.tobytes())
     raw = drv.run(4, 36, work / "ticks.bin", work / "values.bin", "running the reference on simavr")

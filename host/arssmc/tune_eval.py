@@ -468,7 +468,7 @@ def _clip_mag32(x, t):
 def _pwm_volts(u, vsup, scale32):
     """The voltage an 8-bit PWM of the supply gives for ``u`` (already within +-vsup): the
     firmware's duty, fl(|u| scale32) rounded to the nearest integer, ties to even
-    (control_core.cpp's ctl_round_byte)."""
+    (ctl_output.h's ctl_round_byte)."""
     mag = np.float32(-u if u < 0.0 else u)
     duty = min(255, int(np.rint(mag * scale32)))
     v = vsup * duty / 255.0

@@ -40,8 +40,8 @@ third of its acceleration from rest on the full supply (at phi = 0), so that a s
 its speed limit while accelerating at its limit needs two thirds of the supply, leaving a third
 for the feedback; trajectory II's corners (one axis stopping while another starts) fit in.
 
-dtype ``float32`` is the firmware's arithmetic (``ctl_shape`` in the generated
-control_core.cpp) operation for operation: every constant computed in float64 and rounded
+dtype ``float32`` is the firmware's arithmetic (``ctl_shape``, the runtime's
+ctl_shaper.h) operation for operation: every constant computed in float64 and rounded
 once (``constants``), ``clip`` and ``|x| <= t`` on the bit patterns' magnitudes
 (:func:`arssmc.core.controllers.clip_mag32`: a NaN compares above every bound), ``x <= t`` for
 ``t >= 0`` as an integer compare, ``a`` tested for +0 by its bits. An axis whose reference is
