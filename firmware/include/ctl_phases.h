@@ -21,7 +21,9 @@
 #include "ctl_sincos.h"
 #include "ctl_law_terms.h"
 
-#include "control_law.h"
+#if !defined(CTL_LAW_USES_MODEL) || !defined(CTL_LAW_ADAPTS)
+#error "ctl_phases.h: include it after the law (control_law.h)"
+#endif
 
 CTL_NOINLINE void ctl_reset(ctl_state *st)
 {
