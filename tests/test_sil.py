@@ -84,6 +84,11 @@ def model_runs(spec):
     return {traj: simulate(spec, traj, dtype=np.float32) for traj in TRAJS}
 
 
+def _includes(project: Path) -> list[str]:
+    """-I flags of a driver that includes the project's control_core.cpp."""
+    return [arg for d in core_include_dirs(project) for arg in ("-I", str(d))]
+
+
 def _sil(projects, traj, tmp_path) -> SilController:
     return SilController(projects[traj], build_dir=tmp_path / "lib")
 
@@ -407,8 +412,7 @@ def test_duty_is_the_float_rounding_for_every_voltage(pwm_projects, vmax, intege
     project = pwm_projects[vmax]
     assert f"#define CTL_PWM_INT {int(integer)} " in (project / "src" / "config.h").read_text()
     subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror",
-                    "-Wno-unused-function", *(f"-I{d}" for d in core_include_dirs(project)), str(src),
-                    "-o", str(exe)],
+                    "-Wno-unused-function", *_includes(project), str(src), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     bad, n, bad_round, n_round, dmax = subprocess.run([str(exe)], capture_output=True, text=True,
                                                       check=True).stdout.split()
@@ -532,8 +536,7 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
     src.write_text(_SINCOS_DRIVER)
     exe = tmp_path / "sincos_driver"
     subprocess.run(["g++", "-std=c++11", "-O2", "-ffp-contract=off", "-Wall", "-Wextra",
-                    "-Wno-unused-function", *(f"-I{d}" for d in core_include_dirs(projects["I"])), str(src),
-                    "-o", str(exe)],
+                    "-Wno-unused-function", *_includes(projects["I"]), str(src), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     rng = np.random.default_rng(11)
     xs = [np.float32(v) for v in (0.0, -0.0, 1e-30, -1e-38, 1e-45, 0.5, -0.5, 1.0, 3.0, -3.0, 6.283185,

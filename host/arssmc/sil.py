@@ -1,9 +1,10 @@
 """Software in the loop: the generated control core, built for this computer, driven from Python.
 
 ``SilController(project_dir)`` compiles ``src/control_core.cpp`` of a generated project (it
-includes only ``config.h``, ``control_core.h``, ``control_law.h`` and ``reference.h``, which
-includes the runtime's reference-table evaluator ``lib/arssmc_rt/include/ctl_reftable*.h``:
-pure C++, no Arduino, no link runtime) into a shared library and calls its C ABI through ctypes. It has
+includes only the generated ``config.h``, ``control_core.h``, ``control_law.h`` and
+``reference.h`` and the runtime's ``ctl_*.h`` headers (the core's static parts and the
+reference-table evaluator): pure C++, no Arduino, nothing else of the runtime) into a
+shared library and calls its C ABI through ctypes. It has
 the interface of the Python reference controllers (:mod:`arssmc.core.controllers`)::
 
     ctl = SilController("build/paper")
@@ -37,8 +38,9 @@ from .core.controllers import ControlOutput
 
 ABI_VERSION = 2
 CORE_SOURCES = ("src/control_core.cpp", "src/control_core.h", "src/config.h", "src/control_law.h",
-                "src/reference.h")
+                "src/reference.h")  # generated; with them the runtime's CORE_HEADERS
 RUNTIME_INCLUDE = "lib/arssmc_rt/include"  # in a generated project: the runtime's headers
+CORE_HEADERS = "ctl_*.h"  # the control core's static parts among them
 CXXFLAGS = ("-std=c++11", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-Werror",
             "-ffp-contract=off")
 LIB_NAME = "libarssmc_control_core.so"
@@ -103,11 +105,24 @@ def _compiler_version(cxx: str) -> str:
         raise SilBuildError(f"{cxx} --version failed: {exc}") from exc
 
 
-def core_include_dirs(project_dir: str | Path) -> tuple[Path, Path]:
-    """The control core's include path in a generated project: ``src/`` and the runtime's
-    ``include/`` (reference.h includes the table evaluator from there)."""
+def core_include_dirs(project_dir: str | Path) -> list[Path]:
+    """The control core's include path: the project's ``src/`` and the runtime's headers."""
     project = Path(project_dir)
-    return project / "src", project / RUNTIME_INCLUDE
+    return [project / "src", project / RUNTIME_INCLUDE]
+
+
+def core_sources(project_dir: str | Path) -> list[str]:
+    """The files the control core is compiled from, relative to the project: the generated
+    :data:`CORE_SOURCES` and the runtime's ``ctl_*.h``."""
+    project = Path(project_dir)
+    headers = sorted(p.relative_to(project).as_posix() for p in (project / RUNTIME_INCLUDE).glob(CORE_HEADERS))
+    if not headers:
+        raise SilBuildError(f"{project / RUNTIME_INCLUDE} has no {CORE_HEADERS}: is {project} a generated project?")
+    return [*CORE_SOURCES, *headers]
+
+
+def _include_flags(dirs) -> list[str]:
+    return [arg for d in dirs for arg in ("-I", str(d))]
 
 
 def source_key(project_dir: str | Path, cxx: str | None = None) -> str:
@@ -116,8 +131,7 @@ def source_key(project_dir: str | Path, cxx: str | None = None) -> str:
     project = Path(project_dir)
     cxx = cxx or _compiler()
     h = hashlib.sha256()
-    headers = sorted(p.relative_to(project).as_posix() for p in (project / RUNTIME_INCLUDE).glob("*.h"))
-    for rel in (*CORE_SOURCES, *headers):
+    for rel in core_sources(project):
         path = project / rel
         if not path.is_file():
             raise SilBuildError(f"{path} is missing: is {project} a generated project?")
@@ -139,9 +153,8 @@ def build_core_library(project_dir: str | Path, build_dir: str | Path | None = N
     out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=LIB_NAME + ".", suffix=".tmp", dir=out_dir)
     os.close(fd)
-    include = [f"-I{d}" for d in core_include_dirs(project)]
-    cmd = [cxx, *CXXFLAGS, *include, str(project / "src" / "control_core.cpp"),
-           "-o", tmp, "-lm"]
+    cmd = [cxx, *CXXFLAGS, *_include_flags(core_include_dirs(project)),
+           str(project / "src" / "control_core.cpp"), "-o", tmp, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         Path(tmp).unlink(missing_ok=True)
@@ -512,8 +525,7 @@ class AvrDriver:
 
 
 def build_avr_driver(work_dir: str | Path, sources, name: str, include_dirs=(), defines=()) -> AvrDriver:
-    """Compile ``sources`` (C++ with the firmware's avr-g++ flags and ``-I`` of each of
-    ``include_dirs``, ``.S`` assembled) into
+    """Compile ``sources`` (C++ with the firmware's avr-g++ flags, ``.S`` assembled) into
     ``work_dir/name.elf`` (linked before avr-libc's libm, as the firmware), and build the simavr
     harness (:data:`_AVR_HARNESS`) next to it. The program must define ``g_in`` and ``g_out``."""
     why = avr_tools_missing()
@@ -525,7 +537,7 @@ def build_avr_driver(work_dir: str | Path, sources, name: str, include_dirs=(), 
     harness = work / "avr_harness"
     _run(["gcc", "-O2", "-Wall", "-Wextra", "-o", harness, work / "avr_harness.c", "-lsimavr", "-lelf"],
          "building the simavr harness")
-    include = [f"-I{d}" for d in include_dirs]
+    include = _include_flags(include_dirs)
     objs = []
     for src in (Path(x) for x in sources):
         obj = work / (src.stem + ".o")
