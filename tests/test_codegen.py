@@ -169,21 +169,6 @@ def test_core_is_pure(paper_files):
             raise AssertionError(f"{path}: double literal {m.group(0)!r}")
 
 
-# the core's templates keep what the spec selects; their static C++ is the runtime's ctl_*.h
-CORE_TEMPLATES = ("control_core.cpp.j2", "control_core.h.j2", "control_law_arssmc.h.j2",
-                  "control_law_arsmc.h.j2", "control_law_pid.h.j2")
-
-
-def test_core_templates_have_no_long_static_runs():
-    from arssmc_codegen.render import TEMPLATE_DIR
-    for name in CORE_TEMPLATES:
-        run = longest = 0
-        for line in (TEMPLATE_DIR / name).read_text(encoding="utf-8").splitlines():
-            run = 0 if ("{{" in line or "{%" in line) else run + 1
-            longest = max(longest, run)
-        assert longest <= 40, (name, longest)
-
-
 def test_generated_core_includes_the_runtime_parts(paper_files):
     runtime = _core_runtime()
     core = paper_files["src/control_core.cpp"] + paper_files["src/control_core.h"] + paper_files["src/control_law.h"]
@@ -211,18 +196,6 @@ def test_main_marks_every_phase(paper_files):
     ref = paper_files["src/reference.h"] + (RUNTIME_DIR / "include" / "ctl_reftable_eval.h").read_text()
     code = re.sub(r"/\*.*?\*/", "", ref[ref.index("reference_eval("):], flags=re.DOTALL)
     assert ref.count("ctl_sincos(") == 0 and "/" not in code  # and no division
-
-
-@pytest.mark.parametrize("template", ["main.cpp.j2"])
-def test_template_holds_only_the_spec_dependent_text(template):
-    """No run of more than 40 lines without a jinja expression or statement: static code
-    lives in the runtime (firmware/), not in a template."""
-    path = ROOT / "codegen" / "arssmc_codegen" / "templates" / template
-    run = longest = 0
-    for line in path.read_text().splitlines():
-        run = 0 if ("{{" in line or "{%" in line) else run + 1
-        longest = max(longest, run)
-    assert longest <= 40, (template, longest)
 
 
 def test_pwm_mode_and_frequency_explicit(paper_files):
@@ -873,14 +846,8 @@ def test_fast_float_routines_are_ieee_on_the_avr(tmp_path, spec):
 
 def test_reference_template_is_the_table_only():
     """reference.h.j2 writes what the trajectory decides (table, chunk addresses, flags); the
-    evaluator is the runtime's ctl_reftable_eval.h: no stretch of over 40 lines without a jinja
-    expression or statement."""
-    lines = (ROOT / "codegen" / "arssmc_codegen" / "templates" / "reference.h.j2").read_text().splitlines()
-    run = longest = 0
-    for line in lines:
-        run = 0 if ("{{" in line or "{%" in line) else run + 1
-        longest = max(longest, run)
-    assert longest <= 40
-    text = "\n".join(lines)
+    evaluator is the runtime's ctl_reftable_eval.h (tests/test_templates.py: no long static
+    stretch in any template)."""
+    text = (ROOT / "codegen" / "arssmc_codegen" / "templates" / "reference.h.j2").read_text()
     assert '#include "ctl_reftable.h"' in text and '#include "ctl_reftable_eval.h"' in text
     assert "ctl_ref_sums" not in text and "ctl_ref_sums" in (RUNTIME_DIR / "include" / "ctl_reftable_eval.h").read_text()
