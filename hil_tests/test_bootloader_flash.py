@@ -3,8 +3,8 @@ board's fuses, avrdude's ``wiring`` upload through it, and ``arssmc hil --board 
 the same pty in real time.
 
 Real time on a shared machine: the harness runs at
-:data:`~arssmc.boards.mega_adk.BOARD_RT_PRIORITY` and the ``arssmc hil`` process at
-:data:`~arssmc.boards.mega_adk.HOST_RT_PRIORITY` (round-robin real-time scheduling where
+:data:`~arssmc.boards.rt_priority.BOARD_RT_PRIORITY` and the ``arssmc hil`` process at
+:data:`~arssmc.boards.rt_priority.HOST_RT_PRIORITY` (round-robin real-time scheduling where
 permitted), and the run is compared with the lockstep run (IAE within 1.5x per axis) in one
 attempt. Where the run's START falls in the board's period no longer matters: the board's
 sample clock follows the poses' seq (the host tick), so its reference is that of each pose's
@@ -24,8 +24,9 @@ import pytest
 
 from arssmc.boards.emulated_elf import elf_flash_image
 from arssmc.boards.emulated_mcu import MEGA_ADK_BOOTLOADER
-from arssmc.boards.mega_adk import HOST_RT_PRIORITY, emulated_mega_adk
-from arssmc.boards.simavr_harness import harness_path, set_realtime_priority
+from arssmc.boards.mega_adk import emulated_mega_adk
+from arssmc.boards.rt_priority import HOST_RT_PRIORITY, set_realtime_priority
+from arssmc.boards.simavr_harness import harness_path
 
 pytestmark = pytest.mark.emulator
 

@@ -21,11 +21,13 @@ into ``--out`` (default ``./arssmc-demo``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 import time
 from pathlib import Path
 
+from .boards.rt_priority import BOARD_RT_PRIORITY, HOST_RT_PRIORITY, host_realtime_priority
 from .core.errors import BoardError, SpecError
 from .core.resources import work_dir
 from .core.spec import Spec
@@ -131,9 +133,12 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     total_s = duration_s or spec.experiment.duration_s or load_trajectory(trajectory).duration_s
     bar = Progress(f"hil {board_kind} {mode}", total_s)
     t0 = time.monotonic()
+    realtime = mode == "realtime"
+    priority = host_realtime_priority() if realtime else contextlib.nullcontext(False)
     try:
-        res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
-                      progress=lambda k, n: bar.update(k * h), jitter=JITTER_STANDARD if jitter else None)
+        with priority as host_rt:
+            res = run_hil(spec, trajectory, board, kind, log_path, duration_s=duration_s,
+                          progress=lambda k, n: bar.update(k * h), jitter=JITTER_STANDARD if jitter else None)
     finally:
         bar.close()
     wall = time.monotonic() - t0
@@ -141,6 +146,8 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     print(paper_table({kind: (res.run, metrics)}, res.run.trajectory))
     print(wrap_line(link_summary(res.link)))
     print(wrap_line(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall)))
+    if realtime:
+        print(scheduling_line(host_rt, getattr(board, "rt_priority_granted", None)))
     print(f"log: {log_path}")
     if json_path:
         write_json(json_path, run_to_json(res.run, metrics, {"link": res.link, "timing": res.timing,
@@ -152,6 +159,17 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
         files = write_figures({kind: (res.run, metrics)}, plot_dir, res.run.trajectory)
         print(f"wrote {len(files)} figures to {plot_dir}")
     return end_status(res)
+
+
+def scheduling_line(host_rt: bool, board_rt: bool | None) -> str:
+    """What a real-time run ran at: the host program and, for a board process on this
+    computer that the rig raises (``board_rt`` None: none), the board (:mod:`arssmc.boards.rt_priority`)."""
+    def say(granted: bool, priority: int) -> str:
+        return f"SCHED_RR {priority}" if granted else "normal priority (real-time scheduling not permitted)"
+    text = f"scheduling: host {say(host_rt, HOST_RT_PRIORITY)}"
+    if board_rt is not None:
+        text += f", board {say(board_rt, BOARD_RT_PRIORITY)}"
+    return text
 
 
 def end_status(res) -> int:

@@ -121,7 +121,7 @@ class EmulatedBoard(HarnessChannel):
         clock never runs fast (0: always catch up).
     rt_priority : int or None
         Run the harness under the real-time round-robin scheduler at this priority
-        (:func:`~arssmc.boards.simavr_harness.set_realtime_priority`; where the system allows it, else at the normal
+        (:func:`~arssmc.boards.rt_priority.set_realtime_priority`; where the system allows it, else at the normal
         priority): a realtime board keeps real time on a loaded host. Give the host
         program that talks to it a lower one.
     """

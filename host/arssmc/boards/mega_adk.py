@@ -17,14 +17,8 @@ import time
 
 from .emulated import EmulatedBoard
 from .emulated_mcu import MEGA_ADK_BOOTLOADER
+from .rt_priority import BOARD_RT_PRIORITY
 from .simavr_harness import EmulatorError
-
-BOARD_RT_PRIORITY = 2
-"""Real-time priority of a free-running emulated Mega (:func:`emulated_mega_adk`): above
-:data:`HOST_RT_PRIORITY`, so the host program never delays the board's clock."""
-HOST_RT_PRIORITY = 1
-"""Real-time priority for a host program driving that board in real time."""
-
 
 def emulated_mega_adk(elf_path: str | os.PathLike | None = None, **kwargs) -> EmulatedBoard:
     """An emulated Mega ADK that behaves like the real one on a serial port: Arduino's

@@ -15,7 +15,9 @@ talks to it on the master side. Two modes:
   takes no virtual time. A run is a function of the spec and the scenario: host load
   cannot change it.
 - ``realtime``: the program keeps its own wall clock; ``advance`` waits for the wall-clock
-  deadline and returns ``None`` (the rig then applies the telemetry voltages).
+  deadline and returns ``None`` (the rig then applies the telemetry voltages). The program
+  runs at :data:`~arssmc.boards.rt_priority.BOARD_RT_PRIORITY` where the system permits
+  (:attr:`NativeBoard.rt_priority_granted` says whether it was).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from pathlib import Path
 
 from ..core.errors import BoardError
 from .base import Board, Readback, Transport, WallClockPacer
+from .rt_priority import BOARD_RT_PRIORITY, set_realtime_priority
 
 MODES = ("lockstep", "realtime")
 HAL_PINS = 70  # RT_HAL_POSIX_PINS
@@ -147,6 +150,7 @@ class NativeBoard(Board):
         self._granted_us = 0
         self._last: Readback | None = None
         self.grants = 0
+        self.rt_priority_granted = False
 
     @classmethod
     def for_spec(cls, program: str | os.PathLike, spec, mode: str = "lockstep") -> "NativeBoard":
@@ -161,6 +165,7 @@ class NativeBoard(Board):
         if not self.lockstep:
             self._pty = PtyMaster()
             self._proc = self._spawn([])
+            self.rt_priority_granted = set_realtime_priority(self._proc.pid, BOARD_RT_PRIORITY)
             return self._pty
         self._pty = LockstepPty()
         self._clock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)

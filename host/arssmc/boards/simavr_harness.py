@@ -3,9 +3,7 @@
 Contract: :func:`harness_path` returns an up-to-date executable (``$ARSSMC_BOARD_HARNESS``,
 or the build of ``host/simavr_board`` with ``make``, redone when a source is newer; one build
 at a time across processes) or raises :class:`EmulatorError`, the error of everything the
-emulated board fails at. :func:`set_realtime_priority` puts a process (the harness, or the
-host program driving it) under real-time scheduling where the system permits.
-:class:`HarnessChannel` runs one harness process and speaks its control channel, one
+emulated board fails at. :class:`HarnessChannel` runs one harness process and speaks its control channel, one
 command and one reply line at a time.
 """
 
@@ -24,6 +22,8 @@ from pathlib import Path
 
 from arssmc.core import resources
 from arssmc.core.errors import BoardError
+
+from .rt_priority import set_realtime_priority
 
 _BOARD_DIR = resources.harness_source_dir()
 _BUILD_DIR = resources.harness_build_dir()
@@ -107,16 +107,6 @@ def harness_path(build: bool = True) -> Path:
             f"building the simavr harness failed (make -C {_BOARD_DIR}, exit "
             f"{proc.returncode}):\n{proc.stdout[-2000:]}{proc.stderr[-4000:]}")
     return _HARNESS
-
-
-def set_realtime_priority(pid: int, priority: int) -> bool:
-    """Put process ``pid`` (0 = this one) under ``SCHED_RR`` at ``priority`` (1..99); False,
-    and nothing changed, where that is not permitted (no CAP_SYS_NICE) or not available."""
-    try:
-        os.sched_setscheduler(pid, os.SCHED_RR, os.sched_param(int(priority)))
-    except (AttributeError, OSError, ValueError):
-        return False
-    return True
 
 
 class HarnessChannel:
