@@ -13,8 +13,9 @@
    ``slices`` equal slices; after each, the PWM and direction registers give the voltages
    (``u = V duty``, negative where the direction pin says reverse) that the plant then
    integrates over that slice (RK4, ``plant_substeps / slices`` steps each). A real-time
-   board is waited for on the wall clock and the plant integrates the voltages of the
-   newest TELEMETRY frame;
+   board is waited for on the wall clock, slice by slice, and the plant integrates each
+   slice with the registers' voltages where the board shows them (the emulated board), else
+   with those of the newest TELEMETRY frame received before the slice;
 4. reads the board's frames: TELEMETRY (the commanded voltages before the clip, duties,
    status, step cycles, link counters, overruns and slips: ``link.board`` holds the last
    frame's counters, ``link.overruns`` the frames flagged OVERRUN; a frame with a non-finite
@@ -270,6 +271,38 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
                 transport.write(pending.pop(j))
                 link["poses_sent"] += 1
 
+        seen: dict[str, Any] = {"tel": None, "hello": False}  # the newest TELEMETRY; HELLO seen
+
+        def take_frames() -> None:
+            """Read what the board sent so far: TELEMETRY (the newest drives the plant in real
+            time), DIAG, HELLO."""
+            for f in rx.feed(transport.read_available()):
+                if f.name == "TELEMETRY":
+                    if not all(math.isfinite(v) for v in f.fields["u_volts"]):
+                        link["nonfinite_telemetry"] += 1  # refused: drives nothing, counts nothing
+                        seen["tel"] = None
+                        continue
+                    tel_k = seen["tel"] = f.fields
+                    link["telemetry_frames"] += 1
+                    step_cycles.append(int(tel_k["step_cycles"]))
+                    flags = decode_flags("status", int(tel_k["status"]))
+                    link["failsafe_periods"] += "FAILSAFE" in flags
+                    link["stale_periods"] += "STALE_INPUT" in flags
+                    link["overruns"] += "OVERRUN" in flags
+                    if board.lockstep and tuple(tel_k["duty"]) not in recent_duties:
+                        link["register_mismatches"] += 1
+                elif f.name == "DIAG":
+                    d = f.fields
+                    diags.append(DiagFrame(int(d["tick"]), tuple(d["sigma"]), tuple(d["lam"]), tuple(d["mu"]),
+                                           tuple(d["integral"])))
+                    link["diag_frames"] += 1
+                elif f.name == "HELLO":
+                    seen["hello"] = True
+
+        def newest_volts() -> tuple[float, ...]:
+            tel_k = seen["tel"]
+            return tuple(tel_k["u_volts"]) if tel_k else (0.0, 0.0, 0.0, 0.0)
+
         for k in range(n_steps + 1):
             t = k * h
             st = plant.state
@@ -299,31 +332,12 @@ def run_hil(spec: Spec, trajectory: Trajectory | str | None, board: Board, kind:
             inside = []  # this period's events after its start
             while events and events[0][0] < t + h - 1e-12:
                 inside.append(events.pop(0))
-            u_applied = _advance_period(board, plant, t, h, slices, inner, v_supply, tel,
-                                        recent_duties, readbacks, inside, fire)
-            reset_seen = False
-            for f in rx.feed(transport.read_available()):
-                if f.name == "TELEMETRY":
-                    if not all(math.isfinite(v) for v in f.fields["u_volts"]):
-                        link["nonfinite_telemetry"] += 1  # refused: drives nothing, counts nothing
-                        tel = None
-                        continue
-                    tel = f.fields
-                    link["telemetry_frames"] += 1
-                    step_cycles.append(int(tel["step_cycles"]))
-                    flags = decode_flags("status", int(tel["status"]))
-                    link["failsafe_periods"] += "FAILSAFE" in flags
-                    link["stale_periods"] += "STALE_INPUT" in flags
-                    link["overruns"] += "OVERRUN" in flags
-                    if board.lockstep and tuple(tel["duty"]) not in recent_duties:
-                        link["register_mismatches"] += 1
-                elif f.name == "DIAG":
-                    d = f.fields
-                    diags.append(DiagFrame(int(d["tick"]), tuple(d["sigma"]), tuple(d["lam"]), tuple(d["mu"]),
-                                           tuple(d["integral"])))
-                    link["diag_frames"] += 1
-                elif f.name == "HELLO":
-                    reset_seen = True
+            seen["hello"] = False
+            u_applied = _advance_period(board, plant, t, h, slices, inner, v_supply, newest_volts,
+                                        recent_duties, readbacks, inside, fire, take_frames)
+            take_frames()
+            tel = seen["tel"]
+            reset_seen = seen["hello"]
             e = [ref[0][j] - st[j] for j in range(3)]
             u_cmd = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
             _append(rec, t, st, ref[0], u_cmd, u_applied)
@@ -433,18 +447,21 @@ def _check_hello(hello: dict[str, Any], spec: Spec, kind: str) -> None:
                          f"{spec.controller.rate_hz:g} Hz")
 
 
-def _advance_period(board, plant, t, h, slices, inner, v_supply, tel, recent_duties, readbacks,
-                    events=(), fire=None):
-    """One control period of board time; returns the period-mean applied voltages.
+def _advance_period(board, plant, t, h, slices, inner, v_supply, newest_volts, recent_duties, readbacks,
+                    events=(), fire=None, take_frames=None):
+    """One control period of board time in ``slices`` slices; returns the period-mean applied
+    voltages.
 
+    Lockstep: after each slice the registers give the voltages the plant integrates over it.
+    Real time: each slice waits for the wall clock, then the plant integrates it with the
+    registers' voltages where the board shows them (the emulated board), else with those of
+    the newest TELEMETRY frame received before the slice began (``newest_volts()``), and
+    ``take_frames()`` reads what arrived meanwhile: a new command drives the plant from the
+    next slice on, at most a slice after it arrived.
     ``events``: ``(time s, kind, pose)`` inside ``(t, t + h)``, in order: the period is cut
     there (board and plant both), and ``fire(kind, pose, time)`` runs at that instant."""
-    if not events:
-        if not board.lockstep:
-            board.advance(h)
-            u = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
-            return plant.advance(u, t, h, inner * slices)
-        hs = h / slices
+    hs = h / slices
+    if not events and board.lockstep:
         acc = [0.0, 0.0, 0.0, 0.0]
         for s in range(slices):
             rb = board.advance(hs)
@@ -454,23 +471,27 @@ def _advance_period(board, plant, t, h, slices, inner, v_supply, tel, recent_dut
             for i in range(4):
                 acc[i] += u[i] / slices
         return tuple(acc)
-    hs = h / slices
     cuts = sorted({t + s * hs for s in range(1, slices)} | {e[0] for e in events} | {t + h})
     acc = [0.0, 0.0, 0.0, 0.0]
     a = t
     queue = list(events)
-    u_rt = tuple(tel["u_volts"]) if tel else (0.0, 0.0, 0.0, 0.0)
     for b in cuts:
         dt = b - a
         if dt > 1e-12:
             n = max(1, round(inner * dt / hs))
-            rb = board.advance(dt)
             if board.lockstep:
+                rb = board.advance(dt)
                 recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
                 u = plant.advance(volts_from_readback(rb, v_supply), a, dt, n)
                 readbacks.append((b, u))
             else:
+                u_rt = newest_volts()
+                rb = board.advance(dt)
+                if rb is not None:  # the registers are visible (emulated board): they drive the plant
+                    u_rt = volts_from_readback(rb, v_supply)
                 u = plant.advance(u_rt, a, dt, n)
+                if take_frames is not None:
+                    take_frames()
             for i in range(4):
                 acc[i] += u[i] * dt / h
         a = b

@@ -21,6 +21,7 @@ from ..core.spec import Spec
 from .base import Board, Readback, SerialTransport, Transport
 from .emulated import EmulatedBoard
 from .emulated_mcu import F_CPU
+from .rt_priority import BOARD_RT_PRIORITY
 
 _PAIRS_CAPACITY = 4096
 _POLL_EVERY = 200  # slices between two PAIRS reads (well under the capacity)
@@ -34,13 +35,19 @@ class EmulatedRigBoard(Board):
         self.lockstep = mode == "lockstep"
         self.emu = EmulatedBoard(Path(elf_path).resolve(), pwm_pins=[w.pwm for w in wheels],
                                  dir_pins=[w.dir[0] for w in wheels], baud=spec.board.baud,
-                                 mode=mode, record_pairs=_PAIRS_CAPACITY, batch_cycles=batch_cycles)
+                                 mode=mode, record_pairs=_PAIRS_CAPACITY, batch_cycles=batch_cycles,
+                                 rt_priority=None if self.lockstep else BOARD_RT_PRIORITY)
         self._time_s = 0.0
         self._cycle_target = 0
         self._slices = 0
         self._pairs: dict[int, list[int]] = defaultdict(list)
         self._pair_cycles: dict[int, list[int]] = defaultdict(list)
         self._pair_net: dict[int, list[int]] = defaultdict(list)
+
+    @property
+    def rt_priority_granted(self) -> bool | None:
+        """In real time: whether the harness runs at real-time priority; None in lockstep."""
+        return None if self.lockstep else self.emu.rt_priority_granted
 
     def open(self) -> Transport:
         self.emu.start()

@@ -126,6 +126,7 @@ class HarnessChannel:
         self._buf = b""
         self._lock = threading.Lock()
         self._pending: str | None = None   # command whose reply is still due
+        self.rt_priority_granted = False   # the harness runs under SCHED_RR (rt_priority given)
 
     def _spawn(self, cmd: list[str], rt_priority: int | None) -> str:
         """Start the harness command line ``cmd`` and return its READY line (on failure the
@@ -136,7 +137,7 @@ class HarnessChannel:
                                       stderr=self._stderr, cwd=self._tmpdir,
                                       start_new_session=True)
         if rt_priority is not None:
-            set_realtime_priority(self._proc.pid, rt_priority)
+            self.rt_priority_granted = set_realtime_priority(self._proc.pid, rt_priority)
         try:
             line = self._read_line(min(self.reply_timeout_s, 30.0))
             if not line.startswith("READY"):
