@@ -50,6 +50,8 @@ class ScriptedBoard(Board):
         self.enc = FrameEncoder()
         self.t = 0.0
         self.tick = 0
+        self.periods = 0  # whole periods since the HELLO wait (the rig advances in slices)
+        self.h = spec.controller.period_s
         self.pipe = _Pipe()
 
     def open(self):
@@ -64,7 +66,9 @@ class ScriptedBoard(Board):
         self.t += seconds
         if self.fail is not None:
             self.fail(self.t)
-        if self.t > 0.02 + 1e-9:  # past the HELLO wait: one period per call
+        periods = math.floor((self.t - 0.01) / self.h + 1e-6)
+        period_end, self.periods = periods > self.periods, max(periods, self.periods)
+        if period_end and self.t > 0.02 + 1e-9:  # past the HELLO wait: at a period's end
             u = self.volts(self.tick)
             self.pipe.inbox += self.enc.encode("TELEMETRY", {
                 "pose_seq": self.tick, "tick": self.tick, "u_volts": u, "duty": (0, 0, 0, 0),

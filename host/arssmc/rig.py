@@ -461,13 +461,16 @@ def _advance_period(board, plant, t, h, slices, inner, v_supply, newest_volts, r
     ``events``: ``(time s, kind, pose)`` inside ``(t, t + h)``, in order: the period is cut
     there (board and plant both), and ``fire(kind, pose, time)`` runs at that instant."""
     hs = h / slices
-    if not events and board.lockstep:
+    if not events:
         acc = [0.0, 0.0, 0.0, 0.0]
         for s in range(slices):
-            rb = board.advance(hs)
-            recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
-            u = plant.advance(volts_from_readback(rb, v_supply), t + s * hs, hs, inner)
-            readbacks.append((t + (s + 1) * hs, u))
+            if board.lockstep:
+                rb = board.advance(hs)
+                recent_duties.append(tuple(int(round(d * 255)) if d == d else -1 for d in rb.duties))
+                u = plant.advance(volts_from_readback(rb, v_supply), t + s * hs, hs, inner)
+                readbacks.append((t + (s + 1) * hs, u))
+            else:
+                u = _realtime_slice(board, plant, t + s * hs, hs, inner, v_supply, newest_volts, take_frames)
             for i in range(4):
                 acc[i] += u[i] / slices
         return tuple(acc)
@@ -485,13 +488,7 @@ def _advance_period(board, plant, t, h, slices, inner, v_supply, newest_volts, r
                 u = plant.advance(volts_from_readback(rb, v_supply), a, dt, n)
                 readbacks.append((b, u))
             else:
-                u_rt = newest_volts()
-                rb = board.advance(dt)
-                if rb is not None:  # the registers are visible (emulated board): they drive the plant
-                    u_rt = volts_from_readback(rb, v_supply)
-                u = plant.advance(u_rt, a, dt, n)
-                if take_frames is not None:
-                    take_frames()
+                u = _realtime_slice(board, plant, a, dt, n, v_supply, newest_volts, take_frames)
             for i in range(4):
                 acc[i] += u[i] * dt / h
         a = b
@@ -499,6 +496,20 @@ def _advance_period(board, plant, t, h, slices, inner, v_supply, newest_volts, r
             when, kind, j = queue.pop(0)
             fire(kind, j, when)
     return tuple(acc)
+
+
+def _realtime_slice(board, plant, a, dt, n, v_supply, newest_volts, take_frames):
+    """One real-time slice ``(a, a + dt)``: wait for it on the wall clock, integrate the plant
+    over it with the registers' voltages (emulated board) or the newest TELEMETRY's, then read
+    what the board sent meanwhile; returns the voltages applied."""
+    u = newest_volts()
+    rb = board.advance(dt)
+    if rb is not None:  # the registers are visible (emulated board): they drive the plant
+        u = volts_from_readback(rb, v_supply)
+    u = plant.advance(u, a, dt, n)
+    if take_frames is not None:
+        take_frames()
+    return u
 
 
 def _flip_bit(frame: bytes, rng: random.Random) -> bytes:
