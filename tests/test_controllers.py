@@ -233,7 +233,7 @@ def _ulps(got, exact: float) -> float:
 
 
 @pytest.mark.parametrize("lo, hi, sin_ulps, cos_ulps", [
-    (0.0, 2.0 ** -6, 0.51, 0.55),  # the tiny pair: the bounds derived in controllers.py
+    (0.0, 2.0 ** -6, 0.51, 0.55),  # the tiny pair: the bounds derived in law32.py
     (2.0 ** -6, math.pi / 8, 0.9, 0.9),  # the short minimax pair
     (math.pi / 8, math.pi / 4, 1.1, 1.1),  # Cephes' pair without reduction
 ])
@@ -258,3 +258,32 @@ def test_sincos32_accuracy_per_path(lo, hi, sin_ulps, cos_ulps):
     assert worst_s <= sin_ulps and worst_c <= cos_ulps, (worst_s, worst_c)
     s, c = sincos32(f(-0.0))
     assert s == 0 and np.signbit(s) and c == 1  # sin(-0) = -0
+
+
+def _bit_cases() -> np.ndarray:
+    """float32 values of every class: random bit patterns (NaNs with payloads of both signs,
+    subnormals, infinities among them) and the special values."""
+    rng = np.random.default_rng(7)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 1e-45, -1e-45, 1.0, -1.0, 0.5,
+                        -0.5, 3.0e38, -3.0e38], dtype=np.float32)
+    return np.concatenate([special, rng.integers(0, 2 ** 32, 3000, dtype=np.uint64).astype(np.uint32)
+                           .view(np.float32)])
+
+
+def test_clip_and_floor_equal_the_firmware_bit_compares():
+    """law32.clip_mag32 and floor32 compare floats; the firmware compares bit patterns (the
+    magnitudes as unsigned integers, resp. the patterns as int32): the same results, bit for
+    bit, for every x and every bound t >= +0."""
+    from arssmc.core.law32 import clip_mag32, floor32
+
+    def bits(v):
+        return int(np.array(v, dtype=np.float32).view(np.uint32))
+
+    for t in np.array([0.0, 1e-45, 0.5, 1.0, 3.0e38, np.inf], dtype=np.float32):
+        bt = bits(t)
+        for x in _bit_cases():
+            bx = bits(x)
+            want = np.copysign(t, x) if (bx & 0x7FFFFFFF) > bt else x
+            assert bits(clip_mag32(x, t)) == bits(want), (x, t)
+            want = t if (bx - 2 ** 32 if bx & 0x80000000 else bx) < bt else x
+            assert bits(floor32(x, t)) == bits(want), (x, t)

@@ -623,3 +623,36 @@ def test_stress_cases_make_a_diverging_candidate_infeasible():
     with pytest.raises(Exception) as err:
         build_problem(spec, ("I",), fields=("kp",), stress=("nope",))
     assert "--stress" in str(err.value)
+
+
+def test_compiled_law_helpers_equal_the_interpreted_ones():
+    """The law's helpers as the compiled loops run them (law32 through numba) and as the
+    controllers run them (plain Python over numpy.float32): the same bits on every input class,
+    sin/cos's reduction beyond its table and NaN payloads included (the compiled code takes its
+    inputs from an array and gives the results' bit patterns: boxing a float32 through a Python
+    float would quiet a signalling NaN)."""
+    import numba
+
+    from arssmc.core import law32
+
+    b32 = law32.bits32
+    sincos = numba.njit(lambda v, i: (b32(law32.sincos32(v[i])[0]), b32(law32.sincos32(v[i])[1])))
+    clip = numba.njit(lambda v, i, j: b32(law32.clip_mag32(v[i], v[j])))
+    floor = numba.njit(lambda v, i, j: b32(law32.floor32(v[i], v[j])))
+    wrap = numba.njit(lambda v, i: b32(law32.wrap32(v[i])))
+    rng = np.random.default_rng(3)
+    xs = np.concatenate([
+        np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 1e-45, 2.0 ** -6, -math.pi / 8, 13.4, 1e6, 3e38],
+                 dtype=np.float32),
+        rng.uniform(-40.0, 40.0, 500).astype(np.float32),
+        rng.integers(0, 2 ** 32, 500, dtype=np.uint64).astype(np.uint32).view(np.float32),
+        np.array([0.0, 0.25, np.inf], dtype=np.float32)])  # the bounds, last
+    n = len(xs) - 3
+    with np.errstate(all="ignore"):
+        for i in range(n):
+            x = xs[i]
+            assert sincos(xs, i) == tuple(b32(v) for v in law32.sincos32(x)), x
+            assert wrap(xs, i) == b32(law32.wrap32(x)), x
+            for j in range(n, n + 3):
+                assert clip(xs, i, j) == b32(law32.clip_mag32(x, xs[j])), (x, xs[j])
+                assert floor(xs, i, j) == b32(law32.floor32(x, xs[j])), (x, xs[j])

@@ -494,7 +494,7 @@ def _gain_sections(kind: str, g, period_s: float, traj_name: str, robot):
 
 
 def _sincos_section() -> tuple[Define, ...]:
-    """The firmware's sin/cos (controllers.sincos32): coefficients and reduction tables."""
+    """The firmware's sin/cos (arssmc.core.law32.sincos32): coefficients and reduction tables."""
     n = SINCOS_N_TABLE
     return (
         _bits("CTL_SC_TINY_LIMIT_BITS", SINCOS_TINY_LIMIT, "bit pattern of 2^-6: the tiny path's bound"),
@@ -523,7 +523,7 @@ def _sincos_section() -> tuple[Define, ...]:
 
 
 def _model_flags(spec: Spec) -> tuple[Define, ...]:
-    """Which terms of g+(phi) (w - f) the float32 path (controllers._allocate32) keeps."""
+    """Which terms of g+(phi) (w - f) the float32 path (arssmc.core.law32.allocate32) keeps."""
     v = {name: f32(x) for name, x, _doc in _scaled_model(spec)}
     return (
         _flag("CTL_KF_ISOTROPIC", v["kfx_u"] == v["kfy_u"], "CTL_KFX_U == CTL_KFY_U: drag applied in the world frame"),

@@ -5,9 +5,11 @@ float32 (sensor -> estimator -> controller -> clip -> plant, the same order, the
 divergence rules), without any per-step Python: the plant step is the RK4 kernel of
 :mod:`arssmc.core.plant` (``plant._rk4_advance``, plain ``math`` code) compiled here by
 ``numba.njit``, the controller is the float32 path of :class:`arssmc.core.controllers.Arssmc`
-written out in numba float32 (every constant folded in float64 and rounded once, the same
-evaluation order, no fast-math so no re-association and no FMA contraction), the estimator
-that of :class:`arssmc.core.estimator.VelocityEstimator`. The run is measured on the fly as
+itself, the functions of :mod:`arssmc.core.law32` (``arssmc_step32``: the law, its
+``sincos32``, its allocation) compiled into the loop (``numba.extending.register_jitable``; no
+fast-math, so no re-association and no FMA contraction), with the constants of
+``law32.arssmc_table`` (:func:`fold_gains`); the estimator is that of
+:class:`arssmc.core.estimator.VelocityEstimator`. The run is measured on the fly as
 :func:`arssmc.core.metrics.compute_metrics` would measure it (IAE, control energy and total
 variation of the applied voltage, share of saturated samples, largest mu reached), so
 nothing is recorded.
@@ -31,13 +33,12 @@ Two tuner-specific rules, both on the fly (``limits``, ``bound``):
 - pruning: the run stops as soon as its weighted partial cost (which only grows) reaches
   ``bound`` -- its final cost could not be below it.
 
-The law is the float32 path of :class:`arssmc.core.controllers.Arssmc` operation for operation
-(its states sigma/h, c lambda h, c mu/delta with c the g+ scale of the axis, and the
-predictor's combinations A, B; its zero-reference rules; its polynomial
-``sincos32``; its allocation), which is the arithmetic of the generated firmware core: a run
-is the reference model's float32 run to the last bit, and, given the core's own reference,
-the SIL run of the core (``tests/test_tune.py``). When that float32 path changes, this law
-must follow it (the tests say so).
+The law being the code of the float32 path of :class:`arssmc.core.controllers.Arssmc`, which
+is the arithmetic of the generated firmware core, a run is the reference model's float32 run
+to the last bit, and, given the core's own reference, the SIL run of the core
+(``tests/test_tune.py``). numba caches the compiled loops (``cache=True``) under a name that
+carries a digest of the sources compiled into them (:func:`jit_cached`), so a change of the law
+compiles them anew.
 
 Result vector (:data:`RESULT_FIELDS`): ``status`` (:data:`OK`, :data:`DIVERGED`,
 :data:`CONDITION`, :data:`PRUNED`), ``t_bad`` (time of divergence / of the violation / of
@@ -48,13 +49,15 @@ the prune, else nan), ``iae`` (3), ``energy`` (4), ``tv`` (4), ``sat_fraction``,
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from .core.controllers import SINCOS_N_TABLE as _SINCOS_N_TABLE
+from .core import heading, law32, plant
 from .core.controllers import model_constants
-from .core.heading import HALF32, INV_TWO_PI32, PI32, TWO_PI, TWO_PI32, wrap_pi
+from .core.heading import wrap32, wrap_pi
+from .core.law32 import ARSSMC_ROWS, arssmc_flags, arssmc_initial32, arssmc_outputs32, arssmc_step32
 from .core.plant import _rk4_advance, plant_params
 from .core.scenario import Disturbances
 from .core.shaper import ReferenceShaper
@@ -70,73 +73,21 @@ RESULT_FIELDS = ("status", "t_bad", "iae_x", "iae_y", "iae_phi", "energy_1", "en
                  "mu_peak_x", "mu_peak_y", "mu_peak_phi", "cost", "samples")
 N_RESULT = len(RESULT_FIELDS)
 
-# rows of the folded ARSSMC gain table (float32, shape (22, 3)): the constants of the float32
-# path of controllers.Arssmc (the firmware's arithmetic), each computed in float64, rounded once
-# (c = the g+ scale of the axis: ku, ku, kr; sliding quantities divided by kd; kf = the axis's
-# drag constant kfx_u, kfy_u, kfz_r)
-GAIN_ROWS = ("kp_over_kd", "kih2_over_kd", "kaph2", "c_kp_over_kd", "c_over_h2", "c_h2_rho_h2_kd3",
-             "c_h2_gamma_over_delta_kd2", "delta_over_kd", "c_kd_lambda_max_h",
-             "c_kd_mu_max_over_delta", "c_kd_lambda0_h", "c_kd_mu0_over_delta", "c_scale", "kd_h",
-             "kd", "inv_c_kd_h", "delta_over_c_kd", "c_kp_over_kd_drag", "c_kd_lambda_min_h",
-             "sigma_max_over_h_kd", "error_max", "h_leakage")
+# the folded ARSSMC constants of an axis (law32.ARSSMC_ROWS: the float32 path of
+# controllers.Arssmc, the firmware's arithmetic; each computed in float64, rounded once)
+GAIN_ROWS = ARSSMC_ROWS
 # entries of the float32 constant vector (kfx_u .. kpsi_r: the drift constants times their
 # row's g+ scale, as controllers._Controller)
 CONST_NAMES = ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r", "ku", "kr", "h", "h2", "vmax",
                "est_a", "est_b")
 
 
-def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0), drag=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """The (22, 3) float32 table of :data:`GAIN_ROWS` (as ``controllers.Arssmc._setup``);
-    ``gscale`` = the g+ scales ``(ku, ku, kr)`` of the robot and ``drag`` its drag constants
-    ``(kfx_u, kfy_u, kfz_r)`` (float64, :attr:`Prepared.gscale`, :attr:`Prepared.drag`)."""
-    h = period_s
-    h2 = 0.5 * h
-    c = gscale
-    kd = g.kd
-    ckd = [s * d for s, d in zip(c, kd)]
-    rows = [[p / d for p, d in zip(g.kp, kd)],
-            [h2 * i / d for i, d in zip(g.ki, kd)],
-            [h2 * k for k in g.kappa],
-            [s * p / d for s, p, d in zip(c, g.kp, kd)],
-            [s / h2 for s in c],
-            [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)],
-            [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)],
-            [dl / d for dl, d in zip(g.delta, kd)],
-            [s * v * h for s, v in zip(ckd, g.lambda_max)],
-            [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)],
-            [s * v * h for s, v in zip(ckd, g.lambda0)],
-            [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)],
-            list(c),
-            [d * h for d in kd],
-            list(kd),
-            [1.0 / (s * h) for s in ckd],
-            [dl / s for s, dl in zip(ckd, g.delta)],
-            [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, drag)],
-            [s * v * h for s, v in zip(ckd, g.lambda_min)],
-            [v / (h * d) for v, d in zip(g.sigma_max, kd)],
-            list(g.error_max),
-            [h * v for v in g.leakage]]
-    return np.array(rows, dtype=np.float64).astype(np.float32)
-
-
-def sincos_tables() -> np.ndarray:
-    """float32 constants of ``controllers.sincos32``: S1..S3, C1..C3, P1, P2, 2/pi, MAGIC, then
-    the SINCOS_N_TABLE limits, n P1 and n P2, then the short path's limit, T1, T2, D1, D2, then
-    the tiny path's limit and U1 (each computed in float64, rounded once; indices ``_SC_*``)."""
-    from .core import controllers as c
-
-    vals = [*c.SINCOS_S, *c.SINCOS_C, c.SINCOS_P1, c.SINCOS_P2, c.SINCOS_TWO_OVER_PI,
-            c.SINCOS_MAGIC, *c.SINCOS_LIMITS, *c.SINCOS_NP1, *c.SINCOS_NP2,
-            c.SINCOS_SHORT_LIMIT, *c.SINCOS_SHORT_S, *c.SINCOS_SHORT_C,
-            c.SINCOS_TINY_LIMIT, c.SINCOS_TINY_S]
-    return np.array(vals, dtype=np.float64).astype(np.float32)
-
-
-# indices into sincos_tables() (compile-time constants of the numba code)
-_SC_N = _SINCOS_N_TABLE
-_SC_LIM = 10  # the N limits, then N n P1, then N n P2
-_SC_SHORT = 10 + 3 * _SC_N  # short limit, T1, T2, D1, D2
-_SC_TINY = _SC_SHORT + 5  # tiny limit, U1
+def fold_gains(g: ArssmcGains, period_s: float, gscale=(1.0, 1.0, 1.0), drag=(0.0, 0.0, 0.0)) -> tuple:
+    """The law's constants per axis, 3 tuples of float32 in the order of :data:`GAIN_ROWS`
+    (``law32.arssmc_table``, as ``controllers.Arssmc``); ``gscale`` = the g+ scales ``(ku, ku, kr)``
+    of the robot and ``drag`` its drag constants ``(kfx_u, kfy_u, kfz_r)`` (float64,
+    :attr:`Prepared.gscale`, :attr:`Prepared.drag`)."""
+    return law32.rows32(law32.arssmc_table(g, period_s, gscale, drag), ARSSMC_ROWS)
 
 
 @dataclass(frozen=True)
@@ -274,45 +225,20 @@ def run(prep: Prepared, gains: ArssmcGains, limits=(math.inf,) * 3,
     ``sum_j w_j IAE_j + w_energy sum_i E_i + w_tv sum_i TV_i + w_saturation sat_fraction``.
     """
     out = np.empty(N_RESULT)
-    closed_loop(fold_gains(gains, prep.period_s, prep.gscale, prep.drag), _SINCOS, prep.consts, prep.iflags, prep.scal,
-                prep.quant,
-                prep.ref, prep.cref, prep.fex, prep.noise, prep.x0, prep.p, prep.terms,
-                np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
-                float(bound), out)
+    call_quiet(closed_loop, fold_gains(gains, prep.period_s, prep.gscale, prep.drag), arssmc_flags(gains),
+               prep.consts, prep.iflags, prep.scal, prep.quant, prep.ref, prep.cref, prep.fex, prep.noise, prep.x0,
+               prep.p, prep.terms, np.asarray(limits, dtype=np.float64), np.asarray(weights, dtype=np.float64),
+               float(bound), out)
     return out
 
 
-def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
+def _closed_loop(G, flags, consts, iflags, scal, quant, ref, cref, fexs, noise, x0, p, terms, limits, weights,
                  bound, out):
     """The compiled loop (see the module docstring); writes the result vector into ``out``."""
-    f32 = np.float32
-    zero = f32(0.0)
-    # the drift constants times their row's g+ scale (ku, ku, kr): the allocation needs no multiply
-    kfx, kfy, kfz = consts[0], consts[1], consts[2]
     n_steps = iflags[3]
     h = 1.0 / scal[0]
-    half32 = f32(0.5)
-    # controller states (float32)
-    sig = np.zeros(3, dtype=np.float32)  # sigma / h
-    lam = np.empty(3, dtype=np.float32)  # c lambda h
-    mus = np.empty(3, dtype=np.float32)  # c mu / delta
-    sig_o = np.zeros(3, dtype=np.float32)  # outputs sigma, lambda
-    lam_o = np.zeros(3, dtype=np.float32)
-    sA = np.zeros(3, dtype=np.float32)  # the predictor's combinations A, B (controllers.Arssmc)
-    sB = np.zeros(3, dtype=np.float32)
-    sd1 = np.zeros(3, dtype=np.float32)
-    mu = np.zeros(3, dtype=np.float32)  # output mu = mus delta
-    w = np.zeros(3, dtype=np.float32)
-    sig_bounded = False  # as controllers.Arssmc: a bound applies on every axis once one is finite
-    e_clipped = False
-    leaks = False
-    for j in range(3):
-        lam[j] = cg[10, j]
-        mus[j] = cg[11, j]
-        sig_bounded = sig_bounded or cg[19, j] < np.inf
-        e_clipped = e_clipped or cg[20, j] < np.inf
-        leaks = leaks or cg[21, j] > zero
-    iso = kfx == kfy  # isotropic drag: the allocation's shorter form
+    m32 = (consts[0], consts[1], consts[2], consts[3], consts[4], consts[5])
+    S = (arssmc_initial32(G[0]), arssmc_initial32(G[1]), arssmc_initial32(G[2]))  # the law's states
     hist, est, meas, u_hist, acc, u_prev, mu_peak = _buffers(iflags, scal)
     first = True
     adapt = True
@@ -324,97 +250,27 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
         status = _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, meas)
         if status != 0:  # non-finite plant state: not recorded
             break
-        # --- ARSSMC, the float32 path of controllers.Arssmc (the firmware's operations)
-        for j in range(3):
-            rp = f32(cref[k, j])
-            rv = f32(cref[k, 3 + j])
-            # controllers._drag_term: the law adds the drag of phi (and of x and y when it is
-            # isotropic), or takes it into the edot gain when the reference stands still (its
-            # acceleration and velocity are +0)
-            ra = f32(cref[k, 6 + j])
-            acc0 = ra == zero and math.copysign(1.0, ra) > 0.0
-            in_law = j == 2 or iso
-            fold = in_law and acc0 and rv == zero and math.copysign(1.0, rv) > 0.0
-            pj, vj = meas[j], meas[3 + j]  # the sensed pose and velocity of the axis
-            # controllers.sub_ref32: -x when the reference is +0
-            e = -pj if (rp == zero and math.copysign(1.0, rp) > 0.0) else rp - pj
-            if j == 2:
-                e = _wrap32(e)
-            ed = -vj if (rv == zero and math.copysign(1.0, rv) > 0.0) else rv - vj
-            if e_clipped:
-                e = _clip_mag32(e, cg[20, j])
-            kaph2 = cg[2, j]
-            P = cg[0, j] * e + ed
-            ke = cg[1, j] * e
-            sg = sig[j]
-            lm = lam[j]
-            ms = mus[j]
-            if first:
-                yv = zero
-            else:
-                s1 = sd1[j]
-                sd2 = P + sA[j]
-                T = s1 + sd2
-                yv = (sB[j] + ke) - kaph2 * sd2
-                if adapt:
-                    lm_new = lm + cg[5, j] * (sg * T + s1 * sd2)
-                    ms_new = ms + cg[6, j] * (abs(s1) + abs(sd2))
-                    if leaks:
-                        lm_new = lm_new - cg[21, j] * (lm - cg[10, j])
-                        ms_new = ms_new - cg[21, j] * (ms - cg[11, j])
-                    lm = lm_new
-                    ms = ms_new
-                    if lm > cg[8, j]:
-                        lm = cg[8, j]
-                    lmin = cg[18, j]
-                    if lm < lmin or math.copysign(1.0, lm) < 0.0:  # controllers.floor32
-                        lm = lmin
-                    if ms > cg[9, j]:
-                        ms = cg[9, j]
-                sg = sg + T * half32
-                if sig_bounded:
-                    sg = _clip_mag32(sg, cg[19, j])
-            sd = P + yv
-            dn = ke - kaph2 * sd
-            bb = yv + dn
-            sB[j] = bb
-            sA[j] = bb + dn
-            dl = cg[7, j]
-            if abs(sd) <= dl:
-                mt = ms * sd
-            else:
-                mt = ms * dl
-                if sd < zero:
-                    mt = -mt
-            v = (cg[17, j] if fold else cg[3, j]) * ed + cg[4, j] * dn
-            if not acc0:  # acc_ref +0: no term
-                v = v + cg[12, j] * ra
-            w[j] = (v + lm * sg) + mt
-            if in_law and not fold:
-                w[j] = w[j] + (kfx if j == 0 else (kfy if j == 1 else kfz)) * vj
-            sig[j] = sg
-            lam[j] = lm
-            mus[j] = ms
-            sig_o[j] = sg * cg[13, j]
-            lam_o[j] = lm * cg[15, j]
-            mu[j] = ms * cg[16, j]
-            sd1[j] = sd
-        arx, ary, aph = _allocate(k, w, meas, fexs, consts, sc, True)
+        pose, vel, fex, pos, rvel, racc = _law_inputs(k, meas, cref, fexs)
+        a, b, c, u = arssmc_step32(G, S, pose, vel, fex, pos, rvel, racc, first, adapt, flags, m32)
+        S = (a[:6], b[:6], c[:6])
+        oa = arssmc_outputs32(G[0], a)
+        ob = arssmc_outputs32(G[1], b)
+        oc = arssmc_outputs32(G[2], c)
         first = False
         ex = ref[k, 0] - x
         ey = ref[k, 1] - y
         ep = ref[k, 2] - phi
-        sq = np.float64(sig_o[0] + sig_o[1] + sig_o[2] + lam_o[0] + lam_o[1] + lam_o[2] + mu[0]
-                        + mu[1] + mu[2] + sd1[0] * cg[14, 0] + sd1[1] * cg[14, 1]
-                        + sd1[2] * cg[14, 2])  # sigmadot = (sigmadot / kd) kd
-        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, h, arx, ary, aph, sq, ex, ey, ep, iflags,
-                                                           scal, consts, u_hist, acc, u_prev)
+        sq = np.float64(oa[0] + ob[0] + oc[0] + oa[1] + ob[1] + oc[1] + oa[2] + ob[2] + oc[2]
+                        + oa[3] + ob[3] + oc[3])  # the outputs sigma, lambda, mu, sigmadot
+        a1_, a2_, a3_, a4_, adapt, recorded, bad = _record(k, h, u, sq, ex, ey, ep, iflags, scal, consts,
+                                                           u_hist, acc, u_prev)
         if not recorded:  # non-finite controller output
             status = 1
             break
         violated = False
+        mu3 = (oa[2], ob[2], oc[2])
         for j in range(3):
-            m = np.float64(mu[j])
+            m = np.float64(mu3[j])
             if m > mu_peak[j]:
                 mu_peak[j] = m
             if m > limits[j]:
@@ -438,30 +294,46 @@ def _closed_loop(cg, sc, consts, iflags, scal, quant, ref, cref, fexs, noise, x0
 
 
 import numba  # noqa: E402  (a dependency of the tuner's fast path)
+from numba.core.errors import NumbaIRAssumptionWarning  # noqa: E402
+from numba.extending import register_jitable  # noqa: E402
+
+# the float32 laws (arssmc.core.law32) and the heading's reductions, compiled where the loops call
+# them; the laws' per-sample and per-axis steps inlined into the loops by numba (called, they
+# cost a run ~4 % more: their arguments and results are tuples of up to 66 floats)
+for _fn in (*law32.JITABLE, wrap_pi):
+    register_jitable(inline="always" if _fn in law32.INLINE else "never")(_fn)
 
 
-@numba.njit(cache=True)
-def _wrap_pi(d):
-    """heading.wrap_pi: d reduced to about [-pi, pi], float64."""
-    if -math.pi <= d <= math.pi:
-        return d
-    return d - TWO_PI * math.floor(d / TWO_PI + 0.5)
+def call_quiet(loop, *args):
+    """``loop(*args)`` with numba's NumbaIRAssumptionWarning ignored: its IR inliner leaves the
+    renamed variables of an inlined body out of the caller's scope, which its pedantic SSA check
+    reports when it compiles the loop ("variable ... is not in scope", one per variable; harmless)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumbaIRAssumptionWarning)
+        return loop(*args)
 
 
-@numba.njit(cache=True)
-def _wrap32(d):
-    """heading.wrap32: the board's float32 reduction."""
-    if -PI32 <= d <= PI32:
-        return d
-    return d - TWO_PI32 * np.floor(d * INV_TWO_PI32 + HALF32)
+def _sources_tag() -> str:
+    """A digest of the sources the compiled loops are built from besides their own module."""
+    import hashlib
+    from pathlib import Path
+
+    digest = hashlib.sha256()
+    for path in (law32.__file__, heading.__file__, plant.__file__, __file__):
+        digest.update(Path(path).read_bytes())
+    return digest.hexdigest()[:16]
 
 
-@numba.njit(cache=True)
-def _clip_mag32(x, t):
-    """controllers.clip_mag32 without bit views: the same for every x (a NaN becomes +-t)."""
-    if not abs(x) <= t:
-        return np.float32(math.copysign(t, x))
-    return x
+_SOURCES_TAG = _sources_tag()
+
+
+def jit_cached(fn):
+    """``numba.njit(cache=True)`` of ``fn``, its cache entry named after :func:`_sources_tag`: numba
+    checks only the file of the function it caches, and the law, the heading's reductions, the
+    plant and this module's stepping are compiled into it from other files."""
+    fn.__qualname__ = f"{fn.__name__}_{_SOURCES_TAG}"
+    return numba.njit(cache=True)(fn)
+
 
 
 @numba.njit(cache=True)
@@ -475,56 +347,8 @@ def _pwm_volts(u, vsup, scale32):
     return -v if u < 0.0 else v
 
 
-@numba.njit(cache=True)
-def _sincos32(x, sc):
-    """``controllers.sincos32`` (the firmware's float32 sin/cos), ``sc`` = :func:`sincos_tables`."""
-    n_table = _SC_N
-    ax = abs(x)
-    if ax <= sc[_SC_TINY]:  # |x| <= 2^-6: the tiny pair
-        z = ax * ax
-        s = ax + (ax * z) * sc[_SC_TINY + 1]
-        c = np.float32(1.0) - z * np.float32(0.5)
-        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
-            s = -s
-        return s, c
-    if ax <= sc[_SC_SHORT]:  # |x| <= pi/8: the short pair
-        z = ax * ax
-        s = ax + (ax * z) * (sc[_SC_SHORT + 2] * z + sc[_SC_SHORT + 1])
-        c = np.float32(1.0) + z * ((sc[_SC_SHORT + 4] * z + sc[_SC_SHORT + 3]) * z - np.float32(0.5))
-        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
-            s = -s
-        return s, c
-    n = 0
-    while n < n_table and not ax <= sc[_SC_LIM + n]:  # NaN runs off the table
-        n += 1
-    if n == 0:
-        y = ax
-        q = 0
-    elif n < n_table:
-        y = (ax - sc[_SC_LIM + n_table + n]) - sc[_SC_LIM + 2 * n_table + n]
-        q = n & 3
-    else:
-        m = ax * sc[8] + sc[9]
-        fn = m - sc[9]
-        q = int(fn) & 3 if fn == fn else 0  # the low bits of m: fn is a whole number >= 0
-        y = (ax - fn * sc[6]) - fn * sc[7]
-    z = y * y
-    s = y + (y * z) * ((sc[2] * z + sc[1]) * z + sc[0])
-    c = np.float32(1.0) + z * (((sc[5] * z + sc[4]) * z + sc[3]) * z - np.float32(0.5))
-    if q == 1:
-        s, c = c, -s
-    elif q == 2:
-        s, c = -s, -c
-    elif q == 3:
-        s, c = -c, s
-    if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
-        s = -s
-    return s, c
-
-
-_SINCOS = sincos_tables()
 _KERNEL = numba.njit(cache=True)(_rk4_advance)  # the plant's own RK4 source, compiled
-closed_loop = numba.njit(cache=True)(_closed_loop)
+closed_loop = jit_cached(_closed_loop)
 
 
 # ---------------------------------------------------------------------------- shared stepping
@@ -582,7 +406,7 @@ def _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, 
         my = quant[1] * math.floor(my / quant[1] + 0.5)
     if quant[2] > 0.0:
         mp = quant[2] * math.floor(mp / quant[2] + 0.5)
-    mp = _wrap_pi(mp)
+    mp = wrap_pi(mp)
     slot = k % (lat + 1)
     hist[slot, 0] = mx
     hist[slot, 1] = my
@@ -603,7 +427,7 @@ def _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, 
         else:
             est[1, 0] = est_a * est[1, 0] + est_b * (p0 - est[0, 0])
             est[1, 1] = est_a * est[1, 1] + est_b * (p1 - est[0, 1])
-            est[1, 2] = est_a * est[1, 2] + est_b * _wrap32(p2 - est[0, 2])
+            est[1, 2] = est_a * est[1, 2] + est_b * wrap32(p2 - est[0, 2])
             est[0, 0] = p0
             est[0, 1] = p1
             est[0, 2] = p2
@@ -621,50 +445,28 @@ def _sense(k, x, y, phi, xd, yd, phid, noise, quant, iflags, consts, hist, est, 
 
 
 @numba.njit(cache=True, inline="always")
-def _allocate(k, w, meas, fexs, consts, sc, model):
-    """The law's outputs ``w`` (float32, world frame) as the voltages ``(arx, ary, aph)`` of x, y
-    and the heading in the robot frame (``controllers._allocate32``): rotated by the measured
-    heading, and with ``model`` the drift model's terms (F_ex at sample ``k``; the drag of x
-    and y unless it is isotropic, when the law carries it, as the heading's)."""
-    zero = np.float32(0.0)
-    kfx, kfy, kcx, ksy, kpsi = consts[0], consts[1], consts[3], consts[4], consts[5]
-    sn, c = _sincos32(meas[2], sc)
-    arx = c * w[0] + sn * w[1]
-    ary = c * w[1] - sn * w[0]
-    aph = w[2]
-    if model:
-        fex = np.float32(fexs[k])
-        if kfx == kfy:
-            if kcx != zero:
-                arx = arx + fex * kcx
-            if ksy != zero:
-                ary = ary - fex * ksy
-        else:
-            vxr = c * meas[3] + sn * meas[4]
-            vyr = c * meas[4] - sn * meas[3]
-            arx = arx + (kfx * vxr + fex * kcx)
-            ary = ary + (kfy * vyr - fex * ksy)
-        if kpsi != zero:
-            aph = aph - fex * kpsi
-    return arx, ary, aph
+def _law_inputs(k, meas, cref, fexs):
+    """What a law is given at sample ``k`` (float32, as ``controllers._Controller._inputs``):
+    ``(pose, vel, fex, pos, rvel, racc)`` from the sensed ``meas`` (:func:`_sense`), the
+    controller's reference ``cref`` and F_ex ``fexs``."""
+    f32 = np.float32
+    return ((meas[0], meas[1], meas[2]), (meas[3], meas[4], meas[5]), f32(fexs[k]),
+            (f32(cref[k, 0]), f32(cref[k, 1]), f32(cref[k, 2])),
+            (f32(cref[k, 3]), f32(cref[k, 4]), f32(cref[k, 5])),
+            (f32(cref[k, 6]), f32(cref[k, 7]), f32(cref[k, 8])))
 
 
 @numba.njit(cache=True, inline="always")
-def _record(k, h, arx, ary, aph, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
-    """Sample ``k``'s (period ``h`` = 1 / rate) allocated float32 voltages ``arx, ary, aph`` (x, y and heading in the
-    robot frame; ``sq``: the sum of the law's outputs, for the finiteness check) and tracking
-    errors. The wheel voltages are the Mecanum mixing of the three. Returns ``(a1, a2, a3, a4, adapt,
+def _record(k, h, u, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
+    """Sample ``k``'s (period ``h`` = 1 / rate) commanded float32 wheel voltages ``u``
+    (``law32.allocate32``; ``sq``: the sum of the law's outputs, for the finiteness check) and
+    tracking errors. Returns ``(a1, a2, a3, a4, adapt,
     recorded, bad)``: the applied voltages (the supply's clip with ``clip`` or ``pwm``, the
     8-bit PWM with ``pwm``, also stored in the ring ``u_hist``), whether the next step adapts
     (not frozen by saturation), whether the sample was recorded (``False``: a non-finite
     output, diverged, nothing recorded) and whether it diverged (an error beyond ``e_max`` or
     a command beyond ``u_max``); updates the metrics ``acc`` and ``u_prev``."""
-    pp = arx + ary
-    mm = ary - arx
-    uc0 = mm + aph
-    uc1 = pp - aph
-    uc2 = mm - aph
-    uc3 = pp + aph
+    uc0, uc1, uc2, uc3 = u
     vmax32 = consts[10]
     sat_cmd = abs(uc0) > vmax32 or abs(uc1) > vmax32 or abs(uc2) > vmax32 or abs(uc3) > vmax32
     adapt = not (iflags[0] != 0 and sat_cmd)

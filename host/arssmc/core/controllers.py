@@ -106,9 +106,9 @@ continuous time anyway.
   projection. Not while adaptation is frozen.
 
 The float32 path applies them as the firmware does: ``e`` clipped right after it is formed
-(:func:`clip_mag32`, an integer compare of the bit patterns' magnitudes, so a NaN becomes
-``+-bound``), the leakage as ``lams_new - (h l) (lams - lams0)`` (scaled states, the same rate),
-lambda hat floored by :func:`floor32` after the cap (``-0`` becomes the floor), sigs projected
+(:func:`~arssmc.core.law32.clip_mag32`: the firmware compares the bit patterns' magnitudes as
+integers, so a NaN becomes ``+-bound``), the leakage as ``lams_new - (h l) (lams - lams0)`` (scaled states, the same rate),
+lambda hat floored by :func:`~arssmc.core.law32.floor32` after the cap (``-0`` becomes the floor), sigs projected
 onto ``+-sigma_max / (h kd)`` after its Heun step, ARSMC's Z onto ``+-ki integral_max / kd`` and
 PID's Z onto ``+-c ki integral_max`` after their steps. A clip or a projection is made on every
 axis once one axis has a finite bound (an infinite bound clips only a NaN).
@@ -134,7 +134,12 @@ dtype
 
 ``float32``: the *firmware's* arithmetic, operation for operation, so that the generated
 control core (``codegen/arssmc_codegen/templates``) agrees with it to the last bit on the host
-and on the AVR. It is the same law, rearranged so that the ATmega2560 (soft float: ~97 cycles
+and on the AVR. Its code is :mod:`arssmc.core.law32` (``arssmc_step32``, ``arsmc_step32``,
+``pid_step32`` and their helpers, plain Python over ``numpy.float32``), which the compiled closed
+loops of the tuner and of the robustness study (:mod:`arssmc.tune_eval`,
+:mod:`arssmc.baseline_eval`) compile with numba: one implementation, so their runs are this
+path's runs to the last bit. The float64 path (``step`` below) is written out separately, the
+independent reference both are checked against. It is the same law, rearranged so that the ATmega2560 (soft float: ~97 cycles
 per multiply, ~90 per add with the call) does fewer operations; every rearrangement is exact in
 real arithmetic, so float32 and float64 differ by rounding only. Every constant is computed in
 float64 and rounded once to float32 (``controller.constants`` lists them, float64, by name), the
@@ -144,9 +149,9 @@ comparison of floats is exact (the firmware compares their bit patterns).
 
 Four rules shared by the laws:
 
-- *Zero reference* (:func:`sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
+- *Zero reference* (:func:`~arssmc.core.law32.sub_ref32`): ``e = pos_ref - pose`` and ``edot = vel_ref - vel``,
   except that a reference that is +0 gives ``-pose`` (``-vel``); and the ``acc_ref`` term is left
-  out when ``acc_ref`` is +0 (:func:`is_pos_zero`). Exact in real arithmetic; it only fixes the
+  out when ``acc_ref`` is +0 (:func:`~arssmc.core.law32.is_pos_zero`). Exact in real arithmetic; it only fixes the
   sign of a zero. The firmware drops those operations at compile time on the axes whose
   reference is identically +0 (phi on trajectory I; every acceleration of a piecewise
   trajectory) and tests for +0 on the others.
@@ -159,7 +164,7 @@ Four rules shared by the laws:
   ``P / kd = (kp/kd) e + edot`` costs one multiply; the adaptive states are kept times
   ``c kd`` so that their products with the sliding quantities need no other factor.
 - *Drag in the law, folded at a zero velocity reference* (ARSSMC, ARSMC;
-  :meth:`_Controller._drag_term`): the drag terms of ``w - f`` that the allocation does not
+  :func:`~arssmc.core.law32.drag_term32`): the drag terms of ``w - f`` that the allocation does not
   rotate -- the heading's ``kfz_r phid`` always, and ``kfx_u xd``, ``kfx_u yd`` when the drag is
   isotropic (``kfx_u == kfy_u``: then they are added in the world frame) -- are added by the
   law to its output ``w_j`` (last, one multiply and one add each; ``kf_j`` = ``kfx_u``,
@@ -176,7 +181,7 @@ Four rules shared by the laws:
 Per axis j (``P``, the surface's proportional part over kd, is shared by the predictor and
 the output):
 
-ARSSMC. No explicit integral: the states are ``sigs = sigma / (h kd)``, ``lams = c kd lam h``,
+ARSSMC (:func:`~arssmc.core.law32.arssmc_axis32`). No explicit integral: the states are ``sigs = sigma / (h kd)``, ``lams = c kd lam h``,
 ``mus = c kd mu / delta`` (so ``c lam sigma = lams sigs`` and the Heun steps of sigma and lambda
 lose a multiply each) and the linear combinations ``A``, ``B`` of the integral and sigma that the
 next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1 - kappa h sd1) / kd``,
@@ -198,7 +203,7 @@ next predictor needs (with ``Y = (ki z - kappa sigma) / kd``: ``A = Y + (ki h e1
 states.) Outputs ``sigma = sigs (kd h)``, ``lam = lams (1 / (c kd h))``,
 ``mu = mus (delta / (c kd))``, ``sigmadot = sd kd``.
 
-ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = Z + (ki h / kd) e1``,
+ARSMC (:func:`~arssmc.core.law32.arsmc_axis32`). States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = Z + (ki h / kd) e1``,
 ``s1`` (the previous s / kd), ``mus = c kd mu / delta``::
 
     P = (kp/kd) e + edot;  ke = (ki h/2 / kd) e
@@ -210,15 +215,16 @@ ARSMC. States ``Z = ki z / kd`` through ``E = Z + (ki h/2 / kd) e1`` and ``Zp = 
 
 Outputs ``sigma = s kd``, ``lam``, ``mu = mus (delta / (c kd))``.
 
-PID, with the g+ scale ``c_j`` folded into its gains::
+PID (:func:`~arssmc.core.law32.pid_axis32`), with the g+ scale ``c_j`` folded into its gains::
 
     P = (c kp) e + (c kd) edot;  ke = (c ki h/2) e
     Z = E + ke                                            # not at sample 0 (Z = 0 there)
     w = P + Z;  E = Z + ke
 
-Allocation: ``s, c = sincos32(phi)`` (:func:`sincos32`, the firmware's polynomial, not
-``numpy.sin``). When ``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y;
-the law has added ``kfx_u xd``, ``kfx_u yd`` to ``w_x``, ``w_y``, or folded them)::
+Allocation (:func:`~arssmc.core.law32.allocate32`): ``s, c = sincos32(phi)``
+(:func:`~arssmc.core.law32.sincos32`, the firmware's polynomial, not ``numpy.sin``). When
+``kfx_u == kfy_u`` (float32; isotropic drag, e.g. friction_x = friction_y; the law has added
+``kfx_u xd``, ``kfx_u yd`` to ``w_x``, ``w_y``, or folded them)::
 
     arx = c w_x + s w_y [+ fex kcx_u];  ary = c w_y - s w_x [- fex ksy_u]   # [...] only if the constant is not 0
 
@@ -236,7 +242,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .heading import wrap32, wrap_pi
+from .heading import wrap_pi
+from .law32 import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCOS_NP1,  # noqa: F401 (the firmware's sin/cos)
+                    SINCOS_NP2, SINCOS_P1, SINCOS_P2, SINCOS_S, SINCOS_SHORT_C, SINCOS_SHORT_LIMIT,
+                    SINCOS_SHORT_S, SINCOS_TINY_LIMIT, SINCOS_TINY_S, SINCOS_TWO_OVER_PI, ARSMC_ROWS,
+                    ARSSMC_ROWS, PID_ROWS, allocate32, arsmc_flags, arsmc_initial32, arsmc_outputs32,
+                    arsmc_step32, arsmc_table, arssmc_flags, arssmc_initial32, arssmc_outputs32,
+                    arssmc_step32, arssmc_table, clip_mag32, drag_term32, floor32, is_pos_zero,
+                    mu_term32, pid_flags, pid_initial32, pid_step32, pid_table, sincos32, sub_ref32)
 from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
 
 
@@ -261,152 +274,6 @@ def _dtype_tools(dtype):
     raise ValueError(f"dtype: expected float64 or float32, got {dtype!r}")
 
 
-# ----------------------------------------------------------------------------- float32 sin/cos
-# The firmware's sin/cos (one reduction, both functions): avr-libc's sinf + cosf cost ~3,500
-# cycles on the ATmega2560; this costs 9 multiplies and 7 adds (plus 2 adds to reduce), 6 and 6
-# on the short path, 3 and 2 on the tiny path (both below).
-# Reduction: |x| in ((n - 1/2) pi/2, (n + 1/2) pi/2] for n = 0 .. SINCOS_N_TABLE - 1 by comparison
-# with SINCOS_LIMITS, then y = (|x| - n P1) - n P2 (Cody-Waite: P1 = pi/2 to 20 bits, so n P1
-# is exact and, by Sterbenz's lemma, so is |x| - n P1; P2 = pi/2 - P1). Beyond the table:
-# n = rint(|x| 2/pi) by the 1.5 2^23 trick, y = (|x| - n P1) - n P2 with rounded products.
-# On [-pi/4, pi/4] (z = y^2): sin y = y + (y z) ((S3 z + S2) z + S1) (Cephes sinf's minimax
-# coefficients), cos y = 1 + z (((C3 z + C2) z + C1) z - 1/2) (Cephes cosf's); within 1.1 ulp of
-# the exact values. Then the quadrant n mod 4 and the sign of x.
-# Short path for |x| <= pi/8 (a heading that stays near 0), tested after the tiny path (below)
-# and before the reduction: no reduction, and two terms less of each polynomial, sin y = y + (y z) (T2 z + T1),
-# cos y = 1 + z ((D2 z + D1) z - 1/2) with minimax coefficients for [-pi/8, pi/8] (fitted by
-# Lawson iterations in float64, relative error of sin, absolute of cos): within 0.9 ulp when
-# evaluated in float32; 6 multiplies and 6 adds.
-# Tiny path for |x| <= 2^-6 (the heading of a robot that holds it: phi of trajectory I stays
-# below 1 mrad), tested before the short one: sin x = x + (x z) U1 with U1 = -1/6 (rounded once),
-# cos x = 1 - z/2 (z/2 exact), z = x^2; 3 multiplies and 2 adds. Accuracy (an ulp is float32's at
-# the exact value: > |v| 2^-24, and 2^-24 for cos x in [1 - 2^-13, 1)), with x^2 <= 2^-12:
-# - sin: the series left out, x^5/120 - ..., is below 2^-24 x / 120; the roundings of z, x z,
-#   (x z) U1 and of U1 itself change x^3/6 by at most 4.01 2^-24 x^3/6 <= 0.00017 2^-24 x; so
-#   x + (x z) U1 is within 0.0085 ulp of sin x, and its rounding within 0.51 ulp;
-# - cos: x^4/24 - ... is below 2^-24 / 24, the rounding of z moves z/2 by at most 2^-24 x^2/2
-#   <= 2^-37; so 1 - z/2 is within 0.042 ulp of cos x, and its rounding within 0.55 ulp
-# (tests/test_controllers.py measures both against float64 over the tier). The bound is set by
-# cos: its dropped x^4/24 must stay well below half an ulp of 1 (2^-25), i.e. z^2/24 < 2^-25,
-# z < 0.87 2^-10, |x| < 0.029; 2^-6 keeps it 12 times smaller, 2^-5 would break it.
-SINCOS_S = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)  # S1, S2, S3
-SINCOS_C = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)  # C1, C2, C3
-SINCOS_SHORT_LIMIT = math.pi / 8  # float64; rounded once (the C compares bit patterns)
-SINCOS_SHORT_S = (-0.16666463036136786, 0.008290754909119747)  # T1, T2
-SINCOS_SHORT_C = (0.04166632687127489, -0.0013829393658398035)  # D1, D2
-SINCOS_TINY_LIMIT = 2.0 ** -6  # exact in float32
-SINCOS_TINY_S = -1.0 / 6.0  # U1; float64, rounded once
-SINCOS_N_TABLE = 9
-SINCOS_P1 = round(math.pi / 2 * 2 ** 19) / 2 ** 19  # 1.5707969665527344: 20 significant bits
-SINCOS_P2 = math.pi / 2 - SINCOS_P1
-SINCOS_TWO_OVER_PI = 2.0 / math.pi
-SINCOS_MAGIC = 1.5 * 2.0 ** 23  # x + MAGIC rounds x (|x| < 2^22) to an integer, in the low bits
-SINCOS_LIMITS = tuple((n + 0.5) * math.pi / 2 for n in range(SINCOS_N_TABLE))  # float64; rounded once
-SINCOS_NP1 = tuple(n * SINCOS_P1 for n in range(SINCOS_N_TABLE))  # exact in float32
-SINCOS_NP2 = tuple(n * SINCOS_P2 for n in range(SINCOS_N_TABLE))  # float64; rounded once
-
-_f32 = np.float32
-_S = tuple(_f32(v) for v in SINCOS_S)
-_C = tuple(_f32(v) for v in SINCOS_C)
-_LIM = tuple(_f32(v) for v in SINCOS_LIMITS)
-_NP1 = tuple(_f32(v) for v in SINCOS_NP1)
-_NP2 = tuple(_f32(v) for v in SINCOS_NP2)
-_P1, _P2 = _f32(SINCOS_P1), _f32(SINCOS_P2)
-_TWO_OVER_PI, _MAGIC = _f32(SINCOS_TWO_OVER_PI), _f32(SINCOS_MAGIC)
-_HALF, _ONE = _f32(0.5), _f32(1.0)
-_SHORT_LIM = _f32(SINCOS_SHORT_LIMIT)
-_T = tuple(_f32(v) for v in SINCOS_SHORT_S)
-_D = tuple(_f32(v) for v in SINCOS_SHORT_C)
-_TINY_LIM = _f32(SINCOS_TINY_LIMIT)
-_U1 = _f32(SINCOS_TINY_S)
-
-
-def sincos32(x) -> tuple:
-    """``(sin x, cos x)`` as the firmware computes them in float32 (see the comment above)."""
-    x = _f32(x)
-    ax = np.abs(x)
-    if ax <= _TINY_LIM:
-        z = ax * ax
-        s = ax + (ax * z) * _U1
-        c = _ONE - z * _HALF  # the firmware halves by the exponent (ctl_half): the same bits
-        return (-s if np.signbit(x) else s), c
-    if ax <= _SHORT_LIM:
-        T1, T2 = _T
-        D1, D2 = _D
-        z = ax * ax
-        s = ax + (ax * z) * (T2 * z + T1)
-        c = _ONE + z * ((D2 * z + D1) * z - _HALF)
-        return (-s if np.signbit(x) else s), c
-    n = 0
-    while n < SINCOS_N_TABLE and not ax <= _LIM[n]:  # NaN runs off the table, as in the C
-        n += 1
-    if n == 0:
-        y = ax
-        q = 0
-    elif n < SINCOS_N_TABLE:
-        y = (ax - _NP1[n]) - _NP2[n]
-        q = n & 3
-    else:
-        m = ax * _TWO_OVER_PI + _MAGIC
-        fn = m - _MAGIC
-        q = int(np.array(m, dtype=np.float32).view(np.uint32)) & 3
-        y = (ax - fn * _P1) - fn * _P2
-    S1, S2, S3 = _S
-    C1, C2, C3 = _C
-    z = y * y
-    s = y + (y * z) * ((S3 * z + S2) * z + S1)
-    c = _ONE + z * (((C3 * z + C2) * z + C1) * z - _HALF)
-    if q == 1:
-        s, c = c, -s
-    elif q == 2:
-        s, c = -s, -c
-    elif q == 3:
-        s, c = -c, s
-    if np.signbit(x):
-        s = -s
-    return s, c
-
-
-def mu_term32(mus, sd, delta):
-    """``mu sat(sd / delta)`` of the float32 path, with ``mus = mu / delta``."""
-    if np.abs(sd) <= delta:
-        return mus * sd
-    return np.copysign(mus * delta, sd)
-
-
-def _bits32(x) -> int:
-    return int(np.float32(x).view(np.uint32))
-
-
-def clip_mag32(x, t):
-    """``x`` with its magnitude bounded by ``t >= 0`` (float32 path: the bit patterns' magnitudes
-    compared as integers, so a NaN becomes ``+-t``); ``copysign(t, x)`` beyond it."""
-    if (_bits32(x) & 0x7FFFFFFF) > _bits32(t):
-        return np.copysign(t, x)
-    return x
-
-
-def floor32(x, t):
-    """``max(x, t)`` for ``t >= +0`` (float32 path: bit patterns compared as int32, so -0 and
-    every negative ``x`` become ``t``)."""
-    b = _bits32(x)
-    if (b - (1 << 32) if b & 0x80000000 else b) < _bits32(t):
-        return t
-    return x
-
-
-def is_pos_zero(x) -> bool:
-    """``x`` is +0 (bit pattern 0): the float32 path's test for a reference that is zero."""
-    return x == 0 and math.copysign(1.0, x) > 0
-
-
-def sub_ref32(r, x):
-    """``r - x`` of the float32 path, but ``-x`` when ``r`` is +0 (an axis whose reference is
-    identically zero costs no subtraction on the board; ``-x`` and ``0 - x`` differ only in the
-    sign of a zero result, and this rule fixes which one)."""
-    return -x if is_pos_zero(r) else r - x
-
-
 def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0) -> dict:
     """The folded model constants of ``g+(phi)(w - f)`` (float64), by the docstring's names."""
     M, I = robot.mass_kg, robot.inertia_kgm2
@@ -427,8 +294,8 @@ def model_constants(robot: Robot, f_ex_angle_rad: float = 0.0, f_ex_lever_m: flo
 
 def _body_accelerations(c, s, vel, fex, wx, wy, wp, model: bool, drift):
     """``w`` rotated into the body frame by ``(c, s) = (cos phi, sin phi)``, plus (``model``)
-    the drift model's terms with ``drift = (kfx, kfy, kfz, kcx, ksy, kpsi)``: the same
-    operations in the same order for float64 and for the float32 path's general case."""
+    the drift model's terms with ``drift = (kfx, kfy, kfz, kcx, ksy, kpsi)`` (the float64 path;
+    the float32 path's general case, ``law32.allocate32``, makes the same operations for x and y)."""
     kfx, kfy, kfz, kcx, ksy, kpsi = drift
     arx = c * wx + s * wy
     ary = c * wy - s * wx
@@ -472,11 +339,9 @@ class _Controller:
                   "kcx_u": ku * mc["kcx"], "ksy_u": ku * mc["ksy"], "kpsi_r": kr * mc["kpsi"]}
         self.constants.update(scaled)
         self._kf_axis = (scaled["kfx_u"], scaled["kfy_u"], scaled["kfz_r"])  # float64: each axis's drag
+        # float32 path: law32's m32 (the law adds the drag of phi, and of x and y when it is
+        # isotropic, kfx_u == kfy_u: law32.drag_term32)
         self._m32 = tuple(cast(scaled[k]) for k in ("kfx_u", "kfy_u", "kfz_r", "kcx_u", "ksy_u", "kpsi_r"))
-        self._kf32 = self._m32[:3]  # each axis's drag constant, float32 path
-        # float32 path: the axes whose drag term the law adds (module docstring, dtype): phi,
-        # and x and y when the drag is isotropic (the allocation adds it in the world frame)
-        self._drag_axes = (0, 1, 2) if self._m32[0] == self._m32[1] else (2,)
         self._h = cast(self.period_s)
         self._h2 = cast(0.5 * self.period_s)
         self._vmax = cast(float(supply.voltage_v))
@@ -524,40 +389,6 @@ class _Controller:
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
 
-    def _drag_term(self, j: int, vel_ref, acc_ref) -> tuple:
-        """``(folds, add)`` of the float32 path for axis ``j`` (module docstring, dtype): whether
-        the law takes the axis's drag term into its edot gain (its drag is one the law handles
-        and its velocity and acceleration references are +0), and whether it adds the term to
-        its output instead."""
-        if j not in self._drag_axes:
-            return False, False
-        folds = is_pos_zero(acc_ref) and is_pos_zero(vel_ref)
-        return folds, not folds
-
-    def _allocate32(self, phi, vel, fex, wx, wy, wp, model: bool):
-        """The float32 path's ``g+(phi) (w - f)`` (see the module docstring, dtype): ``w``
-        already carries the g+ scales (``ku``, ``ku``, ``kr``), and so do the drift constants;
-        with the drift model ``w`` already includes the drag terms the law adds (:meth:`_drag_term`:
-        the heading's, and with isotropic drag those of x and y)."""
-        kfx, kfy, _kfz, kcx, ksy, kpsi = self._m32  # (kfz: in wp)
-        s, c = sincos32(phi)
-        if model and kfx == kfy:
-            arx = c * wx + s * wy
-            ary = c * wy - s * wx
-            if kcx != 0:
-                arx = arx + fex * kcx
-            if ksy != 0:
-                ary = ary - fex * ksy
-        else:  # (its heading term, the float64 path's, is not the float32 path's: left unused)
-            arx, ary, _ = _body_accelerations(c, s, vel, fex, wx, wy, wp, model, self._m32)
-        aph = wp
-        if model and kpsi != 0:
-            aph = aph - fex * kpsi
-        p = arx + ary
-        m = ary - arx
-        r = aph
-        return (m + r, p - r, m - r, p + r)
-
     def _saturated(self, u) -> bool:
         vm = self._vmax
         return abs(u[0]) > vm or abs(u[1]) > vm or abs(u[2]) > vm or abs(u[3]) > vm
@@ -596,46 +427,20 @@ class Arssmc(_Controller):
                              self._kapd, self._kl, self._km, self._idl, self._lmax, self._mmax,
                              self._lmin, self._smax, self._emax, self._hleak, self._kapi,
                              self._lam0, self._mu0))
-        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
-        # sliding quantities are kept divided by kd, the adaptive states times c kd
-        c = self._gscale
-        h = self.period_s
-        kd = g.kd
-        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
-        self._kaph2 = self._vec("kaph2", [h2 * k for k in g.kappa])
-        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
-        self._kpdcf = self._vec("c_kp_over_kd_drag",
-                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
-        self._kwdc = self._vec("c_over_h2", [s / h2 for s in c])
-        self._klc = self._vec("c_h2_rho_h2_kd3", [s * h2 * r * h * h * d ** 3 for s, r, d in zip(c, g.rho, kd)])
-        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
-                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
-        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
-        ckd = [s * d for s, d in zip(c, kd)]
-        self._lmaxc = self._vec("c_kd_lambda_max_h", [s * v * h for s, v in zip(ckd, g.lambda_max)])
-        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
-        self._lam0c = self._vec("c_kd_lambda0_h", [s * v * h for s, v in zip(ckd, g.lambda0)])
-        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
-        self._cs = self._vec("c_scale", c)
-        self._kdh = self._vec("kd_h", [d * h for d in kd])
-        self._kd32 = self._vec("kd", kd)
-        self._ich = self._vec("inv_c_kd_h", [1.0 / (s * h) for s in ckd])
-        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
-        self._lminc = self._vec("c_kd_lambda_min_h", [s * v * h for s, v in zip(ckd, g.lambda_min)])
-        self._smaxs = self._vec("sigma_max_over_h_kd", [v / (h * d) for v, d in zip(g.sigma_max, kd)])
-        self._half = self._cast(0.5)
-        self._ax32 = tuple(zip(self._kpd, self._kih2d, self._kaph2, self._kpdc, self._kpdcf, self._kwdc,
-                               self._klc, self._kmsc, self._dl, self._lmaxc, self._mmaxc, self._cs,
-                               self._kdh, self._kd32, self._ich, self._dlc, self._lminc, self._smaxs,
-                               self._emax, self._hleak, self._lam0c, self._mu0c))
-        self._bounded32 = (any(math.isfinite(v) for v in g.sigma_max),
-                           any(math.isfinite(v) for v in g.error_max))
+        # float32 path (module docstring, dtype; law32.arssmc_step32): c = the g+ scale of the
+        # axis (ku, ku, kr); the sliding quantities are kept divided by kd, the adaptive states
+        # times c kd; per axis a row of law32.ARSSMC_ROWS
+        table = arssmc_table(g, self.period_s, self._gscale, self._kf_axis)
+        cols = {name: self._vec(name, table[name]) for name in ARSSMC_ROWS}
+        self._ax32 = tuple(tuple(cols[name][j] for name in ARSSMC_ROWS) for j in range(3))
+        self._kdh = cols["kd_h"]
+        self._flags32 = arssmc_flags(g)
 
     def reset(self) -> None:
         zero = self._zero
         if self.float32:
             # per axis: (sigma / (h kd), c kd lam h, c kd mu / delta, A, B, previous sigmadot / kd)
-            self._st = [(zero, self._lam0c[j], self._mu0c[j], zero, zero, zero) for j in range(3)]
+            self._st = [arssmc_initial32(g) for g in self._ax32]
         else:
             # per axis: (z, sigma, lam, mu, previous e, previous sigmadot)
             self._st = [(zero, zero, self._lam0[j], self._mu0[j], zero, zero) for j in range(3)]
@@ -644,65 +449,16 @@ class Arssmc(_Controller):
 
     def _step32(self, meas, ref) -> ControlOutput:
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
-        st = self._st
-        first = self._first
         adapt = not (self._freeze and self._sat)
-        w = [None, None, None]
-        outs = []
-        half = self._half
-        sig_bounded, e_clipped = self._bounded32
-        leaks = self._leaks
-        for j, (kpd, kih2d, kaph2, ckpd, ckpdf, kwd, kl, kms, dl, lmaxs, mmaxs, cs, kdh, kd, ich, dlc,
-                lmins, smaxs, emax, hleak, lam0s, mu0s) in enumerate(self._ax32):
-            sigs, lams, mus, A, B, s1 = st[j]
-            e = sub_ref32(pos[j], pose[j])
-            if j == 2:
-                e = wrap32(e)
-            ed = sub_ref32(rvel[j], vel[j])
-            if e_clipped:
-                e = clip_mag32(e, emax)
-            P = kpd * e + ed
-            ke = kih2d * e
-            if first:
-                y = self._zero
-            else:
-                sd2 = P + A
-                T = s1 + sd2
-                y = (B + ke) - kaph2 * sd2
-                if adapt:
-                    lam_new = lams + kl * (sigs * T + s1 * sd2)
-                    mu_new = mus + kms * (abs(s1) + abs(sd2))
-                    if leaks:
-                        lam_new = lam_new - hleak * (lams - lam0s)
-                        mu_new = mu_new - hleak * (mus - mu0s)
-                    lams, mus = lam_new, mu_new
-                    if lams > lmaxs:
-                        lams = lmaxs
-                    lams = floor32(lams, lmins)
-                    if mus > mmaxs:
-                        mus = mmaxs
-                sigs = sigs + T * half
-                if sig_bounded:
-                    sigs = clip_mag32(sigs, smaxs)
-            sd = P + y
-            dn = ke - kaph2 * sd
-            B = y + dn
-            A = B + dn
-            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
-            v = (ckpdf if folds else ckpd) * ed + kwd * dn
-            if not is_pos_zero(racc[j]):
-                v = v + cs * racc[j]
-            w[j] = (v + lams * sigs) + mu_term32(mus, sd, dl)
-            if add_drag:
-                w[j] = w[j] + self._kf32[j] * vel[j]
-            st[j] = (sigs, lams, mus, A, B, sd)
-            outs.append((sigs * kdh, lams * ich, mus * dlc, sd * kd))
-        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
+        a, b, c, u = arssmc_step32(self._ax32, self._st, pose, vel, fex, pos, rvel, racc, self._first, adapt,
+                                   self._flags32, self._m32)
+        self._st = [a[:6], b[:6], c[:6]]
         self._first = False
         self._sat = self._saturated(u)
-        a, b, c = outs
-        return ControlOutput(u, (a[0], b[0], c[0]), (a[1], b[1], c[1]), (a[2], b[2], c[2]),
-                             (a[3], b[3], c[3]))
+        G = self._ax32
+        oa, ob, oc = arssmc_outputs32(G[0], a), arssmc_outputs32(G[1], b), arssmc_outputs32(G[2], c)
+        return ControlOutput(u, (oa[0], ob[0], oc[0]), (oa[1], ob[1], oc[1]), (oa[2], ob[2], oc[2]),
+                             (oa[3], ob[3], oc[3]))
 
     def integral_states(self) -> tuple:
         """The integral of the surface, sigma, per axis (the law's integral state)."""
@@ -774,93 +530,43 @@ class Arsmc(_Controller):
         self._emax = self._vec("error_max", g.error_max)
         self._hleak = self._vec("h_leakage", [self.period_s * v for v in g.leakage])
         self._leaks = any(v > 0 for v in g.leakage)
-        self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
-                           any(math.isfinite(v) for v in g.error_max))
-        # float32 path (module docstring, dtype): c = the g+ scale of the axis (ku, ku, kr); the
-        # surface is kept divided by kd, mu times c kd
-        c = self._gscale
-        kd = g.kd
-        ckd = [s * d for s, d in zip(c, kd)]
-        self._kih2d = self._vec("kih2_over_kd", [h2 * i / d for i, d in zip(g.ki, kd)])
-        self._kpdc = self._vec("c_kp_over_kd", [s * p / d for s, p, d in zip(c, g.kp, kd)])
-        self._kpdcf = self._vec("c_kp_over_kd_drag",
-                                [s * p / d - f for s, p, d, f in zip(c, g.kp, kd, self._kf_axis)])
-        self._kidc = self._vec("c_ki_over_kd", [s * i / d for s, i, d in zip(c, g.ki, kd)])
-        self._lamc = self._vec("c_kd_lam", [s * v for s, v in zip(ckd, g.lam)])
-        self._kmsc = self._vec("c_h2_gamma_over_delta_kd2",
-                               [s * h2 * y / dl * d * d for s, y, dl, d in zip(c, g.gamma, g.delta, kd)])
-        self._dl = self._vec("delta_over_kd", [dl / d for dl, d in zip(g.delta, kd)])
-        self._mu0c = self._vec("c_kd_mu0_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu0, g.delta)])
-        self._mmaxc = self._vec("c_kd_mu_max_over_delta", [s * m / dl for s, m, dl in zip(ckd, g.mu_max, g.delta)])
-        self._cs = self._vec("c_scale", c)
-        self._kd32 = self._vec("kd", kd)
-        self._dlc = self._vec("delta_over_c_kd", [dl / s for s, dl in zip(ckd, g.delta)])
-        self._zmaxc = self._vec("ki_integral_max_over_kd", [i * v / d if i > 0 else INF_F
-                                                            for i, v, d in zip(g.ki, g.integral_max, kd)])
-        self._kdki = self._vec("kd_over_ki", [d / i if i > 0 else 0.0 for d, i in zip(kd, g.ki)])
+        # float32 path (module docstring, dtype; law32.arsmc_step32): c = the g+ scale of the axis
+        # (ku, ku, kr); the surface is kept divided by kd, mu times c kd; per axis a row of
+        # law32.ARSMC_ROWS
+        table = arsmc_table(g, self.period_s, self._gscale, self._kf_axis)
+        cols = {name: self._vec(name, table[name]) for name in ARSMC_ROWS}
+        self._ax32 = tuple(tuple(cols[name][j] for name in ARSMC_ROWS) for j in range(3))
+        self._flags32 = arsmc_flags(g)
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._mu = list(self._mu0c if self.float32 else self._mu0)  # float32 path: c kd mu / delta
+        self._mu = list(self._mu0)
         self._e1 = [zero, zero, zero]
         self._s1 = [zero, zero, zero]
-        self._zp = [zero, zero, zero]  # float32 path: Zp; self._e1 holds E, self._z holds Z
+        if self.float32:  # per axis: (Z = ki z / kd, E, Zp, previous s / kd, c kd mu / delta)
+            self._st = [arsmc_initial32(g) for g in self._ax32]
         self._first = True
         self._sat = False
 
     def _step32(self, meas, ref) -> ControlOutput:
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
-        first = self._first
         adapt = not (self._freeze and self._sat)
-        Zs, Es, Zps, s1v, mus = self._z, self._e1, self._zp, self._s1, self._mu
-        so = [None, None, None]
-        mo = [None, None, None]
-        w = [None, None, None]
-        z_bounded, e_clipped = self._bounded32
-        for j in range(3):
-            e = sub_ref32(pos[j], pose[j])
-            if j == 2:
-                e = wrap32(e)
-            ed = sub_ref32(rvel[j], vel[j])
-            if e_clipped:
-                e = clip_mag32(e, self._emax[j])
-            P = self._kpd[j] * e + ed
-            ke = self._kih2d[j] * e
-            if first:
-                Z = self._zero
-            else:
-                Z = Es[j] + ke
-                if z_bounded:
-                    Z = clip_mag32(Z, self._zmaxc[j])
-                s2 = P + Zps[j]
-                if adapt:
-                    m = mus[j] + self._kmsc[j] * (abs(s1v[j]) + abs(s2))
-                    if self._leaks:
-                        m = m - self._hleak[j] * (mus[j] - self._mu0c[j])
-                    mus[j] = m if not m > self._mmaxc[j] else self._mmaxc[j]
-            s = P + Z
-            E = Z + ke
-            Zs[j], Es[j], Zps[j], s1v[j] = Z, E, E + ke, s
-            folds, add_drag = self._drag_term(j, rvel[j], racc[j])
-            v = (self._kpdcf[j] if folds else self._kpdc[j]) * ed + self._kidc[j] * e
-            if not is_pos_zero(racc[j]):
-                v = v + self._cs[j] * racc[j]
-            w[j] = (v + self._lamc[j] * s) + mu_term32(mus[j], s, self._dl[j])
-            if add_drag:
-                w[j] = w[j] + self._kf32[j] * vel[j]
-            so[j] = s * self._kd32[j]
-            mo[j] = mus[j] * self._dlc[j]
-        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], True)
+        a, b, c, u = arsmc_step32(self._ax32, self._st, pose, vel, fex, pos, rvel, racc, self._first, adapt,
+                                  self._flags32, self._m32)
+        self._st = [a[:5], b[:5], c[:5]]
         self._first = False
         self._sat = self._saturated(u)
+        G = self._ax32
+        oa, ob, oc = arsmc_outputs32(G[0], a), arsmc_outputs32(G[1], b), arsmc_outputs32(G[2], c)
         zero = self._zero
-        return ControlOutput(u, tuple(so), self._lamf, tuple(mo), (zero, zero, zero))
+        return ControlOutput(u, (oa[0], ob[0], oc[0]), (oa[1], ob[1], oc[1]), (oa[2], ob[2], oc[2]),
+                             (zero, zero, zero))
 
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
         if self.float32:  # Z = ki z / kd: z = Z (kd / ki) in float32, as the firmware's DIAG
-            return tuple(float(Z * k) for Z, k in zip(self._z, self._kdki))
+            return tuple(float(st[0] * g[17]) for st, g in zip(self._st, self._ax32))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
@@ -915,48 +621,29 @@ class Pid(_Controller):
         self._kp = self._vec("kp", g.kp)
         self._ki = self._vec("ki", g.ki)
         self._kd = self._vec("kd", g.kd)
-        # float32 path: the g+ scales folded into the gains (module docstring, dtype)
-        mc = self.constants
-        scale = (mc["ku"], mc["ku"], mc["kr"])
-        h2 = 0.5 * self.period_s
-        self._kpu = self._scaled("kp_scaled", g.kp, scale)
-        self._kdu = self._scaled("kd_scaled", g.kd, scale)
-        self._kih2u = self._scaled("kih2_scaled", [h2 * i for i in g.ki], scale)
         self._zmax = self._vec("integral_max", g.integral_max)
         self._emax = self._vec("integral_error_max", g.integral_error_max)
-        self._zmaxu = self._scaled("ki_integral_max_scaled", [i * v if i > 0 else INF_F
-                                                              for i, v in zip(g.ki, g.integral_max)], scale)
-        self._bounded32 = (any(math.isfinite(v) for v in g.integral_max),
-                           any(math.isfinite(v) for v in g.integral_error_max))
-        self._inv_cki = self._vec("inv_c_ki", [1.0 / (i * s) if i > 0 else 0.0 for i, s in zip(g.ki, scale)])
+        # float32 path (module docstring, dtype; law32.pid_step32): the g+ scales folded into the
+        # gains; per axis a row of law32.PID_ROWS
+        table = pid_table(g, self.period_s, self._gscale)
+        cols = {name: self._vec(name, table[name]) for name in PID_ROWS}
+        self._ax32 = tuple(tuple(cols[name][j] for name in PID_ROWS) for j in range(3))
+        self._flags32 = pid_flags(g)
 
     def reset(self) -> None:
         zero = self._zero
         self._z = [zero, zero, zero]
-        self._e1 = [zero, zero, zero]  # float32 path: E
+        self._e1 = [zero, zero, zero]
+        if self.float32:  # per axis: (Z = c ki z, E)
+            self._st = [pid_initial32(g) for g in self._ax32]
         self._first = True
         self._sat = False
 
     def _step32(self, meas, ref) -> ControlOutput:
         pose, vel, fex, pos, rvel, racc = self._inputs(meas, ref)
-        first = self._first
-        Es = self._e1
-        w = [None, None, None]
-        z_bounded, e_clipped = self._bounded32
-        for j in range(3):
-            e = sub_ref32(pos[j], pose[j])
-            if j == 2:
-                e = wrap32(e)
-            ed = sub_ref32(rvel[j], vel[j])
-            P = self._kpu[j] * e + self._kdu[j] * ed
-            ke = self._kih2u[j] * (clip_mag32(e, self._emax[j]) if e_clipped else e)
-            Z = self._zero if first else Es[j] + ke
-            if z_bounded and not first:
-                Z = clip_mag32(Z, self._zmaxu[j])
-            w[j] = P + Z
-            Es[j] = Z + ke
-            self._z[j] = Z
-        u = self._allocate32(pose[2], vel, fex, w[0], w[1], w[2], False)
+        a, b, c, u = pid_step32(self._ax32, self._st, pose, vel, fex, pos, rvel, racc, self._first,
+                                self._flags32, self._m32)
+        self._st = [a[:2], b[:2], c[:2]]
         self._first = False
         self._sat = self._saturated(u)
         zero = self._zero
@@ -966,7 +653,7 @@ class Pid(_Controller):
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
         if self.float32:  # Z = c ki z: z = Z (1 / (c ki)) in float32, as the firmware's DIAG
-            return tuple(float(Z * k) for Z, k in zip(self._z, self._inv_cki))
+            return tuple(float(st[0] * g[5]) for st, g in zip(self._st, self._ax32))
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
