@@ -298,8 +298,9 @@ from numba.core.errors import NumbaIRAssumptionWarning  # noqa: E402
 from numba.extending import register_jitable  # noqa: E402
 
 # the float32 laws (arssmc.core.law32) and the heading's reductions, compiled where the loops call
-# them; the laws' per-sample and per-axis steps inlined into the loops by numba (called, they
-# cost a run ~4 % more: their arguments and results are tuples of up to 66 floats)
+# them; the laws' per-sample steps inlined into the loops by numba (called, they cost a run ~4 %
+# more: their arguments and results are tuples of up to 66 floats; inlining the per-axis steps
+# too gains nothing and doubles the compile time)
 for _fn in (*law32.JITABLE, wrap_pi):
     register_jitable(inline="always" if _fn in law32.INLINE else "never")(_fn)
 

@@ -540,4 +540,4 @@ JITABLE = (wrap32, bits32, sincos32, mu_term32, clip_mag32, floor32, is_pos_zero
            drag_term32, allocate32, saturated32, arssmc_initial32, arssmc_axis32, arssmc_outputs32,
            arssmc_step32, arsmc_initial32, arsmc_axis32, arsmc_outputs32, arsmc_step32, pid_initial32,
            pid_axis32, pid_step32)
-INLINE = (arssmc_step32, arsmc_step32, pid_step32, arssmc_axis32, arsmc_axis32, pid_axis32)  # inlined by the compiled loops
+INLINE = (arssmc_step32, arsmc_step32, pid_step32)  # inlined by the compiled loops
