@@ -42,7 +42,7 @@ def fold_gains(spec: Spec, kind: str, gains, psi_rad: float = 0.0, lever_m: floa
     c = spec.controller
     ctl = make_controller(kind, gains, spec.robot, spec.supply, c.anti_windup, c.period_s, np.float32,
                           psi_rad, lever_m)
-    return ctl._ax32, ctl._flags32
+    return ctl.folded32()
 
 
 def _unused(kind: str) -> tuple:

@@ -312,6 +312,8 @@ def _body_accelerations(c, s, vel, fex, wx, wy, wp, model: bool, drift):
 
 class _Controller:
     kind = ""
+    _ax32: tuple  # float32 path: the law's folded constants per axis (law32's rows, set by _setup)
+    _flags32: tuple  # float32 path: the law's bound flags
 
     def __init__(self, gains, robot: Robot, supply: Supply, anti_windup: str, period_s: float,
                  dtype=np.float64, f_ex_angle_rad: float = 0.0, f_ex_lever_m: float = 0.0):
@@ -388,6 +390,12 @@ class _Controller:
         m = ku * (ary - arx)
         r = kr * aph
         return (m + r, p - r, m - r, p + r)
+
+    def folded32(self) -> tuple:
+        """``(G, flags)`` of the float32 path: its folded constants per axis (3 tuples of float32
+        in the order of the law's ``law32.*_ROWS``) and its bound flags, as
+        :mod:`arssmc.core.law32`'s step takes them (float32 controllers only)."""
+        return self._ax32, self._flags32
 
     def _saturated(self, u) -> bool:
         vm = self._vmax
@@ -566,7 +574,7 @@ class Arsmc(_Controller):
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
         if self.float32:  # Z = ki z / kd: z = Z (kd / ki) in float32, as the firmware's DIAG
-            return tuple(float(st[0] * g[17]) for st, g in zip(self._st, self._ax32))
+            return tuple(float(st[0] * g[17]) for st, g in zip(self._st, self._ax32))  # g[17]: kd_over_ki
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
@@ -653,7 +661,7 @@ class Pid(_Controller):
     def integral_states(self) -> tuple:
         """The integral of the error, z, per axis."""
         if self.float32:  # Z = c ki z: z = Z (1 / (c ki)) in float32, as the firmware's DIAG
-            return tuple(float(st[0] * g[5]) for st, g in zip(self._st, self._ax32))
+            return tuple(float(st[0] * g[5]) for st, g in zip(self._st, self._ax32))  # g[5]: inv_c_ki
         return tuple(float(v) for v in self._z)
 
     def step(self, meas, ref) -> ControlOutput:
