@@ -469,7 +469,7 @@ def _record(k, h, u, sq, ex, ey, ep, iflags, scal, consts, u_hist, acc, u_prev):
     a command beyond ``u_max``); updates the metrics ``acc`` and ``u_prev``."""
     uc0, uc1, uc2, uc3 = u
     vmax32 = consts[10]
-    sat_cmd = abs(uc0) > vmax32 or abs(uc1) > vmax32 or abs(uc2) > vmax32 or abs(uc3) > vmax32
+    sat_cmd = law32.saturated32(u, vmax32)  # the anti-windup's test, as the controllers'
     adapt = not (iflags[0] != 0 and sat_cmd)
     u1 = np.float64(uc0)
     u2 = np.float64(uc1)

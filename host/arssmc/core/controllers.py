@@ -249,7 +249,7 @@ from .law32 import (SINCOS_C, SINCOS_LIMITS, SINCOS_MAGIC, SINCOS_N_TABLE, SINCO
                     ARSSMC_ROWS, PID_ROWS, allocate32, arsmc_flags, arsmc_initial32, arsmc_outputs32,
                     arsmc_step32, arsmc_table, arssmc_flags, arssmc_initial32, arssmc_outputs32,
                     arssmc_step32, arssmc_table, clip_mag32, drag_term32, floor32, is_pos_zero,
-                    mu_term32, pid_flags, pid_initial32, pid_step32, pid_table, sincos32, sub_ref32)
+                    mu_term32, pid_flags, pid_initial32, pid_step32, pid_table, saturated32, sincos32, sub_ref32)
 from .spec import ArsmcGains, ArssmcGains, PidGains, Robot, Supply
 
 
@@ -462,7 +462,7 @@ class Arssmc(_Controller):
                                    self._flags32, self._m32)
         self._st = [a[:6], b[:6], c[:6]]
         self._first = False
-        self._sat = self._saturated(u)
+        self._sat = saturated32(u, self._vmax)
         G = self._ax32
         oa, ob, oc = arssmc_outputs32(G[0], a), arssmc_outputs32(G[1], b), arssmc_outputs32(G[2], c)
         return ControlOutput(u, (oa[0], ob[0], oc[0]), (oa[1], ob[1], oc[1]), (oa[2], ob[2], oc[2]),
@@ -564,7 +564,7 @@ class Arsmc(_Controller):
                                   self._flags32, self._m32)
         self._st = [a[:5], b[:5], c[:5]]
         self._first = False
-        self._sat = self._saturated(u)
+        self._sat = saturated32(u, self._vmax)
         G = self._ax32
         oa, ob, oc = arsmc_outputs32(G[0], a), arsmc_outputs32(G[1], b), arsmc_outputs32(G[2], c)
         zero = self._zero
@@ -653,7 +653,7 @@ class Pid(_Controller):
                                 self._flags32, self._m32)
         self._st = [a[:2], b[:2], c[:2]]
         self._first = False
-        self._sat = self._saturated(u)
+        self._sat = saturated32(u, self._vmax)
         zero = self._zero
         z3 = (zero, zero, zero)
         return ControlOutput(u, z3, z3, z3, z3)
