@@ -20,7 +20,7 @@ sample (``trajectory.reference(t_k)``), ``F_ex(t_k)``, the sensor noise (the str
 deviations), the plant parameter tuple and the xi rows. The reference the *controller* is
 given may be another array than the one the errors are measured against: the tuner can
 feed it the reference the generated firmware core computes itself (float32, from its tick
-count), recorded once from the core's host build (:func:`arssmc.tune.firmware_references`).
+count), recorded once from the core's host build (:func:`arssmc.tune.reference.firmware_references`).
 With the reference shaper on (``controller.shaper.enabled``) the controller is given the
 shaped reference: the shaper is a function of the reference's samples alone, so it is run
 here once, in float32 (:class:`arssmc.core.shaper.ReferenceShaper`, the core's arithmetic),
