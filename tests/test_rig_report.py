@@ -40,13 +40,15 @@ class _Pipe(Transport):
 
 class ScriptedBoard(Board):
     """A real-time board answering HELLO, then one TELEMETRY per period with
-    ``volts(tick)``; a DIAG every ``diag_every`` ticks (0: never); ``fail(t)`` may raise."""
+    ``volts(tick)`` (at the period's end, or ``arrive_s`` after its start); a DIAG every
+    ``diag_every`` ticks (0: never); ``fail(t)`` may raise."""
 
     kind = "serial"
     lockstep = False
 
-    def __init__(self, spec, volts, diag_every=0, fail=None):
+    def __init__(self, spec, volts, diag_every=0, fail=None, arrive_s=0.0):
         self.spec, self.volts, self.diag_every, self.fail = spec, volts, diag_every, fail
+        self.arrive_s = arrive_s  # each frame arrives this long after its period's start
         self.enc = FrameEncoder()
         self.t = 0.0
         self.tick = 0
@@ -66,7 +68,7 @@ class ScriptedBoard(Board):
         self.t += seconds
         if self.fail is not None:
             self.fail(self.t)
-        periods = math.floor((self.t - 0.01) / self.h + 1e-6)
+        periods = math.floor((self.t - 0.01 - self.arrive_s) / self.h + 1e-6)
         period_end, self.periods = periods > self.periods, max(periods, self.periods)
         if period_end and self.t > 0.02 + 1e-9:  # past the HELLO wait: at a period's end
             u = self.volts(self.tick)
@@ -103,6 +105,25 @@ def test_nonfinite_telemetry_is_refused_counted_and_drives_nothing(spec, tmp_pat
     assert all(tuple(u[k + 1]) == (0.0, 0.0, 0.0, 0.0) for k in refused)
     assert all(tuple(u[k + 1]) == (2.0, 2.0, 2.0, 2.0) for k in range(3, len(u) - 1) if k not in refused)
     assert res.run.status.state == "ok"
+
+
+@pytest.mark.parametrize("arrive_fraction, mixed_periods", [(0.3, 1), (0.8, 0)])
+def test_a_command_drives_the_plant_from_the_slice_after_it_arrives(spec, tmp_path, arrive_fraction,
+                                                                   mixed_periods):
+    """Real time, 4 slices a period: a TELEMETRY arriving 0.3 of the way into a period drives the
+    plant over that period's last two slices (its mean 4 V between 2 V and 6 V); one arriving at
+    0.8 drives it from the next period on (no mixed period)."""
+    h = spec.controller.period_s
+    board = ScriptedBoard(spec, lambda tick: (2.0,) * 4 if tick < 20 else (6.0,) * 4,
+                          arrive_s=arrive_fraction * h)
+    res = run_hil(spec, "I", board, log_path=tmp_path / "l.jsonl", duration_s=0.3)
+    means = [u[0] for u in res.run.u]
+    assert 2.0 in means and 6.0 in means
+    assert means.count(4.0) == mixed_periods
+    # the first frame mixes with the 0 V before it the same way
+    assert set(means) == ({0.0, 2.0, 6.0} | ({1.0, 4.0} if mixed_periods else set()))
+    switch = means.index(6.0)
+    assert means[switch - 1] == (4.0 if mixed_periods else 2.0)
 
 
 def test_saturation_share_comes_from_the_pre_clip_command(spec, tmp_path):
