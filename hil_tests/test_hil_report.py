@@ -150,7 +150,7 @@ def _replay_python(spec, project, log_lines, ticks, kind="arssmc"):
 
 
 def _project(kind, spec, firmware, tmp_path, board):
-    """The default profile's project for ``kind`` on trajectory I (ARSSMC: the session build)."""
+    """The default profile's project for ``kind`` on trajectory I (ARSSMC: the build the whole test run shares)."""
     if kind == "arssmc":
         return spec, firmware["I"]
     s = spec.with_controller(kind)
