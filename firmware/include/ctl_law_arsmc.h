@@ -115,10 +115,7 @@ CTL_AXIS_INLINE void law_output_axis(ctl_state *st, float w[3], uint8_t j)
     const law_gains *g = &kGains[j];
     const float sv = a->sd;
     /* mu sat(s / delta) = mus s inside the layer, +-mus delta outside */
-    float f = sv;
-    if (!ctl_mag_le(sv, g->delta_bits)) {
-        f = (ctl_bits(sv) & CTL_SIGN_BIT) ? -g->delta_over_kd : g->delta_over_kd;
-    }
+    const float f = ctl_layer_sat(sv, g->delta_bits, g->delta_over_kd);
     const uint8_t acc_zero = ctl_acc_zero(st->in[j].ref_acc, j);
     const uint8_t folded = ctl_drag_folded(st, j, acc_zero);
     const float kv = folded ? g->c_kp_over_kd_drag : g->c_kp_over_kd;

@@ -41,6 +41,17 @@ CTL_AXIS_INLINE float ctl_pos_error(float r, float x, uint8_t j)
     return j == 2 ? ctl_wrap_pi(e) : e;
 }
 
+/* s inside the boundary layer (|s| <= delta / kd, the magnitude's bits against delta_bits),
+ * else +-delta / kd with the sign of s: mu sat(s / delta) in the laws' scaled states */
+CTL_AXIS_INLINE float ctl_layer_sat(float s, uint32_t delta_bits, float delta_over_kd)
+{
+    float f = s;
+    if (!ctl_mag_le(s, delta_bits)) {
+        f = (ctl_bits(s) & CTL_SIGN_BIT) ? -delta_over_kd : delta_over_kd;
+    }
+    return f;
+}
+
 /* acc of axis j is +0 (the float32 path's rule: then no acc_ref term): at compile time on the
  * axes whose acceleration is identically +0 (CTL_REF_ACC_ZERO, CTL_REF_PHI_ZERO: phi) */
 CTL_AXIS_INLINE uint8_t ctl_acc_zero(float acc, uint8_t j)
