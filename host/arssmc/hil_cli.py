@@ -147,7 +147,7 @@ def run_hil_command(spec: Spec, trajectory: str, kind: str, board_kind: str, por
     print(wrap_line(link_summary(res.link)))
     print(wrap_line(timing_summary(spec, res.timing, res.run.t[-1] if len(res.run.t) else 0.0, wall)))
     if realtime:
-        print(scheduling_line(host_rt, getattr(board, "rt_priority_granted", None)))
+        print(scheduling_line(host_rt, board.rt_priority_granted))
     print(f"log: {log_path}")
     if json_path:
         write_json(json_path, run_to_json(res.run, metrics, {"link": res.link, "timing": res.timing,

@@ -60,6 +60,7 @@ class Board(abc.ABC):
 
     kind: str = "?"
     lockstep: bool = False
+    rt_priority_granted: bool | None = None  # real time: the board's process at SCHED_RR (None: no such process)
 
     @abc.abstractmethod
     def open(self) -> Transport:
