@@ -2,7 +2,8 @@
 
 For each controller and case: the case's reference written as a trajectory file (steps, the
 over-speed path) or trajectory I (glitches), the firmware generated and built for it, run in
-lockstep on the emulated ATmega2560 with the divergence limits opened; a glitch is injected
+lockstep on the emulated ATmega2560 with the divergence limits opened and the board's
+pose gate off (the law alone); a glitch is injected
 host-side into the one pose reading sent at t = 5 s (the plant is untouched; the link carries
 x within +-100 m, so the 100 m glitch reaches the board as x = 99.9 m, a 99.6 m jump). Prints the
 figures of arssmc.stress.summarize per run; lambda, mu and sigma come from the board's DIAG
@@ -43,7 +44,7 @@ def _trajectory_file(case, folder: Path) -> str:
     wp = case.trajectory.waypoints if hasattr(case.trajectory, "waypoints") else None
     rows = ", ".join("[" + ", ".join(repr(float(v)) for v in p) + "]" for p in wp)
     path = folder / f"{case.name.replace('.', '_')}.toml"
-    path.write_text(f'[trajectory]\nname = "{case.name.replace(".", "_")}"\nwaypoints = [{rows}]\n')
+    path.write_text(f'[trajectory]\nname = "{case.name.replace(".", "_")}"\nsteps = true\nwaypoints = [{rows}]\n')
     return str(path)
 
 
@@ -65,7 +66,8 @@ class _Limited:
 def run_case(spec, kind: str, name: str, folder: Path) -> dict:
     case = stress.make_case(spec, name)
     s = stress.wide_limits(spec).with_controller(kind)
-    s = replace(s, board=replace(s.board, telemetry_diag_every=DIAG_EVERY))
+    s = replace(s, board=replace(s.board, telemetry_diag_every=DIAG_EVERY),
+                controller=replace(s.controller, pose_gate=False))  # the law alone, not the link's gate
     if case.glitch is None:
         s = replace(s, experiment=replace(s.experiment, disturbance=replace(s.experiment.disturbance, kind="none")))
     traj = _trajectory_file(case, folder)

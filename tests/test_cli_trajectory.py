@@ -82,6 +82,21 @@ def test_time_going_back_exits_2_naming_the_row_and_column(tmp_path, capsys):
     assert err.startswith("arssmc: error: back.csv: row 3 (line 4): column t_s: expected t > 1 (strictly increasing)")
 
 
+def test_a_step_reference_loads_only_with_steps_true(tmp_path, capsys):
+    """A 1 m step in x in 5 ms is refused as implausible unless the file says steps = true;
+    the flag is a boolean of linear waypoints only."""
+    rows = "waypoints = [[0, 0, 0, 0], [1, 0, 0, 0], [1.005, 1, 0, 0], [5, 1, 0, 0]]\n"
+    rc, _, err = _show(capsys, _write(tmp_path, "step.toml", "[trajectory]\n" + rows))
+    assert rc == 2 and "trajectory.waypoints[2]: column x_m: a jump of 1 m in 0.005 s" in err
+    rc, out, _ = _show(capsys, _write(tmp_path, "step_ok.toml", "[trajectory]\nsteps = true\n" + rows))
+    assert rc == 0, out
+    rc, _, err = _show(capsys, _write(tmp_path, "step_bad.toml", "[trajectory]\nsteps = 1\n" + rows))
+    assert rc == 2 and "trajectory.steps: expected true or false, got 1" in err
+    rc, _, err = _show(capsys, _write(tmp_path, "step_cubic.toml",
+                                      "[trajectory]\ninterpolation = \"cubic\"\nsteps = true\n" + rows))
+    assert rc == 2 and "trajectory.steps: not a field of cubic waypoints" in err
+
+
 def test_nan_exits_2_naming_the_row_and_column(tmp_path, capsys):
     rc, _, err = _show(capsys, _write(tmp_path, "nan.csv", HEADER + "0,0,0,0\n1,nan,0,0\n"))
     assert rc == 2 and err.startswith("arssmc: error: nan.csv: row 2 (line 3): column x_m: expected a finite number, got 'nan'")

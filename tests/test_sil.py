@@ -564,8 +564,9 @@ def test_sincos_is_the_python_polynomial_bit_for_bit(projects, tmp_path):
 
 BOUNDS = {  # tight enough that every bound is reached on a 2 s run of trajectory I with a glitch
     "arssmc": dict(error_max=(0.002, 0.002, 0.002), sigma_max=(0.05, 0.05, 0.02), lambda_max=(0.02, 0.0005, 0.02),
-                   lambda_min=(0.001, 0.0, 0.0), lambda0=(0.001, 0.0, 0.0), leakage=(0.5, 2.0, 0.5)),
-    "arsmc": dict(error_max=(0.002, 0.002, 0.002), integral_max=(0.0005, 0.0005, 0.0005), leakage=(0.5, 2.0, 0.5)),
+                   lambda_min=(0.001, 0.0, 0.0), lambda0=(0.001, 0.0, 0.0), leakage=(0.5, 2.0, 0.5), mu0=(0.5, 0.0, 0.2)),
+    "arsmc": dict(error_max=(0.002, 0.002, 0.002), integral_max=(0.0005, 0.0005, 0.0005), leakage=(0.5, 2.0, 0.5),
+                  mu0=(0.5, 1.0, 0.2)),
     "pid": dict(integral_error_max=(0.002, 0.002, 0.002), integral_max=(0.001, 0.001, 0.001)),
 }
 

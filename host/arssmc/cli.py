@@ -277,6 +277,9 @@ COMMANDS: list[Command] = [
             help="cost weights: iae=X or iae=X:Y:PHI (default 1), energy, tv, saturation (default 0)"),
         arg("--margin", type=_positive_float, default=2.0, metavar="F",
             help="sampled-data condition: max mu <= 2 delta/(kd h)/F (default 2)"),
+        arg("--mu-headroom", type=_positive_float, default=None, metavar="F",
+            help="a point is infeasible if mu hat reaches F mu_max on some axis (F < 1 keeps the "
+                 "adaptive gain inside its projection; default: off)"),
         arg("--params", default=None, metavar="G,...", help="gains to tune (default: all of the law)"),
         arg("--bounds", default=None, metavar="G[.AXIS]=LO:HI,...",
             help="bounds per gain (default: start/100 .. start*100)"),

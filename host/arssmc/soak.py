@@ -30,10 +30,11 @@ def _figures(t, lam, mu, settle_s: float) -> dict:
 
 
 def board_soak(spec: Spec, kind: str = "arssmc", duration_s: float = 1200.0, settle_s: float = 300.0,
-               window_s: float = 300.0, folder=None) -> dict:
+               window_s: float = 300.0, folder=None, project=None) -> dict:
     """:func:`soak` on the emulated board (lockstep): the firmware of ``spec`` for trajectory I,
-    generated and built in ``folder`` (a temporary one by default); the estimates from its DIAG
-    frames (every ``board.telemetry_diag_every`` periods)."""
+    generated and built in ``folder`` (a temporary one by default) unless ``project`` names one
+    already built; the estimates from its DIAG frames (every ``board.telemetry_diag_every``
+    periods)."""
     import tempfile
     from pathlib import Path
 
@@ -43,14 +44,15 @@ def board_soak(spec: Spec, kind: str = "arssmc", duration_s: float = 1200.0, set
 
     folder = Path(folder or tempfile.mkdtemp(prefix="arssmc-soak-"))
     traj = EightTrajectory(duration_s=duration_s, name="I")
-    project = prepare_firmware(spec, kind, "I", "emulated", folder / "project")
+    if project is None:
+        project = prepare_firmware(spec, kind, "I", "emulated", folder / "project")
     board = open_board("emulated", spec, project, None, "lockstep")
     res = run_hil(spec, traj, board, kind, folder / "soak.jsonl", duration_s=duration_s)
     r = res.run
     rate = spec.controller.rate_hz
-    t = np.array([tick / rate for tick, _s, _l, _m in res.diag])
-    lam = np.array([lam for _t, _s, lam, _m in res.diag], dtype=np.float64)
-    mu = np.array([mu for _t, _s, _l, mu in res.diag], dtype=np.float64)
+    t = np.array([d.tick / rate for d in res.diag])
+    lam = np.array([d.lam for d in res.diag], dtype=np.float64)
+    mu = np.array([d.mu for d in res.diag], dtype=np.float64)
     out = {"controller": kind, "status": r.status.state, "duration_s": float(r.t[-1]) if len(r.t) else 0.0,
            "diag_frames": len(res.diag), **_figures(t, lam, mu, settle_s),
            "overruns": res.link.get("overruns"),

@@ -268,8 +268,8 @@ DEFAULT_TOLERANCE_RAD = 1e-3
 PLAUSIBLE_SPEED_M_S = 5.0
 PLAUSIBLE_TURN_RAD_S = 20.0
 END_FIELDS = ("start_velocity", "end_velocity", "start_acceleration", "end_acceleration")
-FIELDS = ("name", "waypoints", "samples", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad")
-CSV_FIELDS = ("name", "kind", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad")
+FIELDS = ("name", "waypoints", "samples", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad", "steps")
+CSV_FIELDS = ("name", "kind", "interpolation", *END_FIELDS, "tolerance_m", "tolerance_rad", "steps")
 
 
 @dataclass
@@ -343,6 +343,8 @@ def _build(fields: dict, kind: str, table: _Table, default_name: str, prefix: st
         allowed = ("name", "interpolation", "start_velocity", "end_velocity")
     elif interp == "quintic" and len(table.columns) == 4:
         allowed = ("name", "interpolation", *END_FIELDS)
+    elif interp == "linear" and len(table.columns) == 4:
+        allowed = ("name", "interpolation", "steps")
     else:
         allowed = ("name", "interpolation")
     this = "samples" if kind == "samples" else f"{interp} waypoints"
@@ -368,7 +370,10 @@ def _build(fields: dict, kind: str, table: _Table, default_name: str, prefix: st
         pp = fit_samples(data[:, 0], data[:, 1:4], tol[0], tol[1], table.where)
         fit = fit_report(pp, data[:, 0], data[:, 1:4], tol)
         return SplineTrajectory(name, pp, f"quintic fit of {len(data)} samples", fit)
-    _check_table(table)
+    steps = fields.get("steps", False)
+    if not isinstance(steps, bool):
+        raise SpecError(f"{prefix}steps", f"expected true or false, got {steps!r}")
+    _check_table(table, jumps=steps)
     if interp not in INTERPOLATIONS:
         raise SpecError(f"{prefix}interpolation", f"expected one of {', '.join(INTERPOLATIONS)}, got {interp!r}")
     ncol = len(table.columns)
@@ -517,8 +522,9 @@ def _parse_csv(text: str, label: str, directives: bool) -> tuple[dict, _Table]:
     return fields, _Table(cols, np.array(rows, dtype=float), where)
 
 
-def _check_table(table: _Table) -> None:
-    """At least 2 rows, ``t_s`` from 0 strictly increasing, and no row further from the one
+def _check_table(table: _Table, jumps: bool = False) -> None:
+    """At least 2 rows, ``t_s`` from 0 strictly increasing, and (unless ``jumps``: linear
+    waypoints with ``steps = true``, a step reference on purpose) no row further from the one
     before than a plausible robot goes (:data:`PLAUSIBLE_SPEED_M_S` on x and y,
     :data:`PLAUSIBLE_TURN_RAD_S` on phi, velocity columns alike)."""
     d = table.data
@@ -536,7 +542,7 @@ def _check_table(table: _Table) -> None:
     units = ("m", "m", "rad")
     rate = np.abs(np.diff(d[:, 1:4], axis=0)) / dt[:, None]
     over = rate > np.array(limits)
-    if over.any():
+    if over.any() and not jumps:
         i, j = (int(v) for v in np.argwhere(over)[0])
         step = d[i + 1, j + 1] - d[i, j + 1]
         raise SpecError(table.where(i + 1), f"column {COLUMNS[j + 1]}: a jump of {step:.4g} {units[j]} in "

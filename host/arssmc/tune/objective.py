@@ -110,7 +110,8 @@ class Objective:
             if st == PRUNED:
                 return Outcome(True, bound, pruned=True, note=f"pruned in {s.label}")
             if st in (DIVERGED, CONDITION):
-                note = f"{s.label}: {STATUS_NAMES[st]} at t = {r[1]:.4g} s"
+                what = p.condition_text() if st == CONDITION else STATUS_NAMES[st]
+                note = f"{s.label}: {what} at t = {r[1]:.4g} s"
                 if math.isfinite(bound):  # worse than the feasible incumbent: no need to go on
                     return Outcome(True, bound, pruned=True, note=note)
                 viol += 1.0 - min(max(r[1] / s.duration_s, 0.0), 1.0) + 1e-9
@@ -135,7 +136,7 @@ class Objective:
         gains = p.gains(x, p.trajectories[0])
         notes = []
         for name, (_, prep) in zip(p.stress, self._stress):
-            r = self._te.run(prep, gains, p.limits(gains), p.weights.vector(), math.inf)
+            r = self._te.run(prep, gains, p.limits(gains, headroom=False), p.weights.vector(), math.inf)
             if int(r[0]) in (DIVERGED, CONDITION):
                 notes.append(f"stress {name}: {STATUS_NAMES[int(r[0])]} at t = {r[1]:.4g} s")
         return notes

@@ -11,7 +11,8 @@ energy in V^2 s; total variation in V; the share of saturated samples). A candid
 *infeasible* when a run diverges (the simulator's rules) or breaks the sampled-data condition
 at the target rate (docs/paper.md): ``mu_j`` must stay below ``2 delta_j / (kd_j h) / margin``
 on every axis over the whole run (:meth:`TuneProblem.limits`); optional stress cases
-(:mod:`arssmc.stress`) must not diverge either.
+(:mod:`arssmc.stress`) must not diverge either; with ``mu_headroom`` F, ``mu_j`` must stay below
+``F mu_max_j`` (an adaptive gain that settles inside its projection, not at its cap).
 
 ``reference``: ``"model"`` gives the controller the float32 of the exact reference;
 ``"firmware"`` the reference the generated core computes itself (:mod:`arssmc.tune.reference`).
@@ -34,8 +35,8 @@ from ..core.spec import Robot, Spec
 from .reference import firmware_references
 from .search import Param, TuneError, json_value
 
-TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
-           "arsmc": ("kp", "ki", "kd", "lam", "gamma", "delta"),
+TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta", "lambda0", "mu0", "leakage"),
+           "arsmc": ("kp", "ki", "kd", "lam", "gamma", "delta", "mu0", "leakage"),
            "pid": ("kp", "ki", "kd")}
 AXES = ("x", "y", "phi")
 # bounds of a gain that starts at 0 (a log-scaled parameter needs a positive lower bound)
@@ -104,6 +105,7 @@ class TuneProblem:
     output_delays: tuple[float, ...] = (0.0,)  # board-like actuation (tune_eval.prepare)
     pwm: bool = False  # and 8-bit PWM of the supply
     stress: tuple[str, ...] = ()  # arssmc.stress cases a feasible point must not diverge on
+    mu_headroom: float | None = None  # infeasible once mu_j > mu_headroom mu_max_j (None: off)
 
     def controller_reference(self, trajectory: str) -> np.ndarray | None:
         """The recorded firmware reference of a tuned trajectory (None for ``"model"``)."""
@@ -132,12 +134,22 @@ class TuneProblem:
             values[f][j] = float(v)
         return dataclasses.replace(g, **{f: tuple(v) for f, v in values.items()})
 
-    def limits(self, gains) -> tuple[float, float, float]:
-        """Largest admissible mu per axis: ``2 delta / (kd h) / margin`` (inf for PID)."""
+    def limits(self, gains, headroom: bool = True) -> tuple[float, float, float]:
+        """Largest admissible mu per axis: ``2 delta / (kd h) / margin`` (inf for PID), and with
+        ``headroom`` below ``mu_headroom mu_max`` (a run crossing it is infeasible from then on,
+        so the violation says how early)."""
         if self.kind == "pid":
             return (math.inf,) * 3
         h = self.period_s
-        return tuple(2.0 * d / (k * h) / self.margin for d, k in zip(gains.delta, gains.kd))
+        sd = [2.0 * d / (k * h) / self.margin for d, k in zip(gains.delta, gains.kd)]
+        if headroom and self.mu_headroom is not None:
+            sd = [min(v, self.mu_headroom * m) for v, m in zip(sd, gains.mu_max)]
+        return (sd[0], sd[1], sd[2])
+
+    def condition_text(self) -> str:
+        """What a run that leaves :meth:`limits` broke."""
+        return ("sampled-data condition violated" if self.mu_headroom is None else
+                f"sampled-data condition violated or mu hat over {self.mu_headroom:g} mu_max")
 
     def describe(self) -> dict:
         """Everything the cost of a point depends on (hashed into the checkpoint fingerprint)."""
@@ -155,6 +167,7 @@ class TuneProblem:
             "controller_refs_sha256": [hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
                                        for a in self.controller_refs],
             **({"stress": list(self.stress)} if self.stress else {}),
+            **({"mu_headroom": self.mu_headroom} if self.mu_headroom is not None else {}),
         }
 
     def fingerprint(self) -> str:
@@ -176,6 +189,8 @@ class TuneProblem:
     def feasibility_text(self) -> str:
         return ("infeasible if a run diverges or max mu_j > 2 delta_j / (kd_j h) / "
                 f"{self.margin:g} on some axis (sampled-data condition, margin {self.margin:g})"
+                + (f", or max mu_j > {self.mu_headroom:g} mu_max_j on some axis (headroom of the "
+                   "adaptive gain)" if self.mu_headroom is not None else "")
                 + (f", or diverges on a stress case ({', '.join(self.stress)})" if self.stress else ""))
 
 
@@ -188,7 +203,7 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   plant_rate_hz: float | None = None, backend: str = "numba",
                   digits: int = 6, reference: str = "model",
                   output_delay: float | Sequence[float] = 0.0, pwm: bool = False,
-                  stress: Sequence[str] = ()) -> TuneProblem:
+                  stress: Sequence[str] = (), mu_headroom: float | None = None) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
     ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
@@ -224,6 +239,10 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     if backend == "numba" and kind != "arssmc":
         raise TuneError("--backend", f"the numba evaluator runs ARSSMC only; use --backend python "
                                      f"for {kind}")
+    if mu_headroom is not None and not 0.0 < mu_headroom <= 1.0:
+        raise TuneError("--mu-headroom", f"expected a fraction in (0, 1], got {mu_headroom:g}")
+    if mu_headroom is not None and kind == "pid":
+        raise TuneError("--mu-headroom", "PID has no adaptive gain")
     if not margin >= 1.0:
         raise TuneError("--margin", f"expected a factor >= 1, got {margin:g}")
     trajs = tuple(dict.fromkeys(trajectories))
@@ -310,7 +329,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           mc_seed=int(mc_seed) if monte_carlo else 0,
                           names=tuple(trajectories_obj[t].name for t in trajs),
                           reference=reference, controller_refs=refs,
-                          output_delays=delays, pwm=bool(pwm), stress=stress)
+                          output_delays=delays, pwm=bool(pwm), stress=stress,
+                          mu_headroom=None if mu_headroom is None else float(mu_headroom))
     return problem
 
 
