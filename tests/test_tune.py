@@ -628,9 +628,9 @@ def test_stress_cases_make_a_diverging_candidate_infeasible():
 
 
 def test_mu_headroom_makes_a_point_whose_mu_reaches_its_cap_infeasible():
-    """With --mu-headroom F, a point is infeasible once mu hat reaches F mu_max on some axis
-    (the note names the axis and the value); with enough leakage the same gains keep mu hat
-    under the line and are feasible again."""
+    """With --mu-headroom F, a point is infeasible once mu hat passes F mu_max on some axis
+    (the note says so and when); with enough leakage the same gains keep mu hat under the line
+    and are feasible again."""
     spec = load_spec(MEGA)
     g = dataclasses.replace(spec.controller.gains["arssmc"], mu_max=(2.0, 2.0, 2.0), mu0=(0.5,) * 3,
                             gamma=(20.0, 20.0, 20.0), leakage=(0.0,) * 3)
@@ -640,11 +640,11 @@ def test_mu_headroom_makes_a_point_whose_mu_reaches_its_cap_infeasible():
     p_on = build_problem(spec, ("I",), fields=("leakage",), duration_s=6.0, reference="model",
                          mu_headroom=0.9)
     x = p_on.x0()
-    mu_max = Objective(p_off).details(x)[0]
-    assert max(mu_max[f"mu_peak_{a}"] for a in ("x", "y", "phi")) >= 1.8  # reaches 0.9 of the cap
+    run = Objective(p_off).details(x)[0]
+    assert max(run[f"mu_peak_{a}"] for a in ("x", "y", "phi")) >= 1.8  # reaches 0.9 of the cap
     assert Objective(p_off).evaluate(x).feasible
     out = Objective(p_on).evaluate(x)
-    assert not out.feasible and "mu hat over 0.9 mu_max" in out.note
+    assert not out.feasible and "mu hat over 0.9 mu_max at t = " in out.note
     leaky = Objective(p_on).evaluate((20.0,) * 3)  # equilibrium 0.5 + gamma |sdot| / l
     assert leaky.feasible
     assert "mu_headroom" in p_on.describe() and "mu_headroom" not in p_off.describe()
@@ -652,6 +652,9 @@ def test_mu_headroom_makes_a_point_whose_mu_reaches_its_cap_infeasible():
     with pytest.raises(TuneError) as err:
         build_problem(spec, ("I",), fields=("kp",), mu_headroom=1.5)
     assert "--mu-headroom" in str(err.value)
+    # the adaptation's starting values and leakage are tuned only when named
+    names = [q.name for q in build_problem(spec, ("I",), duration_s=1.0, reference="model").params]
+    assert len(names) == 21 and not any(n.split(".")[0] in ("lambda0", "mu0", "leakage") for n in names)
 
 
 def test_compiled_law_helpers_equal_the_interpreted_ones():

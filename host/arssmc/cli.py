@@ -280,7 +280,7 @@ COMMANDS: list[Command] = [
         arg("--mu-headroom", type=_positive_float, default=None, metavar="F",
             help="a point is infeasible if mu hat reaches F mu_max on some axis (F < 1 keeps the "
                  "adaptive gain inside its projection; default: off)"),
-        arg("--params", default=None, metavar="G,...", help="gains to tune (default: all of the law)"),
+        arg("--params", default=None, metavar="G,...", help="gains to tune (default: the law's; also lambda0, mu0, leakage)"),
         arg("--bounds", default=None, metavar="G[.AXIS]=LO:HI,...",
             help="bounds per gain (default: start/100 .. start*100)"),
         arg("--linear", default=None, metavar="G,...",

@@ -35,9 +35,14 @@ from ..core.spec import Robot, Spec
 from .reference import firmware_references
 from .search import Param, TuneError, json_value
 
-TUNABLE = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta", "lambda0", "mu0", "leakage"),
-           "arsmc": ("kp", "ki", "kd", "lam", "gamma", "delta", "mu0", "leakage"),
-           "pid": ("kp", "ki", "kd")}
+# the gains tuned by default (the paper's law), and those --params may name besides (the
+# adaptation's starting values and its leakage)
+DEFAULT_TUNED = {"arssmc": ("kp", "ki", "kd", "kappa", "rho", "gamma", "delta"),
+                 "arsmc": ("kp", "ki", "kd", "lam", "gamma", "delta"),
+                 "pid": ("kp", "ki", "kd")}
+TUNABLE = {"arssmc": (*DEFAULT_TUNED["arssmc"], "lambda0", "mu0", "leakage"),
+           "arsmc": (*DEFAULT_TUNED["arsmc"], "mu0", "leakage"),
+           "pid": DEFAULT_TUNED["pid"]}
 AXES = ("x", "y", "phi")
 # bounds of a gain that starts at 0 (a log-scaled parameter needs a positive lower bound)
 FALLBACK_BOUNDS = (1e-4, 1e2)
@@ -206,7 +211,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   stress: Sequence[str] = (), mu_headroom: float | None = None) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
-    ``fields``: gain names to tune (default: all of the kind, :data:`TUNABLE`), each on the
+    ``fields``: gain names to tune (default: the law's, :data:`DEFAULT_TUNED`; any of
+    :data:`TUNABLE`), each on the
     three axes. ``bounds``: ``{"kp": (lo, hi), "kp.y": (lo, hi), ...}`` (default: start / 100 ..
     start * 100). ``linear``: fields searched on a linear scale (default: all log-scaled).
     ``disturbances``: "spec" and/or "none". ``monte_carlo``: number of perturbed plants added
@@ -248,7 +254,7 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
     trajs = tuple(dict.fromkeys(trajectories))
     if not trajs:
         raise TuneError("--trajectory", "expected at least one trajectory")
-    names = tuple(fields) if fields else TUNABLE[kind]
+    names = tuple(fields) if fields else DEFAULT_TUNED[kind]
     for f in names:
         if f not in TUNABLE[kind]:
             raise TuneError("--params", f"expected gains of {kind} ({', '.join(TUNABLE[kind])}), got {f!r}")
