@@ -657,6 +657,30 @@ def test_mu_headroom_makes_a_point_whose_mu_reaches_its_cap_infeasible():
     assert len(names) == 21 and not any(n.split(".")[0] in ("lambda0", "mu0", "leakage") for n in names)
 
 
+def test_delay_iae_ratio_makes_a_delay_sensitive_point_infeasible():
+    """With --delay-iae-ratio R over output delays 1 and 3.5 periods, a point is infeasible when
+    an axis's IAE at 3.5 periods exceeds R times its IAE at 1 (the note names the axis and the
+    ratio, the violation grows with the excess); a loose R leaves it feasible; one delay is an
+    error."""
+    spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped gains
+    kw = dict(fields=("kp",), duration_s=10.0, reference="model", output_delay=(1.0, 3.5))
+    runs = Objective(build_problem(spec, ("I",), **kw)).details(build_problem(spec, ("I",), **kw).x0())
+    ratios = [runs[1][f"iae_{a}"] / runs[0][f"iae_{a}"] for a in ("x", "y", "phi")]
+    worst = max(ratios)
+    assert worst > 1.05  # 3.5 periods of delay cost some tracking on some axis
+    tight = build_problem(spec, ("I",), delay_iae_ratio=1.0, **kw)
+    out = Objective(tight).evaluate(tight.x0())
+    axis = ("x", "y", "phi")[ratios.index(worst)]
+    assert not out.feasible and f"IAE {axis} at 3.5 periods {worst:.3g}x that at 1 (limit 1x)" in out.note
+    assert out.violation == pytest.approx(sum(r - 1.0 for r in ratios if r > 1.0) / 2, rel=1e-9)
+    loose = build_problem(spec, ("I",), delay_iae_ratio=worst * 1.01, **kw)
+    assert Objective(loose).evaluate(loose.x0()).feasible
+    assert "delay_iae_ratio" in tight.describe() and "exceeds 1x its IAE at 1" in tight.feasibility_text()
+    with pytest.raises(TuneError) as err:
+        build_problem(spec, ("I",), fields=("kp",), delay_iae_ratio=1.5, output_delay=1.0)
+    assert "--delay-iae-ratio" in str(err.value)
+
+
 def test_compiled_law_helpers_equal_the_interpreted_ones():
     """The law's helpers as the compiled loops run them (law32 through numba) and as the
     controllers run them (plain Python over numpy.float32): the same bits on every input class,

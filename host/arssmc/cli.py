@@ -280,6 +280,9 @@ COMMANDS: list[Command] = [
         arg("--mu-headroom", type=_positive_float, default=None, metavar="F",
             help="a point is infeasible if mu hat reaches F mu_max on some axis (F < 1 keeps the "
                  "adaptive gain inside its projection; default: off)"),
+        arg("--delay-iae-ratio", type=_positive_float, default=None, metavar="R",
+            help="with several --output-delay values: a point is infeasible if an axis's IAE at the "
+                 "largest delay exceeds R times its IAE at the smallest (default: off)"),
         arg("--params", default=None, metavar="G,...", help="gains to tune (default: the law's; also lambda0, mu0, leakage)"),
         arg("--bounds", default=None, metavar="G[.AXIS]=LO:HI,...",
             help="bounds per gain (default: start/100 .. start*100)"),

@@ -104,7 +104,7 @@ def command_text(args) -> str:
     opts = [("--rate", args.rate), ("--plant-rate", args.plant_rate), ("--controller", args.controller),
             ("--iterations", args.iterations), ("--params", args.params), ("--bounds", args.bounds),
             ("--linear", args.linear), ("--weights", args.weights), ("--margin", args.margin),
-            ("--mu-headroom", args.mu_headroom),
+            ("--mu-headroom", args.mu_headroom), ("--delay-iae-ratio", args.delay_iae_ratio),
             ("--disturbance", args.disturbance), ("--monte-carlo", args.monte_carlo),
             ("--mc-spread", args.mc_spread if args.monte_carlo else None),
             ("--seed", args.seed if args.monte_carlo else None), ("--duration", args.duration),
@@ -140,7 +140,8 @@ def run_cli(args) -> int:
         monte_carlo=args.monte_carlo, mc_spread=args.mc_spread, mc_seed=args.seed,
         duration_s=args.duration, plant_rate_hz=args.plant_rate, backend=args.backend,
         reference=args.reference, output_delay=_delays(args.output_delay), pwm=args.pwm,
-        stress=_split(args.stress), mu_headroom=args.mu_headroom)
+        stress=_split(args.stress), mu_headroom=args.mu_headroom,
+        delay_iae_ratio=args.delay_iae_ratio)
     x0 = tuple(p.decode(p.encode(v)) for p, v in zip(problem.params, problem.x0()))
     tuned_spec_text(problem, source_text, x0)  # the output can be written (fails early if not)
     ev = _evaluator(problem, args)

@@ -104,6 +104,7 @@ class Objective:
         acc = 0.0
         viol = 0.0
         notes = []
+        iae: dict[tuple, dict[float, np.ndarray]] = {}  # per (trajectory, disturbance, plant): delay -> IAE
         for i, s in enumerate(p.scenarios):
             r = self.run_scenario(i, x, budget - acc if math.isfinite(budget) else math.inf)
             st = int(r[0])
@@ -120,6 +121,9 @@ class Objective:
             acc += float(r[17])
             if acc >= budget:
                 return Outcome(True, bound, pruned=True, note=f"pruned after {s.label}")
+            iae.setdefault((s.trajectory, s.disturbance, s.plant), {})[s.output_delay] = r[2:5].copy()
+        if not notes and p.delay_iae_ratio is not None:
+            notes, viol = self._delay_notes(iae)
         if not notes and p.stress:
             notes = self._stress_notes(x)
             viol = float(len(notes))
@@ -127,6 +131,21 @@ class Objective:
             more = " ..." if len(notes) > 2 else ""
             return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + more)
         return Outcome(True, acc / n)
+
+    def _delay_notes(self, iae: dict[tuple, dict[float, np.ndarray]]) -> tuple[list[str], float]:
+        """Where an axis's IAE at the largest output delay exceeds ``delay_iae_ratio`` times its
+        IAE at the smallest, and the violation (the sum of the relative excesses)."""
+        limit = self.problem.delay_iae_ratio
+        notes, viol = [], 0.0
+        for (traj, dist, plant), by_delay in iae.items():
+            lo, hi = min(by_delay), max(by_delay)
+            ratio = by_delay[hi] / np.maximum(by_delay[lo], 1e-300)
+            for j in np.nonzero(ratio > limit)[0]:
+                notes.append(f"{traj}/{dist}/{'nominal' if plant == 0 else f'mc{plant}'}: IAE "
+                             f"{('x', 'y', 'phi')[j]} at {hi:g} periods {ratio[j]:.3g}x that at {lo:g} "
+                             f"(limit {limit:g}x)")
+                viol += float(ratio[j] / limit - 1.0)
+        return notes, viol
 
     def _stress_notes(self, x: Sequence[float]) -> list[str]:
         """The stress cases ``x`` diverges on (or violates the sampled-data condition on)."""

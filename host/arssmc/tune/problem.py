@@ -12,7 +12,9 @@ energy in V^2 s; total variation in V; the share of saturated samples). A candid
 at the target rate (docs/paper.md): ``mu_j`` must stay below ``2 delta_j / (kd_j h) / margin``
 on every axis over the whole run (:meth:`TuneProblem.limits`); optional stress cases
 (:mod:`arssmc.stress`) must not diverge either; with ``mu_headroom`` F, ``mu_j`` must stay below
-``F mu_max_j`` (an adaptive gain that settles inside its projection, not at its cap).
+``F mu_max_j`` (an adaptive gain that settles inside its projection, not at its cap); with
+``delay_iae_ratio`` R and several output delays, no axis's IAE at the largest delay may exceed R
+times its IAE at the smallest (gains that keep their tracking when the link is slower).
 
 ``reference``: ``"model"`` gives the controller the float32 of the exact reference;
 ``"firmware"`` the reference the generated core computes itself (:mod:`arssmc.tune.reference`).
@@ -111,6 +113,7 @@ class TuneProblem:
     pwm: bool = False  # and 8-bit PWM of the supply
     stress: tuple[str, ...] = ()  # arssmc.stress cases a feasible point must not diverge on
     mu_headroom: float | None = None  # infeasible once mu_j > mu_headroom mu_max_j (None: off)
+    delay_iae_ratio: float | None = None  # infeasible if IAE(largest delay) > this x IAE(smallest)
 
     def controller_reference(self, trajectory: str) -> np.ndarray | None:
         """The recorded firmware reference of a tuned trajectory (None for ``"model"``)."""
@@ -173,6 +176,7 @@ class TuneProblem:
                                        for a in self.controller_refs],
             **({"stress": list(self.stress)} if self.stress else {}),
             **({"mu_headroom": self.mu_headroom} if self.mu_headroom is not None else {}),
+            **({"delay_iae_ratio": self.delay_iae_ratio} if self.delay_iae_ratio is not None else {}),
         }
 
     def fingerprint(self) -> str:
@@ -196,6 +200,9 @@ class TuneProblem:
                 f"{self.margin:g} on some axis (sampled-data condition, margin {self.margin:g})"
                 + (f", or max mu_j > {self.mu_headroom:g} mu_max_j on some axis (headroom of the "
                    "adaptive gain)" if self.mu_headroom is not None else "")
+                + (f", or an axis's IAE at {max(self.output_delays):g} periods of output delay exceeds "
+                   f"{self.delay_iae_ratio:g}x its IAE at {min(self.output_delays):g}"
+                   if self.delay_iae_ratio is not None else "")
                 + (f", or diverges on a stress case ({', '.join(self.stress)})" if self.stress else ""))
 
 
@@ -208,7 +215,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                   plant_rate_hz: float | None = None, backend: str = "numba",
                   digits: int = 6, reference: str = "model",
                   output_delay: float | Sequence[float] = 0.0, pwm: bool = False,
-                  stress: Sequence[str] = (), mu_headroom: float | None = None) -> TuneProblem:
+                  stress: Sequence[str] = (), mu_headroom: float | None = None,
+                  delay_iae_ratio: float | None = None) -> TuneProblem:
     """A :class:`TuneProblem` for ``spec`` (see the module docstring).
 
     ``fields``: gain names to tune (default: the law's, :data:`DEFAULT_TUNED`; any of
@@ -287,6 +295,10 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
         output_delay if isinstance(output_delay, (list, tuple)) else (output_delay,))))
     if not delays or not all(math.isfinite(d) and 0.0 <= d <= 10.0 for d in delays):
         raise TuneError("--output-delay", f"expected delays of 0 .. 10 periods, got {output_delay!r}")
+    if delay_iae_ratio is not None and (len(delays) < 2 or not delay_iae_ratio >= 1.0):
+        raise TuneError("--delay-iae-ratio", f"expected a factor >= 1 and two or more --output-delay "
+                                             f"values, got {delay_iae_ratio:g} with delays "
+                                             f"{', '.join(f'{d:g}' for d in delays)}")
     if (any(delays) or pwm) and backend != "numba":
         raise TuneError("--output-delay" if any(delays) else "--pwm",
                         "board-like actuation needs the numba backend")
@@ -336,7 +348,8 @@ def build_problem(spec: Spec, trajectories: Sequence[str], rate_hz: float | None
                           names=tuple(trajectories_obj[t].name for t in trajs),
                           reference=reference, controller_refs=refs,
                           output_delays=delays, pwm=bool(pwm), stress=stress,
-                          mu_headroom=None if mu_headroom is None else float(mu_headroom))
+                          mu_headroom=None if mu_headroom is None else float(mu_headroom),
+                          delay_iae_ratio=None if delay_iae_ratio is None else float(delay_iae_ratio))
     return problem
 
 
