@@ -14,7 +14,8 @@ Layers, usable apart; the modules, bottom up (each imports only those above it i
   disturbances x plants: the nominal robot plus optional Monte-Carlo parameter errors x output
   delays), the cost (mean weighted IAE, energy, total variation, saturation), feasibility (no
   divergence, the sampled-data condition ``mu_j < 2 delta_j / (kd_j h) / margin`` on every
-  axis, optional stress cases and headroom of mu hat under its cap).
+  axis, optional stress cases, headroom of mu hat under its cap and a bound on how much the
+  IAE grows with the output delay).
 - :mod:`~arssmc.tune.objective` -- a point's outcome in this process, on the compiled closed
   loop (:mod:`arssmc.tune_eval`, ARSSMC) or the reference model (:mod:`arssmc.core.sim`,
   float32, any controller), with pruning against the incumbent's cost.
