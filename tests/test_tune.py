@@ -640,12 +640,13 @@ def test_mu_headroom_makes_a_point_whose_mu_reaches_its_cap_infeasible():
     p_on = build_problem(spec, ("I",), fields=("leakage",), duration_s=6.0, reference="model",
                          mu_headroom=0.9)
     x = p_on.x0()
-    run = Objective(p_off).details(x)[0]
+    off, on = Objective(p_off), Objective(p_on)
+    run = off.details(x)[0]
     assert max(run[f"mu_peak_{a}"] for a in ("x", "y", "phi")) >= 1.8  # reaches 0.9 of the cap
-    assert Objective(p_off).evaluate(x).feasible
-    out = Objective(p_on).evaluate(x)
+    assert off.evaluate(x).feasible
+    out = on.evaluate(x)
     assert not out.feasible and "mu hat over 0.9 mu_max at t = " in out.note
-    leaky = Objective(p_on).evaluate((20.0,) * 3)  # equilibrium 0.5 + gamma |sdot| / l
+    leaky = on.evaluate((20.0,) * 3)  # equilibrium 0.5 + gamma |sdot| / l
     assert leaky.feasible
     assert "mu_headroom" in p_on.describe() and "mu_headroom" not in p_off.describe()
     assert "0.9 mu_max_j" in p_on.feasibility_text()
@@ -664,7 +665,8 @@ def test_delay_iae_ratio_makes_a_delay_sensitive_point_infeasible():
     error."""
     spec = load_spec(ROOT / "profiles" / "mega-adk.toml")  # the shipped gains
     kw = dict(fields=("kp",), duration_s=10.0, reference="model", output_delay=(1.0, 3.5))
-    runs = Objective(build_problem(spec, ("I",), **kw)).details(build_problem(spec, ("I",), **kw).x0())
+    plain = build_problem(spec, ("I",), **kw)
+    runs = Objective(plain).details(plain.x0())
     ratios = [runs[1][f"iae_{a}"] / runs[0][f"iae_{a}"] for a in ("x", "y", "phi")]
     worst = max(ratios)
     assert worst > 1.05  # 3.5 periods of delay cost some tracking on some axis

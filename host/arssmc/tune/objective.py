@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .problem import Scenario, TuneProblem
+from .problem import AXES, Scenario, TuneProblem
 from .reference import GivenReference
 from .search import Outcome
 
@@ -104,7 +104,7 @@ class Objective:
         acc = 0.0
         viol = 0.0
         notes = []
-        iae: dict[tuple, dict[float, np.ndarray]] = {}  # per (trajectory, disturbance, plant): delay -> IAE
+        iae: dict[str, dict[float, np.ndarray]] = {}  # per Scenario.group: output delay -> IAE
         for i, s in enumerate(p.scenarios):
             r = self.run_scenario(i, x, budget - acc if math.isfinite(budget) else math.inf)
             st = int(r[0])
@@ -121,7 +121,7 @@ class Objective:
             acc += float(r[17])
             if acc >= budget:
                 return Outcome(True, bound, pruned=True, note=f"pruned after {s.label}")
-            iae.setdefault((s.trajectory, s.disturbance, s.plant), {})[s.output_delay] = r[2:5].copy()
+            iae.setdefault(s.group, {})[s.output_delay] = r[2:5].copy()
         if not notes and p.delay_iae_ratio is not None:
             notes, viol = self._delay_notes(iae)
         if not notes and p.stress:
@@ -132,17 +132,16 @@ class Objective:
             return Outcome(False, math.nan, viol / n, note="; ".join(notes[:2]) + more)
         return Outcome(True, acc / n)
 
-    def _delay_notes(self, iae: dict[tuple, dict[float, np.ndarray]]) -> tuple[list[str], float]:
+    def _delay_notes(self, iae: dict[str, dict[float, np.ndarray]]) -> tuple[list[str], float]:
         """Where an axis's IAE at the largest output delay exceeds ``delay_iae_ratio`` times its
         IAE at the smallest, and the violation (the sum of the relative excesses)."""
         limit = self.problem.delay_iae_ratio
         notes, viol = [], 0.0
-        for (traj, dist, plant), by_delay in iae.items():
+        for group, by_delay in iae.items():
             lo, hi = min(by_delay), max(by_delay)
             ratio = by_delay[hi] / np.maximum(by_delay[lo], 1e-300)
             for j in np.nonzero(ratio > limit)[0]:
-                notes.append(f"{traj}/{dist}/{'nominal' if plant == 0 else f'mc{plant}'}: IAE "
-                             f"{('x', 'y', 'phi')[j]} at {hi:g} periods {ratio[j]:.3g}x that at {lo:g} "
+                notes.append(f"{group}: IAE {AXES[j]} at {hi:g} periods {ratio[j]:.3g}x that at {lo:g} "
                              f"(limit {limit:g}x)")
                 viol += float(ratio[j] / limit - 1.0)
         return notes, viol

@@ -85,10 +85,14 @@ class Scenario:
     output_delay: float = 0.0  # board-like actuation: periods until new voltages act
 
     @property
-    def label(self) -> str:
+    def group(self) -> str:
+        """The label without the output delay: the scenarios that differ only in it."""
         plant = "nominal" if self.plant == 0 else f"mc{self.plant}"
-        delay = f"/delay{self.output_delay:g}" if self.output_delay else ""
-        return f"{self.trajectory}/{self.disturbance}/{plant}{delay}"
+        return f"{self.trajectory}/{self.disturbance}/{plant}"
+
+    @property
+    def label(self) -> str:
+        return self.group + (f"/delay{self.output_delay:g}" if self.output_delay else "")
 
 
 @dataclass(frozen=True)
